@@ -118,6 +118,13 @@ class ViNTArchitectureMixin:
         return CosineAnnealingWithWarmupSchedulerConfig(num_warmup_steps=self.scheduler_warmup_steps)
 
     def validate_vint_features(self) -> None:
+        not_identity = {k: str(v) for k, v in self.normalization_mapping.items() if NormalizationMode(v) is not NormalizationMode.IDENTITY}
+        if not_identity:
+            raise ValueError(
+                f"normalization_mapping {not_identity} is not supported: RGB gets ImageNet's mean/std in the observation "
+                "step, masks must stay binary and waypoints are scaled by metric_waypoint_spacing inside the policy; "
+                "leave every entry IDENTITY"
+            )
         if schema.IMAGE_KEY not in self.input_features:
             raise ValueError(
                 f"{type(self).__name__} needs input feature '{schema.IMAGE_KEY}' (got {sorted(self.input_features)}); "
@@ -231,11 +238,16 @@ class SaferNavConfig(ViNTArchitectureMixin, PreTrainedConfig):
     estimate"; this form is ours and mirrors c_free). A dead-centre obstacle leaves d_free ~ 0; the
     tie goes to the left."""
     safe_lateral_clamp: float = 0.8
-    """The safe target's lateral coordinates are clamped to [-0.8, 0.8] (normalized units) (§4.4)."""
+    """The safe target's lateral steps dy^(h) + dy_avoid are clamped to [-0.8, 0.8] (normalized units,
+    i.e. steps of the data's spacing) (§4.4). The paper's waypoints are per-step (dx, dy), so the clamp
+    bounds each step; it only limits how much of the offset a step receives and never moves a waypoint
+    against the avoidance direction (``safe_target.safe_target_actions``)."""
     hinge_margin: float = 0.05
-    """mu of the directional hinge L_dir (§4.4)."""
+    """mu of the directional hinge L_dir (§4.4), on each predicted lateral step."""
     hinge_weight: float = 0.5
-    """Weight of L_dir inside L_safe (§4.4)."""
+    """Weight of L_dir inside L_safe (§4.4). L_dir is active only for samples that require avoidance
+    and is averaged like the other terms over the batch (its valid samples), so a sample's weight does
+    not grow when few samples of a batch avoid (our reading; the paper gives no normalization)."""
 
     # --- Inference blending (§4.6) ---
     blend_eta: float = 2.0
@@ -253,6 +265,13 @@ class SaferNavConfig(ViNTArchitectureMixin, PreTrainedConfig):
     """Start from ViNT: a released vint.pth, its safetensors conversion, or a ``vint`` policy
     checkpoint (folder or Hub repo id). Loads the backbone strictly and copies the observation encoder
     into the segmentation encoder (§4.5)."""
+    allow_random_backbone: bool = False
+    """With ``freeze_backbone`` and no ``vint_checkpoint`` the new branches would train on a frozen,
+    randomly initialized ViNT, which cannot navigate; the policy refuses that unless this is set
+    (tests, throughput benchmarks)."""
+    allow_unrecorded_masks: bool = False
+    """Training refuses a dataset whose masks are placeholders (``safernav-convert --segmenter none``)
+    and, unless this is set, one that does not record what produced its masks (``schema.mask_source_of``)."""
     optimizer_lr: float = 1e-4
     """AdamW learning rate (§4.5)."""
     optimizer_betas: list[float] = field(default_factory=lambda: [0.9, 0.999])

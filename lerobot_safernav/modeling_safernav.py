@@ -19,8 +19,10 @@ from lerobot_safernav import schema
 from lerobot_safernav.blending import blend_actions, hysteresis_blend_weight, instantaneous_blend_weight
 from lerobot_safernav.configuration_safernav import SaferNavConfig
 from lerobot_safernav.efficientnet import EfficientNetB0
+from lerobot_safernav.goal_sampling import GoalSample
 from lerobot_safernav.policy_common import (
     ContextHistory,
+    batch_seeded_randomness,
     check_dataset_matches_config,
     masked_mean,
     ModelCardMixin,
@@ -197,6 +199,55 @@ class SaferNavModel(nn.Module):
         return self.heads(self.backbone_latent(context, goal), self.seg_branch(masks))
 
 
+def check_backbone_source(config: SaferNavConfig) -> None:
+    """Refuse to train the new branches on a frozen ViNT that was never loaded from a checkpoint (§4.5)."""
+    if config.freeze_backbone and not config.vint_checkpoint and not config.initialized_from and not config.allow_random_backbone:
+        raise ValueError(
+            "safernav freezes the ViNT backbone (freeze_backbone=true, paper §4.5) but no ViNT weights were given, so it "
+            "would train on a random frozen backbone; pass --policy.vint_checkpoint=<vint.safetensors | vint.pth | vint "
+            "policy folder or Hub id>, or --policy.freeze_backbone=false to train everything, or "
+            "--policy.allow_random_backbone=true if a random backbone is really meant (tests, benchmarks)"
+        )
+
+
+def safernav_loss_terms(
+    out: SaferNavOutput, labels: Tensor, goals: GoalSample, masks: Tensor, config: SaferNavConfig, params: SafeTargetParams
+) -> dict[str, Tensor]:
+    """L_total = lambda_d L_dist + lambda_a L_action + lambda_s L_safe and its parts (§4.4), as 0-d tensors.
+
+    ``labels`` (B, H, 4) ground-truth waypoints in network units, ``masks`` (B, T, 1, H, W) the context's
+    binary traversability. Averages run over the samples with a full context and horizon
+    (``goals.valid``); L_action over ViNT's action mask (positive goals 1..9) with ViNT's normalization,
+    each sample weighted by 1 + 2 rho; L_dir over the valid samples with the required-avoidance mask as
+    a factor (``hinge_weight`` docstring).
+    """
+    valid = goals.valid.float()
+    analysis = analyze_obstacles(masks[:, :, 0], params)
+    loss_dist = masked_mean((out.distance[:, 0] - goals.distance) ** 2, valid)
+    sample_weight = obstacle_loss_weight(analysis.rho, config.obstacle_loss_scale)
+    action_error = ((out.action - labels) ** 2).mean(dim=(1, 2))
+    loss_action = vint_masked_mean(sample_weight * action_error, goals.action_mask.float())
+    terms = {
+        "loss_dist": loss_dist,
+        "loss_action": loss_action,
+        "rho_mean": masked_mean(analysis.rho, valid),
+        "valid_fraction": valid.mean(),
+    }
+    total = config.lambda_d * loss_dist + config.lambda_a * loss_action
+    if out.seg_action is not None:
+        speed = ground_truth_speed(labels, config.metric_waypoint_spacing, config.fps)
+        offset, required = avoidance_offset(analysis, speed, params)
+        target = safe_target_actions(labels, offset, required, config.safe_lateral_clamp)
+        safe_mse = masked_mean(((out.seg_action - target) ** 2).mean(dim=(1, 2)), valid)
+        hinge = masked_mean(directional_hinge(out.seg_action, offset, config.hinge_margin) * required.float(), valid)
+        loss_safe = safe_mse + config.hinge_weight * hinge
+        total = total + config.lambda_s * loss_safe
+        terms.update(loss_safe=loss_safe, loss_safe_mse=safe_mse, loss_dir=hinge,
+                     avoid_fraction=masked_mean(required.float(), valid))
+    terms["loss"] = total
+    return terms
+
+
 class SaferNavPolicy(ModelCardMixin, PreTrainedPolicy):
     """SAFER-Nav as a LeRobot policy.
 
@@ -215,6 +266,9 @@ class SaferNavPolicy(ModelCardMixin, PreTrainedPolicy):
         config.validate_features()
         if dataset_meta is not None:
             check_dataset_matches_config(dataset_meta, config)
+            schema.require_real_masks(dataset_meta.features, f"dataset '{dataset_meta.repo_id}'",
+                                      allow_unrecorded=config.allow_unrecorded_masks)
+        check_backbone_source(config)
         self.config = config
         self.model = SaferNavModel(config)
         self.safe_params = SafeTargetParams.from_config(config)
@@ -246,42 +300,14 @@ class SaferNavPolicy(ModelCardMixin, PreTrainedPolicy):
 
     # ----- training -----
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
-        cfg = self.config
-        inputs = training_inputs(batch, cfg)
-        goals, labels = inputs.goals, inputs.labels
-        out = self.model(inputs.context, inputs.goal, inputs.masks)
-        valid = goals.valid.float()
-        analysis = analyze_obstacles(inputs.masks[:, :, 0], self.safe_params)
-
-        loss_dist = masked_mean((out.distance[:, 0] - goals.distance) ** 2, valid)
-        sample_weight = obstacle_loss_weight(analysis.rho, cfg.obstacle_loss_scale)
-        action_error = ((out.action - labels) ** 2).mean(dim=(1, 2))
-        loss_action = vint_masked_mean(sample_weight * action_error, goals.action_mask.float())
-        total = cfg.lambda_d * loss_dist + cfg.lambda_a * loss_action
-        info = {
-            "loss_dist": loss_dist.item(),
-            "loss_action": loss_action.item(),
-            "rho_mean": masked_mean(analysis.rho, valid).item(),
-            "valid_fraction": valid.mean().item(),
-        }
-        if out.seg_action is not None:
-            speed = ground_truth_speed(labels, cfg.metric_waypoint_spacing, cfg.fps)
-            offset, required = avoidance_offset(analysis, speed, self.safe_params)
-            target = safe_target_actions(labels, offset, required, cfg.safe_lateral_clamp)
-            safe_mse = masked_mean(((out.seg_action - target) ** 2).mean(dim=(1, 2)), valid)
-            hinge = masked_mean(directional_hinge(out.seg_action, offset, cfg.hinge_margin), valid * required.float())
-            loss_safe = safe_mse + cfg.hinge_weight * hinge
-            total = total + cfg.lambda_s * loss_safe
-            info.update(
-                loss_safe=loss_safe.item(),
-                loss_safe_mse=safe_mse.item(),
-                loss_dir=hinge.item(),
-                avoid_fraction=masked_mean(required.float(), valid).item(),
-            )
-        info["loss"] = total.item()
+        with batch_seeded_randomness(batch):
+            inputs = training_inputs(batch, self.config)
+            out = self.model(inputs.context, inputs.goal, inputs.masks)
+        terms = safernav_loss_terms(out, inputs.labels, inputs.goals, inputs.masks, self.config, self.safe_params)
+        info = {k: v.item() for k, v in terms.items()}
         if self.training:
             self.training_metrics = update_training_metrics(self.training_metrics, info)
-        return total, info
+        return terms["loss"], info
 
     # ----- inference -----
     @torch.no_grad()

@@ -15,6 +15,7 @@ from lerobot_safernav import schema
 from lerobot_safernav.configuration_vint import ViNTConfig
 from lerobot_safernav.policy_common import (
     ContextHistory,
+    batch_seeded_randomness,
     check_dataset_matches_config,
     masked_mean,
     ModelCardMixin,
@@ -72,8 +73,9 @@ class ViNTPolicy(ModelCardMixin, PreTrainedPolicy):
 
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
         cfg = self.config
-        inputs = training_inputs(batch, cfg)
-        distance, action = self.model(inputs.context, inputs.goal)
+        with batch_seeded_randomness(batch):
+            inputs = training_inputs(batch, cfg)
+            distance, action = self.model(inputs.context, inputs.goal)
         loss_dist = masked_mean((distance[:, 0] - inputs.goals.distance) ** 2, inputs.goals.valid.float())
         action_error = ((action - inputs.labels) ** 2).mean(dim=(1, 2))
         loss_action = vint_masked_mean(action_error, inputs.goals.action_mask.float())

@@ -3,7 +3,9 @@ inference context history, masked losses and the dataset check."""
 
 from __future__ import annotations
 
+import zlib
 from collections import deque
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import torch
@@ -44,6 +46,27 @@ def training_inputs(batch: dict[str, Tensor], config) -> TrainingInputs:
         labels=normalized_labels(action_chunk(batch, config.len_traj_pred), config.metric_waypoint_spacing),
         goals=goals,
     )
+
+
+@contextmanager
+def batch_seeded_randomness(batch: dict[str, Tensor]):
+    """Run a training forward's randomness (ViNT's goal draws, dropout, drop-connect) from a generator
+    seeded by the batch's frame indices, leaving the global RNG as it was.
+
+    Why: ``lerobot-train --resume`` restores the global RNG and the sampler's position, but the new
+    DataLoader iterator then draws its base seed from that RNG, so every later random number of a
+    resumed run differs from the uninterrupted run's. Seeding from the batch (whose order LeRobot
+    resumes sample-exactly) makes a resumed run continue exactly. Batches without ``index`` (hand-built
+    ones) use the global RNG."""
+    index = batch.get("index")
+    if not isinstance(index, Tensor):
+        yield
+        return
+    seed = zlib.crc32(index.detach().cpu().to(torch.int64).numpy().tobytes())
+    devices = [index.device] if index.device.type == "cuda" else []
+    with torch.random.fork_rng(devices=devices, device_type="cuda"):
+        torch.manual_seed(seed)
+        yield
 
 
 def action_chunk(batch: dict[str, Tensor], horizon: int) -> Tensor:

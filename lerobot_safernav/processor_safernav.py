@@ -21,14 +21,8 @@ from torch import Tensor
 from torch.nn import functional as F
 
 from lerobot.configs.types import PipelineFeatureType, PolicyFeature
-from lerobot.processor import (
-    AddBatchDimensionProcessorStep,
-    DeviceProcessorStep,
-    ObservationProcessorStep,
-    ProcessorStepRegistry,
-    RenameObservationsProcessorStep,
-    make_policy_processor_pipelines,
-)
+from lerobot.processor import ObservationProcessorStep, ProcessorStepRegistry, make_policy_processor_pipelines
+from lerobot.processor.factory import make_default_policy_processor_steps
 
 from lerobot_safernav import schema
 
@@ -118,15 +112,18 @@ class SaferNavObservationProcessorStep(ObservationProcessorStep):
 
 
 def make_navigation_pre_post_processors(config, dataset_stats=None):
-    """Shared by ``safernav`` and ``vint``: rename -> batch -> observation step -> device; post: to CPU.
-    The (empty) rename step is there because lerobot-eval overrides it by name when it loads a policy."""
-    pre = [
-        RenameObservationsProcessorStep(rename_map={}),
-        AddBatchDimensionProcessorStep(),
-        SaferNavObservationProcessorStep(image_height=config.image_height, image_width=config.image_width),
-        DeviceProcessorStep(device=config.device),
-    ]
-    post = [DeviceProcessorStep(device="cpu")]
+    """Shared by ``safernav`` and ``vint``: LeRobot's default steps (rename, batch, device, normalizer /
+    unnormalizer, CPU) with the observation step after them.
+
+    The normalizer pair uses the config's ``normalization_mapping`` (IDENTITY: RGB gets ImageNet's
+    statistics in the observation step, masks stay binary, waypoints are scaled inside the policy).
+    It is there because ``lerobot-train`` overrides ``normalizer_processor`` / ``unnormalizer_processor``
+    by name whenever it loads saved pipelines (``--resume``, ``--policy.path``), and ``lerobot-eval``
+    overrides ``rename_observations_processor``: a pipeline without those steps cannot be resumed."""
+    steps = make_default_policy_processor_steps(config, dataset_stats)
+    observation = SaferNavObservationProcessorStep(image_height=config.image_height, image_width=config.image_width)
+    pre = [steps.rename_observations, steps.add_batch_dim, steps.to_device, steps.normalize, observation]
+    post = [steps.unnormalize, steps.to_cpu]
     return make_policy_processor_pipelines(input_steps=pre, output_steps=post)
 
 

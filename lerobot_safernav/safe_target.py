@@ -211,14 +211,38 @@ def avoidance_offset(
 
 
 def safe_target_actions(gt_actions: Tensor, offset: Tensor, required: Tensor, lateral_clamp: float = 0.8) -> Tensor:
-    """a_safe: the ground truth with y + dy_avoid clamped to [-0.8, 0.8] and the heading recomputed
-    along the shifted path, for the samples that require avoidance; the ground truth elsewhere (§4.4)."""
-    shifted_y = (gt_actions[..., 1] + offset[:, None]).clamp(-lateral_clamp, lateral_clamp)
-    positions = torch.stack([gt_actions[..., 0], shifted_y], dim=-1)
-    shifted = torch.cat([positions, headings_along_path(positions)], dim=-1)
-    return torch.where(required[:, None, None], shifted, gt_actions)
+    """a_safe (§4.4): the ground truth with dy_avoid added to every waypoint's lateral *step*,
+    positions by cumulative sum, headings recomputed along the shifted path; the ground truth for
+    samples that do not require avoidance.
+
+    Why per step: the paper's waypoints are (dx, dy, sin, cos) per step with positions recovered by
+    cumulative summation (§3, eq. 2), so "a_GT,y + dy_avoid, clamped to [-0.8, 0.8]" bounds the
+    lateral step, in units of the data's step length. Clamping cumulative positions instead (as a
+    first version did) flattens a turn: on a left turn (y = 0.3, 0.8, 1.5, 2.3, 3.2) with a
+    leftward offset it put waypoints 3-5 up to 2.4 units to the *right* of the ground truth. Here
+    the clamp only limits how much of the offset a step receives: a step already beyond the bound
+    in the avoidance direction keeps its ground-truth value, so no waypoint ever moves against the
+    avoidance direction, and each waypoint moves by between 0 and h * |dy_avoid| towards it.
+    """
+    positions = gt_actions[..., :2]
+    steps_y = lateral_steps(gt_actions)
+    direction = torch.sign(offset)[:, None]
+    room = (lateral_clamp - direction * steps_y).clamp(min=0.0)  # how far a step may still move that way
+    shifted_steps_y = steps_y + direction * torch.minimum(offset.abs()[:, None], room)
+    shifted = torch.stack([positions[..., 0], torch.cumsum(shifted_steps_y, dim=1)], dim=-1)
+    target = torch.cat([shifted, headings_along_path(shifted)], dim=-1)
+    return torch.where(required[:, None, None], target, gt_actions)
+
+
+def lateral_steps(actions: Tensor) -> Tensor:
+    """The per-step lateral displacement dy^(h) of (B, H, 4) waypoints (differences of the cumulative y)."""
+    y = actions[..., 1]
+    return y - torch.cat([torch.zeros_like(y[:, :1]), y[:, :-1]], dim=1)
 
 
 def directional_hinge(seg_actions: Tensor, offset: Tensor, margin: float = 0.05) -> Tensor:
-    """L_dir per sample: mean over h of max(0, mu - sign(dy_avoid) * a_seg_y^(h)) (eq. 7): (B,)."""
-    return torch.relu(margin - torch.sign(offset)[:, None] * seg_actions[..., 1]).mean(dim=-1)
+    """L_dir per sample (eq. 7): mean over h of max(0, mu - sign(dy_avoid) * a_seg,y^(h)), with
+    a_seg,y^(h) the predicted lateral *step*, the same per-step reading as :func:`safe_target_actions`
+    (each step of the target moves towards the avoidance side, so each predicted step should too): (B,).
+    Samples without avoidance (offset 0) give mu, so callers weight the term by the ``required`` mask."""
+    return torch.relu(margin - torch.sign(offset)[:, None] * lateral_steps(seg_actions)).mean(dim=-1)

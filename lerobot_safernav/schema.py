@@ -64,12 +64,60 @@ class SchemaError(ValueError):
     """A dataset or a frame does not follow the SAFER-Nav schema."""
 
 
-def dataset_features(height: int, width: int, metric_waypoint_spacing: float) -> dict[str, dict[str, Any]]:
-    """LeRobot feature spec of a SAFER-Nav dataset with frames of ``height`` x ``width`` pixels."""
+# Where a dataset's masks come from, recorded in ``features[MASK_KEY]["info"][MASK_SOURCE_INFO_KEY]``.
+MASK_SOURCE_INFO_KEY = "mask_source"
+PLACEHOLDER_MASK_BACKEND = "none"  # safernav-convert --segmenter none: every pixel non-traversable
+REAL_MASKS_HELP = (
+    "convert it with real masks: safernav-convert ... --segmenter oneformer[:MODEL_ID_OR_DIR] | "
+    "segformer[:MODEL_ID_OR_DIR] | masks:PNG_FOLDER"
+)
+
+
+def mask_source_record(backend: str, **details: Any) -> dict[str, Any]:
+    """The mask provenance a writer records: ``backend`` ("oneformer", "segformer", "masks", "simulator",
+    or "none" for placeholders) plus what identifies it (model id, revision, class ids, ...)."""
+    return {"backend": str(backend), "placeholder": backend == PLACEHOLDER_MASK_BACKEND, **details}
+
+
+def mask_source_of(features: Mapping[str, Mapping[str, Any]]) -> dict[str, Any] | None:
+    """The mask provenance a dataset records, or None for a dataset written without one."""
+    info = (features.get(MASK_KEY) or {}).get("info") or {}
+    record = info.get(MASK_SOURCE_INFO_KEY)
+    return dict(record) if isinstance(record, Mapping) else None
+
+
+def require_real_masks(features: Mapping[str, Mapping[str, Any]], source: str = "dataset", *, allow_unrecorded: bool = False) -> dict | None:
+    """Raise :class:`SchemaError` if the dataset's masks are placeholders, or (unless
+    ``allow_unrecorded``) if the dataset does not record where its masks come from."""
+    record = mask_source_of(features)
+    if record is None:
+        if allow_unrecorded:
+            return None
+        raise SchemaError(
+            f"{source}: '{MASK_KEY}' does not record what produced its masks (info.{MASK_SOURCE_INFO_KEY}), so they may be "
+            f"placeholders; {REAL_MASKS_HELP}, or pass --policy.allow_unrecorded_masks=true if you know they are real"
+        )
+    if record.get("placeholder") or record.get("backend") == PLACEHOLDER_MASK_BACKEND:
+        raise SchemaError(
+            f"{source}: its masks are placeholders (written with --segmenter none: every pixel non-traversable), "
+            f"which would teach safernav that obstacles are everywhere; {REAL_MASKS_HELP}"
+        )
+    return record
+
+
+def dataset_features(
+    height: int, width: int, metric_waypoint_spacing: float, mask_source: Mapping[str, Any] | None = None
+) -> dict[str, dict[str, Any]]:
+    """LeRobot feature spec of a SAFER-Nav dataset with frames of ``height`` x ``width`` pixels.
+
+    ``mask_source`` (see :func:`mask_source_record`) is recorded in the mask feature's ``info``."""
     image_names = ["height", "width", "channels"]
+    mask = {"dtype": "image", "shape": (height, width, 3), "names": image_names}
+    if mask_source is not None:
+        mask["info"] = {MASK_SOURCE_INFO_KEY: dict(mask_source)}
     return {
         IMAGE_KEY: {"dtype": "image", "shape": (height, width, 3), "names": image_names},
-        MASK_KEY: {"dtype": "image", "shape": (height, width, 3), "names": image_names},
+        MASK_KEY: mask,
         POSE_KEY: {
             "dtype": "float32",
             "shape": (3,),
@@ -160,16 +208,18 @@ def create_dataset(
     width: int = DEFAULT_IMAGE_SIZE[1],
     fps: int = DEFAULT_FPS,
     metric_waypoint_spacing: float,
+    mask_source: Mapping[str, Any] | None,
     robot_type: str = "unknown",
     image_writer_threads: int = 0,
 ):
-    """Create an empty SAFER-Nav LeRobotDataset v3 at ``root`` (which must not exist)."""
+    """Create an empty SAFER-Nav LeRobotDataset v3 at ``root`` (which must not exist); ``mask_source``
+    (:func:`mask_source_record`, None only for data without a known source) goes into its metadata."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     return LeRobotDataset.create(
         repo_id=repo_id,
         fps=fps,
-        features=dataset_features(height, width, metric_waypoint_spacing),
+        features=dataset_features(height, width, metric_waypoint_spacing, mask_source),
         root=root,
         robot_type=robot_type,
         use_videos=False,

@@ -12,6 +12,7 @@ def make_safernav_config(**overrides):
     from lerobot_safernav.schema import policy_features
 
     inputs, outputs = policy_features()
+    overrides.setdefault("allow_random_backbone", True)  # unit tests use random weights on purpose
     return SaferNavConfig(device="cpu", input_features=inputs, output_features=outputs, **overrides)
 
 

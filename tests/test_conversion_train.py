@@ -33,7 +33,7 @@ def test_converted_dataset_trains_with_lerobot_train(tmp_path, tmp_path_factory)
     out = tmp_path / "train_out"
     cmd = [str(Path(sys.executable).with_name("lerobot-train")), "--policy.type=safernav", "--dataset.repo_id=local/x",
            f"--dataset.root={dataset}", "--steps=2", "--batch_size=2", "--num_workers=0", "--policy.device=cpu",
-           "--policy.push_to_hub=false", f"--output_dir={out}", "--dataset.eval_split=0.3333333333333333", "--log_freq=1"]
+           "--policy.push_to_hub=false", "--policy.allow_random_backbone=true", f"--output_dir={out}", "--dataset.eval_split=0.3333333333333333", "--log_freq=1"]
     # one BLAS/OpenMP thread: on a shared 2-core machine, competing threads made a step take 50 s instead of 1.3 s
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
     result = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=tmp_path, timeout=600)

@@ -71,7 +71,8 @@ def test_replay_of_an_image_folder_writes_one_png_per_frame(safernav, tmp_path):
 
 def test_replay_of_a_dataset_episode_uses_its_masks_poses_and_timestamps(safernav, tmp_path):
     frames, masks = corridor(6, seed=1)
-    dataset = schema.create_dataset("test/replay", tmp_path / "ds", metric_waypoint_spacing=0.05)
+    dataset = schema.create_dataset("test/replay", tmp_path / "ds", metric_waypoint_spacing=0.05,
+                                   mask_source=schema.mask_source_record("simulator"))
     positions = np.stack([np.arange(6) * 0.05, np.zeros(6)], axis=1)
     schema.write_episode(dataset, np.stack(frames[:4]), np.stack(masks[:4]), positions[:4], np.zeros(4))
     schema.write_episode(dataset, np.stack(frames), np.stack(masks), positions, np.zeros(6))

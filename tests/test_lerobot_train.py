@@ -27,6 +27,8 @@ def run(args, cwd, timeout=2400, env=None):
 
 def train(tmp_path, name, policy_type, dataset, *extra, steps=2, batch=2, launcher=()):
     out = tmp_path / name
+    if policy_type == "safernav" and not any(e.startswith("--policy.vint_checkpoint=") for e in extra):
+        extra = (*extra, "--policy.allow_random_backbone=true")  # refused otherwise (see the test below)
     log = run(
         [*launcher, str(BIN / "lerobot-train"), f"--policy.type={policy_type}", "--dataset.repo_id=local/safernav_test",
          f"--dataset.root={dataset}", f"--steps={steps}", f"--batch_size={batch}", "--num_workers=0",
@@ -106,6 +108,59 @@ def test_checkpoint_reloads_in_a_fresh_process_with_identical_actions(tmp_path, 
     a, b = torch.load(first), torch.load(second)
     assert a.shape == (3, 1, 20)
     assert torch.equal(a, b)
+
+
+def weights_of(checkpoint):
+    return load_file(str(checkpoint / "model.safetensors"))
+
+
+def test_resumed_run_equals_an_uninterrupted_one(tmp_path, sim_dataset):
+    """lerobot-train --resume loads the saved pipelines with its normalizer overrides, and continues
+    exactly: stopped after step 2 and resumed to step 4 gives the weights of an uninterrupted run."""
+    train(tmp_path, "full", "safernav", sim_dataset, "--save_freq=2", "--policy.scheduler_warmup_steps=1", steps=4)
+    full = tmp_path / "full" / "checkpoints"
+    stopped = tmp_path / "stopped"
+    shutil.copytree(tmp_path / "full", stopped, symlinks=True)
+    shutil.rmtree(stopped / "checkpoints" / "000004")
+    (stopped / "checkpoints" / "last").unlink()
+    (stopped / "checkpoints" / "last").symlink_to("000002")
+    log = run([str(BIN / "lerobot-train"), f"--config_path={stopped / 'checkpoints/last/pretrained_model/train_config.json'}",
+               "--resume=true", f"--output_dir={stopped}"], cwd=tmp_path)
+    assert "Resuming data order" in log or "resum" in log.lower()
+    resumed, uninterrupted = weights_of(stopped / "checkpoints" / "000004" / "pretrained_model"), weights_of(full / "000004" / "pretrained_model")
+    assert resumed.keys() == uninterrupted.keys()
+    assert not torch.equal(weights_of(full / "000002" / "pretrained_model")["model.action_head.0.weight"],
+                           uninterrupted["model.action_head.0.weight"])  # steps 3-4 did change the weights
+    for key in uninterrupted:
+        assert torch.allclose(resumed[key], uninterrupted[key], atol=1e-6), key
+
+
+def test_fine_tuning_a_saved_checkpoint_starts_from_its_weights(tmp_path, vint_checkpoint):
+    """--policy.path=<saved checkpoint>: lerobot-train loads the saved pipelines (overriding the
+    normalizer) and the weights; with a zero learning rate one step leaves every parameter as saved."""
+    source, _ = vint_checkpoint
+    sim_dataset = json.loads((source / "train_config.json").read_text())["dataset"]["root"]
+    out = tmp_path / "tuned"
+    run([str(BIN / "lerobot-train"), f"--policy.path={source}", "--dataset.repo_id=local/safernav_test", f"--dataset.root={sim_dataset}",
+         "--steps=1", "--batch_size=2", "--num_workers=0", "--policy.device=cpu", "--policy.optimizer_lr=0", "--policy.optimizer_weight_decay=0",
+         f"--output_dir={out}"], cwd=tmp_path)
+    tuned, saved = weights_of(out / "checkpoints" / "last" / "pretrained_model"), weights_of(source)
+    statistics = ("running_mean", "running_var", "num_batches_tracked")  # BatchNorm updates them in train mode
+    compared = [k for k in saved if not k.endswith(statistics)]
+    assert len(compared) > 300
+    for key in compared:
+        assert torch.equal(tuned[key], saved[key]), key
+
+
+def test_frozen_random_backbone_is_refused_with_the_flags_to_use(tmp_path, sim_dataset):
+    result = subprocess.run(
+        [str(BIN / "lerobot-train"), "--policy.type=safernav", "--dataset.repo_id=local/safernav_test", f"--dataset.root={sim_dataset}",
+         "--steps=1", "--batch_size=2", "--num_workers=0", "--policy.device=cpu", SPACING, f"--output_dir={tmp_path / 'out'}"],
+        cwd=tmp_path, env=ENV, capture_output=True, text=True, timeout=600)
+    assert result.returncode != 0
+    assert "no ViNT weights were given" in result.stderr
+    assert "--policy.vint_checkpoint=" in result.stderr and "--policy.allow_random_backbone=true" in result.stderr
+    assert not (tmp_path / "out" / "checkpoints").exists()
 
 
 def test_help_lists_config_fields_with_docstrings(tmp_path):

@@ -111,11 +111,20 @@ def test_frozen_backbone_gets_no_gradient_and_keeps_batchnorm_statistics():
 def test_invalid_samples_do_not_contribute():
     torch.manual_seed(3)
     policy = SaferNavPolicy(make_safernav_config()).eval()
-    batch = training_batch()
+    batch = training_batch(batch=3)
+    batch["episode_index"] = torch.tensor([0, 0, 1])
     batch["observation.image_is_pad"][1, :3] = True  # sample 1 lacks a full context
     torch.manual_seed(0)
     _, info = policy.forward(batch)
-    assert info["valid_fraction"] == 0.5
+    assert info["valid_fraction"] == pytest.approx(2 / 3)
+    # Whatever the invalid sample's masks and labels, no term changes (plain means would change).
+    # Its RGB frames stay: they may serve as another sample's negative goal.
+    batch["observation.mask"][1] = 0.0
+    batch["action"][1] += 3.0
+    torch.manual_seed(0)
+    _, changed = policy.forward(batch)
+    for key in ("loss_dist", "loss_action", "loss_safe", "loss"):
+        assert changed[key] == pytest.approx(info[key], rel=1e-6), key
 
 
 def obstacle_mask(present: bool):

@@ -156,18 +156,54 @@ def test_central_override_acts_on_a_dead_centre_obstacle():
     assert offset.item() == pytest.approx(+0.5 * 1.0 * confidence, rel=1e-5)  # tie goes left
 
 
-def test_safe_target_shifts_y_clamps_and_recomputes_heading():
+def test_safe_target_adds_the_offset_per_step_and_recomputes_heading():
     gt = straight_actions(2)
-    gt[1, :, 1] = torch.tensor([0.2, 0.4, 0.6, 0.7, 0.75])
+    gt[1, :, 1] = torch.tensor([0.2, 0.4, 0.6, 0.7, 0.75])  # lateral steps 0.2, 0.2, 0.2, 0.1, 0.05
     offset = torch.tensor([-0.3, 0.5])
     target = safe_target_actions(gt, offset, torch.tensor([True, True]), 0.8)
-    assert torch.allclose(target[0, :, 1], torch.full((5,), -0.3))
-    assert torch.allclose(target[1, :, 1], torch.tensor([0.7, 0.8, 0.8, 0.8, 0.8]))  # clamp to +-0.8
+    # straight: every step moves 0.3 right, positions by cumulative sum
+    assert target[0, :, 1].tolist() == pytest.approx([-0.3, -0.6, -0.9, -1.2, -1.5], abs=1e-6)
+    # steps 0.2 + 0.5 = 0.7 (within 0.8), then 0.1 + 0.5, 0.05 + 0.5
+    assert target[1, :, 1].tolist() == pytest.approx([0.7, 1.4, 2.1, 2.7, 3.25], abs=1e-6)
     assert torch.allclose(target[..., 0], gt[..., 0])
-    # first heading points from the origin to the shifted first waypoint, later ones along the path
-    assert target[0, 0, 2:].tolist() == pytest.approx([1 / math.hypot(1, 0.3), -0.3 / math.hypot(1, 0.3)], rel=1e-5)
-    assert target[0, 1, 2:].tolist() == pytest.approx([1.0, 0.0], abs=1e-6)
+    # each heading points along its step: every step of sample 0 is (1, -0.3)
+    expected = [1 / math.hypot(1, 0.3), -0.3 / math.hypot(1, 0.3)]
+    for h in range(5):
+        assert target[0, h, 2:].tolist() == pytest.approx(expected, rel=1e-5)
     assert torch.allclose(target[..., 2:].norm(dim=-1), torch.ones(2, 5))
+
+
+TURNS = {
+    "straight": [0.0, 0.0, 0.0, 0.0, 0.0],
+    "left": [0.3, 0.8, 1.5, 2.3, 3.2],  # the turning sample: lateral steps 0.3, 0.5, 0.7, 0.8, 0.9
+    "right": [-0.3, -0.8, -1.5, -2.3, -3.2],
+}
+
+
+@pytest.mark.parametrize("turn", sorted(TURNS))
+@pytest.mark.parametrize("offset", [0.5, -0.5])
+def test_safe_target_never_moves_a_waypoint_against_the_avoidance_direction(turn, offset):
+    gt = straight_actions(1)
+    gt[0, :, 1] = torch.tensor(TURNS[turn])
+    target = safe_target_actions(gt, torch.tensor([offset]), torch.tensor([True]), 0.8)
+    shift = (target[0, :, 1] - gt[0, :, 1]) * math.copysign(1.0, offset)
+    assert torch.all(shift >= -1e-6), shift
+    assert torch.all(shift[1:] >= shift[:-1] - 1e-6)  # the shift only grows along the horizon
+    # by hand: a step receives min(|offset|, room to the 0.8 bound in the avoidance direction)
+    steps = [b - a for a, b in zip([0.0] + TURNS[turn][:-1], TURNS[turn])]
+    sign = math.copysign(1.0, offset)
+    applied = [min(abs(offset), max(0.0, 0.8 - sign * step)) for step in steps]
+    expected = [sum(applied[: h + 1]) for h in range(5)]
+    assert shift.tolist() == pytest.approx(expected, abs=1e-6)
+
+
+def test_left_turn_avoiding_left_keeps_every_waypoint_left_of_the_ground_truth():
+    # The first version clamped cumulative positions to +-0.8 and put waypoints 3-5 at 0.8,
+    # 0.7-2.4 units to the right of this left turn although the avoidance said "go left".
+    gt = straight_actions(1)
+    gt[0, :, 1] = torch.tensor(TURNS["left"])
+    target = safe_target_actions(gt, torch.tensor([0.5]), torch.tensor([True]), 0.8)
+    assert target[0, :, 1].tolist() == pytest.approx([0.8, 1.6, 2.4, 3.2, 4.1], abs=1e-6)
 
 
 def test_safe_target_is_ground_truth_without_avoidance():
@@ -177,15 +213,18 @@ def test_safe_target_is_ground_truth_without_avoidance():
     assert torch.equal(target, gt)
 
 
-def test_hinge_zero_when_direction_agrees_positive_otherwise():
-    seg = straight_actions(3)
-    seg[0, :, 1] = -0.2  # offset says right (-), prediction goes right by more than the margin
-    seg[1, :, 1] = 0.1  # opposes
-    seg[2, :, 1] = -0.02  # right but inside the margin
-    hinge = directional_hinge(seg, torch.tensor([-0.4, -0.4, -0.4]), margin=0.05)
+def test_hinge_acts_on_each_predicted_lateral_step():
+    seg = straight_actions(4)
+    seg[0, :, 1] = torch.tensor([-0.2, -0.4, -0.6, -0.8, -1.0])  # offset says right (-): every step 0.2 right
+    seg[1, :, 1] = torch.tensor([0.1, 0.2, 0.3, 0.4, 0.5])  # every step opposes by 0.1
+    seg[2, :, 1] = torch.tensor([-0.02, -0.04, -0.06, -0.08, -0.10])  # right, each step inside the margin
+    seg[3, :, 1] = torch.tensor([-0.5, -0.5, -0.5, -0.5, -0.5])  # one step right, then straight
+    hinge = directional_hinge(seg, torch.tensor([-0.4, -0.4, -0.4, -0.4]), margin=0.05)
     assert hinge[0].item() == 0.0
     assert hinge[1].item() == pytest.approx(0.05 + 0.1)
     assert hinge[2].item() == pytest.approx(0.05 - 0.02)
+    assert hinge[3].item() == pytest.approx(4 / 5 * 0.05)  # steps 2-5 have dy = 0: margin not met
+    assert directional_hinge(seg[:1], torch.tensor([0.0])).item() == pytest.approx(0.05)  # callers mask it
 
 
 def test_ground_truth_speed_in_metres_per_second():

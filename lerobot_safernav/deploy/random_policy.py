@@ -55,6 +55,7 @@ def random_policy(kind: str = "safernav", seed: int = 0, **config_overrides):
         from lerobot_safernav.modeling_safernav import SaferNavPolicy as policy_cls
 
         inputs, outputs = schema.policy_features()
+        config_overrides.setdefault("allow_random_backbone", True)  # random on purpose
     elif kind == "vint":
         from lerobot_safernav.configuration_vint import ViNTConfig as config_cls
         from lerobot_safernav.modeling_vint import ViNTPolicy as policy_cls

@@ -71,6 +71,7 @@ def generate_dataset(
         width=width,
         fps=FPS,
         metric_waypoint_spacing=METRIC_WAYPOINT_SPACING,
+        mask_source=schema.mask_source_record("simulator", exact=True, note="object ids of the raycaster: floor = traversable"),
         robot_type=spec.name,
     )
     entries = []
