@@ -498,9 +498,13 @@ class SaferNavCorridorEnv(gym.Env):
 
 
 def register_env() -> None:
-    """Register :data:`GYM_ID` once (importing this module does it)."""
-    if GYM_ID not in gym.registry:
-        gym.register(id=GYM_ID, entry_point=f"{__name__}:SaferNavCorridorEnv", max_episode_steps=1500)
+    """Register :data:`GYM_ID` once (importing this module does it). The registration itself is
+    ``env_config.register_gym_env``: that light module is what LeRobot's vector-env worker processes
+    import (they unpickle the env config), so the id must not depend on importing this one."""
+    from .env_config import ENTRY_POINT, GYM_ID as REGISTERED_ID, register_gym_env
+
+    assert REGISTERED_ID == GYM_ID and ENTRY_POINT == f"{__name__}:SaferNavCorridorEnv", (REGISTERED_ID, ENTRY_POINT)
+    register_gym_env()
 
 
 register_env()

@@ -4,7 +4,13 @@
         --env.layout=te --env.robot=robomaster --eval.n_episodes=10 --eval.batch_size=1 --policy.device=cpu
 
 Kept free of numpy-heavy imports (``lerobot_safernav/__init__.py`` imports it to register the
-type); the env module is imported by ``gym.make`` through :attr:`package_name`.
+type). Importing this module also registers the gym id :data:`GYM_ID` with a string entry point, so
+``gym.make`` imports the simulator (``sim/env.py``) only when an env is made. The registration lives
+here, not only in ``sim/env.py``, because of ``--eval.batch_size>1``: LeRobot's ``create_envs``
+builds an ``AsyncVectorEnv`` (``context="forkserver"``) whose workers start from a fresh interpreter
+and unpickle an env factory that holds this config; unpickling the config imports this module, which
+registers the id before the worker's ``gym.make`` looks it up (:attr:`package_name`, LeRobot's
+import-if-unregistered hook, runs in the main process only).
 
 LeRobot's ``preprocess_observation`` turns the env's ``pixels`` dict into
 ``observation.images.{image,mask,goal_image}`` and ``agent_pos`` into ``observation.state``;
@@ -18,6 +24,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import gymnasium as gym
 from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.envs.configs import EnvConfig
 from lerobot.processor import PolicyProcessorPipeline, RenameObservationsProcessorStep
@@ -27,13 +34,25 @@ from lerobot_safernav import schema
 ENV_TYPE = "safernav_corridor"
 GYM_NAMESPACE = "lerobot_safernav"
 GYM_TASK = "SaferNavCorridor-v0"
+GYM_ID = f"{GYM_NAMESPACE}/{GYM_TASK}"
 ENV_MODULE = "lerobot_safernav.sim.env"
+ENTRY_POINT = f"{ENV_MODULE}:SaferNavCorridorEnv"
+MAX_EPISODE_STEPS = 1500
 # preprocess_observation's names -> the policies' names
 IMAGE_RENAMES = {
     "observation.images.image": schema.IMAGE_KEY,
     "observation.images.mask": schema.MASK_KEY,
     "observation.images.goal_image": schema.GOAL_IMAGE_KEY,
 }
+
+
+def register_gym_env() -> None:
+    """Register :data:`GYM_ID` once; cheap (the entry point is a string, nothing is imported)."""
+    if GYM_ID not in gym.registry:
+        gym.register(id=GYM_ID, entry_point=ENTRY_POINT, max_episode_steps=MAX_EPISODE_STEPS)
+
+
+register_gym_env()
 
 
 @EnvConfig.register_subclass(ENV_TYPE)
@@ -43,7 +62,7 @@ class SaferNavCorridorEnvConfig(EnvConfig):
 
     task: str | None = GYM_TASK
     fps: int = schema.DEFAULT_FPS
-    episode_length: int = 1500
+    episode_length: int = MAX_EPISODE_STEPS
     """Upper bound of steps per episode (TimeLimit); the env itself ends at 3 x the expert's time."""
     layout: str = "te"
     robot: str = "robomaster"
@@ -80,7 +99,8 @@ class SaferNavCorridorEnvConfig(EnvConfig):
 
     @property
     def package_name(self) -> str:
-        return ENV_MODULE
+        """The module whose import registers :attr:`gym_id` (this one; LeRobot imports it if the id is missing)."""
+        return __name__
 
     @property
     def gym_id(self) -> str:
