@@ -4,9 +4,12 @@ Inputs (``sources``): ViNT trajectory folders (``<traj>/<i>.jpg`` + ``traj_data.
 ``data_splits``), raw SACSoN ROS 1 bags (read with ``rosbags``, resampled as ViNT's
 ``process_bags.py`` does), or an existing LeRobotDataset such as ``lerobot/berkeley_gnm_sac_son``.
 
-Pipeline: split (``splits``) -> per-item conversion with segmentation (``pipeline``,
-``lerobot_safernav.segmentation``) -> resumable staging (``staging``) -> LeRobotDataset written
-through ``lerobot_safernav.schema`` with splits, manifest and dataset card (``writer``);
+Pipeline: split (``splits``) -> per-item conversion (``pipeline``: the same frame rules for every
+source - cut where the robot does not move forward, as ViNT's ``filter_backwards``, unless
+``--keep-backward``; an unreadable frame dropped alone, splitting its episode; every dropped frame
+counted per input - then segmentation with ``lerobot_safernav.segmentation``) -> resumable staging
+(``staging``, removed once the dataset is written unless ``--keep-staging``) -> LeRobotDataset
+written through ``lerobot_safernav.schema`` with splits, mask source, manifest and dataset card (``writer``);
 ``merge`` combines shards with LeRobot's ``aggregate_datasets``. ``convert.run_conversion`` is the
 Python entry point, ``cli.main`` the command line. ``synthetic`` and ``tiny_models`` build small
 offline inputs and models for tests, benchmarks and demos; ``readback`` reads a dataset back.

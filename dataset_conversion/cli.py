@@ -8,10 +8,15 @@ Sub-commands::
     safernav-convert merge SHARD... --output OUT
     safernav-convert tiny-model DIR            # a tiny random OneFormer, to try everything offline
 
-Common conversion options: ``--segmenter`` (default OneFormer ``shi-labs/oneformer_ade20k_swin_large``),
-``--class-ids 3,13,29``, ``--device``, ``--batch-size``, ``--image-size 85x64|native``,
-``--val-fraction``/``--seed``, ``--num-workers``, ``--shard i/n``, ``--staging-dir``,
-``--metric-waypoint-spacing auto|METRES``. Rerunning an interrupted command resumes it.
+Common conversion options: ``--segmenter`` (default OneFormer ``shi-labs/oneformer_ade20k_swin_large``;
+``none`` writes placeholder masks, every pixel non-traversable), ``--class-ids 3,13,29``, ``--device``,
+``--batch-size``, ``--image-size 85x64|native``, ``--val-fraction``/``--seed``, ``--num-workers``,
+``--shard i/n``, ``--staging-dir``, ``--keep-staging``, ``--metric-waypoint-spacing auto|METRES``,
+``--keep-backward``. Every source is cut where the robot does not move forward (ViNT's
+``filter_backwards``; ``--keep-backward`` keeps those frames), and an unreadable frame is dropped
+alone, splitting its episode; the summary lists the frames dropped per input and why.
+Rerunning an interrupted command resumes it. Errors are one line (exit status 2); ``--debug``
+shows the traceback.
 """
 
 from __future__ import annotations
@@ -39,9 +44,11 @@ from dataset_conversion.sources import (
     VintTrajectorySource,
 )
 from dataset_conversion.splits import parse_shard
+from dataset_conversion.writer import NothingToWriteError
 from lerobot_safernav import schema
+from lerobot_safernav.cli_errors import add_debug_flag, cli_main
 from lerobot_safernav.image_ops import parse_size
-from lerobot_safernav.segmentation import DEFAULT_ONEFORMER_ID, SEGMENTER_SPEC_HELP, parse_class_ids
+from lerobot_safernav.segmentation import DEFAULT_ONEFORMER_ID, SEGMENTER_SPEC_HELP, SegmentationError, parse_class_ids
 
 
 def _spacing(text: str) -> float | None:
@@ -72,14 +79,22 @@ def _add_common(parser: argparse.ArgumentParser, default_spacing: str) -> None:
     data = parser.add_argument_group("episodes and splits")
     data.add_argument("--context-size", type=int, default=DEFAULT_CONTEXT_SIZE,
                       help="episodes shorter than context + 1 + horizon frames are skipped (reported)")
-    data.add_argument("--val-fraction", type=float, default=0.1, help="share of source items in the validation split")
+    data.add_argument("--keep-backward", action="store_true",
+                      help="keep backward and stationary stretches; by default every source is cut where a step along the "
+                           "previous heading is < 1e-5 m, as ViNT's filter_backwards (dropped frames are reported per input)")
+    data.add_argument("--val-fraction", type=float, default=0.1,
+                      help="share of source items in the validation split (at least one item when > 0, so with few items "
+                           "the realized share, printed in the summary, is larger)")
     data.add_argument("--seed", type=int, default=0, help="seed of the train/validation split")
     run = parser.add_argument_group("execution")
     run.add_argument("--num-workers", type=int, default=0, help="parallel worker processes (0 = in this process)")
     run.add_argument("--shard", default="0/1", help="convert only shard i of n ('i/n'); combine with 'merge'")
     run.add_argument("--torch-threads", type=int, default=None,
                      help="torch intra-op threads in this process (workers use 1 each); 1 is often fastest on a busy CPU")
-    run.add_argument("--staging-dir", type=Path, default=None, help="resumable per-item staging (default: OUTPUT.staging)")
+    run.add_argument("--staging-dir", type=Path, default=None,
+                     help="resumable per-item staging (default: OUTPUT.staging, removed once the dataset is written; "
+                          "a --staging-dir given here, which shards may share, is kept)")
+    run.add_argument("--keep-staging", action="store_true", help="keep OUTPUT.staging after a successful run")
     run.add_argument("--restart", action="store_true", help="discard the staging folder and convert everything again")
 
 
@@ -87,6 +102,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="safernav-convert", description=__doc__.split("\n\n")[0],
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("-v", "--verbose", action="store_true")
+    add_debug_flag(parser)
     sub = parser.add_subparsers(dest="command", required=True)
 
     vint = sub.add_parser("vint", help="ViNT-processed trajectory folders (<traj>/<i>.jpg + traj_data.pkl)")
@@ -141,7 +157,8 @@ def options_from_args(args: argparse.Namespace) -> RunOptions:
         staging_dir=args.staging_dir,
         segmenter=SegmenterOptions(spec=args.segmenter, revision=args.segmenter_revision, device=args.device,
                                    batch_size=args.batch_size, class_ids=parse_class_ids(args.class_ids)),
-        frames=FrameOptions(image_size=parse_size(args.image_size), context_size=args.context_size, batch_size=args.batch_size),
+        frames=FrameOptions(image_size=parse_size(args.image_size), context_size=args.context_size, batch_size=args.batch_size,
+                            keep_backward=args.keep_backward),
         val_fraction=args.val_fraction,
         seed=args.seed,
         metric_waypoint_spacing=args.metric_waypoint_spacing,
@@ -150,9 +167,11 @@ def options_from_args(args: argparse.Namespace) -> RunOptions:
         num_workers=args.num_workers,
         shard=parse_shard(args.shard),
         overwrite=args.overwrite,
+        keep_staging=args.keep_staging,
     )
 
 
+@cli_main("safernav-convert", expected=(NothingToWriteError, SegmentationError))
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s")

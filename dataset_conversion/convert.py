@@ -6,11 +6,13 @@
 2. order them train-first and keep this shard's contiguous block (``--shard i/n``);
 3. convert every item not yet staged - in this process or in ``--num-workers`` spawned worker
    processes, each with its own segmenter - and stage it atomically (``staging``);
-4. write the LeRobotDataset from the staged items in order (``writer``).
+4. write the LeRobotDataset from the staged items in order (``writer``), recording where the masks
+   come from (``mask_source``), then remove the default staging folder (``--keep-staging`` keeps it).
 
 An interrupted run (Ctrl-C, a crash, a killed machine) is resumed by running the same command
 again: staged items are reused, the rest converted, and the dataset written exactly as an
-uninterrupted run would. With ``--shard i/n`` the output is one shard; ``safernav-convert merge``
+uninterrupted run would (so the staging folder is kept until the dataset is complete; an explicit
+``--staging-dir``, which shards may share, is never removed). With ``--shard i/n`` the output is one shard; ``safernav-convert merge``
 combines the shards with LeRobot's ``aggregate_datasets``.
 """
 
@@ -19,20 +21,27 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import math
 import multiprocessing
+import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from tqdm import tqdm
 
-from dataset_conversion.pipeline import FrameOptions, convert_item
+from dataset_conversion.pipeline import DROP_REASONS, FrameOptions, convert_item
 from dataset_conversion.sources import Issue, SourceError, SourceItem
-from dataset_conversion.splits import assign_splits, episode_order, shard_slice
+from dataset_conversion.splits import VAL, assign_splits, episode_order, shard_slice
 from dataset_conversion.staging import Staging
 from dataset_conversion.writer import MANIFEST_FORMAT, write_dataset
 from lerobot_safernav import schema
-from lerobot_safernav.segmentation import ADE20K_TRAVERSABLE_IDS, DEFAULT_ONEFORMER_ID, make_segmenter
+from lerobot_safernav.segmentation import (
+    ADE20K_TRAVERSABLE_IDS,
+    DEFAULT_ONEFORMER_ID,
+    make_segmenter,
+    mask_source_of_provenance,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -71,6 +80,7 @@ class RunOptions:
     num_workers: int = 0
     shard: tuple[int, int] = (0, 1)
     overwrite: bool = False
+    keep_staging: bool = False  # keep the default OUTPUT.staging folder after a successful run
     interrupt_after_items: int | None = None  # test hook: raise SimulatedInterruption after k items
 
     def resolved_staging_dir(self) -> Path:
@@ -139,12 +149,13 @@ def convert_and_stage(source, item: SourceItem, split: str, segmenter, frames: F
     def stage(index: int, episode) -> None:
         episodes.append(staging.save_episode(item.name, index, episode))
 
+    tally = None  # an item that fails as a whole has no frame count
     try:
-        issues = convert_item(source, item, segmenter, frames, stage)
+        issues, tally = convert_item(source, item, segmenter, frames, stage)
     except SourceError as err:
         issues = [Issue(item.name, err.file, err.reason)]
     record = {"name": item.name, "path": item.path, "split": split, "status": "converted" if episodes else "skipped",
-              "episodes": episodes, "issues": [i.to_dict() for i in issues]}
+              "episodes": episodes, "issues": [i.to_dict() for i in issues], "frames": tally.to_dict() if tally else None}
     return staging.save_record(record)
 
 
@@ -205,6 +216,7 @@ def run_conversion(source, options: RunOptions) -> dict:
     if hasattr(source, "prepare"):
         source.prepare()
     ordered, assignment, split_issues = plan(source, options)
+    num_val = sum(assignment[it.name] == VAL for it in ordered)
     shard_index, shard_count = options.shard
     mine = shard_slice(ordered, shard_index, shard_count)
     if not mine:
@@ -218,6 +230,7 @@ def run_conversion(source, options: RunOptions) -> dict:
         segmenter = None
         _release_cuda_cache()
     config = run_config(source, options, provenance, ordered)
+    mask_source = mask_source_of_provenance(provenance, model_id=config["segmenter"]["model_id"])
     staging.open(config)
     pending = [(it, assignment[it.name]) for it in mine if not staging.is_done(it.name)]
     logger.info("%d items in shard %d/%d, %d already staged", len(mine), shard_index, shard_count, len(mine) - len(pending))
@@ -236,18 +249,62 @@ def run_conversion(source, options: RunOptions) -> dict:
                   if options.frames.image_size else "ViNT centre crop to 4:3, native resolution"},
         "frames": options.frames.to_dict(),
         "split": {"method": "vint data_splits" if source.predefined_splits() is not None else "seeded sha256 rank",
-                  "seed": options.seed, "val_fraction": options.val_fraction},
+                  "seed": options.seed, "val_fraction": options.val_fraction, "items": len(ordered), "val_items": num_val,
+                  "realized_val_fraction": num_val / len(ordered) if ordered else 0.0},
         "shard": {"index": shard_index, "count": shard_count, "items": [it.name for it in mine],
                   "first_item_position": ordered.index(mine[0])},
         "issues_before_conversion": [i.to_dict() for i in split_issues],
     }
-    return write_dataset(Path(options.output), records, staging, manifest, repo_id=options.repo_id,
-                         robot_type=options.robot_type, fixed_spacing=options.metric_waypoint_spacing,
-                         overwrite=options.overwrite)
+    manifest = write_dataset(Path(options.output), records, staging, manifest, repo_id=options.repo_id,
+                             robot_type=options.robot_type, fixed_spacing=options.metric_waypoint_spacing,
+                             mask_source=mask_source, overwrite=options.overwrite)
+    if options.staging_dir is None and not options.keep_staging:
+        shutil.rmtree(staging.root)  # the dataset is complete; nothing is left to resume
+    return manifest
+
+
+def _dropped_text(dropped: dict[str, int]) -> str:
+    return ", ".join(f"{dropped[reason]} {text}" for reason, text in DROP_REASONS.items() if dropped.get(reason)) or "none"
+
+
+def _dropped_frame_lines(manifest: dict) -> list[str]:
+    """The dropped-frame total, then one line per input that lost frames (and per failed input)."""
+    totals = manifest["totals"]
+    dropped = totals.get("dropped_frames", {})
+    lines = [f"frames dropped: {sum(dropped.values())} of {totals.get('input_frames', 0)} input frames "
+             f"({_dropped_text(dropped)})"]
+    for rec in manifest["items"]:
+        tally = rec.get("frames")
+        if tally is None:
+            lines.append(f"  - {rec['name']}: not read (see the issues)")
+        elif sum(tally["dropped"].values()):
+            lines.append(f"  - {rec['name']}: kept {tally['kept']} of {tally['input']} frames; dropped {_dropped_text(tally['dropped'])}")
+    return lines
+
+
+def _split_line(split: dict) -> str:
+    """The validation split as made: with few items the fraction asked for cannot be met, so say so."""
+    items, val = split.get("items", 0), split.get("val_items", 0)
+    realized, asked = split.get("realized_val_fraction", 0.0), split.get("val_fraction", 0.0)
+    line = f"validation split: {val} of {items} items ({realized:.0%}; {split['method']}"
+    if split["method"] != "vint data_splits":
+        line += f", --val-fraction {asked:g}"
+        if abs(realized - asked) > 0.01 and asked > 0:
+            line += f"; {items} items cannot give {asked:.0%}: one validation item needs at least {math.ceil(1 / asked)}"
+    return line + ")"
+
+
+def _time_line(spacing: dict) -> str:
+    if spacing.get("mean_s") is None:
+        return f"time spacing: unknown ({spacing.get('note', 'no timestamps')}; target {spacing['target_s']:.4f} s/step)"
+    return (f"time spacing: mean {spacing['mean_s']:.4f} s/step (target {spacing['target_s']:.4f}), "
+            f"steps {spacing['min_step_s']:.4f}..{spacing['max_step_s']:.4f} s, max deviation {spacing['max_abs_deviation_s']:.4f} s "
+            f"over {spacing['steps']} steps")
 
 
 def format_summary(manifest: dict) -> str:
-    """Human-readable end-of-run summary: counts, spacing, bytes per frame, every issue with its file."""
+    """Human-readable end-of-run summary: counts, frames dropped per input and why, the realized split,
+    spacing in metres and seconds, bytes per frame, every issue with its file."""
     totals = manifest["totals"]
     spacing = manifest["metric_waypoint_spacing"]
     items = manifest["items"]
@@ -255,8 +312,16 @@ def format_summary(manifest: dict) -> str:
     lines = [
         f"items: {len(items)} ({len(items) - len(skipped)} converted, {len(skipped)} skipped); "
         f"episodes: {totals['episodes']} (train {totals['train_episodes']}, val {totals['val_episodes']}); frames: {totals['frames']}",
+        *_dropped_frame_lines(manifest),
+        _split_line(manifest["split"]),
         f"metric waypoint spacing: {spacing['value']:.4f} m/step ({spacing['mode']}; measured {spacing['measured_m_per_step']:.4f} "
         f"over {spacing['steps']} steps)",
+    ]
+    if "time_spacing" in manifest:
+        lines.append(_time_line(manifest["time_spacing"]))
+    if (manifest.get("mask_source") or {}).get("placeholder"):
+        lines.append("masks: PLACEHOLDERS (--segmenter none): every pixel non-traversable; not for training")
+    lines += [
         "bytes per frame: " + ", ".join(f"{k} {v:.0f}" for k, v in manifest.get("bytes_per_frame", {}).items()),
         f"issues: {len(manifest['issues'])}",
     ]

@@ -1,17 +1,30 @@
-"""Per-episode preprocessing: ViNT's crop and resize, segmentation, and the checks that skip bad data.
+"""Per-episode preprocessing: motion filter, gaps, ViNT's crop and resize, segmentation, and the checks
+that skip bad data - the same for every source.
 
-For every frame: centre-crop to 4:3 (ViNT's training crop), segment the *cropped full-resolution*
-frame, then resize RGB with PIL (ViNT's filter) and the mask with nearest neighbour to the output
-size (default 85x64, or the cropped native size). Frames go through the segmenter in batches.
+Each source trajectory (:class:`~dataset_conversion.sources.RawEpisode`) is
+
+1. cut wherever the robot does not move forward, as ViNT's ``filter_backwards`` does: a step
+   between consecutive kept frames with displacement along the previous heading
+   ``dx*cos(yaw) + dy*sin(yaw) < 1e-5`` m (backwards, or standing still) ends a segment
+   (``FrameOptions.keep_backward`` / ``--keep-backward`` turns this off);
+2. split at every frame that cannot be decoded: that frame alone is dropped, and the frames before
+   and after it become separate episodes (a gap in the data, like a cut), each kept if long enough;
+3. per frame: centre-cropped to 4:3 (ViNT's training crop), segmented at the *cropped
+   full-resolution* size, then RGB resized with PIL (ViNT's filter) and the mask with nearest
+   neighbour to the output size (default 85x64, or the cropped native size), in batches.
+
+Every frame an item loses is counted by reason (:class:`FrameTally`), so the summary and the
+manifest say, per input, how many frames were dropped and why.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Iterator
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from dataset_conversion.sources import Issue, RawEpisode, SourceError, SourceItem
+from dataset_conversion.sources import FORWARD_EPS_M, Issue, RawEpisode, SourceError, SourceItem, forward_segments
 from lerobot_safernav import schema
 from lerobot_safernav.image_ops import center_crop_to_aspect, resize_mask_nearest, resize_rgb
 from lerobot_safernav.segmentation import SegmentationError
@@ -27,6 +40,7 @@ class FrameOptions:
     context_size: int = DEFAULT_CONTEXT_SIZE
     horizon: int = schema.HORIZON
     batch_size: int = 8
+    keep_backward: bool = False  # True: no forward-motion cut (--keep-backward)
 
     @property
     def min_frames(self) -> int:
@@ -35,7 +49,41 @@ class FrameOptions:
 
     def to_dict(self) -> dict:
         return {"image_size": list(self.image_size) if self.image_size else "native", "context_size": self.context_size,
-                "horizon": self.horizon, "min_frames": self.min_frames}
+                "horizon": self.horizon, "min_frames": self.min_frames, "motion_filter": self.motion_filter()}
+
+    def motion_filter(self) -> str:
+        if self.keep_backward:
+            return "off (--keep-backward): backward and stationary frames kept"
+        return f"cut where the step along the previous heading is < {FORWARD_EPS_M} m (ViNT filter_backwards)"
+
+
+# Why frames of an input were dropped (FrameTally keys) and how the summary words it.
+DROP_REASONS = {
+    "backward_or_stationary": "backward/stationary",
+    "unreadable_image": "unreadable image",
+    "too_short": "in pieces too short for a training sample",
+    "episode_error": "in episodes skipped for an error (listed in the issues)",
+    "frame_size_mismatch": "in episodes of another frame size",
+}
+
+
+@dataclass
+class FrameTally:
+    """The frames of one input: how many it had, how many were written, and why the others were dropped."""
+
+    input: int = 0
+    kept: int = 0
+    dropped: dict[str, int] = field(default_factory=dict)
+
+    def drop(self, reason: str, count: int) -> None:
+        if reason not in DROP_REASONS:
+            raise KeyError(f"unknown drop reason {reason!r}; expected one of {sorted(DROP_REASONS)}")
+        if count > 0:
+            self.dropped[reason] = self.dropped.get(reason, 0) + int(count)
+
+    def to_dict(self) -> dict:
+        return {"input": self.input, "kept": self.kept, "dropped": {r: self.dropped[r] for r in DROP_REASONS if r in self.dropped}}
+
 
 
 @dataclass
@@ -48,6 +96,7 @@ class ProcessedEpisode:
     positions: np.ndarray  # (T, 2) float64
     yaws: np.ndarray  # (T,) float64
     source: str
+    timestamps_s: np.ndarray | None = None  # source times of the frames, when the source has them
 
     @property
     def num_frames(self) -> int:
@@ -57,17 +106,66 @@ class ProcessedEpisode:
         """Metres travelled between consecutive frames (for the metric waypoint spacing)."""
         return np.linalg.norm(np.diff(self.positions, axis=0), axis=1)
 
+    def time_steps(self) -> np.ndarray | None:
+        """Seconds between consecutive frames in the source, or None when it has no timestamps."""
+        return None if self.timestamps_s is None else np.diff(np.asarray(self.timestamps_s, dtype=np.float64))
 
-def check_frames(raw: RawEpisode) -> tuple[int, ...]:
-    """Decode every frame once before any model runs, so an unreadable or odd-sized frame skips the
-    episode without wasting segmentation on its other frames. Returns the frames' shape."""
+
+def _segment_name(raw: RawEpisode, k: int, cut: bool) -> str:
+    return f"{raw.name}_{k}" if raw.numbered_segments or cut else raw.name
+
+
+def motion_segments(raw: RawEpisode, options: FrameOptions, tally: FrameTally) -> list[RawEpisode]:
+    """``raw`` cut into its forward-moving segments (all of it with ``keep_backward``); the frames
+    between segments are counted as dropped."""
+    if options.keep_backward:
+        spans = [(0, raw.num_frames)] if raw.num_frames else []
+    else:
+        spans = forward_segments(raw.positions, raw.yaws)
+    tally.drop("backward_or_stationary", raw.num_frames - sum(stop - start for start, stop in spans))
+    cut = spans != [(0, raw.num_frames)]
+    segments = []
+    for k, (start, stop) in enumerate(spans):
+        name = _segment_name(raw, k, cut)
+        keys = [f"{name}/{i}" for i in range(stop - start)] if raw.numbered_segments else None
+        segments.append(raw if not cut and not raw.numbered_segments else raw.piece(start, stop, name, keys))
+    return segments
+
+
+def readable_pieces(raw: RawEpisode, tally: FrameTally, issues: list[Issue], item: str) -> list[RawEpisode]:
+    """Decode every frame once before any model runs; an unreadable frame is dropped alone (with an
+    issue naming it) and splits the episode there. An odd-sized frame still skips the episode
+    (SourceError). Returns the maximal runs of readable frames."""
     expected = None
+    readable = np.zeros(raw.num_frames, dtype=bool)
     for i in range(raw.num_frames):
-        shape = raw.read_frame(i).shape
+        try:
+            shape = raw.read_frame(i).shape
+        except SourceError as err:
+            issues.append(Issue(item, err.file, err.reason))
+            continue
         expected = expected or shape
         if shape != expected:
-            raise SourceError(raw.frame_files[i], f"frame is {shape}, frame 0 of the episode is {expected}")
-    return expected
+            raise SourceError(raw.frame_files[i], f"frame is {shape}, the episode's first frame is {expected}")
+        readable[i] = True
+    tally.drop("unreadable_image", int((~readable).sum()))
+    if readable.all():
+        return [raw]
+    runs = list(_true_runs(readable))
+    return [raw.piece(start, stop, f"{raw.name}_part{j}") for j, (start, stop) in enumerate(runs)]
+
+
+def _true_runs(flags: np.ndarray) -> Iterator[tuple[int, int]]:
+    """[start, stop) ranges of the maximal runs of True in ``flags``."""
+    start = None
+    for i, flag in enumerate(flags):
+        if flag and start is None:
+            start = i
+        elif not flag and start is not None:
+            yield start, i
+            start = None
+    if start is not None:
+        yield start, len(flags)
 
 
 def _read_cropped(raw: RawEpisode, indices: range) -> list[np.ndarray]:
@@ -79,7 +177,6 @@ def _read_cropped(raw: RawEpisode, indices: range) -> list[np.ndarray]:
 def process_episode(raw: RawEpisode, segmenter, options: FrameOptions) -> ProcessedEpisode:
     """Crop, segment and resize every frame of ``raw``; raises SourceError/SegmentationError."""
     num = raw.num_frames
-    check_frames(raw)
     out_size = options.image_size
     rgb = traversable = None
     for start in range(0, num, options.batch_size):
@@ -99,31 +196,55 @@ def process_episode(raw: RawEpisode, segmenter, options: FrameOptions) -> Proces
             rgb[start + j] = resize_rgb(frame, out_size)
             traversable[start + j] = resize_mask_nearest(mask.astype(bool), out_size)
     return ProcessedEpisode(
-        name=raw.name, rgb=rgb, traversable=traversable, positions=raw.positions, yaws=raw.yaws, source=raw.source_file
+        name=raw.name, rgb=rgb, traversable=traversable, positions=raw.positions, yaws=raw.yaws, source=raw.source_file,
+        timestamps_s=raw.timestamps_s,
     )
 
 
-def convert_item(source, item: SourceItem, segmenter, options: FrameOptions, on_episode) -> list[Issue]:
-    """Load one source item and process its episodes one at a time, handing each to
-    ``on_episode(index, ProcessedEpisode)`` (which stages it). Unusable episodes (too short,
-    unreadable frames, masks missing) are skipped with an :class:`Issue`; an unusable item raises
-    SourceError. Returns the issues."""
+def _too_short(item: str, raw: RawEpisode, options: FrameOptions) -> Issue:
+    return Issue(item, raw.source_file, f"too short: {raw.num_frames} frames, a training sample needs {options.min_frames} "
+                                        f"(context {options.context_size} + current 1 + horizon {options.horizon})")
+
+
+def convert_item(source, item: SourceItem, segmenter, options: FrameOptions, on_episode) -> tuple[list[Issue], FrameTally]:
+    """Load one source item, cut and split its trajectories (module docstring), and process the
+    pieces one at a time, handing each to ``on_episode(index, ProcessedEpisode)`` (which stages it).
+    Unusable pieces (too short, odd-sized frames, masks missing) are skipped with an :class:`Issue`;
+    an unusable item raises SourceError. Returns the issues and the item's frame tally."""
     raw_episodes, issues = source.load(item)
+    tally = FrameTally(input=sum(raw.num_frames for raw in raw_episodes))
     kept = 0
     for raw in raw_episodes:
-        if raw.num_frames < options.min_frames:
-            issues.append(Issue(item.name, raw.source_file,
-                                f"too short: {raw.num_frames} frames, a training sample needs {options.min_frames} "
-                                f"(context {options.context_size} + current 1 + horizon {options.horizon})"))
-            continue
-        try:
-            episode = process_episode(raw, segmenter, options)
-        except SourceError as err:
-            issues.append(Issue(item.name, err.file, err.reason))
-            continue
-        except SegmentationError as err:
-            issues.append(Issue(item.name, raw.source_file, str(err)))
-            continue
-        on_episode(kept, episode)
-        kept += 1
-    return issues
+        segments = motion_segments(raw, options, tally)
+        if not segments and raw.num_frames:
+            issues.append(Issue(item.name, raw.source_file, f"no forward motion in {raw.num_frames} frames"))
+        for segment in segments:
+            if segment.num_frames < options.min_frames:  # too short even before decoding: skip the decoding
+                issues.append(_too_short(item.name, segment, options))
+                tally.drop("too_short", segment.num_frames)
+                continue
+            try:
+                pieces = readable_pieces(segment, tally, issues, item.name)
+            except SourceError as err:
+                issues.append(Issue(item.name, err.file, err.reason))
+                tally.drop("episode_error", segment.num_frames)
+                continue
+            for piece in pieces:
+                if piece.num_frames < options.min_frames:
+                    issues.append(_too_short(item.name, piece, options))
+                    tally.drop("too_short", piece.num_frames)
+                    continue
+                try:
+                    episode = process_episode(piece, segmenter, options)
+                except SourceError as err:
+                    issues.append(Issue(item.name, err.file, err.reason))
+                    tally.drop("episode_error", piece.num_frames)
+                    continue
+                except SegmentationError as err:
+                    issues.append(Issue(item.name, piece.source_file, str(err)))
+                    tally.drop("episode_error", piece.num_frames)
+                    continue
+                on_episode(kept, episode)
+                tally.kept += episode.num_frames
+                kept += 1
+    return issues, tally

@@ -1,10 +1,15 @@
 """Readers for the three on-disk formats HuRoN/SACSoN comes in.
 
 Every source lists its *items* (the unit of splitting, sharding and resuming: a trajectory folder,
-a bag file, an episode) in a deterministic order, and loads one item into zero or more
-:class:`RawEpisode` (a bag becomes several forward-motion segments) plus the :class:`Issue` list of
-what was wrong with it. A problem that makes an item or segment unusable raises
-:class:`SourceError` naming the file at fault; the conversion records it and skips the item.
+a bag file, an episode) in a deterministic order, and loads one item into :class:`RawEpisode`
+trajectories (poses, timestamps when known, and a lazy frame reader) plus the :class:`Issue` list
+of what was wrong with it. A problem that makes a whole item unusable (no poses, a NaN pose, a
+damaged bag) raises :class:`SourceError` naming the file at fault; the conversion records it and
+skips the item. What happens next is the same for every source (``pipeline``): the trajectory is
+cut wherever the robot does not move forward (:func:`forward_segments`, ViNT's
+``filter_backwards``; ``--keep-backward`` turns it off), and a frame that cannot be decoded is
+dropped alone - the trajectory is split there, as at any gap in the data - with each dropped frame
+counted, per input, in the summary and the manifest.
 
 1. :class:`VintTrajectorySource` - ViNT-processed folders ``<root>/<traj>/{0..T-1}.jpg`` plus
    ``traj_data.pkl`` (``{"position": (T, 2), "yaw": (T,)}``), optionally with ViNT's
@@ -12,12 +17,14 @@ what was wrong with it. A problem that makes an item or segment unusable raises
 2. :class:`RosBagSource` - raw SACSoN ROS 1 bags read with the pure-Python ``rosbags`` library:
    ``/fisheye_image/compressed`` (``sensor_msgs/CompressedImage``) and ``/odometry``
    (``nav_msgs/Odometry``), synchronised and resampled as ViNT's ``process_bags.py`` does
-   (zero-order hold at 4 Hz on bag record times, then cut wherever the robot does not move
-   forward). Episodes are named ``<bag stem>_<k>`` (k-th forward segment) and frame keys are
-   ``<bag stem>_<k>/<i>``, the names ``process_bags.py`` gives its output folders.
+   (zero-order hold at 4 Hz on bag record times; the steps alternate as the messages fall, e.g.
+   0.2/0.3 s, and the manifest records them). Episodes are named ``<bag stem>_<k>`` (k-th forward
+   segment) and frame keys are ``<bag stem>_<k>/<i>``, the names ``process_bags.py`` gives its
+   output folders.
 3. :class:`LeRobotDatasetSource` - an existing LeRobotDataset v3 (e.g. a local copy of the Hub's
    ``lerobot/berkeley_gnm_sac_son``); the image key and the pose fields are options, frames are
-   resampled to the policy's frame rate on a fixed time grid. Frame keys:
+   resampled to the policy's frame rate on a fixed time grid, taking the source frame nearest in
+   time to each grid point (:func:`fixed_grid_indices`). Frame keys:
    ``episode_<index:06d>/<source frame_index>``.
 """
 
@@ -75,20 +82,49 @@ class SourceItem:
 
 @dataclass
 class RawEpisode:
-    """One episode before preprocessing: poses in the episode's world frame and a frame reader."""
+    """One trajectory (or a piece of one) before preprocessing: poses in its world frame and a frame reader.
+
+    With ``numbered_segments`` (raw bags) its forward segments are named ``<name>_<k>`` and their
+    masks keyed ``<name>_<k>/<i>``, as the folders ViNT's ``process_bags.py`` writes; otherwise a
+    segment keeps the item's name (``<name>_<k>`` once it is cut) and the per-frame ``mask_keys``.
+    """
 
     name: str
     positions: np.ndarray  # (T, 2) float64, metres
     yaws: np.ndarray  # (T,) float64, radians
     frame_files: list[str]  # what to name when frame i cannot be read
-    mask_keys: list[str]  # keys for precomputed masks (PrecomputedMaskFolder)
+    mask_keys: list[str]  # keys for precomputed masks (PrecomputedMaskFolder); empty with numbered_segments
     read_frame: Callable[[int], np.ndarray]  # i -> (H, W, 3) uint8 RGB; raises SourceError
     source_file: str  # the file to name for episode-level problems
+    timestamps_s: np.ndarray | None = None  # (T,) source times of the frames, when the source has them
+    numbered_segments: bool = False
+    offset: int = 0  # index of frame 0 in the item's trajectory
+    item_file: str | None = None  # the item's own file, which names its pieces (default: source_file)
     extra: dict[str, Any] = field(default_factory=dict)
 
     @property
     def num_frames(self) -> int:
         return len(self.positions)
+
+    def piece(self, start: int, stop: int, name: str, mask_keys: list[str] | None = None) -> RawEpisode:
+        """Frames ``start:stop`` as an episode of their own, named by the item's file and their
+        indices in the item's trajectory, so an issue about it says where it came from."""
+        base = self.item_file or self.source_file
+        first, last = self.offset + start, self.offset + stop - 1
+        read = self.read_frame
+        return RawEpisode(
+            name=name,
+            positions=self.positions[start:stop],
+            yaws=self.yaws[start:stop],
+            frame_files=self.frame_files[start:stop],
+            mask_keys=list(mask_keys) if mask_keys is not None else self.mask_keys[start:stop],
+            read_frame=lambda i: read(start + i),
+            source_file=f"{base} (episode {name}: frames {first}..{last})",
+            timestamps_s=None if self.timestamps_s is None else self.timestamps_s[start:stop],
+            offset=first,
+            item_file=base,
+            extra=dict(self.extra),
+        )
 
 
 def decode_rgb(data: bytes, file: str) -> np.ndarray:
@@ -274,11 +310,27 @@ class VintTrajectorySource:
 @dataclass
 class _Sample:
     time_ns: int
-    image: bytes
+    image: bytes | None  # None when the image message cannot be deserialized (see image_error)
     image_time_ns: int
     x: float
     y: float
     yaw: float
+    image_error: str | None = None
+
+
+def _keep_jpeg_bytes(sample: _Sample, typestore, image_type: str) -> None:
+    """Replace a sample's serialized image message by its JPEG bytes; a message that does not
+    deserialize makes only this frame unreadable (dropped later), not the whole bag."""
+    try:
+        sample.image = bytes(typestore.deserialize_ros1(sample.image, image_type).data)
+    except Exception as err:  # rosbags raises struct/index/value errors for truncated messages
+        sample.image, sample.image_error = None, f"unreadable image message ({type(err).__name__}: {err})"
+
+
+def _sample_frame(sample: _Sample, file: str) -> np.ndarray:
+    if sample.image is None:
+        raise SourceError(file, sample.image_error or "unreadable image message")
+    return decode_rgb(sample.image, file)
 
 
 def _odometry_pose(msg, ang_offset: float) -> tuple[float, float, float]:
@@ -312,7 +364,7 @@ def zero_order_hold_samples(messages, image_topic: str, odom_topic: str, rate_hz
 
 @dataclass
 class RosBagSource:
-    """Raw ROS 1 bags (``.bag``), one item per bag; every forward-motion segment is an episode."""
+    """Raw ROS 1 bags (``.bag``), one item per bag; every forward-motion segment becomes an episode."""
 
     paths: list[str]
     image_topic: str = SACSON_IMAGE_TOPIC
@@ -357,8 +409,7 @@ class RosBagSource:
     def describe(self) -> dict[str, Any]:
         return {"kind": self.kind, "format": "ROS 1 bags (rosbags)", "paths": [str(p) for p in self.paths],
                 "image_topic": self.image_topic, "odom_topic": self.odom_topic, "rate_hz": self.rate_hz,
-                "ang_offset": self.ang_offset, "synchronisation": "zero-order hold on record time (ViNT process_bags)",
-                "segmentation": f"cut where displacement along heading < {FORWARD_EPS_M} m (ViNT filter_backwards)"}
+                "ang_offset": self.ang_offset, "synchronisation": "zero-order hold on record time (ViNT process_bags)"}
 
     def _read_samples(self, bag: Path) -> list[_Sample]:
         from rosbags.rosbag1 import Reader
@@ -386,7 +437,7 @@ class RosBagSource:
                     payloads(), self.image_topic, self.odom_topic, self.rate_hz, reader.start_time, decode_odom
                 )
                 for sample in samples:  # keep only the JPEG bytes of the sampled images
-                    sample.image = bytes(typestore.deserialize_ros1(sample.image, image_type).data)
+                    _keep_jpeg_bytes(sample, typestore, image_type)
         except SourceError:
             raise
         except Exception as err:  # rosbags raises ReaderError, struct errors... for damaged bags
@@ -401,26 +452,19 @@ class RosBagSource:
         positions = np.array([[s.x, s.y] for s in samples], dtype=np.float64)
         yaws = np.array([s.yaw for s in samples], dtype=np.float64)
         check_poses(positions, yaws, f"{bag}@{self.odom_topic}")
-        segments = forward_segments(positions, yaws)
-        if not segments:
-            raise SourceError(bag, f"no forward motion in {len(samples)} samples")
-        episodes = []
-        for k, (start, stop) in enumerate(segments):
-            name = f"{item.name}_{k}"
-            seg = samples[start:stop]
-            episodes.append(
-                RawEpisode(
-                    name=name,
-                    positions=positions[start:stop],
-                    yaws=yaws[start:stop],
-                    frame_files=[f"{bag}@{self.image_topic}:{s.image_time_ns}" for s in seg],
-                    mask_keys=[f"{name}/{i}" for i in range(len(seg))],
-                    read_frame=lambda i, seg=seg: decode_rgb(seg[i].image, f"{bag}@{self.image_topic}:{seg[i].image_time_ns}"),
-                    source_file=f"{bag} (segment {k}: samples {start}..{stop - 1})",
-                    extra={"first_time_ns": seg[0].time_ns, "last_time_ns": seg[-1].time_ns},
-                )
-            )
-        return episodes, []
+        files = [f"{bag}@{self.image_topic}:{s.image_time_ns}" for s in samples]
+        episode = RawEpisode(
+            name=item.name,
+            positions=positions,
+            yaws=yaws,
+            frame_files=files,
+            mask_keys=[],
+            read_frame=lambda i: _sample_frame(samples[i], files[i]),
+            source_file=str(bag),
+            timestamps_s=np.array([(s.image_time_ns - samples[0].image_time_ns) / 1e9 for s in samples]),  # the frames' times
+            numbered_segments=True,
+        )
+        return [episode], []
 
 
 # --------------------------------------------------------------------------------------------
@@ -467,13 +511,21 @@ class FieldSpec:
 
 
 def fixed_grid_indices(timestamps: np.ndarray, target_fps: float, tolerance_s: float = 1e-4) -> np.ndarray:
-    """Indices of the frames shown at times t0 + k / target_fps (the latest frame at or before each
-    grid time, zero-order hold), for k while the grid stays inside the episode."""
+    """Indices of the frames nearest in time to t0 + k / target_fps, for k while the grid stays
+    inside the episode (an exact tie, within ``tolerance_s``, takes the earlier frame).
+
+    Nearest, not the latest frame at or before each grid time: a kept frame is then at most half
+    a source period from its grid time instead of up to a whole one, with no systematic lag.
+    The steps still vary when the rates do not divide (10 -> 4 Hz: 2 or 3 source frames, 0.2 or
+    0.3 s); the conversion manifest records the measured steps."""
     timestamps = np.asarray(timestamps, dtype=np.float64)
     t0 = timestamps[0]
     num = int(math.floor((timestamps[-1] - t0) * target_fps + tolerance_s * target_fps)) + 1
     grid = t0 + np.arange(num) / target_fps
-    return np.searchsorted(timestamps, grid + tolerance_s, side="right") - 1
+    after = np.clip(np.searchsorted(timestamps, grid, side="left"), 0, len(timestamps) - 1)
+    before = np.clip(after - 1, 0, len(timestamps) - 1)
+    later_is_nearer = (timestamps[after] - grid) < (grid - timestamps[before]) - tolerance_s
+    return np.where(later_is_nearer, after, before)
 
 
 @dataclass
@@ -543,7 +595,7 @@ class LeRobotDatasetSource:
     def describe(self) -> dict[str, Any]:
         return {"kind": self.kind, "format": "LeRobotDataset v3", "repo_id": self.repo_id, "root": self.root,
                 "image_key": self.image_key, "position_field": self.position_field, "yaw_field": self.yaw_field,
-                "source_fps": self.source_fps, "resampling": "fixed time grid, zero-order hold"}
+                "source_fps": self.source_fps, "resampling": "fixed time grid, nearest source frame"}
 
     def _episode_table(self, ep: int):
         import pyarrow.compute as pc
@@ -592,10 +644,13 @@ class LeRobotDatasetSource:
             mask_keys=[f"{item.name}/{int(i)}" for i in frame_indices],
             read_frame=read_frame,
             source_file=where,
+            timestamps_s=timestamps[picks],
         )
         return [episode], []
 
     def _decode_video(self, ep: int, timestamps: np.ndarray, where: str) -> list[np.ndarray]:
+        """All picked frames at once (LeRobot's decoder seeks per call): a video that cannot be decoded
+        fails its whole episode, unlike a single unreadable stored image."""
         from lerobot.datasets.video_utils import decode_video_frames
 
         video = Path(self.root) / self.meta.get_video_file_path(ep, self.image_key)

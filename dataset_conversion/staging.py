@@ -106,8 +106,12 @@ class Staging:
         }
         _atomic_write_bytes(self.episode_path(item_name, index), lambda fh: np.savez_compressed(fh, **arrays))
         steps = ep.step_lengths()
-        return {"name": ep.name, "num_frames": num, "height": height, "width": width, "source": ep.source,
+        meta = {"name": ep.name, "num_frames": num, "height": height, "width": width, "source": ep.source,
                 "distance_m": float(steps.sum()), "steps": int(len(steps))}
+        time_steps = ep.time_steps()
+        if time_steps is not None and len(time_steps):  # the source's timing of the kept frames (manifest "time_spacing")
+            meta.update(duration_s=float(time_steps.sum()), min_step_s=float(time_steps.min()), max_step_s=float(time_steps.max()))
+        return meta
 
     def save_record(self, record: dict) -> dict:
         """Write an item's record, after all its episodes: this marks the item as done."""

@@ -4,11 +4,15 @@ Frames are written only through :func:`lerobot_safernav.schema.create_dataset` a
 :func:`lerobot_safernav.schema.write_episode` (RGB and masks as lossless PNG, poses, and the
 ``action`` labels computed from the poses). On top of LeRobot's own files the dataset gets:
 
-* ``meta/info.json`` ``splits``: ``{"train": "0:N", "val": "N:M"}`` (episodes are ordered so);
+* ``meta/info.json`` ``splits``: ``{"train": "0:N", "val": "N:M"}`` (episodes are ordered so), and
+  the mask source (``features["observation.mask"]["info"]["mask_source"]``, see
+  :func:`lerobot_safernav.schema.mask_source_record`): backend, model id, revision, class ids, and
+  whether the masks are placeholders (``--segmenter none``);
 * ``meta/splits.json``: the episode indices of each split, how the split was made, and the
   ``--dataset.eval_split`` value that makes ``lerobot-train`` hold out exactly ``val``;
-* ``meta/safernav_conversion.json``: the manifest - source, segmenter id/revision/class ids,
-  options, every source item with its episodes and issues, totals, bytes per frame;
+* ``meta/safernav_conversion.json``: the manifest - source, segmenter id/revision/class ids, mask
+  source, options, every source item with its episodes, issues and frame tally (input, kept,
+  dropped by reason), totals, the measured time spacing of the kept frames, bytes per frame;
 * ``README.md``: a dataset card with that provenance.
 
 The dataset is built in ``.<name>.incomplete`` next to the output and renamed when complete, so
@@ -26,6 +30,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from dataset_conversion.pipeline import DROP_REASONS
 from dataset_conversion.splits import TRAIN, VAL, lerobot_eval_split, split_ranges
 from dataset_conversion.staging import Staging, write_json_atomic
 from lerobot_safernav import schema
@@ -77,6 +82,12 @@ def _fmt_table(rows: list[tuple[str, str]]) -> str:
     return "\n".join(["| | |", "|---|---|"] + [f"| {k} | {v} |" for k, v in rows])
 
 
+def _mask_source_text(record: dict) -> str:
+    if record.get("placeholder"):
+        return "PLACEHOLDER masks (`--segmenter none`): every pixel non-traversable; not for training"
+    return f"{record.get('backend')} (recorded in `meta/info.json`)"
+
+
 def card_description(manifest: dict) -> str:
     """Markdown provenance section of the dataset card."""
     seg = manifest["segmenter"]
@@ -88,6 +99,7 @@ def card_description(manifest: dict) -> str:
         ("source", f"`{json.dumps(manifest['source'], sort_keys=True)}`"),
         ("segmenter", f"{seg.get('backend')} `{seg.get('model_id')}`"),
         ("segmenter revision", f"`{seg.get('revision')}`"),
+        ("mask source", _mask_source_text(manifest.get("mask_source") or {})),
         ("traversable class ids", f"{seg.get('class_ids')} ({seg.get('label_space')})"),
         ("frame rate", f"{manifest['fps']} Hz"),
         ("images", f"{image['width']}x{image['height']} (WxH), {image['preprocessing']}"),
@@ -149,11 +161,35 @@ def finalize_metadata(root: Path, manifest: dict) -> dict:
         "frames": int(info.total_frames),
         "train_episodes": len(episode_splits) - num_val,
         "val_episodes": num_val,
+        **frame_totals(manifest["items"]),
     }
+    manifest["time_spacing"] = measured_time_spacing(manifest["items"], manifest["fps"])
     manifest["bytes_per_frame"] = column_bytes_per_frame(root)
     write_json_atomic(root / MANIFEST_FILE, manifest)
     write_card(root, manifest)
     return manifest
+
+
+def frame_totals(records: list[dict]) -> dict:
+    """Input frames and dropped frames by reason, summed over the items whose frames were counted."""
+    tallies = [rec["frames"] for rec in records if rec.get("frames")]
+    dropped = {reason: sum(t["dropped"].get(reason, 0) for t in tallies) for reason in DROP_REASONS}
+    return {"input_frames": sum(t["input"] for t in tallies), "dropped_frames": {k: v for k, v in dropped.items() if v}}
+
+
+def measured_time_spacing(records: list[dict], fps: float) -> dict:
+    """Source-time spacing of consecutive kept frames over all episodes: the mean step and the largest
+    deviation of a step from 1/fps (None when the source has no timestamps, e.g. ViNT folders)."""
+    episodes = [ep for rec in records for ep in rec.get("episodes", []) if "duration_s" in ep]
+    target = 1.0 / fps
+    if not episodes:
+        return {"target_s": target, "mean_s": None, "max_abs_deviation_s": None, "steps": 0,
+                "note": "the source has no timestamps"}
+    steps = sum(ep["steps"] for ep in episodes)
+    deviation = max(max(abs(ep["min_step_s"] - target), abs(ep["max_step_s"] - target)) for ep in episodes)
+    return {"target_s": target, "mean_s": sum(ep["duration_s"] for ep in episodes) / steps,
+            "max_abs_deviation_s": deviation, "steps": steps,
+            "min_step_s": min(ep["min_step_s"] for ep in episodes), "max_step_s": max(ep["max_step_s"] for ep in episodes)}
 
 
 def _remove_empty_dirs(folder: Path) -> None:
@@ -173,6 +209,13 @@ def measured_spacing(records: list[dict]) -> tuple[float, float, int]:
     return (distance / steps if steps else float("nan")), distance, steps
 
 
+def _count_dropped_episode(record: dict, num_frames: int) -> None:
+    tally = record.get("frames")
+    if tally:
+        tally["kept"] -= num_frames
+        tally["dropped"]["frame_size_mismatch"] = tally["dropped"].get("frame_size_mismatch", 0) + num_frames
+
+
 def _drop_mismatched_sizes(records: list[dict]) -> tuple[int, int] | None:
     """All episodes must share one frame size (``--image-size native`` can differ): keep the first
     episode's size, turn the others into issues. Returns (height, width)."""
@@ -187,13 +230,15 @@ def _drop_mismatched_sizes(records: list[dict]) -> tuple[int, int] | None:
             else:
                 rec.setdefault("issues", []).append({"item": rec["name"], "file": ep["source"],
                     "reason": f"frame size {size[0]}x{size[1]} differs from the dataset's {shape[0]}x{shape[1]} (use --image-size WxH)"})
+                _count_dropped_episode(rec, ep["num_frames"])
         rec["episodes"] = kept
     return shape
 
 
 def write_dataset(output: Path, records: list[dict], staging: Staging, manifest: dict, *, repo_id: str, robot_type: str,
-                  fixed_spacing: float | None, overwrite: bool = False) -> dict:
-    """Write the episodes of ``records`` (in order) to a new LeRobotDataset at ``output``."""
+                  fixed_spacing: float | None, mask_source: dict, overwrite: bool = False) -> dict:
+    """Write the episodes of ``records`` (in order) to a new LeRobotDataset at ``output``; ``mask_source``
+    (:func:`lerobot_safernav.schema.mask_source_record`) goes into its ``meta/info.json`` and the manifest."""
     output = Path(output)
     if output.exists():
         if not overwrite:
@@ -202,7 +247,9 @@ def write_dataset(output: Path, records: list[dict], staging: Staging, manifest:
     if shape is None:
         issues = manifest.get("issues_before_conversion", []) + [i for rec in records for i in rec.get("issues", [])]
         listing = "".join(f"\n  - {i['file']}: {i['reason']}" for i in issues[:20])
-        raise NothingToWriteError(f"no episode was converted from {len(records)} items; {len(issues)} issues:{listing}")
+        first = f"; the first: {issues[0]['file']}: {issues[0]['reason']}" if issues else ""
+        raise NothingToWriteError(f"no episode was converted from {len(records)} items ({len(issues)} issues{first}); "
+                                  f"fix the inputs or the options (e.g. --context-size){listing}")
     height, width = shape
     per_step, distance, steps = measured_spacing(records)
     spacing = fixed_spacing if fixed_spacing is not None else per_step
@@ -214,8 +261,9 @@ def write_dataset(output: Path, records: list[dict], staging: Staging, manifest:
     tmp = incomplete_path(output)
     if tmp.exists():
         shutil.rmtree(tmp)  # left by an interrupted write: the staging has everything to redo it
+    manifest["mask_source"] = dict(mask_source)
     dataset = schema.create_dataset(repo_id, tmp, height=height, width=width, fps=manifest["fps"],
-                                    metric_waypoint_spacing=spacing, robot_type=robot_type)
+                                    metric_waypoint_spacing=spacing, mask_source=mask_source, robot_type=robot_type)
     total = sum(len(rec["episodes"]) for rec in records)
     index = 0
     with tqdm(total=total, desc="write episodes", unit="ep") as bar:

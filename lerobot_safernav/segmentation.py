@@ -13,14 +13,20 @@ Backends:
   (default ``shi-labs/oneformer_ade20k_swin_large``, or any local folder). The semantic task prompt
   "the task is semantic" is fed as its hard-coded CLIP token ids, so no tokenizer or vocabulary is
   downloaded, and the image processor is loaded with ``class_info_file=None`` so it never fetches
-  the panoptic class-info JSON either: inference needs nothing beyond the model folder.
+  the panoptic class-info JSON either: inference needs nothing beyond the model folder. When the
+  folder does hold a tokenizer, the ids are checked against it (:func:`check_task_token_ids`),
+  since a checkpoint trained with another vocabulary would silently get a wrong task prompt.
 * :class:`SegFormerSegmenter` - ``SegformerForSemanticSegmentation``: the same ADE20K-150 id space,
   roughly 10x faster on a CPU (SegFormer weights are under NVIDIA's non-commercial licence).
 * :class:`PrecomputedMaskFolder` - masks computed elsewhere, read from PNG files.
-* :class:`EmptyMaskSegmenter` - all-false masks, for throughput measurements without a model.
+* :class:`EmptyMaskSegmenter` - placeholder masks with every pixel NON-traversable, for throughput
+  measurements without a model or for adding real masks later; datasets record them as placeholders
+  (:func:`mask_source_of_provenance`), and training refuses them.
 
 :func:`make_segmenter` builds any of them from a one-string spec (the CLI's ``--segmenter``).
-Model backends run batched, on CUDA when it is available unless a device is given.
+Model backends run batched, on CUDA when it is available unless a device is given. A Hub model
+that is not in the local cache while offline raises :class:`ModelNotAvailableError`, which says how
+to fetch it and which alternatives need no download.
 """
 
 from __future__ import annotations
@@ -32,6 +38,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from lerobot_safernav import schema
 from lerobot_safernav.image_ops import center_crop_to_aspect
 
 # ADE20K-150, 0-indexed as OneFormer/SegFormer output them: 3 floor, 13 earth/ground, 29 field.
@@ -48,6 +55,17 @@ MASK_FILE_SUFFIX = ".png"
 
 class SegmentationError(RuntimeError):
     """A segmenter could not produce a mask (the message names the model, file or key at fault)."""
+
+
+class ModelNotAvailableError(OSError):
+    """A segmentation model could not be loaded from the local Hugging Face cache or folder.
+
+    An OSError, like the ``transformers`` error it replaces, so callers catching that still work."""
+
+
+class TaskTokenMismatchError(ValueError):
+    """A OneFormer checkpoint's own tokenizer encodes the semantic task prompt with other ids than
+    :data:`ONEFORMER_SEMANTIC_TASK_TOKEN_IDS`, which this module feeds to the model."""
 
 
 def traversable_from_semantic(semantic_map: np.ndarray, class_ids: Iterable[int] = ADE20K_TRAVERSABLE_IDS) -> np.ndarray:
@@ -91,6 +109,54 @@ def semantic_task_inputs(batch_size: int, seq_len: int = ONEFORMER_TASK_SEQ_LEN)
     return torch.tensor([row] * batch_size, dtype=torch.int64)
 
 
+ONEFORMER_SEMANTIC_TASK_PROMPT = "the task is semantic"  # OneFormerProcessor: f"the task is {task}"
+_TOKENIZER_FILES = ("tokenizer.json", "vocab.json")
+
+
+def _local_tokenizer(model_id: str, revision: str | None):
+    """The tokenizer stored with the checkpoint (a local folder, or a Hub snapshot already in the
+    cache), or None when there is none: the check is then skipped, never downloaded for."""
+    from transformers import AutoTokenizer
+
+    folder = Path(model_id)
+    if folder.is_dir():
+        if not any((folder / name).is_file() for name in _TOKENIZER_FILES):
+            return None
+        return AutoTokenizer.from_pretrained(str(folder))
+    try:
+        return AutoTokenizer.from_pretrained(model_id, revision=revision, local_files_only=True)
+    except (OSError, ValueError, TypeError):  # no tokenizer files in the cached snapshot
+        return None
+
+
+def tokenized_task_ids(tokenizer, seq_len: int = ONEFORMER_TASK_SEQ_LEN) -> tuple[int, ...]:
+    """The semantic prompt's ids as OneFormerProcessor computes them (padded to ``seq_len``, ids times
+    attention mask), without the zero padding."""
+    tokens = tokenizer([ONEFORMER_SEMANTIC_TASK_PROMPT], padding="max_length", max_length=seq_len, truncation=True)
+    ids = [int(i) * int(m) for i, m in zip(tokens["input_ids"][0], tokens["attention_mask"][0], strict=True)]
+    while ids and ids[-1] == 0:
+        ids.pop()
+    return tuple(ids)
+
+
+def check_task_token_ids(model_id: str, revision: str | None = None, seq_len: int = ONEFORMER_TASK_SEQ_LEN) -> str:
+    """Compare the hard-coded task ids with the ones the checkpoint's own tokenizer gives, when it has
+    one; raise :class:`TaskTokenMismatchError` naming the folder and both id lists if they differ.
+    Returns "matched" or "no tokenizer" (for provenance)."""
+    tokenizer = _local_tokenizer(model_id, revision)
+    if tokenizer is None:
+        return "no tokenizer"
+    found = tokenized_task_ids(tokenizer, seq_len)
+    if found != ONEFORMER_SEMANTIC_TASK_TOKEN_IDS:
+        raise TaskTokenMismatchError(
+            f"{model_id}: its tokenizer encodes the OneFormer task prompt '{ONEFORMER_SEMANTIC_TASK_PROMPT}' as "
+            f"{list(found)}, but lerobot_safernav feeds the CLIP ids {list(ONEFORMER_SEMANTIC_TASK_TOKEN_IDS)} "
+            "(ONEFORMER_SEMANTIC_TASK_TOKEN_IDS); this checkpoint was trained with another vocabulary, so its masks "
+            "would be wrong - use a CLIP-tokenizer OneFormer checkpoint (e.g. shi-labs/oneformer_ade20k_swin_large)"
+        )
+    return "matched"
+
+
 @runtime_checkable
 class Segmenter(Protocol):
     """What conversion and deployment need from a segmentation backend."""
@@ -132,6 +198,23 @@ def _weights_fingerprint(folder: Path) -> str | None:
     return "sha256:" + digest.hexdigest()[:16]
 
 
+def model_unavailable_message(backend: str, model_id: str, err: BaseException) -> str:
+    """One line saying why ``model_id`` did not load and what to do: fetch it into the cache on a
+    machine with internet, point at a local folder, or use a backend that needs no download
+    (transformers' own message is kept in the chained exception, shown with ``--debug``)."""
+    alternatives = "alternatives: --segmenter segformer[:MODEL_ID_OR_DIR] or masks:PNG_FOLDER (precomputed masks)"
+    if Path(model_id).is_dir():
+        cause = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        return (f"{backend} model folder '{model_id}' could not be loaded ({cause}); it needs the files save_pretrained "
+                f"writes (config.json, weights, preprocessor_config.json); {alternatives}")
+    if model_id.startswith((".", "/", "~")) or model_id.count("/") > 1:
+        return f"{backend} model folder '{model_id}' does not exist; pass an existing folder or a Hub model id; {alternatives}"
+    return (f"{backend} model '{model_id}' is not in the local Hugging Face cache and could not be downloaded (offline, "
+            f"no network, or no such repo): on a machine with internet run `huggingface-cli download {model_id}` "
+            f"(or `hf download {model_id}`) and copy ~/.cache/huggingface/hub here, or pass a downloaded folder with "
+            f"--segmenter {backend}:DIR; {alternatives}")
+
+
 class _HFSemanticSegmenter:
     """Shared batching, device handling and provenance of the ``transformers`` backends."""
 
@@ -153,11 +236,20 @@ class _HFSemanticSegmenter:
         self.device = resolve_device(device)
         self.batch_size = int(batch_size)
         self.class_ids = parse_class_ids(class_ids)
-        self.model, self.processor = self._load(self.model_id, revision)
+        self.model, self.processor = self._load_or_explain(self.model_id, revision)
         self.model.to(self.device).eval()
 
     def _load(self, model_id: str, revision: str | None):  # pragma: no cover - overridden
         raise NotImplementedError
+
+    def _load_or_explain(self, model_id: str, revision: str | None):
+        """``_load``, with transformers' bare "Can't load ..." OSError turned into one that says what to do."""
+        from huggingface_hub.errors import HFValidationError
+
+        try:
+            return self._load(model_id, revision)
+        except (OSError, HFValidationError) as err:  # HFValidationError: a path that does not exist, read as a repo id
+            raise ModelNotAvailableError(model_unavailable_message(self.backend, model_id, err)) from err
 
     def _forward_batch(self, images: list[np.ndarray]) -> list[np.ndarray]:  # pragma: no cover
         raise NotImplementedError
@@ -209,6 +301,12 @@ class OneFormerSegmenter(_HFSemanticSegmenter):
     ) -> None:
         super().__init__(model_id_or_path, revision=revision, device=device, batch_size=batch_size, class_ids=class_ids)
         self.task_seq_len = int(getattr(self.model.config, "task_seq_len", ONEFORMER_TASK_SEQ_LEN))
+        self.task_token_check = check_task_token_ids(self.model_id, revision, self.task_seq_len)
+
+    def provenance(self) -> dict[str, Any]:
+        """The shared provenance plus whether the task ids were checked against the checkpoint's tokenizer."""
+        return {**super().provenance(), "task_token_ids": list(ONEFORMER_SEMANTIC_TASK_TOKEN_IDS),
+                "task_token_check": self.task_token_check}
 
     def _load(self, model_id: str, revision: str | None):
         from transformers import OneFormerForUniversalSegmentation, OneFormerImageProcessor
@@ -340,7 +438,8 @@ class PrecomputedMaskFolder:
 
 
 class EmptyMaskSegmenter:
-    """All-false masks: conversion without segmentation (throughput baselines, masks added later)."""
+    """Placeholder masks, every pixel NON-traversable (all False): conversion without a model, for
+    throughput baselines or data whose real masks are added later - never for training as is."""
 
     backend = "none"
 
@@ -352,13 +451,31 @@ class EmptyMaskSegmenter:
 
     def provenance(self) -> dict[str, Any]:
         return {"backend": self.backend, "model_id": None, "revision": None, "class_ids": None,
-                "label_space": "none (all masks empty)"}
+                "label_space": "placeholder: every pixel non-traversable", "placeholder": True}
 
 
 SEGMENTER_SPEC_HELP = (
     "'oneformer[:MODEL_ID_OR_DIR]' (default model shi-labs/oneformer_ade20k_swin_large), "
-    "'segformer[:MODEL_ID_OR_DIR]', 'masks:PNG_FOLDER' (precomputed masks), or 'none' (empty masks)"
+    "'segformer[:MODEL_ID_OR_DIR]', 'masks:PNG_FOLDER' (precomputed masks), or 'none' (placeholder masks: every "
+    "pixel NON-traversable, recorded as placeholders; only for throughput tests or adding real masks later)"
 )
+
+# provenance backend -> the --segmenter kind recorded as the dataset's mask source (schema.mask_source_record)
+_MASK_SOURCE_BACKENDS = {"oneformer": "oneformer", "segformer": "segformer", "precomputed_png": "masks", "none": "none"}
+
+
+def mask_source_of_provenance(provenance: dict[str, Any], model_id: str | None = None) -> dict[str, Any]:
+    """The dataset metadata record (:func:`lerobot_safernav.schema.mask_source_record`) of masks made by
+    a segmenter with this ``provenance()``; ``model_id`` overrides the provenance's (e.g. a folder name
+    instead of a machine-specific absolute path)."""
+    backend = _MASK_SOURCE_BACKENDS.get(provenance.get("backend"), str(provenance.get("backend")))
+    return schema.mask_source_record(
+        backend,
+        model_id=provenance.get("model_id") if model_id is None else model_id,
+        revision=provenance.get("revision"),
+        class_ids=provenance.get("class_ids"),
+        label_space=provenance.get("label_space"),
+    )
 
 
 def make_segmenter(

@@ -22,6 +22,7 @@ from pathlib import Path
 import torch
 from safetensors.torch import load_file
 
+from lerobot_safernav.cli_errors import add_debug_flag, cli_main
 from lerobot_safernav.vint_checkpoint import (
     KNOWN_UNUSED_VINT_KEYS,
     CheckpointMismatchError,
@@ -150,6 +151,17 @@ def write_policy_folder(source: str, out_dir: Path, policy_type: str, **config_o
     return out_dir
 
 
+def _mismatch_line(err: CheckpointMismatchError) -> str:
+    """CheckpointMismatchError lists every key over many lines; the CLI's error is one line."""
+    first = (err.missing or err.unexpected or [m[0] for m in err.mismatched] or ["?"])[0]
+    heading = str(err).splitlines()[0]
+    found = f"; {heading.rstrip('.')}" if heading.startswith("Architecture differences") else ""
+    return (f"checkpoint {err.source_name} does not fit the model: {len(err.missing)} missing, {len(err.unexpected)} "
+            f"unexpected, {len(err.mismatched)} mis-shaped tensors (first: {first}){found}; check that it is a ViNT "
+            "checkpoint of the configured architecture (--debug lists every key)")
+
+
+@cli_main("safernav-import-vint", summaries={CheckpointMismatchError: _mismatch_line})
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(
         prog="safernav-import-vint",
@@ -161,8 +173,10 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--as", dest="kind", choices=["vint", "safernav", "safetensors"], default="vint")
     parser.add_argument("--mha-num-attention-heads", type=int, default=4, help="cannot be read from the tensors (vint.yaml: 4)")
     parser.add_argument("--metric-waypoint-spacing", type=float, default=None, help="metres per step of your data")
+    add_debug_flag(parser)
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    # force: importing lerobot already installed a root handler, which made a plain basicConfig a no-op
+    logging.basicConfig(level=logging.INFO, format="%(message)s", force=True)
     if args.kind == "safetensors":
         state = vint_state_from_source(args.source)
         save_state_dict_safetensors(state, args.out)

@@ -3,6 +3,8 @@
 The bag's timeline is built so that ViNT's 4 Hz zero-order-hold sampling and its forward-motion
 cut can be derived by hand (see ``expected_samples``): images at 0.0, 0.1, ... s, odometry at
 0.05, 0.15, ... s, the robot drives forward for 4 s, backwards for 2 s, forward again for 4 s.
+``b_corrupt.bag`` has one garbage JPEG (sample k=3 of its first forward segment): only that frame
+is lost, and the 13 frames after it are an episode of their own.
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ import numpy as np
 import pytest
 from tiny_segmenters import one_torch_thread, tiny_oneformer_dir  # noqa: F401 (fixture)
 
-from dataset_conversion.convert import RunOptions, SegmenterOptions, run_conversion
+from dataset_conversion.convert import RunOptions, SegmenterOptions, format_summary, run_conversion
 from dataset_conversion.pipeline import FrameOptions
 from dataset_conversion.readback import read_frames
 from dataset_conversion.sources import RosBagSource, forward_segments, zero_order_hold_samples
@@ -106,12 +108,13 @@ def converted(bags, tmp_path_factory):
 def test_bag_segments_frames_and_poses(converted):
     out, manifest, frames, _ = converted
     episodes = [(ep["name"], ep["num_frames"]) for rec in manifest["items"] for ep in rec["episodes"]]
-    # a_drive: forward samples k=1..16 and k=24..39; b_corrupt keeps only its second segment
-    assert episodes == [("a_drive_0", 16), ("a_drive_1", 16), ("b_corrupt_1", 16)]
+    # a_drive: forward samples k=1..16 and k=24..39; b_corrupt loses sample k=3 (image 7) alone, which
+    # splits its first segment into k=1..2 (too short) and k=4..16
+    assert episodes == [("a_drive_0", 16), ("a_drive_1", 16), ("b_corrupt_0_part1", 13), ("b_corrupt_1", 16)]
     info = json.loads((out / "meta/info.json").read_text())
-    assert info["total_frames"] == 48 and info["fps"] == 4
+    assert info["total_frames"] == 61 and info["fps"] == 4
     samples = expected_samples()
-    for e, ks in enumerate([range(1, 17), range(24, 40), range(24, 40)]):
+    for e, ks in enumerate([range(1, 17), range(24, 40), range(4, 17), range(24, 40)]):
         rows = frames["episode_index"] == e
         expected_pose = np.array([pose_at(samples[k - 1][1]) for k in ks])
         np.testing.assert_allclose(frames["pose"][rows], expected_pose, atol=1e-5)
@@ -124,20 +127,20 @@ def test_bag_segments_frames_and_poses(converted):
 def test_bag_metric_spacing_is_the_measured_forward_step(converted):
     out, manifest, frames, _ = converted
     steps = np.concatenate([np.linalg.norm(np.diff(frames["pose"][frames["episode_index"] == e][:, :2], axis=0), axis=1)
-                            for e in range(3)])
+                            for e in range(4)])
     recorded = json.loads((out / "meta/info.json").read_text())["features"][schema.POSE_KEY]["info"]["metric_waypoint_spacing"]
     assert recorded == pytest.approx(steps.mean(), rel=1e-5)
     assert recorded == pytest.approx(0.1, abs=0.005)  # 0.4 m/s at 4 Hz, samples 0.2 / 0.3 s apart
-    assert manifest["metric_waypoint_spacing"]["mode"] == "auto" and manifest["metric_waypoint_spacing"]["steps"] == 45
+    assert manifest["metric_waypoint_spacing"]["mode"] == "auto" and manifest["metric_waypoint_spacing"]["steps"] == 57
 
 
 def test_bag_masks_follow_the_class_rule(converted, bags):
     _, manifest, frames, model = converted
     segmenter = OneFormerSegmenter(str(model), device="cpu", batch_size=8)
     source = RosBagSource(paths=[str(bags / "a_drive.bag")])
-    episode = source.load(source.list_items()[0])[0][0]  # first forward segment, frames decoded from the bag
-    decoded = [episode.read_frame(i) for i in range(episode.num_frames)]
-    assert len(decoded) == 16
+    trajectory = source.load(source.list_items()[0])[0][0]  # all 39 samples; the first forward segment is 0..15
+    assert trajectory.num_frames == 39
+    decoded = [trajectory.read_frame(i) for i in range(16)]
     semantic = [m for s in range(0, 16, 8) for m in segmenter.semantic_maps(decoded[s : s + 8])]
     expected = np.stack([traversable_from_semantic(m) for m in semantic])
     np.testing.assert_array_equal(frames["traversable"][frames["episode_index"] == 0], expected)
@@ -153,3 +156,35 @@ def test_bag_problems_are_in_the_summary(converted, bags):
     short = [reason for (item, _), reason in issues.items() if item == "d_short"]
     assert short == ["too short: 7 frames, a training sample needs 11 (context 5 + current 1 + horizon 5)"]
     assert [r["status"] for r in manifest["items"]] == ["converted", "converted", "skipped", "skipped"]
+
+
+def test_one_unreadable_frame_loses_only_that_frame_and_is_counted(converted, bags):
+    """Item 6: the corrupt JPEG costs 1 frame (plus the 2 frames before it, too short to train on),
+    not its whole 16-frame segment, and the summary and manifest say so per input."""
+    _, manifest, _, _ = converted
+    tallies = {r["name"]: r["frames"] for r in manifest["items"]}
+    assert tallies["a_drive"] == {"input": 39, "kept": 32, "dropped": {"backward_or_stationary": 7}}
+    assert tallies["b_corrupt"] == {"input": 39, "kept": 29,
+                                    "dropped": {"backward_or_stationary": 7, "unreadable_image": 1, "too_short": 2}}
+    assert tallies["c_no_odom"] is None  # failed as a whole: its issue says why
+    assert tallies["d_short"] == {"input": 7, "kept": 0, "dropped": {"too_short": 7}}
+    assert manifest["totals"]["input_frames"] == 85
+    assert manifest["totals"]["dropped_frames"] == {"backward_or_stationary": 14, "unreadable_image": 1, "too_short": 9}
+    too_short = [i for i in manifest["issues"] if i["item"] == "b_corrupt" and i["reason"].startswith("too short")]
+    assert [i["file"] for i in too_short] == [f"{bags / 'b_corrupt.bag'} (episode b_corrupt_0_part0: frames 0..1)"]
+    summary = format_summary(manifest)
+    assert "frames dropped: 24 of 85 input frames (14 backward/stationary, 1 unreadable image, 9 in pieces too short" in summary
+    assert ("  - b_corrupt: kept 29 of 39 frames; dropped 7 backward/stationary, 1 unreadable image, "
+            "2 in pieces too short for a training sample") in summary
+    assert "  - c_no_odom: not read (see the issues)" in summary
+
+
+def test_bag_time_spacing_is_recorded(converted):
+    """ViNT's zero-order hold fires every 0.25 s, but takes the latest image (0.1 s apart): the
+    frames are 0.2 / 0.3 s apart, and the manifest says so."""
+    _, manifest, _, _ = converted
+    spacing = manifest["time_spacing"]
+    assert spacing["target_s"] == 0.25 and spacing["steps"] == 57
+    assert spacing["min_step_s"] == pytest.approx(0.2) and spacing["max_step_s"] == pytest.approx(0.3)
+    assert spacing["max_abs_deviation_s"] == pytest.approx(0.05)
+    assert abs(spacing["mean_s"] - 0.25) < 0.01

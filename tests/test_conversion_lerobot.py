@@ -59,8 +59,14 @@ def converted(source_root, tmp_path_factory):
 def test_fixed_grid_resampling():
     t = np.arange(22) / 8
     np.testing.assert_array_equal(fixed_grid_indices(t, 4.0), np.arange(0, 22, 2))
-    t10 = np.arange(11) / 10  # 10 Hz -> 4 Hz: latest frame at or before 0, 0.25, 0.5, 0.75, 1.0
+    t10 = np.arange(11) / 10  # 10 Hz -> 4 Hz: 0.25 and 0.75 are exact ties, which take the earlier frame
     np.testing.assert_array_equal(fixed_grid_indices(t10, 4.0), [0, 2, 5, 7, 10])
+    # 15 Hz: nearest to 3.75 k frames (the tie at 7.5 takes 7); the old zero-order hold took 3 for 0.25 s
+    np.testing.assert_array_equal(fixed_grid_indices(np.arange(16) / 15, 4.0), [0, 4, 7, 11, 15])
+    jittered = np.arange(11) / 10 + np.array([0, 0, 0.04, 0, 0, 0, 0, 0, 0, 0, 0])  # frame 2 late: 0.24 s
+    assert fixed_grid_indices(jittered, 4.0)[1] == 2
+    late = np.arange(11) / 10 + np.array([0, 0, 0, -0.04, 0, 0, 0, 0, 0, 0, 0])  # frame 3 early: 0.26 s is nearer
+    assert fixed_grid_indices(late, 4.0)[1] == 3
 
 
 def test_field_spec_parsing():

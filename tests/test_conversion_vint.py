@@ -93,7 +93,7 @@ def options(output: Path, model_dir: Path, **overrides) -> RunOptions:
 def converted(tree, model_dir, tmp_path_factory):
     root, _ = tree
     out = tmp_path_factory.mktemp("vint_out") / "dataset"
-    manifest = run_conversion(VintTrajectorySource(str(root)), options(out, model_dir))
+    manifest = run_conversion(VintTrajectorySource(str(root)), options(out, model_dir, keep_staging=True))
     return out, manifest, read_frames(out)
 
 
@@ -165,12 +165,19 @@ def test_mask_round_trip_is_bit_exact(converted, tree):
 def test_every_corrupt_input_is_in_the_summary(converted, tree):
     _, expected = tree
     _, manifest, _ = converted
-    by_item = {i["item"]: i for i in manifest["issues"]}
+    by_item = {i["item"]: i for i in manifest["issues"] if not i["reason"].startswith("too short") or i["item"] == "short_d"}
     assert set(by_item) == set(expected)
     for item, file in expected.items():
         assert by_item[item]["file"] == file
     assert "too short: 8 frames, a training sample needs 11" in by_item["short_d"]["reason"]
     assert "unreadable image" in by_item["badjpg_e"]["reason"]
+    # 5.jpg alone is dropped; frames 0..4 and 6..11 are too short to train on, and listed as such
+    pieces = [i["file"] for i in manifest["issues"] if i["item"] == "badjpg_e" and i["reason"].startswith("too short")]
+    assert pieces == [f"{tree[0] / 'badjpg_e'} (episode badjpg_e_part0: frames 0..4)",
+                      f"{tree[0] / 'badjpg_e'} (episode badjpg_e_part1: frames 6..11)"]
+    tallies = {r["name"]: r["frames"] for r in manifest["items"]}
+    assert tallies["badjpg_e"] == {"input": 12, "kept": 0, "dropped": {"unreadable_image": 1, "too_short": 11}}
+    assert tallies["traj_b"] == {"input": 13, "kept": 13, "dropped": {}}
     assert by_item["mismatch_f"]["reason"] == "mismatched lengths: position has 12 rows, yaw has 11"
     assert by_item["nan_g"]["reason"].startswith("non-finite pose at frame 4")
     assert by_item["nopkl_h"]["reason"] == "missing"
@@ -192,7 +199,7 @@ def test_interrupted_then_resumed_run_equals_uninterrupted(converted, tree, mode
     assert not out.exists()
     staged = {p: p.stat().st_mtime_ns for p in (tmp_path / "dataset.staging/items").glob("*.json")}
     assert len(staged) == 3
-    manifest = run_conversion(source, options(out, model_dir))
+    manifest = run_conversion(source, options(out, model_dir, keep_staging=True))
     assert frames_equal(read_frames(out), reference) == []
     assert _episodes_in_order(manifest) == _episodes_in_order(reference_manifest)
     assert json.loads((out / "meta/info.json").read_text())["splits"] == {"train": "0:2", "val": "2:3"}
@@ -327,6 +334,66 @@ def test_vint_data_splits_are_honoured(tree, tmp_path):
     assert reasons["gone"] == "listed in data_splits but no such trajectory folder exists"
     assert reasons["short_d"].startswith("not listed in data_splits")
     assert manifest["split"]["method"] == "vint data_splits"
+
+
+def _mini_tree(root: Path, dest: Path, names: list[str]) -> Path:
+    """A copy of some trajectories of the test tree, for short conversions."""
+    for name in names:
+        (dest / name).mkdir(parents=True)
+        for path in (root / name).iterdir():
+            (dest / name / path.name).write_bytes(path.read_bytes())
+    return dest
+
+
+def test_info_json_records_where_the_masks_come_from(converted, tree, model_dir, mask_folder, tmp_path):
+    """Item 4: meta/info.json (and the manifest) record the mask source; placeholders say so."""
+    out, manifest, _ = converted
+    record = schema.mask_source_of(json.loads((out / "meta/info.json").read_text())["features"])
+    assert record == {"backend": "oneformer", "placeholder": False, "model_id": model_dir.name,
+                      "revision": manifest["segmenter"]["revision"], "class_ids": [3, 13, 29],
+                      "label_space": "ADE20K-150 (0-indexed)"}
+    assert record["revision"].startswith("sha256:") and manifest["mask_source"] == record
+    mini = _mini_tree(tree[0], tmp_path / "mini", ["traj_a"])
+    recorded = {}
+    for spec in (f"masks:{mask_folder}", "none"):
+        name = spec.partition(":")[0]
+        manifest = run_conversion(VintTrajectorySource(str(mini)), options(tmp_path / name, None, val_fraction=0.0,
+                                                                          segmenter=SegmenterOptions(spec=spec)))
+        recorded[name] = schema.mask_source_of(json.loads((tmp_path / name / "meta/info.json").read_text())["features"])
+        assert manifest["mask_source"] == recorded[name]
+    assert recorded["masks"] == {"backend": "masks", "placeholder": False, "model_id": mask_folder.name, "revision": None,
+                                 "class_ids": None, "label_space": "binary PNG, nonzero = traversable"}
+    assert recorded["none"] == {"backend": "none", "placeholder": True, "model_id": None, "revision": None, "class_ids": None,
+                                "label_space": "placeholder: every pixel non-traversable"}
+    info_none = json.loads((tmp_path / "none/meta/info.json").read_text())
+    with pytest.raises(schema.SchemaError, match="its masks are placeholders"):
+        schema.require_real_masks(info_none["features"], "none")
+    assert "PLACEHOLDER masks" in (tmp_path / "none/README.md").read_text()
+
+
+def test_staging_is_removed_after_success_unless_kept(tree, tmp_path):
+    """Item 13: no OUTPUT.staging is left beside a finished dataset, unless --keep-staging; an explicit
+    --staging-dir (which shards may share) is kept."""
+    mini = _mini_tree(tree[0], tmp_path / "mini", ["traj_a"])
+    source = VintTrajectorySource(str(mini))
+    none = SegmenterOptions(spec="none")
+    run_conversion(source, options(tmp_path / "plain", None, segmenter=none, val_fraction=0.0))
+    assert (tmp_path / "plain/meta/info.json").is_file() and not (tmp_path / "plain.staging").exists()
+    run_conversion(source, options(tmp_path / "kept", None, segmenter=none, val_fraction=0.0, keep_staging=True))
+    assert len(list((tmp_path / "kept.staging/items").glob("*.json"))) == 1
+    run_conversion(source, options(tmp_path / "shared", None, segmenter=none, val_fraction=0.0, staging_dir=tmp_path / "mine"))
+    assert (tmp_path / "mine/run_config.json").is_file() and not (tmp_path / "shared.staging").exists()
+
+
+def test_summary_states_the_realized_validation_share(tree, tmp_path):
+    """Item 13: --val-fraction 0.1 on 3 trajectories puts 1 of 3 (33 %) in validation; the summary says so."""
+    mini = _mini_tree(tree[0], tmp_path / "mini", list(GOOD))
+    manifest = run_conversion(VintTrajectorySource(str(mini)), options(tmp_path / "ds", None, segmenter=SegmenterOptions(spec="none"),
+                                                                      val_fraction=0.1))
+    assert manifest["split"]["val_items"] == 1 and manifest["split"]["realized_val_fraction"] == pytest.approx(1 / 3)
+    assert manifest["totals"]["val_episodes"] == 1
+    assert ("validation split: 1 of 3 items (33%; seeded sha256 rank, --val-fraction 0.1; 3 items cannot give 10%: "
+            "one validation item needs at least 10)") in format_summary(manifest)
 
 
 def test_dataset_loads_in_lerobot_with_history_window_and_exact_masks(converted):

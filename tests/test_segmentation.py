@@ -8,16 +8,21 @@ from PIL import Image
 from tiny_segmenters import one_torch_thread, tiny_oneformer_dir, tiny_segformer_dir  # noqa: F401 (fixture)
 
 from dataset_conversion.tiny_models import corridor_frames
+from lerobot_safernav import schema
 from lerobot_safernav.segmentation import (
     ADE20K_TRAVERSABLE_IDS,
     ONEFORMER_SEMANTIC_TASK_TOKEN_IDS,
+    SEGMENTER_SPEC_HELP,
     EmptyMaskSegmenter,
+    ModelNotAvailableError,
     OneFormerSegmenter,
     PrecomputedMaskFolder,
     SegFormerSegmenter,
     SegmentationError,
     Segmenter,
+    TaskTokenMismatchError,
     make_segmenter,
+    mask_source_of_provenance,
     parse_class_ids,
     semantic_task_inputs,
     traversable_from_semantic,
@@ -130,3 +135,74 @@ def test_make_segmenter_specs(tmp_path):
         make_segmenter("masks:")
     with pytest.raises(FileNotFoundError, match="does-not-exist"):
         make_segmenter(f"masks:{tmp_path / 'does-not-exist'}")
+
+
+def test_none_segmenter_is_documented_and_recorded_as_placeholder():
+    """Item 4: 'none' masks are every pixel NON-traversable, and say so."""
+    assert "'none' (placeholder masks: every pixel NON-traversable" in SEGMENTER_SPEC_HELP
+    placeholder = make_segmenter("none")
+    assert not placeholder.traversable_masks([np.full((4, 6, 3), 200, np.uint8)])[0].any()
+    record = mask_source_of_provenance(placeholder.provenance())
+    assert record["backend"] == schema.PLACEHOLDER_MASK_BACKEND and record["placeholder"] is True
+    with pytest.raises(schema.SchemaError, match="placeholders"):
+        schema.require_real_masks(schema.dataset_features(4, 6, 0.25, record))
+
+
+def test_uncached_hub_model_says_how_to_get_it(monkeypatch):
+    """Item 10: offline, a model id that is not in the cache gives a clear error, not transformers' OSError."""
+    import socket
+
+    def refuse(*args, **kwargs):
+        raise OSError("network access attempted")
+
+    monkeypatch.setattr(socket.socket, "connect", refuse)
+    model = "nonexistent-org/oneformer-not-cached"
+    with pytest.raises(ModelNotAvailableError) as error:
+        OneFormerSegmenter(model, device="cpu")
+    message = str(error.value)
+    assert message.startswith(f"oneformer model '{model}' is not in the local Hugging Face cache")
+    for hint in (f"huggingface-cli download {model}", f"hf download {model}", "--segmenter oneformer:DIR",
+                 "segformer[:MODEL_ID_OR_DIR]", "masks:PNG_FOLDER"):
+        assert hint in message
+    assert isinstance(error.value, OSError) and isinstance(error.value.__cause__, OSError)  # transformers' error, chained
+    with pytest.raises(ModelNotAvailableError, match=r"segformer model folder '/no/such/folder' does not exist"):
+        SegFormerSegmenter("/no/such/folder", device="cpu")
+
+
+def _clip_tokenizer(final_ids: list[int]):
+    """A tiny CLIP BPE tokenizer that knows only the task prompt: 'the task is semantic' becomes
+    <start> the task is seman tic <end>, with ``final_ids`` for the five word pieces."""
+    from transformers import CLIPTokenizer
+
+    pieces = ["the</w>", "task</w>", "is</w>", "seman", "tic</w>"]
+    merges = ["t h", "th e</w>", "t a", "ta s", "tas k</w>", "i s</w>", "s e", "se m", "sem a", "sema n", "t i", "ti c</w>"]
+    parts = ["t", "h", "e</w>", "a", "s", "k</w>", "i", "s</w>", "e", "m", "n", "c</w>", "th", "ta", "tas", "se", "sem", "sema", "ti"]
+    vocab = {"<|startoftext|>": 49406, "<|endoftext|>": 49407, **{p: 100 + k for k, p in enumerate(parts)},
+             **dict(zip(pieces, final_ids, strict=True))}
+    return CLIPTokenizer(vocab=vocab, merges=[tuple(m.split()) for m in merges])
+
+
+def _model_copy(source, folder):
+    folder.mkdir()
+    for path in source.iterdir():
+        (folder / path.name).write_bytes(path.read_bytes())
+    return folder
+
+
+def test_task_token_ids_are_checked_against_the_checkpoints_tokenizer(tmp_path, tmp_path_factory):
+    """Item 12: a folder with a tokenizer that encodes the prompt otherwise fails loudly; a matching one
+    (the CLIP ids) loads; a folder without one loads unchecked."""
+    model = tiny_oneformer_dir(tmp_path_factory)
+    other = _model_copy(model, tmp_path / "other_vocab")
+    _clip_tokenizer([518, 10549, 533, 3000, 1550]).save_pretrained(other)  # 'seman' is 3000 here, not 29119
+    with pytest.raises(TaskTokenMismatchError) as error:
+        OneFormerSegmenter(str(other), device="cpu")
+    message = str(error.value)
+    assert message.startswith(f"{other}: its tokenizer encodes the OneFormer task prompt 'the task is semantic' as "
+                              "[49406, 518, 10549, 533, 3000, 1550, 49407]")
+    assert "[49406, 518, 10549, 533, 29119, 1550, 49407]" in message
+
+    clip = _model_copy(model, tmp_path / "clip_vocab")
+    _clip_tokenizer([518, 10549, 533, 29119, 1550]).save_pretrained(clip)
+    assert OneFormerSegmenter(str(clip), device="cpu").task_token_check == "matched"
+    assert OneFormerSegmenter(str(model), device="cpu").task_token_check == "no tokenizer"

@@ -152,3 +152,50 @@ def test_cli_converts_to_safetensors_and_writes_loadable_folders(tmp_path, relea
     start = SaferNavPolicy.from_pretrained(safernav)
     assert torch.equal(start.model.backbone.decoder.output_layers[4].weight, state["decoder.output_layers.4.weight"])
     assert math.isclose(start.config.metric_waypoint_spacing, 0.255)
+
+
+@pytest.fixture
+def restore_root_logging():
+    """The import CLI reconfigures the root logger (basicConfig(force=True)); put it back afterwards."""
+    import logging
+
+    root = logging.getLogger()
+    handlers, level = list(root.handlers), root.level
+    yield
+    root.handlers[:] = handlers
+    root.setLevel(level)
+
+
+def _stderr_lines(capsys) -> list[str]:
+    return [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+
+
+def test_cli_errors_are_one_line_with_exit_2_and_debug_shows_them(tmp_path, capsys, restore_root_logging):
+    """Item 9: a missing file and a checkpoint that does not fit are one line each, naming the file."""
+    with pytest.raises(SystemExit) as stop:
+        import_main(["./nowhere/vint.pth", str(tmp_path / "out")])
+    assert stop.value.code == 2
+    assert _stderr_lines(capsys) == ["safernav-import-vint: error: ViNT checkpoint './nowhere/vint.pth' does not exist "
+                                     "[--debug shows the traceback]"]
+    path = tmp_path / "vint2.pth"
+    write_released_format_checkpoint(path, num_layers=2)
+    with pytest.raises(SystemExit) as stop:
+        import_main([str(path), str(tmp_path / "out2")])
+    assert stop.value.code == 2
+    lines = [line for line in _stderr_lines(capsys) if "error:" in line]
+    assert lines == [f"safernav-import-vint: error: checkpoint {path} does not fit the model: 24 missing, 0 unexpected, "
+                     "0 mis-shaped tensors (first: decoder.sa_decoder.layers.2.linear1.bias); Architecture differences: "
+                     "mha_num_attention_layers: checkpoint 2 vs config 4; check that it is a ViNT checkpoint of the "
+                     "configured architecture (--debug lists every key) [--debug shows the traceback]"]
+    with pytest.raises(CheckpointMismatchError, match="mha_num_attention_layers: checkpoint 2 vs config 4"):
+        import_main([str(path), str(tmp_path / "out3"), "--debug"])
+
+
+def test_cli_info_lines_are_shown(tmp_path, released, capsys, restore_root_logging):
+    """Item 9: the INFO lines (tensors loaded and skipped) reach stderr although lerobot installed a
+    root handler before the CLI's logging.basicConfig."""
+    path, _ = released
+    import_main([str(path), str(tmp_path / "vint_policy"), "--as", "vint"])
+    err = capsys.readouterr().err
+    assert f"{path}: loading {RELEASED_NUM_TENSORS - 16} tensors, skipped 16 known-unused tensors" in err
+    assert f"initialized from {path} (ViNT backbone and heads" in err

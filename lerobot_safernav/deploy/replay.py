@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from lerobot_safernav import navigation, schema
+from lerobot_safernav.cli_errors import add_debug_flag, cli_main
 from lerobot_safernav.deploy.navigator import Command, Navigator, NavigatorConfig
 
 FRAME_FILE = "frame_{:05d}.png"
@@ -392,6 +393,7 @@ def load_policy(path: str):
     return cls.from_pretrained(path)
 
 
+@cli_main("safernav-replay")
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description="Replay recorded frames through the SAFER-Nav deployment loop.")
     parser.add_argument("--policy", required=True, help="safernav or vint checkpoint folder / Hub id")
@@ -410,6 +412,7 @@ def main(argv=None) -> None:
     parser.add_argument("--radius", type=int, default=navigation.DEFAULT_RADIUS)
     parser.add_argument("--close-threshold", type=float, default=navigation.DEFAULT_CLOSE_THRESHOLD)
     parser.add_argument("--waypoint", type=int, default=navigation.DEFAULT_WAYPOINT_INDEX)
+    add_debug_flag(parser)
     args = parser.parse_args(argv)
 
     policy = load_policy(args.policy)
