@@ -14,11 +14,14 @@ from __future__ import annotations
 
 import argparse
 
+from ..cli_errors import add_debug_flag, cli_main
 from .camera import ROBOTS
 
 
+@cli_main("safernav-sim")
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(prog="safernav-sim", description=__doc__.split("\n")[0])
+    add_debug_flag(parser)
     commands = parser.add_subparsers(dest="command", required=True)
 
     gen = commands.add_parser("generate", help="write expert episodes in random corridors as a LeRobotDataset")
@@ -33,6 +36,9 @@ def main(argv=None) -> None:
     gen.add_argument("--max-steps", type=int, default=None)
     gen.add_argument("--min-length", type=float, default=8.0, help="corridor length range [m]")
     gen.add_argument("--max-length", type=float, default=25.0)
+    gen.add_argument("--frame-stride", type=int, default=1, choices=[1, 2, 4],
+                     help="keep every k-th frame of the 4 Hz, 0.05 m/step expert (k phases = k episodes): "
+                     "4 gives 1 Hz, 0.2 m per step, near HuRoN's 0.255 m")
 
     preview = commands.add_parser("preview", help="save an RGB|mask|depth strip and top-down maps")
     preview.add_argument("--strip", default="/tmp/sim_strip.png")
@@ -59,6 +65,7 @@ def main(argv=None) -> None:
             width=args.width,
             max_steps=args.max_steps,
             layout_kwargs={"length_range": (args.min_length, args.max_length)},
+            frame_stride=args.frame_stride,
         )
         print(f"wrote {dataset.num_episodes} episodes, {dataset.num_frames} frames to {args.root}")
     else:

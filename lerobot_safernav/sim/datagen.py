@@ -1,11 +1,16 @@
 """Simulated training data: expert episodes in randomized corridors, written as a SAFER-Nav
 LeRobotDataset through :mod:`lerobot_safernav.schema`.
 
-Each episode is one :func:`~lerobot_safernav.sim.world.random_layout` (its own seed) driven by
+Each expert run is one :func:`~lerobot_safernav.sim.world.random_layout` (its own seed) driven by
 :func:`~lerobot_safernav.sim.expert.run_expert` at 4 Hz and 0.2 m/s, so consecutive frames are
-0.05 m apart: the ``metric_waypoint_spacing`` recorded in the dataset. Episodes where the expert
-collides, misses the goal or records fewer than ``min_frames`` frames are replaced by a fresh
-layout. ``<root>/sim_episodes.json`` records the layout seed of every episode, so any frame can be
+0.05 m apart. With ``frame_stride`` k (1, 2 or 4) every k-th frame is kept, so the dataset's frames are
+k x 0.05 m and 1/k x 0.25 s apart (fps 4 / k), and the k phases of one run become k episodes (no
+rendered frame is wasted). k = 4 gives 0.2 m per step, close to HuRoN's 0.255 m, so a policy's 6
+context frames span 1 m and its 20 goal steps 4 m, as ViNT's do on HuRoN; at 0.05 m per step they
+would span 0.25 m and 1 m. The spacing and rate are recorded in the dataset
+(``metric_waypoint_spacing``, fps). Runs where the expert collides or misses the goal, or whose
+episodes would be shorter than ``min_frames``, are replaced by a fresh layout.
+``<root>/sim_episodes.json`` records the layout seed (and run, phase) of every episode, so any frame can be
 re-rendered (:func:`episode_layout`) and checked against the stored one; poses are rendered at
 their float32 values, exactly as the dataset stores them.
 """
@@ -22,8 +27,9 @@ from .camera import get_robot
 from .expert import run_expert
 from .world import Layout, random_layout
 
-FPS = 4
-METRIC_WAYPOINT_SPACING = 0.05  # m per step: 0.2 m/s x 0.25 s
+FPS = 4  # the expert's control rate
+METRIC_WAYPOINT_SPACING = 0.05  # m per control step: 0.2 m/s x 0.25 s
+FRAME_STRIDES = (1, 2, 4)  # LeRobot stores an integer fps: 4 / stride
 SIDECAR = "sim_episodes.json"
 
 
@@ -48,18 +54,22 @@ def generate_dataset(
     height: int = 64,
     width: int = 85,
     max_steps: int | None = None,
-    min_frames: int = 30,
+    min_frames: int = 12,
     max_attempts: int = 20,
     layout_kwargs: dict | None = None,
     steering_noise: float = 0.1,
+    frame_stride: int = 1,
     progress: bool = True,
 ):
-    """Write ``num_episodes`` expert episodes to a new LeRobotDataset at ``root`` (must not exist).
+    """Write ``num_episodes`` expert runs to a new LeRobotDataset at ``root`` (must not exist), each
+    as ``frame_stride`` episodes (see the module docstring).
 
     ``obstacles``: corridors with 0-13 training-appearance boxes, or obstacle-free corridors.
     ``layout_kwargs`` go to :func:`random_layout` (e.g. ``length_range=(8, 10)`` for small tests).
-    Returns the finalized dataset.
+    ``min_frames``: the fewest frames of one (strided) episode. Returns the finalized dataset.
     """
+    if frame_stride not in FRAME_STRIDES:
+        raise ValueError(f"frame_stride must be one of {FRAME_STRIDES} (LeRobot needs an integer fps = 4 / stride), got {frame_stride}")
     from tqdm.auto import tqdm
 
     spec = get_robot(robot)
@@ -69,8 +79,8 @@ def generate_dataset(
         root,
         height=height,
         width=width,
-        fps=FPS,
-        metric_waypoint_spacing=METRIC_WAYPOINT_SPACING,
+        fps=FPS // frame_stride,
+        metric_waypoint_spacing=METRIC_WAYPOINT_SPACING * frame_stride,
         mask_source=schema.mask_source_record("simulator", exact=True, note="object ids of the raycaster: floor = traversable"),
         robot_type=spec.name,
     )
@@ -100,32 +110,39 @@ def generate_dataset(
                 )
             except RuntimeError:  # no path in this layout: try another one
                 continue
-            if rollout.reached_goal and rollout.collisions == 0 and rollout.num_frames >= min_frames:
+            if rollout.reached_goal and rollout.collisions == 0 and rollout.num_frames // frame_stride >= min_frames:
                 break
         else:
             raise RuntimeError(f"episode {episode}: no successful expert run in {max_attempts} layouts")
-        schema.write_episode(
-            dataset,
-            rollout.rgb,
-            rollout.traversable,
-            rollout.positions,
-            rollout.yaws,
-            source=f"sim episode {episode} (layout seed {entry['layout_seed']})",
-        )
-        entry.update(
-            num_frames=rollout.num_frames,
-            route_length=layout.route_length,
-            width_m=layout.width,
-            num_turns=layout.num_turns,
-            num_boxes=len(layout.obstacle_ids),
-            path_length=rollout.path_length,
-        )
-        entries.append(entry)
+        for phase in range(frame_stride):
+            kept = slice(phase, None, frame_stride)
+            schema.write_episode(
+                dataset,
+                rollout.rgb[kept],
+                rollout.traversable[kept],
+                rollout.positions[kept],
+                rollout.yaws[kept],
+                source=f"sim run {episode} phase {phase} (layout seed {entry['layout_seed']})",
+            )
+            entries.append({
+                **entry,
+                "episode_index": len(entries),
+                "run": episode,
+                "phase": phase,
+                "frame_stride": frame_stride,
+                "num_frames": len(rollout.positions[kept]),
+                "route_length": layout.route_length,
+                "width_m": layout.width,
+                "num_turns": layout.num_turns,
+                "num_boxes": len(layout.obstacle_ids),
+                "path_length": rollout.path_length,
+            })
         bar.update(1)
         bar.set_postfix(frames=sum(e["num_frames"] for e in entries))
     bar.close()
     dataset.finalize()
-    (Path(root) / SIDECAR).write_text(json.dumps({"seed": seed, "fps": FPS, "episodes": entries}, indent=1))
+    (Path(root) / SIDECAR).write_text(json.dumps({"seed": seed, "fps": FPS // frame_stride, "frame_stride": frame_stride,
+                                                  "episodes": entries}, indent=1))
     return dataset
 
 
