@@ -80,6 +80,11 @@ class ViNTArchitectureMixin:
     round(inference_rate_hz / fps)-th call adds a frame to the context, so the history is spaced as in
     training. None: same as ``fps``."""
 
+    channels_last: bool = True
+    """Run the EfficientNet-B0 encoders channels-last (NHWC), which oneDNN (CPU) and cuDNN (GPU) run
+    faster (``bench/bench_train.py``); outputs equal the NCHW ones to float rounding (~1e-6). Saved
+    weights are the same either way."""
+
     initialized_from: str | None = None
     """Written by the ViNT importer: the checkpoint the backbone came from and the settings it assumed
     (the head count cannot be read from tensors). Provenance only; nothing is loaded from it."""
@@ -265,6 +270,11 @@ class SaferNavConfig(ViNTArchitectureMixin, PreTrainedConfig):
     """Start from ViNT: a released vint.pth, its safetensors conversion, or a ``vint`` policy
     checkpoint (folder or Hub repo id). Loads the backbone strictly and copies the observation encoder
     into the segmentation encoder (§4.5)."""
+    cache_frozen_tokens: bool = True
+    """With ``freeze_backbone``, keep each dataset frame's observation token psi(o) after its first
+    encoding and reuse it (``frozen_tokens``): exact, since the frozen backbone is deterministic, and
+    about 6x fewer frozen encoder passes; hits are verified by pixel checksums and the cache is
+    cleared when the backbone's weights change."""
     allow_random_backbone: bool = False
     """With ``freeze_backbone`` and no ``vint_checkpoint`` the new branches would train on a frozen,
     randomly initialized ViNT, which cannot navigate; the policy refuses that unless this is set

@@ -258,9 +258,21 @@ class EfficientNetB0(nn.Module):
         self._avg_pooling = nn.AdaptiveAvgPool2d(1)
         self._dropout = nn.Dropout(dropout_rate)
         self._swish = make_swish()
+        self.channels_last = False  # see use_channels_last
+
+    def use_channels_last(self, enabled: bool = True) -> EfficientNetB0:
+        """Feed the convolutions channels-last (NHWC) inputs, so every activation is NHWC: oneDNN (CPU)
+        and cuDNN (GPU) run them faster (``bench/bench_train.py``: forward+backward 1.5x here), and the
+        outputs equal the NCHW ones to float rounding. The weights keep their default layout: turning
+        them channels-last as well measured slower for training here, and LeRobot saves optimizer
+        states with safetensors, which refuses non-contiguous tensors."""
+        self.channels_last = enabled
+        return self
 
     def extract_features(self, x: torch.Tensor) -> torch.Tensor:
         """(B, C, H, W) images -> (B, 1280, h, w) feature map; 64x85 gives h, w = 2, 2."""
+        if self.channels_last:
+            x = x.contiguous(memory_format=torch.channels_last)
         x = self._swish(self._bn0(self._conv_stem(x)))
         for block in self._blocks:
             x = block(x)

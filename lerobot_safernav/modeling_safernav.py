@@ -19,6 +19,7 @@ from lerobot_safernav import schema
 from lerobot_safernav.blending import blend_actions, hysteresis_blend_weight, instantaneous_blend_weight
 from lerobot_safernav.configuration_safernav import SaferNavConfig
 from lerobot_safernav.efficientnet import EfficientNetB0
+from lerobot_safernav.frozen_tokens import DatasetFrameTokens, context_frame_indices
 from lerobot_safernav.goal_sampling import GoalSample
 from lerobot_safernav.policy_common import (
     ContextHistory,
@@ -26,6 +27,7 @@ from lerobot_safernav.policy_common import (
     check_dataset_matches_config,
     masked_mean,
     ModelCardMixin,
+    TrainingInputs,
     training_inputs,
     update_training_metrics,
     vint_masked_mean,
@@ -81,6 +83,8 @@ class SegmentationBranch(nn.Module):
         nn.init.kaiming_uniform_(self.adapter.weight, nonlinearity="relu")
         nn.init.zeros_(self.adapter.bias)
         self.encoder = EfficientNetB0(in_channels=config.seg_adapter_channels, dropout_rate=config.encoder_dropout)
+        if config.channels_last:
+            self.encoder.use_channels_last()
         self.projection = nn.Linear(EFFICIENTNET_FEATURES, dim)
         self.register_buffer("temporal_encoding", sinusoidal_encoding(self.num_frames, dim), persistent=False)
         self.spatial_embedding = nn.Parameter(torch.randn(self.grid_tokens, dim) * 0.02)
@@ -278,6 +282,8 @@ class SaferNavPolicy(ModelCardMixin, PreTrainedPolicy):
             start_safernav_from_vint(self.model, config)
         if config.freeze_backbone:
             self.model.backbone.requires_grad_(False)
+        use_cache = config.freeze_backbone and config.cache_frozen_tokens
+        self.frame_tokens = DatasetFrameTokens(config.obs_encoding_size) if use_cache else None
         self.training_metrics: dict[str, float] = {}
         self.reset()
 
@@ -302,12 +308,26 @@ class SaferNavPolicy(ModelCardMixin, PreTrainedPolicy):
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
         with batch_seeded_randomness(batch):
             inputs = training_inputs(batch, self.config)
-            out = self.model(inputs.context, inputs.goal, inputs.masks)
+            out = self.model.heads(self.training_latent(inputs, batch), self.model.seg_branch(inputs.masks))
         terms = safernav_loss_terms(out, inputs.labels, inputs.goals, inputs.masks, self.config, self.safe_params)
         info = {k: v.item() for k, v in terms.items()}
+        if self.frame_tokens is not None and self.frame_tokens.hits + self.frame_tokens.misses:
+            info["token_hit_rate"] = self.frame_tokens.hits / (self.frame_tokens.hits + self.frame_tokens.misses)
         if self.training:
             self.training_metrics = update_training_metrics(self.training_metrics, info)
         return terms["loss"], info
+
+    def training_latent(self, inputs: TrainingInputs, batch: dict[str, Tensor]) -> Tensor:
+        """z of the frozen backbone, with each frame's observation token from ``frame_tokens`` when the
+        batch says which dataset frames it holds (LeRobot's ``index``); the same z as the full forward."""
+        if self.frame_tokens is None or "index" not in batch:
+            return self.model.backbone_latent(inputs.context, inputs.goal)
+        backbone = self.model.backbone
+        batch_size, frames = inputs.context.shape[:2]
+        with torch.no_grad():
+            indices = context_frame_indices(batch["index"], batch[f"{schema.IMAGE_KEY}_is_pad"][:, :frames])
+            tokens = self.frame_tokens.tokens_for(inputs.context.flatten(0, 1), indices.flatten(), backbone.encode_frames, backbone)
+            return backbone.decode(tokens.reshape(batch_size, frames, -1), backbone.encode_goals(inputs.context[:, -1], inputs.goal))
 
     # ----- inference -----
     @torch.no_grad()

@@ -99,8 +99,13 @@ def test_float32_outputs_equal_naive_to_1e5_for_both_encoder_backends(safernav):
     g = torch.Generator().manual_seed(5)
     rgb, goals = torch.randn(6, 3, 64, 85, generator=g), torch.randn(3, 3, 64, 85, generator=g)
     masks = (torch.rand(6, 1, 64, 85, generator=g) > 0.3).float()
-    naive = full_recompute(safernav.model, rgb, goals, masks, batched=False)
+    reference = copy.deepcopy(safernav.model)  # the NCHW fp32 path is the reference
+    for encoder in (reference.backbone.obs_encoder, reference.backbone.goal_encoder, reference.seg_branch.encoder):
+        encoder.use_channels_last(False)
+    assert safernav.model.backbone.obs_encoder.channels_last
+    naive = full_recompute(reference, rgb, goals, masks, batched=False)
     spacing = safernav.config.metric_waypoint_spacing
+    layout = safernav.model.backbone.obs_encoder._conv_stem.weight.is_contiguous()
     for backend in ("eager", "channels_last"):
         encoder = IncrementalEncoder(safernav.model, backend)
         window = [encoder.encode_frame(i, rgb[i : i + 1], masks[i : i + 1]) for i in range(6)]
@@ -109,7 +114,7 @@ def test_float32_outputs_equal_naive_to_1e5_for_both_encoder_backends(safernav):
         assert torch.allclose(out.distance, naive.distance, atol=TOL, rtol=0)
         for mine, ref in ((out.action, naive.action), (out.seg_action, naive.seg_action)):
             assert torch.allclose(metric_waypoints(mine, spacing), metric_waypoints(ref, spacing), atol=TOL, rtol=0)
-    assert safernav.model.backbone.obs_encoder._conv_stem.weight.is_contiguous()  # the policy's weights are untouched
+    assert safernav.model.backbone.obs_encoder._conv_stem.weight.is_contiguous() == layout  # the policy's weights are untouched
     with pytest.raises(ValueError, match="unknown encoder backend 'onnx'"):
         IncrementalEncoder(safernav.model, "onnx")
 

@@ -171,7 +171,7 @@ class IncrementalEncoder:
 
     def _build_encoders(self, backend: str) -> None:
         backbone = self.model.backbone
-        if backend == "eager":
+        if backend == "eager" or backbone.obs_encoder.channels_last:  # the policy's encoders already run channels-last
             self.encode_obs, self.encode_goals = backbone.encode_frames, backbone.encode_goals
             self.encode_seg = self.model.seg_branch.encode_frames if self.with_masks else None
             return

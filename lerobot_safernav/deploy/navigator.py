@@ -3,12 +3,15 @@
 ``Navigator.step(rgb, timestamp)`` does what ViNT's navigate.py + pd_controller.py do, with the
 fixes and additions SAFER-Nav needs (paper §4.7):
 
-1. **Context at the training interval.** A frame enters the 6-frame context only when it is at
-   least 1/fps (0.25 s at 4 Hz) after the previous context frame, judged by timestamps, on a fixed
-   time grid (as the training data were resampled). Frames in between are not segmented or
-   encoded; ``step`` returns the command of the current waypoint for them. (ViNT's navigate.py
-   appends every camera message, so its context spacing is the camera's, not training's.) The
-   first frame fills the whole context, as LeRobot's observation queues do.
+1. **Context at the training interval.** The policy runs (a *decision*) on a frame at least one
+   decision period after the previous decision, judged by timestamps on a fixed time grid (as the
+   training data were resampled); the decision rate is the context rate (1/fps: 0.25 s at 4 Hz)
+   unless ``decision_rate_hz`` is a multiple r of it, and the 6-frame context is the decision's
+   frame and the decision frames r, 2r, ... before it, so context frames stay 1/fps apart whatever
+   the decision rate. Frames in between are not segmented or encoded; ``step`` returns the command
+   of the current waypoint for them. (ViNT's navigate.py appends every camera message, so its
+   context spacing is the camera's, not training's.) The first frame fills the whole context, as
+   LeRobot's observation queues do.
 2. **Segmentation.** For SAFER-Nav, each context frame needs a traversability mask: the one passed
    to ``step`` (``mask=``), else the segmenter's (OneFormer / SegFormer / mask folder, see
    ``lerobot_safernav.segmentation``) run on the 4:3-cropped full-resolution frame, as in dataset
@@ -68,9 +71,16 @@ class NavigatorConfig:
     max_v: float = navigation.DEFAULT_MAX_V
     max_w: float = navigation.DEFAULT_MAX_W
     context_fps: float | None = None
-    """Context frames per second; None: the policy's training ``fps`` (4 Hz)."""
+    """Context frames per second; None: the policy's training ``fps`` (4 Hz). With a robot slower or
+    faster than the training data's, set it so the context frames are as far apart in metres as the
+    training frames (e.g. 1 Hz at 0.2 m/s for data 0.2 m per step)."""
+    decision_rate_hz: float | None = None
+    """How often the policy runs (a new waypoint, localization and command); None: ``context_fps``
+    (ViNT: one decision per context frame). Higher rates must be a whole multiple of ``context_fps``:
+    every decision encodes its frame and the context is that frame and the decision frames 1, 2, ...
+    P context periods before it, so a robot can act at 4 Hz on a 1 Hz context."""
     controller_dt: float | None = None
-    """DT of the PD controller; None: 1 / context_fps (ViNT: DT = 1 / frame_rate = 0.25 s)."""
+    """DT of the PD controller; None: 1 / decision rate (ViNT: DT = 1 / frame_rate = 0.25 s)."""
     waypoint_timeout_s: float = navigation.DEFAULT_WAYPOINT_TIMEOUT_S
     max_mask_age_frames: int = 2
     """A missing mask is replaced by the last one for at most this many context frames (0.5 s at 4 Hz)."""
@@ -114,6 +124,16 @@ class Command:
         return self.stopped_reason is not None
 
 
+def decisions_per_context_frame(decision_rate_hz: float, context_fps: float) -> int:
+    """r = decision rate / context rate, which must be a whole number >= 1."""
+    ratio = decision_rate_hz / context_fps
+    if ratio < 1 - 1e-6 or abs(ratio - round(ratio)) > 1e-6:
+        raise ValueError(
+            f"decision_rate_hz={decision_rate_hz} must be a whole multiple (>= 1) of context_fps={context_fps}"
+        )
+    return int(round(ratio))
+
+
 def policy_model(policy) -> torch.nn.Module:
     model = getattr(policy, "model", None)
     if model is None or not hasattr(model, "backbone"):
@@ -133,8 +153,11 @@ class Navigator:
         self.encoder = IncrementalEncoder(self.model, self.config.encoder_backend)
         self.with_masks = self.encoder.with_masks
         self.context_len = pcfg.context_size + 1
-        self.context_period = 1.0 / float(self.config.context_fps or pcfg.fps)
-        self.dt = float(self.config.controller_dt or self.context_period)
+        context_fps = float(self.config.context_fps or pcfg.fps)
+        decision_rate = float(self.config.decision_rate_hz or context_fps)
+        self.decisions_per_context = decisions_per_context_frame(decision_rate, context_fps)
+        self.decision_period = 1.0 / decision_rate  # each decision encodes its frame
+        self.dt = float(self.config.controller_dt or self.decision_period)
         self.spacing = float(pcfg.metric_waypoint_spacing)
         self.topomap = topomap
         self.goal_node = navigation.resolve_goal_node(self.config.goal_node, len(topomap))
@@ -151,9 +174,10 @@ class Navigator:
         """Forget the context, the held mask, the waypoint and the localization; reset gamma."""
         self.policy.reset()
         self.encoder.reset()
-        self.window: deque[EncodedFrame] = deque(maxlen=self.context_len)
+        # every decision frame of the last P context periods; the context takes every r-th
+        self.window: deque[EncodedFrame] = deque(maxlen=(self.context_len - 1) * self.decisions_per_context + 1)
         self.next_frame_id = 0
-        self.next_context_time: float | None = None
+        self.next_decision_time: float | None = None
         self.last_timestamp: float | None = None
         self.held_mask: tuple[Tensor, Tensor] | None = None  # (mask (1,1,H,W), its seg tokens (G,d))
         self.held_mask_age = 0
@@ -182,9 +206,9 @@ class Navigator:
         self.last_timestamp = timestamp
         if self.reached_goal:
             return self._stop(timestamp, GOAL_REACHED)
-        if not self._due_for_context(timestamp):
+        if not self._due_for_decision(timestamp):
             return self.command_at(timestamp)
-        return self._context_step(rgb, timestamp, mask, mask_age)
+        return self._decision_step(rgb, timestamp, mask, mask_age)
 
     def command_at(self, timestamp: float) -> Command:
         """The command for ``timestamp`` from the latest waypoint, without a new frame (a control
@@ -199,18 +223,18 @@ class Navigator:
         return replace(last, timestamp=float(timestamp), stepped=False)
 
     # ----- internals -----
-    def _due_for_context(self, timestamp: float) -> bool:
-        if self.next_context_time is None:
+    def _due_for_decision(self, timestamp: float) -> bool:
+        if self.next_decision_time is None:
             return True
-        return timestamp >= self.next_context_time - self.config.context_tolerance_s
+        return timestamp >= self.next_decision_time - self.config.context_tolerance_s
 
-    def _advance_context_clock(self, timestamp: float) -> None:
+    def _advance_decision_clock(self, timestamp: float) -> None:
         # A fixed grid keeps the mean spacing at 1/fps; after a gap of more than one period the grid
         # restarts at this frame instead of firing several steps in a row on late frames.
-        if self.next_context_time is None or timestamp >= self.next_context_time + self.context_period:
-            self.next_context_time = timestamp + self.context_period
+        if self.next_decision_time is None or timestamp >= self.next_decision_time + self.decision_period:
+            self.next_decision_time = timestamp + self.decision_period
         else:
-            self.next_context_time += self.context_period
+            self.next_decision_time += self.decision_period
 
     def _stop(self, timestamp: float, reason: str, **fields) -> Command:
         return Command(0.0, 0.0, self.reached_goal, self.closest_node, stopped_reason=reason, timestamp=float(timestamp), **fields)
@@ -226,8 +250,8 @@ class Navigator:
             return None
         return None if not masks or masks[0] is None else masks[0]
 
-    def _context_step(self, rgb: np.ndarray, timestamp: float, mask: np.ndarray | None, mask_age: int = 0) -> Command:
-        self._advance_context_clock(timestamp)
+    def _decision_step(self, rgb: np.ndarray, timestamp: float, mask: np.ndarray | None, mask_age: int = 0) -> Command:
+        self._advance_decision_clock(timestamp)
         cropped = self.preprocess.crop(rgb)
         rgb_t = self.preprocess.rgb_tensor(cropped)
         frame_id = self.next_frame_id
@@ -255,9 +279,13 @@ class Navigator:
 
     def _push(self, frame: EncodedFrame) -> None:
         if not self.window:
-            self.window.extend([frame] * self.context_len)  # the first frame fills the history
+            self.window.extend([frame] * self.window.maxlen)  # the first frame fills the history
         else:
             self.window.append(frame)
+
+    def context(self) -> list[EncodedFrame]:
+        """The P+1 context frames, oldest first: the live one and those r, 2r, ... decisions before it."""
+        return list(self.window)[:: self.decisions_per_context]
 
     def _remember(self, command: Command) -> Command:
         self.last_command = command
@@ -269,7 +297,7 @@ class Navigator:
             return out.action, None
         from lerobot_safernav.modeling_safernav import SaferNavOutput
 
-        masks = torch.stack([f.mask for f in self.window])[None]  # (1, T, 1, H, W): shared by all candidates
+        masks = torch.stack([f.mask for f in self.context()])[None]  # (1, T, 1, H, W): shared by all candidates
         # One gamma per step from the masks (batch 1, so the hysteresis state stays (1,)); it
         # broadcasts over the K candidates, whose actions differ only through the goal.
         packed = SaferNavOutput(distance=out.distance[:, None], action=out.action, seg_action=out.seg_action, z=None, seg_tokens=None)
@@ -278,7 +306,7 @@ class Navigator:
 
     def _decide(self, timestamp: float, frame: EncodedFrame) -> Command:
         nodes = navigation.candidate_window(self.closest_node, self.config.radius, self.goal_node)
-        out = self.encoder.candidates(list(self.window), self.goals.window(nodes))
+        out = self.encoder.candidates(self.context(), self.goals.window(nodes))
         blended, gamma = self._blend(out)
         chunks = metric_waypoints(blended, self.spacing).cpu().numpy()
         distances = out.distance.cpu().numpy()

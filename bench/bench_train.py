@@ -1,0 +1,224 @@
+"""Training throughput on this machine, against the encoders' bound, measured side by side in one run.
+
+    .venv/bin/python bench/bench_train.py [--threads 2] [--batch 16] [--repeats 5] [--lerobot-train-steps 60]
+
+1. The bound: EfficientNet-B0 at 64x85 (channels-last fp32, batch 16) forward-only and forward+backward
+   images/s; ``safernav`` bound = 1 / (7 forward-only + 6 forward+backward passes) per sample (the
+   frozen backbone's 6 observation + 1 goal-fusion passes, the trainable segmentation encoder's 6
+   masks), ``vint`` bound = 1 / (7 forward+backward passes).
+2. One training step (forward, backward, AdamW) on an in-memory batch, before and after: the first
+   version's path (NCHW, every frozen token recomputed) against channels-last with the frozen
+   observation tokens cached (steady state: every context token hit; first epoch: ~1 miss per
+   sample), the frozen backbone's share of a step, and the loss difference between the two paths.
+3. ``lerobot-train`` itself (data loading in the main process, preprocessing, logging included) for
+   both policies on a small simulated dataset, from its own ``updt_s`` / ``data_s`` logs.
+
+It prints the load average before and after: on 2 vCPUs another busy process halves every number.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+
+from lerobot_safernav import schema
+from lerobot_safernav.configuration_safernav import SaferNavConfig
+from lerobot_safernav.configuration_vint import ViNTConfig
+from lerobot_safernav.efficientnet import EfficientNetB0
+from lerobot_safernav.modeling_safernav import SaferNavPolicy
+from lerobot_safernav.modeling_vint import ViNTPolicy
+
+H, W = schema.DEFAULT_IMAGE_SIZE
+WINDOW = 26
+BIN = Path(sys.executable).parent
+
+
+def median_seconds(fn, repeats: int, warmup: int = 1) -> float:
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+def encoder_rates(batch: int, repeats: int, channels_last: bool = True) -> tuple[float, float]:
+    """(forward-only, forward+backward) images/s of one EfficientNet-B0 at 64x85."""
+    net = EfficientNetB0(in_channels=3).use_channels_last(channels_last)
+    x = torch.randn(batch, 3, H, W)
+    net.eval()
+    with torch.no_grad():
+        forward = median_seconds(lambda: net.pooled_features(x), repeats)
+    net.train()
+    backward = median_seconds(lambda: net.pooled_features(x).sum().backward(), repeats)
+    return batch / forward, batch / backward
+
+
+class SyntheticEpisode:
+    """One synthetic episode; batches are windows sliced from it, as LeRobot builds them."""
+
+    def __init__(self, frames: int = 600) -> None:
+        g = torch.Generator().manual_seed(0)
+        self.frames = torch.randn(frames, 3, H, W, generator=g)
+        self.masks = torch.ones(frames, 1, H, W)
+        self.masks[:, :, 40:, 10:35] = 0.0
+        self.actions = torch.randn(frames, 1, 20, generator=g) * 0.05
+
+    def batch(self, size: int, shift: int = 0) -> dict[str, torch.Tensor]:
+        """Samples 30 frames apart; ``shift`` moves them all, so each new shift brings one unseen
+        context frame per sample (a first epoch's cache misses)."""
+        centres = torch.tensor([10 + shift + 30 * i for i in range(size)]) % (len(self.frames) - 25)
+        slots = centres[:, None] + torch.arange(-5, 21)[None]
+        slots = slots.clamp(0, len(self.frames) - 1)
+        return {
+            schema.IMAGE_KEY: self.frames[slots],
+            schema.MASK_KEY: self.masks[slots],
+            f"{schema.IMAGE_KEY}_is_pad": torch.zeros(size, WINDOW, dtype=torch.bool),
+            schema.ACTION_KEY: self.actions[centres],
+            "episode_index": torch.arange(size) % 3,
+            "index": centres,
+        }
+
+
+def features(with_mask: bool):
+    return schema.policy_features(with_mask=with_mask)
+
+
+def make_policy(kind: str, **overrides):
+    torch.manual_seed(0)
+    if kind == "safernav":
+        inputs, outputs = features(True)
+        return SaferNavPolicy(SaferNavConfig(device="cpu", input_features=inputs, output_features=outputs, allow_random_backbone=True, **overrides))
+    inputs, outputs = features(False)
+    return ViNTPolicy(ViNTConfig(device="cpu", input_features=inputs, output_features=outputs, **overrides))
+
+
+def step_seconds(policy, make_batch, repeats: int) -> float:
+    """Median seconds of a training step on ``make_batch(step)``."""
+    optimizer = torch.optim.AdamW(policy.get_optim_params(), lr=1e-4)
+    policy.train()
+    counter = iter(range(10**9))
+
+    def step():
+        batch = make_batch(next(counter))
+        loss, _ = policy.forward(batch)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+
+    return median_seconds(step, repeats)
+
+
+def frozen_share(policy, batch, repeats: int) -> float:
+    """Seconds of the frozen backbone's part of a forward, as a share of a whole training step."""
+    from lerobot_safernav.policy_common import training_inputs
+
+    policy.train()
+    inputs = training_inputs(batch, policy.config)
+    frozen = median_seconds(lambda: policy.training_latent(inputs, batch), repeats)
+    return frozen / step_seconds(policy, lambda _: batch, repeats)
+
+
+def loss_difference(kind: str, batch) -> float:
+    old = make_policy(kind, channels_last=False, **({"cache_frozen_tokens": False} if kind == "safernav" else {})).eval()
+    new = make_policy(kind).eval()
+    new.load_state_dict(old.state_dict())
+    results = []
+    for policy in (old, new):
+        torch.manual_seed(0)
+        _, info = policy.forward({k: v for k, v in batch.items() if k != "index"} if kind == "vint" else batch)
+        results.append(info["loss"])
+    if kind == "safernav":  # the cached path again, now hitting: still the same loss
+        torch.manual_seed(0)
+        results.append(new.forward(batch)[1]["loss"])
+    return max(abs(r - results[0]) for r in results[1:])
+
+
+def lerobot_train_rate(kind: str, dataset: Path, batch: int, steps: int, threads: int, out: Path) -> tuple[float, float, float]:
+    """(samples/s, update s, data s) from lerobot-train's logs after the first log interval."""
+    log_freq = max(steps // 4, 1)
+    cmd = [str(BIN / "lerobot-train"), f"--policy.type={kind}", "--dataset.repo_id=local/bench", f"--dataset.root={dataset}",
+           f"--steps={steps}", f"--batch_size={batch}", "--num_workers=0", "--policy.device=cpu", "--policy.push_to_hub=false",
+           "--policy.metric_waypoint_spacing=0.05", f"--output_dir={out}", f"--log_freq={log_freq}", "--save_freq=1000000",
+           "--wandb.enable=false"]
+    if kind == "safernav":
+        cmd.append("--policy.allow_random_backbone=true")
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": str(threads)}
+    result = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=3600)
+    if result.returncode != 0:
+        raise RuntimeError(result.stderr[-3000:])
+    text = result.stdout + result.stderr
+    updates = [float(v) for v in re.findall(r"updt_s:([0-9.]+)", text)][1:]
+    datas = [float(v) for v in re.findall(r"data_s:([0-9.]+)", text)][1:]
+    update, data = statistics.mean(updates), statistics.mean(datas)
+    return batch / (update + data), update, data
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--batch", type=int, default=16)
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--lerobot-train-steps", type=int, default=60, help="0: skip the lerobot-train runs")
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    print(f"load average before: {os.getloadavg()}; torch {torch.__version__}, {args.threads} threads, batch {args.batch}")
+
+    fwd, fwd_bwd = encoder_rates(args.batch, args.repeats)
+    fwd_nchw, fwd_bwd_nchw = encoder_rates(args.batch, args.repeats, channels_last=False)
+    bound = {"safernav": 1 / (7 / fwd + 6 / fwd_bwd), "vint": 1 / (7 / fwd_bwd)}
+    print(f"\nEfficientNet-B0 64x85, batch {args.batch}: forward {fwd:.0f} img/s (NCHW {fwd_nchw:.0f}), "
+          f"forward+backward {fwd_bwd:.0f} img/s (NCHW {fwd_bwd_nchw:.0f})")
+    print(f"bound: safernav {bound['safernav']:.1f} samples/s, vint {bound['vint']:.1f} samples/s")
+
+    b = args.batch
+    episode = SyntheticEpisode()
+    fixed = episode.batch(b)
+    warm = lambda _: fixed  # noqa: E731  every context token cached after the first step
+    cold = lambda step: episode.batch(b, shift=step + 1)  # noqa: E731  one unseen frame per sample per step
+    print("\nin-process training step (forward + backward + AdamW), samples/s:")
+    rows = []
+    for kind in ("safernav", "vint"):
+        old_overrides = {"channels_last": False, **({"cache_frozen_tokens": False} if kind == "safernav" else {})}
+        old = step_seconds(make_policy(kind, **old_overrides), warm, args.repeats)
+        new_policy = make_policy(kind)
+        new = step_seconds(new_policy, warm, args.repeats)
+        line = f"  {kind:9s} first version {b / old:6.1f}   now {b / new:6.1f} ({old / new:.2f}x, {b / new / bound[kind]:.2f} of bound)"
+        if kind == "safernav":
+            first_epoch = step_seconds(new_policy, cold, args.repeats)
+            share_old = frozen_share(make_policy(kind, **old_overrides), fixed, args.repeats)
+            share_new = frozen_share(new_policy, fixed, args.repeats)
+            line += (f"; first epoch {b / first_epoch:.1f} ({b / first_epoch / bound[kind]:.2f} of bound); frozen backbone "
+                     f"{100 * share_old:.0f} % of a step before, {100 * share_new:.0f} % now")
+        rows.append(line)
+        print(line, flush=True)
+    for kind in ("safernav", "vint"):
+        print(f"  {kind} loss, first version vs now (same weights, same batch): max |diff| = {loss_difference(kind, fixed):.2e}")
+
+    if args.lerobot_train_steps:
+        from lerobot_safernav.sim.datagen import generate_dataset
+
+        with tempfile.TemporaryDirectory() as tmp:
+            dataset = Path(tmp) / "data"
+            generate_dataset(dataset, "local/bench", num_episodes=3, obstacles=True, seed=4, layout_kwargs={"length_range": (6.0, 8.0)}, progress=False)
+            print(f"\nlerobot-train, batch {b}, {args.lerobot_train_steps} steps, num_workers=0 (after the first log interval):")
+            for kind in ("safernav", "vint"):
+                rate, update, data = lerobot_train_rate(kind, dataset, b, args.lerobot_train_steps, args.threads, Path(tmp) / kind)
+                print(f"  {kind:9s} {rate:6.1f} samples/s = {rate / bound[kind]:.2f} of bound (update {update:.2f} s, data {data:.2f} s per step)",
+                      flush=True)
+    print(f"\nload average after: {os.getloadavg()}")
+
+
+if __name__ == "__main__":
+    main()
