@@ -31,11 +31,10 @@ from typing import Any
 from tqdm import tqdm
 
 from dataset_conversion.pipeline import DROP_REASONS, FrameOptions, convert_item
-from dataset_conversion.sources import Issue, SourceError, SourceItem
+from dataset_conversion.sources import DataSource, Issue, SourceError, SourceItem
 from dataset_conversion.splits import VAL, assign_splits, episode_order, shard_slice
 from dataset_conversion.staging import Staging
 from dataset_conversion.writer import MANIFEST_FORMAT, write_dataset
-from lerobot_safernav import schema
 from lerobot_safernav.segmentation import (
     ADE20K_TRAVERSABLE_IDS,
     DEFAULT_ONEFORMER_ID,
@@ -90,10 +89,10 @@ class RunOptions:
         return output.with_name(output.name + ".staging")
 
 
-def output_fps(source) -> int:
-    """Frames per second of the written dataset: the bags' sampling rate, else ViNT's 4 Hz (trajectory
-    folders are already sampled at it; LeRobotDataset sources are resampled to it)."""
-    return int(getattr(source, "output_fps", schema.DEFAULT_FPS))
+def output_fps(source: DataSource) -> int:
+    """Frames per second of the written dataset (:attr:`DataSource.output_fps`): the bags' sampling rate,
+    else ViNT's 4 Hz (trajectory folders are already sampled at it; LeRobotDataset sources are resampled to it)."""
+    return int(source.output_fps)
 
 
 def _order_digest(items: list[SourceItem]) -> str:
@@ -110,7 +109,7 @@ def _segmenter_identity(options: RunOptions, provenance: dict) -> dict:
             "model_id": model_id, "revision": provenance.get("revision")}
 
 
-def run_config(source, options: RunOptions, segmenter_provenance: dict | None, ordered: list[SourceItem]) -> dict[str, Any]:
+def run_config(source: DataSource, options: RunOptions, segmenter_provenance: dict | None, ordered: list[SourceItem]) -> dict[str, Any]:
     """Everything the staged items and the dataset depend on (not workers/shard/paths of outputs).
 
     A resumed run or a shard to be merged must match it; absolute source paths are left out so
@@ -135,14 +134,14 @@ def run_config(source, options: RunOptions, segmenter_provenance: dict | None, o
 _WORKER: dict[str, Any] = {}
 
 
-def _init_worker(source, segmenter_options: SegmenterOptions, frame_options: FrameOptions, staging_root: str) -> None:
+def _init_worker(source: DataSource, segmenter_options: SegmenterOptions, frame_options: FrameOptions, staging_root: str) -> None:
     import torch
 
     torch.set_num_threads(1)  # N workers on N cores: one intra-op thread each
     _WORKER.update(source=source, segmenter=segmenter_options.build(), frames=frame_options, staging=Staging(staging_root))
 
 
-def convert_and_stage(source, item: SourceItem, split: str, segmenter, frames: FrameOptions, staging: Staging) -> dict:
+def convert_and_stage(source: DataSource, item: SourceItem, split: str, segmenter, frames: FrameOptions, staging: Staging) -> dict:
     """Convert one item and stage it; problems become the record's issues, never exceptions."""
     episodes: list[dict] = []
 
@@ -168,7 +167,7 @@ def _worker_task(args: tuple[SourceItem, str]) -> dict:
 # ---- main side -------------------------------------------------------------------------------
 
 
-def _convert_pending(source, pending: list[tuple[SourceItem, str]], options: RunOptions, staging: Staging, segmenter) -> None:
+def _convert_pending(source: DataSource, pending: list[tuple[SourceItem, str]], options: RunOptions, staging: Staging, segmenter) -> None:
     done = 0
     with tqdm(total=len(pending), desc="convert items", unit="item") as bar:
         if options.num_workers <= 0:
@@ -198,7 +197,7 @@ def _release_cuda_cache() -> None:
         torch.cuda.empty_cache()
 
 
-def plan(source, options: RunOptions) -> tuple[list[SourceItem], dict[str, str], list[Issue]]:
+def plan(source: DataSource, options: RunOptions) -> tuple[list[SourceItem], dict[str, str], list[Issue]]:
     """(all items in episode order, their splits, issues found while splitting)."""
     items = source.list_items()
     names = [it.name for it in items]
@@ -208,13 +207,12 @@ def plan(source, options: RunOptions) -> tuple[list[SourceItem], dict[str, str],
     return episode_order(items, assignment), assignment, issues
 
 
-def run_conversion(source, options: RunOptions) -> dict:
+def run_conversion(source: DataSource, options: RunOptions) -> dict:
     """Convert ``source`` (one shard of it) to a SAFER-Nav LeRobotDataset at ``options.output``.
 
     Returns the manifest written to ``meta/safernav_conversion.json`` (summary, issues, provenance).
     """
-    if hasattr(source, "prepare"):
-        source.prepare()
+    source.prepare()
     ordered, assignment, split_issues = plan(source, options)
     num_val = sum(assignment[it.name] == VAL for it in ordered)
     shard_index, shard_count = options.shard

@@ -24,7 +24,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from dataset_conversion.sources import FORWARD_EPS_M, Issue, RawEpisode, SourceError, SourceItem, forward_segments
+from dataset_conversion.sources import (
+    FORWARD_EPS_M,
+    DataSource,
+    Issue,
+    RawEpisode,
+    SourceError,
+    SourceItem,
+    forward_segments,
+)
 from lerobot_safernav import schema
 from lerobot_safernav.image_ops import center_crop_to_aspect, resize_mask_nearest, resize_rgb
 from lerobot_safernav.segmentation import SegmentationError
@@ -206,7 +214,7 @@ def _too_short(item: str, raw: RawEpisode, options: FrameOptions) -> Issue:
                                         f"(context {options.context_size} + current 1 + horizon {options.horizon})")
 
 
-def convert_item(source, item: SourceItem, segmenter, options: FrameOptions, on_episode) -> tuple[list[Issue], FrameTally]:
+def convert_item(source: DataSource, item: SourceItem, segmenter, options: FrameOptions, on_episode) -> tuple[list[Issue], FrameTally]:
     """Load one source item, cut and split its trajectories (module docstring), and process the
     pieces one at a time, handing each to ``on_episode(index, ProcessedEpisode)`` (which stages it).
     Unusable pieces (too short, odd-sized frames, masks missing) are skipped with an :class:`Issue`;
