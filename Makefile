@@ -3,7 +3,7 @@ PYTHON ?= $(shell command -v python3.12 || (command -v pyenv >/dev/null && PYENV
 VENV := .venv
 STAMP := $(VENV)/.installed
 
-.PHONY: venv demo test bench clean
+.PHONY: venv demo study test bench clean
 
 venv: $(STAMP)
 
@@ -19,6 +19,9 @@ $(STAMP): pyproject.toml
 
 demo: venv
 	bash scripts/demo.sh
+
+study: venv
+	HF_HUB_OFFLINE=1 $(VENV)/bin/safernav-sim study --scale full --out results/sim_study --work outputs/sim_study
 
 test: venv
 	HF_HUB_OFFLINE=1 $(VENV)/bin/python -m pytest -q

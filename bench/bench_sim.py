@@ -22,11 +22,12 @@ import time
 import numpy as np
 
 from lerobot_safernav.sim.camera import ROBOTS
-from lerobot_safernav.sim.expert import PurePursuit, plan_path
+from lerobot_safernav.sim.expert import PurePursuit
 from lerobot_safernav.sim.geometry import point_at_arclength
+from lerobot_safernav.sim.planning import plan_path
 from lerobot_safernav.sim.render import Renderer
 from lerobot_safernav.sim.robot import DiffDriveRobot
-from lerobot_safernav.sim.world import cy_layout
+from lerobot_safernav.sim.layouts import cy_layout
 
 SIZES = [(64, 85), (120, 160)]
 

@@ -6,7 +6,7 @@ steps, so that ``lerobot-train --policy.type=safernav`` and ``from_pretrained`` 
 
 from lerobot_safernav.configuration_safernav import SaferNavConfig
 from lerobot_safernav.configuration_vint import ViNTConfig
-from lerobot_safernav import processor_safernav  # noqa: F401  (registers the processor step)
+from lerobot_safernav import processor_navigation  # noqa: F401  (registers the processor step)
 from lerobot_safernav.sim import env_config  # noqa: F401  (registers --env.type=safernav_corridor; no simulator import)
 
 __all__ = ["SaferNavConfig", "ViNTConfig"]

@@ -21,9 +21,15 @@ def load_policy(path_or_repo: str):
     from lerobot.configs.policies import PreTrainedConfig
     from lerobot.policies.factory import get_policy_class, make_pre_post_processors
 
+    from lerobot_safernav.modeling_navigation import NavigationPolicy
+
     config = PreTrainedConfig.from_pretrained(path_or_repo)
     config.device = "cpu"
-    policy = get_policy_class(config.type).from_pretrained(path_or_repo, config=config)
+    policy_class = get_policy_class(config.type)
+    if not issubclass(policy_class, NavigationPolicy):
+        raise ValueError(f"'{path_or_repo}' is a '{config.type}' policy; lerobot-safernav runs its navigation policies "
+                         "(safernav, vint)")
+    policy = policy_class.from_pretrained(path_or_repo, config=config)
     pre, post = make_pre_post_processors(policy.config, pretrained_path=path_or_repo)
     return policy, pre, post
 
@@ -48,7 +54,7 @@ def offline_waypoint_error(policy, pre, dataset_root: str, *, goal_offset: int =
                 batch = pre({schema.IMAGE_KEY: frame[schema.IMAGE_KEY], schema.MASK_KEY: frame[schema.MASK_KEY],
                              schema.GOAL_IMAGE_KEY: goal})
                 if k < t:  # older context frames only enter the history; one forward at the current frame
-                    streams = [batch[schema.IMAGE_KEY]] + ([batch[schema.MASK_KEY]] if policy.name == "safernav" else [])
+                    streams = [batch[schema.IMAGE_KEY]] + ([batch[schema.MASK_KEY]] if policy.config.uses_masks else [])
                     policy.history.push(*streams)
             chunk = policy.predict_action_chunk(batch)
             truth = dataset[t][schema.ACTION_KEY].reshape(schema.HORIZON, 4)

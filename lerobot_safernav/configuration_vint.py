@@ -8,9 +8,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from lerobot.configs import NormalizationMode, PreTrainedConfig
+from lerobot.configs import PreTrainedConfig
 
-from lerobot_safernav.configuration_safernav import ViNTArchitectureMixin
+from lerobot_safernav import schema
+from lerobot_safernav.configuration_navigation import ViNTArchitectureMixin
 
 
 @PreTrainedConfig.register_subclass("vint")
@@ -37,14 +38,9 @@ class ViNTConfig(ViNTArchitectureMixin, PreTrainedConfig):
     the data, so set it to 4 percent of ``--steps`` to mirror it."""
     push_to_hub: bool = False
     """Upload the final checkpoint (needs ``--policy.repo_id``)."""
-    normalization_mapping: dict[str, NormalizationMode] = field(
-        default_factory=lambda: {
-            "VISUAL": NormalizationMode.IDENTITY,
-            "STATE": NormalizationMode.IDENTITY,
-            "ACTION": NormalizationMode.IDENTITY,
-        }
-    )
-    """RGB gets ViNT's fixed ImageNet mean/std in ``processor_vint``; waypoints are scaled inside the policy."""
 
     def validate_features(self) -> None:
         self.validate_vint_features()
+        # LeRobot gives a policy every observation feature of its dataset; ViNT reads no masks, and
+        # ``uses_masks`` (what the runtime and the tools ask) is derived from the input features.
+        self.input_features.pop(schema.MASK_KEY, None)

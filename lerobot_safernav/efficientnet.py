@@ -260,6 +260,13 @@ class EfficientNetB0(nn.Module):
         self._swish = make_swish()
         self.channels_last = False  # see use_channels_last
 
+    def set_batch_norm_momentum(self, momentum: float) -> EfficientNetB0:
+        """PyTorch momentum of every BatchNorm (0.01 is efficientnet_pytorch's, i.e. TF's 0.99)."""
+        for module in self.modules():
+            if isinstance(module, nn.BatchNorm2d):
+                module.momentum = momentum
+        return self
+
     def use_channels_last(self, enabled: bool = True) -> EfficientNetB0:
         """Feed the convolutions channels-last (NHWC) inputs, so every activation is NHWC: oneDNN (CPU)
         and cuDNN (GPU) run them faster (``bench/bench_train.py``: forward+backward 1.5x here), and the

@@ -50,18 +50,22 @@ def sample_goals(
     min_action_distance: int,
     max_action_distance: int,
     generator: torch.Generator | None = None,
+    padded_context_is_valid: bool = False,
 ) -> GoalSample:
     """Draw ViNT goals from LeRobot windows.
 
     ``window_is_pad``: (B, P+1+max_goal_distance) bool, LeRobot's ``<key>_is_pad`` of the window.
     ``episode_index``: (B,) episode of each sample (None: negatives may come from any other sample).
+    ``padded_context_is_valid``: also keep samples whose context reaches before the episode start
+    (LeRobot repeats the first frame there); ViNT's dataset does not index them (False).
     """
     batch_size = window_is_pad.shape[0]
     device = window_is_pad.device
     current = context_size
     future_is_pad = window_is_pad[:, current + 1 :]
     frames_ahead = (~future_is_pad).long().cumprod(dim=1).sum(dim=1)  # frames left before the first pad
-    valid = ~window_is_pad[:, : current + 1].any(dim=1) & (frames_ahead >= horizon)
+    context_is_pad = window_is_pad[:, current : current + 1] if padded_context_is_valid else window_is_pad[:, : current + 1]
+    valid = ~context_is_pad.any(dim=1) & (frames_ahead >= horizon)
 
     uniform = torch.rand(batch_size, generator=generator, device=device)
     offset = torch.minimum((uniform * (frames_ahead + 1).float()).long(), frames_ahead)

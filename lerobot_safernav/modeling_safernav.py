@@ -1,37 +1,24 @@
 """SAFER-Nav network and LeRobot policy (paper §4).
 
 ``SaferNavModel`` is the network: ViNT's RGB-goal branch (frozen), the segmentation branch, the
-direct path into z, the segmentation-only action branch and the heads. ``SaferNavPolicy`` wraps it
-for LeRobot: training losses on LeRobot batches (goals drawn as ViNT draws them, see
-``goal_sampling``), the context history and the blending with hysteresis at inference.
+direct path into z, the segmentation-only action branch and the heads. ``SaferNavPolicy`` adds to
+the shared ``NavigationPolicy`` what is SAFER-Nav's: the frozen backbone (with its tokens cached
+per dataset frame), the loss of §4.4 and the blend weight of §4.6.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import torch
 from torch import Tensor, nn
 
-from lerobot.policies.pretrained import PreTrainedPolicy
-
 from lerobot_safernav import schema
-from lerobot_safernav.blending import blend_actions, hysteresis_blend_weight, instantaneous_blend_weight
+from lerobot_safernav.blending import hysteresis_blend_weight, instantaneous_blend_weight
 from lerobot_safernav.configuration_safernav import SaferNavConfig
 from lerobot_safernav.efficientnet import EfficientNetB0
 from lerobot_safernav.frozen_tokens import DatasetFrameTokens, context_frame_indices
 from lerobot_safernav.goal_sampling import GoalSample
-from lerobot_safernav.policy_common import (
-    ContextHistory,
-    batch_seeded_randomness,
-    check_dataset_matches_config,
-    masked_mean,
-    ModelCardMixin,
-    TrainingInputs,
-    training_inputs,
-    update_training_metrics,
-    vint_masked_mean,
-)
+from lerobot_safernav.modeling_navigation import NavigationOutput, NavigationPolicy
+from lerobot_safernav.policy_common import TrainingInputs, masked_mean, vint_masked_mean
 from lerobot_safernav.safe_target import (
     SafeTargetParams,
     analyze_obstacles,
@@ -44,7 +31,6 @@ from lerobot_safernav.safe_target import (
 from lerobot_safernav.vint_backbone import (
     EFFICIENTNET_FEATURES,
     ViNTBackbone,
-    metric_waypoints,
     pre_norm_encoder,
     sinusoidal_encoding,
     waypoints_from_head,
@@ -83,8 +69,7 @@ class SegmentationBranch(nn.Module):
         nn.init.kaiming_uniform_(self.adapter.weight, nonlinearity="relu")
         nn.init.zeros_(self.adapter.bias)
         self.encoder = EfficientNetB0(in_channels=config.seg_adapter_channels, dropout_rate=config.encoder_dropout)
-        if config.channels_last:
-            self.encoder.use_channels_last()
+        self.encoder.set_batch_norm_momentum(config.batch_norm_momentum).use_channels_last(config.channels_last)
         self.projection = nn.Linear(EFFICIENTNET_FEATURES, dim)
         self.register_buffer("temporal_encoding", sinusoidal_encoding(self.num_frames, dim), persistent=False)
         self.spatial_embedding = nn.Parameter(torch.randn(self.grid_tokens, dim) * 0.02)
@@ -150,17 +135,13 @@ class SegOnlyActionBranch(nn.Module):
         return waypoints_from_head(self.head(pooled[:, 0]), self.horizon)
 
 
-@dataclass
-class SaferNavOutput:
-    distance: Tensor  # (B, 1)
-    action: Tensor  # (B, H, 4), network units
-    seg_action: Tensor | None  # (B, H, 4), network units
-    z: Tensor  # (B, 32) after the direct path
-    seg_tokens: Tensor  # (B, 24, 512)
+SaferNavOutput = NavigationOutput  # (the name of the first version)
 
 
 class SaferNavModel(nn.Module):
-    """The SAFER-Nav network on normalized inputs (§4.2, §4.3)."""
+    """The SAFER-Nav network on normalized inputs (§4.2, §4.3); a ``NavigationModel``."""
+
+    uses_masks = True
 
     def __init__(self, config: SaferNavConfig):
         super().__init__()
@@ -185,12 +166,28 @@ class SaferNavModel(nn.Module):
                 return self.backbone(context, goal)
         return self.backbone(context, goal)
 
-    def heads(self, z: Tensor, seg_tokens: Tensor) -> SaferNavOutput:
+    # ----- NavigationModel: per-frame and per-goal parts, for the incremental encoder -----
+    def encode_observations(self, frames: Tensor) -> Tensor:
+        return self.backbone.encode_frames(frames)
+
+    def encode_goals(self, current: Tensor, goals: Tensor) -> Tensor:
+        return self.backbone.encode_goals(current, goals)
+
+    def decode(self, obs_tokens: Tensor, goal_tokens: Tensor) -> Tensor:
+        return self.backbone.decode(obs_tokens, goal_tokens)
+
+    def encode_masks(self, masks: Tensor) -> Tensor:
+        return self.seg_branch.encode_frames(masks)
+
+    def refine_masks(self, frame_tokens: Tensor) -> Tensor:
+        return self.seg_branch.refine(frame_tokens)
+
+    def heads(self, z: Tensor, seg_tokens: Tensor | None = None) -> NavigationOutput:
         """Everything after z and the 24 tokens; shared by the full forward and incremental inference."""
         if self.bridge is not None:
             z = self.bridge(z, seg_tokens)
         seg_action = self.seg_action_branch(seg_tokens) if self.seg_action_branch is not None else None
-        return SaferNavOutput(
+        return NavigationOutput(
             distance=self.dist_head(z),
             action=waypoints_from_head(self.action_head(z), self.config.len_traj_pred),
             seg_action=seg_action,
@@ -198,8 +195,10 @@ class SaferNavModel(nn.Module):
             seg_tokens=seg_tokens,
         )
 
-    def forward(self, context: Tensor, goal: Tensor, masks: Tensor) -> SaferNavOutput:
+    def forward(self, context: Tensor, goal: Tensor, masks: Tensor | None = None) -> NavigationOutput:
         """(B, 6, 3, H, W) RGB context, (B, 3, H, W) goal, (B, 6, 1, H, W) binary masks."""
+        if masks is None:
+            raise ValueError("the SAFER-Nav network needs the context's traversability masks")
         return self.heads(self.backbone_latent(context, goal), self.seg_branch(masks))
 
 
@@ -215,7 +214,7 @@ def check_backbone_source(config: SaferNavConfig) -> None:
 
 
 def safernav_loss_terms(
-    out: SaferNavOutput, labels: Tensor, goals: GoalSample, masks: Tensor, config: SaferNavConfig, params: SafeTargetParams
+    out: NavigationOutput, labels: Tensor, goals: GoalSample, masks: Tensor, config: SaferNavConfig, params: SafeTargetParams
 ) -> dict[str, Tensor]:
     """L_total = lambda_d L_dist + lambda_a L_action + lambda_s L_safe and its parts (§4.4), as 0-d tensors.
 
@@ -252,42 +251,40 @@ def safernav_loss_terms(
     return terms
 
 
-class SaferNavPolicy(ModelCardMixin, PreTrainedPolicy):
-    """SAFER-Nav as a LeRobot policy.
-
-    Batches come from ``processor_safernav`` (RGB ImageNet-normalized, masks binary (..., 1, H, W)).
-    Training batches hold LeRobot's frame window (see ``goal_sampling``); inference batches hold the
-    current frame, its mask and the goal image (``observation.goal_image``). Actions are metric
-    waypoints in the robot frame: ``predict_action_chunk`` -> (B, 5, 4), ``select_action`` -> (B, 20)
-    (the dataset's flattened ``action``).
-    """
+class SaferNavPolicy(NavigationPolicy):
+    """SAFER-Nav as a LeRobot policy (see ``NavigationPolicy`` for batches and outputs): the frozen ViNT
+    backbone, the segmentation branch and its two paths into the actions, the safe-target loss and the
+    inference-time blending with hysteresis (§4)."""
 
     config_class = SaferNavConfig
     name = "safernav"
+    method_summary = (
+        "a frozen ViNT backbone with a trainable segmentation branch over binary traversability masks, a direct "
+        "attention path into the latent, a segmentation-only avoidance branch trained on an online safe target, and "
+        "inference-time blending with hysteresis"
+    )
 
-    def __init__(self, config: SaferNavConfig, dataset_stats=None, dataset_meta=None, **kwargs):
-        super().__init__(config)
-        config.validate_features()
-        if dataset_meta is not None:
-            check_dataset_matches_config(dataset_meta, config)
-            schema.require_real_masks(dataset_meta.features, f"dataset '{dataset_meta.repo_id}'",
-                                      allow_unrecorded=config.allow_unrecorded_masks)
+    def check_dataset(self, dataset_meta) -> None:
+        schema.require_real_masks(dataset_meta.features, f"dataset '{dataset_meta.repo_id}'",
+                                  allow_unrecorded=self.config.allow_unrecorded_masks)
+
+    def check_config(self, config: SaferNavConfig) -> None:
         check_backbone_source(config)
-        self.config = config
-        self.model = SaferNavModel(config)
-        self.safe_params = SafeTargetParams.from_config(config)
-        if config.vint_checkpoint:
-            from lerobot_safernav.vint_import import start_safernav_from_vint
 
-            start_safernav_from_vint(self.model, config)
-        if config.freeze_backbone:
-            self.model.backbone.requires_grad_(False)
+    def make_model(self, config: SaferNavConfig) -> SaferNavModel:
+        self.safe_params = SafeTargetParams.from_config(config)
+        model = SaferNavModel(config)
         use_cache = config.freeze_backbone and config.cache_frozen_tokens
         self.frame_tokens = DatasetFrameTokens(config.obs_encoding_size) if use_cache else None
-        self.training_metrics: dict[str, float] = {}
-        self.reset()
+        if config.freeze_backbone:
+            model.backbone.requires_grad_(False)
+        return model
 
-    # ----- LeRobot plumbing -----
+    def load_vint_checkpoint(self) -> None:
+        from lerobot_safernav.vint_import import start_safernav_from_vint
+
+        start_safernav_from_vint(self.model, self.config)
+
     def train(self, mode: bool = True):
         super().train(mode)
         if self.config.freeze_backbone:
@@ -295,27 +292,18 @@ class SaferNavPolicy(ModelCardMixin, PreTrainedPolicy):
             self.model.backbone.eval()
         return self
 
-    def get_optim_params(self):
-        return [p for p in self.parameters() if p.requires_grad]
-
-    def reset(self) -> None:
-        self.history = ContextHistory(self.config)
-        self._gamma_prev: Tensor | None = None
-        self.last_gamma: Tensor | None = None
-        self.last_distance: Tensor | None = None
-
     # ----- training -----
-    def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
-        with batch_seeded_randomness(batch):
-            inputs = training_inputs(batch, self.config)
-            out = self.model.heads(self.training_latent(inputs, batch), self.model.seg_branch(inputs.masks))
-        terms = safernav_loss_terms(out, inputs.labels, inputs.goals, inputs.masks, self.config, self.safe_params)
-        info = {k: v.item() for k, v in terms.items()}
-        if self.frame_tokens is not None and self.frame_tokens.hits + self.frame_tokens.misses:
-            info["token_hit_rate"] = self.frame_tokens.hits / (self.frame_tokens.hits + self.frame_tokens.misses)
-        if self.training:
-            self.training_metrics = update_training_metrics(self.training_metrics, info)
-        return terms["loss"], info
+    def training_outputs(self, inputs: TrainingInputs, batch: dict[str, Tensor]) -> NavigationOutput:
+        return self.model.heads(self.training_latent(inputs, batch), self.model.seg_branch(inputs.masks))
+
+    def loss_terms(self, out: NavigationOutput, inputs: TrainingInputs) -> dict[str, Tensor]:
+        return safernav_loss_terms(out, inputs.labels, inputs.goals, inputs.masks, self.config, self.safe_params)
+
+    def extra_metrics(self) -> dict[str, float]:
+        tokens = self.frame_tokens
+        if tokens is None or not tokens.hits + tokens.misses:
+            return {}
+        return {"token_hit_rate": tokens.hits / (tokens.hits + tokens.misses)}
 
     def training_latent(self, inputs: TrainingInputs, batch: dict[str, Tensor]) -> Tensor:
         """z of the frozen backbone, with each frame's observation token from ``frame_tokens`` when the
@@ -330,26 +318,10 @@ class SaferNavPolicy(ModelCardMixin, PreTrainedPolicy):
             return backbone.decode(tokens.reshape(batch_size, frames, -1), backbone.encode_goals(inputs.context[:, -1], inputs.goal))
 
     # ----- inference -----
-    @torch.no_grad()
-    def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
-        """Blended (B, 5, 4) metric waypoints for the current history and ``observation.goal_image``."""
-        self.history.push(batch[schema.IMAGE_KEY], batch[schema.MASK_KEY])
-        rgb, masks = self.history.stacked()
-        out = self.model(rgb, batch[schema.GOAL_IMAGE_KEY], masks)
-        self.last_distance = out.distance[:, 0]
-        return metric_waypoints(self.blend(out, masks), self.config.metric_waypoint_spacing)
-
-    def blend(self, out: SaferNavOutput, masks: Tensor) -> Tensor:
-        """Blend main and seg-only actions with gamma_now and hysteresis (§4.6); updates gamma_prev."""
-        if out.seg_action is None:
-            return out.action
+    def blend_weight(self, masks: Tensor | None, gamma_prev: Tensor | None) -> Tensor:
+        """gamma (§4.6) for (B, T, 1, H, W) context masks: gamma_now from this frame's obstacle analysis
+        with hysteresis over ``gamma_prev`` (None after a reset). Pure: the caller keeps the state."""
         cfg = self.config
         analysis = analyze_obstacles(masks[:, :, 0], self.safe_params)
         gamma_now = instantaneous_blend_weight(analysis.rho, analysis.detected, cfg.blend_eta, cfg.blend_gamma_max)
-        gamma = hysteresis_blend_weight(gamma_now, self._gamma_prev, cfg.blend_delta)
-        self._gamma_prev = self.last_gamma = gamma
-        return blend_actions(out.action, out.seg_action, gamma)
-
-    @torch.no_grad()
-    def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
-        return self.predict_action_chunk(batch).flatten(1)
+        return hysteresis_blend_weight(gamma_now, gamma_prev, cfg.blend_delta)

@@ -3,6 +3,8 @@ inference context history, masked losses and the dataset check."""
 
 from __future__ import annotations
 
+import logging
+import os
 import zlib
 from collections import deque
 from contextlib import contextmanager
@@ -36,6 +38,7 @@ def training_inputs(batch: dict[str, Tensor], config) -> TrainingInputs:
         max_goal_distance=config.max_goal_distance,
         min_action_distance=config.min_action_distance,
         max_action_distance=config.max_action_distance,
+        padded_context_is_valid=config.train_on_episode_starts,
     )
     frames = config.context_size + 1
     masks = batch.get(schema.MASK_KEY)
@@ -46,6 +49,37 @@ def training_inputs(batch: dict[str, Tensor], config) -> TrainingInputs:
         labels=normalized_labels(action_chunk(batch, config.len_traj_pred), config.metric_waypoint_spacing),
         goals=goals,
     )
+
+
+logger = logging.getLogger(__name__)
+
+
+def cpu_threads_for(requested: int | None, *, usable: int | None = None, load: float | None = None,
+                    environment: dict | None = None) -> int | None:
+    """Torch intra-op threads for a CPU policy: ``requested`` if given; else, unless OMP_NUM_THREADS
+    is set, the CPUs this process may use minus those other processes keep busy (the 1-minute load
+    average, rounded), at least 1. None: leave torch's setting alone.
+
+    Why: torch starts one thread per core, and on a small machine where another process is busy
+    (a data worker, a second job) two threads on two cores measured 4x slower per step than one."""
+    if requested is not None:
+        return max(1, int(requested))
+    if "OMP_NUM_THREADS" in (os.environ if environment is None else environment):
+        return None
+    usable = len(os.sched_getaffinity(0)) if usable is None else usable
+    load = os.getloadavg()[0] if load is None else load
+    return max(1, usable - int(round(load)))
+
+
+def apply_cpu_threads(config) -> None:
+    """Set torch's CPU threads for a policy on the CPU (see :func:`cpu_threads_for`)."""
+    if str(config.device or "cpu") != "cpu":
+        return
+    threads = cpu_threads_for(config.cpu_threads)
+    if threads is not None and threads != torch.get_num_threads():
+        logger.info("torch CPU threads: %d (load average %.1f; --policy.cpu_threads or OMP_NUM_THREADS overrides)",
+                    threads, os.getloadavg()[0])
+        torch.set_num_threads(threads)
 
 
 @contextmanager
@@ -152,13 +186,7 @@ def model_card_section(policy, dataset_meta=None) -> str:
     """Markdown appended to LeRobot's model card: the method, the training data, the metrics."""
     cfg = policy.config
     lines = ["", "## Method", ""]
-    if policy.name == "safernav":
-        lines.append(f"SAFER-Nav, from {PAPER}: a frozen ViNT backbone ({VINT_PAPER}) with a trainable "
-                     "segmentation branch over binary traversability masks, a direct attention path into the "
-                     "latent, a segmentation-only avoidance branch trained on an online safe target, and "
-                     "inference-time blending with hysteresis.")
-    else:
-        lines.append(f"ViNT as published ({VINT_PAPER}), the baseline of {PAPER}.")
+    lines.append(f"`{policy.name}` of lerobot-safernav ({PAPER}; ViNT: {VINT_PAPER}): {policy.method_summary}.")
     lines.append(f"Initialized from: {cfg.initialized_from or 'random initialization'}.")
     lines += ["", "## Training data", ""]
     if dataset_meta is not None:
@@ -166,7 +194,7 @@ def model_card_section(policy, dataset_meta=None) -> str:
         lines.append(f"`{dataset_meta.repo_id}`: {dataset_meta.total_episodes} episodes, {dataset_meta.total_frames} "
                      f"frames at {dataset_meta.fps} Hz, {spacing} m per step (robot type `{dataset_meta.robot_type}`).")
     lines.append(f"Inputs: {cfg.context_size + 1} frames of {cfg.image_width}x{cfg.image_height} (W x H), a goal image"
-                 + (" and traversability masks." if policy.name == "safernav" else "."))
+                 + (" and traversability masks." if cfg.uses_masks else "."))
     lines += ["", "## Metrics", ""]
     metrics = getattr(policy, "training_metrics", {})
     if metrics:

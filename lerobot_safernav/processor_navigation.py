@@ -1,4 +1,4 @@
-"""Pre- and post-processing pipelines of the SAFER-Nav and ViNT policies.
+"""Pre- and post-processing pipelines of the navigation policies (``safernav``, ``vint``).
 
 RGB frames (``observation.image`` and, at inference, ``observation.goal_image``) are normalized with
 ImageNet's mean and std, as ViNT's training and deployment code does regardless of the dataset; masks
@@ -8,7 +8,8 @@ Waypoints need no step: datasets store them in metres, and the policy converts t
 units with ``metric_waypoint_spacing``.
 
 The step is registered with LeRobot's ``ProcessorStepRegistry`` when ``lerobot_safernav`` is
-imported, so a saved pipeline loads in a fresh process.
+imported, so a saved pipeline loads in a fresh process; it keeps its first registered name,
+``safernav_observation_processor``, which saved pipelines of both policies reference.
 """
 
 from __future__ import annotations
@@ -63,7 +64,7 @@ def binarize_mask(mask: Tensor) -> Tensor:
 
 @ProcessorStepRegistry.register(name="safernav_observation_processor")
 @dataclass
-class SaferNavObservationProcessorStep(ObservationProcessorStep):
+class NavigationObservationProcessorStep(ObservationProcessorStep):
     """ImageNet-normalize RGB, binarize masks, resize both to the policy's input size.
 
     Accepts a single unbatched frame (C, H, W) or (H, W, C), batched frames (B, C, H, W) and
@@ -121,12 +122,7 @@ def make_navigation_pre_post_processors(config, dataset_stats=None):
     by name whenever it loads saved pipelines (``--resume``, ``--policy.path``), and ``lerobot-eval``
     overrides ``rename_observations_processor``: a pipeline without those steps cannot be resumed."""
     steps = make_default_policy_processor_steps(config, dataset_stats)
-    observation = SaferNavObservationProcessorStep(image_height=config.image_height, image_width=config.image_width)
+    observation = NavigationObservationProcessorStep(image_height=config.image_height, image_width=config.image_width)
     pre = [steps.rename_observations, steps.add_batch_dim, steps.to_device, steps.normalize, observation]
     post = [steps.unnormalize, steps.to_cpu]
     return make_policy_processor_pipelines(input_steps=pre, output_steps=post)
-
-
-def make_safernav_pre_post_processors(config, dataset_stats=None, dataset_meta=None):
-    """LeRobot's factory hook for ``--policy.type=safernav`` (found by naming convention)."""
-    return make_navigation_pre_post_processors(config, dataset_stats)

@@ -118,25 +118,26 @@ def headings_along_path(positions: Tensor) -> Tensor:
 
 @dataclass(frozen=True)
 class SafeTargetParams:
-    """The safe target's constants (§4.4); SaferNavConfig holds their defaults."""
+    """The safe target's and obstacle analysis's constants (§4.4). No defaults on purpose: the values
+    live in ``SaferNavConfig`` only (``from_config``), so the two cannot drift apart."""
 
-    beta: float = 0.5
-    dead_zone: float = 0.05
-    speed_reference: float = 0.5
-    speed_clamp: tuple[float, float] = (0.5, 1.5)
-    free_reference: float = 0.3
-    free_clamp: tuple[float, float] = (0.3, 1.0)
-    num_bands: int = 4
-    band_thresholds: tuple[float, ...] = (0.6, 0.45, 0.3, 0.2)
-    far_bands: int = 2
-    far_persistence: int = 2
-    band_center_fraction: float = 0.6
-    override_center_fraction: float = 0.3
-    override_threshold: float = 0.25
-    override_reference: float = 0.3
-    lateral_clamp: float = 0.8
-    perspective_strength: float = 3.0
-    region_start: float = 0.5
+    beta: float
+    dead_zone: float
+    speed_reference: float
+    speed_clamp: tuple[float, float]
+    free_reference: float
+    free_clamp: tuple[float, float]
+    num_bands: int
+    band_thresholds: tuple[float, ...]
+    far_bands: int
+    far_persistence: int
+    band_center_fraction: float
+    override_center_fraction: float
+    override_threshold: float
+    override_reference: float
+    lateral_clamp: float
+    perspective_strength: float
+    region_start: float
 
     @classmethod
     def from_config(cls, config) -> SafeTargetParams:

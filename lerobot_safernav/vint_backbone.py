@@ -88,9 +88,8 @@ class ViNTBackbone(nn.Module):
         self.context_size = config.context_size
         self.obs_encoder = EfficientNetB0(in_channels=3, dropout_rate=config.encoder_dropout)
         self.goal_encoder = EfficientNetB0(in_channels=6, dropout_rate=config.encoder_dropout)
-        if config.channels_last:
-            self.obs_encoder.use_channels_last()
-            self.goal_encoder.use_channels_last()
+        for encoder in (self.obs_encoder, self.goal_encoder):
+            encoder.set_batch_norm_momentum(config.batch_norm_momentum).use_channels_last(config.channels_last)
         self.compress_obs_enc = nn.Linear(EFFICIENTNET_FEATURES, dim)
         self.compress_goal_enc = nn.Linear(EFFICIENTNET_FEATURES, dim)
         self.decoder = ViNTDecoder(

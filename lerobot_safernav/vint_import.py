@@ -138,12 +138,12 @@ def write_policy_folder(source: str, out_dir: Path, policy_type: str, **config_o
 
     from lerobot_safernav.schema import policy_features
 
-    inputs, outputs = policy_features(with_mask=policy_type == "safernav")
+    inputs, outputs = policy_features()  # a policy that reads no masks drops them (validate_features)
     config_class = get_policy_class(policy_type).config_class
     config = config_class(input_features=inputs, output_features=outputs, vint_checkpoint=source, device="cpu", **config_overrides)
     policy = get_policy_class(policy_type)(config)
     policy.save_pretrained(out_dir)
-    from lerobot_safernav.processor_safernav import make_navigation_pre_post_processors
+    from lerobot_safernav.processor_navigation import make_navigation_pre_post_processors
 
     pre, post = make_navigation_pre_post_processors(config)
     pre.save_pretrained(out_dir)

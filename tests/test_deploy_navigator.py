@@ -58,6 +58,23 @@ def test_context_frames_are_one_training_interval_apart_by_timestamp(vint, topom
     assert navigator.step(camera[2], 3.25).stepped
 
 
+def test_decisions_at_four_hz_keep_a_one_hz_context(vint, topomap):
+    """decision_rate_hz = 4 x context_fps: a decision on every 0.25 s frame, the context made of the
+    live frame and the decision frames 1, 2, ... s before it (the 0.2 m-per-step sim data at 0.2 m/s)."""
+    navigator = Navigator(vint, topomap, config=NavigatorConfig(context_fps=1.0, decision_rate_hz=4.0, **FAR_GOAL))
+    camera = frames(30, seed=4)
+    commands = [navigator.step(img, 0.25 * i) for i, img in enumerate(camera)]
+    assert all(c.stepped for c in commands) and navigator.steps == 30
+    assert navigator.dt == pytest.approx(0.25)  # the PD controller runs at the decision period
+    assert [f.frame_id for f in navigator.context()] == [9, 13, 17, 21, 25, 29]
+    early = Navigator(vint, topomap, config=NavigatorConfig(context_fps=1.0, decision_rate_hz=4.0, **FAR_GOAL))
+    for i, img in enumerate(camera[:6]):
+        early.step(img, 0.25 * i)
+    assert [f.frame_id for f in early.context()] == [0, 0, 0, 0, 1, 5]  # the first frame fills the history
+    with pytest.raises(ValueError, match="whole multiple"):
+        Navigator(vint, topomap, config=NavigatorConfig(context_fps=1.0, decision_rate_hz=2.5))
+
+
 def test_frames_between_context_slots_repeat_the_last_command(vint, topomap):
     navigator = Navigator(vint, topomap, config=NavigatorConfig(**FAR_GOAL))
     first = navigator.step(frames(1, seed=2)[0], 0.0)
@@ -212,5 +229,5 @@ def test_inputs_that_cannot_be_right_are_refused(vint, topomap):
         Navigator(vint, topomap, config=NavigatorConfig(start_node=25))
     with pytest.raises(ValueError, match="max_mask_age_frames"):
         NavigatorConfig(max_mask_age_frames=-1)
-    with pytest.raises(TypeError, match="SaferNavPolicy or ViNTPolicy"):
+    with pytest.raises(TypeError, match="expected a navigation policy"):
         Navigator(object(), topomap)

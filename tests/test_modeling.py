@@ -191,3 +191,13 @@ def test_predict_action_chunk_is_metric():
     assert chunk.shape == (1, 5, 4)
     assert torch.allclose(chunk[..., :2], raw[..., :2] * 0.05, atol=1e-6)
     assert torch.allclose(chunk[..., 2:], raw[..., 2:], atol=1e-6)
+
+
+def test_cpu_threads_leave_busy_cores_to_others():
+    from lerobot_safernav.policy_common import cpu_threads_for
+
+    assert cpu_threads_for(None, usable=2, load=0.1, environment={}) == 2
+    assert cpu_threads_for(None, usable=2, load=1.2, environment={}) == 1  # another process keeps a core busy
+    assert cpu_threads_for(None, usable=2, load=3.5, environment={}) == 1
+    assert cpu_threads_for(3, usable=2, load=3.5, environment={}) == 3  # asked for: as asked
+    assert cpu_threads_for(None, usable=2, load=0.0, environment={"OMP_NUM_THREADS": "2"}) is None  # the user's setting wins

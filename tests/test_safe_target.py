@@ -5,6 +5,7 @@ import math
 import pytest
 import torch
 
+from lerobot_safernav.configuration_safernav import SaferNavConfig
 from lerobot_safernav.safe_target import (
     SafeTargetParams,
     analyze_obstacles,
@@ -23,7 +24,7 @@ from lerobot_safernav.safe_target import (
 )
 
 H, W, T = 64, 85, 6
-PARAMS = SafeTargetParams()  # paper defaults; region_start 0.5
+PARAMS = SafeTargetParams.from_config(SaferNavConfig())  # the paper's defaults; region_start 0.5
 
 
 def free_frames(batch=1):
@@ -248,3 +249,14 @@ def test_batched_analysis_equals_per_sample():
         assert single.rho.item() == pytest.approx(batched.rho[i].item(), abs=1e-6)
         assert single.detected.item() == batched.detected[i].item()
         assert single.free_difference.item() == pytest.approx(batched.free_difference[i].item(), abs=1e-6)
+
+
+def test_the_config_is_the_only_source_of_the_constants():
+    import dataclasses
+
+    fields = dataclasses.fields(SafeTargetParams)
+    assert all(f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING for f in fields)
+    config = SaferNavConfig(safe_beta=0.7, safe_band_thresholds=[0.5, 0.4, 0.3, 0.1], floor_region_start=0.25)
+    params = SafeTargetParams.from_config(config)
+    assert (params.beta, params.band_thresholds, params.region_start) == (0.7, (0.5, 0.4, 0.3, 0.1), 0.25)
+    assert PARAMS.beta == 0.5 and PARAMS.dead_zone == 0.05 and PARAMS.lateral_clamp == 0.8  # the paper's (§4.4)

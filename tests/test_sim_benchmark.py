@@ -20,7 +20,7 @@ from lerobot_safernav.sim.runner import EpisodeResult
 def episode(method="vint", success=True, collisions=0, path=10.0, time=50.0, reason=None, env="TE"):
     empty = np.zeros((0, 2))
     return EpisodeResult(method, "robomaster", env, 0, 1, success, reason or ("goal_node" if success else "stuck"), collisions,
-                         path, time, int(time * 4), path, 0.1, 1.0, np.zeros((2, 3)), empty, np.zeros(1, int), np.zeros(1),
+                         path, time, int(time * 4), path, 0.1, 12.0, 1.0, np.zeros((2, 3)), empty, np.zeros(1, int), np.zeros(1),
                          np.zeros(1), empty)
 
 
@@ -32,6 +32,9 @@ def test_aggregate_follows_the_papers_table_over_successful_runs():
     assert a["collisions_per_success"] == 2.0 and a["collisions_per_run"] == 2.25
     assert a["distance_mean"] == 15.0 and a["distance_std"] == 1.0 and a["time_mean"] == 80.0 and a["time_std"] == 10.0
     assert a["trials_with_collision"] == 3 and a["end_reasons"] == {"goal_node": 2, "stuck": 1, "timeout": 1}
+    assert a["spl"] == pytest.approx((12 / 14 + 12 / 16) / 4)  # reference path 12 m; failures count 0
+    low, high = a["goal_rate_ci95"]
+    assert low < 0.5 < high and a["collisions_per_run_ci95"][0] <= 2.25 <= a["collisions_per_run_ci95"][1]
     none = aggregate([episode(success=False, collisions=2)])
     assert none["collisions_per_success"] is None and none["distance_mean"] is None
     one = aggregate([episode(path=12.5)])

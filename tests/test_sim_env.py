@@ -176,7 +176,7 @@ def test_saved_policy_processors_accept_lerobot_evals_overrides(tmp_path):
     from lerobot.processor import PolicyProcessorPipeline
 
     from conftest import make_safernav_config
-    from lerobot_safernav.processor_safernav import make_navigation_pre_post_processors
+    from lerobot_safernav.processor_navigation import make_navigation_pre_post_processors
 
     pre, _ = make_navigation_pre_post_processors(make_safernav_config())
     pre.save_pretrained(tmp_path)
@@ -190,7 +190,7 @@ def save_random_checkpoint(path: Path) -> None:
     """A random-init safernav policy (BatchNorm calibrated) saved with its processors, as
     lerobot-train saves them."""
     from lerobot_safernav.deploy.random_policy import random_policy
-    from lerobot_safernav.processor_safernav import make_navigation_pre_post_processors
+    from lerobot_safernav.processor_navigation import make_navigation_pre_post_processors
 
     policy = random_policy("safernav", metric_waypoint_spacing=0.05)
     policy.save_pretrained(path)
@@ -200,7 +200,7 @@ def save_random_checkpoint(path: Path) -> None:
     saved = path / "policy_preprocessor.json"
     steps = json.loads(saved.read_text())
     if not any(s.get("registry_name") == "rename_observations_processor" for s in steps["steps"]):
-        # Until processor_safernav's pipeline has the step (see the test above), add the identity
+        # Until processor_navigation's pipeline has the step (see the test above), add the identity
         # rename that lerobot-eval overrides, so this test checks the env side of the contract.
         steps["steps"].insert(0, {"registry_name": "rename_observations_processor", "config": {"rename_map": {}}})
         saved.write_text(json.dumps(steps, indent=2))

@@ -5,7 +5,8 @@ import pytest
 
 from lerobot_safernav import schema
 from lerobot_safernav.sim.camera import ROBOTS
-from lerobot_safernav.sim.expert import clearance_map, inflation_radius, plan_path, run_expert
+from lerobot_safernav.sim.expert import run_expert
+from lerobot_safernav.sim.planning import clearance_map, inflation_radius, plan_path
 from lerobot_safernav.sim.render import Renderer
 from lerobot_safernav.sim.robot import DiffDriveRobot
 from lerobot_safernav.sim.world import KIND_BOX, Appearance, World, cy_layout, random_layout, te_layout

@@ -8,6 +8,7 @@ import pytest
 import torch
 from torch import nn
 
+from lerobot_safernav.modeling_navigation import NavigationOutput
 from lerobot_safernav.sim.adapters import (
     Adapter,
     CareAdapter,
@@ -37,11 +38,17 @@ def one_thread():
     torch.set_num_threads(before)
 
 
-class ImageMatchBackbone(nn.Module):
-    """ViNT's split API with an image-difference 'distance': how far a goal image is from the live
-    frame, by mean squared difference of the normalized pixels."""
+class ImageMatchModel(nn.Module):
+    """A ``NavigationModel`` with an image-difference 'distance': how far a goal image is from the live
+    frame, by mean squared difference of the normalized pixels; waypoints straight ahead."""
 
-    def encode_frames(self, rgb):
+    uses_masks = False
+
+    def __init__(self, scale: float):
+        super().__init__()
+        self.scale = nn.Parameter(torch.tensor(scale), requires_grad=False)  # (the Navigator reads device/dtype off it)
+
+    def encode_observations(self, rgb):
         return rgb.flatten(1)[:, :4]
 
     def encode_goals(self, current, goals):
@@ -50,18 +57,16 @@ class ImageMatchBackbone(nn.Module):
     def decode(self, obs_tokens, goal_tokens):
         return goal_tokens
 
+    def encode_masks(self, masks):
+        raise TypeError("no masks")
 
-class ImageMatchModel(nn.Module):
-    def __init__(self, scale: float):
-        super().__init__()
-        self.backbone = ImageMatchBackbone()
-        self.scale = nn.Parameter(torch.tensor(scale), requires_grad=False)  # (the Navigator reads device/dtype off it)
+    refine_masks = encode_masks
 
-    def heads(self, z):
+    def heads(self, z, seg_tokens=None):
         straight = torch.zeros(z.shape[0], 5, 4)
         straight[:, :, 0] = torch.arange(1, 6, dtype=torch.float32)  # 1 step per waypoint, straight ahead
         straight[:, :, 2] = 1.0
-        return z * self.scale, straight
+        return NavigationOutput(distance=z * self.scale, action=straight)
 
 
 class ImageMatchPolicy(nn.Module):
@@ -72,7 +77,8 @@ class ImageMatchPolicy(nn.Module):
     def __init__(self, scale: float):
         super().__init__()
         self.model = ImageMatchModel(scale)
-        self.config = SimpleNamespace(context_size=5, fps=4, metric_waypoint_spacing=0.05, image_height=64, image_width=85, device="cpu")
+        self.config = SimpleNamespace(context_size=5, fps=4, metric_waypoint_spacing=0.05, image_height=64, image_width=85, device="cpu",
+                                      uses_masks=False)
 
     def reset(self):
         pass
@@ -199,12 +205,12 @@ def test_safernav_blends_and_care_corrects_in_closed_loop(one_thread):
 
 def test_privileged_runner_mode_drives_exactly_like_lerobot_eval_in_the_env(one_thread):
     """``--localization privileged`` is the env's protocol: the same policy gives the same path
-    through gym steps (LeRobot's observation mapping + env and policy processors) and the runner."""
+    through gym steps (LeRobot's observation mapping + env and policy processors, the policy's full
+    forward) and the runner (the Navigator's incremental encoding, following the privileged subgoal)."""
     from lerobot.envs.utils import preprocess_observation
 
     from lerobot_safernav.deploy.random_policy import random_policy
-    from lerobot_safernav.processor_safernav import make_navigation_pre_post_processors
-    from lerobot_safernav.sim.adapters import SubgoalPolicyAdapter
+    from lerobot_safernav.processor_navigation import make_navigation_pre_post_processors
     from lerobot_safernav.sim.env import SaferNavCorridorEnv
     from lerobot_safernav.sim.env_config import SaferNavCorridorEnvConfig
 
@@ -221,7 +227,51 @@ def test_privileged_runner_mode_drives_exactly_like_lerobot_eval_in_the_env(one_
         obs, _, terminated, truncated, info = env.step(action[0].numpy())
         done = terminated or truncated
     task = CorridorTask(ScenarioSpec("te"), "robomaster", TaskSettings(goal_at_m=3.0, timeout_factor=0.1))
-    result = run_episode(task, SubgoalPolicyAdapter(policy, pre, "vint"), obstacle_seed=5, start_seed=0)
+    result = run_episode(task, PolicyAdapter(policy, "vint", privileged=True), obstacle_seed=5, start_seed=0)
     assert result.end_reason == info["end_reason"] and result.steps == env.sim.steps >= 1
     assert result.path_length > 0.1 or np.ptp(result.trajectory[:, 2]) > 0.1  # the robot moved: not a vacuous match
-    assert np.allclose(result.trajectory, np.array(env.sim.trace.poses), atol=1e-6)
+    # two computations of the same network (full forward vs incremental encoding, 1e-5 apart)
+    assert np.allclose(result.trajectory, np.array(env.sim.trace.poses), atol=1e-4)
+
+
+def test_batched_trials_equal_separate_runs(one_thread):
+    """run_episodes steps several trials in lockstep with one network batch per step; each trial's
+    path equals its separate run's."""
+    from lerobot_safernav.deploy.random_policy import random_policy
+    from lerobot_safernav.sim.runner import run_episodes
+
+    policy = random_policy("safernav", metric_waypoint_spacing=0.05)
+    settings = TaskSettings(goal_at_m=3.0, timeout_factor=0.3)
+    trials = [(0, 0, 0), (7, 3, 1)]
+    separate = [run_episode(CorridorTask(ScenarioSpec("te"), "robomaster", settings), PolicyAdapter(policy, "safernav"),
+                            obstacle_seed=o, start_seed=s, trial=t) for o, s, t in trials]
+    batched = run_episodes([CorridorTask(ScenarioSpec("te"), "robomaster", settings) for _ in trials],
+                           [PolicyAdapter(policy, "safernav") for _ in trials], trials)
+    assert [r.trial for r in batched] == [0, 1]
+    assert separate[0].steps != separate[1].steps or not np.allclose(separate[0].trajectory, separate[1].trajectory)
+    for one, together in zip(separate, batched):
+        assert together.end_reason == one.end_reason and together.steps == one.steps >= 5
+        np.testing.assert_allclose(together.trajectory, one.trajectory, atol=1e-5)
+        np.testing.assert_allclose(together.gammas, one.gammas, atol=1e-5)
+        assert together.reference_length == pytest.approx(one.reference_length)
+
+
+def nan_heads(z, seg_tokens=None):
+    return NavigationOutput(distance=torch.full((z.shape[0], 1), float("nan")), action=torch.full((z.shape[0], 5, 4), float("nan")))
+
+
+def test_a_policy_giving_nan_ends_the_trial_as_policy_nan(one_thread):
+    from lerobot_safernav.deploy.random_policy import random_policy
+
+    policy = random_policy("vint", metric_waypoint_spacing=0.05)
+    policy.model.heads = nan_heads  # a broken checkpoint
+    result = run_episode(CorridorTask(ScenarioSpec("te"), "robomaster", TaskSettings(goal_at_m=3.0)), PolicyAdapter(policy, "vint"),
+                         obstacle_seed=0, start_seed=0)
+    assert result.end_reason == "policy_nan" and result.steps == 0 and not result.success
+
+
+def test_the_env_refuses_nan_waypoints_with_a_clear_error():
+    from lerobot_safernav.sim.env import waypoint_command
+
+    with pytest.raises(ValueError, match="non-finite waypoints.*broken checkpoint"):
+        waypoint_command(np.full(20, np.nan))

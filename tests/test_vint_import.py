@@ -83,7 +83,8 @@ def test_vint_policy_loads_every_released_tensor_and_matches_reference_forward(r
     g = torch.Generator().manual_seed(0)
     context, goal = torch.randn(2, 6, 3, 64, 85, generator=g), torch.randn(2, 3, 64, 85, generator=g)
     with torch.no_grad():
-        dist, action = policy.model(context, goal)
+        out = policy.model(context, goal)
+        dist, action = out.distance, out.action
         ref_dist, ref_action = reference_vint_forward(state, context.flatten(1, 2), goal)
     assert torch.allclose(dist, ref_dist, atol=1e-4, rtol=1e-5)
     assert torch.allclose(action, ref_action, atol=1e-5)

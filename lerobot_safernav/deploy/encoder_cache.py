@@ -18,11 +18,14 @@ and one goal-fusion encoding per candidate, although only one frame is new. Here
 batching). The tests check that both paths agree to 1e-10 in float64 (the same computation) and to
 1e-5 in the policy's outputs (metres, distances) in float32.
 
-Encoder backends (``IncrementalEncoder(model, backend=...)``): ``"eager"`` calls the model's own
-methods; ``"channels_last"`` runs copies of the three EfficientNet encoders in channels-last memory
-layout, which measured faster on a 2-core CPU (``bench/bench_deploy.py``) and gives the same
-outputs to 1e-5; the copies are made when the encoder is built, so build the Navigator after
-loading the weights. TorchScript (trace + freeze, BatchNorm folded into the convolutions) was tried
+What the encoder needs from a policy's network is the ``NavigationModel`` interface of
+``modeling_navigation`` (per-frame observation and mask tokens, goal tokens, decode, heads), which
+``safernav`` and ``vint`` implement and a diffusion head could too.
+
+Encoder backends (``IncrementalEncoder(model, backend=...)``): ``"eager"`` runs the model as
+configured; ``"channels_last"`` feeds its EfficientNet encoders channels-last inputs (the policies'
+default since ``channels_last`` became a config field), which measured faster on a 2-core CPU
+(``bench/bench_deploy.py``) and gives the same outputs to 1e-5. TorchScript (trace + freeze, BatchNorm folded into the convolutions) was tried
 and dropped: it was no faster than channels-last, its outputs differed from the model's by more
 than 1e-5 after the heads, and ``torch.jit`` is deprecated in torch 2.11. ONNX Runtime is not
 installed here.
@@ -30,8 +33,7 @@ installed here.
 
 from __future__ import annotations
 
-import copy
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
 import torch
@@ -57,11 +59,6 @@ class EncodedFrame:
     mask: Tensor | None  # (1, H, W) binary mask used for this frame (None for vint)
     seg_tokens: Tensor | None  # (G, d) segmentation grid tokens of that mask
     mask_age: int = 0  # context frames between this frame and the frame whose mask it uses
-
-
-def uses_masks(model: nn.Module) -> bool:
-    """SAFER-Nav networks have a segmentation branch; ViNT's have not."""
-    return hasattr(model, "seg_branch")
 
 
 class FrameTokenCache:
@@ -113,72 +110,42 @@ class GoalImageCache:
 ENCODER_BACKENDS = ("eager", "channels_last")
 
 
-class ObservationTokenEncoder(nn.Module):
-    """psi then the 1280 -> d projection: ``ViNTBackbone.encode_frames`` as a standalone module."""
-
-    def __init__(self, backbone: nn.Module):
-        super().__init__()
-        self.encoder, self.compress = backbone.obs_encoder, backbone.compress_obs_enc
-
-    def forward(self, frames: Tensor) -> Tensor:
-        return self.compress(self.encoder.pooled_features(frames))
-
-
-class GoalTokenEncoder(nn.Module):
-    """phi on (current, goal) stacked on channels: ``ViNTBackbone.encode_goals`` as a module."""
-
-    def __init__(self, backbone: nn.Module):
-        super().__init__()
-        self.encoder, self.compress = backbone.goal_encoder, backbone.compress_goal_enc
-
-    def forward(self, current: Tensor, goal: Tensor) -> Tensor:
-        return self.compress(self.encoder.pooled_features(torch.cat([current, goal], dim=1)))
-
-
-class SegFrameTokenEncoder(nn.Module):
-    """Mask -> one-hot -> adapter -> EfficientNet grid -> projection: ``SegmentationBranch.encode_frames``."""
-
-    def __init__(self, seg_branch: nn.Module):
-        super().__init__()
-        self.adapter, self.encoder, self.projection = seg_branch.adapter, seg_branch.encoder, seg_branch.projection
-
-    def forward(self, traversable: Tensor) -> Tensor:
-        one_hot = torch.cat([traversable, 1.0 - traversable], dim=1)
-        features = self.encoder.extract_features(self.adapter(one_hot))
-        return self.projection(features.flatten(2).transpose(1, 2))
-
-
-def _channels_last(module: nn.Module) -> Callable[..., Tensor]:
-    fast = copy.deepcopy(module).to(memory_format=torch.channels_last)
-
-    def run(*images: Tensor) -> Tensor:
-        return fast(*(x.contiguous(memory_format=torch.channels_last) for x in images))
-
-    return run
-
-
 class IncrementalEncoder:
-    """Runs a ``SaferNavModel`` or ``ViNTModel`` (in eval mode) with per-frame caching."""
+    """Runs a ``NavigationModel`` (``modeling_navigation``; in eval mode) with per-frame caching.
+
+    Backends: ``"eager"`` runs the model as configured; ``"channels_last"`` also makes its EfficientNet
+    encoders take channels-last inputs (``EfficientNetB0.use_channels_last``: the policies' default,
+    measured faster on CPUs; same outputs to float rounding)."""
 
     def __init__(self, model: nn.Module, backend: str = "eager"):
         if backend not in ENCODER_BACKENDS:
             raise ValueError(f"unknown encoder backend '{backend}'; expected one of {ENCODER_BACKENDS}")
         self.model = model
         self.backend = backend
-        self.with_masks = uses_masks(model)
+        self.with_masks = bool(model.uses_masks)
         self.cache = FrameTokenCache()
-        self._build_encoders(backend)
+        if backend == "channels_last":
+            for module in model.modules():
+                if hasattr(module, "use_channels_last"):
+                    module.use_channels_last(True)
 
-    def _build_encoders(self, backend: str) -> None:
-        backbone = self.model.backbone
-        if backend == "eager" or backbone.obs_encoder.channels_last:  # the policy's encoders already run channels-last
-            self.encode_obs, self.encode_goals = backbone.encode_frames, backbone.encode_goals
-            self.encode_seg = self.model.seg_branch.encode_frames if self.with_masks else None
-            return
-        # channels_last: copies, so the policy's own weights keep their layout (training, export).
-        self.encode_obs = _channels_last(ObservationTokenEncoder(backbone))
-        self.encode_goals = _channels_last(GoalTokenEncoder(backbone))
-        self.encode_seg = _channels_last(SegFrameTokenEncoder(self.model.seg_branch)) if self.with_masks else None
+    @torch.no_grad()
+    def encode_batch(self, rgb: Tensor, masks: Tensor | None = None) -> tuple[Tensor, Tensor | None]:
+        """(N, 3, H, W) frames -> (N, d) observation tokens, and (M, 1, H, W) masks -> (M, G, d)
+        segmentation grid tokens (None without masks); one network batch each."""
+        obs_tokens = self.model.encode_observations(rgb)
+        seg_tokens = self.model.encode_masks(masks) if self.with_masks and masks is not None else None
+        return obs_tokens, seg_tokens
+
+    def remember_frame(self, frame_id: int, rgb: Tensor, obs_token: Tensor, mask: Tensor | None = None,
+                       seg_tokens: Tensor | None = None, mask_age: int = 0) -> EncodedFrame:
+        """Cache one encoded frame ((1, 3, H, W) RGB, (1, 1, H, W) mask) under ``frame_id``."""
+        if self.with_masks and (mask is None or seg_tokens is None):
+            raise ValueError("a SAFER-Nav model needs the frame's traversability mask and its tokens")
+        frame = EncodedFrame(frame_id, rgb[0], obs_token, mask[0] if self.with_masks else None,
+                             seg_tokens if self.with_masks else None, mask_age)
+        self.cache.put(frame)
+        return frame
 
     @torch.no_grad()
     def encode_frame(self, frame_id: int, rgb: Tensor, mask: Tensor | None = None, *, seg_tokens: Tensor | None = None, mask_age: int = 0) -> EncodedFrame:
@@ -189,36 +156,36 @@ class IncrementalEncoder:
         """
         if rgb.dim() != 4 or rgb.shape[0] != 1:
             raise ValueError(f"encode_frame takes one frame (1, 3, H, W), got {tuple(rgb.shape)}")
-        obs_token = self.encode_obs(rgb)[0]
-        if self.with_masks:
-            if mask is None:
-                raise ValueError("a SAFER-Nav model needs the frame's traversability mask")
-            if seg_tokens is None:
-                seg_tokens = self.encode_seg(mask)[0]
-            mask = mask[0]
-        else:
-            mask, seg_tokens = None, None
-        frame = EncodedFrame(frame_id, rgb[0], obs_token, mask, seg_tokens, mask_age)
-        self.cache.put(frame)
-        return frame
+        if self.with_masks and mask is None:
+            raise ValueError("a SAFER-Nav model needs the frame's traversability mask")
+        obs_tokens, new_seg = self.encode_batch(rgb, mask if seg_tokens is None else None)
+        return self.remember_frame(frame_id, rgb, obs_tokens[0], mask, seg_tokens if new_seg is None else new_seg[0], mask_age)
 
     @torch.no_grad()
     def candidates(self, window: Sequence[EncodedFrame], goal_images: Tensor) -> CandidateOutputs:
         """Outputs for the context ``window`` (oldest first, current last) against K goal images."""
         self.cache.retain(f.frame_id for f in window)
-        num_goals = goal_images.shape[0]
-        backbone = self.model.backbone
-        current = window[-1].rgb[None].expand(num_goals, -1, -1, -1)
-        goal_tokens = self.encode_goals(current, goal_images)  # (K, d): one batch for all candidates
-        obs_tokens = torch.stack([f.obs_token for f in window])[None].expand(num_goals, -1, -1)
-        z = backbone.decode(obs_tokens, goal_tokens)
-        if not self.with_masks:
-            distance, action = self.model.heads(z)
-            return CandidateOutputs(distance[:, 0], action, None)
-        frame_tokens = torch.stack([f.seg_tokens for f in window])[None]  # (1, T, G, d)
-        seg_tokens = self.model.seg_branch.refine(frame_tokens).expand(num_goals, -1, -1)
+        return self.candidates_batch([window], [goal_images])[0]
+
+    @torch.no_grad()
+    def candidates_batch(self, windows: Sequence[Sequence[EncodedFrame]], goal_images: Sequence[Tensor]) -> list[CandidateOutputs]:
+        """:meth:`candidates` of several contexts (one per robot or trial), each against its own K_i
+        goal images, as one network batch of sum(K_i) candidates."""
+        counts = [g.shape[0] for g in goal_images]
+        owner = torch.repeat_interleave(torch.arange(len(windows)), torch.tensor(counts)).to(goal_images[0].device)
+        current = torch.stack([w[-1].rgb for w in windows])  # (N, 3, H, W)
+        goal_tokens = self.model.encode_goals(current[owner], torch.cat(list(goal_images)))  # (sum K, d)
+        obs_tokens = torch.stack([torch.stack([f.obs_token for f in w]) for w in windows])  # (N, T, d)
+        z = self.model.decode(obs_tokens[owner], goal_tokens)
+        seg_tokens = None
+        if self.with_masks:
+            frame_tokens = torch.stack([torch.stack([f.seg_tokens for f in w]) for w in windows])  # (N, T, G, d)
+            seg_tokens = self.model.refine_masks(frame_tokens)[owner]
         out = self.model.heads(z, seg_tokens)
-        return CandidateOutputs(out.distance[:, 0], out.action, out.seg_action)
+        parts = []
+        for rows in torch.split(torch.arange(owner.numel()), counts):
+            parts.append(CandidateOutputs(out.distance[rows, 0], out.action[rows], None if out.seg_action is None else out.seg_action[rows]))
+        return parts
 
     def reset(self) -> None:
         self.cache.clear()
@@ -232,17 +199,13 @@ def full_recompute(model: nn.Module, context: Tensor, goal_images: Tensor, masks
     (K, 3, H, W). ``batched``: one forward over the K candidates, as ViNT's navigate.py does; else
     one forward per candidate.
     """
-    with_masks = uses_masks(model)
-    if with_masks and masks is None:
+    if model.uses_masks and masks is None:
         raise ValueError("a SAFER-Nav model needs the context's masks")
 
     def forward(goals: Tensor) -> CandidateOutputs:
         k = goals.shape[0]
         ctx = context[None].expand(k, *context.shape)
-        if not with_masks:
-            distance, action = model(ctx, goals)
-            return CandidateOutputs(distance[:, 0], action, None)
-        out = model(ctx, goals, masks[None].expand(k, *masks.shape))
+        out = model(ctx, goals, masks[None].expand(k, *masks.shape) if model.uses_masks else None)
         return CandidateOutputs(out.distance[:, 0], out.action, out.seg_action)
 
     if batched:

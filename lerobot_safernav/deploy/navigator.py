@@ -30,13 +30,15 @@ fixes and additions SAFER-Nav needs (paper §4.7):
    controller with the velocity limits.
 5. **Stops.** Goal reached (latched until ``reset``), no waypoint for ``waypoint_timeout_s``
    (``command_at(now)`` checks it without a frame, e.g. from a control timer), segmentation
-   missing. A stop command is (0, 0).
+   missing, non-finite policy outputs (``policy_nan``: a broken checkpoint must not move the robot).
+   A stop command is (0, 0).
 """
 
 from __future__ import annotations
 
 import logging
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -46,6 +48,7 @@ from torch import Tensor
 from lerobot_safernav import navigation
 from lerobot_safernav.deploy.encoder_cache import CandidateOutputs, EncodedFrame, GoalImageCache, IncrementalEncoder
 from lerobot_safernav.deploy.preprocess import FramePreprocessor
+from lerobot_safernav.blending import blend_actions
 from lerobot_safernav.segmentation import SegmentationError
 from lerobot_safernav.vint_backbone import metric_waypoints
 
@@ -55,6 +58,7 @@ GOAL_REACHED = "goal_reached"
 WAYPOINT_TIMEOUT = "waypoint_timeout"
 SEGMENTATION_MISSING = "segmentation_missing"
 NO_WAYPOINT_YET = "no_waypoint_yet"
+POLICY_NAN = "policy_nan"
 
 
 @dataclass
@@ -110,7 +114,7 @@ class Command:
     gamma: float | None = None  # blend weight of this step (None: no blending, e.g. vint)
     waypoint: np.ndarray | None = None  # (4,) followed waypoint, metres, robot frame
     distances: np.ndarray | None = None  # (K,) temporal distances of the candidate nodes
-    stopped_reason: str | None = None  # goal_reached | waypoint_timeout | segmentation_missing | no_waypoint_yet
+    stopped_reason: str | None = None  # goal_reached | waypoint_timeout | segmentation_missing | no_waypoint_yet | policy_nan
     timestamp: float = 0.0
     stepped: bool = False  # the model ran on this call (a new context frame)
     candidate_start: int | None = None  # node of distances[0]
@@ -124,6 +128,77 @@ class Command:
         return self.stopped_reason is not None
 
 
+@dataclass
+class FrameRequest:
+    """A decision's frame, waiting to be encoded: its preprocessed RGB and mask, or a held mask's
+    tokens (then only the RGB is encoded)."""
+
+    frame_id: int
+    rgb: Tensor  # (1, 3, H, W)
+    timestamp: float
+    subgoal: int | None = None  # a node chosen by the caller (privileged localization), or None
+    mask: Tensor | None = None  # (1, 1, H, W)
+    seg_tokens: Tensor | None = None  # (G, d) of a held mask: no mask encoding needed
+    mask_age: int = 0
+
+
+@dataclass
+class DecisionRequest:
+    """A decision's context and candidate goals, waiting for the network's outputs."""
+
+    timestamp: float
+    frame: EncodedFrame
+    nodes: range
+    context: list[EncodedFrame]
+    goal_images: Tensor  # (K, 3, H, W)
+    subgoal: int | None = None
+
+
+def step_navigators(navigators: Sequence[Navigator], frames: Sequence[np.ndarray], timestamps: Sequence[float],
+                    masks: Sequence[np.ndarray | None] | None = None, mask_ages: Sequence[int] | None = None,
+                    subgoals: Sequence[int | None] | None = None) -> list[Command]:
+    """``navigators[i].step(frames[i], timestamps[i], masks[i], mask_age=mask_ages[i])`` for all i, with
+    one encoder batch for the new frames and one for all candidates. ``Navigator.step`` is this with
+    one navigator, so batched and separate steps run the same code and differ only by the network's
+    batching (float rounding). All navigators must drive the same model (e.g. one per simulated trial)."""
+    if not navigators:
+        return []
+    encoder = navigators[0].encoder
+    if any(nav.model is not navigators[0].model for nav in navigators):
+        raise ValueError("step_navigators batches one policy: every navigator must drive the same model")
+    masks = [None] * len(navigators) if masks is None else list(masks)
+    mask_ages = [0] * len(navigators) if mask_ages is None else list(mask_ages)
+    subgoals = [None] * len(navigators) if subgoals is None else list(subgoals)
+    commands: list[Command | None] = [None] * len(navigators)
+    requests = {}
+    for i, nav in enumerate(navigators):
+        result = nav.begin_step(frames[i], timestamps[i], masks[i], mask_age=mask_ages[i], subgoal=subgoals[i])
+        if isinstance(result, Command):
+            commands[i] = result
+        else:
+            requests[i] = result
+    if requests:
+        order = list(requests)
+        new_masks = [i for i in order if requests[i].mask is not None and requests[i].seg_tokens is None]
+        obs_tokens, seg_tokens = encoder.encode_batch(
+            torch.cat([requests[i].rgb for i in order]),
+            torch.cat([requests[i].mask for i in new_masks]) if new_masks else None,
+        )
+        seg_of = dict(zip(new_masks, seg_tokens)) if new_masks else {}
+        decisions = {}
+        for row, i in enumerate(order):
+            result = navigators[i]._accept(requests[i], obs_tokens[row], seg_of.get(i, requests[i].seg_tokens))
+            if isinstance(result, Command):
+                commands[i] = result
+            else:
+                decisions[i] = result
+        if decisions:
+            outputs = encoder.candidates_batch([d.context for d in decisions.values()], [d.goal_images for d in decisions.values()])
+            for (i, decision), out in zip(decisions.items(), outputs):
+                commands[i] = navigators[i]._complete(decision, out)
+    return commands
+
+
 def decisions_per_context_frame(decision_rate_hz: float, context_fps: float) -> int:
     """r = decision rate / context rate, which must be a whole number >= 1."""
     ratio = decision_rate_hz / context_fps
@@ -135,9 +210,12 @@ def decisions_per_context_frame(decision_rate_hz: float, context_fps: float) -> 
 
 
 def policy_model(policy) -> torch.nn.Module:
+    from lerobot_safernav.modeling_navigation import NavigationModel
+
     model = getattr(policy, "model", None)
-    if model is None or not hasattr(model, "backbone"):
-        raise TypeError(f"expected a SaferNavPolicy or ViNTPolicy, got {type(policy).__name__}")
+    if not isinstance(model, NavigationModel):
+        raise TypeError(f"expected a navigation policy (safernav, vint) whose model implements NavigationModel, "
+                        f"got {type(policy).__name__}")
     return model
 
 
@@ -185,6 +263,7 @@ class Navigator:
         self.reached_goal = False
         self.last_waypoint_time: float | None = None
         self.last_command: Command | None = None
+        self.gamma_prev: Tensor | None = None  # blending hysteresis (§4.6)
         self.steps = 0
 
     # ----- public API -----
@@ -195,20 +274,7 @@ class Navigator:
         at the 4:3-cropped frame's size; None: use the segmenter (if any). ``mask_age``: how many
         context frames older than this frame the given mask is (0: computed on this frame).
         """
-        if mask_age < 0:
-            raise ValueError(f"mask_age must be >= 0, got {mask_age}")
-        timestamp = float(timestamp)
-        if self.last_timestamp is not None and timestamp < self.last_timestamp:
-            raise ValueError(
-                f"timestamp {timestamp} is before the previous frame's {self.last_timestamp}; "
-                "call reset() when the clock restarts"
-            )
-        self.last_timestamp = timestamp
-        if self.reached_goal:
-            return self._stop(timestamp, GOAL_REACHED)
-        if not self._due_for_decision(timestamp):
-            return self.command_at(timestamp)
-        return self._decision_step(rgb, timestamp, mask, mask_age)
+        return step_navigators([self], [rgb], [timestamp], [mask], [mask_age])[0]
 
     def command_at(self, timestamp: float) -> Command:
         """The command for ``timestamp`` from the latest waypoint, without a new frame (a control
@@ -221,6 +287,30 @@ class Navigator:
         if timestamp - self.last_waypoint_time > self.config.waypoint_timeout_s:
             return self._stop(timestamp, WAYPOINT_TIMEOUT)
         return replace(last, timestamp=float(timestamp), stepped=False)
+
+    def begin_step(self, rgb: np.ndarray, timestamp: float, mask: np.ndarray | None = None, *, mask_age: int = 0,
+                   subgoal: int | None = None) -> FrameRequest | Command:
+        """The first phase of :meth:`step` (used by :func:`step_navigators`): a Command when this frame
+        needs no network (not due, goal reached, no mask yet), else the frame to encode.
+
+        ``subgoal``: follow this node's waypoints instead of localizing by the policy's distances (a
+        privileged localization from outside, e.g. the simulator's true position); the caller then
+        owns the localization and the goal check."""
+        if mask_age < 0:
+            raise ValueError(f"mask_age must be >= 0, got {mask_age}")
+        timestamp = float(timestamp)
+        if self.last_timestamp is not None and timestamp < self.last_timestamp:
+            raise ValueError(
+                f"timestamp {timestamp} is before the previous frame's {self.last_timestamp}; "
+                "call reset() when the clock restarts"
+            )
+        self.last_timestamp = timestamp
+        if subgoal is not None and not 0 <= subgoal <= self.goal_node:
+            raise ValueError(f"subgoal {subgoal} is outside the topomap's nodes 0..{self.goal_node}")
+        request = self._begin(rgb, timestamp, mask, mask_age)
+        if isinstance(request, FrameRequest):
+            request.subgoal = subgoal
+        return request
 
     # ----- internals -----
     def _due_for_decision(self, timestamp: float) -> bool:
@@ -250,32 +340,46 @@ class Navigator:
             return None
         return None if not masks or masks[0] is None else masks[0]
 
-    def _decision_step(self, rgb: np.ndarray, timestamp: float, mask: np.ndarray | None, mask_age: int = 0) -> Command:
+    # The three phases of a step (``step_navigators`` runs them for many navigators, with one
+    # network batch per phase): _begin (what to encode), _accept (the encoded frame joins the
+    # context), _complete (the candidates' outputs become a command).
+    def _begin(self, rgb: np.ndarray, timestamp: float, mask: np.ndarray | None, mask_age: int) -> FrameRequest | Command:
+        if self.reached_goal:
+            return self._stop(timestamp, GOAL_REACHED)
+        if not self._due_for_decision(timestamp):
+            return self.command_at(timestamp)
         self._advance_decision_clock(timestamp)
         cropped = self.preprocess.crop(rgb)
-        rgb_t = self.preprocess.rgb_tensor(cropped)
-        frame_id = self.next_frame_id
+        request = FrameRequest(self.next_frame_id, self.preprocess.rgb_tensor(cropped), timestamp)
         self.next_frame_id += 1
         if not self.with_masks:
-            frame = self.encoder.encode_frame(frame_id, rgb_t)
+            return request
+        mask_np = self._frame_mask(cropped, mask)
+        if mask_np is not None:
+            request.mask = self.preprocess.mask_tensor(mask_np, cropped.shape[:2])
+            request.mask_age = mask_age if mask is not None else 0
+        elif self.held_mask is None:
+            # Nothing to hold yet: the frame cannot enter a SAFER-Nav context.
+            return self._remember(self._stop(timestamp, SEGMENTATION_MISSING, mask_age=None))
         else:
-            mask_np = self._frame_mask(cropped, mask)
-            if mask_np is not None:
-                age = mask_age if mask is not None else 0
-                mask_t = self.preprocess.mask_tensor(mask_np, cropped.shape[:2])
-                frame = self.encoder.encode_frame(frame_id, rgb_t, mask_t, mask_age=age)
-                self.held_mask, self.held_mask_age = (mask_t, frame.seg_tokens), age
-            elif self.held_mask is None:
-                # Nothing to hold yet: the frame cannot enter a SAFER-Nav context.
-                return self._remember(self._stop(timestamp, SEGMENTATION_MISSING, mask_age=None))
-            else:
-                self.held_mask_age += 1
-                held, tokens = self.held_mask
-                frame = self.encoder.encode_frame(frame_id, rgb_t, held, seg_tokens=tokens, mask_age=self.held_mask_age)
+            self.held_mask_age += 1
+            request.mask, request.seg_tokens = self.held_mask
+            request.mask_age = self.held_mask_age
+        return request
+
+    def _accept(self, request: FrameRequest, obs_token: Tensor, seg_tokens: Tensor | None) -> DecisionRequest | Command:
+        frame = self.encoder.remember_frame(request.frame_id, request.rgb, obs_token, request.mask, seg_tokens, request.mask_age)
+        if self.with_masks and request.seg_tokens is None:  # a new mask: it is the one to hold
+            self.held_mask, self.held_mask_age = (request.mask, seg_tokens), request.mask_age
         self._push(frame)
+        self.encoder.cache.retain(f.frame_id for f in self.window)
         if self.with_masks and frame.mask_age > self.config.max_mask_age_frames:
-            return self._remember(self._stop(timestamp, SEGMENTATION_MISSING, mask_age=frame.mask_age))
-        return self._remember(self._decide(timestamp, frame))
+            return self._remember(self._stop(request.timestamp, SEGMENTATION_MISSING, mask_age=frame.mask_age))
+        if request.subgoal is not None:
+            nodes = range(request.subgoal, request.subgoal + 1)
+        else:
+            nodes = navigation.candidate_window(self.closest_node, self.config.radius, self.goal_node)
+        return DecisionRequest(request.timestamp, frame, nodes, self.context(), self.goals.window(nodes), request.subgoal)
 
     def _push(self, frame: EncodedFrame) -> None:
         if not self.window:
@@ -291,29 +395,34 @@ class Navigator:
         self.last_command = command
         return command
 
-    def _blend(self, out: CandidateOutputs) -> tuple[Tensor, float | None]:
-        """(K, H, 4) blended actions in network units and this step's gamma."""
-        if out.seg_action is None or not hasattr(self.policy, "blend"):
+    def _blend(self, out: CandidateOutputs, context: list[EncodedFrame]) -> tuple[Tensor, float | None]:
+        """(K, H, 4) blended actions in network units and this step's gamma, with this navigator's own
+        hysteresis state (so one policy can drive several navigators)."""
+        if out.seg_action is None:
             return out.action, None
-        from lerobot_safernav.modeling_safernav import SaferNavOutput
+        masks = torch.stack([f.mask for f in context])[None]  # (1, T, 1, H, W): shared by all candidates
+        # One gamma per step from the masks; it broadcasts over the K candidates, whose actions
+        # differ only through the goal.
+        self.gamma_prev = self.policy.blend_weight(masks, self.gamma_prev)
+        return blend_actions(out.action, out.seg_action, self.gamma_prev), float(self.gamma_prev.reshape(-1)[0])
 
-        masks = torch.stack([f.mask for f in self.context()])[None]  # (1, T, 1, H, W): shared by all candidates
-        # One gamma per step from the masks (batch 1, so the hysteresis state stays (1,)); it
-        # broadcasts over the K candidates, whose actions differ only through the goal.
-        packed = SaferNavOutput(distance=out.distance[:, None], action=out.action, seg_action=out.seg_action, z=None, seg_tokens=None)
-        blended = self.policy.blend(packed, masks)
-        return blended, float(self.policy.last_gamma.reshape(-1)[0])
-
-    def _decide(self, timestamp: float, frame: EncodedFrame) -> Command:
-        nodes = navigation.candidate_window(self.closest_node, self.config.radius, self.goal_node)
-        out = self.encoder.candidates(self.context(), self.goals.window(nodes))
-        blended, gamma = self._blend(out)
+    def _complete(self, decision: DecisionRequest, out: CandidateOutputs) -> Command:
+        timestamp, frame, nodes = decision.timestamp, decision.frame, decision.nodes
+        blended, gamma = self._blend(out, decision.context)
         chunks = metric_waypoints(blended, self.spacing).cpu().numpy()
         distances = out.distance.cpu().numpy()
-        followed, _ = navigation.chosen_candidate(distances, self.config.close_threshold)
-        loc = navigation.localize_and_choose(
-            distances, chunks, self.closest_node, nodes.start, self.goal_node, self.config.close_threshold, self.config.waypoint_index
-        )
+        if not (np.isfinite(chunks).all() and np.isfinite(distances).all()):
+            logger.error("the policy's outputs are not finite (NaN/inf) at t=%.2f s: stopping", timestamp)
+            self.last_waypoint_time = None
+            return self._remember(self._stop(timestamp, POLICY_NAN, distances=distances, stepped=True, candidate_start=nodes.start))
+        if decision.subgoal is not None:  # the caller localizes: follow its node
+            followed = 0
+            loc = navigation.Localization(np.array(chunks[0, self.config.waypoint_index]), self.closest_node, False)
+        else:
+            followed, _ = navigation.chosen_candidate(distances, self.config.close_threshold)
+            loc = navigation.localize_and_choose(
+                distances, chunks, self.closest_node, nodes.start, self.goal_node, self.config.close_threshold, self.config.waypoint_index
+            )
         self.closest_node, self.reached_goal = loc.closest_node, loc.reached_goal
         self.steps += 1
         extras = dict(
@@ -329,7 +438,7 @@ class Navigator:
         )
         if loc.reached_goal:
             self.last_waypoint_time = None
-            return self._stop(timestamp, GOAL_REACHED, **extras)
+            return self._remember(self._stop(timestamp, GOAL_REACHED, **extras))
         v, w = navigation.pd_controller(loc.waypoint, dt=self.dt, max_v=self.config.max_v, max_w=self.config.max_w)
         self.last_waypoint_time = timestamp
-        return Command(v, w, False, self.closest_node, timestamp=timestamp, **extras)
+        return self._remember(Command(v, w, False, self.closest_node, timestamp=timestamp, **extras))

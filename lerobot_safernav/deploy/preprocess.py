@@ -3,7 +3,7 @@
 Training frames went through dataset conversion: ViNT's centre crop to 4:3, segmentation of the
 *cropped full-resolution* frame, then PIL resize of the RGB (ViNT's filter) and nearest resize of
 the mask to 85x64, then the policy processor's ImageNet normalization and mask binarization. The
-runtime repeats those steps with the same functions (``image_ops`` and ``processor_safernav``),
+runtime repeats those steps with the same functions (``image_ops`` and ``processor_navigation``),
 so a deployed policy sees the pixels it was trained on. (ViNT's own ``transform_images`` skips the
 centre crop at deployment; for a 4:3 camera that makes no difference, for others it does.)
 """
@@ -16,7 +16,7 @@ from torch import Tensor
 
 from lerobot_safernav import schema
 from lerobot_safernav.image_ops import center_crop_to_aspect, resize_mask_nearest, resize_rgb
-from lerobot_safernav.processor_safernav import SaferNavObservationProcessorStep
+from lerobot_safernav.processor_navigation import NavigationObservationProcessorStep
 
 
 def check_rgb_frame(rgb: np.ndarray, what: str = "frame") -> np.ndarray:
@@ -38,7 +38,7 @@ class FramePreprocessor:
     ):
         self.height, self.width = int(height), int(width)
         self.device, self.dtype = torch.device(device), dtype
-        self.step = SaferNavObservationProcessorStep(image_height=self.height, image_width=self.width)
+        self.step = NavigationObservationProcessorStep(image_height=self.height, image_width=self.width)
 
     def crop(self, rgb: np.ndarray) -> np.ndarray:
         """The 4:3 centre crop of a camera frame: what the segmenter sees."""

@@ -11,6 +11,8 @@ random batch, as a short training run would, so activations are O(1) and inputs 
 
 from __future__ import annotations
 
+import dataclasses
+
 import torch
 from torch import nn
 
@@ -35,7 +37,7 @@ def calibrate_batchnorm(model: nn.Module, batch: int = 4, seed: int = 0) -> nn.M
     context = torch.randn(batch, frames, 3, height, width, generator=generator)
     goal = torch.randn(batch, 3, height, width, generator=generator)
     model.train()
-    if hasattr(model, "seg_branch"):
+    if model.uses_masks:
         masks = (torch.rand(batch, frames, 1, height, width, generator=generator) > 0.4).float()
         # Through the sub-modules, not model(...), so a frozen backbone's no_grad wrapper is irrelevant.
         backbone(context, goal)
@@ -48,22 +50,15 @@ def calibrate_batchnorm(model: nn.Module, batch: int = 4, seed: int = 0) -> nn.M
 
 
 def random_policy(kind: str = "safernav", seed: int = 0, **config_overrides):
-    """A random-init policy with calibrated BatchNorm, in eval mode (``kind``: safernav | vint)."""
+    """A random-init policy of type ``kind`` (safernav, vint, ...) with calibrated BatchNorm, in eval mode."""
+    from lerobot.policies.factory import get_policy_class
+
     torch.manual_seed(seed)
-    if kind == "safernav":
-        from lerobot_safernav.configuration_safernav import SaferNavConfig as config_cls
-        from lerobot_safernav.modeling_safernav import SaferNavPolicy as policy_cls
-
-        inputs, outputs = schema.policy_features()
-        config_overrides.setdefault("allow_random_backbone", True)  # random on purpose
-    elif kind == "vint":
-        from lerobot_safernav.configuration_vint import ViNTConfig as config_cls
-        from lerobot_safernav.modeling_vint import ViNTPolicy as policy_cls
-
-        inputs, outputs = schema.policy_features(with_mask=False)
-    else:
-        raise ValueError(f"unknown policy kind '{kind}'; expected 'safernav' or 'vint'")
+    policy_class = get_policy_class(kind)
+    inputs, outputs = schema.policy_features()  # a policy that reads no masks drops them (validate_features)
     config_overrides.setdefault("device", "cpu")
-    policy = policy_cls(config_cls(input_features=inputs, output_features=outputs, **config_overrides))
+    if "allow_random_backbone" in {f.name for f in dataclasses.fields(policy_class.config_class)}:
+        config_overrides.setdefault("allow_random_backbone", True)  # random on purpose
+    policy = policy_class(policy_class.config_class(input_features=inputs, output_features=outputs, **config_overrides))
     calibrate_batchnorm(policy.model, seed=seed)
     return policy.eval()

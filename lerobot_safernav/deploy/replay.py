@@ -379,18 +379,10 @@ def summarize(commands: Sequence[Command]) -> list[dict]:
 
 
 def load_policy(path: str):
-    """A ``safernav`` or ``vint`` checkpoint folder or Hub id, by the ``type`` its config records."""
-    import lerobot_safernav  # noqa: F401  (registers the policy types)
-    from lerobot.configs.policies import PreTrainedConfig
+    """A ``safernav`` or ``vint`` checkpoint folder or Hub id (``check_checkpoint.load_policy``)."""
+    from lerobot_safernav.check_checkpoint import load_policy as load_checkpoint
 
-    kind = PreTrainedConfig.from_pretrained(path).type
-    if kind == "safernav":
-        from lerobot_safernav.modeling_safernav import SaferNavPolicy as cls
-    elif kind == "vint":
-        from lerobot_safernav.modeling_vint import ViNTPolicy as cls
-    else:
-        raise ValueError(f"'{path}' is a '{kind}' policy; replay runs 'safernav' and 'vint' policies")
-    return cls.from_pretrained(path)
+    return load_checkpoint(path)[0]
 
 
 @cli_main("safernav-replay")

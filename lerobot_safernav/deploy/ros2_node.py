@@ -158,7 +158,7 @@ def build_navigator(params: NodeParameters):
         from lerobot_safernav.segmentation import make_segmenter
 
         segmenter = make_segmenter(params.segmenter, device=params.device or None, batch_size=1)
-    elif policy.name == "safernav":
+    elif policy.config.uses_masks:
         raise ValueError("a safernav policy needs traversability masks: set the 'segmenter' parameter")
     return Navigator(policy, navigation.Topomap.from_folder(params.topomap_dir), segmenter, config=params.navigator_config())
 

@@ -11,10 +11,13 @@
 """
 
 from .camera import ROBOTS, CameraModel, RobotSpec, get_robot
-from .expert import ExpertRollout, PurePursuit, plan_path, run_expert
+from .dynamic import DynamicObstacle
+from .expert import ExpertRollout, PurePursuit, run_expert
+from .layouts import Layout, cy_layout, make_layout, random_layout, te_layout
+from .planning import plan_path
 from .render import Frame, Renderer, render_frame
 from .robot import CollisionCounter, DiffDriveRobot, StepResult
-from .world import DynamicObstacle, Layout, World, cy_layout, make_layout, random_layout, te_layout
+from .scene import World
 
 __all__ = [
     "ROBOTS",

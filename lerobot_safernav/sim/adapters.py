@@ -4,8 +4,10 @@ An adapter sees the robot's :class:`~.env.SimObservation` each 4 Hz step and ret
 :class:`Decision` (velocity command, localization, whether it claims the goal node).
 
 * :class:`PolicyAdapter`: a ``vint`` or ``safernav`` checkpoint driven by the deployment runtime
-  (``lerobot_safernav.deploy.Navigator``), so the simulator runs exactly what a robot runs:
-  context frames 0.25 s apart, per-frame encoder caching and one batch over the candidate nodes,
+  (``lerobot_safernav.deploy.Navigator``), so the simulator runs exactly what a robot runs: a
+  decision every 4 Hz step on a context of frames 1/fps apart (the policy's training spacing),
+  per-frame encoder caching and one batch over the candidate nodes (and over concurrent trials,
+  :func:`act_batched`),
   SAFER-Nav's blending with hysteresis, ViNT's localization (radius 4, close threshold 3, waypoint
   2) and PD controller at 0.2 m/s / 0.8 rad/s. SAFER-Nav receives the simulator's exact masks (the
   paper's OneFormer masks are not modelled). The paper's two ablations are ``safernav`` checkpoints
@@ -13,10 +15,9 @@ An adapter sees the robot's :class:`~.env.SimObservation` each 4 Hz step and ret
   or ``use_direct_path=False`` (seg-only branch only); the adapter needs nothing special for them.
 * :class:`CareAdapter`: the same, with CARE's APF rotation of the followed trajectory from the
   simulator's depth before the PD controller (``care.py``).
-* :class:`SubgoalPolicyAdapter`: ``lerobot-eval``'s protocol (the env's): the subgoal comes from
-  privileged localization (ViNT's rule on the true distances, ``env.privileged_subgoal``) and the
-  waypoints from the policy's own ``predict_action_chunk`` through its saved preprocessor; CARE
-  optional. It separates the action path from the distance head (``--localization privileged``).
+  With ``privileged=True`` the subgoal comes from the true route position instead (ViNT's rule on
+  the true distances, ``env.privileged_subgoal``: what the env gives ``lerobot-eval``), which
+  separates the action path from the distance head (``--localization privileged``).
 * :class:`OracleAdapter` (privileged): A* on the true map with the obstacles + pure pursuit,
   localization from the true route position. An upper bound and a check of the harness.
 * :class:`RouteFollowerAdapter` (privileged, blind): pure pursuit along the recorded obstacle-free
@@ -25,16 +26,16 @@ An adapter sees the robot's :class:`~.env.SimObservation` each 4 Hz step and ret
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
-import torch
 
 from lerobot_safernav import navigation
 
 from .care import CARE_PARAMS, CareParams, care_correct
 from .env import DT, CorridorTask, SimObservation, privileged_subgoal
-from .expert import PurePursuit, add_box_clearance, clearance_map, inflation_radius, plan_on_grid
+from .expert import PurePursuit, ReplanningTracker
 
 
 @dataclass
@@ -50,6 +51,7 @@ class Decision:
     gamma: float | None = None  # SAFER-Nav's blend weight
     correction: float | None = None  # CARE's rotation [rad]
     distances: np.ndarray | None = None  # predicted temporal distances of the candidate nodes
+    failure: str | None = None  # the method cannot go on (e.g. "policy_nan"): the runner ends the trial
 
 
 class Adapter:
@@ -73,24 +75,30 @@ class LocalizationSettings:
 
 
 class PolicyAdapter(Adapter):
-    """A ``vint`` / ``safernav`` policy through ``deploy.Navigator`` over the trial's topomap."""
+    """A ``vint`` / ``safernav`` policy through ``deploy.Navigator`` over the trial's topomap.
 
-    def __init__(self, policy, name: str, settings: LocalizationSettings | None = None):
+    ``privileged``: the subgoal comes from the true route position (ViNT's rule on the true
+    distances, :func:`~.env.privileged_subgoal`: the env's protocol under ``lerobot-eval``) and the
+    navigator follows that node's waypoints; this separates the action path from the distance head
+    (``--localization privileged``). Otherwise the navigator localizes by the policy's distances."""
+
+    def __init__(self, policy, name: str, settings: LocalizationSettings | None = None, *, privileged: bool = False):
         from lerobot_safernav.deploy import NavigatorConfig
 
         self.policy = policy.eval()
         self.name = name
         self.settings = settings or LocalizationSettings()
+        self.privileged = privileged
+        # The simulator steps at 4 Hz: one decision per step; the context keeps the policy's own
+        # frame spacing (1/fps: 0.25 s for 4 Hz data, 1 s for the 0.2 m-per-step study data).
         self.navigator_config = NavigatorConfig(
             waypoint_index=self.settings.waypoint_index, close_threshold=self.settings.close_threshold, radius=self.settings.radius,
-            encoder_backend=self.settings.encoder_backend,
+            encoder_backend=self.settings.encoder_backend, decision_rate_hz=1.0 / DT,
         )
         self.navigator = None
         self._topomap_id = None
-
-    @property
-    def uses_masks(self) -> bool:
-        return self.policy.name == "safernav"
+        self.closest = 0
+        self.subgoal: int | None = None
 
     def reset(self, task: CorridorTask) -> None:
         from lerobot_safernav.deploy import Navigator
@@ -102,13 +110,59 @@ class PolicyAdapter(Adapter):
             self.navigator = Navigator(self.policy, topomap, config=self.navigator_config)
             self._topomap_id = id(topomap)
         self.navigator.reset()
+        self.closest, self.subgoal = 0, None
 
-    def command(self, obs: SimObservation):
-        return self.navigator.step(obs.rgb, obs.time, mask=obs.traversable if self.uses_masks else None)
+    def mask_of(self, obs: SimObservation):
+        return obs.traversable if self.policy.config.uses_masks else None
+
+    def localize(self) -> Decision | None:
+        """Privileged mode: the subgoal and localization from the true position, and the goal claim
+        (a Decision) once the localization is the goal node. None otherwise."""
+        if not self.privileged:
+            return None
+        s = self.settings
+        self.subgoal, self.closest = privileged_subgoal(self.task, self.closest, s.radius, s.close_threshold,
+                                                        self.policy.config.metric_waypoint_spacing)
+        return Decision(0.0, 0.0, self.closest, True) if self.closest == self.task.recorded.goal_node else None
 
     def act(self, obs: SimObservation) -> Decision:
-        cmd = self.command(obs)
-        return Decision(cmd.v, cmd.w, cmd.closest_node, cmd.reached_goal, cmd.waypoint, cmd.chunk, cmd.gamma, None, cmd.distances)
+        return act_batched([self], [obs])[0]
+
+    def decision_from(self, cmd, obs: SimObservation) -> Decision:
+        """The step's decision from the navigator's command (CARE corrects it first)."""
+        return Decision(cmd.v, cmd.w, self.closest if self.privileged else cmd.closest_node, cmd.reached_goal, cmd.waypoint,
+                        cmd.chunk, cmd.gamma, None, cmd.distances, failure=failure_of(cmd))
+
+
+def failure_of(cmd) -> str | None:
+    """A navigator stop that ends a simulated trial: non-finite policy outputs."""
+    from lerobot_safernav.deploy.navigator import POLICY_NAN
+
+    return POLICY_NAN if cmd.stopped_reason == POLICY_NAN else None
+
+
+def act_batched(adapters: list[Adapter], observations: list[SimObservation]) -> list[Decision]:
+    """``adapter.act(obs)`` for each pair, with the navigators of adapters that drive the same policy
+    stepped together (``deploy.step_navigators``: one network batch for all their trials)."""
+    from lerobot_safernav.deploy.navigator import step_navigators
+
+    decisions: list[Decision | None] = [None] * len(adapters)
+    groups: dict[int, list[int]] = {}
+    for i, adapter in enumerate(adapters):
+        if not isinstance(adapter, PolicyAdapter):
+            decisions[i] = adapter.act(observations[i])
+        elif (claim := adapter.localize()) is not None:
+            decisions[i] = claim
+        else:
+            groups.setdefault(id(adapter.policy), []).append(i)
+    for members in groups.values():
+        obs = [observations[i] for i in members]
+        commands = step_navigators([adapters[i].navigator for i in members], [o.rgb for o in obs], [o.time for o in obs],
+                                   [adapters[i].mask_of(o) for i, o in zip(members, obs)],
+                                   subgoals=[adapters[i].subgoal for i in members])
+        for i, cmd, o in zip(members, commands, obs):
+            decisions[i] = adapters[i].decision_from(cmd, o)
+    return decisions
 
 
 def pd_command(waypoint: np.ndarray, task: CorridorTask) -> tuple[float, float]:
@@ -125,64 +179,19 @@ def care_waypoints(chunk: np.ndarray, obs: SimObservation, task: CorridorTask, p
 class CareAdapter(PolicyAdapter):
     """ViNT (or any policy) + CARE's repulsive rotation of the followed waypoints."""
 
-    def __init__(self, policy, name: str, robot: str, settings: LocalizationSettings | None = None, params: CareParams | None = None):
-        super().__init__(policy, name, settings)
+    def __init__(self, policy, name: str, robot: str, settings: LocalizationSettings | None = None, params: CareParams | None = None,
+                 *, privileged: bool = False):
+        super().__init__(policy, name, settings, privileged=privileged)
         self.params = params or CARE_PARAMS[robot]
 
-    def act(self, obs: SimObservation) -> Decision:
-        cmd = self.command(obs)
+    def decision_from(self, cmd, obs: SimObservation) -> Decision:
+        decision = super().decision_from(cmd, obs)
         if cmd.stopped or cmd.chunk is None:
-            return Decision(cmd.v, cmd.w, cmd.closest_node, cmd.reached_goal, cmd.waypoint, cmd.chunk, cmd.gamma, None, cmd.distances)
+            return decision
         chunk, angle = care_waypoints(cmd.chunk, obs, self.task, self.params)
         waypoint = chunk[self.settings.waypoint_index]
         v, w = pd_command(waypoint, self.task)
-        return Decision(v, w, cmd.closest_node, cmd.reached_goal, waypoint, chunk, cmd.gamma, angle, cmd.distances)
-
-
-class SubgoalPolicyAdapter(Adapter):
-    """A policy driven as ``lerobot-eval`` drives it in the env: privileged subgoal, the policy's
-    ``predict_action_chunk`` on its preprocessed observation, waypoint 2, PD controller."""
-
-    def __init__(self, policy, preprocessor, name: str, settings: LocalizationSettings | None = None, care: CareParams | None = None):
-        self.policy = policy.eval()
-        self.preprocessor = preprocessor
-        self.name = name
-        self.settings = settings or LocalizationSettings()
-        self.care = care
-
-    def reset(self, task: CorridorTask) -> None:
-        super().reset(task)
-        self.policy.reset()
-        self.closest = 0
-
-    def batch(self, obs: SimObservation, goal: np.ndarray) -> dict:
-        """The observation as LeRobot hands it to a policy: (3, H, W) floats in [0, 1]."""
-        from lerobot_safernav import schema
-
-        def chw(image: np.ndarray) -> torch.Tensor:
-            return torch.from_numpy(np.array(image)).permute(2, 0, 1).float() / 255.0  # a copy: topomap images are read-only
-
-        return self.preprocessor({
-            schema.IMAGE_KEY: chw(obs.rgb),
-            schema.MASK_KEY: chw(schema.mask_to_image(obs.traversable)),
-            schema.GOAL_IMAGE_KEY: chw(goal),
-        })
-
-    def act(self, obs: SimObservation) -> Decision:
-        s = self.settings
-        subgoal, self.closest = privileged_subgoal(self.task, self.closest, s.radius, s.close_threshold)
-        if self.closest == self.task.recorded.goal_node:
-            return Decision(0.0, 0.0, self.closest, True)
-        with torch.no_grad():
-            chunk = self.policy.predict_action_chunk(self.batch(obs, self.task.recorded.topomap[subgoal]))[0].cpu().numpy()
-        gamma = getattr(self.policy, "last_gamma", None)
-        gamma = None if gamma is None else float(gamma.reshape(-1)[0])
-        angle = None
-        if self.care is not None:
-            chunk, angle = care_waypoints(chunk, obs, self.task, self.care)
-        waypoint = chunk[s.waypoint_index]
-        v, w = pd_command(waypoint, self.task)
-        return Decision(v, w, self.closest, False, waypoint, chunk, gamma, angle)
+        return dataclasses.replace(decision, v=v, w=w, waypoint=waypoint, chunk=chunk, correction=angle)
 
 
 class _PrivilegedAdapter(Adapter):
@@ -217,38 +226,20 @@ class RouteFollowerAdapter(_PrivilegedAdapter):
 
 class OracleAdapter(_PrivilegedAdapter):
     """A* + pure pursuit on the true map (static obstacles; a moving one is added where it is now,
-    re-planned when it has moved 10 cm within 2.5 m, waiting while it blocks the way)."""
+    re-planned when it has moved 10 cm within 2.5 m, waiting while it blocks the way: the expert's
+    :class:`~.expert.ReplanningTracker`)."""
 
     name = "oracle"
 
     def reset(self, task: CorridorTask) -> None:
         super().reset(task)
-        dynamic = task.layout.dynamic
-        self.static_grid = clearance_map(task.layout.world, ignore_ids=[dynamic.object_id] if dynamic else [])
-        self.inflation = inflation_radius(task.robot_spec)
-        self.tracker = PurePursuit(plan_on_grid(self.static_grid, task.robot.pose[:2], task.goal_xy, self.inflation), task.robot_spec)
-        self.planned_at = None
-        self.waiting = False
-
-    def _replan_around_moving_obstacle(self) -> None:
-        dynamic = self.task.layout.dynamic
-        box = self.task.layout.world.box(dynamic.object_id)
-        near = np.linalg.norm(box.center - self.task.robot.pose[:2]) < 2.5
-        moved = self.planned_at is None or np.linalg.norm(box.center - self.planned_at) > 0.1
-        if near and (moved or self.waiting):
-            grid = add_box_clearance(self.static_grid, box)
-            try:
-                self.tracker = PurePursuit(plan_on_grid(grid, self.task.robot.pose[:2], self.task.goal_xy, self.inflation), self.task.robot_spec)
-                self.waiting = False
-            except RuntimeError:
-                self.waiting = True
-            self.planned_at = box.center.copy()
+        self.planner = ReplanningTracker.on_layout(task.layout, task.robot_spec, task.robot.pose[:2], task.goal_xy)
 
     def act(self, obs: SimObservation) -> Decision:
-        if self.task.layout.dynamic is not None:
-            self._replan_around_moving_obstacle()
-        v, w = (0.0, 0.0) if self.waiting else self.tracker.command(self.task.robot.pose)
-        return self.decide(v, w)
+        dynamic = self.task.layout.dynamic
+        if dynamic is not None:
+            self.planner.observe(self.task.layout.world.box(dynamic.object_id), self.task.robot.pose[:2])
+        return self.decide(*self.planner.command(self.task.robot.pose))
 
 
 def load_policy(path: str, device: str = "cpu"):

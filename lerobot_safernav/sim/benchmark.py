@@ -41,12 +41,12 @@ from .adapters import (
     OracleAdapter,
     PolicyAdapter,
     RouteFollowerAdapter,
-    SubgoalPolicyAdapter,
     load_policy,
 )
 from .care import CARE_PARAMS
 from .env import TOPOMAP_EVERY, CorridorTask, ScenarioSpec, TaskSettings
-from .runner import EpisodeResult, run_episode
+from .runner import EpisodeResult, run_episodes
+from .stats import bootstrap_mean_interval, spl, wilson_interval
 
 ROBOT_LABELS = {"robomaster": "RoboMaster", "turtlebot4": "TurtleBot4", "locobot": "LoCoBot"}
 SCENARIO_LABELS = {"corner_appear": "(i) Corner-appear", "front_approach": "(ii) Front-approach"}
@@ -85,6 +85,8 @@ class BenchmarkSettings:
     robots: list[str] = field(default_factory=lambda: ["robomaster", "turtlebot4", "locobot"])
     envs: list[str] = field(default_factory=lambda: ["te", "cy"])
     trials: int = 10
+    obstacles: bool = True  # False: the obstacle-free corridors (the gates' check that a policy navigates)
+    random_length_range: tuple[float, float] | None = None  # route lengths of the "random" env (None: 8-25 m)
     dynamic: list[str] = field(default_factory=lambda: ["corner_appear", "front_approach"])
     dynamic_robots: list[str] = field(default_factory=lambda: ["robomaster"])
     dynamic_trials: int | None = None  # None: ``trials``
@@ -131,12 +133,11 @@ def make_adapter(method: str, robot: str, policies: dict, localization: Localiza
         return OracleAdapter()
     if method == "route":
         return RouteFollowerAdapter()
-    policy, preprocessor = policies[spec.checkpoint]
-    if mode == "privileged":
-        return SubgoalPolicyAdapter(policy, preprocessor, method, localization, CARE_PARAMS[robot] if spec.care else None)
+    policy, _ = policies[spec.checkpoint]
+    privileged = mode == "privileged"
     if spec.care:
-        return CareAdapter(policy, method, robot, localization)
-    return PolicyAdapter(policy, method, localization)
+        return CareAdapter(policy, method, robot, localization, privileged=privileged)
+    return PolicyAdapter(policy, method, localization, privileged=privileged)
 
 
 def trial_seed(seed: int, env: str, trial: int, stream: int) -> int:
@@ -157,17 +158,23 @@ def _mean_std(values: list[float]) -> tuple[float | None, float | None]:
 
 def aggregate(results: list[EpisodeResult]) -> dict:
     """Paper metrics of one method in one setting. Collisions, distance and time over the
-    successful runs (the paper's Table 1, N/A without one); collisions over all runs too."""
+    successful runs (the paper's Table 1, N/A without one); collisions over all runs too; and what
+    the paper leaves out: 95 % intervals (Wilson for rates, bootstrap for collisions per run) and SPL."""
     successes = [r for r in results if r.success]
     dist_mean, dist_std = _mean_std([r.path_length for r in successes])
     time_mean, time_std = _mean_std([r.time for r in successes])
+    with_collision = sum(r.collisions > 0 for r in results)
     return {
         "trials": len(results),
         "successes": len(successes),
         "goal_rate": len(successes) / len(results) if results else 0.0,
+        "goal_rate_ci95": wilson_interval(len(successes), len(results)),
+        "collisions_per_run_ci95": bootstrap_mean_interval([r.collisions for r in results]),
+        "trials_with_collision_ci95": wilson_interval(with_collision, len(results)),
+        "spl": spl([r.success for r in results], [r.reference_length for r in results], [r.path_length for r in results]),
         "collisions_per_success": float(np.mean([r.collisions for r in successes])) if successes else None,
         "collisions_per_run": float(np.mean([r.collisions for r in results])) if results else None,
-        "trials_with_collision": sum(r.collisions > 0 for r in results),
+        "trials_with_collision": with_collision,
         "distance_mean": dist_mean,
         "distance_std": dist_std,
         "time_mean": time_mean,
@@ -239,15 +246,28 @@ def ablation_table(static: dict, methods: list[str], robots: list[str], envs: li
     return "\n".join(lines)
 
 
+def _interval(ci: tuple[float, float], scale: float = 1.0, digits: int = 2) -> str:
+    low, high = ci
+    if math.isnan(low):
+        return "N/A"
+    return f"[{scale * low:.{digits}f}, {scale * high:.{digits}f}]"
+
+
 def details_table(groups: dict[tuple[str, str, str], dict]) -> str:
-    """Every (robot, env, method): successes, collisions over all runs, how the runs ended."""
-    lines = ["**Run details.** Collisions per run over all runs; end reasons: goal_node (claimed within 0.75 m of the goal), "
-             "false_arrival (claimed farther), stuck, timeout.", "",
-             "| Robot | Env | Method | Goal | #Coll./run | trials with coll. | end reasons |", "|---|---|---|---|---|---|---|"]
+    """Every (robot, env, method): successes with a 95 % Wilson interval, collisions per run over all
+    runs with a 95 % bootstrap interval, SPL, and how the runs ended."""
+    lines = ["**Run details.** Goal rate with its 95 % Wilson interval; collisions per run over all runs with a 95 % "
+             "bootstrap interval; SPL (success weighted by path length, L = the planner's path around the static "
+             "obstacles); end reasons: goal_node (claimed within 0.75 m of the goal), false_arrival (claimed farther), "
+             "stuck, timeout, policy_nan (the policy's output was not finite).", "",
+             "| Robot | Env | Method | Goal | Goal % [95 % CI] | #Coll./run [95 % CI] | SPL | trials with coll. | end reasons |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for (robot, env, method), a in groups.items():
         reasons = ", ".join(f"{k} {v}" for k, v in sorted(a["end_reasons"].items()))
         lines.append(f"| {ROBOT_LABELS.get(robot, robot)} | {env} | {METHODS[method].label} | {a['successes']}/{a['trials']} | "
-                     f"{_num(a['collisions_per_run'])} | {a['trials_with_collision']}/{a['trials']} | {reasons} |")
+                     f"{100 * a['goal_rate']:.0f} {_interval(a['goal_rate_ci95'], 100, 0)} | "
+                     f"{_num(a['collisions_per_run'])} {_interval(a['collisions_per_run_ci95'])} | {_num(a['spl'])} | "
+                     f"{a['trials_with_collision']}/{a['trials']} | {reasons} |")
     return "\n".join(lines)
 
 
@@ -302,7 +322,7 @@ def draw_map(ax, layout, nodes: np.ndarray | None = None) -> None:
     from matplotlib.patches import Polygon
 
     from .geometry import rect_corners
-    from .world import KIND_BOX, KIND_ROBOT
+    from .scene import KIND_BOX, KIND_ROBOT
 
     for box in layout.world.boxes:
         corners = rect_corners(box.center, box.half_size, np.array([box.yaw]))[0]
@@ -398,27 +418,31 @@ def _log(message: str) -> None:
     print(message, flush=True)
 
 
-def run_settings(label: str, spec: ScenarioSpec, robot: str, trials: int, methods: list[str], adapters: dict,
+def run_settings(label: str, spec: ScenarioSpec, robot: str, trials: int, methods: list[str], policies: dict,
                  settings: BenchmarkSettings, size: tuple[int, int], out: Path, counter: list[int], total: int) -> list[EpisodeResult]:
-    """All trials of all methods in one robot x scenario; one trajectory plot per trial."""
-    task = CorridorTask(spec, robot, _task_settings(settings, *size))
-    results = []
-    for trial in range(trials):
-        obstacle_seed = trial_seed(settings.seed, label, trial, 0)
-        start_seed = trial_seed(settings.seed, label, trial, 1)
-        trial_results = []
-        for method in methods:
-            result = run_episode(task, adapters[(method, robot)], obstacle_seed=obstacle_seed, start_seed=start_seed, trial=trial, env_name=label)
+    """All trials of all methods in one robot x scenario: per method, its trials run as one batch
+    (``runner.run_episodes``); one trajectory plot per trial."""
+    seeds = [(trial_seed(settings.seed, label, t, 0), trial_seed(settings.seed, label, t, 1), t) for t in range(trials)]
+    localization = LocalizationSettings(settings.radius, settings.close_threshold, settings.waypoint_index)
+    by_trial: dict[int, list[EpisodeResult]] = defaultdict(list)
+    tasks = []
+    for method in methods:
+        tasks = [CorridorTask(spec, robot, _task_settings(settings, *size)) for _ in seeds]
+        adapters = [make_adapter(method, robot, policies, localization, settings.localization) for _ in seeds]
+        for result in run_episodes(tasks, adapters, seeds, env_name=label):
             counter[0] += 1
-            _log(f"[{counter[0]}/{total}] {robot} {label} trial {trial} {method}: {'goal' if result.success else result.end_reason}, "
-                 f"{result.collisions} coll., {result.path_length:.1f} m, {result.time:.0f} s sim, {result.wall_time:.1f} s wall")
-            trial_results.append(result)
-        if settings.plots:
+            _log(f"[{counter[0]}/{total}] {robot} {label} trial {result.trial} {method}: "
+                 f"{'goal' if result.success else result.end_reason}, {result.collisions} coll., {result.path_length:.1f} m, "
+                 f"{result.time:.0f} s sim, {result.wall_time:.1f} s wall per trial")
+            by_trial[result.trial].append(result)
+    if settings.plots and tasks:
+        for trial, (obstacle_seed, start_seed, _) in enumerate(seeds):
+            task = tasks[trial]
+            task.reset(obstacle_seed, np.random.default_rng(start_seed))  # the trial's layout, for the map
             title = f"{ROBOT_LABELS.get(robot, robot)} {label}, trial {trial} (obstacle seed {obstacle_seed})"
-            save_trajectories(out / "trajectories" / f"{robot}_{label}_trial{trial}.png", task.layout, trial_results, title,
+            save_trajectories(out / "trajectories" / f"{robot}_{label}_trial{trial}.png", task.layout, by_trial[trial], title,
                               nodes=task.recorded.node_poses)
-        results += trial_results
-    return results
+    return [r for t in sorted(by_trial) for r in by_trial[t]]
 
 
 def run_benchmark(checkpoints: dict[str, str], methods: list[str], settings: BenchmarkSettings, out_dir: str | Path) -> BenchmarkReport:
@@ -436,9 +460,6 @@ def run_benchmark(checkpoints: dict[str, str], methods: list[str], settings: Ben
     checkpoint_info = {role: {"path": str(checkpoints[role]), **check_checkpoint_role(checkpoints[role], role)} for role in sorted(needed)}
     policies = {role: load_policy(checkpoints[role], settings.device) for role in sorted(needed)}
     size = _input_size(policies)
-    localization = LocalizationSettings(settings.radius, settings.close_threshold, settings.waypoint_index)
-    robots = list(dict.fromkeys(settings.robots + (settings.dynamic_robots if settings.dynamic else [])))
-    adapters = {(m, r): make_adapter(m, r, policies, localization, settings.localization) for m in methods for r in robots}
     dynamic_trials = settings.trials if settings.dynamic_trials is None else settings.dynamic_trials
     total = len(methods) * (len(settings.robots) * len(settings.envs) * settings.trials
                             + len(settings.dynamic_robots) * len(settings.dynamic) * dynamic_trials)
@@ -446,12 +467,17 @@ def run_benchmark(checkpoints: dict[str, str], methods: list[str], settings: Ben
     results: list[EpisodeResult] = []
     for robot in settings.robots:
         for env in settings.envs:
-            results += run_settings(env.upper(), ScenarioSpec(env), robot, settings.trials, methods, adapters, settings, size, out, counter, total)
+            # randomized corridors are held out: a new corridor per trial, with out-of-distribution boxes as TE/CY's
+            kwargs = (("ood", True),) if env == "random" else ()
+            if env == "random" and settings.random_length_range is not None:
+                kwargs += (("length_range", tuple(settings.random_length_range)),)
+            spec = ScenarioSpec(env, obstacles=settings.obstacles, layout_kwargs=kwargs)
+            results += run_settings(env.upper(), spec, robot, settings.trials, methods, policies, settings, size, out, counter, total)
     if dynamic_trials > 0:
         for robot in settings.dynamic_robots:
             for scenario in settings.dynamic:
                 spec = ScenarioSpec("cy", obstacles=False, dynamic=scenario)
-                results += run_settings(spec.name, spec, robot, dynamic_trials, methods, adapters, settings, size, out, counter, total)
+                results += run_settings(spec.name, spec, robot, dynamic_trials, methods, policies, settings, size, out, counter, total)
     report = summarize(results, methods, settings, time.perf_counter() - started)
     write_outputs(out, report, methods, settings, checkpoint_info)
     return report

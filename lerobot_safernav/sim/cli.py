@@ -47,9 +47,29 @@ def main(argv=None) -> None:
 
     add_benchmark_parser(commands)
 
+    study = commands.add_parser("study", help="the paper's comparison in the simulator: data, training, gates, benchmark, report "
+                                "(every stage resumable)")
+    study.add_argument("--scale", choices=["demo", "full"], default="full", help="demo: a pipeline check at toy size")
+    study.add_argument("--out", default="results/sim_study", help="small results: tables.md, results.json, plots")
+    study.add_argument("--work", default="outputs/sim_study", help="datasets and checkpoints")
+    study.add_argument("--stages", default=None, help="comma-separated subset of the stages (default: all, in order)")
+    study.add_argument("--redo", default="", help="comma-separated stages to run again although marked done")
+    study.add_argument("--threads", type=int, default=2, help="torch threads of training and evaluation")
+    study.add_argument("--seed", type=int, default=0)
+
     args = parser.parse_args(argv)
     if args.command == "benchmark":
         run_benchmark_command(args)
+        return
+    if args.command == "study":
+        from .study import run_study
+
+        import torch
+
+        torch.set_num_threads(args.threads)
+        study = run_study(args.scale, args.out, args.work, stages=_names(args.stages) if args.stages else None,
+                          redo=_names(args.redo), threads=args.threads, seed=args.seed)
+        print(f"study ({args.scale}) done: {study.out}/tables.md")
         return
     if args.command == "generate":
         from .datagen import generate_dataset
@@ -93,6 +113,8 @@ def add_benchmark_parser(commands) -> None:
     bench.add_argument("--robots", default="robomaster,turtlebot4,locobot")
     bench.add_argument("--envs", default="te,cy")
     bench.add_argument("--trials", type=int, default=10, help="trials per robot x env (the paper: 10)")
+    bench.add_argument("--obstacles", action=argparse.BooleanOptionalAction, default=True,
+                       help="OOD boxes in TE/CY (the paper's static setting); --no-obstacles: the bare corridors")
     bench.add_argument("--dynamic", default="corner_appear,front_approach", help='dynamic CY scenarios, or "none"')
     bench.add_argument("--dynamic-robots", default="robomaster")
     bench.add_argument("--dynamic-trials", type=int, default=None, help="default: --trials")
@@ -128,7 +150,7 @@ def run_benchmark_command(args) -> None:
 
         torch.set_num_threads(args.threads)
     settings = BenchmarkSettings(
-        robots=_names(args.robots), envs=_names(args.envs), trials=args.trials, dynamic=_names(args.dynamic),
+        robots=_names(args.robots), envs=_names(args.envs), trials=args.trials, obstacles=args.obstacles, dynamic=_names(args.dynamic),
         dynamic_robots=_names(args.dynamic_robots), dynamic_trials=args.dynamic_trials, seed=args.seed, radius=args.radius,
         close_threshold=args.close_threshold, waypoint_index=args.waypoint_index, topomap_every=args.topomap_every,
         goal_at_m=args.goal_at_m, timeout_factor=args.timeout_factor, stuck_seconds=args.stuck_seconds,

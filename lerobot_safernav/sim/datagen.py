@@ -25,7 +25,8 @@ import numpy as np
 from .. import schema
 from .camera import get_robot
 from .expert import run_expert
-from .world import Layout, random_layout
+from .layouts import Layout, random_layout
+from .planning import NoPathError
 
 FPS = 4  # the expert's control rate
 METRIC_WAYPOINT_SPACING = 0.05  # m per control step: 0.2 m/s x 0.25 s
@@ -108,7 +109,7 @@ def generate_dataset(
                     max_steps=max_steps,
                     steering_noise=steering_noise,
                 )
-            except RuntimeError:  # no path in this layout: try another one
+            except NoPathError:  # no path in this layout: try another one
                 continue
             if rollout.reached_goal and rollout.collisions == 0 and rollout.num_frames // frame_stride >= min_frames:
                 break

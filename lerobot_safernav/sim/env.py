@@ -56,9 +56,11 @@ from .camera import RobotSpec, get_robot
 from .datagen import METRIC_WAYPOINT_SPACING
 from .expert import randomized_start, run_expert
 from .geometry import project_to_polyline
+from .layouts import Layout, make_layout
+from .planning import plan_path
 from .render import Frame, Renderer
 from .robot import CollisionCounter, DiffDriveRobot
-from .world import KIND_BOX, KIND_ROBOT, Layout, make_layout
+from .scene import KIND_BOX, KIND_ROBOT
 
 GYM_ID = "lerobot_safernav/SaferNavCorridor-v0"
 DT = navigation.DEFAULT_DT  # s per step: the policies' 4 Hz
@@ -256,6 +258,9 @@ class EpisodeTrace:
     path_length: float = 0.0
 
 
+_REFERENCE_LENGTHS: dict[tuple, float] = {}  # every method of a benchmark shares its trials' reference paths
+
+
 class CorridorTask:
     """One trial at a time: reset with an obstacle seed, observe, step (v, w), end."""
 
@@ -312,6 +317,17 @@ class CorridorTask:
     def distance_to_goal(self) -> float:
         return float(np.linalg.norm(self.robot.pose[:2] - self.goal_xy))
 
+    def reference_path_length(self) -> float:
+        """SPL's L_i: the expert planner's path (clearance-weighted A*, smoothed) from this trial's start
+        to the goal node around the static obstacles [m]; a moving obstacle is left out."""
+        start = self.trace.poses[0]
+        key = (self.spec, self.robot_spec.name, self.obstacle_seed, self.settings.goal_at_m, tuple(np.round(start, 6)))
+        if key not in _REFERENCE_LENGTHS:
+            ignore = [self.layout.dynamic.object_id] if self.layout.dynamic is not None else []
+            path = plan_path(self.layout.world, start[:2], self.goal_xy, self.robot_spec, ignore_ids=ignore)
+            _REFERENCE_LENGTHS[key] = float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum())
+        return _REFERENCE_LENGTHS[key]
+
     def route_arc(self) -> float:
         """Arc length [m] of the robot's projection on the route centreline."""
         return project_to_polyline(self.layout.route, self.robot.pose[:2])[0]
@@ -344,6 +360,11 @@ class CorridorTask:
         self._check_end()
         return gained
 
+    def abort(self, reason: str) -> None:
+        """End the trial as a failure of the method (e.g. ``policy_nan``), recorded as its end reason."""
+        if not self.done:
+            self.end_reason = reason
+
     def claim_goal(self) -> None:
         """The localization says the goal node is reached: the episode ends, a success only if the
         robot is really there."""
@@ -373,12 +394,14 @@ class CorridorTask:
 
 
 def privileged_subgoal(task: CorridorTask, closest_node: int, radius: int = navigation.DEFAULT_RADIUS,
-                       close_threshold: float = navigation.DEFAULT_CLOSE_THRESHOLD) -> tuple[int, int]:
+                       close_threshold: float = navigation.DEFAULT_CLOSE_THRESHOLD,
+                       metric_waypoint_spacing: float = METRIC_WAYPOINT_SPACING) -> tuple[int, int]:
     """(subgoal node, new localization) by ViNT's rule on the *true* temporal distances (route arc
-    gaps / 0.05 m per step) of the candidate window, instead of the policy's predicted ones."""
+    gaps in the policy's steps of ``metric_waypoint_spacing`` metres) of the candidate window, instead
+    of the policy's predicted ones."""
     nodes = navigation.candidate_window(closest_node, radius, task.recorded.goal_node)
     arcs = task.recorded.node_arcs[nodes.start : nodes.stop]
-    distances = np.abs(arcs - task.route_arc()) / METRIC_WAYPOINT_SPACING
+    distances = np.abs(arcs - task.route_arc()) / metric_waypoint_spacing
     followed, localized = navigation.chosen_candidate(distances, close_threshold)
     return nodes.start + followed, min(nodes.start + localized, task.recorded.goal_node)
 
@@ -391,7 +414,12 @@ def waypoint_command(action: np.ndarray, waypoint_index: int = navigation.DEFAUL
                      spec: RobotSpec | None = None) -> tuple[float, float]:
     """Flattened (20,) metric waypoints -> (v, w) by ViNT's PD controller on waypoint ``waypoint_index``."""
     waypoints = np.asarray(action, dtype=np.float64).reshape(schema.HORIZON, schema.WAYPOINT_DIM)
-    waypoint = np.nan_to_num(waypoints[waypoint_index], nan=0.0, posinf=0.0, neginf=0.0)
+    waypoint = waypoints[waypoint_index]
+    if not np.isfinite(waypoint).all():
+        raise ValueError(
+            f"the policy's action has non-finite waypoints ({np.round(waypoints, 3).tolist()}): a broken checkpoint "
+            "(NaN weights or inputs)? A stuck robot would hide it, so the episode stops here"
+        )
     max_v = spec.max_linear_speed if spec else navigation.DEFAULT_MAX_V
     max_w = spec.max_angular_speed if spec else navigation.DEFAULT_MAX_W
     return navigation.pd_controller(waypoint, dt=DT, max_v=max_v, max_w=max_w)

@@ -1,241 +1,39 @@
 """A planner-based expert on the known map: what the simulator's training trajectories come from.
 
-1. :func:`clearance_map`: a 5 cm grid over the world holding each cell's distance to the nearest
-   box (capped at 1 m); cells closer than the inflation radius (robot half-width + margin, at least
-   the footprint's half-diagonal so the robot can turn anywhere on the path) are occupied.
-2. :func:`astar`: 8-connected A* from start to goal whose step cost grows near obstacles, so paths
-   keep to the middle of free space instead of grazing the inflated boundary.
-3. :func:`smooth_path`: Laplacian smoothing of the grid path that never moves a point into
-   occupied space, then resampling every 5 cm.
-4. :class:`PurePursuit`: a pure-pursuit tracker at the robot's speed limits, 4 Hz (dt = 0.25 s:
+1. Planning (:mod:`.planning`): A* on a clearance grid inflated by the robot's footprint, with a
+   step cost rising near obstacles, then smoothing and resampling every 5 cm.
+2. :class:`PurePursuit`: a pure-pursuit tracker at the robot's speed limits, 4 Hz (dt = 0.25 s:
    0.05 m per step at 0.2 m/s, the ``metric_waypoint_spacing`` the data is recorded with); it turns
    on the spot when the path heads more than 60 degrees away.
-5. :func:`run_expert`: plans, tracks with optional steering noise (an Ornstein-Uhlenbeck process
+3. :class:`ReplanningTracker`: pure pursuit on the static map's path that re-plans around a moving
+   obstacle it sees (the oracle's rule, shared by :func:`run_expert` and the benchmark's oracle).
+4. :func:`run_expert`: plans, tracks with optional steering noise (an Ornstein-Uhlenbeck process
    on the angular speed) from an optionally randomized start, steps the :class:`DiffDriveRobot`
    (so the expert obeys the same kinematics and collisions as any policy), renders a frame at every
    recorded pose and returns the trajectory.
 
 A layout's moving obstacle is left out of the static map; by default the expert acts as an oracle
 that sees it: it re-plans around the obstacle's current pose (added to the map with
-:func:`add_box_clearance`) whenever the obstacle is near and has moved, and waits while the
-obstacle blocks the way (``replan_radius=None`` ignores it instead).
+:func:`~.planning.add_box_clearance`) whenever the obstacle is near and has moved, and waits while
+the obstacle blocks the way (``replan_radius=None`` ignores it instead).
 """
 
 from __future__ import annotations
 
-import heapq
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from .camera import RobotSpec, get_robot
-from .geometry import points_to_rect_distance, polyline_arclengths, wrap_angle
+from .geometry import polyline_arclengths, wrap_angle
+from .layouts import Layout
+from .planning import DEFAULT_MARGIN, ClearanceMap, NoPathError, add_box_clearance, clearance_map, inflation_radius, plan_on_grid
 from .render import Renderer
 from .robot import CollisionCounter, DiffDriveRobot
-from .world import Layout, World
+from .scene import Box
 
-GRID_RESOLUTION = 0.05  # m
-CLEARANCE_CAP = 1.0  # m; beyond this the planner does not care how far obstacles are
-DEFAULT_MARGIN = 0.1  # m added to the robot's half-width when inflating obstacles
-PREFERRED_CLEARANCE = 0.35  # m beyond the inflation radius where the clearance cost vanishes
-
-
-@dataclass
-class ClearanceMap:
-    """Distance to the nearest box [m] on a grid; cell (row, col) has its centre at
-    ``origin + (col, row) * resolution``."""
-
-    clearance: np.ndarray  # (rows, cols)
-    origin: np.ndarray  # (2,) world xy of cell (0, 0)'s centre
-    resolution: float
-
-    def to_cell(self, xy) -> tuple[int, int]:
-        col, row = np.round((np.asarray(xy, dtype=np.float64) - self.origin) / self.resolution).astype(int)
-        return int(np.clip(row, 0, self.clearance.shape[0] - 1)), int(np.clip(col, 0, self.clearance.shape[1] - 1))
-
-    def to_world(self, cells: np.ndarray) -> np.ndarray:
-        """(K, 2) (row, col) -> (K, 2) world xy."""
-        cells = np.asarray(cells, dtype=np.float64)
-        return self.origin + cells[:, ::-1] * self.resolution
-
-    def at(self, xy: np.ndarray) -> np.ndarray:
-        """Clearance at world points (K, 2), bilinearly interpolated."""
-        grid = (np.asarray(xy, dtype=np.float64) - self.origin) / self.resolution
-        rows, cols = self.clearance.shape
-        c = np.clip(grid[:, 0], 0, cols - 1.001)
-        r = np.clip(grid[:, 1], 0, rows - 1.001)
-        c0, r0 = np.floor(c).astype(int), np.floor(r).astype(int)
-        fc, fr = c - c0, r - r0
-        g = self.clearance
-        top = g[r0, c0] * (1 - fc) + g[r0, c0 + 1] * fc
-        bottom = g[r0 + 1, c0] * (1 - fc) + g[r0 + 1, c0 + 1] * fc
-        return top * (1 - fr) + bottom * fr
-
-
-def clearance_map(world: World, resolution: float = GRID_RESOLUTION, ignore_ids=(), cap: float = CLEARANCE_CAP) -> ClearanceMap:
-    """Distance from every grid cell to the nearest box (walls and obstacles, minus ``ignore_ids``),
-    computed exactly per box inside a window of ``cap`` around it."""
-    x_min, y_min, x_max, y_max = world.bounds()
-    origin = np.array([x_min, y_min])
-    cols = int(np.ceil((x_max - x_min) / resolution)) + 1
-    rows = int(np.ceil((y_max - y_min) / resolution)) + 1
-    clearance = np.full((rows, cols), cap)
-    ignore = set(int(i) for i in ignore_ids)
-    for box in world.boxes:
-        if box.object_id in ignore:
-            continue
-        reach = float(np.linalg.norm(box.half_size)) + cap
-        c0 = max(int(np.floor((box.center[0] - reach - x_min) / resolution)), 0)
-        c1 = min(int(np.ceil((box.center[0] + reach - x_min) / resolution)) + 1, cols)
-        r0 = max(int(np.floor((box.center[1] - reach - y_min) / resolution)), 0)
-        r1 = min(int(np.ceil((box.center[1] + reach - y_min) / resolution)) + 1, rows)
-        if c0 >= c1 or r0 >= r1:
-            continue
-        xs = origin[0] + np.arange(c0, c1) * resolution
-        ys = origin[1] + np.arange(r0, r1) * resolution
-        points = np.stack(np.meshgrid(xs, ys), axis=-1)
-        window = clearance[r0:r1, c0:c1]
-        np.minimum(window, points_to_rect_distance(points, box.center, box.half_size, box.yaw), out=window)
-    return ClearanceMap(clearance, origin, resolution)
-
-
-def inflation_radius(spec: RobotSpec, margin: float = DEFAULT_MARGIN) -> float:
-    """Obstacle inflation: half-width + margin, and never less than the half-diagonal (+1 cm), so
-    the footprint is free in every orientation on the planned path."""
-    return max(spec.width_m / 2 + margin, spec.half_diagonal + 0.01)
-
-
-_NEIGHBOURS = [(-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)]
-
-
-def astar(free: np.ndarray, step_cost: np.ndarray, start: tuple[int, int], goal: tuple[int, int]) -> list[tuple[int, int]]:
-    """8-connected A* on a grid. Moving into cell c costs (move length in cells) x step_cost[c]
-    (step_cost >= 1, so the Euclidean heuristic is admissible). Diagonal moves may not cut an
-    occupied corner. Returns the cells from start to goal, or [] if the goal is unreachable."""
-    rows, cols = free.shape
-    if not (free[start] and free[goal]):
-        return []
-    # Plain Python lists and flat indices: scalar numpy indexing would dominate the run time.
-    is_free = free.ravel().tolist()
-    cost_of = step_cost.ravel().tolist()
-    start_i, goal_i = start[0] * cols + start[1], goal[0] * cols + goal[1]
-    goal_r, goal_c = goal
-    diagonal = math.sqrt(2.0)
-    g = {start_i: 0.0}
-    parent: dict[int, int] = {}
-    frontier = [(math.hypot(start[0] - goal_r, start[1] - goal_c), 0.0, start_i)]
-    closed = set()
-    while frontier:
-        _, cost, cell = heapq.heappop(frontier)
-        if cell in closed:
-            continue
-        if cell == goal_i:
-            path = [cell]
-            while path[-1] in parent:
-                path.append(parent[path[-1]])
-            return [divmod(i, cols) for i in reversed(path)]
-        closed.add(cell)
-        r, c = divmod(cell, cols)
-        for dr, dc in _NEIGHBOURS:
-            nr, nc = r + dr, c + dc
-            if not (0 <= nr < rows and 0 <= nc < cols):
-                continue
-            n = nr * cols + nc
-            if not is_free[n] or n in closed:
-                continue
-            if dr and dc and not (is_free[r * cols + nc] and is_free[nr * cols + c]):
-                continue
-            new_cost = cost + (diagonal if dr and dc else 1.0) * cost_of[n]
-            if new_cost < g.get(n, math.inf):
-                g[n] = new_cost
-                parent[n] = cell
-                heapq.heappush(frontier, (new_cost + math.hypot(nr - goal_r, nc - goal_c), new_cost, n))
-    return []
-
-
-def resample_polyline(points: np.ndarray, spacing: float) -> np.ndarray:
-    """Points every ``spacing`` metres along a polyline (the last point kept)."""
-    arcs = polyline_arclengths(points)
-    if arcs[-1] < 1e-9:
-        return points[:1].copy()
-    samples = np.append(np.arange(0.0, arcs[-1], spacing), arcs[-1])
-    return np.stack([np.interp(samples, arcs, points[:, 0]), np.interp(samples, arcs, points[:, 1])], axis=1)
-
-
-def smooth_path(points: np.ndarray, grid: ClearanceMap, min_clearance: float, iterations: int = 60, rate: float = 0.5) -> np.ndarray:
-    """Laplacian smoothing (endpoints fixed) that rejects any move ending closer than
-    ``min_clearance`` to an obstacle, then resampling every ``grid.resolution``."""
-    path = resample_polyline(points, grid.resolution)
-    for _ in range(iterations):
-        if len(path) < 3:
-            break
-        target = path.copy()
-        target[1:-1] += rate * ((path[:-2] + path[2:]) / 2 - path[1:-1])
-        ok = grid.at(target) > min_clearance
-        path = np.where(ok[:, None], target, path)
-    return resample_polyline(path, grid.resolution)
-
-
-def add_box_clearance(grid: ClearanceMap, box, cap: float = CLEARANCE_CAP) -> ClearanceMap:
-    """A copy of ``grid`` that also keeps clear of ``box`` (a :class:`~.world.Box` at its current
-    pose): how the expert re-plans around the moving obstacle without rebuilding the static map."""
-    rows, cols = grid.clearance.shape
-    reach = float(np.linalg.norm(box.half_size)) + cap
-    lo = np.floor((box.center - reach - grid.origin) / grid.resolution).astype(int)
-    hi = np.ceil((box.center + reach - grid.origin) / grid.resolution).astype(int) + 1
-    c0, r0 = max(lo[0], 0), max(lo[1], 0)
-    c1, r1 = min(hi[0], cols), min(hi[1], rows)
-    clearance = grid.clearance.copy()
-    if c0 < c1 and r0 < r1:
-        xs = grid.origin[0] + np.arange(c0, c1) * grid.resolution
-        ys = grid.origin[1] + np.arange(r0, r1) * grid.resolution
-        distance = points_to_rect_distance(np.stack(np.meshgrid(xs, ys), axis=-1), box.center, box.half_size, box.yaw)
-        np.minimum(clearance[r0:r1, c0:c1], distance, out=clearance[r0:r1, c0:c1])
-    return ClearanceMap(clearance, grid.origin, grid.resolution)
-
-
-def plan_on_grid(grid: ClearanceMap, start_xy, goal_xy, inflation: float) -> np.ndarray:
-    """Smoothed path (K, 2), points one grid cell apart, from ``start_xy`` to ``goal_xy`` keeping
-    more than ``inflation`` from every obstacle. Raises ``RuntimeError`` if there is none."""
-    free = grid.clearance > inflation
-    # Cost 1 far from obstacles, rising quadratically to 1 + 8 at the inflation boundary.
-    closeness = np.clip((inflation + PREFERRED_CLEARANCE - grid.clearance) / PREFERRED_CLEARANCE, 0.0, 1.0)
-    step_cost = 1.0 + 8.0 * closeness**2
-    start, goal = _nearest_free(grid, free, start_xy), _nearest_free(grid, free, goal_xy)
-    cells = astar(free, step_cost, start, goal)
-    if not cells:
-        raise RuntimeError(f"no collision-free path from {np.round(start_xy, 2)} to {np.round(goal_xy, 2)} (inflation {inflation:.2f} m)")
-    points = np.vstack([np.asarray(start_xy, dtype=np.float64)[None], grid.to_world(np.array(cells))[1:-1], np.asarray(goal_xy, dtype=np.float64)[None]])
-    return smooth_path(points, grid, inflation)
-
-
-def plan_path(
-    world: World,
-    start_xy,
-    goal_xy,
-    robot: RobotSpec | str = "robomaster",
-    *,
-    margin: float = DEFAULT_MARGIN,
-    resolution: float = GRID_RESOLUTION,
-    ignore_ids=(),
-) -> np.ndarray:
-    """Smoothed collision-free path (K, 2) for the robot centre from ``start_xy`` to ``goal_xy``,
-    points 5 cm apart, on the map of all boxes but ``ignore_ids``. Raises ``RuntimeError`` if no
-    path exists."""
-    spec = get_robot(robot)
-    return plan_on_grid(clearance_map(world, resolution, ignore_ids), start_xy, goal_xy, inflation_radius(spec, margin))
-
-
-def _nearest_free(grid: ClearanceMap, free: np.ndarray, xy) -> tuple[int, int]:
-    cell = grid.to_cell(xy)
-    if free[cell]:
-        return cell
-    rows, cols = np.nonzero(free)
-    if len(rows) == 0:
-        raise RuntimeError("the map has no free cell")
-    nearest = int(np.argmin((rows - cell[0]) ** 2 + (cols - cell[1]) ** 2))
-    return int(rows[nearest]), int(cols[nearest])
+REPLAN_RADIUS = 2.5  # m: the oracle re-plans around a moving obstacle closer than this ...
+REPLAN_MIN_MOVE = 0.1  # m: ... once it has moved this far since the last plan
 
 
 class PurePursuit:
@@ -273,6 +71,67 @@ class PurePursuit:
             v = w_max / abs(curvature)
         return float(v), float(v * curvature)
 
+
+class ReplanningTracker:
+    """Pure pursuit on a path planned on the static map (``static_grid``, without the moving
+    obstacle), as an oracle that sees the moving obstacle: :meth:`observe` re-plans around the
+    obstacle's current pose whenever it is within ``replan_radius`` metres of the robot and has moved
+    more than ``min_move`` since the last plan (``replan_radius=None``: never), and while no path
+    exists :meth:`command` waits (0, 0) and every later :meth:`observe` in range tries again.
+
+    ``path`` is the initial plan from ``start_xy``; raises :class:`~.planning.NoPathError` if there
+    is none."""
+
+    def __init__(
+        self,
+        static_grid: ClearanceMap,
+        start_xy,
+        goal_xy,
+        spec: RobotSpec,
+        inflation: float,
+        *,
+        replan_radius: float | None = REPLAN_RADIUS,
+        min_move: float = REPLAN_MIN_MOVE,
+    ) -> None:
+        self.static_grid = static_grid
+        self.goal_xy = goal_xy
+        self.spec = spec
+        self.inflation = inflation
+        self.replan_radius = replan_radius
+        self.min_move = min_move
+        self.path = plan_on_grid(static_grid, start_xy, goal_xy, inflation)
+        self.tracker = PurePursuit(self.path, spec)
+        self.planned_obstacle_xy: np.ndarray | None = None  # the obstacle's centre at the last re-plan
+        self.waiting = False
+
+    @classmethod
+    def on_layout(cls, layout: Layout, spec: RobotSpec, start_xy, goal_xy=None, *, margin: float = DEFAULT_MARGIN, **kwargs) -> "ReplanningTracker":
+        """On the layout's static map (every box but the moving obstacle), to ``goal_xy`` (default
+        the layout's goal), inflated for ``spec`` by ``margin``."""
+        ignore = [layout.dynamic.object_id] if layout.dynamic is not None else []
+        grid = clearance_map(layout.world, ignore_ids=ignore)
+        goal_xy = layout.goal if goal_xy is None else goal_xy
+        return cls(grid, start_xy, goal_xy, spec, inflation_radius(spec, margin), **kwargs)
+
+    def observe(self, obstacle: Box, robot_xy) -> None:
+        """Re-plan around ``obstacle`` (the moving box at its current pose) if it is near and has
+        moved, or if the robot is waiting for it."""
+        if self.replan_radius is None:
+            return
+        near = np.linalg.norm(obstacle.center - robot_xy) < self.replan_radius
+        moved = self.planned_obstacle_xy is None or np.linalg.norm(obstacle.center - self.planned_obstacle_xy) > self.min_move
+        if near and (moved or self.waiting):
+            grid = add_box_clearance(self.static_grid, obstacle)
+            try:
+                self.tracker = PurePursuit(plan_on_grid(grid, robot_xy, self.goal_xy, self.inflation), self.spec)
+                self.waiting = False
+            except NoPathError:  # the obstacle blocks the way for now
+                self.waiting = True
+            self.planned_obstacle_xy = obstacle.center.copy()
+
+    def command(self, pose: np.ndarray) -> tuple[float, float]:
+        """(v, w): the tracker's command, or (0, 0) while waiting for the obstacle."""
+        return (0.0, 0.0) if self.waiting else self.tracker.command(pose)
 
 @dataclass
 class ExpertRollout:
@@ -332,7 +191,7 @@ def run_expert(
     steering_noise: float = 0.1,
     goal_tolerance: float = 0.15,
     margin: float = DEFAULT_MARGIN,
-    replan_radius: float | None = 2.5,
+    replan_radius: float | None = REPLAN_RADIUS,
 ) -> ExpertRollout:
     """Plan on the layout's static map and drive the robot to the goal; record every step.
 
@@ -343,17 +202,13 @@ def run_expert(
 
     With a moving obstacle the expert re-plans around its current pose whenever it is within
     ``replan_radius`` metres and has moved more than 10 cm since the last plan (an oracle that sees
-    it; ``None``: ignore it), and waits while no path exists.
+    it, :class:`ReplanningTracker`; ``None``: ignore it), and waits while no path exists.
     """
     rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
     spec = get_robot(robot)
     start = randomized_start(layout, spec, rng) if randomize_start else layout.start_pose.copy()
     dynamic = layout.dynamic
-    static_grid = clearance_map(layout.world, ignore_ids=[dynamic.object_id] if dynamic is not None else [])
-    inflation = inflation_radius(spec, margin)
-    path = plan_on_grid(static_grid, start[:2], layout.goal, inflation)
-    tracker = PurePursuit(path, spec)
-    planned_obstacle_xy = None  # where the moving obstacle was when the current path was planned
+    planner = ReplanningTracker.on_layout(layout, spec, start[:2], margin=margin, replan_radius=replan_radius)
     bot = DiffDriveRobot(spec, start)
     counter = CollisionCounter()
     renderer = Renderer(spec.camera, height, width) if render else None
@@ -363,20 +218,10 @@ def run_expert(
     poses, commands, frames = [], [], []
     noise, rho = 0.0, 0.8
     reached = False
-    waiting = False
     for step in range(max_steps + 1):
         if dynamic is not None:
-            obstacle_xy, _ = dynamic.update(layout.world, step * dt, bot.pose, spec.half_size)
-            near = replan_radius is not None and np.linalg.norm(obstacle_xy - bot.pose[:2]) < replan_radius
-            moved = planned_obstacle_xy is None or np.linalg.norm(obstacle_xy - planned_obstacle_xy) > 0.1
-            if near and (moved or waiting):
-                grid = add_box_clearance(static_grid, layout.world.box(dynamic.object_id))
-                try:
-                    tracker = PurePursuit(plan_on_grid(grid, bot.pose[:2], layout.goal, inflation), spec)
-                    waiting = False
-                except RuntimeError:  # the obstacle blocks the corridor for now
-                    waiting = True
-                planned_obstacle_xy = obstacle_xy.copy()
+            dynamic.update(layout.world, step * dt, bot.pose, spec.half_size)
+            planner.observe(layout.world.box(dynamic.object_id), bot.pose[:2])
         recorded = _as_recorded(bot.pose)
         poses.append(recorded)
         if renderer is not None:
@@ -386,7 +231,7 @@ def run_expert(
             break
         if step == max_steps:
             break
-        v, w = (0.0, 0.0) if waiting else tracker.command(bot.pose)
+        v, w = planner.command(bot.pose)
         noise = rho * noise + steering_noise * np.sqrt(1 - rho**2) * rng.standard_normal()
         result = bot.step(layout.world, v, w + (noise if v > 0 else 0.0), dt)
         counter.update(result.in_contact)
@@ -396,7 +241,7 @@ def run_expert(
         positions=poses[:, :2],
         yaws=poses[:, 2],
         commands=np.array(commands, dtype=np.float64).reshape(-1, 2),
-        path=path,
+        path=planner.path,
         reached_goal=reached,
         collisions=counter.count,
         rgb=np.stack([f.rgb for f in frames]) if frames else None,

@@ -13,7 +13,8 @@ import numpy as np
 from .camera import get_robot
 from .geometry import point_at_arclength, rect_corners
 from .render import Frame, Renderer
-from .world import KIND_BOX, KIND_ROBOT, KIND_WALL, Layout, cy_layout, te_layout
+from .layouts import Layout, cy_layout, te_layout
+from .scene import KIND_BOX, KIND_ROBOT, KIND_WALL
 
 
 def depth_to_image(depth: np.ndarray, max_range: float = 8.0) -> np.ndarray:

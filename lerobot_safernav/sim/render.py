@@ -35,7 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .camera import CameraModel, get_robot
-from .world import (
+from .scene import (
     FLOOR_ID,
     KIND_WALL,
     PATTERN_BANDS,

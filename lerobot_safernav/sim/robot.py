@@ -34,7 +34,7 @@ import numpy as np
 
 from .camera import RobotSpec, get_robot
 from .geometry import rect_gap, rect_separation, wrap_angle
-from .world import World
+from .scene import World
 
 CONTACT_MODELS = ("stop", "slide")
 

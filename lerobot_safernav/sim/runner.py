@@ -17,7 +17,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from .adapters import Adapter, Decision
+from .adapters import Adapter, Decision, act_batched
 from .env import CorridorTask
 
 
@@ -38,6 +38,7 @@ class EpisodeResult:
     steps: int
     progress: float  # m of route progress reached
     distance_to_goal: float  # m at the end
+    reference_length: float  # m: the planner's path from the start to the goal node (SPL's L_i)
     wall_time: float  # s of computation
     trajectory: np.ndarray = field(repr=False)  # (T + 1, 3) poses
     collision_points: np.ndarray = field(repr=False)  # (C, 2)
@@ -71,24 +72,48 @@ def _value(x: float | None) -> float:
 def run_episode(task: CorridorTask, adapter: Adapter, *, obstacle_seed: int, start_seed: int, trial: int = 0,
                 env_name: str | None = None) -> EpisodeResult:
     """Reset ``task`` for one trial and drive it with ``adapter`` until the episode ends."""
+    return run_episodes([task], [adapter], [(obstacle_seed, start_seed, trial)], env_name=env_name)[0]
+
+
+def run_episodes(tasks: list[CorridorTask], adapters: list[Adapter], trials: list[tuple[int, int, int]], *,
+                 env_name: str | None = None) -> list[EpisodeResult]:
+    """Run independent trials in lockstep: ``tasks[i]`` driven by ``adapters[i]`` for trial
+    ``trials[i] = (obstacle_seed, start_seed, trial)``. Each step renders every running trial, then
+    ``act_batched`` runs the policies with one network batch per policy for all of them; a trial
+    that ends drops out. The same code runs a single trial (:func:`run_episode`), so batched and
+    separate runs differ only by the network's batching (float rounding). ``wall_time`` of each
+    result is the batch's wall time divided by the number of trials."""
     started = time.perf_counter()
-    task.reset(obstacle_seed, np.random.default_rng(start_seed))
-    adapter.reset(task)
-    decisions: list[Decision] = []
-    while not task.done:
-        decision = adapter.act(task.observe())
-        decisions.append(decision)
-        if decision.reached_goal:
-            task.claim_goal()
-            break
-        task.step(decision.v, decision.w)
+    for task, adapter, (obstacle_seed, start_seed, _) in zip(tasks, adapters, trials):
+        task.reset(obstacle_seed, np.random.default_rng(start_seed))
+        adapter.reset(task)
+    decisions: list[list[Decision]] = [[] for _ in tasks]
+    running = [i for i, task in enumerate(tasks) if not task.done]
+    while running:
+        chosen = act_batched([adapters[i] for i in running], [tasks[i].observe() for i in running])
+        for i, decision in zip(running, chosen):
+            decisions[i].append(decision)
+            if decision.failure is not None:
+                tasks[i].abort(decision.failure)
+            elif decision.reached_goal:
+                tasks[i].claim_goal()
+            else:
+                tasks[i].step(decision.v, decision.w)
+        running = [i for i in running if not tasks[i].done]
+    wall = (time.perf_counter() - started) / max(len(tasks), 1)
+    return [_result(task, adapter, trial, decisions[i], env_name, wall)
+            for i, (task, adapter, trial) in enumerate(zip(tasks, adapters, trials))]
+
+
+def _result(task: CorridorTask, adapter: Adapter, trial: tuple[int, int, int], decisions: list[Decision],
+            env_name: str | None, wall_time: float) -> EpisodeResult:
     metrics = task.metrics()
     return EpisodeResult(
         method=adapter.name,
         robot=task.robot_spec.name,
         env=env_name or task.spec.name,
-        trial=trial,
-        obstacle_seed=int(obstacle_seed),
+        trial=trial[2],
+        obstacle_seed=int(trial[0]),
         success=metrics["is_success"],
         end_reason=metrics["end_reason"],
         collisions=metrics["collisions"],
@@ -97,7 +122,8 @@ def run_episode(task: CorridorTask, adapter: Adapter, *, obstacle_seed: int, sta
         steps=task.steps,
         progress=metrics["progress"],
         distance_to_goal=metrics["distance_to_goal"],
-        wall_time=time.perf_counter() - started,
+        reference_length=task.reference_path_length(),
+        wall_time=wall_time,
         trajectory=np.array(task.trace.poses),
         collision_points=np.array(task.trace.collision_points).reshape(-1, 2),
         closest_nodes=np.array([d.closest_node for d in decisions], dtype=np.int64),

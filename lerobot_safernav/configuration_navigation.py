@@ -1,0 +1,165 @@
+"""Settings every navigation policy of the package shares: ViNT's RGB-goal branch, the data path
+(goal windows, spacing, rate), the inference context, and the optimizer/scheduler presets.
+
+``safernav`` and ``vint`` (and later ones) are ``ViNTArchitectureMixin`` + ``PreTrainedConfig`` +
+their own fields; nothing here is specific to one of them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from lerobot.configs import NormalizationMode
+from lerobot.optim import AdamWConfig
+from lerobot.optim.schedulers import CosineAnnealingWithWarmupSchedulerConfig
+
+from lerobot_safernav import schema
+
+
+@dataclass
+class ViNTArchitectureMixin:
+    """Settings of the ViNT RGB-goal branch, shared by the ``safernav`` and ``vint`` policies.
+
+    They must equal the released checkpoint's (`train/config/vint.yaml`) for its weights to compute
+    what they computed in ViNT; the importer checks those it can read from tensor shapes.
+    """
+
+    context_size: int = 5
+    """P: past frames besides the current one; 6 RGB frames o_{t-P:t} (§4.1 Input Representation)."""
+    image_width: int = schema.DEFAULT_IMAGE_SIZE[1]
+    """Input width W: frames are 85x64 (W x H) (§4.1)."""
+    image_height: int = schema.DEFAULT_IMAGE_SIZE[0]
+    """Input height H (§4.1)."""
+    len_traj_pred: int = schema.HORIZON
+    """H: waypoints predicted, each (dx, dy, cos theta, sin theta) (§3, eq. 2). The heading is stored
+    cos-first as in ViNT's code so the released action head applies unchanged."""
+    obs_encoding_size: int = 512
+    """Token size of the observation and goal-fusion encoders, psi(o_i), phi(o_t, o_s) in R^512 (§4.2)."""
+    mha_num_attention_heads: int = 4
+    """Attention heads of the RGB transformer f: 4 (§4.2 Decoder; released vint.yaml). Changes no tensor
+    shape, so a wrong value loads silently: the ViNT importer records the value it assumes."""
+    mha_num_attention_layers: int = 4
+    """Layers of the RGB transformer f: 4 (§4.2; released vint.yaml)."""
+    mha_ff_dim_factor: int = 4
+    """Feed-forward width of f as a multiple of the token size (released vint.yaml)."""
+    mha_dropout: float = 0.1
+    """Dropout inside f: PyTorch's default, which ViNT's MultiLayerDecoder leaves in place."""
+    decoder_output_layers: list[int] = field(default_factory=lambda: [256, 128, 64, 32])
+    """MLP after f: 3584 -> 512 -> 256 -> 128 -> 64 -> 32 with ReLU, giving z in R^32 (§4.2)."""
+    encoder_dropout: float = 0.2
+    """Dropout on the pooled EfficientNet feature, as ViNT's encoders apply it (efficientnet-b0 default)."""
+    batch_norm_momentum: float = 0.01
+    """PyTorch momentum of the EfficientNet BatchNorms: 0.01, efficientnet_pytorch's (TF's 0.99), as
+    ViNT trained. The running statistics then average over ~100 steps, so a run of a few hundred steps
+    from scratch evaluates with statistics of weights it has left behind (outputs that barely depend on
+    the input); short runs can use PyTorch's 0.1. Not stored in checkpoints (no tensor)."""
+
+    # Data path (ViNT_Dataset, train/config/vint.yaml): see lerobot_safernav/goal_sampling.py.
+    max_goal_distance: int = 20
+    """Goals are drawn 0..20 steps ahead (ViNT distance.max_dist_cat); offset 0 means a negative goal
+    from another trajectory, labelled with this maximum distance."""
+    min_action_distance: int = 0
+    """The action loss applies to positive goals with min < distance < max (ViNT action.min_dist_cat)."""
+    max_action_distance: int = 10
+    """Upper bound of that range (ViNT action.max_dist_cat)."""
+    metric_waypoint_spacing: float = 0.255
+    """Metres per step of the training data: waypoint labels are divided by it, as ViNT's
+    ``normalize: True`` does, and outputs are multiplied back, so actions are metric outside the
+    network. 0.255 m is HuRoN/SACSoN's (ViNT data_config.yaml); datasets record theirs and training
+    refuses a dataset whose value differs."""
+    train_on_episode_starts: bool = False
+    """Also train on each episode's first P frames, whose context LeRobot pads by repeating the
+    episode's first frame, which is what a deployed context holds at start-up (the first frame fills
+    it). ViNT's dataset skips them (False, the default); a policy whose context spans seconds (1 Hz
+    data) otherwise starts every run on contexts it never saw."""
+    fps: float = schema.DEFAULT_FPS
+    """Frame rate of the training data (4 Hz, ViNT's processing). At inference the context buffer keeps
+    frames 1/fps apart."""
+    inference_rate_hz: float | None = None
+    """Rate at which ``select_action`` is called. When higher than ``fps``, only every
+    round(inference_rate_hz / fps)-th call adds a frame to the context, so the history is spaced as in
+    training. None: same as ``fps``."""
+
+    cpu_threads: int | None = None
+    """Torch CPU threads when the policy runs on the CPU. None: the usable CPUs minus the 1-minute load
+    average (others' busy cores), unless OMP_NUM_THREADS is set; on 2 vCPUs two threads next to one
+    busy process measured 4x slower per step than one (``policy_common.cpu_threads_for``)."""
+    channels_last: bool = True
+    """Run the EfficientNet-B0 encoders channels-last (NHWC), which oneDNN (CPU) and cuDNN (GPU) run
+    faster (``bench/bench_train.py``); outputs equal the NCHW ones to float rounding (~1e-6). Saved
+    weights are the same either way."""
+
+    normalization_mapping: dict[str, NormalizationMode] = field(
+        default_factory=lambda: {
+            "VISUAL": NormalizationMode.IDENTITY,
+            "STATE": NormalizationMode.IDENTITY,
+            "ACTION": NormalizationMode.IDENTITY,
+        }
+    )
+    """LeRobot's normalizer is not used: RGB gets ViNT's fixed ImageNet mean/std and masks stay binary
+    (``processor_navigation``); waypoints are scaled by ``metric_waypoint_spacing`` inside the policy."""
+
+    initialized_from: str | None = None
+    """Written by the ViNT importer: the checkpoint the backbone came from and the settings it assumed
+    (the head count cannot be read from tensors). Provenance only; nothing is loaded from it."""
+
+    @property
+    def uses_masks(self) -> bool:
+        """Whether this policy reads traversability masks: derived from its input features (as ACT
+        branches on its image and state features), the one switch the runtime, the simulator and the
+        tools ask."""
+        return schema.MASK_KEY in self.input_features
+
+    @property
+    def drop_n_last_frames(self) -> int:
+        """LeRobot's sampler skips the last H frames of each episode: they have no full 5-step horizon,
+        and ViNT never samples them either."""
+        return self.len_traj_pred
+
+    def window_delta_indices(self) -> list[int]:
+        """Frames LeRobot loads per sample: the context (-P..0) then the goal candidates (1..20)."""
+        return list(range(-self.context_size, self.max_goal_distance + 1))
+
+    @property
+    def observation_delta_indices(self) -> list[int]:
+        return self.window_delta_indices()
+
+    @property
+    def action_delta_indices(self) -> list[int]:
+        return [0]  # the dataset's `action` already holds the next 5 waypoints
+
+    @property
+    def reward_delta_indices(self) -> None:
+        return None
+
+    def get_optimizer_preset(self) -> AdamWConfig:
+        return AdamWConfig(
+            lr=self.optimizer_lr,
+            betas=tuple(self.optimizer_betas),
+            weight_decay=self.optimizer_weight_decay,
+            grad_clip_norm=self.optimizer_grad_clip_norm,
+        )
+
+    def get_scheduler_preset(self) -> CosineAnnealingWithWarmupSchedulerConfig:
+        return CosineAnnealingWithWarmupSchedulerConfig(num_warmup_steps=self.scheduler_warmup_steps)
+
+    def validate_vint_features(self) -> None:
+        not_identity = {k: str(v) for k, v in self.normalization_mapping.items() if NormalizationMode(v) is not NormalizationMode.IDENTITY}
+        if not_identity:
+            raise ValueError(
+                f"normalization_mapping {not_identity} is not supported: RGB gets ImageNet's mean/std in the observation "
+                "step, masks must stay binary and waypoints are scaled by metric_waypoint_spacing inside the policy; "
+                "leave every entry IDENTITY"
+            )
+        if schema.IMAGE_KEY not in self.input_features:
+            raise ValueError(
+                f"{type(self).__name__} needs input feature '{schema.IMAGE_KEY}' (got {sorted(self.input_features)}); "
+                "datasets must follow lerobot_safernav.schema"
+            )
+        action = self.output_features.get(schema.ACTION_KEY)
+        expected = (self.len_traj_pred * schema.WAYPOINT_DIM,)
+        if action is None or tuple(action.shape) != expected:
+            raise ValueError(
+                f"{type(self).__name__} needs output feature '{schema.ACTION_KEY}' of shape {expected}, "
+                f"got {None if action is None else tuple(action.shape)}"
+            )

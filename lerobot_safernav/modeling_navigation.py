@@ -1,0 +1,188 @@
+"""What every navigation policy of the package is: :class:`NavigationPolicy`, the LeRobot policy base
+``safernav`` and ``vint`` derive from, and :class:`NavigationModel`, the interface their networks give
+to the policy and to the deployment runtime's incremental encoder.
+
+A policy type adds its network (``make_model``), its loss (``loss_terms``) and, if it blends a
+second action path, its blend weight (``blend_weight``); the constructor, the LeRobot plumbing, the
+training step's data path (ViNT's goal sampling from LeRobot windows, batch-seeded randomness), the
+inference context history and ``select_action`` are written once here.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
+import torch
+from torch import Tensor, nn
+
+from lerobot.configs.policies import PreTrainedConfig
+from lerobot.policies.pretrained import PreTrainedPolicy
+
+from lerobot_safernav import schema
+from lerobot_safernav.blending import blend_actions
+from lerobot_safernav.policy_common import (
+    ContextHistory,
+    ModelCardMixin,
+    TrainingInputs,
+    apply_cpu_threads,
+    batch_seeded_randomness,
+    check_dataset_matches_config,
+    training_inputs,
+    update_training_metrics,
+)
+from lerobot_safernav.vint_backbone import metric_waypoints
+
+
+@dataclass
+class NavigationOutput:
+    """A navigation network's outputs, in network units (positions / metric_waypoint_spacing)."""
+
+    distance: Tensor  # (B, 1) temporal distance to the goal, in steps
+    action: Tensor  # (B, H, 4) main waypoints (x, y, cos, sin)
+    seg_action: Tensor | None = None  # (B, H, 4) a second, blended action path (SAFER-Nav's seg-only branch)
+    z: Tensor | None = None  # (B, d_z) the latent the heads read
+    seg_tokens: Tensor | None = None  # (B, T*G, d) refined segmentation tokens (SAFER-Nav)
+
+
+@runtime_checkable
+class NavigationModel(Protocol):
+    """What the policy and the incremental encoder (``deploy.encoder_cache``) need from a network.
+
+    Per-frame work is split from per-goal work, so that deployment encodes each frame once and all
+    candidate goals in one batch; a network with another head (e.g. a diffusion head sampling
+    waypoints from z) implements the same methods. Inputs are normalized: RGB (N, 3, H, W) with
+    ImageNet statistics, masks (N, 1, H, W) in {0, 1}.
+    """
+
+    uses_masks: bool
+
+    def encode_observations(self, frames: Tensor) -> Tensor:
+        """(N, 3, H, W) frames -> (N, d) observation tokens, one per frame."""
+
+    def encode_goals(self, current: Tensor, goals: Tensor) -> Tensor:
+        """(N, 3, H, W) current frames and (N, 3, H, W) goal images -> (N, d) goal tokens."""
+
+    def decode(self, obs_tokens: Tensor, goal_tokens: Tensor) -> Tensor:
+        """(B, T, d) context tokens (oldest first) and (B, d) goal tokens -> (B, d_z) latent."""
+
+    def encode_masks(self, masks: Tensor) -> Tensor:
+        """(N, 1, H, W) masks -> (N, G, d) per-frame segmentation tokens (masks-reading networks only)."""
+
+    def refine_masks(self, frame_tokens: Tensor) -> Tensor:
+        """(B, T, G, d) per-frame segmentation tokens -> (B, T*G, d) (masks-reading networks only)."""
+
+    def heads(self, z: Tensor, seg_tokens: Tensor | None = None) -> NavigationOutput:
+        """Everything after the latent: distance and action(s)."""
+
+    def forward(self, context: Tensor, goal: Tensor, masks: Tensor | None = None) -> NavigationOutput:
+        """(B, T, 3, H, W) context, (B, 3, H, W) goal, (B, T, 1, H, W) masks (or None)."""
+
+
+class NavigationPolicy(ModelCardMixin, PreTrainedPolicy):
+    """A goal-conditioned navigation policy on LeRobot datasets of the package's schema.
+
+    Training batches hold LeRobot's frame window (``goal_sampling``), inference batches the current
+    frame, its mask (when the policy reads masks) and the goal image (``observation.goal_image``).
+    Actions are metric waypoints in the robot frame: ``predict_action_chunk`` -> (B, H, 4),
+    ``select_action`` -> (B, H*4), the dataset's flattened ``action``.
+    """
+
+    # PreTrainedPolicy requires both on every subclass; the policy types set their own (this base is
+    # never registered as a type).
+    config_class = PreTrainedConfig
+    name = "navigation"
+    method_summary = ""  # one sentence for the model card
+
+    def __init__(self, config, dataset_stats=None, dataset_meta=None, **kwargs):
+        super().__init__(config)
+        config.validate_features()
+        apply_cpu_threads(config)
+        if dataset_meta is not None:
+            check_dataset_matches_config(dataset_meta, config)
+            self.check_dataset(dataset_meta)
+        self.check_config(config)
+        self.config = config
+        self.model = self.make_model(config)
+        if config.vint_checkpoint:
+            self.load_vint_checkpoint()
+        self.training_metrics: dict[str, float] = {}
+        self.reset()
+
+    # ----- hooks of a policy type -----
+    def make_model(self, config) -> nn.Module:
+        raise NotImplementedError
+
+    def load_vint_checkpoint(self) -> None:
+        """Initialize from ``config.vint_checkpoint`` (strictly; see ``vint_import``)."""
+        raise NotImplementedError
+
+    def check_dataset(self, dataset_meta) -> None:
+        """Refuse a training dataset this policy cannot learn from (beyond the shared checks)."""
+
+    def check_config(self, config) -> None:
+        """Refuse a configuration this policy cannot train sensibly."""
+
+    def training_outputs(self, inputs: TrainingInputs, batch: dict[str, Tensor]) -> NavigationOutput:
+        """The network on a training batch (a policy may reuse cached work, e.g. frozen tokens)."""
+        return self.model(inputs.context, inputs.goal, inputs.masks)
+
+    def loss_terms(self, out: NavigationOutput, inputs: TrainingInputs) -> dict[str, Tensor]:
+        """The loss (key ``loss``) and its parts, as 0-d tensors."""
+        raise NotImplementedError
+
+    def extra_metrics(self) -> dict[str, float]:
+        return {}
+
+    def blend_weight(self, masks: Tensor | None, gamma_prev: Tensor | None) -> Tensor | None:
+        """The weight of ``seg_action`` for (B, T, 1, H, W) context masks, given the previous one
+        (None after a reset); pure, the caller keeps the state. None: no blending."""
+        return None
+
+    # ----- LeRobot plumbing -----
+    def get_optim_params(self):
+        return [p for p in self.parameters() if p.requires_grad]
+
+    def reset(self) -> None:
+        self.history = ContextHistory(self.config)
+        self._gamma_prev: Tensor | None = None
+        self.last_gamma: Tensor | None = None
+        self.last_distance: Tensor | None = None
+
+    # ----- training -----
+    def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
+        with batch_seeded_randomness(batch):
+            inputs = training_inputs(batch, self.config)
+            out = self.training_outputs(inputs, batch)
+        terms = self.loss_terms(out, inputs)
+        info = {k: v.item() for k, v in terms.items()}
+        info.update(self.extra_metrics())
+        if self.training:
+            self.training_metrics = update_training_metrics(self.training_metrics, info)
+        return terms["loss"], info
+
+    # ----- inference -----
+    @torch.no_grad()
+    def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
+        """(B, H, 4) metric waypoints (blended, when the policy blends) for the current history and
+        ``observation.goal_image``."""
+        uses_masks = self.config.uses_masks
+        self.history.push(batch[schema.IMAGE_KEY], *([batch[schema.MASK_KEY]] if uses_masks else []))
+        stacked = self.history.stacked()
+        masks = stacked[1] if uses_masks else None
+        out = self.model(stacked[0], batch[schema.GOAL_IMAGE_KEY], masks)
+        self.last_distance = out.distance[:, 0]
+        return metric_waypoints(self.blend(out, masks), self.config.metric_waypoint_spacing)
+
+    def blend(self, out: NavigationOutput, masks: Tensor | None) -> Tensor:
+        """The main action, blended with ``seg_action`` by ``blend_weight`` with this policy's
+        hysteresis state (§4.6); updates that state."""
+        if out.seg_action is None:
+            return out.action
+        gamma = self.blend_weight(masks, self._gamma_prev)
+        self._gamma_prev = self.last_gamma = gamma
+        return blend_actions(out.action, out.seg_action, gamma)
+
+    @torch.no_grad()
+    def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
+        return self.predict_action_chunk(batch).flatten(1)

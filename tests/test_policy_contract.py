@@ -1,0 +1,149 @@
+"""The contract every navigation policy type keeps: build from defaults, save and reload, and give the
+stored golden losses, actions, distances and blend weights on a fixed batch (as LeRobot's
+tests/policies/test_policies.py does for its policies).
+
+Weights are set from each tensor's *name* (a seed per name), not from the construction order, so a
+refactor that keeps the parameter names (which checkpoint compatibility needs anyway) must reproduce
+the golden numbers exactly; a change of behaviour shows up here. Regenerate the golden file only
+for an intended change of the outputs:
+
+    SAFERNAV_UPDATE_GOLDEN=1 .venv/bin/python -m pytest tests/test_policy_contract.py
+"""
+
+import os
+import zlib
+from pathlib import Path
+
+import pytest
+import torch
+from safetensors.torch import load_file, save_file
+
+from lerobot_safernav import schema
+
+GOLDEN = Path(__file__).parent / "golden" / "policy_contract.safetensors"
+UPDATE = os.environ.get("SAFERNAV_UPDATE_GOLDEN") == "1"
+POLICY_TYPES = ("safernav", "vint")
+H, W = schema.DEFAULT_IMAGE_SIZE
+
+
+def make_policy(kind: str):
+    from lerobot.policies.factory import get_policy_class
+
+    inputs, outputs = schema.policy_features(with_mask=kind == "safernav")
+    policy_cls = get_policy_class(kind)
+    extra = {"allow_random_backbone": True} if kind == "safernav" else {}
+    return policy_cls(policy_cls.config_class(device="cpu", input_features=inputs, output_features=outputs, **extra))
+
+
+def set_weights_by_name(policy) -> None:
+    """Every tensor from a generator seeded by its name: independent of the construction order."""
+    with torch.no_grad():
+        for name, tensor in policy.state_dict().items():
+            if not tensor.is_floating_point():
+                continue
+            g = torch.Generator().manual_seed(zlib.crc32(name.encode()))
+            noise = torch.randn(tensor.shape, generator=g)
+            if name.endswith("running_var"):
+                value = 1.0 + 0.1 * noise.abs()
+            elif name.endswith(("running_mean", "bias")):
+                value = 0.1 * noise
+            elif tensor.dim() == 1:  # norm scales
+                value = 1.0 + 0.1 * noise
+            elif name.endswith("pos_enc"):
+                continue  # the fixed sinusoidal encoding ViNT stores
+            else:
+                fan_in = max(tensor[0].numel(), 1)
+                value = noise / fan_in**0.5
+            tensor.copy_(value)
+
+
+def fixed_batch(batch: int = 4) -> dict[str, torch.Tensor]:
+    g = torch.Generator().manual_seed(7)
+    masks = torch.ones(batch, 26, 1, H, W)
+    masks[:, :, :, 40:, 8:33] = 0.0
+    masks[1, :, :, 50:, 50:70] = 0.0
+    pad = torch.zeros(batch, 26, dtype=torch.bool)
+    pad[3, :2] = True
+    return {
+        schema.IMAGE_KEY: torch.randn(batch, 26, 3, H, W, generator=g),
+        schema.MASK_KEY: masks,
+        f"{schema.IMAGE_KEY}_is_pad": pad,
+        schema.ACTION_KEY: torch.randn(batch, 1, 20, generator=g) * 0.2,
+        "episode_index": torch.tensor([0, 0, 1, 2]),
+        "index": torch.tensor([10, 30, 100, 202]),
+    }
+
+
+def observations(steps: int = 3):
+    g = torch.Generator().manual_seed(11)
+    goal = torch.randn(1, 3, H, W, generator=g)
+    for step in range(steps):
+        mask = torch.ones(1, 1, H, W)
+        if step > 0:
+            mask[..., 48:, 10:45] = 0.0  # an obstacle appears: gamma rises
+        yield {schema.IMAGE_KEY: torch.randn(1, 3, H, W, generator=g), schema.MASK_KEY: mask, schema.GOAL_IMAGE_KEY: goal}
+
+
+def outputs_of(policy) -> dict[str, torch.Tensor]:
+    out = {}
+    policy.eval()
+    torch.manual_seed(0)
+    _, info = policy.forward(fixed_batch())
+    for key in ("loss", "loss_dist", "loss_action", "loss_safe", "loss_dir"):
+        if key in info:
+            out[f"loss/{key}"] = torch.tensor(info[key], dtype=torch.float64)
+    policy.reset()
+    actions, distances, gammas = [], [], []
+    for obs in observations():
+        actions.append(policy.select_action({k: v for k, v in obs.items() if k != schema.MASK_KEY or policy.name == "safernav"}))
+        distances.append(policy.last_distance)
+        if getattr(policy, "last_gamma", None) is not None:
+            gammas.append(policy.last_gamma)
+    out["select_action"] = torch.cat(actions)
+    out["distance"] = torch.cat(distances)
+    if gammas:
+        out["gamma"] = torch.cat(gammas)
+    return out
+
+
+@pytest.fixture(scope="module")
+def golden():
+    if UPDATE:
+        return {}
+    if not GOLDEN.is_file():
+        pytest.fail(f"{GOLDEN} is missing: run with SAFERNAV_UPDATE_GOLDEN=1 once")
+    return load_file(str(GOLDEN))
+
+
+@pytest.fixture(scope="module")
+def collected():
+    store = {}
+    yield store
+    if UPDATE and store:
+        GOLDEN.parent.mkdir(exist_ok=True)
+        save_file({k: v.contiguous() for k, v in store.items()}, str(GOLDEN))
+
+
+@pytest.mark.parametrize("kind", POLICY_TYPES)
+def test_policy_builds_saves_reloads_and_gives_the_golden_outputs(kind, golden, collected, tmp_path):
+    from lerobot.policies.factory import get_policy_class
+
+    torch.manual_seed(0)
+    policy = make_policy(kind)
+    set_weights_by_name(policy)
+    policy.save_pretrained(tmp_path / kind)
+    reloaded = get_policy_class(kind).from_pretrained(tmp_path / kind)
+    before, after = policy.state_dict(), reloaded.state_dict()
+    assert before.keys() == after.keys()
+    assert all(torch.equal(before[k], after[k]) for k in before)
+    outputs = outputs_of(reloaded)
+    assert outputs["select_action"].shape == (3, 20) and torch.isfinite(outputs["select_action"]).all()
+    if kind == "safernav":
+        assert outputs["gamma"][0].item() == 0.0 and outputs["gamma"][-1].item() > 0.0  # the obstacle shows
+    if UPDATE:
+        collected.update({f"{kind}/{k}": v for k, v in outputs.items()})
+        return
+    stored = {k.split("/", 1)[1]: v for k, v in golden.items() if k.startswith(f"{kind}/")}
+    assert stored.keys() == outputs.keys()
+    for key, value in outputs.items():
+        assert torch.allclose(value.double(), stored[key].double(), atol=1e-5, rtol=1e-5), (key, value, stored[key])

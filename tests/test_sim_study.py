@@ -1,0 +1,84 @@
+"""The study's small pieces: stage markers and resume, training-log parsing, the report's gates."""
+
+import json
+
+import pytest
+
+from lerobot_safernav.sim import study as study_module
+from lerobot_safernav.sim.study import SCALES, STAGES, Study, run_study
+from lerobot_safernav.sim.study_report import gate_lines, pooled, read_training_log
+
+
+def test_training_log_steps_are_counted_across_a_resume(tmp_path):
+    log = tmp_path / "train.log"
+    log.write_text(
+        "\n# start step 0\n# log_freq 25\n$ lerobot-train --config_path=a.yaml\n"
+        "Training: 1%|... INFO 2026 ot_train.py:641 step:25 smpl:400 ep:5 epch:0.02 loss:1.973 grdn:3.8 lr:6.5e-05 updt_s:2.9 data_s:0.3 loss_dist:155.1 loss_action:2.39\n"
+        "INFO step:50 smpl:800 ep:11 epch:0.04 loss:1.078 grdn:4.7 lr:1.9e-04 updt_s:2.7 data_s:0.06 loss_dist:151.4 loss_action:0.64\n"
+        "INFO step:75 smpl:1K ep:16 epch:0.07 loss:0.9 grdn:4.7 lr:3.2e-04 updt_s:2.7 data_s:0.06 loss_dist:140.0 loss_action:0.5\n"
+        "Killed\n"
+        "\n# start step 50\n# log_freq 25\n$ lerobot-train --config_path=last/train_config.json --resume=true\n"
+        "INFO step:75 smpl:1K ep:16 epch:0.07 loss:0.8 grdn:4.7 lr:3.2e-04 updt_s:2.7 data_s:0.06 loss_dist:130.0 loss_action:0.4\n"
+        "INFO step:1K smpl:16K ep:16 epch:0.07 loss:0.7 grdn:4.7 lr:3.2e-04 updt_s:2.7 data_s:0.06 loss_dist:120.0 loss_action:0.3\n"
+    )
+    rows = read_training_log(log)
+    assert [r["step"] for r in rows] == [25, 50, 75, 100]  # "1K" is step 100 here; the resumed 75 replaces the first
+    assert rows[2]["loss"] == 0.8 and rows[0]["lr"] == pytest.approx(6.5e-05) and rows[3]["loss_action"] == 0.3
+
+
+def test_stages_run_in_order_write_markers_and_are_skipped_once_done(tmp_path, monkeypatch):
+    calls = []
+    for stage in STAGES:
+        monkeypatch.setattr(Study, f"stage_{stage}", lambda self, stage=stage: calls.append(stage) or {"ran": stage})
+    run_study("demo", tmp_path / "out", tmp_path / "work")
+    assert calls == list(STAGES)
+    marker = json.loads((tmp_path / "work" / "vint" / "done.json").read_text())
+    assert marker["stage"] == "vint" and marker["ran"] == "vint" and marker["seconds"] >= 0
+    (tmp_path / "work" / "gates" / "done.json").unlink()  # as if interrupted during the gates
+    calls.clear()
+    run_study("demo", tmp_path / "out", tmp_path / "work")
+    assert calls == ["gates"]
+    calls.clear()
+    run_study("demo", tmp_path / "out", tmp_path / "work", redo=["benchmark"])
+    assert calls == ["benchmark"]
+    with pytest.raises(ValueError, match="unknown stages"):
+        run_study("demo", tmp_path / "out", tmp_path / "work", stages=["vnit"])
+
+
+def test_an_interrupted_training_stage_resumes_from_its_last_checkpoint(tmp_path, monkeypatch):
+    commands = []
+
+    def fake_run(command, **kwargs):
+        commands.append(command)
+        return type("Result", (), {"returncode": 0})()
+
+    monkeypatch.setattr(study_module.subprocess, "run", fake_run)
+    study = Study(SCALES["demo"], tmp_path / "out", tmp_path / "work")
+    study._train("vint", {"type": "vint"}, "data_free", 40)
+    assert any(c.startswith("--config_path=") and c.endswith("train_config.yaml") for c in commands[0])
+    last = tmp_path / "work" / "vint" / "run" / "checkpoints" / "last"
+    (last / "pretrained_model").mkdir(parents=True)
+    (last / "pretrained_model" / "train_config.json").write_text("{}")
+    (last / "training_state").mkdir()
+    (last / "training_state" / "training_step.json").write_text('{"step": 20}')
+    study._train("vint", {"type": "vint"}, "data_free", 40)
+    assert "--resume=true" in commands[1] and any("checkpoints/last/pretrained_model/train_config.json" in c for c in commands[1])
+    log = (tmp_path / "work" / "vint" / "train.log").read_text()
+    assert "# start step 20" in log and log.count("# log_freq 1") == 2
+
+
+def episode(method, env, success, collisions):
+    return {"method": method, "env": env, "success": success, "collisions": collisions}
+
+
+def test_gate_g4_needs_as_many_goals_and_a_third_of_the_collisions():
+    episodes = ([episode("vint", "TE", True, 3), episode("vint", "CY", False, 3)]
+                + [episode("safernav", "TE", True, 1), episode("safernav", "CY", True, 0)]
+                + [episode("vint", "CY-front_approach", False, 9)])  # dynamic runs are not pooled
+    assert pooled(episodes, "vint") == {"trials": 3, "goal_rate": pytest.approx(1 / 3), "collisions_per_run": 5.0}
+    lines, verdicts = gate_lines(None, {"episodes": episodes})
+    assert verdicts == {"g4": True}  # 100 % >= 50 %, 0.5 <= 3 / 3
+    episodes[3]["collisions"] = 2  # 1.5 > 1.0
+    _, verdicts = gate_lines(None, {"episodes": episodes})
+    assert verdicts == {"g4": False}
+    assert any("G3" in line and "50 %" in line for line in lines)
