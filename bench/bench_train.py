@@ -57,12 +57,28 @@ def encoder_rates(batch: int, repeats: int, channels_last: bool = True) -> tuple
     """(forward-only, forward+backward) images/s of one EfficientNet-B0 at 64x85."""
     net = EfficientNetB0(in_channels=3).use_channels_last(channels_last)
     x = torch.randn(batch, 3, H, W)
+    net.train()
+    backward = median_seconds(lambda: net.pooled_features(x).sum().backward(), repeats)
+    # Those passes also set the BatchNorm statistics: a fresh network in eval mode shrinks its
+    # activations to ~1e-12, and denormal arithmetic then measures a different (slow) computation.
+    calibrate(net, x)
     net.eval()
     with torch.no_grad():
         forward = median_seconds(lambda: net.pooled_features(x), repeats)
-    net.train()
-    backward = median_seconds(lambda: net.pooled_features(x).sum().backward(), repeats)
     return batch / forward, batch / backward
+
+
+@torch.no_grad()
+def calibrate(module: torch.nn.Module, *inputs) -> None:
+    """BatchNorm statistics of one batch (see ``deploy.random_policy.calibrate_batchnorm``)."""
+    norms = [m for m in module.modules() if isinstance(m, torch.nn.BatchNorm2d)]
+    for m in norms:
+        m.reset_running_stats()
+        m.momentum = None
+    module.train()
+    module.pooled_features(*inputs)
+    for m in norms:
+        m.momentum = 0.01
 
 
 class SyntheticEpisode:
@@ -96,12 +112,19 @@ def features(with_mask: bool):
 
 
 def make_policy(kind: str, **overrides):
+    """A random-init policy with calibrated BatchNorm statistics (no denormal activations in eval mode)."""
+    from lerobot_safernav.deploy.random_policy import calibrate_batchnorm
+
     torch.manual_seed(0)
+    overrides.setdefault("cpu_threads", torch.get_num_threads())
     if kind == "safernav":
         inputs, outputs = features(True)
-        return SaferNavPolicy(SaferNavConfig(device="cpu", input_features=inputs, output_features=outputs, allow_random_backbone=True, **overrides))
-    inputs, outputs = features(False)
-    return ViNTPolicy(ViNTConfig(device="cpu", input_features=inputs, output_features=outputs, **overrides))
+        policy = SaferNavPolicy(SaferNavConfig(device="cpu", input_features=inputs, output_features=outputs, allow_random_backbone=True, **overrides))
+    else:
+        inputs, outputs = features(False)
+        policy = ViNTPolicy(ViNTConfig(device="cpu", input_features=inputs, output_features=outputs, **overrides))
+    calibrate_batchnorm(policy.model)
+    return policy
 
 
 def step_seconds(policy, make_batch, repeats: int) -> float:

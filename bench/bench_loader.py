@@ -1,0 +1,115 @@
+"""Data loading of the policies' 26-frame window (6 context + 20 goal candidates) per worker process,
+for the storage formats LeRobot offers, measured side by side on the same simulated episodes.
+
+    .venv/bin/python bench/bench_loader.py [--runs 4] [--samples 200]
+
+* ``png``: RGB and masks as PNG images in parquet (the schema's format so far);
+* ``video``: RGB and masks as lossless H.264 (yuv444p, crf 0; LeRobot's video path, torchcodec);
+  the masks come back bit-exact after the 0.5 threshold and RGB within 2/255, checked here.
+
+Why the window costs what it costs: LeRobot gives every ``observation.*`` key the same delta indices
+and reads each key's 26 frames with one query, and for image columns ``datasets`` decodes every
+image column of those rows for each key's query (its custom-transform path), so a PNG sample decodes
+2 + 2 x 2 x 26 = 106 images where the policy uses 7 RGB frames and 6 masks. Video keys are skipped
+by that query and decoded by timestamp instead.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def write(root: Path, runs: int, video: bool) -> tuple[np.ndarray, np.ndarray]:
+    from lerobot.configs.video import RGBEncoderConfig
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from lerobot_safernav import schema
+    from lerobot_safernav.sim.expert import run_expert
+    from lerobot_safernav.sim.layouts import random_layout
+
+    features = schema.dataset_features(64, 85, 0.2, schema.mask_source_record("simulator"))
+    kwargs = {}
+    if video:
+        for key in (schema.IMAGE_KEY, schema.MASK_KEY):
+            features[key]["dtype"] = "video"
+        kwargs["rgb_encoder"] = RGBEncoderConfig(vcodec="h264", pix_fmt="yuv444p", crf=0, g=2)
+    dataset = LeRobotDataset.create("local/loader", fps=1, features=features, root=root, use_videos=video, image_writer_threads=0, **kwargs)
+    rgb, masks = [], []
+    for run in range(runs):
+        rollout = run_expert(random_layout(500 + run, obstacles=True, length_range=(10.0, 14.0)), "robomaster", rng=run)
+        kept = slice(0, None, 4)
+        schema.write_episode(dataset, rollout.rgb[kept], rollout.traversable[kept], rollout.positions[kept], rollout.yaws[kept])
+        rgb.append(rollout.rgb[kept])
+        masks.append(rollout.traversable[kept])
+    dataset.finalize()
+    return np.concatenate(rgb), np.concatenate(masks)
+
+
+def rate(root: Path, samples: int) -> float:
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from lerobot_safernav import schema
+
+    window = [float(d) for d in range(-5, 21)]
+    dataset = LeRobotDataset("local/loader", root=root, delta_timestamps={schema.IMAGE_KEY: window, schema.MASK_KEY: window})
+    rng = np.random.default_rng(0)
+    order = rng.integers(0, len(dataset), samples)
+    for i in order[:5]:
+        dataset[int(i)]
+    times = []
+    for chunk in np.array_split(order, 5):
+        start = time.perf_counter()
+        for i in chunk:
+            dataset[int(i)]
+        times.append(len(chunk) / (time.perf_counter() - start))
+    return statistics.median(times)
+
+
+def exactness(root: Path, rgb: np.ndarray, masks: np.ndarray) -> tuple[int, float]:
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from lerobot_safernav import schema
+
+    dataset = LeRobotDataset("local/loader", root=root)
+    wrong, worst = 0, 0.0
+    for i in range(0, len(dataset), 3):
+        item = dataset[i]
+        wrong += int(((item[schema.MASK_KEY][0].numpy() > 0.5) != masks[i]).sum())
+        worst = max(worst, float(np.abs(item[schema.IMAGE_KEY].permute(1, 2, 0).numpy() * 255 - rgb[i]).max()))
+    return wrong, worst
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--runs", type=int, default=4)
+    parser.add_argument("--samples", type=int, default=200)
+    args = parser.parse_args()
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")
+    print(f"load average before: {os.getloadavg()}")
+    results = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, video in (("png", False), ("video", True)):
+            root = Path(tmp) / name
+            started = time.perf_counter()
+            rgb, masks = write(root, args.runs, video)
+            written = time.perf_counter() - started
+            size = sum(f.stat().st_size for f in root.rglob("*") if f.suffix in (".parquet", ".mp4")) / len(rgb)
+            wrong, worst = exactness(root, rgb, masks)
+            results[name] = rate(root, args.samples)
+            print(f"{name:6s} {results[name]:6.1f} samples/s per worker; {size / 1024:5.1f} KiB/frame on disk; written in {written:.0f} s; "
+                  f"mask pixels wrong: {wrong}; RGB max error {worst:.0f}/255", flush=True)
+            shutil.rmtree(root)
+    print(f"video / png: {results['video'] / results['png']:.2f}x")
+    print(f"load average after: {os.getloadavg()}")
+
+
+if __name__ == "__main__":
+    main()
