@@ -24,6 +24,8 @@ study: venv
 	HF_HUB_OFFLINE=1 $(VENV)/bin/safernav-sim study --scale full --out results/sim_study --work outputs/sim_study
 
 test: venv
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
 	HF_HUB_OFFLINE=1 $(VENV)/bin/python -m pytest -q
 
 bench: venv

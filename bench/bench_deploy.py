@@ -46,7 +46,12 @@ sys.path.insert(0, str(ROOT))
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
 from lerobot_safernav.deploy import Navigator, NavigatorConfig  # noqa: E402
-from lerobot_safernav.deploy.encoder_cache import ENCODER_BACKENDS, EncodedFrame, IncrementalEncoder, full_recompute  # noqa: E402
+from lerobot_safernav.deploy.encoder_cache import (  # noqa: E402
+    ENCODER_BACKENDS,
+    EncodedFrame,
+    IncrementalEncoder,
+    full_recompute,
+)
 from lerobot_safernav.deploy.random_policy import random_policy  # noqa: E402
 from lerobot_safernav.navigation import Topomap  # noqa: E402
 
@@ -122,7 +127,14 @@ def output_difference(policy, navigator: Navigator) -> float:
     context, masks = torch.stack([f.rgb for f in window]), torch.stack([f.mask for f in window])
     naive = full_recompute(policy.model, context, goals, masks)
     fast = navigator.encoder.candidates(window, goals)
-    return max(float((a - b).abs().max()) for a, b in ((naive.distance, fast.distance), (naive.action, fast.action), (naive.seg_action, fast.seg_action)))
+    return max(
+        float((a - b).abs().max())
+        for a, b in (
+            (naive.distance, fast.distance),
+            (naive.action, fast.action),
+            (naive.seg_action, fast.seg_action),
+        )
+    )
 
 
 def build_segmenters(folder: Path, full_size: bool):
@@ -130,11 +142,23 @@ def build_segmenters(folder: Path, full_size: bool):
     from dataset_conversion.tiny_models import build_tiny_oneformer, build_tiny_segformer
     from lerobot_safernav.segmentation import OneFormerSegmenter, SegFormerSegmenter
 
-    oneformer_sizes = {"512 (ADE ckpt)": {"shortest_edge": 512, "longest_edge": 2048}, "64 (tiny)": {"shortest_edge": 64, "longest_edge": 128}}
-    segformer_sizes = {"512x512 (ADE ckpt)": {"height": 512, "width": 512}, "64x64 (tiny)": {"height": 64, "width": 64}}
+    oneformer_sizes = {
+        "512 (ADE ckpt)": {"shortest_edge": 512, "longest_edge": 2048},
+        "64 (tiny)": {"shortest_edge": 64, "longest_edge": 128},
+    }
+    segformer_sizes = {
+        "512x512 (ADE ckpt)": {"height": 512, "width": 512},
+        "64x64 (tiny)": {"height": 64, "width": 64},
+    }
     segmenters = {
-        "oneformer tiny": (OneFormerSegmenter(str(build_tiny_oneformer(folder / "oneformer")), device="cpu", batch_size=1), oneformer_sizes),
-        "segformer tiny": (SegFormerSegmenter(str(build_tiny_segformer(folder / "segformer")), device="cpu", batch_size=1), segformer_sizes),
+        "oneformer tiny": (
+            OneFormerSegmenter(str(build_tiny_oneformer(folder / "oneformer")), device="cpu", batch_size=1),
+            oneformer_sizes,
+        ),
+        "segformer tiny": (
+            SegFormerSegmenter(str(build_tiny_segformer(folder / "segformer")), device="cpu", batch_size=1),
+            segformer_sizes,
+        ),
     }
     if full_size:
         from transformers import (
@@ -147,14 +171,26 @@ def build_segmenters(folder: Path, full_size: bool):
         )
 
         labels = {i: f"ade_{i}" for i in range(150)}
-        model = OneFormerForUniversalSegmentation(OneFormerConfig(num_labels=150, id2label=labels, label2id={v: k for k, v in labels.items()}, is_training=False))
+        model = OneFormerForUniversalSegmentation(
+            OneFormerConfig(
+                num_labels=150, id2label=labels, label2id={v: k for k, v in labels.items()}, is_training=False
+            )
+        )
         model.save_pretrained(folder / "oneformer_swin_t")
         OneFormerImageProcessor(num_labels=150, ignore_index=255).save_pretrained(folder / "oneformer_swin_t")
-        model = SegformerForSemanticSegmentation(SegformerConfig(num_labels=150, id2label=labels, label2id={v: k for k, v in labels.items()}))
+        model = SegformerForSemanticSegmentation(
+            SegformerConfig(num_labels=150, id2label=labels, label2id={v: k for k, v in labels.items()})
+        )
         model.save_pretrained(folder / "segformer_b0")
         SegformerImageProcessor().save_pretrained(folder / "segformer_b0")
-        segmenters["oneformer Swin-T size"] = (OneFormerSegmenter(str(folder / "oneformer_swin_t"), device="cpu", batch_size=1), {"512 (ADE ckpt)": oneformer_sizes["512 (ADE ckpt)"]})
-        segmenters["segformer B0 size"] = (SegFormerSegmenter(str(folder / "segformer_b0"), device="cpu", batch_size=1), {"512x512 (ADE ckpt)": segformer_sizes["512x512 (ADE ckpt)"]})
+        segmenters["oneformer Swin-T size"] = (
+            OneFormerSegmenter(str(folder / "oneformer_swin_t"), device="cpu", batch_size=1),
+            {"512 (ADE ckpt)": oneformer_sizes["512 (ADE ckpt)"]},
+        )
+        segmenters["segformer B0 size"] = (
+            SegFormerSegmenter(str(folder / "segformer_b0"), device="cpu", batch_size=1),
+            {"512x512 (ADE ckpt)": segformer_sizes["512x512 (ADE ckpt)"]},
+        )
     return segmenters
 
 
@@ -166,7 +202,9 @@ def main() -> None:
     parser.add_argument("--radius", type=int, default=4)
     parser.add_argument("--seg-repeats", type=int, default=7)
     parser.add_argument("--full-size-segmenters", action="store_true")
-    parser.add_argument("--camera", default="120x160", help="camera frame HxW (ViNT's camera_front.yaml and HuRoN: 120x160)")
+    parser.add_argument(
+        "--camera", default="120x160", help="camera frame HxW (ViNT's camera_front.yaml and HuRoN: 120x160)"
+    )
     parser.add_argument("--skip-segmentation", action="store_true", help="only part 1")
     args = parser.parse_args()
     global CAMERA_HW
@@ -174,7 +212,9 @@ def main() -> None:
 
     torch.set_num_threads(args.threads)
     warnings.filterwarnings("ignore")
-    print(f"torch {torch.__version__}, {args.threads} threads, {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f}")
+    print(
+        f"torch {torch.__version__}, {args.threads} threads, {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f}"
+    )
     policy = random_policy("safernav", seed=0)
     topomap = Topomap(camera_frames(TOPOMAP_NODES, seed=1))
     frames = camera_frames(8, seed=2)
@@ -183,23 +223,31 @@ def main() -> None:
     config = dict(radius=args.radius, close_threshold=-np.inf, start_node=START_NODE)
     h, w = policy.config.image_height, policy.config.image_width
 
-    print(f"\n1. control step, {h}x{w} input, {candidates} candidate nodes, masks given (ms, median of {args.steps})")
+    print(
+        f"\n1. control step, {h}x{w} input, {candidates} candidate nodes, masks given (ms, median of {args.steps})"
+    )
     navigators = {"naive": Navigator(policy, topomap, config=NavigatorConfig(**config))}
     navigators["naive"].encoder = NaiveEncoder(policy.model)
     for backend in ENCODER_BACKENDS:
-        navigators[backend] = Navigator(policy, topomap, config=NavigatorConfig(encoder_backend=backend, **config))
-    step_ms = time_navigators(navigators, frames, args.steps, args.warmup, {name: mask for name in navigators})
+        navigators[backend] = Navigator(
+            policy, topomap, config=NavigatorConfig(encoder_backend=backend, **config)
+        )
+    step_ms = time_navigators(navigators, frames, args.steps, args.warmup, dict.fromkeys(navigators, mask))
     naive_ms = step_ms["naive"]
     print(f"   naive (full network per candidate, batched as ViNT): {naive_ms:8.1f} ms")
     incremental = {backend: step_ms[backend] for backend in ENCODER_BACKENDS}
     for backend in ENCODER_BACKENDS:
         diff = output_difference(policy, navigators[backend])
-        print(f"   incremental, {backend:13s}:                        {incremental[backend]:8.1f} ms   "
-              f"naive/incremental = {naive_ms / incremental[backend]:5.2f}x   max |diff| vs naive {diff:.1e} (network units)")
+        print(
+            f"   incremental, {backend:13s}:                        {incremental[backend]:8.1f} ms   "
+            f"naive/incremental = {naive_ms / incremental[backend]:5.2f}x   max |diff| vs naive {diff:.1e} (network units)"
+        )
 
     if args.skip_segmentation:
         return
-    print(f"\n2. segmentation call on one {CAMERA_HW[0]}x{CAMERA_HW[1]} frame (ms, median of {args.seg_repeats}; random-init weights)")
+    print(
+        f"\n2. segmentation call on one {CAMERA_HW[0]}x{CAMERA_HW[1]} frame (ms, median of {args.seg_repeats}; random-init weights)"
+    )
     with tempfile.TemporaryDirectory() as tmp:
         segmenters = build_segmenters(Path(tmp), args.full_size_segmenters)
         frame = frames[0]
@@ -207,20 +255,35 @@ def main() -> None:
         for name, (segmenter, sizes) in segmenters.items():
             for label, size in sizes.items():
                 segmenter.processor.size = size
-                seg_ms[(name, label)] = time_calls(lambda: segmenter.traversable_masks([frame]), args.seg_repeats)
+
+                def segment(segmenter=segmenter):
+                    return segmenter.traversable_masks([frame])
+
+                seg_ms[(name, label)] = time_calls(segment, args.seg_repeats)
                 print(f"   {name:22s} at {label:20s}: {seg_ms[(name, label)]:8.1f} ms")
 
         fastest = min(incremental, key=incremental.get)
-        print(f"\n3. end-to-end Navigator.step ({fastest} encoders, {candidates} candidates; ms, median of {args.steps})")
+        print(
+            f"\n3. end-to-end Navigator.step ({fastest} encoders, {candidates} candidates; ms, median of {args.steps})"
+        )
         rows = {"masks given": (None, None)}
-        rows.update({f"{name} at {label}": (segmenter, size) for name, (segmenter, sizes) in segmenters.items() if "tiny" in name for label, size in sizes.items()})
+        rows.update(
+            {
+                f"{name} at {label}": (segmenter, size)
+                for name, (segmenter, sizes) in segmenters.items()
+                if "tiny" in name
+                for label, size in sizes.items()
+            }
+        )
         for label, (segmenter, size) in rows.items():
             if segmenter is not None:
                 # each tiny segmenter appears at two sizes: give each row its own copy of the processor
                 segmenter = copy.copy(segmenter)
                 segmenter.processor = copy.deepcopy(segmenter.processor)
                 segmenter.processor.size = size
-            rows[label] = Navigator(policy, topomap, segmenter, config=NavigatorConfig(encoder_backend=fastest, **config))
+            rows[label] = Navigator(
+                policy, topomap, segmenter, config=NavigatorConfig(encoder_backend=fastest, **config)
+            )
         e2e_ms = time_navigators(rows, frames, args.steps, args.warmup, {"masks given": mask})
         for label, ms in e2e_ms.items():
             print(f"   {label:40s}: {ms:8.1f} ms = {1000.0 / ms:6.2f} Hz")

@@ -41,12 +41,24 @@ def write(root: Path, runs: int, video: bool) -> tuple[np.ndarray, np.ndarray]:
         for key in (schema.IMAGE_KEY, schema.MASK_KEY):
             features[key]["dtype"] = "video"
         kwargs["rgb_encoder"] = RGBEncoderConfig(vcodec="h264", pix_fmt="yuv444p", crf=0, g=2)
-    dataset = LeRobotDataset.create("local/loader", fps=1, features=features, root=root, use_videos=video, image_writer_threads=0, **kwargs)
+    dataset = LeRobotDataset.create(
+        "local/loader",
+        fps=1,
+        features=features,
+        root=root,
+        use_videos=video,
+        image_writer_threads=0,
+        **kwargs,
+    )
     rgb, masks = [], []
     for run in range(runs):
-        rollout = run_expert(random_layout(500 + run, obstacles=True, length_range=(10.0, 14.0)), "robomaster", rng=run)
+        rollout = run_expert(
+            random_layout(500 + run, obstacles=True, length_range=(10.0, 14.0)), "robomaster", rng=run
+        )
         kept = slice(0, None, 4)
-        schema.write_episode(dataset, rollout.rgb[kept], rollout.traversable[kept], rollout.positions[kept], rollout.yaws[kept])
+        schema.write_episode(
+            dataset, rollout.rgb[kept], rollout.traversable[kept], rollout.positions[kept], rollout.yaws[kept]
+        )
         rgb.append(rollout.rgb[kept])
         masks.append(rollout.traversable[kept])
     dataset.finalize()
@@ -59,7 +71,9 @@ def rate(root: Path, samples: int) -> float:
     from lerobot_safernav import schema
 
     window = [float(d) for d in range(-5, 21)]
-    dataset = LeRobotDataset("local/loader", root=root, delta_timestamps={schema.IMAGE_KEY: window, schema.MASK_KEY: window})
+    dataset = LeRobotDataset(
+        "local/loader", root=root, delta_timestamps={schema.IMAGE_KEY: window, schema.MASK_KEY: window}
+    )
     rng = np.random.default_rng(0)
     order = rng.integers(0, len(dataset), samples)
     for i in order[:5]:
@@ -83,7 +97,9 @@ def exactness(root: Path, rgb: np.ndarray, masks: np.ndarray) -> tuple[int, floa
     for i in range(0, len(dataset), 3):
         item = dataset[i]
         wrong += int(((item[schema.MASK_KEY][0].numpy() > 0.5) != masks[i]).sum())
-        worst = max(worst, float(np.abs(item[schema.IMAGE_KEY].permute(1, 2, 0).numpy() * 255 - rgb[i]).max()))
+        worst = max(
+            worst, float(np.abs(item[schema.IMAGE_KEY].permute(1, 2, 0).numpy() * 255 - rgb[i]).max())
+        )
     return wrong, worst
 
 
@@ -101,11 +117,16 @@ def main() -> None:
             started = time.perf_counter()
             rgb, masks = write(root, args.runs, video)
             written = time.perf_counter() - started
-            size = sum(f.stat().st_size for f in root.rglob("*") if f.suffix in (".parquet", ".mp4")) / len(rgb)
+            size = sum(f.stat().st_size for f in root.rglob("*") if f.suffix in (".parquet", ".mp4")) / len(
+                rgb
+            )
             wrong, worst = exactness(root, rgb, masks)
             results[name] = rate(root, args.samples)
-            print(f"{name:6s} {results[name]:6.1f} samples/s per worker; {size / 1024:5.1f} KiB/frame on disk; written in {written:.0f} s; "
-                  f"mask pixels wrong: {wrong}; RGB max error {worst:.0f}/255", flush=True)
+            print(
+                f"{name:6s} {results[name]:6.1f} samples/s per worker; {size / 1024:5.1f} KiB/frame on disk; written in {written:.0f} s; "
+                f"mask pixels wrong: {wrong}; RGB max error {worst:.0f}/255",
+                flush=True,
+            )
             shutil.rmtree(root)
     print(f"video / png: {results['video'] / results['png']:.2f}x")
     print(f"load average after: {os.getloadavg()}")

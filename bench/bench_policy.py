@@ -81,7 +81,9 @@ def loading_samples_per_second(root: Path, window: list[int], samples: int) -> f
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     keys = [schema.IMAGE_KEY, schema.MASK_KEY]
-    dataset = LeRobotDataset("local/bench", root=root, delta_timestamps={k: [i / schema.DEFAULT_FPS for i in window] for k in keys})
+    dataset = LeRobotDataset(
+        "local/bench", root=root, delta_timestamps={k: [i / schema.DEFAULT_FPS for i in window] for k in keys}
+    )
     dataset[0]
     start = time.perf_counter()
     for i in range(samples):
@@ -99,7 +101,9 @@ def main() -> None:
     inputs, outputs = schema.policy_features()
     torch.manual_seed(0)
     frozen = SaferNavPolicy(SaferNavConfig(device="cpu", input_features=inputs, output_features=outputs))
-    trainable = SaferNavPolicy(SaferNavConfig(device="cpu", input_features=inputs, output_features=outputs, freeze_backbone=False))
+    trainable = SaferNavPolicy(
+        SaferNavConfig(device="cpu", input_features=inputs, output_features=outputs, freeze_backbone=False)
+    )
     vint_inputs, _ = schema.policy_features(with_mask=False)
     vint = ViNTPolicy(ViNTConfig(device="cpu", input_features=vint_inputs, output_features=outputs))
     batch = synthetic_batch(args.batch)
@@ -111,22 +115,32 @@ def main() -> None:
 
     t_frozen = training_step_seconds(frozen, batch, args.steps)
     t_full = training_step_seconds(trainable, batch, args.steps)
-    print(f"training, frozen backbone (paper):  {args.batch / t_frozen:6.2f} samples/s ({t_frozen * 1000:.0f} ms/step)")
-    print(f"training, trainable backbone:       {args.batch / t_full:6.2f} samples/s ({t_full * 1000:.0f} ms/step)")
+    print(
+        f"training, frozen backbone (paper):  {args.batch / t_frozen:6.2f} samples/s ({t_frozen * 1000:.0f} ms/step)"
+    )
+    print(
+        f"training, trainable backbone:       {args.batch / t_full:6.2f} samples/s ({t_full * 1000:.0f} ms/step)"
+    )
     print(f"  ratio frozen / trainable throughput: {t_full / t_frozen:.2f}x")
 
     ms_safernav, ms_vint = select_action_ms(frozen, 10), select_action_ms(vint, 10)
-    print(f"select_action latency: safernav {ms_safernav:.1f} ms, vint {ms_vint:.1f} ms, ratio {ms_safernav / ms_vint:.2f}x")
+    print(
+        f"select_action latency: safernav {ms_safernav:.1f} ms, vint {ms_vint:.1f} ms, ratio {ms_safernav / ms_vint:.2f}x"
+    )
 
     from lerobot_safernav.sim.datagen import generate_dataset
 
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp) / "data"
-        generate_dataset(root, "local/bench", num_episodes=2, obstacles=True, layout_kwargs={"length_range": (5.0, 6.0)})
+        generate_dataset(
+            root, "local/bench", num_episodes=2, obstacles=True, layout_kwargs={"length_range": (5.0, 6.0)}
+        )
         goal_window = loading_samples_per_second(root, list(range(-5, 21)), 20)
         context_only = loading_samples_per_second(root, list(range(-5, 1)), 20)
-    print(f"data loading (image + mask): 26-frame goal window {goal_window:.1f} samples/s, "
-          f"6-frame context only {context_only:.1f} samples/s, ratio {context_only / goal_window:.2f}x")
+    print(
+        f"data loading (image + mask): 26-frame goal window {goal_window:.1f} samples/s, "
+        f"6-frame context only {context_only:.1f} samples/s, ratio {context_only / goal_window:.2f}x"
+    )
 
 
 if __name__ == "__main__":

@@ -24,10 +24,10 @@ import numpy as np
 from lerobot_safernav.sim.camera import ROBOTS
 from lerobot_safernav.sim.expert import PurePursuit
 from lerobot_safernav.sim.geometry import point_at_arclength
+from lerobot_safernav.sim.layouts import cy_layout
 from lerobot_safernav.sim.planning import plan_path
 from lerobot_safernav.sim.render import Renderer
 from lerobot_safernav.sim.robot import DiffDriveRobot
-from lerobot_safernav.sim.layouts import cy_layout
 
 SIZES = [(64, 85), (120, 160)]
 
@@ -59,7 +59,7 @@ def bench_render(frames: int, repeats: int) -> list[tuple[str, str, float, float
 
             def run():
                 for pose in poses:
-                    renderer.render(layout.world, pose)
+                    renderer.render(layout.world, pose)  # noqa: B023 (run() is called in this iteration)
 
             rows.append((name, f"{width}x{height}", *best_rate(run, frames, repeats)))
     return rows
@@ -114,7 +114,9 @@ def main(argv=None) -> None:
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args(argv)
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-    print(f"# bench_sim: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, load avg {load:.2f}, numpy {np.__version__}")
+    print(
+        f"# bench_sim: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, load avg {load:.2f}, numpy {np.__version__}"
+    )
     print("\nRendering (CY route, 13 boxes), best of", args.repeats)
     print(f"{'camera':<12} {'size':>8} {'frames/s wall':>14} {'frames/s cpu':>13} {'ms/frame cpu':>13}")
     for name, size, wall, cpu in bench_render(args.frames, args.repeats):

@@ -119,10 +119,20 @@ def make_policy(kind: str, **overrides):
     overrides.setdefault("cpu_threads", torch.get_num_threads())
     if kind == "safernav":
         inputs, outputs = features(True)
-        policy = SaferNavPolicy(SaferNavConfig(device="cpu", input_features=inputs, output_features=outputs, allow_random_backbone=True, **overrides))
+        policy = SaferNavPolicy(
+            SaferNavConfig(
+                device="cpu",
+                input_features=inputs,
+                output_features=outputs,
+                allow_random_backbone=True,
+                **overrides,
+            )
+        )
     else:
         inputs, outputs = features(False)
-        policy = ViNTPolicy(ViNTConfig(device="cpu", input_features=inputs, output_features=outputs, **overrides))
+        policy = ViNTPolicy(
+            ViNTConfig(device="cpu", input_features=inputs, output_features=outputs, **overrides)
+        )
     calibrate_batchnorm(policy.model)
     return policy
 
@@ -154,13 +164,17 @@ def frozen_share(policy, batch, repeats: int) -> float:
 
 
 def loss_difference(kind: str, batch) -> float:
-    old = make_policy(kind, channels_last=False, **({"cache_frozen_tokens": False} if kind == "safernav" else {})).eval()
+    old = make_policy(
+        kind, channels_last=False, **({"cache_frozen_tokens": False} if kind == "safernav" else {})
+    ).eval()
     new = make_policy(kind).eval()
     new.load_state_dict(old.state_dict())
     results = []
     for policy in (old, new):
         torch.manual_seed(0)
-        _, info = policy.forward({k: v for k, v in batch.items() if k != "index"} if kind == "vint" else batch)
+        _, info = policy.forward(
+            {k: v for k, v in batch.items() if k != "index"} if kind == "vint" else batch
+        )
         results.append(info["loss"])
     if kind == "safernav":  # the cached path again, now hitting: still the same loss
         torch.manual_seed(0)
@@ -168,13 +182,27 @@ def loss_difference(kind: str, batch) -> float:
     return max(abs(r - results[0]) for r in results[1:])
 
 
-def lerobot_train_rate(kind: str, dataset: Path, batch: int, steps: int, threads: int, out: Path) -> tuple[float, float, float]:
+def lerobot_train_rate(
+    kind: str, dataset: Path, batch: int, steps: int, threads: int, out: Path
+) -> tuple[float, float, float]:
     """(samples/s, update s, data s) from lerobot-train's logs after the first log interval."""
     log_freq = max(steps // 4, 1)
-    cmd = [str(BIN / "lerobot-train"), f"--policy.type={kind}", "--dataset.repo_id=local/bench", f"--dataset.root={dataset}",
-           f"--steps={steps}", f"--batch_size={batch}", "--num_workers=0", "--policy.device=cpu", "--policy.push_to_hub=false",
-           "--policy.metric_waypoint_spacing=0.05", f"--output_dir={out}", f"--log_freq={log_freq}", "--save_freq=1000000",
-           "--wandb.enable=false"]
+    cmd = [
+        str(BIN / "lerobot-train"),
+        f"--policy.type={kind}",
+        "--dataset.repo_id=local/bench",
+        f"--dataset.root={dataset}",
+        f"--steps={steps}",
+        f"--batch_size={batch}",
+        "--num_workers=0",
+        "--policy.device=cpu",
+        "--policy.push_to_hub=false",
+        "--policy.metric_waypoint_spacing=0.05",
+        f"--output_dir={out}",
+        f"--log_freq={log_freq}",
+        "--save_freq=1000000",
+        "--wandb.enable=false",
+    ]
     if kind == "safernav":
         cmd.append("--policy.allow_random_backbone=true")
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": str(threads)}
@@ -196,13 +224,17 @@ def main() -> None:
     parser.add_argument("--lerobot-train-steps", type=int, default=60, help="0: skip the lerobot-train runs")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    print(f"load average before: {os.getloadavg()}; torch {torch.__version__}, {args.threads} threads, batch {args.batch}")
+    print(
+        f"load average before: {os.getloadavg()}; torch {torch.__version__}, {args.threads} threads, batch {args.batch}"
+    )
 
     fwd, fwd_bwd = encoder_rates(args.batch, args.repeats)
     fwd_nchw, fwd_bwd_nchw = encoder_rates(args.batch, args.repeats, channels_last=False)
     bound = {"safernav": 1 / (7 / fwd + 6 / fwd_bwd), "vint": 1 / (7 / fwd_bwd)}
-    print(f"\nEfficientNet-B0 64x85, batch {args.batch}: forward {fwd:.0f} img/s (NCHW {fwd_nchw:.0f}), "
-          f"forward+backward {fwd_bwd:.0f} img/s (NCHW {fwd_bwd_nchw:.0f})")
+    print(
+        f"\nEfficientNet-B0 64x85, batch {args.batch}: forward {fwd:.0f} img/s (NCHW {fwd_nchw:.0f}), "
+        f"forward+backward {fwd_bwd:.0f} img/s (NCHW {fwd_bwd_nchw:.0f})"
+    )
     print(f"bound: safernav {bound['safernav']:.1f} samples/s, vint {bound['vint']:.1f} samples/s")
 
     b = args.batch
@@ -213,7 +245,10 @@ def main() -> None:
     print("\nin-process training step (forward + backward + AdamW), samples/s:")
     rows = []
     for kind in ("safernav", "vint"):
-        old_overrides = {"channels_last": False, **({"cache_frozen_tokens": False} if kind == "safernav" else {})}
+        old_overrides = {
+            "channels_last": False,
+            **({"cache_frozen_tokens": False} if kind == "safernav" else {}),
+        }
         old = step_seconds(make_policy(kind, **old_overrides), warm, args.repeats)
         new_policy = make_policy(kind)
         new = step_seconds(new_policy, warm, args.repeats)
@@ -222,24 +257,42 @@ def main() -> None:
             first_epoch = step_seconds(new_policy, cold, args.repeats)
             share_old = frozen_share(make_policy(kind, **old_overrides), fixed, args.repeats)
             share_new = frozen_share(new_policy, fixed, args.repeats)
-            line += (f"; first epoch {b / first_epoch:.1f} ({b / first_epoch / bound[kind]:.2f} of bound); frozen backbone "
-                     f"{100 * share_old:.0f} % of a step before, {100 * share_new:.0f} % now")
+            line += (
+                f"; first epoch {b / first_epoch:.1f} ({b / first_epoch / bound[kind]:.2f} of bound); frozen backbone "
+                f"{100 * share_old:.0f} % of a step before, {100 * share_new:.0f} % now"
+            )
         rows.append(line)
         print(line, flush=True)
     for kind in ("safernav", "vint"):
-        print(f"  {kind} loss, first version vs now (same weights, same batch): max |diff| = {loss_difference(kind, fixed):.2e}")
+        print(
+            f"  {kind} loss, first version vs now (same weights, same batch): max |diff| = {loss_difference(kind, fixed):.2e}"
+        )
 
     if args.lerobot_train_steps:
         from lerobot_safernav.sim.datagen import generate_dataset
 
         with tempfile.TemporaryDirectory() as tmp:
             dataset = Path(tmp) / "data"
-            generate_dataset(dataset, "local/bench", num_episodes=3, obstacles=True, seed=4, layout_kwargs={"length_range": (6.0, 8.0)}, progress=False)
-            print(f"\nlerobot-train, batch {b}, {args.lerobot_train_steps} steps, num_workers=0 (after the first log interval):")
+            generate_dataset(
+                dataset,
+                "local/bench",
+                num_episodes=3,
+                obstacles=True,
+                seed=4,
+                layout_kwargs={"length_range": (6.0, 8.0)},
+                progress=False,
+            )
+            print(
+                f"\nlerobot-train, batch {b}, {args.lerobot_train_steps} steps, num_workers=0 (after the first log interval):"
+            )
             for kind in ("safernav", "vint"):
-                rate, update, data = lerobot_train_rate(kind, dataset, b, args.lerobot_train_steps, args.threads, Path(tmp) / kind)
-                print(f"  {kind:9s} {rate:6.1f} samples/s = {rate / bound[kind]:.2f} of bound (update {update:.2f} s, data {data:.2f} s per step)",
-                      flush=True)
+                rate, update, data = lerobot_train_rate(
+                    kind, dataset, b, args.lerobot_train_steps, args.threads, Path(tmp) / kind
+                )
+                print(
+                    f"  {kind:9s} {rate:6.1f} samples/s = {rate / bound[kind]:.2f} of bound (update {update:.2f} s, data {data:.2f} s per step)",
+                    flush=True,
+                )
     print(f"\nload average after: {os.getloadavg()}")
 
 

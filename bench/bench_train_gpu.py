@@ -33,7 +33,10 @@ def step_rate(kind: str, batch: int, steps: int, bf16: bool) -> tuple[float, flo
     policy = make_policy(kind).to("cuda").train()
     optimizer = torch.optim.AdamW(policy.get_optim_params(), lr=1e-4)
     episode = SyntheticEpisode(frames=max(600, 30 * batch + 60))
-    batches = [{k: v.to("cuda", non_blocking=True) for k, v in episode.batch(batch, shift=s % 4).items()} for s in range(4)]
+    batches = [
+        {k: v.to("cuda", non_blocking=True) for k, v in episode.batch(batch, shift=s % 4).items()}
+        for s in range(4)
+    ]
     autocast = torch.autocast("cuda", dtype=torch.bfloat16) if bf16 else contextlib.nullcontext()
 
     def one(s: int) -> None:
@@ -63,12 +66,24 @@ def loader_rate(workers: int, samples: int, batch: int) -> float:
 
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp) / "data"
-        generate_dataset(root, "local/gpu_bench", num_episodes=4, obstacles=True, seed=1, frame_stride=4, progress=False)
-        window = [d for d in range(-5, 21)]
-        dataset = LeRobotDataset("local/gpu_bench", root=root,
-                                 delta_timestamps={k: [d / 1.0 for d in window] for k in (schema.IMAGE_KEY, schema.MASK_KEY)})
-        loader = torch.utils.data.DataLoader(dataset, batch_size=batch, shuffle=True, num_workers=workers, pin_memory=True,
-                                             persistent_workers=workers > 0, prefetch_factor=4 if workers else None)
+        generate_dataset(
+            root, "local/gpu_bench", num_episodes=4, obstacles=True, seed=1, frame_stride=4, progress=False
+        )
+        window = list(range(-5, 21))
+        dataset = LeRobotDataset(
+            "local/gpu_bench",
+            root=root,
+            delta_timestamps={k: [d / 1.0 for d in window] for k in (schema.IMAGE_KEY, schema.MASK_KEY)},
+        )
+        loader = torch.utils.data.DataLoader(
+            dataset,
+            batch_size=batch,
+            shuffle=True,
+            num_workers=workers,
+            pin_memory=True,
+            persistent_workers=workers > 0,
+            prefetch_factor=4 if workers else None,
+        )
         seen, start = 0, None
         while seen < samples:
             for item in loader:
@@ -97,11 +112,15 @@ def main() -> None:
         for batch in (int(b) for b in args.batches.split(",")):
             for bf16 in (False, True):
                 rate, peak = step_rate(kind, batch, args.steps, bf16)
-                print(f"{kind:9s} {batch:6d} {'bf16' if bf16 else 'fp32':9s} {rate:10.0f} {peak:9.2f}  {PAPER_SAMPLES / rate / 3600:6.2f} h",
-                      flush=True)
+                print(
+                    f"{kind:9s} {batch:6d} {'bf16' if bf16 else 'fp32':9s} {rate:10.0f} {peak:9.2f}  {PAPER_SAMPLES / rate / 3600:6.2f} h",
+                    flush=True,
+                )
     rate = loader_rate(args.workers, args.loader_samples, 64)
-    print(f"\nloader: {args.workers} workers, 26-frame window of RGB + masks: {rate:.0f} samples/s "
-          f"({rate / max(args.workers, 1):.0f} per worker)")
+    print(
+        f"\nloader: {args.workers} workers, 26-frame window of RGB + masks: {rate:.0f} samples/s "
+        f"({rate / max(args.workers, 1):.0f} per worker)"
+    )
 
 
 if __name__ == "__main__":

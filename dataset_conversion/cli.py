@@ -48,7 +48,12 @@ from dataset_conversion.writer import NothingToWriteError
 from lerobot_safernav import schema
 from lerobot_safernav.cli_errors import add_debug_flag, cli_main
 from lerobot_safernav.image_ops import parse_size
-from lerobot_safernav.segmentation import DEFAULT_ONEFORMER_ID, SEGMENTER_SPEC_HELP, SegmentationError, parse_class_ids
+from lerobot_safernav.segmentation import (
+    DEFAULT_ONEFORMER_ID,
+    SEGMENTER_SPEC_HELP,
+    SegmentationError,
+    parse_class_ids,
+)
 
 
 def _spacing(text: str) -> float | None:
@@ -62,53 +67,105 @@ def _spacing(text: str) -> float | None:
 
 def _add_common(parser: argparse.ArgumentParser, default_spacing: str) -> None:
     out = parser.add_argument_group("output")
-    out.add_argument("--output", "-o", required=True, type=Path, help="dataset folder to write (must not exist unless --overwrite)")
-    out.add_argument("--repo-id", default="local/safernav_huron", help="repo id recorded in the dataset (default: %(default)s)")
-    out.add_argument("--image-size", default="85x64", help="WIDTHxHEIGHT or 'native' (the 4:3-cropped source size); default %(default)s")
-    out.add_argument("--metric-waypoint-spacing", default=default_spacing, type=_spacing,
-                     help="metres per step recorded in the dataset: a number, or 'auto' = measured mean step of the poses (default %(default)s)")
+    out.add_argument(
+        "--output",
+        "-o",
+        required=True,
+        type=Path,
+        help="dataset folder to write (must not exist unless --overwrite)",
+    )
+    out.add_argument(
+        "--repo-id",
+        default="local/safernav_huron",
+        help="repo id recorded in the dataset (default: %(default)s)",
+    )
+    out.add_argument(
+        "--image-size",
+        default="85x64",
+        help="WIDTHxHEIGHT or 'native' (the 4:3-cropped source size); default %(default)s",
+    )
+    out.add_argument(
+        "--metric-waypoint-spacing",
+        default=default_spacing,
+        type=_spacing,
+        help="metres per step recorded in the dataset: a number, or 'auto' = measured mean step of the poses (default %(default)s)",
+    )
     out.add_argument("--robot-type", default="sacson")
     out.add_argument("--license", default="mit", help="licence id for the dataset card (HuRoN/SACSoN: mit)")
     out.add_argument("--overwrite", action="store_true", help="replace an existing output folder")
     seg = parser.add_argument_group("segmentation")
     seg.add_argument("--segmenter", default=f"oneformer:{DEFAULT_ONEFORMER_ID}", help=SEGMENTER_SPEC_HELP)
     seg.add_argument("--segmenter-revision", default=None, help="Hub revision (commit/tag) of the model")
-    seg.add_argument("--class-ids", default="3,13,29", help="ADE20K-150 ids counted as traversable (default %(default)s)")
-    seg.add_argument("--device", default=None, help="torch device for the model (default: cuda if available, else cpu)")
+    seg.add_argument(
+        "--class-ids", default="3,13,29", help="ADE20K-150 ids counted as traversable (default %(default)s)"
+    )
+    seg.add_argument(
+        "--device", default=None, help="torch device for the model (default: cuda if available, else cpu)"
+    )
     seg.add_argument("--batch-size", type=int, default=8, help="frames per segmentation batch")
     data = parser.add_argument_group("episodes and splits")
-    data.add_argument("--context-size", type=int, default=DEFAULT_CONTEXT_SIZE,
-                      help="episodes shorter than context + 1 + horizon frames are skipped (reported)")
-    data.add_argument("--keep-backward", action="store_true",
-                      help="keep backward and stationary stretches; by default every source is cut where a step along the "
-                           "previous heading is < 1e-5 m, as ViNT's filter_backwards (dropped frames are reported per input)")
-    data.add_argument("--val-fraction", type=float, default=0.1,
-                      help="share of source items in the validation split (at least one item when > 0, so with few items "
-                           "the realized share, printed in the summary, is larger)")
+    data.add_argument(
+        "--context-size",
+        type=int,
+        default=DEFAULT_CONTEXT_SIZE,
+        help="episodes shorter than context + 1 + horizon frames are skipped (reported)",
+    )
+    data.add_argument(
+        "--keep-backward",
+        action="store_true",
+        help="keep backward and stationary stretches; by default every source is cut where a step along the "
+        "previous heading is < 1e-5 m, as ViNT's filter_backwards (dropped frames are reported per input)",
+    )
+    data.add_argument(
+        "--val-fraction",
+        type=float,
+        default=0.1,
+        help="share of source items in the validation split (at least one item when > 0, so with few items "
+        "the realized share, printed in the summary, is larger)",
+    )
     data.add_argument("--seed", type=int, default=0, help="seed of the train/validation split")
     run = parser.add_argument_group("execution")
-    run.add_argument("--num-workers", type=int, default=0, help="parallel worker processes (0 = in this process)")
+    run.add_argument(
+        "--num-workers", type=int, default=0, help="parallel worker processes (0 = in this process)"
+    )
     run.add_argument("--shard", default="0/1", help="convert only shard i of n ('i/n'); combine with 'merge'")
-    run.add_argument("--torch-threads", type=int, default=None,
-                     help="torch intra-op threads in this process (workers use 1 each); 1 is often fastest on a busy CPU")
-    run.add_argument("--staging-dir", type=Path, default=None,
-                     help="resumable per-item staging (default: OUTPUT.staging, removed once the dataset is written; "
-                          "a --staging-dir given here, which shards may share, is kept)")
+    run.add_argument(
+        "--torch-threads",
+        type=int,
+        default=None,
+        help="torch intra-op threads in this process (workers use 1 each); 1 is often fastest on a busy CPU",
+    )
+    run.add_argument(
+        "--staging-dir",
+        type=Path,
+        default=None,
+        help="resumable per-item staging (default: OUTPUT.staging, removed once the dataset is written; "
+        "a --staging-dir given here, which shards may share, is kept)",
+    )
     run.add_argument("--keep-staging", action="store_true", help="keep OUTPUT.staging after a successful run")
-    run.add_argument("--restart", action="store_true", help="discard the staging folder and convert everything again")
+    run.add_argument(
+        "--restart", action="store_true", help="discard the staging folder and convert everything again"
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="safernav-convert", description=__doc__.split("\n\n")[0],
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        prog="safernav-convert",
+        description=__doc__.split("\n\n")[0],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     parser.add_argument("-v", "--verbose", action="store_true")
     add_debug_flag(parser)
     sub = parser.add_subparsers(dest="command", required=True)
 
     vint = sub.add_parser("vint", help="ViNT-processed trajectory folders (<traj>/<i>.jpg + traj_data.pkl)")
     vint.add_argument("root", type=Path, help="folder of trajectory folders")
-    vint.add_argument("--data-splits", type=Path, default=None,
-                      help="ViNT data_splits/<name>/ folder with train/ and test/traj_names.txt (overrides --val-fraction)")
+    vint.add_argument(
+        "--data-splits",
+        type=Path,
+        default=None,
+        help="ViNT data_splits/<name>/ folder with train/ and test/traj_names.txt (overrides --val-fraction)",
+    )
     _add_common(vint, default_spacing=str(SACSON_METRIC_WAYPOINT_SPACING))
 
     bags = sub.add_parser("bags", help="raw SACSoN ROS 1 bags")
@@ -116,16 +173,28 @@ def build_parser() -> argparse.ArgumentParser:
     bags.add_argument("--image-topic", default=SACSON_IMAGE_TOPIC)
     bags.add_argument("--odom-topic", default=SACSON_ODOM_TOPIC)
     bags.add_argument("--sample-rate", type=float, default=VINT_SAMPLE_RATE_HZ, help="Hz (ViNT: 4)")
-    bags.add_argument("--ang-offset", type=float, default=0.0, help="added to the odometry yaw (ViNT's ang_offset, sacson: 0)")
+    bags.add_argument(
+        "--ang-offset",
+        type=float,
+        default=0.0,
+        help="added to the odometry yaw (ViNT's ang_offset, sacson: 0)",
+    )
     _add_common(bags, default_spacing="auto")
 
     ler = sub.add_parser("lerobot", help="an existing LeRobotDataset (e.g. lerobot/berkeley_gnm_sac_son)")
     ler.add_argument("repo_id")
     ler.add_argument("--root", default=None, help="local copy (default: download from the Hub)")
     ler.add_argument("--image-key", default="observation.images.image")
-    ler.add_argument("--position-field", default="observation.state[0:2]", help="KEY[i:j] holding x, y in metres")
+    ler.add_argument(
+        "--position-field", default="observation.state[0:2]", help="KEY[i:j] holding x, y in metres"
+    )
     ler.add_argument("--yaw-field", default="observation.state[2]", help="KEY[i] holding the yaw in radians")
-    ler.add_argument("--source-fps", type=float, default=None, help="the source's true frame rate (default: its info.json fps)")
+    ler.add_argument(
+        "--source-fps",
+        type=float,
+        default=None,
+        help="the source's true frame rate (default: its info.json fps)",
+    )
     _add_common(ler, default_spacing="auto")
 
     merge = sub.add_parser("merge", help="combine shards written with --shard i/n")
@@ -134,20 +203,35 @@ def build_parser() -> argparse.ArgumentParser:
     merge.add_argument("--repo-id", default="local/safernav_huron")
     merge.add_argument("--overwrite", action="store_true")
 
-    tiny = sub.add_parser("tiny-model", help="write a tiny random-init OneFormer (for trying the CLI offline)")
+    tiny = sub.add_parser(
+        "tiny-model", help="write a tiny random-init OneFormer (for trying the CLI offline)"
+    )
     tiny.add_argument("folder", type=Path)
     return parser
 
 
 def source_from_args(args: argparse.Namespace):
     if args.command == "vint":
-        return VintTrajectorySource(root=str(args.root), data_splits=str(args.data_splits) if args.data_splits else None)
+        return VintTrajectorySource(
+            root=str(args.root), data_splits=str(args.data_splits) if args.data_splits else None
+        )
     if args.command == "bags":
-        return RosBagSource(paths=list(args.paths), image_topic=args.image_topic, odom_topic=args.odom_topic,
-                            rate_hz=args.sample_rate, ang_offset=args.ang_offset)
-    return LeRobotDatasetSource(repo_id=args.repo_id, root=args.root, image_key=args.image_key,
-                                position_field=args.position_field, yaw_field=args.yaw_field,
-                                source_fps=args.source_fps, target_fps=schema.DEFAULT_FPS)
+        return RosBagSource(
+            paths=list(args.paths),
+            image_topic=args.image_topic,
+            odom_topic=args.odom_topic,
+            rate_hz=args.sample_rate,
+            ang_offset=args.ang_offset,
+        )
+    return LeRobotDatasetSource(
+        repo_id=args.repo_id,
+        root=args.root,
+        image_key=args.image_key,
+        position_field=args.position_field,
+        yaw_field=args.yaw_field,
+        source_fps=args.source_fps,
+        target_fps=schema.DEFAULT_FPS,
+    )
 
 
 def options_from_args(args: argparse.Namespace) -> RunOptions:
@@ -155,10 +239,19 @@ def options_from_args(args: argparse.Namespace) -> RunOptions:
         output=args.output,
         repo_id=args.repo_id,
         staging_dir=args.staging_dir,
-        segmenter=SegmenterOptions(spec=args.segmenter, revision=args.segmenter_revision, device=args.device,
-                                   batch_size=args.batch_size, class_ids=parse_class_ids(args.class_ids)),
-        frames=FrameOptions(image_size=parse_size(args.image_size), context_size=args.context_size, batch_size=args.batch_size,
-                            keep_backward=args.keep_backward),
+        segmenter=SegmenterOptions(
+            spec=args.segmenter,
+            revision=args.segmenter_revision,
+            device=args.device,
+            batch_size=args.batch_size,
+            class_ids=parse_class_ids(args.class_ids),
+        ),
+        frames=FrameOptions(
+            image_size=parse_size(args.image_size),
+            context_size=args.context_size,
+            batch_size=args.batch_size,
+            keep_backward=args.keep_backward,
+        ),
         val_fraction=args.val_fraction,
         seed=args.seed,
         metric_waypoint_spacing=args.metric_waypoint_spacing,
@@ -174,11 +267,15 @@ def options_from_args(args: argparse.Namespace) -> RunOptions:
 @cli_main("safernav-convert", expected=(NothingToWriteError, SegmentationError))
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    logging.basicConfig(
+        level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s"
+    )
     if args.command == "tiny-model":
         from dataset_conversion.tiny_models import build_tiny_oneformer
 
-        print(f"tiny OneFormer written to {build_tiny_oneformer(args.folder)}; use --segmenter oneformer:{args.folder}")
+        print(
+            f"tiny OneFormer written to {build_tiny_oneformer(args.folder)}; use --segmenter oneformer:{args.folder}"
+        )
         return 0
     if args.command == "merge":
         from dataset_conversion.merge import merge_shards

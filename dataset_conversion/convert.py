@@ -60,8 +60,13 @@ class SegmenterOptions:
     class_ids: tuple[int, ...] = ADE20K_TRAVERSABLE_IDS
 
     def build(self):
-        return make_segmenter(self.spec, revision=self.revision, device=self.device, batch_size=self.batch_size,
-                              class_ids=self.class_ids)
+        return make_segmenter(
+            self.spec,
+            revision=self.revision,
+            device=self.device,
+            batch_size=self.batch_size,
+            class_ids=self.class_ids,
+        )
 
 
 @dataclass
@@ -105,11 +110,17 @@ def _segmenter_identity(options: RunOptions, provenance: dict) -> dict:
     model_id = provenance.get("model_id")
     if model_id is not None and Path(model_id).exists():
         model_id = Path(model_id).name
-    return {"spec_kind": options.segmenter.spec.partition(":")[0], "class_ids": list(options.segmenter.class_ids),
-            "model_id": model_id, "revision": provenance.get("revision")}
+    return {
+        "spec_kind": options.segmenter.spec.partition(":")[0],
+        "class_ids": list(options.segmenter.class_ids),
+        "model_id": model_id,
+        "revision": provenance.get("revision"),
+    }
 
 
-def run_config(source: DataSource, options: RunOptions, segmenter_provenance: dict | None, ordered: list[SourceItem]) -> dict[str, Any]:
+def run_config(
+    source: DataSource, options: RunOptions, segmenter_provenance: dict | None, ordered: list[SourceItem]
+) -> dict[str, Any]:
     """Everything the staged items and the dataset depend on (not workers/shard/paths of outputs).
 
     A resumed run or a shard to be merged must match it; absolute source paths are left out so
@@ -122,7 +133,9 @@ def run_config(source: DataSource, options: RunOptions, segmenter_provenance: di
         "frames": options.frames.to_dict(),
         "fps": output_fps(source),
         "split": {"val_fraction": options.val_fraction, "seed": options.seed},
-        "metric_waypoint_spacing": options.metric_waypoint_spacing if options.metric_waypoint_spacing is not None else "auto",
+        "metric_waypoint_spacing": options.metric_waypoint_spacing
+        if options.metric_waypoint_spacing is not None
+        else "auto",
         "robot_type": options.robot_type,
         "items_sha256": _order_digest(ordered),
         "num_items": len(ordered),
@@ -134,14 +147,23 @@ def run_config(source: DataSource, options: RunOptions, segmenter_provenance: di
 _WORKER: dict[str, Any] = {}
 
 
-def _init_worker(source: DataSource, segmenter_options: SegmenterOptions, frame_options: FrameOptions, staging_root: str) -> None:
+def _init_worker(
+    source: DataSource, segmenter_options: SegmenterOptions, frame_options: FrameOptions, staging_root: str
+) -> None:
     import torch
 
     torch.set_num_threads(1)  # N workers on N cores: one intra-op thread each
-    _WORKER.update(source=source, segmenter=segmenter_options.build(), frames=frame_options, staging=Staging(staging_root))
+    _WORKER.update(
+        source=source,
+        segmenter=segmenter_options.build(),
+        frames=frame_options,
+        staging=Staging(staging_root),
+    )
 
 
-def convert_and_stage(source: DataSource, item: SourceItem, split: str, segmenter, frames: FrameOptions, staging: Staging) -> dict:
+def convert_and_stage(
+    source: DataSource, item: SourceItem, split: str, segmenter, frames: FrameOptions, staging: Staging
+) -> dict:
     """Convert one item and stage it; problems become the record's issues, never exceptions."""
     episodes: list[dict] = []
 
@@ -153,8 +175,15 @@ def convert_and_stage(source: DataSource, item: SourceItem, split: str, segmente
         issues, tally = convert_item(source, item, segmenter, frames, stage)
     except SourceError as err:
         issues = [Issue(item.name, err.file, err.reason)]
-    record = {"name": item.name, "path": item.path, "split": split, "status": "converted" if episodes else "skipped",
-              "episodes": episodes, "issues": [i.to_dict() for i in issues], "frames": tally.to_dict() if tally else None}
+    record = {
+        "name": item.name,
+        "path": item.path,
+        "split": split,
+        "status": "converted" if episodes else "skipped",
+        "episodes": episodes,
+        "issues": [i.to_dict() for i in issues],
+        "frames": tally.to_dict() if tally else None,
+    }
     return staging.save_record(record)
 
 
@@ -167,7 +196,13 @@ def _worker_task(args: tuple[SourceItem, str]) -> dict:
 # ---- main side -------------------------------------------------------------------------------
 
 
-def _convert_pending(source: DataSource, pending: list[tuple[SourceItem, str]], options: RunOptions, staging: Staging, segmenter) -> None:
+def _convert_pending(
+    source: DataSource,
+    pending: list[tuple[SourceItem, str]],
+    options: RunOptions,
+    staging: Staging,
+    segmenter,
+) -> None:
     done = 0
     with tqdm(total=len(pending), desc="convert items", unit="item") as bar:
         if options.num_workers <= 0:
@@ -231,7 +266,13 @@ def run_conversion(source: DataSource, options: RunOptions) -> dict:
     mask_source = mask_source_of_provenance(provenance, model_id=config["segmenter"]["model_id"])
     staging.open(config)
     pending = [(it, assignment[it.name]) for it in mine if not staging.is_done(it.name)]
-    logger.info("%d items in shard %d/%d, %d already staged", len(mine), shard_index, shard_count, len(mine) - len(pending))
+    logger.info(
+        "%d items in shard %d/%d, %d already staged",
+        len(mine),
+        shard_index,
+        shard_count,
+        len(mine) - len(pending),
+    )
     if pending:
         _convert_pending(source, pending, options, staging, segmenter)
     records = [staging.load_record(it.name) for it in mine]
@@ -243,40 +284,67 @@ def run_conversion(source: DataSource, options: RunOptions) -> dict:
         "segmenter": provenance,
         "fps": output_fps(source),
         "license": options.license,
-        "image": {"preprocessing": "ViNT centre crop to 4:3, RGB resized with PIL bicubic, masks with nearest"
-                  if options.frames.image_size else "ViNT centre crop to 4:3, native resolution"},
+        "image": {
+            "preprocessing": "ViNT centre crop to 4:3, RGB resized with PIL bicubic, masks with nearest"
+            if options.frames.image_size
+            else "ViNT centre crop to 4:3, native resolution"
+        },
         "frames": options.frames.to_dict(),
-        "split": {"method": "vint data_splits" if source.predefined_splits() is not None else "seeded sha256 rank",
-                  "seed": options.seed, "val_fraction": options.val_fraction, "items": len(ordered), "val_items": num_val,
-                  "realized_val_fraction": num_val / len(ordered) if ordered else 0.0},
-        "shard": {"index": shard_index, "count": shard_count, "items": [it.name for it in mine],
-                  "first_item_position": ordered.index(mine[0])},
+        "split": {
+            "method": "vint data_splits" if source.predefined_splits() is not None else "seeded sha256 rank",
+            "seed": options.seed,
+            "val_fraction": options.val_fraction,
+            "items": len(ordered),
+            "val_items": num_val,
+            "realized_val_fraction": num_val / len(ordered) if ordered else 0.0,
+        },
+        "shard": {
+            "index": shard_index,
+            "count": shard_count,
+            "items": [it.name for it in mine],
+            "first_item_position": ordered.index(mine[0]),
+        },
         "issues_before_conversion": [i.to_dict() for i in split_issues],
     }
-    manifest = write_dataset(Path(options.output), records, staging, manifest, repo_id=options.repo_id,
-                             robot_type=options.robot_type, fixed_spacing=options.metric_waypoint_spacing,
-                             mask_source=mask_source, overwrite=options.overwrite)
+    manifest = write_dataset(
+        Path(options.output),
+        records,
+        staging,
+        manifest,
+        repo_id=options.repo_id,
+        robot_type=options.robot_type,
+        fixed_spacing=options.metric_waypoint_spacing,
+        mask_source=mask_source,
+        overwrite=options.overwrite,
+    )
     if options.staging_dir is None and not options.keep_staging:
         shutil.rmtree(staging.root)  # the dataset is complete; nothing is left to resume
     return manifest
 
 
 def _dropped_text(dropped: dict[str, int]) -> str:
-    return ", ".join(f"{dropped[reason]} {text}" for reason, text in DROP_REASONS.items() if dropped.get(reason)) or "none"
+    return (
+        ", ".join(f"{dropped[reason]} {text}" for reason, text in DROP_REASONS.items() if dropped.get(reason))
+        or "none"
+    )
 
 
 def _dropped_frame_lines(manifest: dict) -> list[str]:
     """The dropped-frame total, then one line per input that lost frames (and per failed input)."""
     totals = manifest["totals"]
     dropped = totals.get("dropped_frames", {})
-    lines = [f"frames dropped: {sum(dropped.values())} of {totals.get('input_frames', 0)} input frames "
-             f"({_dropped_text(dropped)})"]
+    lines = [
+        f"frames dropped: {sum(dropped.values())} of {totals.get('input_frames', 0)} input frames "
+        f"({_dropped_text(dropped)})"
+    ]
     for rec in manifest["items"]:
         tally = rec.get("frames")
         if tally is None:
             lines.append(f"  - {rec['name']}: not read (see the issues)")
         elif sum(tally["dropped"].values()):
-            lines.append(f"  - {rec['name']}: kept {tally['kept']} of {tally['input']} frames; dropped {_dropped_text(tally['dropped'])}")
+            lines.append(
+                f"  - {rec['name']}: kept {tally['kept']} of {tally['input']} frames; dropped {_dropped_text(tally['dropped'])}"
+            )
     return lines
 
 
@@ -295,9 +363,11 @@ def _split_line(split: dict) -> str:
 def _time_line(spacing: dict) -> str:
     if spacing.get("mean_s") is None:
         return f"time spacing: unknown ({spacing.get('note', 'no timestamps')}; target {spacing['target_s']:.4f} s/step)"
-    return (f"time spacing: mean {spacing['mean_s']:.4f} s/step (target {spacing['target_s']:.4f}), "
-            f"steps {spacing['min_step_s']:.4f}..{spacing['max_step_s']:.4f} s, max deviation {spacing['max_abs_deviation_s']:.4f} s "
-            f"over {spacing['steps']} steps")
+    return (
+        f"time spacing: mean {spacing['mean_s']:.4f} s/step (target {spacing['target_s']:.4f}), "
+        f"steps {spacing['min_step_s']:.4f}..{spacing['max_step_s']:.4f} s, max deviation {spacing['max_abs_deviation_s']:.4f} s "
+        f"over {spacing['steps']} steps"
+    )
 
 
 def format_summary(manifest: dict) -> str:
@@ -320,7 +390,8 @@ def format_summary(manifest: dict) -> str:
     if (manifest.get("mask_source") or {}).get("placeholder"):
         lines.append("masks: PLACEHOLDERS (--segmenter none): every pixel non-traversable; not for training")
     lines += [
-        "bytes per frame: " + ", ".join(f"{k} {v:.0f}" for k, v in manifest.get("bytes_per_frame", {}).items()),
+        "bytes per frame: "
+        + ", ".join(f"{k} {v:.0f}" for k, v in manifest.get("bytes_per_frame", {}).items()),
         f"issues: {len(manifest['issues'])}",
     ]
     lines += [f"  - {i['file']}: {i['reason']}" for i in manifest["issues"]]

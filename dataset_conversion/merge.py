@@ -36,7 +36,9 @@ def _check_shards(roots: list[Path], manifests: list[dict]) -> list[int]:
     for root, manifest in zip(roots[1:], manifests[1:], strict=True):
         if manifest["run_config_sha256"] != base["run_config_sha256"]:
             diffs = _differences(base["run_config"], manifest["run_config"])
-            raise ShardMismatchError(f"{root}: converted with other options than {roots[0]} ({'; '.join(diffs)})")
+            raise ShardMismatchError(
+                f"{root}: converted with other options than {roots[0]} ({'; '.join(diffs)})"
+            )
     count = base["shard"]["count"]
     seen: dict[int, Path] = {}
     for root, manifest in zip(roots, manifests, strict=True):
@@ -46,16 +48,22 @@ def _check_shards(roots: list[Path], manifests: list[dict]) -> list[int]:
         seen[index] = root
     missing = sorted(set(range(count)) - set(seen))
     if missing:
-        raise ShardMismatchError(f"shards {missing} of {count} are missing (got {sorted(seen)} from {[str(r) for r in roots]})")
+        raise ShardMismatchError(
+            f"shards {missing} of {count} are missing (got {sorted(seen)} from {[str(r) for r in roots]})"
+        )
     order = sorted(range(len(roots)), key=lambda i: manifests[i]["shard"]["index"])
     position = 0
     for i in order:
         shard = manifests[i]["shard"]
         if shard["first_item_position"] != position:
-            raise ShardMismatchError(f"{roots[i]}: shard {shard['index']} starts at item {shard['first_item_position']}, expected {position}")
+            raise ShardMismatchError(
+                f"{roots[i]}: shard {shard['index']} starts at item {shard['first_item_position']}, expected {position}"
+            )
         position += len(shard["items"])
     if position != base["run_config"]["num_items"]:
-        raise ShardMismatchError(f"the shards hold {position} items, the conversion has {base['run_config']['num_items']}")
+        raise ShardMismatchError(
+            f"the shards hold {position} items, the conversion has {base['run_config']['num_items']}"
+        )
     return order
 
 
@@ -89,8 +97,13 @@ def _shard_spacing(root: Path) -> float:
     return schema.metric_waypoint_spacing_of(info["features"], str(root))
 
 
-def merge_shards(shard_roots: list[str | Path], output: str | Path, *, repo_id: str = "local/safernav_huron",
-                 overwrite: bool = False) -> dict:
+def merge_shards(
+    shard_roots: list[str | Path],
+    output: str | Path,
+    *,
+    repo_id: str = "local/safernav_huron",
+    overwrite: bool = False,
+) -> dict:
     """Aggregate complete shard datasets into one dataset at ``output``; returns its manifest."""
     from lerobot.datasets.aggregate import aggregate_datasets
 
@@ -108,13 +121,21 @@ def merge_shards(shard_roots: list[str | Path], output: str | Path, *, repo_id: 
     tmp = incomplete_path(output)
     if tmp.exists():
         shutil.rmtree(tmp)
-    with tempfile.TemporaryDirectory(prefix="safernav-merge-", dir=output.parent if output.parent.exists() else None) as views:
+    with tempfile.TemporaryDirectory(
+        prefix="safernav-merge-", dir=output.parent if output.parent.exists() else None
+    ) as views:
         sources = [
-            root if _shard_spacing(root) == spacing["value"] else _view_with_spacing(root, Path(views) / f"shard{i}", spacing["value"])
+            root
+            if _shard_spacing(root) == spacing["value"]
+            else _view_with_spacing(root, Path(views) / f"shard{i}", spacing["value"])
             for i, root in enumerate(roots)
         ]
-        aggregate_datasets(repo_ids=[f"{repo_id}_shard{i}" for i in range(len(roots))], aggr_repo_id=repo_id,
-                           roots=sources, aggr_root=tmp)
+        aggregate_datasets(
+            repo_ids=[f"{repo_id}_shard{i}" for i in range(len(roots))],
+            aggr_repo_id=repo_id,
+            roots=sources,
+            aggr_root=tmp,
+        )
     merged = copy.deepcopy(manifests[0])
     items, index = [], 0
     for manifest in manifests:
@@ -125,7 +146,9 @@ def merge_shards(shard_roots: list[str | Path], output: str | Path, *, repo_id: 
             items.append(record)
     merged["items"] = items
     merged["metric_waypoint_spacing"] = spacing
-    merged["issues"] = manifests[0].get("issues_before_conversion", []) + [i for rec in items for i in rec.get("issues", [])]
+    merged["issues"] = manifests[0].get("issues_before_conversion", []) + [
+        i for rec in items for i in rec.get("issues", [])
+    ]
     merged["shard"] = {"merged_from": [str(r) for r in roots], "count": len(roots)}
     merged["totals"] = {}
     finalize_metadata(tmp, merged)

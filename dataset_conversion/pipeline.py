@@ -44,7 +44,10 @@ DEFAULT_CONTEXT_SIZE = 5  # ViNT's context_size: 5 past frames + the current one
 class FrameOptions:
     """How frames are turned into dataset rows."""
 
-    image_size: tuple[int, int] | None = (schema.DEFAULT_IMAGE_SIZE[1], schema.DEFAULT_IMAGE_SIZE[0])  # (W, H); None = native
+    image_size: tuple[int, int] | None = (
+        schema.DEFAULT_IMAGE_SIZE[1],
+        schema.DEFAULT_IMAGE_SIZE[0],
+    )  # (W, H); None = native
     context_size: int = DEFAULT_CONTEXT_SIZE
     horizon: int = schema.HORIZON
     batch_size: int = 8
@@ -56,8 +59,13 @@ class FrameOptions:
         return self.context_size + 1 + self.horizon
 
     def to_dict(self) -> dict:
-        return {"image_size": list(self.image_size) if self.image_size else "native", "context_size": self.context_size,
-                "horizon": self.horizon, "min_frames": self.min_frames, "motion_filter": self.motion_filter()}
+        return {
+            "image_size": list(self.image_size) if self.image_size else "native",
+            "context_size": self.context_size,
+            "horizon": self.horizon,
+            "min_frames": self.min_frames,
+            "motion_filter": self.motion_filter(),
+        }
 
     def motion_filter(self) -> str:
         if self.keep_backward:
@@ -90,8 +98,11 @@ class FrameTally:
             self.dropped[reason] = self.dropped.get(reason, 0) + int(count)
 
     def to_dict(self) -> dict:
-        return {"input": self.input, "kept": self.kept, "dropped": {r: self.dropped[r] for r in DROP_REASONS if r in self.dropped}}
-
+        return {
+            "input": self.input,
+            "kept": self.kept,
+            "dropped": {r: self.dropped[r] for r in DROP_REASONS if r in self.dropped},
+        }
 
 
 @dataclass
@@ -154,7 +165,9 @@ def readable_pieces(raw: RawEpisode, tally: FrameTally, issues: list[Issue], ite
             continue
         expected = expected or shape
         if shape != expected:
-            raise SourceError(raw.frame_files[i], f"frame is {shape}, the episode's first frame is {expected}")
+            raise SourceError(
+                raw.frame_files[i], f"frame is {shape}, the episode's first frame is {expected}"
+            )
         readable[i] = True
     tally.drop("unreadable_image", int((~readable).sum()))
     if readable.all():
@@ -200,21 +213,34 @@ def process_episode(raw: RawEpisode, segmenter, options: FrameOptions) -> Proces
             traversable = np.empty((num, out_size[1], out_size[0]), dtype=bool)
         for j, (frame, mask) in enumerate(zip(frames, masks, strict=True)):
             if mask.shape != frame.shape[:2]:
-                raise SegmentationError(f"{raw.frame_files[start + j]}: mask {mask.shape} does not match frame {frame.shape[:2]}")
+                raise SegmentationError(
+                    f"{raw.frame_files[start + j]}: mask {mask.shape} does not match frame {frame.shape[:2]}"
+                )
             rgb[start + j] = resize_rgb(frame, out_size)
             traversable[start + j] = resize_mask_nearest(mask.astype(bool), out_size)
     return ProcessedEpisode(
-        name=raw.name, rgb=rgb, traversable=traversable, positions=raw.positions, yaws=raw.yaws, source=raw.source_file,
+        name=raw.name,
+        rgb=rgb,
+        traversable=traversable,
+        positions=raw.positions,
+        yaws=raw.yaws,
+        source=raw.source_file,
         timestamps_s=raw.timestamps_s,
     )
 
 
 def _too_short(item: str, raw: RawEpisode, options: FrameOptions) -> Issue:
-    return Issue(item, raw.source_file, f"too short: {raw.num_frames} frames, a training sample needs {options.min_frames} "
-                                        f"(context {options.context_size} + current 1 + horizon {options.horizon})")
+    return Issue(
+        item,
+        raw.source_file,
+        f"too short: {raw.num_frames} frames, a training sample needs {options.min_frames} "
+        f"(context {options.context_size} + current 1 + horizon {options.horizon})",
+    )
 
 
-def convert_item(source: DataSource, item: SourceItem, segmenter, options: FrameOptions, on_episode) -> tuple[list[Issue], FrameTally]:
+def convert_item(
+    source: DataSource, item: SourceItem, segmenter, options: FrameOptions, on_episode
+) -> tuple[list[Issue], FrameTally]:
     """Load one source item, cut and split its trajectories (module docstring), and process the
     pieces one at a time, handing each to ``on_episode(index, ProcessedEpisode)`` (which stages it).
     Unusable pieces (too short, odd-sized frames, masks missing) are skipped with an :class:`Issue`;

@@ -56,7 +56,9 @@ def assign_splits(
         if it.name in predefined:
             assignment[it.name] = predefined[it.name]
         else:
-            issues.append(Issue(it.name, it.path, "not listed in data_splits train/ or test/traj_names.txt; skipped"))
+            issues.append(
+                Issue(it.name, it.path, "not listed in data_splits train/ or test/traj_names.txt; skipped")
+            )
     known = set(names)
     for name in sorted(set(predefined) - known):
         issues.append(Issue(name, name, "listed in data_splits but no such trajectory folder exists"))

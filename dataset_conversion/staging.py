@@ -49,7 +49,9 @@ def _atomic_write_bytes(path: Path, write) -> None:
 
 
 def write_json_atomic(path: Path, data: Any) -> None:
-    _atomic_write_bytes(path, lambda fh: fh.write((json.dumps(data, indent=2, sort_keys=True) + "\n").encode()))
+    _atomic_write_bytes(
+        path, lambda fh: fh.write((json.dumps(data, indent=2, sort_keys=True) + "\n").encode())
+    )
 
 
 def _differences(old: dict, new: dict, prefix: str = "") -> list[str]:
@@ -106,11 +108,24 @@ class Staging:
         }
         _atomic_write_bytes(self.episode_path(item_name, index), lambda fh: np.savez_compressed(fh, **arrays))
         steps = ep.step_lengths()
-        meta = {"name": ep.name, "num_frames": num, "height": height, "width": width, "source": ep.source,
-                "distance_m": float(steps.sum()), "steps": int(len(steps))}
+        meta = {
+            "name": ep.name,
+            "num_frames": num,
+            "height": height,
+            "width": width,
+            "source": ep.source,
+            "distance_m": float(steps.sum()),
+            "steps": int(len(steps)),
+        }
         time_steps = ep.time_steps()
-        if time_steps is not None and len(time_steps):  # the source's timing of the kept frames (manifest "time_spacing")
-            meta.update(duration_s=float(time_steps.sum()), min_step_s=float(time_steps.min()), max_step_s=float(time_steps.max()))
+        if time_steps is not None and len(
+            time_steps
+        ):  # the source's timing of the kept frames (manifest "time_spacing")
+            meta.update(
+                duration_s=float(time_steps.sum()),
+                min_step_s=float(time_steps.min()),
+                max_step_s=float(time_steps.max()),
+            )
         return meta
 
     def save_record(self, record: dict) -> dict:

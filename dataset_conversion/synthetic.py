@@ -30,16 +30,21 @@ def jpeg_bytes(img: np.ndarray, quality: int = 95) -> bytes:
     return buf.getvalue()
 
 
-def straight_poses(num: int, step_m: float = 0.25, heading: float = 0.3, start=(1.0, -2.0)) -> tuple[np.ndarray, np.ndarray]:
+def straight_poses(
+    num: int, step_m: float = 0.25, heading: float = 0.3, start=(1.0, -2.0)
+) -> tuple[np.ndarray, np.ndarray]:
     """``num`` poses moving ``step_m`` per frame along ``heading`` with a slight curve."""
     yaws = heading + 0.02 * np.arange(num)
     steps = np.stack([np.cos(yaws), np.sin(yaws)], axis=1) * step_m
-    positions = np.asarray(start, dtype=np.float64) + np.concatenate([np.zeros((1, 2)), np.cumsum(steps[:-1], axis=0)])
+    positions = np.asarray(start, dtype=np.float64) + np.concatenate(
+        [np.zeros((1, 2)), np.cumsum(steps[:-1], axis=0)]
+    )
     return positions, yaws
 
 
-def write_vint_trajectory(root: str | Path, name: str, frames: Sequence[np.ndarray], positions: np.ndarray,
-                          yaws: np.ndarray) -> Path:
+def write_vint_trajectory(
+    root: str | Path, name: str, frames: Sequence[np.ndarray], positions: np.ndarray, yaws: np.ndarray
+) -> Path:
     """Write ``root/name/{0..T-1}.jpg`` and ``traj_data.pkl`` as ViNT's ``process_bags.py`` does."""
     folder = Path(root) / name
     folder.mkdir(parents=True, exist_ok=True)
@@ -64,9 +69,15 @@ def _quaternion_from_yaw(typestore, yaw: float):
     return quat(x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2))
 
 
-def write_sacson_bag(path: str | Path, images: Sequence[tuple[int, np.ndarray]], odometry: Sequence[tuple[int, float, float, float]],
-                     *, image_topic: str = SACSON_IMAGE_TOPIC, odom_topic: str = SACSON_ODOM_TOPIC,
-                     corrupt_image_at: set[int] | None = None) -> Path:
+def write_sacson_bag(
+    path: str | Path,
+    images: Sequence[tuple[int, np.ndarray]],
+    odometry: Sequence[tuple[int, float, float, float]],
+    *,
+    image_topic: str = SACSON_IMAGE_TOPIC,
+    odom_topic: str = SACSON_ODOM_TOPIC,
+    corrupt_image_at: set[int] | None = None,
+) -> Path:
     """Write a ROS 1 bag: ``images`` = [(time_ns, rgb)], ``odometry`` = [(time_ns, x, y, yaw)].
 
     Images become JPEG ``CompressedImage`` messages; ``corrupt_image_at`` (indices into ``images``)
@@ -76,30 +87,40 @@ def write_sacson_bag(path: str | Path, images: Sequence[tuple[int, np.ndarray]],
     from rosbags.typesys import Stores, get_typestore
 
     ts = get_typestore(Stores.ROS1_NOETIC)
-    T = ts.types
+    types = ts.types
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     corrupt_image_at = corrupt_image_at or set()
 
     def header(time_ns: int, seq: int, frame: str):
-        stamp = T["builtin_interfaces/msg/Time"](sec=time_ns // 1_000_000_000, nanosec=time_ns % 1_000_000_000)
-        return T["std_msgs/msg/Header"](seq=seq, stamp=stamp, frame_id=frame)
+        stamp = types["builtin_interfaces/msg/Time"](
+            sec=time_ns // 1_000_000_000, nanosec=time_ns % 1_000_000_000
+        )
+        return types["std_msgs/msg/Header"](seq=seq, stamp=stamp, frame_id=frame)
 
     messages = []
     for k, (time_ns, rgb) in enumerate(images):
         data = b"\xff\xd8 not a jpeg" if k in corrupt_image_at else jpeg_bytes(rgb)
-        msg = T["sensor_msgs/msg/CompressedImage"](header=header(time_ns, k, "camera"), format="jpeg",
-                                                   data=np.frombuffer(data, dtype=np.uint8))
+        msg = types["sensor_msgs/msg/CompressedImage"](
+            header=header(time_ns, k, "camera"), format="jpeg", data=np.frombuffer(data, dtype=np.uint8)
+        )
         messages.append((time_ns, 0, image_topic, msg))
     zeros36 = np.zeros(36, dtype=np.float64)
     for k, (time_ns, x, y, yaw) in enumerate(odometry):
-        pose = T["geometry_msgs/msg/Pose"](position=T["geometry_msgs/msg/Point"](x=x, y=y, z=0.0),
-                                           orientation=_quaternion_from_yaw(ts, yaw))
-        vec = T["geometry_msgs/msg/Vector3"]
-        twist = T["geometry_msgs/msg/Twist"](linear=vec(x=0.0, y=0.0, z=0.0), angular=vec(x=0.0, y=0.0, z=0.0))
-        msg = T["nav_msgs/msg/Odometry"](header=header(time_ns, k, "odom"), child_frame_id="base_link",
-                                         pose=T["geometry_msgs/msg/PoseWithCovariance"](pose=pose, covariance=zeros36),
-                                         twist=T["geometry_msgs/msg/TwistWithCovariance"](twist=twist, covariance=zeros36))
+        pose = types["geometry_msgs/msg/Pose"](
+            position=types["geometry_msgs/msg/Point"](x=x, y=y, z=0.0),
+            orientation=_quaternion_from_yaw(ts, yaw),
+        )
+        vec = types["geometry_msgs/msg/Vector3"]
+        twist = types["geometry_msgs/msg/Twist"](
+            linear=vec(x=0.0, y=0.0, z=0.0), angular=vec(x=0.0, y=0.0, z=0.0)
+        )
+        msg = types["nav_msgs/msg/Odometry"](
+            header=header(time_ns, k, "odom"),
+            child_frame_id="base_link",
+            pose=types["geometry_msgs/msg/PoseWithCovariance"](pose=pose, covariance=zeros36),
+            twist=types["geometry_msgs/msg/TwistWithCovariance"](twist=twist, covariance=zeros36),
+        )
         messages.append((time_ns, 1, odom_topic, msg))
     messages.sort(key=lambda m: (m[0], m[1]))
     if path.exists():
@@ -108,7 +129,9 @@ def write_sacson_bag(path: str | Path, images: Sequence[tuple[int, np.ndarray]],
         # a topic without messages gets no connection, as in a recording where it never published
         connections = {}
         if images:
-            connections[image_topic] = writer.add_connection(image_topic, "sensor_msgs/msg/CompressedImage", typestore=ts)
+            connections[image_topic] = writer.add_connection(
+                image_topic, "sensor_msgs/msg/CompressedImage", typestore=ts
+            )
         if odometry:
             connections[odom_topic] = writer.add_connection(odom_topic, "nav_msgs/msg/Odometry", typestore=ts)
         for time_ns, _, topic, msg in messages:
@@ -116,38 +139,58 @@ def write_sacson_bag(path: str | Path, images: Sequence[tuple[int, np.ndarray]],
     return path
 
 
-def write_lerobot_source(root: str | Path, episodes: Sequence[tuple[Sequence[np.ndarray], np.ndarray, np.ndarray]], *,
-                         fps: int, image_key: str = "observation.images.image", repo_id: str = "local/sac_son_like",
-                         use_videos: bool = False) -> Path:
+def write_lerobot_source(
+    root: str | Path,
+    episodes: Sequence[tuple[Sequence[np.ndarray], np.ndarray, np.ndarray]],
+    *,
+    fps: int,
+    image_key: str = "observation.images.image",
+    repo_id: str = "local/sac_son_like",
+    use_videos: bool = False,
+) -> Path:
     """A LeRobotDataset in the Hub copy's layout: ``image_key`` frames, ``observation.state`` =
     (x, y, yaw), ``action`` = the next position delta (2,). ``episodes`` = [(frames, positions, yaws)]."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     height, width = np.asarray(episodes[0][0][0]).shape[:2]
     features = {
-        image_key: {"dtype": "video" if use_videos else "image", "shape": (height, width, 3),
-                    "names": ["height", "width", "channels"]},
+        image_key: {
+            "dtype": "video" if use_videos else "image",
+            "shape": (height, width, 3),
+            "names": ["height", "width", "channels"],
+        },
         "observation.state": {"dtype": "float32", "shape": (3,), "names": ["x", "y", "yaw"]},
         "action": {"dtype": "float32", "shape": (2,), "names": ["dx", "dy"]},
     }
-    dataset = LeRobotDataset.create(repo_id=repo_id, fps=fps, features=features, root=root, use_videos=use_videos,
-                                    robot_type="sacson")
+    dataset = LeRobotDataset.create(
+        repo_id=repo_id, fps=fps, features=features, root=root, use_videos=use_videos, robot_type="sacson"
+    )
     for frames, positions, yaws in episodes:
         deltas = np.diff(positions, axis=0, append=positions[-1:])
         for t, frame in enumerate(frames):
-            dataset.add_frame({
-                image_key: np.asarray(frame),
-                "observation.state": np.array([positions[t, 0], positions[t, 1], yaws[t]], dtype=np.float32),
-                "action": deltas[t].astype(np.float32),
-                "task": "Navigate to the goal.",
-            })
+            dataset.add_frame(
+                {
+                    image_key: np.asarray(frame),
+                    "observation.state": np.array(
+                        [positions[t, 0], positions[t, 1], yaws[t]], dtype=np.float32
+                    ),
+                    "action": deltas[t].astype(np.float32),
+                    "task": "Navigate to the goal.",
+                }
+            )
         dataset.save_episode()
     dataset.finalize()
     return Path(root)
 
 
-def demo_vint_tree(root: str | Path, num_trajectories: int = 3, frames_per_trajectory: int = 16,
-                   height: int = 48, width: int = 64, seed: int = 0) -> Path:
+def demo_vint_tree(
+    root: str | Path,
+    num_trajectories: int = 3,
+    frames_per_trajectory: int = 16,
+    height: int = 48,
+    width: int = 64,
+    seed: int = 0,
+) -> Path:
     """A ViNT trajectory tree of synthetic corridor frames (for benchmarks and demos)."""
     root = Path(root)
     for k in range(num_trajectories):

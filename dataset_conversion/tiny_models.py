@@ -53,16 +53,33 @@ def tiny_oneformer_config():
     from transformers import OneFormerConfig, SwinConfig
 
     backbone = SwinConfig(
-        embed_dim=16, depths=[1, 1, 1, 1], num_heads=[1, 1, 2, 2], window_size=7,
-        out_features=["stage1", "stage2", "stage3", "stage4"], drop_path_rate=0.0,
+        embed_dim=16,
+        depths=[1, 1, 1, 1],
+        num_heads=[1, 1, 2, 2],
+        window_size=7,
+        out_features=["stage1", "stage2", "stage3", "stage4"],
+        drop_path_rate=0.0,
     )
     id2label = _id2label()
     return OneFormerConfig(
-        backbone_config=backbone, num_labels=ADE20K_NUM_LABELS, id2label=id2label,
-        label2id={v: k for k, v in id2label.items()}, num_queries=10, hidden_dim=32, mask_dim=32,
-        conv_dim=32, encoder_feedforward_dim=32, dim_feedforward=64, encoder_layers=1, decoder_layers=2,
-        num_attention_heads=4, text_encoder_width=32, text_encoder_n_ctx=4, text_encoder_num_layers=1,
-        text_encoder_vocab_size=99, is_training=False,
+        backbone_config=backbone,
+        num_labels=ADE20K_NUM_LABELS,
+        id2label=id2label,
+        label2id={v: k for k, v in id2label.items()},
+        num_queries=10,
+        hidden_dim=32,
+        mask_dim=32,
+        conv_dim=32,
+        encoder_feedforward_dim=32,
+        dim_feedforward=64,
+        encoder_layers=1,
+        decoder_layers=2,
+        num_attention_heads=4,
+        text_encoder_width=32,
+        text_encoder_n_ctx=4,
+        text_encoder_num_layers=1,
+        text_encoder_vocab_size=99,
+        is_training=False,
     )
 
 
@@ -70,8 +87,11 @@ def _encode(processor, frames: list[np.ndarray]) -> dict:
     from lerobot_safernav.segmentation import semantic_task_inputs
 
     enc = processor(images=frames, task_inputs=["semantic"] * len(frames), return_tensors="pt")
-    return {"pixel_values": enc["pixel_values"], "pixel_mask": enc["pixel_mask"],
-            "task_inputs": semantic_task_inputs(len(frames))}
+    return {
+        "pixel_values": enc["pixel_values"],
+        "pixel_mask": enc["pixel_mask"],
+        "task_inputs": semantic_task_inputs(len(frames)),
+    }
 
 
 def _sharpen(model, processor, calibration: list[np.ndarray], palette: tuple[int, ...]) -> None:
@@ -126,7 +146,9 @@ def build_tiny_oneformer(save_dir: str | Path, *, palette: tuple[int, ...] = TIN
     from transformers import OneFormerForUniversalSegmentation, OneFormerImageProcessor
 
     save_dir = Path(save_dir)
-    processor = OneFormerImageProcessor(size=dict(TINY_PROCESSOR_SIZE), num_labels=ADE20K_NUM_LABELS, ignore_index=255)
+    processor = OneFormerImageProcessor(
+        size=dict(TINY_PROCESSOR_SIZE), num_labels=ADE20K_NUM_LABELS, ignore_index=255
+    )
     calibration = corridor_frames(12, seed=1234)
     config = tiny_oneformer_config()
     for seed in range(_MAX_SEEDS):
@@ -151,9 +173,15 @@ def build_tiny_segformer(save_dir: str | Path, *, seed: int = 0) -> Path:
     save_dir = Path(save_dir)
     id2label = _id2label()
     config = SegformerConfig(
-        num_encoder_blocks=4, depths=[1, 1, 1, 1], sr_ratios=[8, 4, 2, 1], hidden_sizes=[8, 16, 32, 64],
-        num_attention_heads=[1, 1, 2, 2], decoder_hidden_size=32, num_labels=ADE20K_NUM_LABELS,
-        id2label=id2label, label2id={v: k for k, v in id2label.items()},
+        num_encoder_blocks=4,
+        depths=[1, 1, 1, 1],
+        sr_ratios=[8, 4, 2, 1],
+        hidden_sizes=[8, 16, 32, 64],
+        num_attention_heads=[1, 1, 2, 2],
+        decoder_hidden_size=32,
+        num_labels=ADE20K_NUM_LABELS,
+        id2label=id2label,
+        label2id={v: k for k, v in id2label.items()},
     )
     torch.manual_seed(seed)
     model = SegformerForSemanticSegmentation(config).eval()

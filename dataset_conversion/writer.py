@@ -65,7 +65,9 @@ def column_bytes_per_frame(root: str | Path) -> dict[str, float]:
             for c in range(group.num_columns):
                 column = group.column(c)
                 top = column.path_in_schema
-                owner = max((f for f in features if top == f or top.startswith(f + ".")), key=len, default=top)
+                owner = max(
+                    (f for f in features if top == f or top.startswith(f + ".")), key=len, default=top
+                )
                 sizes[owner] = sizes.get(owner, 0) + column.total_compressed_size
     if frames == 0:
         return {}
@@ -103,11 +105,20 @@ def card_description(manifest: dict) -> str:
         ("traversable class ids", f"{seg.get('class_ids')} ({seg.get('label_space')})"),
         ("frame rate", f"{manifest['fps']} Hz"),
         ("images", f"{image['width']}x{image['height']} (WxH), {image['preprocessing']}"),
-        ("metric waypoint spacing", f"{spacing['value']:.4f} m/step ({spacing['mode']}; measured {spacing['measured_m_per_step']:.4f})"),
+        (
+            "metric waypoint spacing",
+            f"{spacing['value']:.4f} m/step ({spacing['mode']}; measured {spacing['measured_m_per_step']:.4f})",
+        ),
         ("episodes / frames", f"{totals['episodes']} / {totals['frames']}"),
-        ("split", f"train {totals['train_episodes']} / val {totals['val_episodes']} episodes ({split['method']}, seed {split['seed']})"),
+        (
+            "split",
+            f"train {totals['train_episodes']} / val {totals['val_episodes']} episodes ({split['method']}, seed {split['seed']})",
+        ),
         ("skipped inputs", f"{len(manifest['issues'])} (listed in `{MANIFEST_FILE}`)"),
-        ("bytes per frame", ", ".join(f"{k} {v:.0f}" for k, v in manifest.get("bytes_per_frame", {}).items())),
+        (
+            "bytes per frame",
+            ", ".join(f"{k} {v:.0f}" for k, v in manifest.get("bytes_per_frame", {}).items()),
+        ),
     ]
     return (
         "SAFER-Nav training data: HuRoN/SACSoN frames with binary traversability masks "
@@ -144,17 +155,22 @@ def finalize_metadata(root: Path, manifest: dict) -> dict:
     episode_splits = _episode_splits(manifest)
     info = load_info(root)
     if info.total_episodes != len(episode_splits):
-        raise RuntimeError(f"{root}: info.json has {info.total_episodes} episodes, the manifest {len(episode_splits)}")
+        raise RuntimeError(
+            f"{root}: info.json has {info.total_episodes} episodes, the manifest {len(episode_splits)}"
+        )
     info.splits = split_ranges(episode_splits)
     write_info(info, root)
     num_val = episode_splits.count(VAL)
     manifest["split"]["lerobot_eval_split"] = lerobot_eval_split(len(episode_splits), num_val)
-    write_json_atomic(root / SPLITS_FILE, {
-        TRAIN: [i for i, s in enumerate(episode_splits) if s == TRAIN],
-        VAL: [i for i, s in enumerate(episode_splits) if s == VAL],
-        **{k: v for k, v in manifest["split"].items()},
-        "unit": "source item (trajectory folder / bag / source episode); all episodes of an item share its split",
-    })
+    write_json_atomic(
+        root / SPLITS_FILE,
+        {
+            TRAIN: [i for i, s in enumerate(episode_splits) if s == TRAIN],
+            VAL: [i for i, s in enumerate(episode_splits) if s == VAL],
+            **manifest["split"],
+            "unit": "source item (trajectory folder / bag / source episode); all episodes of an item share its split",
+        },
+    )
     manifest["totals"] = {
         **manifest.get("totals", {}),
         "episodes": len(episode_splits),
@@ -174,7 +190,10 @@ def frame_totals(records: list[dict]) -> dict:
     """Input frames and dropped frames by reason, summed over the items whose frames were counted."""
     tallies = [rec["frames"] for rec in records if rec.get("frames")]
     dropped = {reason: sum(t["dropped"].get(reason, 0) for t in tallies) for reason in DROP_REASONS}
-    return {"input_frames": sum(t["input"] for t in tallies), "dropped_frames": {k: v for k, v in dropped.items() if v}}
+    return {
+        "input_frames": sum(t["input"] for t in tallies),
+        "dropped_frames": {k: v for k, v in dropped.items() if v},
+    }
 
 
 def measured_time_spacing(records: list[dict], fps: float) -> dict:
@@ -183,13 +202,23 @@ def measured_time_spacing(records: list[dict], fps: float) -> dict:
     episodes = [ep for rec in records for ep in rec.get("episodes", []) if "duration_s" in ep]
     target = 1.0 / fps
     if not episodes:
-        return {"target_s": target, "mean_s": None, "max_abs_deviation_s": None, "steps": 0,
-                "note": "the source has no timestamps"}
+        return {
+            "target_s": target,
+            "mean_s": None,
+            "max_abs_deviation_s": None,
+            "steps": 0,
+            "note": "the source has no timestamps",
+        }
     steps = sum(ep["steps"] for ep in episodes)
     deviation = max(max(abs(ep["min_step_s"] - target), abs(ep["max_step_s"] - target)) for ep in episodes)
-    return {"target_s": target, "mean_s": sum(ep["duration_s"] for ep in episodes) / steps,
-            "max_abs_deviation_s": deviation, "steps": steps,
-            "min_step_s": min(ep["min_step_s"] for ep in episodes), "max_step_s": max(ep["max_step_s"] for ep in episodes)}
+    return {
+        "target_s": target,
+        "mean_s": sum(ep["duration_s"] for ep in episodes) / steps,
+        "max_abs_deviation_s": deviation,
+        "steps": steps,
+        "min_step_s": min(ep["min_step_s"] for ep in episodes),
+        "max_step_s": max(ep["max_step_s"] for ep in episodes),
+    }
 
 
 def _remove_empty_dirs(folder: Path) -> None:
@@ -228,42 +257,75 @@ def _drop_mismatched_sizes(records: list[dict]) -> tuple[int, int] | None:
             if size == shape:
                 kept.append(ep)
             else:
-                rec.setdefault("issues", []).append({"item": rec["name"], "file": ep["source"],
-                    "reason": f"frame size {size[0]}x{size[1]} differs from the dataset's {shape[0]}x{shape[1]} (use --image-size WxH)"})
+                rec.setdefault("issues", []).append(
+                    {
+                        "item": rec["name"],
+                        "file": ep["source"],
+                        "reason": f"frame size {size[0]}x{size[1]} differs from the dataset's {shape[0]}x{shape[1]} (use --image-size WxH)",
+                    }
+                )
                 _count_dropped_episode(rec, ep["num_frames"])
         rec["episodes"] = kept
     return shape
 
 
-def write_dataset(output: Path, records: list[dict], staging: Staging, manifest: dict, *, repo_id: str, robot_type: str,
-                  fixed_spacing: float | None, mask_source: dict, overwrite: bool = False) -> dict:
+def write_dataset(
+    output: Path,
+    records: list[dict],
+    staging: Staging,
+    manifest: dict,
+    *,
+    repo_id: str,
+    robot_type: str,
+    fixed_spacing: float | None,
+    mask_source: dict,
+    overwrite: bool = False,
+) -> dict:
     """Write the episodes of ``records`` (in order) to a new LeRobotDataset at ``output``; ``mask_source``
     (:func:`lerobot_safernav.schema.mask_source_record`) goes into its ``meta/info.json`` and the manifest."""
     output = Path(output)
-    if output.exists():
-        if not overwrite:
-            raise FileExistsError(f"{output} exists; pass --overwrite to replace it")
+    if output.exists() and not overwrite:
+        raise FileExistsError(f"{output} exists; pass --overwrite to replace it")
     shape = _drop_mismatched_sizes(records)
     if shape is None:
-        issues = manifest.get("issues_before_conversion", []) + [i for rec in records for i in rec.get("issues", [])]
+        issues = manifest.get("issues_before_conversion", []) + [
+            i for rec in records for i in rec.get("issues", [])
+        ]
         listing = "".join(f"\n  - {i['file']}: {i['reason']}" for i in issues[:20])
         first = f"; the first: {issues[0]['file']}: {issues[0]['reason']}" if issues else ""
-        raise NothingToWriteError(f"no episode was converted from {len(records)} items ({len(issues)} issues{first}); "
-                                  f"fix the inputs or the options (e.g. --context-size){listing}")
+        raise NothingToWriteError(
+            f"no episode was converted from {len(records)} items ({len(issues)} issues{first}); "
+            f"fix the inputs or the options (e.g. --context-size){listing}"
+        )
     height, width = shape
     per_step, distance, steps = measured_spacing(records)
     spacing = fixed_spacing if fixed_spacing is not None else per_step
     if not np.isfinite(spacing) or spacing <= 0:
-        raise NothingToWriteError(f"cannot record a metric waypoint spacing of {spacing} m (the poses never move); pass --metric-waypoint-spacing")
-    manifest["metric_waypoint_spacing"] = {"mode": "fixed" if fixed_spacing is not None else "auto", "value": float(spacing),
-                                           "measured_m_per_step": float(per_step), "distance_m": float(distance), "steps": int(steps)}
+        raise NothingToWriteError(
+            f"cannot record a metric waypoint spacing of {spacing} m (the poses never move); pass --metric-waypoint-spacing"
+        )
+    manifest["metric_waypoint_spacing"] = {
+        "mode": "fixed" if fixed_spacing is not None else "auto",
+        "value": float(spacing),
+        "measured_m_per_step": float(per_step),
+        "distance_m": float(distance),
+        "steps": int(steps),
+    }
     manifest["image"] = {**manifest["image"], "height": int(height), "width": int(width)}
     tmp = incomplete_path(output)
     if tmp.exists():
         shutil.rmtree(tmp)  # left by an interrupted write: the staging has everything to redo it
     manifest["mask_source"] = dict(mask_source)
-    dataset = schema.create_dataset(repo_id, tmp, height=height, width=width, fps=manifest["fps"],
-                                    metric_waypoint_spacing=spacing, mask_source=mask_source, robot_type=robot_type)
+    dataset = schema.create_dataset(
+        repo_id,
+        tmp,
+        height=height,
+        width=width,
+        fps=manifest["fps"],
+        metric_waypoint_spacing=spacing,
+        mask_source=mask_source,
+        robot_type=robot_type,
+    )
     total = sum(len(rec["episodes"]) for rec in records)
     index = 0
     with tqdm(total=total, desc="write episodes", unit="ep") as bar:
@@ -277,7 +339,9 @@ def write_dataset(output: Path, records: list[dict], staging: Staging, manifest:
     dataset.finalize()
     _remove_empty_dirs(tmp / "images")  # LeRobot's per-frame PNG scratch space, emptied by save_episode
     manifest["items"] = records
-    manifest["issues"] = manifest.get("issues_before_conversion", []) + [i for rec in records for i in rec.get("issues", [])]
+    manifest["issues"] = manifest.get("issues_before_conversion", []) + [
+        i for rec in records for i in rec.get("issues", [])
+    ]
     finalize_metadata(tmp, manifest)
     if output.exists():
         shutil.rmtree(output)

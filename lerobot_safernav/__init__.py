@@ -4,9 +4,9 @@ Importing the package registers the ``safernav`` and ``vint`` policy types and t
 steps, so that ``lerobot-train --policy.type=safernav`` and ``from_pretrained`` work in a fresh process.
 """
 
+from lerobot_safernav import processor_navigation  # noqa: F401  (registers the processor step)
 from lerobot_safernav.configuration_safernav import SaferNavConfig
 from lerobot_safernav.configuration_vint import ViNTConfig
-from lerobot_safernav import processor_navigation  # noqa: F401  (registers the processor step)
 from lerobot_safernav.sim import env_config  # noqa: F401  (registers --env.type=safernav_corridor; no simulator import)
 
 __all__ = ["SaferNavConfig", "ViNTConfig"]

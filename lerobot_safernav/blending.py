@@ -7,7 +7,9 @@ from torch import Tensor
 from torch.nn import functional as F
 
 
-def instantaneous_blend_weight(rho: Tensor, detected: Tensor, eta: float = 2.0, gamma_max: float = 0.3) -> Tensor:
+def instantaneous_blend_weight(
+    rho: Tensor, detected: Tensor, eta: float = 2.0, gamma_max: float = 0.3
+) -> Tensor:
     """gamma_now = gamma_max if a multi-band obstacle is detected, else clamp(eta * rho, 0, gamma_max)."""
     return torch.where(detected, torch.full_like(rho, gamma_max), (eta * rho).clamp(0.0, gamma_max))
 

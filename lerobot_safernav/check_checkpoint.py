@@ -27,15 +27,19 @@ def load_policy(path_or_repo: str):
     config.device = "cpu"
     policy_class = get_policy_class(config.type)
     if not issubclass(policy_class, NavigationPolicy):
-        raise ValueError(f"'{path_or_repo}' is a '{config.type}' policy; lerobot-safernav runs its navigation policies "
-                         "(safernav, vint)")
+        raise ValueError(
+            f"'{path_or_repo}' is a '{config.type}' policy; lerobot-safernav runs its navigation policies "
+            "(safernav, vint)"
+        )
     policy = policy_class.from_pretrained(path_or_repo, config=config)
     pre, post = make_pre_post_processors(policy.config, pretrained_path=path_or_repo)
     return policy, pre, post
 
 
 @torch.no_grad()
-def offline_waypoint_error(policy, pre, dataset_root: str, *, goal_offset: int = 5, max_samples: int = 16) -> dict:
+def offline_waypoint_error(
+    policy, pre, dataset_root: str, *, goal_offset: int = 5, max_samples: int = 16
+) -> dict:
     """Mean L2 error (m) of the predicted waypoints for goals ``goal_offset`` steps ahead, and the mean
     predicted distance, over frames with a full context and horizon."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
@@ -51,10 +55,17 @@ def offline_waypoint_error(policy, pre, dataset_root: str, *, goal_offset: int =
             goal = dataset[t + goal_offset][schema.IMAGE_KEY]
             for k in range(t - context, t + 1):
                 frame = dataset[k]
-                batch = pre({schema.IMAGE_KEY: frame[schema.IMAGE_KEY], schema.MASK_KEY: frame[schema.MASK_KEY],
-                             schema.GOAL_IMAGE_KEY: goal})
+                batch = pre(
+                    {
+                        schema.IMAGE_KEY: frame[schema.IMAGE_KEY],
+                        schema.MASK_KEY: frame[schema.MASK_KEY],
+                        schema.GOAL_IMAGE_KEY: goal,
+                    }
+                )
                 if k < t:  # older context frames only enter the history; one forward at the current frame
-                    streams = [batch[schema.IMAGE_KEY]] + ([batch[schema.MASK_KEY]] if policy.config.uses_masks else [])
+                    streams = [batch[schema.IMAGE_KEY]] + (
+                        [batch[schema.MASK_KEY]] if policy.config.uses_masks else []
+                    )
                     policy.history.push(*streams)
             chunk = policy.predict_action_chunk(batch)
             truth = dataset[t][schema.ACTION_KEY].reshape(schema.HORIZON, 4)
@@ -81,8 +92,12 @@ def main(argv: list[str] | None = None) -> None:
     policy, pre, _ = load_policy(args.checkpoint)
     trainable = sum(p.numel() for p in policy.get_optim_params())
     total = sum(p.numel() for p in policy.parameters())
-    print(f"loaded '{policy.config.type}' from {args.checkpoint}: {total:,} parameters, {trainable:,} trainable")
-    print(json.dumps(offline_waypoint_error(policy, pre, args.dataset, goal_offset=args.goal_offset), indent=2))
+    print(
+        f"loaded '{policy.config.type}' from {args.checkpoint}: {total:,} parameters, {trainable:,} trainable"
+    )
+    print(
+        json.dumps(offline_waypoint_error(policy, pre, args.dataset, goal_offset=args.goal_offset), indent=2)
+    )
 
 
 if __name__ == "__main__":

@@ -43,15 +43,23 @@ def one_line(err: BaseException, summaries: Summaries | None = None) -> str:
     lines = [line.strip() for line in str(err).splitlines() if line.strip()]
     if not lines:
         return type(err).__name__
-    if type(err).__name__ == "HFValidationError":  # huggingface_hub's answer to a local path that does not exist
+    if (
+        type(err).__name__ == "HFValidationError"
+    ):  # huggingface_hub's answer to a local path that does not exist
         return f"{lines[0]} - and it is no existing local folder either: check the path"
     extra = len(lines) - 1
     more = f" ({extra} more line{'s' if extra > 1 else ''} with {DEBUG_FLAG})" if extra else ""
     return lines[0] + more
 
 
-def run_cli(main_fn: Callable[[list[str]], Any], argv: Sequence[str] | None, *, prog: str,
-            expected: tuple[type[BaseException], ...] = (), summaries: Summaries | None = None) -> Any:
+def run_cli(
+    main_fn: Callable[[list[str]], Any],
+    argv: Sequence[str] | None,
+    *,
+    prog: str,
+    expected: tuple[type[BaseException], ...] = (),
+    summaries: Summaries | None = None,
+) -> Any:
     """Run ``main_fn(argv without --debug)``; print an expected error as one line and exit 2."""
     args = list(sys.argv[1:] if argv is None else argv)
     debug = DEBUG_FLAG in args
@@ -73,7 +81,9 @@ def _fail(prog: str, message: str) -> None:
     raise SystemExit(ERROR_EXIT_CODE) from None
 
 
-def cli_main(prog: str, *, expected: tuple[type[BaseException], ...] = (), summaries: Summaries | None = None):
+def cli_main(
+    prog: str, *, expected: tuple[type[BaseException], ...] = (), summaries: Summaries | None = None
+):
     """Decorator for a console script's ``main(argv)``: see the module docstring."""
 
     def decorate(main_fn):

@@ -144,7 +144,11 @@ class ViNTArchitectureMixin:
         return CosineAnnealingWithWarmupSchedulerConfig(num_warmup_steps=self.scheduler_warmup_steps)
 
     def validate_vint_features(self) -> None:
-        not_identity = {k: str(v) for k, v in self.normalization_mapping.items() if NormalizationMode(v) is not NormalizationMode.IDENTITY}
+        not_identity = {
+            k: str(v)
+            for k, v in self.normalization_mapping.items()
+            if NormalizationMode(v) is not NormalizationMode.IDENTITY
+        }
         if not_identity:
             raise ValueError(
                 f"normalization_mapping {not_identity} is not supported: RGB gets ImageNet's mean/std in the observation "

@@ -27,7 +27,9 @@ import torch
 from torch import Tensor, nn
 
 CHECKSUM_SEED = 20261215
-CHECKSUM_RTOL = 1e-9  # float64 checksums of one frame differ by ~1e-15 between batchings; other frames by far more
+CHECKSUM_RTOL = (
+    1e-9  # float64 checksums of one frame differ by ~1e-15 between batchings; other frames by far more
+)
 
 
 def context_frame_indices(index: Tensor, context_is_pad: Tensor) -> Tensor:
@@ -73,14 +75,24 @@ class DatasetFrameTokens:
     def checksums(self, frames: Tensor) -> Tensor:
         """(N, C, H, W) frames -> (N, 2) float64 projections onto fixed random directions."""
         flat = frames.detach().reshape(frames.shape[0], -1).to(torch.float64)
-        if self._projection is None or self._projection.shape[1] != flat.shape[1] or self._projection.device != flat.device:
+        if (
+            self._projection is None
+            or self._projection.shape[1] != flat.shape[1]
+            or self._projection.device != flat.device
+        ):
             generator = torch.Generator().manual_seed(CHECKSUM_SEED)
-            self._projection = torch.randn(2, flat.shape[1], generator=generator, dtype=torch.float64).to(flat.device)
+            self._projection = torch.randn(2, flat.shape[1], generator=generator, dtype=torch.float64).to(
+                flat.device
+            )
         return flat @ self._projection.T
 
     def _ensure_capacity(self, max_index: int, like: Tensor) -> None:
         needed = max_index + 1
-        if self._tokens is not None and self._tokens.shape[0] >= needed and self._tokens.device == like.device:
+        if (
+            self._tokens is not None
+            and self._tokens.shape[0] >= needed
+            and self._tokens.device == like.device
+        ):
             return
         capacity = max(needed, 2 * (0 if self._tokens is None else self._tokens.shape[0]), 1024)
         tokens = torch.zeros(capacity, self.token_dim, dtype=like.dtype, device=like.device)
@@ -88,11 +100,17 @@ class DatasetFrameTokens:
         filled = torch.zeros(capacity, dtype=torch.bool, device=like.device)
         if self._tokens is not None:
             old = self._tokens.shape[0]
-            tokens[:old], checks[:old], filled[:old] = self._tokens.to(like.device), self._checks.to(like.device), self._filled.to(like.device)
+            tokens[:old], checks[:old], filled[:old] = (
+                self._tokens.to(like.device),
+                self._checks.to(like.device),
+                self._filled.to(like.device),
+            )
         self._tokens, self._checks, self._filled = tokens, checks, filled
 
     @torch.no_grad()
-    def tokens_for(self, frames: Tensor, indices: Tensor, encode: Callable[[Tensor], Tensor], backbone: nn.Module) -> Tensor:
+    def tokens_for(
+        self, frames: Tensor, indices: Tensor, encode: Callable[[Tensor], Tensor], backbone: nn.Module
+    ) -> Tensor:
         """Observation tokens of ``frames`` (N, C, H, W) at dataset ``indices`` (N,): cached ones
         where the checksum matches, ``encode(frames[missing])`` for the rest (stored). -> (N, d)."""
         fingerprint = parameter_fingerprint(backbone)
@@ -104,7 +122,9 @@ class DatasetFrameTokens:
         self._ensure_capacity(int(indices.max()), frames)
         device_indices = indices.to(self._tokens.device)
         stored = self._checks[device_indices]
-        hit = self._filled[device_indices] & torch.isclose(stored, checks, rtol=CHECKSUM_RTOL, atol=0.0).all(dim=1)
+        hit = self._filled[device_indices] & torch.isclose(stored, checks, rtol=CHECKSUM_RTOL, atol=0.0).all(
+            dim=1
+        )
         out = self._tokens[device_indices].clone()
         missing = (~hit).nonzero().flatten()
         if missing.numel():

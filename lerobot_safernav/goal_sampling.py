@@ -64,7 +64,11 @@ def sample_goals(
     current = context_size
     future_is_pad = window_is_pad[:, current + 1 :]
     frames_ahead = (~future_is_pad).long().cumprod(dim=1).sum(dim=1)  # frames left before the first pad
-    context_is_pad = window_is_pad[:, current : current + 1] if padded_context_is_valid else window_is_pad[:, : current + 1]
+    context_is_pad = (
+        window_is_pad[:, current : current + 1]
+        if padded_context_is_valid
+        else window_is_pad[:, : current + 1]
+    )
     valid = ~context_is_pad.any(dim=1) & (frames_ahead >= horizon)
 
     uniform = torch.rand(batch_size, generator=generator, device=device)

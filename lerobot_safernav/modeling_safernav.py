@@ -68,8 +68,12 @@ class SegmentationBranch(nn.Module):
         self.adapter = nn.Conv2d(config.seg_mask_channels, config.seg_adapter_channels, kernel_size=1)
         nn.init.kaiming_uniform_(self.adapter.weight, nonlinearity="relu")
         nn.init.zeros_(self.adapter.bias)
-        self.encoder = EfficientNetB0(in_channels=config.seg_adapter_channels, dropout_rate=config.encoder_dropout)
-        self.encoder.set_batch_norm_momentum(config.batch_norm_momentum).use_channels_last(config.channels_last)
+        self.encoder = EfficientNetB0(
+            in_channels=config.seg_adapter_channels, dropout_rate=config.encoder_dropout
+        )
+        self.encoder.set_batch_norm_momentum(config.batch_norm_momentum).use_channels_last(
+            config.channels_last
+        )
         self.projection = nn.Linear(EFFICIENTNET_FEATURES, dim)
         self.register_buffer("temporal_encoding", sinusoidal_encoding(self.num_frames, dim), persistent=False)
         self.spatial_embedding = nn.Parameter(torch.randn(self.grid_tokens, dim) * 0.02)
@@ -100,7 +104,9 @@ class SegmentationBranch(nn.Module):
     def forward(self, traversable: Tensor) -> Tensor:
         """(B, T, 1, H, W) masks -> (B, T*4, 512)."""
         batch, frames = traversable.shape[:2]
-        return self.refine(self.encode_frames(traversable.flatten(0, 1)).reshape(batch, frames, self.grid_tokens, -1))
+        return self.refine(
+            self.encode_frames(traversable.flatten(0, 1)).reshape(batch, frames, self.grid_tokens, -1)
+        )
 
 
 class DirectPathBridge(nn.Module):
@@ -131,7 +137,9 @@ class SegOnlyActionBranch(nn.Module):
         self.head = mlp_head(dim, list(config.seg_action_hidden_dims), self.horizon * 4, config.head_dropout)
 
     def forward(self, tokens: Tensor) -> Tensor:
-        pooled, _ = self.attention(self.query.expand(tokens.shape[0], -1, -1), tokens, tokens, need_weights=False)
+        pooled, _ = self.attention(
+            self.query.expand(tokens.shape[0], -1, -1), tokens, tokens, need_weights=False
+        )
         return waypoints_from_head(self.head(pooled[:, 0]), self.horizon)
 
 
@@ -151,10 +159,16 @@ class SaferNavModel(nn.Module):
         self.seg_branch = SegmentationBranch(config)
         if config.init_seg_encoder_from_obs_encoder:
             self.init_seg_encoder_from_obs_encoder()
-        self.bridge = DirectPathBridge(latent, config.obs_encoding_size, config.bridge_num_heads) if config.use_direct_path else None
+        self.bridge = (
+            DirectPathBridge(latent, config.obs_encoding_size, config.bridge_num_heads)
+            if config.use_direct_path
+            else None
+        )
         self.seg_action_branch = SegOnlyActionBranch(config) if config.use_seg_only_branch else None
         self.dist_head = nn.Linear(latent, 1)
-        self.action_head = mlp_head(latent, list(config.action_head_hidden_dims), config.len_traj_pred * 4, config.head_dropout)
+        self.action_head = mlp_head(
+            latent, list(config.action_head_hidden_dims), config.len_traj_pred * 4, config.head_dropout
+        )
 
     def init_seg_encoder_from_obs_encoder(self) -> None:
         """The segmentation encoder starts equal to the observation encoder (§4.2)."""
@@ -204,7 +218,12 @@ class SaferNavModel(nn.Module):
 
 def check_backbone_source(config: SaferNavConfig) -> None:
     """Refuse to train the new branches on a frozen ViNT that was never loaded from a checkpoint (§4.5)."""
-    if config.freeze_backbone and not config.vint_checkpoint and not config.initialized_from and not config.allow_random_backbone:
+    if (
+        config.freeze_backbone
+        and not config.vint_checkpoint
+        and not config.initialized_from
+        and not config.allow_random_backbone
+    ):
         raise ValueError(
             "safernav freezes the ViNT backbone (freeze_backbone=true, paper §4.5) but no ViNT weights were given, so it "
             "would train on a random frozen backbone; pass --policy.vint_checkpoint=<vint.safetensors | vint.pth | vint "
@@ -214,7 +233,12 @@ def check_backbone_source(config: SaferNavConfig) -> None:
 
 
 def safernav_loss_terms(
-    out: NavigationOutput, labels: Tensor, goals: GoalSample, masks: Tensor, config: SaferNavConfig, params: SafeTargetParams
+    out: NavigationOutput,
+    labels: Tensor,
+    goals: GoalSample,
+    masks: Tensor,
+    config: SaferNavConfig,
+    params: SafeTargetParams,
 ) -> dict[str, Tensor]:
     """L_total = lambda_d L_dist + lambda_a L_action + lambda_s L_safe and its parts (§4.4), as 0-d tensors.
 
@@ -242,11 +266,17 @@ def safernav_loss_terms(
         offset, required = avoidance_offset(analysis, speed, params)
         target = safe_target_actions(labels, offset, required, config.safe_lateral_clamp)
         safe_mse = masked_mean(((out.seg_action - target) ** 2).mean(dim=(1, 2)), valid)
-        hinge = masked_mean(directional_hinge(out.seg_action, offset, config.hinge_margin) * required.float(), valid)
+        hinge = masked_mean(
+            directional_hinge(out.seg_action, offset, config.hinge_margin) * required.float(), valid
+        )
         loss_safe = safe_mse + config.hinge_weight * hinge
         total = total + config.lambda_s * loss_safe
-        terms.update(loss_safe=loss_safe, loss_safe_mse=safe_mse, loss_dir=hinge,
-                     avoid_fraction=masked_mean(required.float(), valid))
+        terms.update(
+            loss_safe=loss_safe,
+            loss_safe_mse=safe_mse,
+            loss_dir=hinge,
+            avoid_fraction=masked_mean(required.float(), valid),
+        )
     terms["loss"] = total
     return terms
 
@@ -265,8 +295,11 @@ class SaferNavPolicy(NavigationPolicy):
     )
 
     def check_dataset(self, dataset_meta) -> None:
-        schema.require_real_masks(dataset_meta.features, f"dataset '{dataset_meta.repo_id}'",
-                                  allow_unrecorded=self.config.allow_unrecorded_masks)
+        schema.require_real_masks(
+            dataset_meta.features,
+            f"dataset '{dataset_meta.repo_id}'",
+            allow_unrecorded=self.config.allow_unrecorded_masks,
+        )
 
     def check_config(self, config: SaferNavConfig) -> None:
         check_backbone_source(config)
@@ -297,7 +330,9 @@ class SaferNavPolicy(NavigationPolicy):
         return self.model.heads(self.training_latent(inputs, batch), self.model.seg_branch(inputs.masks))
 
     def loss_terms(self, out: NavigationOutput, inputs: TrainingInputs) -> dict[str, Tensor]:
-        return safernav_loss_terms(out, inputs.labels, inputs.goals, inputs.masks, self.config, self.safe_params)
+        return safernav_loss_terms(
+            out, inputs.labels, inputs.goals, inputs.masks, self.config, self.safe_params
+        )
 
     def extra_metrics(self) -> dict[str, float]:
         tokens = self.frame_tokens
@@ -314,8 +349,13 @@ class SaferNavPolicy(NavigationPolicy):
         batch_size, frames = inputs.context.shape[:2]
         with torch.no_grad():
             indices = context_frame_indices(batch["index"], batch[f"{schema.IMAGE_KEY}_is_pad"][:, :frames])
-            tokens = self.frame_tokens.tokens_for(inputs.context.flatten(0, 1), indices.flatten(), backbone.encode_frames, backbone)
-            return backbone.decode(tokens.reshape(batch_size, frames, -1), backbone.encode_goals(inputs.context[:, -1], inputs.goal))
+            tokens = self.frame_tokens.tokens_for(
+                inputs.context.flatten(0, 1), indices.flatten(), backbone.encode_frames, backbone
+            )
+            return backbone.decode(
+                tokens.reshape(batch_size, frames, -1),
+                backbone.encode_goals(inputs.context[:, -1], inputs.goal),
+            )
 
     # ----- inference -----
     def blend_weight(self, masks: Tensor | None, gamma_prev: Tensor | None) -> Tensor:
@@ -323,5 +363,7 @@ class SaferNavPolicy(NavigationPolicy):
         with hysteresis over ``gamma_prev`` (None after a reset). Pure: the caller keeps the state."""
         cfg = self.config
         analysis = analyze_obstacles(masks[:, :, 0], self.safe_params)
-        gamma_now = instantaneous_blend_weight(analysis.rho, analysis.detected, cfg.blend_eta, cfg.blend_gamma_max)
+        gamma_now = instantaneous_blend_weight(
+            analysis.rho, analysis.detected, cfg.blend_eta, cfg.blend_gamma_max
+        )
         return hysteresis_blend_weight(gamma_now, gamma_prev, cfg.blend_delta)

@@ -44,7 +44,11 @@ class ViNTModel(nn.Module):
     refine_masks = encode_masks
 
     def heads(self, z: Tensor, seg_tokens: Tensor | None = None) -> NavigationOutput:
-        return NavigationOutput(distance=self.dist_predictor(z), action=waypoints_from_head(self.action_predictor(z), self.horizon), z=z)
+        return NavigationOutput(
+            distance=self.dist_predictor(z),
+            action=waypoints_from_head(self.action_predictor(z), self.horizon),
+            z=z,
+        )
 
     def forward(self, context: Tensor, goal: Tensor, masks: Tensor | None = None) -> NavigationOutput:
         return self.heads(self.backbone(context, goal))

@@ -150,7 +150,9 @@ def localize_and_choose(
     if not 0 <= waypoint_index < wps.shape[1]:
         raise ValueError(f"waypoint index {waypoint_index} is outside the {wps.shape[1]} predicted waypoints")
     if not start <= closest_node < start + dist.size:
-        raise ValueError(f"closest node {closest_node} is outside the candidate window {start}..{start + dist.size - 1}")
+        raise ValueError(
+            f"closest node {closest_node} is outside the candidate window {start}..{start + dist.size - 1}"
+        )
     followed, localized = chosen_candidate(dist, close_threshold)
     new_closest = min(start + localized, goal_node)
     return Localization(np.array(wps[followed, waypoint_index]), new_closest, new_closest == goal_node)
@@ -178,7 +180,9 @@ def integer_named_images(folder: str | Path) -> list[Path]:
     folder = Path(folder)
     if not folder.is_dir():
         raise FileNotFoundError(f"image folder '{folder}' does not exist")
-    files = [p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and _integer_stem(p) is not None]
+    files = [
+        p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and _integer_stem(p) is not None
+    ]
     if not files:
         raise FileNotFoundError(f"'{folder}' has no images named <integer>.png/.jpg (e.g. 0.png, 1.png, ...)")
     files.sort(key=_integer_stem)
@@ -212,7 +216,9 @@ class Topomap:
         return cls([load_rgb(p) for p in integer_named_images(folder)])
 
     @classmethod
-    def from_frames(cls, frames: Sequence[np.ndarray], every: int = 1, *, include_last: bool = True) -> Topomap:
+    def from_frames(
+        cls, frames: Sequence[np.ndarray], every: int = 1, *, include_last: bool = True
+    ) -> Topomap:
         """Every ``every``-th frame of a recorded traversal (0, k, 2k, ...), plus the last frame so the
         map ends where the recording ended."""
         if every < 1:

@@ -54,8 +54,13 @@ def training_inputs(batch: dict[str, Tensor], config) -> TrainingInputs:
 logger = logging.getLogger(__name__)
 
 
-def cpu_threads_for(requested: int | None, *, usable: int | None = None, load: float | None = None,
-                    environment: dict | None = None) -> int | None:
+def cpu_threads_for(
+    requested: int | None,
+    *,
+    usable: int | None = None,
+    load: float | None = None,
+    environment: dict | None = None,
+) -> int | None:
     """Torch intra-op threads for a CPU policy: ``requested`` if given; else, unless OMP_NUM_THREADS
     is set, the CPUs this process may use minus those other processes keep busy (the 1-minute load
     average, rounded), at least 1. None: leave torch's setting alone.
@@ -77,8 +82,11 @@ def apply_cpu_threads(config) -> None:
         return
     threads = cpu_threads_for(config.cpu_threads)
     if threads is not None and threads != torch.get_num_threads():
-        logger.info("torch CPU threads: %d (load average %.1f; --policy.cpu_threads or OMP_NUM_THREADS overrides)",
-                    threads, os.getloadavg()[0])
+        logger.info(
+            "torch CPU threads: %d (load average %.1f; --policy.cpu_threads or OMP_NUM_THREADS overrides)",
+            threads,
+            os.getloadavg()[0],
+        )
         torch.set_num_threads(threads)
 
 
@@ -177,7 +185,9 @@ PAPER = (
 VINT_PAPER = "D. Shah et al. *ViNT: A Foundation Model for Visual Navigation*, CoRL 2023"
 
 
-def update_training_metrics(metrics: dict[str, float], step_info: dict[str, float], decay: float = 0.98) -> dict[str, float]:
+def update_training_metrics(
+    metrics: dict[str, float], step_info: dict[str, float], decay: float = 0.98
+) -> dict[str, float]:
     """Exponential moving average of the logged loss terms, reported in the model card."""
     return {k: decay * metrics[k] + (1 - decay) * v if k in metrics else v for k, v in step_info.items()}
 
@@ -186,25 +196,37 @@ def model_card_section(policy, dataset_meta=None) -> str:
     """Markdown appended to LeRobot's model card: the method, the training data, the metrics."""
     cfg = policy.config
     lines = ["", "## Method", ""]
-    lines.append(f"`{policy.name}` of lerobot-safernav ({PAPER}; ViNT: {VINT_PAPER}): {policy.method_summary}.")
+    lines.append(
+        f"`{policy.name}` of lerobot-safernav ({PAPER}; ViNT: {VINT_PAPER}): {policy.method_summary}."
+    )
     lines.append(f"Initialized from: {cfg.initialized_from or 'random initialization'}.")
     lines += ["", "## Training data", ""]
     if dataset_meta is not None:
-        spacing = dataset_meta.features.get(schema.POSE_KEY, {}).get("info", {}).get("metric_waypoint_spacing")
-        lines.append(f"`{dataset_meta.repo_id}`: {dataset_meta.total_episodes} episodes, {dataset_meta.total_frames} "
-                     f"frames at {dataset_meta.fps} Hz, {spacing} m per step (robot type `{dataset_meta.robot_type}`).")
-    lines.append(f"Inputs: {cfg.context_size + 1} frames of {cfg.image_width}x{cfg.image_height} (W x H), a goal image"
-                 + (" and traversability masks." if cfg.uses_masks else "."))
+        spacing = (
+            dataset_meta.features.get(schema.POSE_KEY, {}).get("info", {}).get("metric_waypoint_spacing")
+        )
+        lines.append(
+            f"`{dataset_meta.repo_id}`: {dataset_meta.total_episodes} episodes, {dataset_meta.total_frames} "
+            f"frames at {dataset_meta.fps} Hz, {spacing} m per step (robot type `{dataset_meta.robot_type}`)."
+        )
+    lines.append(
+        f"Inputs: {cfg.context_size + 1} frames of {cfg.image_width}x{cfg.image_height} (W x H), a goal image"
+        + (" and traversability masks." if cfg.uses_masks else ".")
+    )
     lines += ["", "## Metrics", ""]
     metrics = getattr(policy, "training_metrics", {})
     if metrics:
         lines.append("Training losses at the end of training (moving average over the last ~50 steps):")
-        lines += ["", "| term | value |", "|---|---|"] + [f"| {k} | {v:.4f} |" for k, v in sorted(metrics.items())]
+        lines += ["", "| term | value |", "|---|---|"] + [
+            f"| {k} | {v:.4f} |" for k, v in sorted(metrics.items())
+        ]
     else:
         lines.append("No training metrics were recorded in this process.")
     lines.append("")
-    lines.append("Closed-loop metrics (goal %, collisions per run, path length, time) come from "
-                 "`safernav-sim benchmark` of the lerobot-safernav package.")
+    lines.append(
+        "Closed-loop metrics (goal %, collisions per run, path length, time) come from "
+        "`safernav-sim benchmark` of the lerobot-safernav package."
+    )
     return "\n".join(lines) + "\n"
 
 
@@ -212,6 +234,8 @@ class ModelCardMixin:
     """Appends the method, training data and metrics to LeRobot's model card (``push_to_hub``)."""
 
     def generate_model_card(self, dataset_repo_id, model_type, license, tags, cfg=None, dataset_meta=None):
-        card = super().generate_model_card(dataset_repo_id, model_type, license, tags, cfg=cfg, dataset_meta=dataset_meta)
+        card = super().generate_model_card(
+            dataset_repo_id, model_type, license, tags, cfg=cfg, dataset_meta=dataset_meta
+        )
         card.text += model_card_section(self, dataset_meta)
         return card

@@ -18,12 +18,11 @@ from dataclasses import dataclass
 from typing import Any
 
 import torch
-from torch import Tensor
-from torch.nn import functional as F
-
 from lerobot.configs.types import PipelineFeatureType, PolicyFeature
 from lerobot.processor import ObservationProcessorStep, ProcessorStepRegistry, make_policy_processor_pipelines
 from lerobot.processor.factory import make_default_policy_processor_steps
+from torch import Tensor
+from torch.nn import functional as F
 
 from lerobot_safernav import schema
 
@@ -84,7 +83,9 @@ class NavigationObservationProcessorStep(ObservationProcessorStep):
         observation = dict(observation)
         for key in self.rgb_keys:
             if key in observation:
-                frames = resize_frames(self._batched(observation[key]), self.image_height, self.image_width, "bilinear")
+                frames = resize_frames(
+                    self._batched(observation[key]), self.image_height, self.image_width, "bilinear"
+                )
                 observation[key] = imagenet_normalize(frames)
         if self.mask_key in observation:
             masks = binarize_mask(self._batched(observation[self.mask_key]))
@@ -122,7 +123,9 @@ def make_navigation_pre_post_processors(config, dataset_stats=None):
     by name whenever it loads saved pipelines (``--resume``, ``--policy.path``), and ``lerobot-eval``
     overrides ``rename_observations_processor``: a pipeline without those steps cannot be resumed."""
     steps = make_default_policy_processor_steps(config, dataset_stats)
-    observation = NavigationObservationProcessorStep(image_height=config.image_height, image_width=config.image_width)
+    observation = NavigationObservationProcessorStep(
+        image_height=config.image_height, image_width=config.image_width
+    )
     pre = [steps.rename_observations, steps.add_batch_dim, steps.to_device, steps.normalize, observation]
     post = [steps.unnormalize, steps.to_cpu]
     return make_policy_processor_pipelines(input_steps=pre, output_steps=post)

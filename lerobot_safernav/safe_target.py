@@ -24,7 +24,9 @@ def floor_region(mask: Tensor, region_start: float) -> Tensor:
     return mask[..., first_row:, :]
 
 
-def perspective_row_weights(num_rows: int, strength: float = 3.0, *, device=None, dtype=torch.float32) -> Tensor:
+def perspective_row_weights(
+    num_rows: int, strength: float = 3.0, *, device=None, dtype=torch.float32
+) -> Tensor:
     """w(y) = exp(strength * y / R) for rows y = 0..R-1 (§4.4): the bottom row weighs ~e^strength the top."""
     rows = torch.arange(num_rows, device=device, dtype=dtype)
     return torch.exp(strength * rows / num_rows)
@@ -53,7 +55,9 @@ def obstacle_loss_weight(rho: Tensor, scale: float = 2.0) -> Tensor:
     return 1.0 + scale * rho
 
 
-def lateral_free_space(traversable: Tensor, strength: float = 3.0, region_start: float = 0.0) -> tuple[Tensor, Tensor]:
+def lateral_free_space(
+    traversable: Tensor, strength: float = 3.0, region_start: float = 0.0
+) -> tuple[Tensor, Tensor]:
     """Perspective-weighted free-space ratio of the left and of the right half of the image (§4.4).
     With an odd width the middle column belongs to neither half."""
     region = floor_region(traversable.float(), region_start)
@@ -75,9 +79,13 @@ def band_obstacle_fractions(
 ) -> Tensor:
     """Obstacle fraction in each of ``num_bands`` equal horizontal bands of the floor region,
     restricted to the central ``center_fraction`` of the width (§4.4): (..., num_bands), band 0 farthest."""
-    region = floor_region(obstacle.float(), region_start)[..., central_columns(obstacle.shape[-1], center_fraction)]
+    region = floor_region(obstacle.float(), region_start)[
+        ..., central_columns(obstacle.shape[-1], center_fraction)
+    ]
     edges = torch.linspace(0, region.shape[-2], num_bands + 1).round().long().tolist()
-    return torch.stack([region[..., a:b, :].mean(dim=(-2, -1)) for a, b in zip(edges[:-1], edges[1:])], dim=-1)
+    return torch.stack(
+        [region[..., a:b, :].mean(dim=(-2, -1)) for a, b in zip(edges[:-1], edges[1:])], dim=-1
+    )
 
 
 def multi_band_obstacle_detected(
@@ -211,7 +219,9 @@ def avoidance_offset(
     return offset, required
 
 
-def safe_target_actions(gt_actions: Tensor, offset: Tensor, required: Tensor, lateral_clamp: float = 0.8) -> Tensor:
+def safe_target_actions(
+    gt_actions: Tensor, offset: Tensor, required: Tensor, lateral_clamp: float = 0.8
+) -> Tensor:
     """a_safe (§4.4): the ground truth with dy_avoid added to every waypoint's lateral *step*,
     positions by cumulative sum, headings recomputed along the shifted path; the ground truth for
     samples that do not require avoidance.

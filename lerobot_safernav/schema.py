@@ -86,7 +86,9 @@ def mask_source_of(features: Mapping[str, Mapping[str, Any]]) -> dict[str, Any] 
     return dict(record) if isinstance(record, Mapping) else None
 
 
-def require_real_masks(features: Mapping[str, Mapping[str, Any]], source: str = "dataset", *, allow_unrecorded: bool = False) -> dict | None:
+def require_real_masks(
+    features: Mapping[str, Mapping[str, Any]], source: str = "dataset", *, allow_unrecorded: bool = False
+) -> dict | None:
     """Raise :class:`SchemaError` if the dataset's masks are placeholders, or (unless
     ``allow_unrecorded``) if the dataset does not record where its masks come from."""
     record = mask_source_of(features)
@@ -140,7 +142,9 @@ def validate_dataset_features(features: Mapping[str, Mapping[str, Any]], source:
     for key in (IMAGE_KEY, MASK_KEY):
         spec = features[key]
         if spec["dtype"] not in ("image", "video"):
-            raise SchemaError(f"{source}: feature '{key}' has dtype '{spec['dtype']}', expected 'image' or 'video'")
+            raise SchemaError(
+                f"{source}: feature '{key}' has dtype '{spec['dtype']}', expected 'image' or 'video'"
+            )
         shape = tuple(spec["shape"])
         if len(shape) != 3 or 3 not in (shape[0], shape[-1]):
             raise SchemaError(f"{source}: feature '{key}' has shape {shape}, expected (H, W, 3)")
@@ -180,7 +184,9 @@ def future_waypoints(positions: np.ndarray, yaws: np.ndarray, horizon: int = HOR
     local_x = cos0 * delta[..., 0] + sin0 * delta[..., 1]
     local_y = -sin0 * delta[..., 0] + cos0 * delta[..., 1]
     relative_yaw = yaws[future] - yaws[:, None]
-    return np.stack([local_x, local_y, np.cos(relative_yaw), np.sin(relative_yaw)], axis=-1).astype(np.float32)
+    return np.stack([local_x, local_y, np.cos(relative_yaw), np.sin(relative_yaw)], axis=-1).astype(
+        np.float32
+    )
 
 
 def mask_to_image(traversable: np.ndarray) -> np.ndarray:
@@ -232,7 +238,12 @@ def validate_episode_arrays(
 ) -> None:
     """Raise :class:`SchemaError` naming ``source`` if one episode's arrays are inconsistent."""
     num_frames = len(rgb)
-    lengths = {"rgb": len(rgb), "mask": len(traversable), "position": len(positions), "yaw": len(np.ravel(yaws))}
+    lengths = {
+        "rgb": len(rgb),
+        "mask": len(traversable),
+        "position": len(positions),
+        "yaw": len(np.ravel(yaws)),
+    }
     if len(set(lengths.values())) != 1:
         raise SchemaError(f"{source}: mismatched lengths {lengths}")
     if num_frames == 0:
@@ -264,7 +275,9 @@ def write_episode(
     yaws = np.asarray(yaws, dtype=np.float64).reshape(-1)
     validate_episode_arrays(rgb, traversable, positions, yaws, source)
     actions = future_waypoints(positions, yaws).reshape(len(rgb), -1)
-    poses = np.concatenate([np.asarray(positions, dtype=np.float32), yaws[:, None].astype(np.float32)], axis=1)
+    poses = np.concatenate(
+        [np.asarray(positions, dtype=np.float32), yaws[:, None].astype(np.float32)], axis=1
+    )
     for t in range(len(rgb)):
         dataset.add_frame(
             {
@@ -278,7 +291,9 @@ def write_episode(
     dataset.save_episode()
 
 
-def policy_features(height: int = DEFAULT_IMAGE_SIZE[0], width: int = DEFAULT_IMAGE_SIZE[1], *, with_mask: bool = True):
+def policy_features(
+    height: int = DEFAULT_IMAGE_SIZE[0], width: int = DEFAULT_IMAGE_SIZE[1], *, with_mask: bool = True
+):
     """The policy input/output features a SAFER-Nav dataset yields, for building a policy without one
     (imports, tests, the simulator): ({image[, mask]}, {action})."""
     from lerobot.configs.types import FeatureType, PolicyFeature

@@ -68,7 +68,9 @@ class TaskTokenMismatchError(ValueError):
     :data:`ONEFORMER_SEMANTIC_TASK_TOKEN_IDS`, which this module feeds to the model."""
 
 
-def traversable_from_semantic(semantic_map: np.ndarray, class_ids: Iterable[int] = ADE20K_TRAVERSABLE_IDS) -> np.ndarray:
+def traversable_from_semantic(
+    semantic_map: np.ndarray, class_ids: Iterable[int] = ADE20K_TRAVERSABLE_IDS
+) -> np.ndarray:
     """Binary traversability mask of a semantic map: True where the class id is in ``class_ids``."""
     semantic_map = np.asarray(semantic_map)
     if semantic_map.ndim != 2:
@@ -104,7 +106,9 @@ def semantic_task_inputs(batch_size: int, seq_len: int = ONEFORMER_TASK_SEQ_LEN)
     import torch
 
     if seq_len < len(ONEFORMER_SEMANTIC_TASK_TOKEN_IDS):
-        raise ValueError(f"task_seq_len {seq_len} is shorter than the semantic prompt's {len(ONEFORMER_SEMANTIC_TASK_TOKEN_IDS)} tokens")
+        raise ValueError(
+            f"task_seq_len {seq_len} is shorter than the semantic prompt's {len(ONEFORMER_SEMANTIC_TASK_TOKEN_IDS)} tokens"
+        )
     row = list(ONEFORMER_SEMANTIC_TASK_TOKEN_IDS) + [0] * (seq_len - len(ONEFORMER_SEMANTIC_TASK_TOKEN_IDS))
     return torch.tensor([row] * batch_size, dtype=torch.int64)
 
@@ -132,14 +136,18 @@ def _local_tokenizer(model_id: str, revision: str | None):
 def tokenized_task_ids(tokenizer, seq_len: int = ONEFORMER_TASK_SEQ_LEN) -> tuple[int, ...]:
     """The semantic prompt's ids as OneFormerProcessor computes them (padded to ``seq_len``, ids times
     attention mask), without the zero padding."""
-    tokens = tokenizer([ONEFORMER_SEMANTIC_TASK_PROMPT], padding="max_length", max_length=seq_len, truncation=True)
+    tokens = tokenizer(
+        [ONEFORMER_SEMANTIC_TASK_PROMPT], padding="max_length", max_length=seq_len, truncation=True
+    )
     ids = [int(i) * int(m) for i, m in zip(tokens["input_ids"][0], tokens["attention_mask"][0], strict=True)]
     while ids and ids[-1] == 0:
         ids.pop()
     return tuple(ids)
 
 
-def check_task_token_ids(model_id: str, revision: str | None = None, seq_len: int = ONEFORMER_TASK_SEQ_LEN) -> str:
+def check_task_token_ids(
+    model_id: str, revision: str | None = None, seq_len: int = ONEFORMER_TASK_SEQ_LEN
+) -> str:
     """Compare the hard-coded task ids with the ones the checkpoint's own tokenizer gives, when it has
     one; raise :class:`TaskTokenMismatchError` naming the folder and both id lists if they differ.
     Returns "matched" or "no tokenizer" (for provenance)."""
@@ -165,7 +173,9 @@ class Segmenter(Protocol):
         """One (H, W) int64 ADE20K-150 id map per (H, W, 3) uint8 RGB image, at the image's size."""
         ...
 
-    def traversable_masks(self, images: Sequence[np.ndarray], keys: Sequence[str] | None = None) -> list[np.ndarray]:
+    def traversable_masks(
+        self, images: Sequence[np.ndarray], keys: Sequence[str] | None = None
+    ) -> list[np.ndarray]:
         """One (H, W) bool traversability mask per image. ``keys`` name the frames (used by
         :class:`PrecomputedMaskFolder`; model backends ignore them)."""
         ...
@@ -202,17 +212,23 @@ def model_unavailable_message(backend: str, model_id: str, err: BaseException) -
     """One line saying why ``model_id`` did not load and what to do: fetch it into the cache on a
     machine with internet, point at a local folder, or use a backend that needs no download
     (transformers' own message is kept in the chained exception, shown with ``--debug``)."""
-    alternatives = "alternatives: --segmenter segformer[:MODEL_ID_OR_DIR] or masks:PNG_FOLDER (precomputed masks)"
+    alternatives = (
+        "alternatives: --segmenter segformer[:MODEL_ID_OR_DIR] or masks:PNG_FOLDER (precomputed masks)"
+    )
     if Path(model_id).is_dir():
         cause = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-        return (f"{backend} model folder '{model_id}' could not be loaded ({cause}); it needs the files save_pretrained "
-                f"writes (config.json, weights, preprocessor_config.json); {alternatives}")
+        return (
+            f"{backend} model folder '{model_id}' could not be loaded ({cause}); it needs the files save_pretrained "
+            f"writes (config.json, weights, preprocessor_config.json); {alternatives}"
+        )
     if model_id.startswith((".", "/", "~")) or model_id.count("/") > 1:
         return f"{backend} model folder '{model_id}' does not exist; pass an existing folder or a Hub model id; {alternatives}"
-    return (f"{backend} model '{model_id}' is not in the local Hugging Face cache and could not be downloaded (offline, "
-            f"no network, or no such repo): on a machine with internet run `huggingface-cli download {model_id}` "
-            f"(or `hf download {model_id}`) and copy ~/.cache/huggingface/hub here, or pass a downloaded folder with "
-            f"--segmenter {backend}:DIR; {alternatives}")
+    return (
+        f"{backend} model '{model_id}' is not in the local Hugging Face cache and could not be downloaded (offline, "
+        f"no network, or no such repo): on a machine with internet run `huggingface-cli download {model_id}` "
+        f"(or `hf download {model_id}`) and copy ~/.cache/huggingface/hub here, or pass a downloaded folder with "
+        f"--segmenter {backend}:DIR; {alternatives}"
+    )
 
 
 class _HFSemanticSegmenter:
@@ -248,7 +264,10 @@ class _HFSemanticSegmenter:
 
         try:
             return self._load(model_id, revision)
-        except (OSError, HFValidationError) as err:  # HFValidationError: a path that does not exist, read as a repo id
+        except (
+            OSError,
+            HFValidationError,
+        ) as err:  # HFValidationError: a path that does not exist, read as a repo id
             raise ModelNotAvailableError(model_unavailable_message(self.backend, model_id, err)) from err
 
     def _forward_batch(self, images: list[np.ndarray]) -> list[np.ndarray]:  # pragma: no cover
@@ -261,7 +280,9 @@ class _HFSemanticSegmenter:
             maps.extend(self._forward_batch(images[start : start + self.batch_size]))
         return maps
 
-    def traversable_masks(self, images: Sequence[np.ndarray], keys: Sequence[str] | None = None) -> list[np.ndarray]:
+    def traversable_masks(
+        self, images: Sequence[np.ndarray], keys: Sequence[str] | None = None
+    ) -> list[np.ndarray]:
         return [traversable_from_semantic(m, self.class_ids) for m in self.semantic_maps(images)]
 
     def resolved_revision(self) -> str | None:
@@ -299,14 +320,19 @@ class OneFormerSegmenter(_HFSemanticSegmenter):
         batch_size: int = 8,
         class_ids: Iterable[int] = ADE20K_TRAVERSABLE_IDS,
     ) -> None:
-        super().__init__(model_id_or_path, revision=revision, device=device, batch_size=batch_size, class_ids=class_ids)
+        super().__init__(
+            model_id_or_path, revision=revision, device=device, batch_size=batch_size, class_ids=class_ids
+        )
         self.task_seq_len = int(getattr(self.model.config, "task_seq_len", ONEFORMER_TASK_SEQ_LEN))
         self.task_token_check = check_task_token_ids(self.model_id, revision, self.task_seq_len)
 
     def provenance(self) -> dict[str, Any]:
         """The shared provenance plus whether the task ids were checked against the checkpoint's tokenizer."""
-        return {**super().provenance(), "task_token_ids": list(ONEFORMER_SEMANTIC_TASK_TOKEN_IDS),
-                "task_token_check": self.task_token_check}
+        return {
+            **super().provenance(),
+            "task_token_ids": list(ONEFORMER_SEMANTIC_TASK_TOKEN_IDS),
+            "task_token_check": self.task_token_check,
+        }
 
     def _load(self, model_id: str, revision: str | None):
         from transformers import OneFormerForUniversalSegmentation, OneFormerImageProcessor
@@ -348,7 +374,9 @@ class SegFormerSegmenter(_HFSemanticSegmenter):
         batch_size: int = 8,
         class_ids: Iterable[int] = ADE20K_TRAVERSABLE_IDS,
     ) -> None:
-        super().__init__(model_id_or_path, revision=revision, device=device, batch_size=batch_size, class_ids=class_ids)
+        super().__init__(
+            model_id_or_path, revision=revision, device=device, batch_size=batch_size, class_ids=class_ids
+        )
 
     def _load(self, model_id: str, revision: str | None):
         from transformers import SegformerForSemanticSegmentation, SegformerImageProcessor
@@ -411,7 +439,9 @@ class PrecomputedMaskFolder:
             arr = arr[..., :3].max(axis=-1) if arr.shape[-1] >= 3 else arr[..., 0]
         return arr != 0
 
-    def traversable_masks(self, images: Sequence[np.ndarray], keys: Sequence[str] | None = None) -> list[np.ndarray]:
+    def traversable_masks(
+        self, images: Sequence[np.ndarray], keys: Sequence[str] | None = None
+    ) -> list[np.ndarray]:
         if keys is None or len(keys) != len(images):
             raise SegmentationError(f"{self.folder}: precomputed masks need one frame key per image")
         masks = []
@@ -433,8 +463,13 @@ class PrecomputedMaskFolder:
         raise SegmentationError(f"{self.folder}: precomputed binary masks carry no semantic ids")
 
     def provenance(self) -> dict[str, Any]:
-        return {"backend": self.backend, "model_id": str(self.folder), "revision": None, "class_ids": None,
-                "label_space": "binary PNG, nonzero = traversable"}
+        return {
+            "backend": self.backend,
+            "model_id": str(self.folder),
+            "revision": None,
+            "class_ids": None,
+            "label_space": "binary PNG, nonzero = traversable",
+        }
 
 
 class EmptyMaskSegmenter:
@@ -446,12 +481,20 @@ class EmptyMaskSegmenter:
     def semantic_maps(self, images: Sequence[np.ndarray]) -> list[np.ndarray]:
         return [np.zeros(np.asarray(img).shape[:2], dtype=np.int64) for img in _check_images(images)]
 
-    def traversable_masks(self, images: Sequence[np.ndarray], keys: Sequence[str] | None = None) -> list[np.ndarray]:
+    def traversable_masks(
+        self, images: Sequence[np.ndarray], keys: Sequence[str] | None = None
+    ) -> list[np.ndarray]:
         return [np.zeros(np.asarray(img).shape[:2], dtype=bool) for img in _check_images(images)]
 
     def provenance(self) -> dict[str, Any]:
-        return {"backend": self.backend, "model_id": None, "revision": None, "class_ids": None,
-                "label_space": "placeholder: every pixel non-traversable", "placeholder": True}
+        return {
+            "backend": self.backend,
+            "model_id": None,
+            "revision": None,
+            "class_ids": None,
+            "label_space": "placeholder: every pixel non-traversable",
+            "placeholder": True,
+        }
 
 
 SEGMENTER_SPEC_HELP = (
@@ -461,7 +504,12 @@ SEGMENTER_SPEC_HELP = (
 )
 
 # provenance backend -> the --segmenter kind recorded as the dataset's mask source (schema.mask_source_record)
-_MASK_SOURCE_BACKENDS = {"oneformer": "oneformer", "segformer": "segformer", "precomputed_png": "masks", "none": "none"}
+_MASK_SOURCE_BACKENDS = {
+    "oneformer": "oneformer",
+    "segformer": "segformer",
+    "precomputed_png": "masks",
+    "none": "none",
+}
 
 
 def mask_source_of_provenance(provenance: dict[str, Any], model_id: str | None = None) -> dict[str, Any]:
@@ -492,9 +540,21 @@ def make_segmenter(
     arg = arg.strip()
     ids = parse_class_ids(class_ids)
     if kind == "oneformer":
-        return OneFormerSegmenter(arg or DEFAULT_ONEFORMER_ID, revision=revision, device=device, batch_size=batch_size, class_ids=ids)
+        return OneFormerSegmenter(
+            arg or DEFAULT_ONEFORMER_ID,
+            revision=revision,
+            device=device,
+            batch_size=batch_size,
+            class_ids=ids,
+        )
     if kind == "segformer":
-        return SegFormerSegmenter(arg or DEFAULT_SEGFORMER_ID, revision=revision, device=device, batch_size=batch_size, class_ids=ids)
+        return SegFormerSegmenter(
+            arg or DEFAULT_SEGFORMER_ID,
+            revision=revision,
+            device=device,
+            batch_size=batch_size,
+            class_ids=ids,
+        )
     if kind == "masks":
         if not arg:
             raise ValueError("segmenter spec 'masks:' needs a folder, e.g. 'masks:/data/huron_masks'")

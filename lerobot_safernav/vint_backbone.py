@@ -46,7 +46,9 @@ class PositionalEncoding(nn.Module):
         return tokens + self.pos_enc[:, : tokens.shape[1]]
 
 
-def pre_norm_encoder(dim: int, heads: int, layers: int, ff_factor: int, dropout: float) -> nn.TransformerEncoder:
+def pre_norm_encoder(
+    dim: int, heads: int, layers: int, ff_factor: int, dropout: float
+) -> nn.TransformerEncoder:
     """Pre-norm GELU transformer encoder, batch first: ViNT's f and the segmentation transformer."""
     layer = nn.TransformerEncoderLayer(
         d_model=dim,
@@ -65,7 +67,16 @@ class ViNTDecoder(nn.Module):
     """ViNT's MultiLayerDecoder: positional encoding, transformer f, then flatten and an MLP with a
     ReLU after every layer, the last (32-d) included, as in ViNT."""
 
-    def __init__(self, dim: int, seq_len: int, output_layers: list[int], heads: int, layers: int, ff_factor: int, dropout: float):
+    def __init__(
+        self,
+        dim: int,
+        seq_len: int,
+        output_layers: list[int],
+        heads: int,
+        layers: int,
+        ff_factor: int,
+        dropout: float,
+    ):
         super().__init__()
         self.positional_encoding = PositionalEncoding(dim, seq_len)
         self.sa_decoder = pre_norm_encoder(dim, heads, layers, ff_factor, dropout)
@@ -89,7 +100,9 @@ class ViNTBackbone(nn.Module):
         self.obs_encoder = EfficientNetB0(in_channels=3, dropout_rate=config.encoder_dropout)
         self.goal_encoder = EfficientNetB0(in_channels=6, dropout_rate=config.encoder_dropout)
         for encoder in (self.obs_encoder, self.goal_encoder):
-            encoder.set_batch_norm_momentum(config.batch_norm_momentum).use_channels_last(config.channels_last)
+            encoder.set_batch_norm_momentum(config.batch_norm_momentum).use_channels_last(
+                config.channels_last
+            )
         self.compress_obs_enc = nn.Linear(EFFICIENTNET_FEATURES, dim)
         self.compress_goal_enc = nn.Linear(EFFICIENTNET_FEATURES, dim)
         self.decoder = ViNTDecoder(

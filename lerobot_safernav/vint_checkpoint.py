@@ -47,10 +47,12 @@ FOREIGN_MODULE_PREFIXES: tuple[str, ...] = (
 )
 
 # Foreign classes known not to be nn.Modules (everything else foreign is stubbed as one).
-_PLAIN_OBJECT_CLASSES = frozenset({
-    "efficientnet_pytorch.utils.GlobalParams",  # namedtuples
-    "efficientnet_pytorch.utils.BlockArgs",
-})
+_PLAIN_OBJECT_CLASSES = frozenset(
+    {
+        "efficientnet_pytorch.utils.GlobalParams",  # namedtuples
+        "efficientnet_pytorch.utils.BlockArgs",
+    }
+)
 _PLAIN_OBJECT_PREFIXES = ("warmup_scheduler", "torch.optim")
 
 # fnmatch patterns of tensors in vint.pth that no part of ViNT's forward uses.
@@ -159,15 +161,17 @@ def stubbing_pickle_module() -> types.ModuleType:
 
 
 def _is_tensor_dict(obj: Any) -> bool:
-    return isinstance(obj, Mapping) and len(obj) > 0 and all(
-        isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in obj.items()
+    return (
+        isinstance(obj, Mapping)
+        and len(obj) > 0
+        and all(isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in obj.items())
     )
 
 
 def _strip_module_prefix(state_dict: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
     """Drop the ``module.`` prefix when every key has it (a DataParallel-wrapped state_dict)."""
     if state_dict and all(k.startswith(_MODULE_PREFIX) for k in state_dict):
-        return {k[len(_MODULE_PREFIX):]: v for k, v in state_dict.items()}
+        return {k[len(_MODULE_PREFIX) :]: v for k, v in state_dict.items()}
     return dict(state_dict)
 
 
@@ -370,7 +374,10 @@ def match_state_dict(
         raise CheckpointMismatchError(source_name, missing, unexpected, mismatched)
     logger.info(
         "%s: loading %d tensors, skipped %d known-unused tensors (%s)",
-        source_name, len(selected), skipped, ", ".join(patterns),
+        source_name,
+        len(selected),
+        skipped,
+        ", ".join(patterns),
     )
     return selected
 

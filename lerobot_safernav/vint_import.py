@@ -64,7 +64,9 @@ def vint_state_from_source(source: str) -> dict[str, torch.Tensor]:
     path = Path(source)
     if path.is_file():
         return load_vint_state_dict(path)
-    if not path.exists() and (source.endswith((".pth", ".pt", ".safetensors")) or source.startswith((".", "/"))):
+    if not path.exists() and (
+        source.endswith((".pth", ".pt", ".safetensors")) or source.startswith((".", "/"))
+    ):
         raise FileNotFoundError(f"ViNT checkpoint '{source}' does not exist")
     folder = policy_folder(source)
     config_file, weights = folder / "config.json", folder / "model.safetensors"
@@ -87,15 +89,25 @@ def architecture_differences(state: Mapping[str, torch.Tensor], config) -> list[
         return [str(error)]
     differences = [
         f"{name}: checkpoint {found[name]} vs config {getattr(config, name)}"
-        for name in ("mha_num_attention_layers", "obs_encoding_size", "context_size", "mha_ff_dim_factor", "len_traj_pred")
+        for name in (
+            "mha_num_attention_layers",
+            "obs_encoding_size",
+            "context_size",
+            "mha_ff_dim_factor",
+            "len_traj_pred",
+        )
         if found[name] != getattr(config, name)
     ]
     if found.get("late_fusion"):
-        differences.append("the checkpoint's goal encoder takes 3 channels (late fusion); only early fusion is supported")
+        differences.append(
+            "the checkpoint's goal encoder takes 3 channels (late fusion); only early fusion is supported"
+        )
     return differences
 
 
-def load_vint_weights(module: torch.nn.Module, config, source: str, *, with_heads: bool, prefix: str = "") -> None:
+def load_vint_weights(
+    module: torch.nn.Module, config, source: str, *, with_heads: bool, prefix: str = ""
+) -> None:
     """Strictly load ViNT tensors from ``source`` into ``module`` (whose names are ViNT's after ``prefix``)."""
     state = vint_state_from_source(source)
     differences = architecture_differences(state, config)
@@ -103,10 +115,14 @@ def load_vint_weights(module: torch.nn.Module, config, source: str, *, with_head
     target = {name: module.state_dict()[key] for name, key in module_key.items()}
     skip = KNOWN_UNUSED_VINT_KEYS + (() if with_heads else VINT_HEAD_PATTERNS)
     try:
-        selected = match_state_dict(state, {k: v.shape for k, v in target.items()}, skip_patterns=skip, source_name=source)
+        selected = match_state_dict(
+            state, {k: v.shape for k, v in target.items()}, skip_patterns=skip, source_name=source
+        )
     except CheckpointMismatchError as error:
         summary = f"Architecture differences: {'; '.join(differences)}.\n" if differences else ""
-        raise CheckpointMismatchError(error.source_name, error.missing, error.unexpected, error.mismatched, summary) from None
+        raise CheckpointMismatchError(
+            error.source_name, error.missing, error.unexpected, error.mismatched, summary
+        ) from None
     if differences:
         raise ValueError(f"ViNT checkpoint {source} has another architecture: " + "; ".join(differences))
     module.load_state_dict({module_key[k]: v for k, v in selected.items()}, strict=True)
@@ -140,7 +156,13 @@ def write_policy_folder(source: str, out_dir: Path, policy_type: str, **config_o
 
     inputs, outputs = policy_features()  # a policy that reads no masks drops them (validate_features)
     config_class = get_policy_class(policy_type).config_class
-    config = config_class(input_features=inputs, output_features=outputs, vint_checkpoint=source, device="cpu", **config_overrides)
+    config = config_class(
+        input_features=inputs,
+        output_features=outputs,
+        vint_checkpoint=source,
+        device="cpu",
+        **config_overrides,
+    )
     policy = get_policy_class(policy_type)(config)
     policy.save_pretrained(out_dir)
     from lerobot_safernav.processor_navigation import make_navigation_pre_post_processors
@@ -156,9 +178,11 @@ def _mismatch_line(err: CheckpointMismatchError) -> str:
     first = (err.missing or err.unexpected or [m[0] for m in err.mismatched] or ["?"])[0]
     heading = str(err).splitlines()[0]
     found = f"; {heading.rstrip('.')}" if heading.startswith("Architecture differences") else ""
-    return (f"checkpoint {err.source_name} does not fit the model: {len(err.missing)} missing, {len(err.unexpected)} "
-            f"unexpected, {len(err.mismatched)} mis-shaped tensors (first: {first}){found}; check that it is a ViNT "
-            "checkpoint of the configured architecture (--debug lists every key)")
+    return (
+        f"checkpoint {err.source_name} does not fit the model: {len(err.missing)} missing, {len(err.unexpected)} "
+        f"unexpected, {len(err.mismatched)} mis-shaped tensors (first: {first}){found}; check that it is a ViNT "
+        "checkpoint of the configured architecture (--debug lists every key)"
+    )
 
 
 @cli_main("safernav-import-vint", summaries={CheckpointMismatchError: _mismatch_line})
@@ -171,8 +195,15 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("source", help="vint.pth, a .safetensors file, a vint policy folder or Hub repo id")
     parser.add_argument("out", type=Path, help="output folder (or .safetensors file with --as safetensors)")
     parser.add_argument("--as", dest="kind", choices=["vint", "safernav", "safetensors"], default="vint")
-    parser.add_argument("--mha-num-attention-heads", type=int, default=4, help="cannot be read from the tensors (vint.yaml: 4)")
-    parser.add_argument("--metric-waypoint-spacing", type=float, default=None, help="metres per step of your data")
+    parser.add_argument(
+        "--mha-num-attention-heads",
+        type=int,
+        default=4,
+        help="cannot be read from the tensors (vint.yaml: 4)",
+    )
+    parser.add_argument(
+        "--metric-waypoint-spacing", type=float, default=None, help="metres per step of your data"
+    )
     add_debug_flag(parser)
     args = parser.parse_args(argv)
     # force: importing lerobot already installed a root handler, which made a plain basicConfig a no-op

@@ -30,6 +30,12 @@ def sim_dataset(tmp_path_factory):
     from lerobot_safernav.sim.datagen import generate_dataset
 
     root = tmp_path_factory.mktemp("sim_data") / "dataset"
-    generate_dataset(root, "local/safernav_test", num_episodes=3, obstacles=True, seed=5,
-                     layout_kwargs={"length_range": (5.0, 6.0)})
+    generate_dataset(
+        root,
+        "local/safernav_test",
+        num_episodes=3,
+        obstacles=True,
+        seed=5,
+        layout_kwargs={"length_range": (5.0, 6.0)},
+    )
     return root

@@ -24,7 +24,11 @@ PROGRESS_BAR = re.compile(r"\|\s*\d+/\d+ \[")  # tqdm's "| 1/1 [00:00<...]"
 
 def error_line(capsys) -> str:
     """The only line besides progress bars that the script wrote to stderr."""
-    lines = [line for line in capsys.readouterr().err.splitlines() if line.strip() and not PROGRESS_BAR.search(line)]
+    lines = [
+        line
+        for line in capsys.readouterr().err.splitlines()
+        if line.strip() and not PROGRESS_BAR.search(line)
+    ]
     assert len(lines) == 1, lines
     return lines[0]
 
@@ -46,7 +50,9 @@ def test_run_cli_one_line_exit_2_and_debug(capsys):
         raise FileNotFoundError(f"checkpoint '{argv[0]}' does not exist")
 
     exits_2(lambda a: run_cli(main, a, prog="tool"), ["x.pth"])
-    assert error_line(capsys) == "tool: error: checkpoint 'x.pth' does not exist [--debug shows the traceback]"
+    assert (
+        error_line(capsys) == "tool: error: checkpoint 'x.pth' does not exist [--debug shows the traceback]"
+    )
     exits_2(lambda a: run_cli(main, a, prog="tool"), ["multi"])
     assert error_line(capsys).startswith("tool: error: config.json: bad value (2 more lines with --debug)")
     exits_2(lambda a: run_cli(main, a, prog="tool"), ["exit"])
@@ -62,13 +68,29 @@ def test_run_cli_one_line_exit_2_and_debug(capsys):
 def tree(tmp_path_factory):
     root = tmp_path_factory.mktemp("cli_tree")
     positions, yaws = straight_poses(12)
-    write_vint_trajectory(root / "good", "traj_a", corridor_frames(12, height=24, width=32, seed=1), positions, yaws)
-    write_vint_trajectory(root / "short", "traj_s", corridor_frames(6, height=24, width=32, seed=2), positions[:6], yaws[:6])
+    write_vint_trajectory(
+        root / "good", "traj_a", corridor_frames(12, height=24, width=32, seed=1), positions, yaws
+    )
+    write_vint_trajectory(
+        root / "short", "traj_s", corridor_frames(6, height=24, width=32, seed=2), positions[:6], yaws[:6]
+    )
     return root
 
 
 def convert_args(root: Path, out: Path, *extra: str) -> list[str]:
-    return ["vint", str(root), "-o", str(out), "--segmenter", "none", "--val-fraction", "0", "--image-size", "32x24", *extra]
+    return [
+        "vint",
+        str(root),
+        "-o",
+        str(out),
+        "--segmenter",
+        "none",
+        "--val-fraction",
+        "0",
+        "--image-size",
+        "32x24",
+        *extra,
+    ]
 
 
 def test_convert_user_errors_are_one_line(tree, tmp_path, capsys):
@@ -81,7 +103,9 @@ def test_convert_user_errors_are_one_line(tree, tmp_path, capsys):
 
     exits_2(cli.main, convert_args(tree / "short", tmp_path / "c"))
     line = error_line(capsys)
-    assert line.startswith("safernav-convert: error: no episode was converted from 1 items (1 issues; the first: ")
+    assert line.startswith(
+        "safernav-convert: error: no episode was converted from 1 items (1 issues; the first: "
+    )
     assert f"{tree / 'short/traj_s'}: too short: 6 frames" in line
 
     out = tmp_path / "d"
@@ -108,7 +132,11 @@ def test_uncached_segmenter_model_is_one_line_saying_how_to_get_it(tree, tmp_pat
     line = error_line(capsys)
     assert f"oneformer model '{model}' is not in the local Hugging Face cache" in line
     assert f"`huggingface-cli download {model}`" in line and f"`hf download {model}`" in line
-    assert "--segmenter oneformer:DIR" in line and "segformer[:MODEL_ID_OR_DIR]" in line and "masks:PNG_FOLDER" in line
+    assert (
+        "--segmenter oneformer:DIR" in line
+        and "segformer[:MODEL_ID_OR_DIR]" in line
+        and "masks:PNG_FOLDER" in line
+    )
 
 
 def test_sim_and_replay_errors_are_one_line(tmp_path, capsys):
@@ -118,7 +146,9 @@ def test_sim_and_replay_errors_are_one_line(tmp_path, capsys):
     exits_2(sim_main, ["benchmark", "--out", str(tmp_path / "bench")])
     assert error_line(capsys).startswith("safernav-sim: error: nothing to run: give checkpoints")
     missing = tmp_path / "no_checkpoint"
-    exits_2(replay_main, ["--policy", str(missing), "--frames", str(tmp_path), "--out", str(tmp_path / "out")])
+    exits_2(
+        replay_main, ["--policy", str(missing), "--frames", str(tmp_path), "--out", str(tmp_path / "out")]
+    )
     line = error_line(capsys)
     assert str(missing) in line and "check the path" in line
 
@@ -127,11 +157,20 @@ def test_console_script_exit_status_and_debug_traceback(tmp_path):
     """The installed script, as a user runs it: one line and status 2; --debug: the traceback."""
     missing = tmp_path / "no_such_root"
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1"}
-    command = [str(BIN / "safernav-convert"), "vint", str(missing), "-o", str(tmp_path / "out"), "--segmenter", "none"]
+    command = [
+        str(BIN / "safernav-convert"),
+        "vint",
+        str(missing),
+        "-o",
+        str(tmp_path / "out"),
+        "--segmenter",
+        "none",
+    ]
     plain = subprocess.run(command, capture_output=True, text=True, env=env, timeout=300)
     assert plain.returncode == 2
     assert plain.stderr.strip().splitlines() == [
-        f"safernav-convert: error: trajectory root '{missing}' is not a folder [--debug shows the traceback]"]
+        f"safernav-convert: error: trajectory root '{missing}' is not a folder [--debug shows the traceback]"
+    ]
     debug = subprocess.run(command + ["--debug"], capture_output=True, text=True, env=env, timeout=300)
     assert debug.returncode == 1
     assert "Traceback (most recent call last)" in debug.stderr

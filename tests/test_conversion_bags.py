@@ -53,8 +53,13 @@ def image(i: int) -> np.ndarray:
 
 def write_bag(path, duration_s: float = 10.0, *, with_odometry: bool = True, corrupt_image_at=None):
     images = [(BASE_NS + 100 * MS * i, image(i)) for i in range(int(round(duration_s * 10)))]
-    odometry = [(BASE_NS + 50 * MS + 100 * MS * i, *pose_at(0.05 + 0.1 * i)) for i in range(int(round(duration_s * 10)))]
-    return write_sacson_bag(path, images, odometry if with_odometry else [], corrupt_image_at=corrupt_image_at)
+    odometry = [
+        (BASE_NS + 50 * MS + 100 * MS * i, *pose_at(0.05 + 0.1 * i))
+        for i in range(int(round(duration_s * 10)))
+    ]
+    return write_sacson_bag(
+        path, images, odometry if with_odometry else [], corrupt_image_at=corrupt_image_at
+    )
 
 
 def expected_samples(num_samples: int = 39) -> list[tuple[int, float]]:
@@ -70,7 +75,8 @@ def expected_samples(num_samples: int = 39) -> list[tuple[int, float]]:
 
 def test_zero_order_hold_matches_the_hand_derivation():
     messages = sorted(
-        [("/img", 100 * MS * i, i) for i in range(100)] + [("/odom", 50 * MS + 100 * MS * i, 0.05 + 0.1 * i) for i in range(100)],
+        [("/img", 100 * MS * i, i) for i in range(100)]
+        + [("/odom", 50 * MS + 100 * MS * i, 0.05 + 0.1 * i) for i in range(100)],
         key=lambda m: m[1],
     )
     samples = zero_order_hold_samples(messages, "/img", "/odom", 4.0, 0, decode_odom=lambda t: (t, 0.0, 0.0))
@@ -99,8 +105,12 @@ def bags(tmp_path_factory):
 def converted(bags, tmp_path_factory):
     out = tmp_path_factory.mktemp("bag_out") / "dataset"
     model = tiny_oneformer_dir(tmp_path_factory)
-    options = RunOptions(output=out, segmenter=SegmenterOptions(spec=f"oneformer:{model}", device="cpu", batch_size=8),
-                         frames=FrameOptions(image_size=None), val_fraction=0.0)
+    options = RunOptions(
+        output=out,
+        segmenter=SegmenterOptions(spec=f"oneformer:{model}", device="cpu", batch_size=8),
+        frames=FrameOptions(image_size=None),
+        val_fraction=0.0,
+    )
     manifest = run_conversion(RosBagSource(paths=[str(bags)]), options)
     return out, manifest, read_frames(out), model
 
@@ -126,19 +136,30 @@ def test_bag_segments_frames_and_poses(converted):
 
 def test_bag_metric_spacing_is_the_measured_forward_step(converted):
     out, manifest, frames, _ = converted
-    steps = np.concatenate([np.linalg.norm(np.diff(frames["pose"][frames["episode_index"] == e][:, :2], axis=0), axis=1)
-                            for e in range(4)])
-    recorded = json.loads((out / "meta/info.json").read_text())["features"][schema.POSE_KEY]["info"]["metric_waypoint_spacing"]
+    steps = np.concatenate(
+        [
+            np.linalg.norm(np.diff(frames["pose"][frames["episode_index"] == e][:, :2], axis=0), axis=1)
+            for e in range(4)
+        ]
+    )
+    recorded = json.loads((out / "meta/info.json").read_text())["features"][schema.POSE_KEY]["info"][
+        "metric_waypoint_spacing"
+    ]
     assert recorded == pytest.approx(steps.mean(), rel=1e-5)
     assert recorded == pytest.approx(0.1, abs=0.005)  # 0.4 m/s at 4 Hz, samples 0.2 / 0.3 s apart
-    assert manifest["metric_waypoint_spacing"]["mode"] == "auto" and manifest["metric_waypoint_spacing"]["steps"] == 57
+    assert (
+        manifest["metric_waypoint_spacing"]["mode"] == "auto"
+        and manifest["metric_waypoint_spacing"]["steps"] == 57
+    )
 
 
 def test_bag_masks_follow_the_class_rule(converted, bags):
     _, manifest, frames, model = converted
     segmenter = OneFormerSegmenter(str(model), device="cpu", batch_size=8)
     source = RosBagSource(paths=[str(bags / "a_drive.bag")])
-    trajectory = source.load(source.list_items()[0])[0][0]  # all 39 samples; the first forward segment is 0..15
+    trajectory = source.load(source.list_items()[0])[0][
+        0
+    ]  # all 39 samples; the first forward segment is 0..15
     assert trajectory.num_frames == 39
     decoded = [trajectory.read_frame(i) for i in range(16)]
     semantic = [m for s in range(0, 16, 8) for m in segmenter.semantic_maps(decoded[s : s + 8])]
@@ -152,7 +173,8 @@ def test_bag_problems_are_in_the_summary(converted, bags):
     corrupt_file = f"{bags / 'b_corrupt.bag'}@/fisheye_image/compressed:{BASE_NS + 700 * MS}"
     assert issues[("b_corrupt", corrupt_file)].startswith("unreadable image")
     assert issues[("c_no_odom", str(bags / "c_no_odom.bag"))] == (
-        "topic '/odometry' not in bag (has ['/fisheye_image/compressed'])")
+        "topic '/odometry' not in bag (has ['/fisheye_image/compressed'])"
+    )
     short = [reason for (item, _), reason in issues.items() if item == "d_short"]
     assert short == ["too short: 7 frames, a training sample needs 11 (context 5 + current 1 + horizon 5)"]
     assert [r["status"] for r in manifest["items"]] == ["converted", "converted", "skipped", "skipped"]
@@ -164,18 +186,34 @@ def test_one_unreadable_frame_loses_only_that_frame_and_is_counted(converted, ba
     _, manifest, _, _ = converted
     tallies = {r["name"]: r["frames"] for r in manifest["items"]}
     assert tallies["a_drive"] == {"input": 39, "kept": 32, "dropped": {"backward_or_stationary": 7}}
-    assert tallies["b_corrupt"] == {"input": 39, "kept": 29,
-                                    "dropped": {"backward_or_stationary": 7, "unreadable_image": 1, "too_short": 2}}
+    assert tallies["b_corrupt"] == {
+        "input": 39,
+        "kept": 29,
+        "dropped": {"backward_or_stationary": 7, "unreadable_image": 1, "too_short": 2},
+    }
     assert tallies["c_no_odom"] is None  # failed as a whole: its issue says why
     assert tallies["d_short"] == {"input": 7, "kept": 0, "dropped": {"too_short": 7}}
     assert manifest["totals"]["input_frames"] == 85
-    assert manifest["totals"]["dropped_frames"] == {"backward_or_stationary": 14, "unreadable_image": 1, "too_short": 9}
-    too_short = [i for i in manifest["issues"] if i["item"] == "b_corrupt" and i["reason"].startswith("too short")]
-    assert [i["file"] for i in too_short] == [f"{bags / 'b_corrupt.bag'} (episode b_corrupt_0_part0: frames 0..1)"]
+    assert manifest["totals"]["dropped_frames"] == {
+        "backward_or_stationary": 14,
+        "unreadable_image": 1,
+        "too_short": 9,
+    }
+    too_short = [
+        i for i in manifest["issues"] if i["item"] == "b_corrupt" and i["reason"].startswith("too short")
+    ]
+    assert [i["file"] for i in too_short] == [
+        f"{bags / 'b_corrupt.bag'} (episode b_corrupt_0_part0: frames 0..1)"
+    ]
     summary = format_summary(manifest)
-    assert "frames dropped: 24 of 85 input frames (14 backward/stationary, 1 unreadable image, 9 in pieces too short" in summary
-    assert ("  - b_corrupt: kept 29 of 39 frames; dropped 7 backward/stationary, 1 unreadable image, "
-            "2 in pieces too short for a training sample") in summary
+    assert (
+        "frames dropped: 24 of 85 input frames (14 backward/stationary, 1 unreadable image, 9 in pieces too short"
+        in summary
+    )
+    assert (
+        "  - b_corrupt: kept 29 of 39 frames; dropped 7 backward/stationary, 1 unreadable image, "
+        "2 in pieces too short for a training sample"
+    ) in summary
     assert "  - c_no_odom: not read (see the issues)" in summary
 
 

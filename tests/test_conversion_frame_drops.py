@@ -40,8 +40,15 @@ def drive(times: np.ndarray, backward=(), still=()) -> tuple[np.ndarray, np.ndar
 
 
 def convert(source, out, **frame_options) -> dict:
-    return run_conversion(source, RunOptions(output=out, segmenter=SegmenterOptions(spec="none"), val_fraction=0.0,
-                                             frames=FrameOptions(image_size=(32, 24), **frame_options)))
+    return run_conversion(
+        source,
+        RunOptions(
+            output=out,
+            segmenter=SegmenterOptions(spec="none"),
+            val_fraction=0.0,
+            frames=FrameOptions(image_size=(32, 24), **frame_options),
+        ),
+    )
 
 
 def episodes_of(manifest: dict) -> list[tuple[str, int]]:
@@ -54,14 +61,18 @@ def episodes_of(manifest: dict) -> list[tuple[str, int]]:
 def test_vint_unreadable_frame_is_dropped_alone_and_splits_the_trajectory(tmp_path):
     """Item 6: 30 frames with 12.jpg corrupt -> frames 0..11 and 13..29, not nothing."""
     positions, yaws = drive(np.arange(30) / 4)
-    folder = write_vint_trajectory(tmp_path / "tree", "traj", corridor_frames(30, height=24, width=32, seed=1), positions, yaws)
+    folder = write_vint_trajectory(
+        tmp_path / "tree", "traj", corridor_frames(30, height=24, width=32, seed=1), positions, yaws
+    )
     (folder / "12.jpg").write_bytes(b"\xff\xd8 truncated")
     manifest = convert(VintTrajectorySource(str(tmp_path / "tree")), tmp_path / "out")
     assert episodes_of(manifest) == [("traj_part0", 12), ("traj_part1", 17)]
     assert manifest["items"][0]["frames"] == {"input": 30, "kept": 29, "dropped": {"unreadable_image": 1}}
     frames = read_frames(tmp_path / "out")
     np.testing.assert_allclose(frames["pose"][frames["episode_index"] == 1][:, :2], positions[13:], atol=1e-6)
-    assert [(i["file"], i["reason"].split(" (")[0]) for i in manifest["issues"]] == [(str(folder / "12.jpg"), "unreadable image")]
+    assert [(i["file"], i["reason"].split(" (")[0]) for i in manifest["issues"]] == [
+        (str(folder / "12.jpg"), "unreadable image")
+    ]
     summary = format_summary(manifest)
     assert "items: 1 (1 converted, 0 skipped); episodes: 2 (train 2, val 0); frames: 29" in summary
     assert "  - traj: kept 29 of 30 frames; dropped 1 unreadable image" in summary
@@ -70,16 +81,28 @@ def test_vint_unreadable_frame_is_dropped_alone_and_splits_the_trajectory(tmp_pa
 def test_vint_backward_and_stationary_stretches_are_cut_unless_kept(tmp_path):
     """Item 7: the filter applies to ViNT folders too; --keep-backward turns it off."""
     positions, yaws = drive(np.arange(40) / 4, backward=[(3.0, 4.0)], still=[(7.0, 8.0)])  # 10 s at 4 Hz
-    write_vint_trajectory(tmp_path / "tree", "traj", corridor_frames(40, height=24, width=32, seed=2), positions, yaws)
+    write_vint_trajectory(
+        tmp_path / "tree", "traj", corridor_frames(40, height=24, width=32, seed=2), positions, yaws
+    )
     source = VintTrajectorySource(str(tmp_path / "tree"))
     cut = convert(source, tmp_path / "cut")
     # frames 0..12 forward (12 -> 13 is the first step back), 16..28 (28 -> 29 stands still), 32..39 (8: too short)
     assert episodes_of(cut) == [("traj_0", 13), ("traj_1", 13)]
-    assert cut["items"][0]["frames"] == {"input": 40, "kept": 26, "dropped": {"backward_or_stationary": 6, "too_short": 8}}
+    assert cut["items"][0]["frames"] == {
+        "input": 40,
+        "kept": 26,
+        "dropped": {"backward_or_stationary": 6, "too_short": 8},
+    }
     frames = read_frames(tmp_path / "cut")
-    steps = np.diff(frames["pose"][frames["episode_index"] == 1][:, :2], axis=0) @ [math.cos(HEADING), math.sin(HEADING)]
+    steps = np.diff(frames["pose"][frames["episode_index"] == 1][:, :2], axis=0) @ [
+        math.cos(HEADING),
+        math.sin(HEADING),
+    ]
     assert steps.min() > 0.09  # every kept step moves forward
-    assert "  - traj: kept 26 of 40 frames; dropped 6 backward/stationary, 8 in pieces too short" in format_summary(cut)
+    assert (
+        "  - traj: kept 26 of 40 frames; dropped 6 backward/stationary, 8 in pieces too short"
+        in format_summary(cut)
+    )
     kept = convert(source, tmp_path / "kept", keep_backward=True)
     assert episodes_of(kept) == [("traj", 40)] and kept["items"][0]["frames"]["dropped"] == {}
     assert kept["frames"]["motion_filter"].startswith("off (--keep-backward)")
@@ -92,11 +115,16 @@ def _corrupt_image(root, episode: int, frame_index: int, key: str = "observation
     """Replace one stored PNG of a LeRobotDataset source by garbage bytes."""
     path = root / "data/chunk-000/file-000.parquet"
     table = pq.read_table(path)
-    rows = np.flatnonzero((np.asarray(table["episode_index"]) == episode) & (np.asarray(table["frame_index"]) == frame_index))
+    rows = np.flatnonzero(
+        (np.asarray(table["episode_index"]) == episode) & (np.asarray(table["frame_index"]) == frame_index)
+    )
     cells = table[key].to_pylist()
     cells[int(rows[0])] = {**cells[int(rows[0])], "bytes": b"\x89PNG broken"}
     column = table.schema.get_field_index(key)
-    pq.write_table(table.set_column(column, table.schema.field(key), pa.array(cells, type=table.schema.field(key).type)), path)
+    pq.write_table(
+        table.set_column(column, table.schema.field(key), pa.array(cells, type=table.schema.field(key).type)),
+        path,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -106,7 +134,9 @@ def lerobot_10hz(tmp_path_factory):
     root = tmp_path_factory.mktemp("ler10") / "src"
     times = np.arange(100) / 10
     poses = [drive(times), drive(times, backward=[(3.0, 4.0)], still=[(6.5, 7.5)])]
-    episodes = [(corridor_frames(100, height=24, width=32, seed=10 + e), *pose) for e, pose in enumerate(poses)]
+    episodes = [
+        (corridor_frames(100, height=24, width=32, seed=10 + e), *pose) for e, pose in enumerate(poses)
+    ]
     write_lerobot_source(root, episodes, fps=10)
     _corrupt_image(root, episode=0, frame_index=50)
     out = tmp_path_factory.mktemp("ler10_out") / "ds"
@@ -119,11 +149,19 @@ def test_lerobot_unreadable_frame_and_backward_stretch(lerobot_10hz):
     # episode 0: grid frame 20 (source frame 50) is unreadable -> 20 + 19 frames
     # episode 1: backwards over grid frames 12..16 (3..4 s), still over 26..30 (6.5..7.5 s): forward runs
     # 0..12, 16..26 and 30..39 (10 frames: too short)
-    assert episodes_of(manifest) == [("episode_000000_part0", 20), ("episode_000000_part1", 19),
-                                     ("episode_000001_0", 13), ("episode_000001_1", 11)]
+    assert episodes_of(manifest) == [
+        ("episode_000000_part0", 20),
+        ("episode_000000_part1", 19),
+        ("episode_000001_0", 13),
+        ("episode_000001_1", 11),
+    ]
     tallies = {r["name"]: r["frames"] for r in manifest["items"]}
     assert tallies["episode_000000"] == {"input": 40, "kept": 39, "dropped": {"unreadable_image": 1}}
-    assert tallies["episode_000001"] == {"input": 40, "kept": 24, "dropped": {"backward_or_stationary": 6, "too_short": 10}}
+    assert tallies["episode_000001"] == {
+        "input": 40,
+        "kept": 24,
+        "dropped": {"backward_or_stationary": 6, "too_short": 10},
+    }
     unreadable = [i for i in manifest["issues"] if i["reason"].startswith("unreadable image")]
     assert [i["file"].rsplit(" ", 1)[-1] for i in unreadable] == ["50"]  # "... (episode 0) frame 50"
 
@@ -141,7 +179,9 @@ def test_resampling_takes_the_frame_nearest_to_each_grid_time(fps, tmp_path):
     0.25 s; the manifest records the measured spacing."""
     times = np.arange(6 * fps) / fps
     root = tmp_path / "src"
-    write_lerobot_source(root, [(corridor_frames(len(times), height=24, width=32, seed=fps), *drive(times))], fps=fps)
+    write_lerobot_source(
+        root, [(corridor_frames(len(times), height=24, width=32, seed=fps), *drive(times))], fps=fps
+    )
     manifest = convert(LeRobotDatasetSource(repo_id="local/x", root=str(root)), tmp_path / "out")
     kept = _kept_source_times(read_frames(tmp_path / "out"), 0)
     period = 1.0 / fps

@@ -22,7 +22,9 @@ from lerobot_safernav.image_ops import (
 def test_center_crop_matches_torchvision_center_crop(height, width):
     img = np.random.default_rng(0).integers(0, 256, (height, width, 3), dtype=np.uint8)
     crop_w = int(height * 4 / 3)
-    expected = TF.center_crop(torch.from_numpy(img).permute(2, 0, 1), [height, crop_w]).permute(1, 2, 0).numpy()
+    expected = (
+        TF.center_crop(torch.from_numpy(img).permute(2, 0, 1), [height, crop_w]).permute(1, 2, 0).numpy()
+    )
     ours = center_crop_to_aspect(img)
     assert ours.shape == (height, crop_w, 3)
     np.testing.assert_array_equal(ours, expected)

@@ -49,10 +49,19 @@ def converted(source_root, tmp_path_factory):
     root, _ = source_root
     model = tiny_oneformer_dir(tmp_path_factory)
     out = tmp_path_factory.mktemp("lerobot_out") / "dataset"
-    source = LeRobotDatasetSource(repo_id="local/sac_son_like", root=str(root), image_key="observation.images.image",
-                                  position_field="observation.state[0:2]", yaw_field="observation.state[2]")
-    options = RunOptions(output=out, segmenter=SegmenterOptions(spec=f"oneformer:{model}", device="cpu", batch_size=8),
-                         frames=FrameOptions(batch_size=8), val_fraction=0.0)
+    source = LeRobotDatasetSource(
+        repo_id="local/sac_son_like",
+        root=str(root),
+        image_key="observation.images.image",
+        position_field="observation.state[0:2]",
+        yaw_field="observation.state[2]",
+    )
+    options = RunOptions(
+        output=out,
+        segmenter=SegmenterOptions(spec=f"oneformer:{model}", device="cpu", batch_size=8),
+        frames=FrameOptions(batch_size=8),
+        val_fraction=0.0,
+    )
     return out, run_conversion(source, options), read_frames(out), model
 
 
@@ -65,7 +74,9 @@ def test_fixed_grid_resampling():
     np.testing.assert_array_equal(fixed_grid_indices(np.arange(16) / 15, 4.0), [0, 4, 7, 11, 15])
     jittered = np.arange(11) / 10 + np.array([0, 0, 0.04, 0, 0, 0, 0, 0, 0, 0, 0])  # frame 2 late: 0.24 s
     assert fixed_grid_indices(jittered, 4.0)[1] == 2
-    late = np.arange(11) / 10 + np.array([0, 0, 0, -0.04, 0, 0, 0, 0, 0, 0, 0])  # frame 3 early: 0.26 s is nearer
+    late = np.arange(11) / 10 + np.array(
+        [0, 0, 0, -0.04, 0, 0, 0, 0, 0, 0, 0]
+    )  # frame 3 early: 0.26 s is nearer
     assert fixed_grid_indices(late, 4.0)[1] == 3
 
 
@@ -88,15 +99,21 @@ def test_resampled_frames_masks_and_labels(converted, source_root):
         src_frames, positions, yaws = episodes[e]
         picks = np.arange(0, LENGTHS[e], 2)
         rows = frames["episode_index"] == e
-        np.testing.assert_allclose(frames["pose"][rows], np.column_stack([positions[picks], yaws[picks]]), atol=1e-6)
+        np.testing.assert_allclose(
+            frames["pose"][rows], np.column_stack([positions[picks], yaws[picks]]), atol=1e-6
+        )
         # the source stored PNGs (lossless), so the frames the segmenter saw are exactly these
         picked = [src_frames[i] for i in picks]
-        np.testing.assert_array_equal(frames["rgb"][rows], np.stack([resize_rgb(f, (85, 64)) for f in picked]))
+        np.testing.assert_array_equal(
+            frames["rgb"][rows], np.stack([resize_rgb(f, (85, 64)) for f in picked])
+        )
         semantic = [m for s in range(0, len(picked), 8) for m in segmenter.semantic_maps(picked[s : s + 8])]
         expected = np.stack([resize_mask_nearest(traversable_from_semantic(m), (85, 64)) for m in semantic])
         np.testing.assert_array_equal(frames["traversable"][rows], expected)
     spacing = info["features"][schema.POSE_KEY]["info"]["metric_waypoint_spacing"]
-    assert spacing == pytest.approx(0.25, rel=1e-4)  # 0.125 m per source frame (float32), every other frame kept
+    assert spacing == pytest.approx(
+        0.25, rel=1e-4
+    )  # 0.125 m per source frame (float32), every other frame kept
 
 
 def test_bad_episodes_are_in_the_summary(converted, source_root):
@@ -106,16 +123,23 @@ def test_bad_episodes_are_in_the_summary(converted, source_root):
     assert set(issues) == {"episode_000002", "episode_000003"}
     data_file = str(root / "data/chunk-000/file-000.parquet")
     assert issues["episode_000002"]["file"] == f"{data_file} (episode 2)"
-    assert issues["episode_000002"]["reason"].startswith("non-finite pose at frame 7: position [nan, ")  # source row
+    assert issues["episode_000002"]["reason"].startswith(
+        "non-finite pose at frame 7: position [nan, "
+    )  # source row
     assert issues["episode_000003"]["reason"].startswith("too short: 6 frames, a training sample needs 11")
 
 
 def test_wrong_keys_name_the_key_and_the_alternatives(source_root):
     root, _ = source_root
     bad_image = LeRobotDatasetSource(repo_id="local/x", root=str(root), image_key="observation.images.front")
-    with pytest.raises(ValueError, match=r"image key 'observation.images.front' is not an image/video feature \(image features: \['observation.images.image'\]\)"):
+    with pytest.raises(
+        ValueError,
+        match=r"image key 'observation.images.front' is not an image/video feature \(image features: \['observation.images.image'\]\)",
+    ):
         bad_image.prepare()
-    bad_pose = LeRobotDatasetSource(repo_id="local/x", root=str(root), position_field="observation.state[2:4]")
+    bad_pose = LeRobotDatasetSource(
+        repo_id="local/x", root=str(root), position_field="observation.state[2:4]"
+    )
     with pytest.raises(ValueError, match=r"field 'observation.state\[2:4\]' selects 2 of 3 values"):
         bad_pose.prepare()
     missing = LeRobotDatasetSource(repo_id="local/x", root=str(root), yaw_field="observation.yaw[0]")
@@ -129,8 +153,15 @@ def test_video_source_as_on_the_hub(tmp_path):
     frames, positions, yaws = _episodes(height=64, width=64)[1]  # 26 frames at 8 Hz
     write_lerobot_source(root, [(frames[:24], positions[:24], yaws[:24])], fps=SOURCE_FPS, use_videos=True)
     source = LeRobotDatasetSource(repo_id="local/v", root=str(root))
-    manifest = run_conversion(source, RunOptions(output=tmp_path / "out", segmenter=SegmenterOptions(spec="none"),
-                                                 frames=FrameOptions(image_size=None), val_fraction=0.0))
+    manifest = run_conversion(
+        source,
+        RunOptions(
+            output=tmp_path / "out",
+            segmenter=SegmenterOptions(spec="none"),
+            frames=FrameOptions(image_size=None),
+            val_fraction=0.0,
+        ),
+    )
     out = read_frames(tmp_path / "out")
     assert manifest["totals"]["frames"] == 12
     # lossy video: close to the source frames (centre-cropped 64x64 -> 64x64, no resize)

@@ -28,10 +28,28 @@ PACKAGE_DIR = Path(dataset_conversion.__file__).parent
 PROTOCOL_MEMBERS = {"kind", "prepare", "list_items", "predefined_splits", "load", "describe", "output_fps"}
 # The public names of the single-module ``dataset_conversion.sources`` before it was split.
 PUBLIC_NAMES = [
-    "FORWARD_EPS_M", "SACSON_IMAGE_TOPIC", "SACSON_ODOM_TOPIC", "TRAJ_DATA_FILE", "VINT_SAMPLE_RATE_HZ",
-    "FieldSpec", "Issue", "LeRobotDatasetSource", "RawEpisode", "RosBagSource", "SourceError", "SourceItem",
-    "VintTrajectorySource", "check_poses", "decode_rgb", "first_non_finite", "fixed_grid_indices",
-    "forward_segments", "quaternion_to_yaw", "read_rgb_file", "read_vint_data_splits", "zero_order_hold_samples",
+    "FORWARD_EPS_M",
+    "SACSON_IMAGE_TOPIC",
+    "SACSON_ODOM_TOPIC",
+    "TRAJ_DATA_FILE",
+    "VINT_SAMPLE_RATE_HZ",
+    "FieldSpec",
+    "Issue",
+    "LeRobotDatasetSource",
+    "RawEpisode",
+    "RosBagSource",
+    "SourceError",
+    "SourceItem",
+    "VintTrajectorySource",
+    "check_poses",
+    "decode_rgb",
+    "first_non_finite",
+    "fixed_grid_indices",
+    "forward_segments",
+    "quaternion_to_yaw",
+    "read_rgb_file",
+    "read_vint_data_splits",
+    "zero_order_hold_samples",
 ]
 
 
@@ -45,14 +63,22 @@ def source_classes() -> list[type]:
     for info in pkgutil.iter_modules(sources.__path__):
         module = importlib.import_module(f"{sources.__name__}.{info.name}")
         for name, obj in vars(module).items():
-            if (inspect.isclass(obj) and obj.__module__ == module.__name__ and name.endswith("Source")
-                    and Protocol not in obj.__mro__):
+            if (
+                inspect.isclass(obj)
+                and obj.__module__ == module.__name__
+                and name.endswith("Source")
+                and Protocol not in obj.__mro__
+            ):
                 found.append(obj)
     return sorted(found, key=lambda cls: cls.__name__)
 
 
 def instances() -> list:
-    return [VintTrajectorySource("unused/root"), RosBagSource(paths=[]), LeRobotDatasetSource(repo_id="local/unused")]
+    return [
+        VintTrajectorySource("unused/root"),
+        RosBagSource(paths=[]),
+        LeRobotDatasetSource(repo_id="local/unused"),
+    ]
 
 
 def test_protocol_lists_every_member_and_documents_the_methods():
@@ -65,13 +91,19 @@ def test_protocol_lists_every_member_and_documents_the_methods():
 
 
 def test_all_three_sources_are_found():
-    assert {cls.__name__ for cls in source_classes()} >= {"VintTrajectorySource", "RosBagSource", "LeRobotDatasetSource"}
+    assert {cls.__name__ for cls in source_classes()} >= {
+        "VintTrajectorySource",
+        "RosBagSource",
+        "LeRobotDatasetSource",
+    }
 
 
 @pytest.mark.parametrize("cls", source_classes(), ids=lambda cls: cls.__name__)
 def test_source_class_has_every_protocol_member(cls):
     assert issubclass(cls, SourceDefaults), f"{cls.__name__} must derive from SourceDefaults"
-    assert getattr(sources, cls.__name__) is cls, f"{cls.__name__} is not re-exported from dataset_conversion.sources"
+    assert getattr(sources, cls.__name__) is cls, (
+        f"{cls.__name__} is not re-exported from dataset_conversion.sources"
+    )
     for name in PROTOCOL_MEMBERS:
         try:
             impl = inspect.getattr_static(cls, name)
@@ -80,10 +112,14 @@ def test_source_class_has_every_protocol_member(cls):
         if name == "kind":
             assert isinstance(impl, str) and impl, f"{cls.__name__}.kind must default to a non-empty name"
         elif name == "output_fps":
-            assert isinstance(impl, property), f"{cls.__name__}.output_fps must be a property, as in DataSource"
+            assert isinstance(impl, property), (
+                f"{cls.__name__}.output_fps must be a property, as in DataSource"
+            )
         else:
             want = list(inspect.signature(vars(DataSource)[name]).parameters)
-            assert list(inspect.signature(impl).parameters) == want, f"{cls.__name__}.{name} signature differs from DataSource"
+            assert list(inspect.signature(impl).parameters) == want, (
+                f"{cls.__name__}.{name} signature differs from DataSource"
+            )
 
 
 def test_source_kinds_are_distinct():
@@ -125,8 +161,13 @@ def probes_of_sources(text: str, filename: str = "<text>") -> list[str]:
     """``hasattr``/``getattr`` calls whose object names a source (``source``, ``self.source``, ``w["source"]``...)."""
     found = []
     for node in ast.walk(ast.parse(text, filename)):
-        if (isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id in ("hasattr", "getattr")
-                and node.args and _SOURCE_NAME.search(ast.unparse(node.args[0]))):
+        if (
+            isinstance(node, ast.Call)
+            and isinstance(node.func, ast.Name)
+            and node.func.id in ("hasattr", "getattr")
+            and node.args
+            and _SOURCE_NAME.search(ast.unparse(node.args[0]))
+        ):
             found.append(f"{filename}:{node.lineno}: {ast.unparse(node)}")
     return found
 
@@ -143,7 +184,11 @@ def test_probe_detector_finds_probes():
 
 
 def test_no_module_probes_a_source_with_hasattr_or_getattr():
-    found = [hit for path in package_files() for hit in probes_of_sources(path.read_text(), str(path.relative_to(PACKAGE_DIR)))]
+    found = [
+        hit
+        for path in package_files()
+        for hit in probes_of_sources(path.read_text(), str(path.relative_to(PACKAGE_DIR)))
+    ]
     assert not found, "call the DataSource member instead of probing for it:\n" + "\n".join(found)
     for path in package_files():
         assert "hasattr(source" not in path.read_text(), path
@@ -156,7 +201,11 @@ def test_conversion_uses_only_protocol_members_of_a_source():
         if path.parent.name == "sources":
             continue
         for node in ast.walk(ast.parse(path.read_text(), str(path))):
-            if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id == "source":
+            if (
+                isinstance(node, ast.Attribute)
+                and isinstance(node.value, ast.Name)
+                and node.value.id == "source"
+            ):
                 used.setdefault(node.attr, []).append(f"{path.name}:{node.lineno}")
     assert {"prepare", "list_items", "predefined_splits", "load", "describe", "output_fps"} <= set(used)
     outside = {attr: where for attr, where in used.items() if attr not in PROTOCOL_MEMBERS}

@@ -18,7 +18,13 @@ import pytest
 from PIL import Image
 from tiny_segmenters import one_torch_thread, tiny_oneformer_dir  # noqa: F401 (fixture)
 
-from dataset_conversion.convert import RunOptions, SegmenterOptions, SimulatedInterruption, format_summary, run_conversion
+from dataset_conversion.convert import (
+    RunOptions,
+    SegmenterOptions,
+    SimulatedInterruption,
+    format_summary,
+    run_conversion,
+)
 from dataset_conversion.merge import ShardMismatchError, merge_shards
 from dataset_conversion.pipeline import FrameOptions
 from dataset_conversion.readback import frames_equal, read_frames
@@ -126,8 +132,12 @@ def test_rgb_poses_and_actions_match_the_source(converted, tree):
         rows = frames["episode_index"] == e
         with (root / name / "traj_data.pkl").open("rb") as fh:
             traj = pickle.load(fh)
-        expected_rgb = np.stack([resize_rgb(center_crop_to_aspect(read_rgb_file(root / name / f"{i}.jpg")), (85, 64))
-                                 for i in range(GOOD[name][0])])
+        expected_rgb = np.stack(
+            [
+                resize_rgb(center_crop_to_aspect(read_rgb_file(root / name / f"{i}.jpg")), (85, 64))
+                for i in range(GOOD[name][0])
+            ]
+        )
         np.testing.assert_array_equal(frames["rgb"][rows], expected_rgb)
         np.testing.assert_allclose(frames["pose"][rows][:, :2], traj["position"], atol=1e-6)
         np.testing.assert_allclose(frames["pose"][rows][:, 2], traj["yaw"], atol=1e-6)
@@ -140,10 +150,16 @@ def test_each_mask_is_the_class_rule_on_the_models_semantic_map(converted, tree,
     _, manifest, frames = converted
     segmenter = OneFormerSegmenter(str(model_dir), device="cpu", batch_size=BATCH)
     for e, name in enumerate(_episodes_in_order(manifest)):
-        cropped = [center_crop_to_aspect(read_rgb_file(root / name / f"{i}.jpg")) for i in range(GOOD[name][0])]
+        cropped = [
+            center_crop_to_aspect(read_rgb_file(root / name / f"{i}.jpg")) for i in range(GOOD[name][0])
+        ]
         # same batches as the conversion (BATCH frames), so the model sees identical inputs
-        semantic = [m for s in range(0, len(cropped), BATCH) for m in segmenter.semantic_maps(cropped[s : s + BATCH])]
-        expected = np.stack([resize_mask_nearest(traversable_from_semantic(m, (3, 13, 29)), (85, 64)) for m in semantic])
+        semantic = [
+            m for s in range(0, len(cropped), BATCH) for m in segmenter.semantic_maps(cropped[s : s + BATCH])
+        ]
+        expected = np.stack(
+            [resize_mask_nearest(traversable_from_semantic(m, (3, 13, 29)), (85, 64)) for m in semantic]
+        )
         np.testing.assert_array_equal(frames["traversable"][frames["episode_index"] == e], expected)
     assert 0.0 < frames["traversable"].mean() < 1.0  # the check above is not trivially all-false/all-true
 
@@ -165,18 +181,32 @@ def test_mask_round_trip_is_bit_exact(converted, tree):
 def test_every_corrupt_input_is_in_the_summary(converted, tree):
     _, expected = tree
     _, manifest, _ = converted
-    by_item = {i["item"]: i for i in manifest["issues"] if not i["reason"].startswith("too short") or i["item"] == "short_d"}
+    by_item = {
+        i["item"]: i
+        for i in manifest["issues"]
+        if not i["reason"].startswith("too short") or i["item"] == "short_d"
+    }
     assert set(by_item) == set(expected)
     for item, file in expected.items():
         assert by_item[item]["file"] == file
     assert "too short: 8 frames, a training sample needs 11" in by_item["short_d"]["reason"]
     assert "unreadable image" in by_item["badjpg_e"]["reason"]
     # 5.jpg alone is dropped; frames 0..4 and 6..11 are too short to train on, and listed as such
-    pieces = [i["file"] for i in manifest["issues"] if i["item"] == "badjpg_e" and i["reason"].startswith("too short")]
-    assert pieces == [f"{tree[0] / 'badjpg_e'} (episode badjpg_e_part0: frames 0..4)",
-                      f"{tree[0] / 'badjpg_e'} (episode badjpg_e_part1: frames 6..11)"]
+    pieces = [
+        i["file"]
+        for i in manifest["issues"]
+        if i["item"] == "badjpg_e" and i["reason"].startswith("too short")
+    ]
+    assert pieces == [
+        f"{tree[0] / 'badjpg_e'} (episode badjpg_e_part0: frames 0..4)",
+        f"{tree[0] / 'badjpg_e'} (episode badjpg_e_part1: frames 6..11)",
+    ]
     tallies = {r["name"]: r["frames"] for r in manifest["items"]}
-    assert tallies["badjpg_e"] == {"input": 12, "kept": 0, "dropped": {"unreadable_image": 1, "too_short": 11}}
+    assert tallies["badjpg_e"] == {
+        "input": 12,
+        "kept": 0,
+        "dropped": {"unreadable_image": 1, "too_short": 11},
+    }
     assert tallies["traj_b"] == {"input": 13, "kept": 13, "dropped": {}}
     assert by_item["mismatch_f"]["reason"] == "mismatched lengths: position has 12 rows, yaw has 11"
     assert by_item["nan_g"]["reason"].startswith("non-finite pose at frame 4")
@@ -208,7 +238,9 @@ def test_interrupted_then_resumed_run_equals_uninterrupted(converted, tree, mode
     assert len(list((tmp_path / "dataset.staging/items").glob("*.json"))) == 8
 
 
-def test_run_interrupted_while_writing_the_dataset_resumes_from_staging(converted, tree, model_dir, tmp_path, monkeypatch):
+def test_run_interrupted_while_writing_the_dataset_resumes_from_staging(
+    converted, tree, model_dir, tmp_path, monkeypatch
+):
     import dataset_conversion.writer as writer
 
     root, _ = tree
@@ -269,8 +301,13 @@ def test_parallel_workers_and_merged_shards_equal_a_single_run(tree, mask_folder
     root, _ = tree
     source = VintTrajectorySource(str(root))
     spec = SegmenterOptions(spec=f"masks:{mask_folder}", batch_size=BATCH)
+
     # spacing "auto": the two shards measure different spacings (traj_b moves 0.30 m/step)
-    run = lambda out, **kw: run_conversion(source, options(tmp_path / out, None, segmenter=spec, metric_waypoint_spacing=None, **kw))  # noqa: E731
+    def run(out, **kw):
+        return run_conversion(
+            source, options(tmp_path / out, None, segmenter=spec, metric_waypoint_spacing=None, **kw)
+        )
+
     single = run("single")
     reference = read_frames(tmp_path / "single")
     for e, name in enumerate(_episodes_in_order(single)):  # precomputed source-size masks, cropped + resized
@@ -286,7 +323,9 @@ def test_parallel_workers_and_merged_shards_equal_a_single_run(tree, mask_folder
     shard_dirs = [tmp_path / "shard0", tmp_path / "shard1"]
     for i, shard_dir in enumerate(shard_dirs):
         run(shard_dir.name, shard=(i, 2), staging_dir=tmp_path / "single.staging")  # staging can be shared
-    spacings = [json.loads((d / MANIFEST_FILE).read_text())["metric_waypoint_spacing"]["value"] for d in shard_dirs]
+    spacings = [
+        json.loads((d / MANIFEST_FILE).read_text())["metric_waypoint_spacing"]["value"] for d in shard_dirs
+    ]
     assert spacings[0] != spacings[1]
     merged = merge_shards(list(reversed(shard_dirs)), tmp_path / "merged")  # argument order does not matter
     assert frames_equal(read_frames(tmp_path / "merged"), reference) == []
@@ -295,11 +334,14 @@ def test_parallel_workers_and_merged_shards_equal_a_single_run(tree, mask_folder
     single_info = json.loads((tmp_path / "single/meta/info.json").read_text())
     assert info["splits"] == single_info["splits"] == {"train": "0:2", "val": "2:3"}
     assert info["features"][schema.POSE_KEY]["info"]["metric_waypoint_spacing"] == pytest.approx(
-        single_info["features"][schema.POSE_KEY]["info"]["metric_waypoint_spacing"], rel=1e-12)
+        single_info["features"][schema.POSE_KEY]["info"]["metric_waypoint_spacing"], rel=1e-12
+    )
     assert merged["totals"]["frames"] == single["totals"]["frames"] == 37
     assert {i["file"] for i in merged["issues"]} == {i["file"] for i in single["issues"]}
     shard0_info = json.loads((shard_dirs[0] / "meta/info.json").read_text())
-    assert shard0_info["features"][schema.POSE_KEY]["info"]["metric_waypoint_spacing"] == spacings[0]  # untouched
+    assert (
+        shard0_info["features"][schema.POSE_KEY]["info"]["metric_waypoint_spacing"] == spacings[0]
+    )  # untouched
     with pytest.raises(ShardMismatchError, match=r"shards \[1\] of 2 are missing"):
         merge_shards([shard_dirs[0]], tmp_path / "incomplete")
     with pytest.raises(ShardMismatchError, match="given twice"):
@@ -314,8 +356,10 @@ def test_a_missing_precomputed_mask_skips_its_episode_and_is_listed(tree, mask_f
         target.parent.mkdir(parents=True, exist_ok=True)
         target.write_bytes(path.read_bytes())
     (partial / "traj_c/7.png").unlink()
-    manifest = run_conversion(VintTrajectorySource(str(root)),
-                              options(tmp_path / "ds", None, segmenter=SegmenterOptions(spec=f"masks:{partial}")))
+    manifest = run_conversion(
+        VintTrajectorySource(str(root)),
+        options(tmp_path / "ds", None, segmenter=SegmenterOptions(spec=f"masks:{partial}")),
+    )
     assert sorted(_episodes_in_order(manifest)) == ["traj_a", "traj_b"]
     issue = next(i for i in manifest["issues"] if i["item"] == "traj_c")
     assert issue["file"] == str(root / "traj_c")
@@ -324,7 +368,9 @@ def test_a_missing_precomputed_mask_skips_its_episode_and_is_listed(tree, mask_f
 
 def test_vint_data_splits_are_honoured(tree, tmp_path):
     root, _ = tree
-    split_dir = write_vint_data_splits(tmp_path / "data_splits/sacson", train=["traj_c", "traj_a"], test=["traj_b", "gone"])
+    split_dir = write_vint_data_splits(
+        tmp_path / "data_splits/sacson", train=["traj_c", "traj_a"], test=["traj_b", "gone"]
+    )
     source = VintTrajectorySource(str(root), data_splits=str(split_dir))
     manifest = run_conversion(source, options(tmp_path / "ds", None, segmenter=SegmenterOptions(spec="none")))
     assert _episodes_in_order(manifest) == ["traj_a", "traj_c", "traj_b"]
@@ -349,22 +395,43 @@ def test_info_json_records_where_the_masks_come_from(converted, tree, model_dir,
     """Item 4: meta/info.json (and the manifest) record the mask source; placeholders say so."""
     out, manifest, _ = converted
     record = schema.mask_source_of(json.loads((out / "meta/info.json").read_text())["features"])
-    assert record == {"backend": "oneformer", "placeholder": False, "model_id": model_dir.name,
-                      "revision": manifest["segmenter"]["revision"], "class_ids": [3, 13, 29],
-                      "label_space": "ADE20K-150 (0-indexed)"}
+    assert record == {
+        "backend": "oneformer",
+        "placeholder": False,
+        "model_id": model_dir.name,
+        "revision": manifest["segmenter"]["revision"],
+        "class_ids": [3, 13, 29],
+        "label_space": "ADE20K-150 (0-indexed)",
+    }
     assert record["revision"].startswith("sha256:") and manifest["mask_source"] == record
     mini = _mini_tree(tree[0], tmp_path / "mini", ["traj_a"])
     recorded = {}
     for spec in (f"masks:{mask_folder}", "none"):
         name = spec.partition(":")[0]
-        manifest = run_conversion(VintTrajectorySource(str(mini)), options(tmp_path / name, None, val_fraction=0.0,
-                                                                          segmenter=SegmenterOptions(spec=spec)))
-        recorded[name] = schema.mask_source_of(json.loads((tmp_path / name / "meta/info.json").read_text())["features"])
+        manifest = run_conversion(
+            VintTrajectorySource(str(mini)),
+            options(tmp_path / name, None, val_fraction=0.0, segmenter=SegmenterOptions(spec=spec)),
+        )
+        recorded[name] = schema.mask_source_of(
+            json.loads((tmp_path / name / "meta/info.json").read_text())["features"]
+        )
         assert manifest["mask_source"] == recorded[name]
-    assert recorded["masks"] == {"backend": "masks", "placeholder": False, "model_id": mask_folder.name, "revision": None,
-                                 "class_ids": None, "label_space": "binary PNG, nonzero = traversable"}
-    assert recorded["none"] == {"backend": "none", "placeholder": True, "model_id": None, "revision": None, "class_ids": None,
-                                "label_space": "placeholder: every pixel non-traversable"}
+    assert recorded["masks"] == {
+        "backend": "masks",
+        "placeholder": False,
+        "model_id": mask_folder.name,
+        "revision": None,
+        "class_ids": None,
+        "label_space": "binary PNG, nonzero = traversable",
+    }
+    assert recorded["none"] == {
+        "backend": "none",
+        "placeholder": True,
+        "model_id": None,
+        "revision": None,
+        "class_ids": None,
+        "label_space": "placeholder: every pixel non-traversable",
+    }
     info_none = json.loads((tmp_path / "none/meta/info.json").read_text())
     with pytest.raises(schema.SchemaError, match="its masks are placeholders"):
         schema.require_real_masks(info_none["features"], "none")
@@ -379,21 +446,32 @@ def test_staging_is_removed_after_success_unless_kept(tree, tmp_path):
     none = SegmenterOptions(spec="none")
     run_conversion(source, options(tmp_path / "plain", None, segmenter=none, val_fraction=0.0))
     assert (tmp_path / "plain/meta/info.json").is_file() and not (tmp_path / "plain.staging").exists()
-    run_conversion(source, options(tmp_path / "kept", None, segmenter=none, val_fraction=0.0, keep_staging=True))
+    run_conversion(
+        source, options(tmp_path / "kept", None, segmenter=none, val_fraction=0.0, keep_staging=True)
+    )
     assert len(list((tmp_path / "kept.staging/items").glob("*.json"))) == 1
-    run_conversion(source, options(tmp_path / "shared", None, segmenter=none, val_fraction=0.0, staging_dir=tmp_path / "mine"))
+    run_conversion(
+        source,
+        options(tmp_path / "shared", None, segmenter=none, val_fraction=0.0, staging_dir=tmp_path / "mine"),
+    )
     assert (tmp_path / "mine/run_config.json").is_file() and not (tmp_path / "shared.staging").exists()
 
 
 def test_summary_states_the_realized_validation_share(tree, tmp_path):
     """Item 13: --val-fraction 0.1 on 3 trajectories puts 1 of 3 (33 %) in validation; the summary says so."""
     mini = _mini_tree(tree[0], tmp_path / "mini", list(GOOD))
-    manifest = run_conversion(VintTrajectorySource(str(mini)), options(tmp_path / "ds", None, segmenter=SegmenterOptions(spec="none"),
-                                                                      val_fraction=0.1))
-    assert manifest["split"]["val_items"] == 1 and manifest["split"]["realized_val_fraction"] == pytest.approx(1 / 3)
+    manifest = run_conversion(
+        VintTrajectorySource(str(mini)),
+        options(tmp_path / "ds", None, segmenter=SegmenterOptions(spec="none"), val_fraction=0.1),
+    )
+    assert manifest["split"]["val_items"] == 1 and manifest["split"][
+        "realized_val_fraction"
+    ] == pytest.approx(1 / 3)
     assert manifest["totals"]["val_episodes"] == 1
-    assert ("validation split: 1 of 3 items (33%; seeded sha256 rank, --val-fraction 0.1; 3 items cannot give 10%: "
-            "one validation item needs at least 10)") in format_summary(manifest)
+    assert (
+        "validation split: 1 of 3 items (33%; seeded sha256 rank, --val-fraction 0.1; 3 items cannot give 10%: "
+        "one validation item needs at least 10)"
+    ) in format_summary(manifest)
 
 
 def test_dataset_loads_in_lerobot_with_history_window_and_exact_masks(converted):
@@ -401,14 +479,18 @@ def test_dataset_loads_in_lerobot_with_history_window_and_exact_masks(converted)
 
     out, _, frames = converted
     window = [i / schema.DEFAULT_FPS for i in range(-5, 1)]
-    ds = LeRobotDataset("local/x", root=out, delta_timestamps={schema.IMAGE_KEY: window, schema.MASK_KEY: window})
+    ds = LeRobotDataset(
+        "local/x", root=out, delta_timestamps={schema.IMAGE_KEY: window, schema.MASK_KEY: window}
+    )
     assert len(ds) == 37 and ds.num_episodes == 3
     item = ds[20]
     assert tuple(item[schema.MASK_KEY].shape) == (6, 3, 64, 85)
     for k, t in enumerate(range(15, 21)):
         episode_start = int(np.flatnonzero(frames["episode_index"] == frames["episode_index"][20])[0])
         row = max(t, episode_start)  # LeRobot clamps the window to the episode's first frame
-        np.testing.assert_array_equal(schema.image_to_mask(item[schema.MASK_KEY][k].numpy()), frames["traversable"][row])
+        np.testing.assert_array_equal(
+            schema.image_to_mask(item[schema.MASK_KEY][k].numpy()), frames["traversable"][row]
+        )
     schema.validate_dataset_features(ds.meta.features, str(out))
 
 
@@ -427,7 +509,15 @@ def test_dataset_goes_through_lerobot_dataset_viz(converted, monkeypatch):
     fake.log = lambda key, entity=None, **k: logged.append((key, entity))
     blueprint = types.ModuleType("rerun.blueprint")
     fake.blueprint = blueprint
-    for name in ("Spatial2DView", "TimeSeriesView", "Grid", "Blueprint", "Horizontal", "Vertical", "SeriesLines"):
+    for name in (
+        "Spatial2DView",
+        "TimeSeriesView",
+        "Grid",
+        "Blueprint",
+        "Horizontal",
+        "Vertical",
+        "SeriesLines",
+    ):
         setattr(blueprint, name, lambda *a, **k: None)
     monkeypatch.setitem(sys.modules, "rerun", fake)
     monkeypatch.setitem(sys.modules, "rerun.blueprint", blueprint)
@@ -466,8 +556,24 @@ def test_cli_runs_offline_end_to_end(tree, model_dir, tmp_path, monkeypatch, cap
     monkeypatch.setattr(socket.socket, "connect", refuse)
     monkeypatch.setattr(socket, "create_connection", refuse)
     out = tmp_path / "cli_out"
-    rc = cli.main(["vint", str(mini), "--output", str(out), "--segmenter", f"oneformer:{model_dir}", "--device", "cpu",
-                   "--image-size", "native", "--val-fraction", "0", "--torch-threads", "1"])
+    rc = cli.main(
+        [
+            "vint",
+            str(mini),
+            "--output",
+            str(out),
+            "--segmenter",
+            f"oneformer:{model_dir}",
+            "--device",
+            "cpu",
+            "--image-size",
+            "native",
+            "--val-fraction",
+            "0",
+            "--torch-threads",
+            "1",
+        ]
+    )
     stdout = capsys.readouterr().out
     assert rc == 0
     assert "items: 2 (1 converted, 1 skipped); episodes: 1 (train 1, val 0); frames: 12" in stdout

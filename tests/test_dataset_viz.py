@@ -36,15 +36,41 @@ def test_lerobot_dataset_viz_records_rgb_and_mask(tmp_path):
     from lerobot_safernav.sim.datagen import generate_dataset
 
     root = tmp_path / "dataset"
-    generate_dataset(root, REPO_ID, num_episodes=1, obstacles=True, layout_kwargs={"length_range": (4.0, 5.0)},
-                     min_frames=10, progress=False)
+    generate_dataset(
+        root,
+        REPO_ID,
+        num_episodes=1,
+        obstacles=True,
+        layout_kwargs={"length_range": (4.0, 5.0)},
+        min_frames=10,
+        progress=False,
+    )
     frames = LeRobotDatasetMetadata(REPO_ID, root=root).total_frames
     out = tmp_path / "viz"
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1", "PYTHONWARNINGS": "ignore"}
     result = subprocess.run(
-        [str(Path(sys.executable).parent / "lerobot-dataset-viz"), "--repo-id", REPO_ID, "--root", str(root),
-         "--episode-index", "0", "--save", "1", "--output-dir", str(out), "--num-workers", "0", "--batch-size", "32"],
-        cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300,
+        [
+            str(Path(sys.executable).parent / "lerobot-dataset-viz"),
+            "--repo-id",
+            REPO_ID,
+            "--root",
+            str(root),
+            "--episode-index",
+            "0",
+            "--save",
+            "1",
+            "--output-dir",
+            str(out),
+            "--num-workers",
+            "0",
+            "--batch-size",
+            "32",
+        ],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
     )
     assert result.returncode == 0, result.stderr[-4000:]
     rrd = out / "local_safernav_viz_episode_0.rrd"

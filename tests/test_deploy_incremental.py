@@ -89,7 +89,11 @@ def test_incremental_equals_full_recompute_in_float64(kind, safernav, vint):
     for i in range(7):  # the 7th frame slides the window: frame 0 leaves it and the cache
         window.append(encoder.encode_frame(i, rgb[i : i + 1], None if masks is None else masks[i : i + 1]))
     incremental = encoder.candidates(list(window), goals)
-    assert sorted(f.frame_id for f in window) == [1, 2, 3, 4, 5, 6] and 0 not in encoder.cache and len(encoder.cache) == 6
+    assert (
+        sorted(f.frame_id for f in window) == [1, 2, 3, 4, 5, 6]
+        and 0 not in encoder.cache
+        and len(encoder.cache) == 6
+    )
     assert (incremental.seg_action is None) == (kind == "vint")
     naive = full_recompute(policy.model, rgb[1:], goals, None if masks is None else masks[1:], batched=False)
     assert_outputs_equal(incremental, naive, EXACT)
@@ -100,7 +104,11 @@ def test_float32_outputs_equal_naive_to_1e5_for_both_encoder_backends(safernav):
     rgb, goals = torch.randn(6, 3, 64, 85, generator=g), torch.randn(3, 3, 64, 85, generator=g)
     masks = (torch.rand(6, 1, 64, 85, generator=g) > 0.3).float()
     reference = copy.deepcopy(safernav.model)  # the NCHW fp32 path is the reference
-    for encoder in (reference.backbone.obs_encoder, reference.backbone.goal_encoder, reference.seg_branch.encoder):
+    for encoder in (
+        reference.backbone.obs_encoder,
+        reference.backbone.goal_encoder,
+        reference.seg_branch.encoder,
+    ):
         encoder.use_channels_last(False)
     assert safernav.model.backbone.obs_encoder.channels_last
     naive = full_recompute(reference, rgb, goals, masks, batched=False)
@@ -113,8 +121,12 @@ def test_float32_outputs_equal_naive_to_1e5_for_both_encoder_backends(safernav):
         assert_outputs_equal(out, naive, atol=5e-5)  # network units
         assert torch.allclose(out.distance, naive.distance, atol=TOL, rtol=0)
         for mine, ref in ((out.action, naive.action), (out.seg_action, naive.seg_action)):
-            assert torch.allclose(metric_waypoints(mine, spacing), metric_waypoints(ref, spacing), atol=TOL, rtol=0)
-    assert safernav.model.backbone.obs_encoder._conv_stem.weight.is_contiguous() == layout  # the policy's weights are untouched
+            assert torch.allclose(
+                metric_waypoints(mine, spacing), metric_waypoints(ref, spacing), atol=TOL, rtol=0
+            )
+    assert (
+        safernav.model.backbone.obs_encoder._conv_stem.weight.is_contiguous() == layout
+    )  # the policy's weights are untouched
     with pytest.raises(ValueError, match="unknown encoder backend 'onnx'"):
         IncrementalEncoder(safernav.model, "onnx")
 
@@ -145,17 +157,38 @@ def test_navigator_decision_equals_naive_step(safernav):
 def test_each_context_frame_is_encoded_once(safernav, monkeypatch):
     model = safernav.model
     calls = {"obs": [], "seg": [], "goal": []}
-    obs_fn, seg_fn, goal_fn = model.backbone.encode_frames, model.seg_branch.encode_frames, model.backbone.encode_goals
-    monkeypatch.setattr(model.backbone, "encode_frames", lambda x: calls["obs"].append(x.shape[0]) or obs_fn(x))
-    monkeypatch.setattr(model.seg_branch, "encode_frames", lambda x: calls["seg"].append(x.shape[0]) or seg_fn(x))
-    monkeypatch.setattr(model.backbone, "encode_goals", lambda c, g: calls["goal"].append(c.shape[0]) or goal_fn(c, g))
-    config = NavigatorConfig(radius=1, close_threshold=-np.inf, max_mask_age_frames=5, encoder_backend="eager")
+    obs_fn, seg_fn, goal_fn = (
+        model.backbone.encode_frames,
+        model.seg_branch.encode_frames,
+        model.backbone.encode_goals,
+    )
+    monkeypatch.setattr(
+        model.backbone, "encode_frames", lambda x: calls["obs"].append(x.shape[0]) or obs_fn(x)
+    )
+    monkeypatch.setattr(
+        model.seg_branch, "encode_frames", lambda x: calls["seg"].append(x.shape[0]) or seg_fn(x)
+    )
+    monkeypatch.setattr(
+        model.backbone, "encode_goals", lambda c, g: calls["goal"].append(c.shape[0]) or goal_fn(c, g)
+    )
+    config = NavigatorConfig(
+        radius=1, close_threshold=-np.inf, max_mask_age_frames=5, encoder_backend="eager"
+    )
     navigator = Navigator(safernav, far_goal_topomap(), config=config)
     expected_candidates = []
-    for i, mask in enumerate([random_mask(0), None, random_mask(2), random_mask(3), None, None, None, random_mask(7)]):
+    for i, mask in enumerate(
+        [random_mask(0), None, random_mask(2), random_mask(3), None, None, None, random_mask(7)]
+    ):
         expected_candidates.append(len(candidate_window(navigator.closest_node, 1, navigator.goal_node)))
         assert navigator.step(random_frames(1, seed=30 + i)[0], 0.25 * i, mask=mask).stepped
     assert calls["obs"] == [1] * 8  # one new frame per step, never the 6-frame window
     assert calls["seg"] == [1] * 4  # only new masks; held masks reuse their tokens
     assert calls["goal"] == expected_candidates  # one goal-fusion batch per step over the window's nodes
-    assert len(navigator.encoder.cache) == 6 and sorted(f.frame_id for f in navigator.window) == [2, 3, 4, 5, 6, 7]
+    assert len(navigator.encoder.cache) == 6 and sorted(f.frame_id for f in navigator.window) == [
+        2,
+        3,
+        4,
+        5,
+        6,
+        7,
+    ]

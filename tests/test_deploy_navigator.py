@@ -6,7 +6,12 @@ import torch
 
 from lerobot_safernav.blending import hysteresis_blend_weight, instantaneous_blend_weight
 from lerobot_safernav.deploy import Navigator, NavigatorConfig
-from lerobot_safernav.deploy.navigator import GOAL_REACHED, NO_WAYPOINT_YET, SEGMENTATION_MISSING, WAYPOINT_TIMEOUT
+from lerobot_safernav.deploy.navigator import (
+    GOAL_REACHED,
+    NO_WAYPOINT_YET,
+    SEGMENTATION_MISSING,
+    WAYPOINT_TIMEOUT,
+)
 from lerobot_safernav.deploy.random_policy import random_policy
 from lerobot_safernav.navigation import Topomap, pd_controller
 from lerobot_safernav.safe_target import SafeTargetParams, analyze_obstacles
@@ -61,13 +66,17 @@ def test_context_frames_are_one_training_interval_apart_by_timestamp(vint, topom
 def test_decisions_at_four_hz_keep_a_one_hz_context(vint, topomap):
     """decision_rate_hz = 4 x context_fps: a decision on every 0.25 s frame, the context made of the
     live frame and the decision frames 1, 2, ... s before it (the 0.2 m-per-step sim data at 0.2 m/s)."""
-    navigator = Navigator(vint, topomap, config=NavigatorConfig(context_fps=1.0, decision_rate_hz=4.0, **FAR_GOAL))
+    navigator = Navigator(
+        vint, topomap, config=NavigatorConfig(context_fps=1.0, decision_rate_hz=4.0, **FAR_GOAL)
+    )
     camera = frames(30, seed=4)
     commands = [navigator.step(img, 0.25 * i) for i, img in enumerate(camera)]
     assert all(c.stepped for c in commands) and navigator.steps == 30
     assert navigator.dt == pytest.approx(0.25)  # the PD controller runs at the decision period
     assert [f.frame_id for f in navigator.context()] == [9, 13, 17, 21, 25, 29]
-    early = Navigator(vint, topomap, config=NavigatorConfig(context_fps=1.0, decision_rate_hz=4.0, **FAR_GOAL))
+    early = Navigator(
+        vint, topomap, config=NavigatorConfig(context_fps=1.0, decision_rate_hz=4.0, **FAR_GOAL)
+    )
     for i, img in enumerate(camera[:6]):
         early.step(img, 0.25 * i)
     assert [f.frame_id for f in early.context()] == [0, 0, 0, 0, 1, 5]  # the first frame fills the history
@@ -107,7 +116,11 @@ def test_waypoint_timeout_stops_the_robot(vint, topomap):
     late = navigator.command_at(1.01)
     assert (late.v, late.w, late.stopped_reason) == (0.0, 0.0, WAYPOINT_TIMEOUT)
     via_frame = navigator.step(imgs[1], 1.5)
-    assert not via_frame.stepped and (via_frame.v, via_frame.w, via_frame.stopped_reason) == (0.0, 0.0, WAYPOINT_TIMEOUT)
+    assert not via_frame.stepped and (via_frame.v, via_frame.w, via_frame.stopped_reason) == (
+        0.0,
+        0.0,
+        WAYPOINT_TIMEOUT,
+    )
     resumed = navigator.step(imgs[2], 2.0)  # a new waypoint lifts the stop
     assert resumed.stepped and resumed.stopped_reason is None
 
@@ -124,7 +137,14 @@ def test_missing_mask_is_held_then_stops(safernav, topomap):
     script = [floor_mask(), None, None, None, None, floor_mask()]
     cmds = [navigator.step(img, 0.25 * i, mask=m) for i, (img, m) in enumerate(zip(imgs, script))]
     assert [c.mask_age for c in cmds] == [0, 1, 2, 3, 4, 0]
-    assert [c.stopped_reason for c in cmds] == [None, None, None, SEGMENTATION_MISSING, SEGMENTATION_MISSING, None]
+    assert [c.stopped_reason for c in cmds] == [
+        None,
+        None,
+        None,
+        SEGMENTATION_MISSING,
+        SEGMENTATION_MISSING,
+        None,
+    ]
     assert all((c.v, c.w) == (0.0, 0.0) for c in cmds[3:5])
     assert all(c.stepped for c in cmds[:3] + cmds[5:]) and not any(c.stepped for c in cmds[3:5])
     assert navigator.command_at(1.3).stopped_reason is None  # after the fresh mask: moving again
@@ -166,7 +186,9 @@ class ScriptedSegmenter:
 
 def test_segmenter_runs_on_the_cropped_frame_and_failures_count_as_missing(safernav, topomap):
     segmenter = ScriptedSegmenter(fail_on={1, 2})
-    navigator = Navigator(safernav, topomap, segmenter, config=NavigatorConfig(max_mask_age_frames=1, **FAR_GOAL))
+    navigator = Navigator(
+        safernav, topomap, segmenter, config=NavigatorConfig(max_mask_age_frames=1, **FAR_GOAL)
+    )
     imgs = frames(4, seed=8, height=120, width=200)  # 16:10 camera -> 160 px wide 4:3 crop
     cmds = [navigator.step(img, 0.25 * i) for i, img in enumerate(imgs)]
     assert segmenter.calls == [(120, 160, 3)] * 4
@@ -195,7 +217,9 @@ def test_gamma_follows_the_blending_rule_with_hysteresis(safernav, topomap):
         cmd = navigator.step(img, 0.25 * i, mask=floor_mask(obstacle))
         masks = torch.stack([f.mask for f in navigator.window])[None, :, 0]
         analysis = analyze_obstacles(masks, params)
-        gamma_prev = hysteresis_blend_weight(instantaneous_blend_weight(analysis.rho, analysis.detected, 2.0, 0.3), gamma_prev, 0.7)
+        gamma_prev = hysteresis_blend_weight(
+            instantaneous_blend_weight(analysis.rho, analysis.detected, 2.0, 0.3), gamma_prev, 0.7
+        )
         expected.append(gamma_prev.item())
         gammas.append(cmd.gamma)
     assert gammas == pytest.approx(expected, abs=1e-6)
@@ -209,7 +233,13 @@ def test_goal_reached_stops_and_latches_until_reset(vint):
     two_nodes = Topomap(frames(2, seed=11, height=12, width=16))
     navigator = Navigator(vint, two_nodes, config=NavigatorConfig(close_threshold=np.inf))
     cmd = navigator.step(frames(1, seed=12)[0], 0.0)  # within threshold of node 0 or 1 -> localized at node 1
-    assert (cmd.v, cmd.w, cmd.reached_goal, cmd.closest_node, cmd.stopped_reason) == (0.0, 0.0, True, 1, GOAL_REACHED)
+    assert (cmd.v, cmd.w, cmd.reached_goal, cmd.closest_node, cmd.stopped_reason) == (
+        0.0,
+        0.0,
+        True,
+        1,
+        GOAL_REACHED,
+    )
     assert cmd.stepped and cmd.waypoint is not None
     later = navigator.step(frames(1, seed=13)[0], 0.5)
     assert (later.v, later.w, later.stopped_reason, later.stepped) == (0.0, 0.0, GOAL_REACHED, False)

@@ -8,6 +8,8 @@ from PIL import Image
 
 from lerobot_safernav import schema
 from lerobot_safernav.deploy import NavigatorConfig
+from lerobot_safernav.deploy.navigator import Command
+from lerobot_safernav.deploy.random_policy import random_policy
 from lerobot_safernav.deploy.replay import (
     FRAME_FILE,
     integrate_commands,
@@ -16,8 +18,6 @@ from lerobot_safernav.deploy.replay import (
     replay,
     topomap_from_dataset_episode,
 )
-from lerobot_safernav.deploy.navigator import Command
-from lerobot_safernav.deploy.random_policy import random_policy
 from lerobot_safernav.navigation import Topomap
 
 H, W = 64, 85
@@ -56,7 +56,13 @@ def test_replay_of_an_image_folder_writes_one_png_per_frame(safernav, tmp_path):
     assert len(recording.frames) == 5 and recording.poses is None
     recording.masks = masks  # masks supplied by the caller (no segmenter)
     far_goal = Topomap(corridor(20, seed=5)[0])  # radius 1, no "close" advance: the goal stays out of reach
-    result = replay(safernav, recording, far_goal, tmp_path / "out", config=NavigatorConfig(radius=1, close_threshold=-np.inf))
+    result = replay(
+        safernav,
+        recording,
+        far_goal,
+        tmp_path / "out",
+        config=NavigatorConfig(radius=1, close_threshold=-np.inf),
+    )
     written = sorted(p.name for p in (tmp_path / "out").glob("frame_*.png"))
     assert written == [FRAME_FILE.format(i) for i in range(5)]
     assert [p.name for p in result.frame_files] == written
@@ -71,8 +77,12 @@ def test_replay_of_an_image_folder_writes_one_png_per_frame(safernav, tmp_path):
 
 def test_replay_of_a_dataset_episode_uses_its_masks_poses_and_timestamps(safernav, tmp_path):
     frames, masks = corridor(6, seed=1)
-    dataset = schema.create_dataset("test/replay", tmp_path / "ds", metric_waypoint_spacing=0.05,
-                                   mask_source=schema.mask_source_record("simulator"))
+    dataset = schema.create_dataset(
+        "test/replay",
+        tmp_path / "ds",
+        metric_waypoint_spacing=0.05,
+        mask_source=schema.mask_source_record("simulator"),
+    )
     positions = np.stack([np.arange(6) * 0.05, np.zeros(6)], axis=1)
     schema.write_episode(dataset, np.stack(frames[:4]), np.stack(masks[:4]), positions[:4], np.zeros(4))
     schema.write_episode(dataset, np.stack(frames), np.stack(masks), positions, np.zeros(6))
@@ -88,7 +98,9 @@ def test_replay_of_a_dataset_episode_uses_its_masks_poses_and_timestamps(saferna
         read_dataset_episode(tmp_path / "ds", 5, repo_id="test/replay")
 
     topomap = topomap_from_dataset_episode(tmp_path / "ds", 1, every=4, repo_id="test/replay")
-    assert len(topomap) == 3 and np.array_equal(topomap[1], frames[4]) and np.array_equal(topomap[2], frames[5])
+    assert (
+        len(topomap) == 3 and np.array_equal(topomap[1], frames[4]) and np.array_equal(topomap[2], frames[5])
+    )
     result = replay(safernav, episode, topomap, tmp_path / "out", draw=True)
     assert len(result.commands) == 6 and len(list((tmp_path / "out").glob("frame_*.png"))) == 6
     assert (tmp_path / "out" / "path.png").is_file()
@@ -101,13 +113,28 @@ def test_command_line_replays_a_saved_vint_checkpoint(tmp_path, capsys):
     frames, _ = corridor(3, seed=2)
     for i, img in enumerate(frames):
         Image.fromarray(img).save(tmp_path / f"{i}.png")
-    main(["--policy", str(tmp_path / "ckpt"), "--frames", str(tmp_path), "--topomap-every", "1", "--out", str(tmp_path / "out")])
+    main(
+        [
+            "--policy",
+            str(tmp_path / "ckpt"),
+            "--frames",
+            str(tmp_path),
+            "--topomap-every",
+            "1",
+            "--out",
+            str(tmp_path / "out"),
+        ]
+    )
     assert len(list((tmp_path / "out").glob("frame_*.png"))) == 3
     assert capsys.readouterr().out.splitlines()[-1].startswith(f"3 frames -> {tmp_path / 'out'} (")
 
 
 def test_integrated_path_follows_unicycle_arcs():
-    cmds = [Command(0.2, 0.0, False, 0, timestamp=0.0), Command(0.2, np.pi / 2, False, 0, timestamp=1.0), Command(0.0, 0.0, False, 0, timestamp=2.0)]
+    cmds = [
+        Command(0.2, 0.0, False, 0, timestamp=0.0),
+        Command(0.2, np.pi / 2, False, 0, timestamp=1.0),
+        Command(0.0, 0.0, False, 0, timestamp=2.0),
+    ]
     poses = integrate_commands(cmds)
     np.testing.assert_allclose(poses[1], [0.2, 0.0, 0.0], atol=1e-9)
     r = 0.2 / (np.pi / 2)  # a quarter circle to the left

@@ -25,14 +25,22 @@ def raw_msg(pixels, encoding, pad=0, as_array=False):
     rows = pixels.reshape(height, -1)
     rows = np.concatenate([rows, np.zeros((height, pad), dtype=np.uint8)], axis=1)
     data = rows.tobytes()
-    return SimpleNamespace(height=height, width=width, encoding=encoding, is_bigendian=0, step=rows.shape[1],
-                           data=array.array("B", data) if as_array else data)
+    return SimpleNamespace(
+        height=height,
+        width=width,
+        encoding=encoding,
+        is_bigendian=0,
+        step=rows.shape[1],
+        data=array.array("B", data) if as_array else data,
+    )
 
 
 def test_rgb8_and_bgr8_images_with_row_padding():
     np.testing.assert_array_equal(image_msg_to_rgb(raw_msg(RGB, "rgb8")), RGB)
     np.testing.assert_array_equal(image_msg_to_rgb(raw_msg(RGB[..., ::-1].copy(), "bgr8", pad=3)), RGB)
-    np.testing.assert_array_equal(image_msg_to_rgb(raw_msg(RGB, "rgb8", as_array=True)), RGB)  # rclpy's array.array
+    np.testing.assert_array_equal(
+        image_msg_to_rgb(raw_msg(RGB, "rgb8", as_array=True)), RGB
+    )  # rclpy's array.array
 
 
 def test_alpha_and_mono_images():
@@ -64,7 +72,9 @@ def test_compressed_png_is_exact_and_jpeg_is_close():
     smooth = np.zeros((32, 40, 3), np.uint8)
     smooth[..., 0], smooth[..., 2] = 200, 40  # a red image: channel order matters
     ok, jpg = cv2.imencode(".jpg", smooth[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, 95])
-    out = image_msg_to_rgb(SimpleNamespace(format="rgb8; jpeg compressed bgr8", data=array.array("B", jpg.tobytes())))
+    out = image_msg_to_rgb(
+        SimpleNamespace(format="rgb8; jpeg compressed bgr8", data=array.array("B", jpg.tobytes()))
+    )
     assert out.shape == (32, 40, 3) and np.abs(out.astype(int) - smooth).max() <= 3
     with pytest.raises(ValueError, match="could not decode a compressed image"):
         image_msg_to_rgb(SimpleNamespace(format="jpeg", data=b"not a jpeg"))
@@ -72,7 +82,10 @@ def test_compressed_png_is_exact_and_jpeg_is_close():
 
 def test_twist_from_command():
     cmd = Command(0.15, -0.4, False, 3)
-    assert twist_from_command(cmd) == {"linear": {"x": 0.15, "y": 0.0, "z": 0.0}, "angular": {"x": 0.0, "y": 0.0, "z": -0.4}}
+    assert twist_from_command(cmd) == {
+        "linear": {"x": 0.15, "y": 0.0, "z": 0.0},
+        "angular": {"x": 0.0, "y": 0.0, "z": -0.4},
+    }
 
     class Vector3:
         x = y = z = None
@@ -87,10 +100,18 @@ def test_twist_from_command():
 
 def test_stamp_and_parameters():
     assert stamp_to_seconds(SimpleNamespace(sec=12, nanosec=500_000_000)) == 12.5
-    params = NodeParameters.from_mapping({"image_topic": "/cam/image_raw/compressed", "max_w": 0.5, "goal_node": 7})
+    params = NodeParameters.from_mapping(
+        {"image_topic": "/cam/image_raw/compressed", "max_w": 0.5, "goal_node": 7}
+    )
     assert params.uses_compressed_images and not NodeParameters().uses_compressed_images
     config = params.navigator_config()
-    assert (config.max_w, config.max_v, config.goal_node, config.radius, config.waypoint_timeout_s) == (0.5, 0.2, 7, 4, 1.0)
+    assert (config.max_w, config.max_v, config.goal_node, config.radius, config.waypoint_timeout_s) == (
+        0.5,
+        0.2,
+        7,
+        4,
+        1.0,
+    )
     with pytest.raises(ValueError, match=r"unknown node parameters \['max_speed'\]"):
         NodeParameters.from_mapping({"max_speed": 1.0})
 

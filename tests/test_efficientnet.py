@@ -63,7 +63,9 @@ def test_state_dict_layout_matches_reference_without_fc(in_channels: int) -> Non
 
 @pytest.mark.parametrize("in_channels", [3, 6])
 def test_parameter_count_matches_reference_without_fc(in_channels: int) -> None:
-    ref_params = sum(p.numel() for n, p in reference_b0(in_channels).named_parameters() if not n.startswith("_fc."))
+    ref_params = sum(
+        p.numel() for n, p in reference_b0(in_channels).named_parameters() if not n.startswith("_fc.")
+    )
     ours_params = sum(p.numel() for p in EfficientNetB0(in_channels).parameters())
     stem_extra = 32 * (in_channels - 3) * 3 * 3  # only the stem sees the input channels
 
@@ -87,7 +89,9 @@ def test_batch_norm_hyperparameters_match_reference() -> None:
     ("in_channels", "height", "width", "grid"),
     [(3, 64, 85, (2, 2)), (6, 64, 85, (2, 2)), (3, 96, 128, (3, 4))],
 )
-def test_eval_features_match_reference(in_channels: int, height: int, width: int, grid: tuple[int, int]) -> None:
+def test_eval_features_match_reference(
+    in_channels: int, height: int, width: int, grid: tuple[int, int]
+) -> None:
     ref, ours = reference_and_ours(in_channels)
     ref.eval()
     ours.eval()

@@ -2,8 +2,8 @@
 
 import pytest
 import torch
-
 from conftest import make_safernav_config
+
 from lerobot_safernav.frozen_tokens import context_frame_indices
 from lerobot_safernav.modeling_safernav import SaferNavPolicy
 
@@ -63,7 +63,11 @@ def test_cached_tokens_give_the_full_forwards_losses_and_are_reused(policies):
     for key in ("loss_dist", "loss_action", "loss_safe", "loss"):
         assert got[key] == pytest.approx(reference[key], rel=1e-5, abs=1e-6), key
     # 24 context slots, 17 distinct frames (0-2 padded or shared, 5-11 shared by two samples)
-    assert len(cached.frame_tokens) == len(set(context_frame_indices(first["index"], first["observation.image_is_pad"][:, :6]).flatten().tolist()))
+    assert len(cached.frame_tokens) == len(
+        set(
+            context_frame_indices(first["index"], first["observation.image_is_pad"][:, :6]).flatten().tolist()
+        )
+    )
     misses = cached.frame_tokens.misses
     second = windowed_batch([11, 12, 30, 31])  # mostly frames seen before
     reference, got = losses(plain, second), losses(cached, second)

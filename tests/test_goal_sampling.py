@@ -81,11 +81,15 @@ def test_single_episode_batch_still_draws_negatives_from_other_samples():
 
 
 def test_gather_goal_frames_picks_the_drawn_frame():
-    window = torch.arange(3 * WINDOW, dtype=torch.float32).reshape(3, WINDOW, 1, 1, 1).expand(3, WINDOW, 3, 2, 2)
+    window = (
+        torch.arange(3 * WINDOW, dtype=torch.float32).reshape(3, WINDOW, 1, 1, 1).expand(3, WINDOW, 3, 2, 2)
+    )
     goals = draw(pads(3), torch.tensor([0, 1, 2]), seed=3)
     frames = gather_goal_frames(window, goals)
     for i in range(3):
-        assert frames[i, 0, 0, 0].item() == goals.source_sample[i].item() * WINDOW + goals.source_frame[i].item()
+        assert (
+            frames[i, 0, 0, 0].item() == goals.source_sample[i].item() * WINDOW + goals.source_frame[i].item()
+        )
 
 
 def test_episode_starts_become_valid_only_when_asked():
@@ -93,6 +97,12 @@ def test_episode_starts_become_valid_only_when_asked():
     pad[0, :2] = True  # the episode started 3 frames ago: two context slots repeat its first frame
     pad[1, :6] = True  # impossible for the current frame (slot 5) to be padding, but must stay invalid
     pad[2, 6 + 3 :] = True  # only 3 frames ahead: no full 5-step horizon
-    kwargs = dict(context_size=5, horizon=5, max_goal_distance=20, min_action_distance=0, max_action_distance=10)
+    kwargs = dict(
+        context_size=5, horizon=5, max_goal_distance=20, min_action_distance=0, max_action_distance=10
+    )
     assert sample_goals(pad, None, **kwargs).valid.tolist() == [False, False, False]
-    assert sample_goals(pad, None, padded_context_is_valid=True, **kwargs).valid.tolist() == [True, False, False]
+    assert sample_goals(pad, None, padded_context_is_valid=True, **kwargs).valid.tolist() == [
+        True,
+        False,
+        False,
+    ]

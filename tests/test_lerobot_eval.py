@@ -30,8 +30,14 @@ def test_unpickling_the_env_config_in_a_fresh_interpreter_registers_the_gym_id(t
         obs, _ = env.reset(seed=0)
         print(env.spec.max_episode_steps, obs["pixels"]["mask"].shape)
     """)
-    result = subprocess.run([sys.executable, "-c", script, str(tmp_path / "config.pkl")], cwd=tmp_path, env=ENV,
-                            capture_output=True, text=True, timeout=300)
+    result = subprocess.run(
+        [sys.executable, "-c", script, str(tmp_path / "config.pkl")],
+        cwd=tmp_path,
+        env=ENV,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert result.returncode == 0, result.stderr[-3000:]
     assert result.stdout.split()[-4:] == ["3", "(64,", "85,", "3)"]
 
@@ -41,10 +47,23 @@ def test_lerobot_eval_runs_two_async_envs(tmp_path):
     save_random_checkpoint(checkpoint)
     out = tmp_path / "eval"
     result = subprocess.run(
-        [str(Path(sys.executable).parent / "lerobot-eval"), f"--policy.path={checkpoint}", "--env.type=safernav_corridor",
-         "--env.goal_at_m=3", "--env.episode_length=3", "--eval.n_episodes=2", "--eval.batch_size=2",
-         "--eval.use_async_envs=true", "--policy.device=cpu", f"--output_dir={out}"],
-        cwd=tmp_path, env=ENV, capture_output=True, text=True, timeout=600,
+        [
+            str(Path(sys.executable).parent / "lerobot-eval"),
+            f"--policy.path={checkpoint}",
+            "--env.type=safernav_corridor",
+            "--env.goal_at_m=3",
+            "--env.episode_length=3",
+            "--eval.n_episodes=2",
+            "--eval.batch_size=2",
+            "--eval.use_async_envs=true",
+            "--policy.device=cpu",
+            f"--output_dir={out}",
+        ],
+        cwd=tmp_path,
+        env=ENV,
+        capture_output=True,
+        text=True,
+        timeout=600,
     )
     assert result.returncode == 0, result.stderr[-4000:]
     assert "Making environment (batch_size=2, async=True)" in result.stdout + result.stderr

@@ -21,7 +21,9 @@ SPACING = "--policy.metric_waypoint_spacing=0.05"
 
 def run(args, cwd, timeout=2400, env=None):
     result = subprocess.run(args, cwd=cwd, env=env or ENV, capture_output=True, text=True, timeout=timeout)
-    assert result.returncode == 0, f"{args[0]} failed ({result.returncode}):\n{result.stdout[-3000:]}\n{result.stderr[-6000:]}"
+    assert result.returncode == 0, (
+        f"{args[0]} failed ({result.returncode}):\n{result.stdout[-3000:]}\n{result.stderr[-6000:]}"
+    )
     return result.stdout + result.stderr
 
 
@@ -30,9 +32,22 @@ def train(tmp_path, name, policy_type, dataset, *extra, steps=2, batch=2, launch
     if policy_type == "safernav" and not any(e.startswith("--policy.vint_checkpoint=") for e in extra):
         extra = (*extra, "--policy.allow_random_backbone=true")  # refused otherwise (see the test below)
     log = run(
-        [*launcher, str(BIN / "lerobot-train"), f"--policy.type={policy_type}", "--dataset.repo_id=local/safernav_test",
-         f"--dataset.root={dataset}", f"--steps={steps}", f"--batch_size={batch}", "--num_workers=0",
-         "--policy.device=cpu", SPACING, f"--output_dir={out}", "--log_freq=1", "--save_freq=100000", *extra],
+        [
+            *launcher,
+            str(BIN / "lerobot-train"),
+            f"--policy.type={policy_type}",
+            "--dataset.repo_id=local/safernav_test",
+            f"--dataset.root={dataset}",
+            f"--steps={steps}",
+            f"--batch_size={batch}",
+            "--num_workers=0",
+            "--policy.device=cpu",
+            SPACING,
+            f"--output_dir={out}",
+            "--log_freq=1",
+            "--save_freq=100000",
+            *extra,
+        ],
         cwd=tmp_path,
     )
     return out / "checkpoints" / "last" / "pretrained_model", log
@@ -49,8 +64,15 @@ def vint_checkpoint(tmp_path_factory, sim_dataset):
 def safernav_from_vint(tmp_path_factory, sim_dataset, vint_checkpoint):
     tmp = tmp_path_factory.mktemp("safernav_run")
     checkpoint, log = train(
-        tmp, "safernav", "safernav", sim_dataset, f"--policy.vint_checkpoint={vint_checkpoint[0]}",
-        "--policy.scheduler_warmup_steps=10", "--log_freq=20", steps=200, batch=2,
+        tmp,
+        "safernav",
+        "safernav",
+        sim_dataset,
+        f"--policy.vint_checkpoint={vint_checkpoint[0]}",
+        "--policy.scheduler_warmup_steps=10",
+        "--log_freq=20",
+        steps=200,
+        batch=2,
     )
     return checkpoint, log
 
@@ -64,10 +86,14 @@ def test_vint_trains_with_lerobot_train_and_no_discovery_flag(vint_checkpoint):
     config = json.loads((checkpoint / "config.json").read_text())
     assert config["type"] == "vint" and config["mha_num_attention_heads"] == 4
     assert len(logged(log, "loss")) == 2
-    assert (checkpoint / "model.safetensors").is_file() and (checkpoint / "policy_preprocessor.json").is_file()
+    assert (checkpoint / "model.safetensors").is_file() and (
+        checkpoint / "policy_preprocessor.json"
+    ).is_file()
 
 
-def test_safernav_fine_tunes_from_vint_with_frozen_backbone_and_falling_loss(vint_checkpoint, safernav_from_vint):
+def test_safernav_fine_tunes_from_vint_with_frozen_backbone_and_falling_loss(
+    vint_checkpoint, safernav_from_vint
+):
     checkpoint, log = safernav_from_vint
     source = load_file(str(vint_checkpoint[0] / "model.safetensors"))
     tuned = load_file(str(checkpoint / "model.safetensors"))
@@ -77,7 +103,10 @@ def test_safernav_fine_tunes_from_vint_with_frozen_backbone_and_falling_loss(vin
     assert all(torch.equal(source[k], tuned[k]) for k in backbone)
     assert any("running_mean" in k for k in backbone)
     # the segmentation encoder started as the observation encoder and was trained
-    assert not torch.equal(tuned["model.seg_branch.encoder._conv_stem.weight"], source["model.backbone.obs_encoder._conv_stem.weight"])
+    assert not torch.equal(
+        tuned["model.seg_branch.encoder._conv_stem.weight"],
+        source["model.backbone.obs_encoder._conv_stem.weight"],
+    )
     config = json.loads((checkpoint / "config.json").read_text())
     assert config["vint_checkpoint"] is None and str(vint_checkpoint[0]) in config["initialized_from"]
     losses = logged(log, "loss")
@@ -117,20 +146,40 @@ def weights_of(checkpoint):
 def test_resumed_run_equals_an_uninterrupted_one(tmp_path, sim_dataset):
     """lerobot-train --resume loads the saved pipelines with its normalizer overrides, and continues
     exactly: stopped after step 2 and resumed to step 4 gives the weights of an uninterrupted run."""
-    train(tmp_path, "full", "safernav", sim_dataset, "--save_freq=2", "--policy.scheduler_warmup_steps=1", steps=4)
+    train(
+        tmp_path,
+        "full",
+        "safernav",
+        sim_dataset,
+        "--save_freq=2",
+        "--policy.scheduler_warmup_steps=1",
+        steps=4,
+    )
     full = tmp_path / "full" / "checkpoints"
     stopped = tmp_path / "stopped"
     shutil.copytree(tmp_path / "full", stopped, symlinks=True)
     shutil.rmtree(stopped / "checkpoints" / "000004")
     (stopped / "checkpoints" / "last").unlink()
     (stopped / "checkpoints" / "last").symlink_to("000002")
-    log = run([str(BIN / "lerobot-train"), f"--config_path={stopped / 'checkpoints/last/pretrained_model/train_config.json'}",
-               "--resume=true", f"--output_dir={stopped}"], cwd=tmp_path)
+    log = run(
+        [
+            str(BIN / "lerobot-train"),
+            f"--config_path={stopped / 'checkpoints/last/pretrained_model/train_config.json'}",
+            "--resume=true",
+            f"--output_dir={stopped}",
+        ],
+        cwd=tmp_path,
+    )
     assert "Resuming data order" in log or "resum" in log.lower()
-    resumed, uninterrupted = weights_of(stopped / "checkpoints" / "000004" / "pretrained_model"), weights_of(full / "000004" / "pretrained_model")
+    resumed, uninterrupted = (
+        weights_of(stopped / "checkpoints" / "000004" / "pretrained_model"),
+        weights_of(full / "000004" / "pretrained_model"),
+    )
     assert resumed.keys() == uninterrupted.keys()
-    assert not torch.equal(weights_of(full / "000002" / "pretrained_model")["model.action_head.0.weight"],
-                           uninterrupted["model.action_head.0.weight"])  # steps 3-4 did change the weights
+    assert not torch.equal(
+        weights_of(full / "000002" / "pretrained_model")["model.action_head.0.weight"],
+        uninterrupted["model.action_head.0.weight"],
+    )  # steps 3-4 did change the weights
     for key in uninterrupted:
         assert torch.allclose(resumed[key], uninterrupted[key], atol=1e-6), key
 
@@ -141,11 +190,28 @@ def test_fine_tuning_a_saved_checkpoint_starts_from_its_weights(tmp_path, vint_c
     source, _ = vint_checkpoint
     sim_dataset = json.loads((source / "train_config.json").read_text())["dataset"]["root"]
     out = tmp_path / "tuned"
-    run([str(BIN / "lerobot-train"), f"--policy.path={source}", "--dataset.repo_id=local/safernav_test", f"--dataset.root={sim_dataset}",
-         "--steps=1", "--batch_size=2", "--num_workers=0", "--policy.device=cpu", "--policy.optimizer_lr=0", "--policy.optimizer_weight_decay=0",
-         f"--output_dir={out}"], cwd=tmp_path)
+    run(
+        [
+            str(BIN / "lerobot-train"),
+            f"--policy.path={source}",
+            "--dataset.repo_id=local/safernav_test",
+            f"--dataset.root={sim_dataset}",
+            "--steps=1",
+            "--batch_size=2",
+            "--num_workers=0",
+            "--policy.device=cpu",
+            "--policy.optimizer_lr=0",
+            "--policy.optimizer_weight_decay=0",
+            f"--output_dir={out}",
+        ],
+        cwd=tmp_path,
+    )
     tuned, saved = weights_of(out / "checkpoints" / "last" / "pretrained_model"), weights_of(source)
-    statistics = ("running_mean", "running_var", "num_batches_tracked")  # BatchNorm updates them in train mode
+    statistics = (
+        "running_mean",
+        "running_var",
+        "num_batches_tracked",
+    )  # BatchNorm updates them in train mode
     compared = [k for k in saved if not k.endswith(statistics)]
     assert len(compared) > 300
     for key in compared:
@@ -154,26 +220,55 @@ def test_fine_tuning_a_saved_checkpoint_starts_from_its_weights(tmp_path, vint_c
 
 def test_frozen_random_backbone_is_refused_with_the_flags_to_use(tmp_path, sim_dataset):
     result = subprocess.run(
-        [str(BIN / "lerobot-train"), "--policy.type=safernav", "--dataset.repo_id=local/safernav_test", f"--dataset.root={sim_dataset}",
-         "--steps=1", "--batch_size=2", "--num_workers=0", "--policy.device=cpu", SPACING, f"--output_dir={tmp_path / 'out'}"],
-        cwd=tmp_path, env=ENV, capture_output=True, text=True, timeout=600)
+        [
+            str(BIN / "lerobot-train"),
+            "--policy.type=safernav",
+            "--dataset.repo_id=local/safernav_test",
+            f"--dataset.root={sim_dataset}",
+            "--steps=1",
+            "--batch_size=2",
+            "--num_workers=0",
+            "--policy.device=cpu",
+            SPACING,
+            f"--output_dir={tmp_path / 'out'}",
+        ],
+        cwd=tmp_path,
+        env=ENV,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert result.returncode != 0
     assert "no ViNT weights were given" in result.stderr
-    assert "--policy.vint_checkpoint=" in result.stderr and "--policy.allow_random_backbone=true" in result.stderr
+    assert (
+        "--policy.vint_checkpoint=" in result.stderr
+        and "--policy.allow_random_backbone=true" in result.stderr
+    )
     assert not (tmp_path / "out" / "checkpoints").exists()
 
 
 def test_help_lists_config_fields_with_docstrings(tmp_path):
     out = run([str(BIN / "lerobot-train"), "--policy.type=safernav", "--help"], cwd=tmp_path, timeout=300)
-    for field, words in [("lambda_d", "L_dist"), ("blend_delta", "Hysteresis"), ("safe_band_thresholds", "not given in the paper"),
-                         ("vint_checkpoint", "released vint.pth"), ("scheduler_warmup_steps", "6,798")]:
+    for field, words in [
+        ("lambda_d", "L_dist"),
+        ("blend_delta", "Hysteresis"),
+        ("safe_band_thresholds", "not given in the paper"),
+        ("vint_checkpoint", "released vint.pth"),
+        ("scheduler_warmup_steps", "6,798"),
+    ]:
         assert f"--policy.{field}" in out, field
         assert words in out, words
 
 
 def test_accelerate_launch_discovers_the_plugin(tmp_path, sim_dataset):
-    checkpoint, log = train(tmp_path, "acc", "safernav", sim_dataset, steps=1,
-                            launcher=(str(BIN / "accelerate"), "launch", "--cpu", "--num_processes=1"))
+    checkpoint, log = train(
+        tmp_path,
+        "acc",
+        "safernav",
+        sim_dataset,
+        steps=1,
+        launcher=(str(BIN / "accelerate"), "launch", "--cpu", "--num_processes=1"),
+    )
     assert json.loads((checkpoint / "config.json").read_text())["type"] == "safernav"
     assert len(logged(log, "loss")) == 1
 
@@ -207,9 +302,24 @@ HUB_INTERCEPT = textwrap.dedent("""
 def test_push_to_hub_uploads_config_weights_processors_and_model_card(tmp_path, sim_dataset):
     record = tmp_path / "uploads.json"
     (tmp_path / "train_and_push.py").write_text(HUB_INTERCEPT.replace("__RECORD__", repr(str(record))))
-    run([sys.executable, str(tmp_path / "train_and_push.py"), "--policy.type=safernav", "--dataset.repo_id=local/safernav_test",
-         f"--dataset.root={sim_dataset}", "--steps=1", "--batch_size=2", "--num_workers=0", "--policy.device=cpu", SPACING,
-         f"--output_dir={tmp_path / 'out'}", "--policy.push_to_hub=true", "--policy.repo_id=user/safernav-test"], cwd=tmp_path)
+    run(
+        [
+            sys.executable,
+            str(tmp_path / "train_and_push.py"),
+            "--policy.type=safernav",
+            "--dataset.repo_id=local/safernav_test",
+            f"--dataset.root={sim_dataset}",
+            "--steps=1",
+            "--batch_size=2",
+            "--num_workers=0",
+            "--policy.device=cpu",
+            SPACING,
+            f"--output_dir={tmp_path / 'out'}",
+            "--policy.push_to_hub=true",
+            "--policy.repo_id=user/safernav-test",
+        ],
+        cwd=tmp_path,
+    )
     uploads = json.loads(record.read_text())
     assert [u["repo_id"] for u in uploads] == ["user/safernav-test"] * 3
     assert uploads[0]["files"] == ["README.md", "config.json", "model.safetensors", "train_config.json"]
@@ -241,5 +351,9 @@ def test_from_pretrained_by_repo_id_from_a_prefilled_offline_cache(tmp_path, saf
         print("steps", len(pre.steps), "equal", len(a))
     """)
     (tmp_path / "by_id.py").write_text(script)
-    out = run([sys.executable, str(tmp_path / "by_id.py")], cwd=tmp_path, env={**ENV, "HF_HOME": str(tmp_path / "hf_home")})
+    out = run(
+        [sys.executable, str(tmp_path / "by_id.py")],
+        cwd=tmp_path,
+        env={**ENV, "HF_HOME": str(tmp_path / "hf_home")},
+    )
     assert "steps 4 equal" in out

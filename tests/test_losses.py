@@ -16,8 +16,8 @@ import math
 
 import pytest
 import torch
-
 from conftest import make_safernav_config
+
 from lerobot_safernav.goal_sampling import GoalSample
 from lerobot_safernav.modeling_safernav import SaferNavOutput, SaferNavPolicy, safernav_loss_terms
 from lerobot_safernav.safe_target import SafeTargetParams
@@ -57,14 +57,24 @@ def straight_labels(batch=3) -> torch.Tensor:
 def goals(valid=(True, True, True), action_mask=(True, True, True)) -> GoalSample:
     n = len(valid)
     return GoalSample(
-        source_sample=torch.arange(n), source_frame=torch.full((n,), 6), distance=torch.tensor([3.0, 5.0, 4.0]),
-        is_negative=torch.zeros(n, dtype=torch.bool), valid=torch.tensor(valid), action_mask=torch.tensor(action_mask),
+        source_sample=torch.arange(n),
+        source_frame=torch.full((n,), 6),
+        distance=torch.tensor([3.0, 5.0, 4.0]),
+        is_negative=torch.zeros(n, dtype=torch.bool),
+        valid=torch.tensor(valid),
+        action_mask=torch.tensor(action_mask),
     )
 
 
 def stub_output(labels) -> SaferNavOutput:
     action = labels + torch.tensor([0.1, 0.2, 0.3]).reshape(3, 1, 1)  # errors 0.01, 0.04, 0.09 per entry
-    return SaferNavOutput(distance=torch.tensor([[2.0], [5.0], [7.0]]), action=action, seg_action=labels.clone(), z=None, seg_tokens=None)
+    return SaferNavOutput(
+        distance=torch.tensor([[2.0], [5.0], [7.0]]),
+        action=action,
+        seg_action=labels.clone(),
+        z=None,
+        seg_tokens=None,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -75,7 +85,9 @@ def config():
 @pytest.fixture(scope="module")
 def terms(config):
     labels = straight_labels()
-    return safernav_loss_terms(stub_output(labels), labels, goals(), hand_masks(), config, SafeTargetParams.from_config(config))
+    return safernav_loss_terms(
+        stub_output(labels), labels, goals(), hand_masks(), config, SafeTargetParams.from_config(config)
+    )
 
 
 def test_the_hand_made_masks_are_what_the_test_says():
@@ -90,7 +102,9 @@ def test_distance_loss_is_the_mean_squared_error(terms):
 def test_action_loss_weights_each_sample_by_one_plus_two_rho(terms):
     errors = [0.01, 0.04, 0.09]
     weighted = sum((1 + 2 * rho) * e for rho, e in zip(RHO, errors)) / 3
-    assert terms["loss_action"].item() == pytest.approx(weighted / (1.0 + 1e-2), rel=1e-5)  # ViNT: / (mean(mask) + 0.01)
+    assert terms["loss_action"].item() == pytest.approx(
+        weighted / (1.0 + 1e-2), rel=1e-5
+    )  # ViNT: / (mean(mask) + 0.01)
     unweighted = sum(errors) / 3 / 1.01
     assert abs(terms["loss_action"].item() - unweighted) > 0.01  # dropping 1 + 2 rho would show
 
@@ -137,7 +151,12 @@ def test_gamma_is_eta_rho_below_detection_and_gamma_max_when_detected(eta):
     for sample, expected in ((0, 0.0), (1, eta * RHO[1]), (2, 0.3)):
         policy.reset()
         out = stub_output(labels)
-        one = SaferNavOutput(out.distance[sample : sample + 1], out.action[sample : sample + 1],
-                             out.seg_action[sample : sample + 1], None, None)
+        one = SaferNavOutput(
+            out.distance[sample : sample + 1],
+            out.action[sample : sample + 1],
+            out.seg_action[sample : sample + 1],
+            None,
+            None,
+        )
         policy.blend(one, hand_masks()[sample : sample + 1])
         assert policy.last_gamma.item() == pytest.approx(expected, rel=1e-5, abs=1e-7), sample

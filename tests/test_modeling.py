@@ -4,8 +4,8 @@ import copy
 
 import pytest
 import torch
-
 from conftest import make_safernav_config
+
 from lerobot_safernav.blending import blend_actions, hysteresis_blend_weight, instantaneous_blend_weight
 from lerobot_safernav.modeling_safernav import SaferNavPolicy
 from lerobot_safernav.safe_target import SafeTargetParams, analyze_obstacles
@@ -51,7 +51,14 @@ def test_parameter_counts_per_module(safernav_policy):
     mlp_to_z = linear(7 * d, d) + linear(d, 256) + linear(256, 128) + linear(128, 64) + linear(64, 32)
     assert count(model.backbone.decoder) == 4 * transformer_layer(d, 4 * d) + mlp_to_z
     assert count(model.backbone.compress_obs_enc) == linear(1280, d)
-    seg = linear(2, 3) + EFFICIENTNET_B0_PARAMS + linear(1280, d) + 4 * d + 2 * transformer_layer(d, 4 * d) + 2 * d
+    seg = (
+        linear(2, 3)
+        + EFFICIENTNET_B0_PARAMS
+        + linear(1280, d)
+        + 4 * d
+        + 2 * transformer_layer(d, 4 * d)
+        + 2 * d
+    )
     assert count(model.seg_branch) == seg
     assert count(model.bridge) == linear(32, d) + mha(d) + linear(d, 32) + 2 * 32
     seg_mlp = linear(d, 256) + 2 * 256 + linear(256, 128) + 2 * 128 + linear(128, 20)
@@ -82,7 +89,10 @@ def test_segmentation_encoder_starts_equal_to_observation_encoder():
     obs, seg = model.backbone.obs_encoder.state_dict(), model.seg_branch.encoder.state_dict()
     assert obs.keys() == seg.keys()
     assert all(torch.equal(obs[k], seg[k]) for k in obs)
-    assert model.seg_branch.encoder._conv_stem.weight.data_ptr() != model.backbone.obs_encoder._conv_stem.weight.data_ptr()
+    assert (
+        model.seg_branch.encoder._conv_stem.weight.data_ptr()
+        != model.backbone.obs_encoder._conv_stem.weight.data_ptr()
+    )
 
 
 def test_frozen_backbone_gets_no_gradient_and_keeps_batchnorm_statistics():
@@ -101,7 +111,9 @@ def test_frozen_backbone_gets_no_gradient_and_keeps_batchnorm_statistics():
     changed = [k for k in backbone_before if not torch.equal(backbone_before[k], after[k])]
     assert changed == []  # weights and BatchNorm running statistics
     seg_after = policy.model.seg_branch.encoder.state_dict()
-    assert not torch.equal(seg_before["_bn0.running_mean"], seg_after["_bn0.running_mean"])  # trainable: updates
+    assert not torch.equal(
+        seg_before["_bn0.running_mean"], seg_after["_bn0.running_mean"]
+    )  # trainable: updates
     assert policy.model.seg_branch.adapter.weight.grad is not None
     assert set(info) >= {"loss_dist", "loss_action", "loss_safe", "loss_dir", "loss"}
     expected = 0.005 * info["loss_dist"] + 0.5 * info["loss_action"] + 0.3 * info["loss_safe"]
@@ -148,7 +160,13 @@ def test_gamma_sequence_follows_formula_over_obstacle_appearance_and_disappearan
         now = instantaneous_blend_weight(analysis.rho, analysis.detected, 2.0, 0.3)
         gamma_prev = hysteresis_blend_weight(now, gamma_prev, 0.7)
         expected.append(gamma_prev.item())
-        policy.select_action({"observation.image": torch.randn(1, 3, H, W), "observation.mask": mask, "observation.goal_image": goal})
+        policy.select_action(
+            {
+                "observation.image": torch.randn(1, 3, H, W),
+                "observation.mask": mask,
+                "observation.goal_image": goal,
+            }
+        )
         assert policy.last_gamma.item() == pytest.approx(expected[-1], abs=1e-6)
     # the formula itself: gamma_max while detected, then decays by delta per step
     assert expected[3:6] == pytest.approx([0.3] * 3)
@@ -172,7 +190,13 @@ def test_history_keeps_training_interval_when_called_faster():
     goal = torch.zeros(1, 3, H, W)
     for call in range(7):
         frame = torch.full((1, 3, H, W), float(call))
-        policy.select_action({"observation.image": frame, "observation.mask": torch.ones(1, 1, H, W), "observation.goal_image": goal})
+        policy.select_action(
+            {
+                "observation.image": frame,
+                "observation.mask": torch.ones(1, 1, H, W),
+                "observation.goal_image": goal,
+            }
+        )
     rgb, _ = policy.history.stacked()
     # the live frame (call 6) and those 3 and 6 calls before it; earlier slots hold the first frame
     assert rgb[0, :, 0, 0, 0].tolist() == [0.0, 0.0, 0.0, 0.0, 3.0, 6.0]
@@ -181,7 +205,11 @@ def test_history_keeps_training_interval_when_called_faster():
 def test_predict_action_chunk_is_metric():
     torch.manual_seed(4)
     policy = SaferNavPolicy(make_safernav_config(metric_waypoint_spacing=0.05)).eval()
-    obs = {"observation.image": torch.randn(1, 3, H, W), "observation.mask": torch.ones(1, 1, H, W), "observation.goal_image": torch.randn(1, 3, H, W)}
+    obs = {
+        "observation.image": torch.randn(1, 3, H, W),
+        "observation.mask": torch.ones(1, 1, H, W),
+        "observation.goal_image": torch.randn(1, 3, H, W),
+    }
     chunk = policy.predict_action_chunk(obs)
     gamma = policy.last_gamma
     rgb, masks = torch.stack([obs["observation.image"]] * 6, 1), torch.stack([obs["observation.mask"]] * 6, 1)
@@ -200,4 +228,6 @@ def test_cpu_threads_leave_busy_cores_to_others():
     assert cpu_threads_for(None, usable=2, load=1.2, environment={}) == 1  # another process keeps a core busy
     assert cpu_threads_for(None, usable=2, load=3.5, environment={}) == 1
     assert cpu_threads_for(3, usable=2, load=3.5, environment={}) == 3  # asked for: as asked
-    assert cpu_threads_for(None, usable=2, load=0.0, environment={"OMP_NUM_THREADS": "2"}) is None  # the user's setting wins
+    assert (
+        cpu_threads_for(None, usable=2, load=0.0, environment={"OMP_NUM_THREADS": "2"}) is None
+    )  # the user's setting wins

@@ -21,7 +21,12 @@ DT, MAX_V, MAX_W = 0.25, 0.2, 0.8
 
 
 def pd(wp, **kw):
-    return pd_controller(np.array(wp, dtype=float), dt=kw.get("dt", DT), max_v=kw.get("max_v", MAX_V), max_w=kw.get("max_w", MAX_W))
+    return pd_controller(
+        np.array(wp, dtype=float),
+        dt=kw.get("dt", DT),
+        max_v=kw.get("max_v", MAX_V),
+        max_w=kw.get("max_w", MAX_W),
+    )
 
 
 def test_pd_forward_within_limits():
@@ -95,7 +100,15 @@ def test_candidate_window_matches_navigate_py():
 
 def test_localize_far_follows_nearest_node():
     wps = np.arange(4 * 5 * 4, dtype=float).reshape(4, 5, 4)
-    loc = localize_and_choose([9.0, 5.0, 7.0, 8.0], wps, closest_node=4, start=3, goal_node=10, close_threshold=3.0, waypoint_index=2)
+    loc = localize_and_choose(
+        [9.0, 5.0, 7.0, 8.0],
+        wps,
+        closest_node=4,
+        start=3,
+        goal_node=10,
+        close_threshold=3.0,
+        waypoint_index=2,
+    )
     assert loc.closest_node == 4  # start + argmin
     np.testing.assert_array_equal(loc.waypoint, wps[1, 2])
     assert not loc.reached_goal
@@ -103,11 +116,21 @@ def test_localize_far_follows_nearest_node():
 
 def test_localize_close_moves_to_next_node():
     wps = np.arange(4 * 5 * 4, dtype=float).reshape(4, 5, 4)
-    loc = localize_and_choose([9.0, 2.0, 7.0, 8.0], wps, closest_node=4, start=3, goal_node=10, close_threshold=3.0, waypoint_index=2)
+    loc = localize_and_choose(
+        [9.0, 2.0, 7.0, 8.0],
+        wps,
+        closest_node=4,
+        start=3,
+        goal_node=10,
+        close_threshold=3.0,
+        waypoint_index=2,
+    )
     assert loc.closest_node == 5
     np.testing.assert_array_equal(loc.waypoint, wps[2, 2])
     # nearest is the window's last node: its own waypoint, localization capped at the goal
-    loc = localize_and_choose([9.0, 8.0, 7.0, 1.0], wps, closest_node=5, start=3, goal_node=6, close_threshold=3.0, waypoint_index=0)
+    loc = localize_and_choose(
+        [9.0, 8.0, 7.0, 1.0], wps, closest_node=5, start=3, goal_node=6, close_threshold=3.0, waypoint_index=0
+    )
     np.testing.assert_array_equal(loc.waypoint, wps[3, 0])
     assert loc.closest_node == 6 and loc.reached_goal
     assert chosen_candidate([9.0, 8.0, 7.0, 1.0], 3.0) == (3, 4)
@@ -134,7 +157,14 @@ def test_topomap_folder_is_sorted_by_integer_name(tmp_path):
     for i in (0, 1, 2, 9, 10, 11):
         Image.fromarray(np.full((12, 16, 3), i, dtype=np.uint8)).save(tmp_path / f"{i}.png")
     (tmp_path / "notes.txt").write_text("ignored")
-    assert [p.name for p in integer_named_images(tmp_path)] == ["0.png", "1.png", "2.png", "9.png", "10.png", "11.png"]
+    assert [p.name for p in integer_named_images(tmp_path)] == [
+        "0.png",
+        "1.png",
+        "2.png",
+        "9.png",
+        "10.png",
+        "11.png",
+    ]
     topomap = Topomap.from_folder(tmp_path)
     assert [int(img[0, 0, 0]) for img in topomap.images] == [0, 1, 2, 9, 10, 11]
     (tmp_path / "empty").mkdir()

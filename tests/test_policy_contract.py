@@ -32,7 +32,9 @@ def make_policy(kind: str):
     inputs, outputs = schema.policy_features(with_mask=kind == "safernav")
     policy_cls = get_policy_class(kind)
     extra = {"allow_random_backbone": True} if kind == "safernav" else {}
-    return policy_cls(policy_cls.config_class(device="cpu", input_features=inputs, output_features=outputs, **extra))
+    return policy_cls(
+        policy_cls.config_class(device="cpu", input_features=inputs, output_features=outputs, **extra)
+    )
 
 
 def set_weights_by_name(policy) -> None:
@@ -81,7 +83,11 @@ def observations(steps: int = 3):
         mask = torch.ones(1, 1, H, W)
         if step > 0:
             mask[..., 48:, 10:45] = 0.0  # an obstacle appears: gamma rises
-        yield {schema.IMAGE_KEY: torch.randn(1, 3, H, W, generator=g), schema.MASK_KEY: mask, schema.GOAL_IMAGE_KEY: goal}
+        yield {
+            schema.IMAGE_KEY: torch.randn(1, 3, H, W, generator=g),
+            schema.MASK_KEY: mask,
+            schema.GOAL_IMAGE_KEY: goal,
+        }
 
 
 def outputs_of(policy) -> dict[str, torch.Tensor]:
@@ -95,7 +101,11 @@ def outputs_of(policy) -> dict[str, torch.Tensor]:
     policy.reset()
     actions, distances, gammas = [], [], []
     for obs in observations():
-        actions.append(policy.select_action({k: v for k, v in obs.items() if k != schema.MASK_KEY or policy.name == "safernav"}))
+        actions.append(
+            policy.select_action(
+                {k: v for k, v in obs.items() if k != schema.MASK_KEY or policy.name == "safernav"}
+            )
+        )
         distances.append(policy.last_distance)
         if getattr(policy, "last_gamma", None) is not None:
             gammas.append(policy.last_gamma)
@@ -146,4 +156,8 @@ def test_policy_builds_saves_reloads_and_gives_the_golden_outputs(kind, golden, 
     stored = {k.split("/", 1)[1]: v for k, v in golden.items() if k.startswith(f"{kind}/")}
     assert stored.keys() == outputs.keys()
     for key, value in outputs.items():
-        assert torch.allclose(value.double(), stored[key].double(), atol=1e-5, rtol=1e-5), (key, value, stored[key])
+        assert torch.allclose(value.double(), stored[key].double(), atol=1e-5, rtol=1e-5), (
+            key,
+            value,
+            stored[key],
+        )

@@ -52,7 +52,9 @@ def test_obstacle_ratio_weights_near_rows_more():
     top = torch.zeros(1, 32, 10)
     top[:, :4] = 1.0
     w = perspective_row_weights(32)
-    assert perspective_obstacle_ratio(bottom).item() == pytest.approx((w[-4:].sum() / w.sum()).item(), rel=1e-6)
+    assert perspective_obstacle_ratio(bottom).item() == pytest.approx(
+        (w[-4:].sum() / w.sum()).item(), rel=1e-6
+    )
     assert perspective_obstacle_ratio(bottom) > 5 * perspective_obstacle_ratio(top)
     # region_start 0.5 ignores the top half entirely
     assert perspective_obstacle_ratio(top, region_start=0.5).item() == 0.0
@@ -259,4 +261,6 @@ def test_the_config_is_the_only_source_of_the_constants():
     config = SaferNavConfig(safe_beta=0.7, safe_band_thresholds=[0.5, 0.4, 0.3, 0.1], floor_region_start=0.25)
     params = SafeTargetParams.from_config(config)
     assert (params.beta, params.band_thresholds, params.region_start) == (0.7, (0.5, 0.4, 0.3, 0.1), 0.25)
-    assert PARAMS.beta == 0.5 and PARAMS.dead_zone == 0.05 and PARAMS.lateral_clamp == 0.8  # the paper's (§4.4)
+    assert (
+        PARAMS.beta == 0.5 and PARAMS.dead_zone == 0.05 and PARAMS.lateral_clamp == 0.8
+    )  # the paper's (§4.4)

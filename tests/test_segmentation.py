@@ -61,7 +61,9 @@ def oneformer(tmp_path_factory):
 
 
 def test_oneformer_semantic_maps_and_class_rule(oneformer):
-    frames = corridor_frames(5, height=48, width=64, seed=11) + corridor_frames(1, height=30, width=40, seed=3)
+    frames = corridor_frames(5, height=48, width=64, seed=11) + corridor_frames(
+        1, height=30, width=40, seed=3
+    )
     maps = oneformer.semantic_maps(frames)
     assert [m.shape for m in maps] == [f.shape[:2] for f in frames]
     assert all(m.dtype == np.int64 and m.min() >= 0 and m.max() < 150 for m in maps)
@@ -91,7 +93,9 @@ def test_oneformer_provenance_names_model_and_weights(oneformer, tmp_path_factor
 
 
 def test_segformer_same_interface(tmp_path_factory):
-    seg = make_segmenter(f"segformer:{tiny_segformer_dir(tmp_path_factory)}", device="cpu", class_ids="3,13,29,6")
+    seg = make_segmenter(
+        f"segformer:{tiny_segformer_dir(tmp_path_factory)}", device="cpu", class_ids="3,13,29,6"
+    )
     assert isinstance(seg, SegFormerSegmenter)
     frames = corridor_frames(3, seed=2)
     maps = seg.semantic_maps(frames)
@@ -107,7 +111,9 @@ def test_precomputed_mask_folder_conventions_and_errors(tmp_path):
     (tmp_path / "traj").mkdir()
     binary = np.zeros((48, 64), bool)
     binary[30:, 10:50] = True
-    Image.fromarray(np.repeat((binary * 255).astype(np.uint8)[..., None], 3, -1)).save(tmp_path / "traj/0.png")  # RGB 0/255
+    Image.fromarray(np.repeat((binary * 255).astype(np.uint8)[..., None], 3, -1)).save(
+        tmp_path / "traj/0.png"
+    )  # RGB 0/255
     Image.fromarray(binary.astype(np.uint8)).save(tmp_path / "traj/1.png")  # L 0/1
     wide = np.zeros((48, 80), bool)
     wide[:, 8:72] = binary  # source-size mask: the 4:3 centre crop keeps columns 8..71
@@ -118,9 +124,13 @@ def test_precomputed_mask_folder_conventions_and_errors(tmp_path):
     masks = folder.traversable_masks([frame] * 3, keys=["traj/0", "traj/1", "traj/2"])
     for mask in masks:
         np.testing.assert_array_equal(mask, binary)
-    with pytest.raises(SegmentationError, match=r"traj/9\.png: precomputed mask for frame 'traj/9' not found"):
+    with pytest.raises(
+        SegmentationError, match=r"traj/9\.png: precomputed mask for frame 'traj/9' not found"
+    ):
         folder.traversable_masks([frame], keys=["traj/9"])
-    with pytest.raises(SegmentationError, match=r"traj/3\.png: mask is 10x10 \(HxW\); expected the frame's 48x64"):
+    with pytest.raises(
+        SegmentationError, match=r"traj/3\.png: mask is 10x10 \(HxW\); expected the frame's 48x64"
+    ):
         folder.traversable_masks([frame], keys=["traj/3"])
     with pytest.raises(SegmentationError, match="need one frame key per image"):
         folder.traversable_masks([frame])
@@ -161,11 +171,20 @@ def test_uncached_hub_model_says_how_to_get_it(monkeypatch):
         OneFormerSegmenter(model, device="cpu")
     message = str(error.value)
     assert message.startswith(f"oneformer model '{model}' is not in the local Hugging Face cache")
-    for hint in (f"huggingface-cli download {model}", f"hf download {model}", "--segmenter oneformer:DIR",
-                 "segformer[:MODEL_ID_OR_DIR]", "masks:PNG_FOLDER"):
+    for hint in (
+        f"huggingface-cli download {model}",
+        f"hf download {model}",
+        "--segmenter oneformer:DIR",
+        "segformer[:MODEL_ID_OR_DIR]",
+        "masks:PNG_FOLDER",
+    ):
         assert hint in message
-    assert isinstance(error.value, OSError) and isinstance(error.value.__cause__, OSError)  # transformers' error, chained
-    with pytest.raises(ModelNotAvailableError, match=r"segformer model folder '/no/such/folder' does not exist"):
+    assert isinstance(error.value, OSError) and isinstance(
+        error.value.__cause__, OSError
+    )  # transformers' error, chained
+    with pytest.raises(
+        ModelNotAvailableError, match=r"segformer model folder '/no/such/folder' does not exist"
+    ):
         SegFormerSegmenter("/no/such/folder", device="cpu")
 
 
@@ -175,10 +194,47 @@ def _clip_tokenizer(final_ids: list[int]):
     from transformers import CLIPTokenizer
 
     pieces = ["the</w>", "task</w>", "is</w>", "seman", "tic</w>"]
-    merges = ["t h", "th e</w>", "t a", "ta s", "tas k</w>", "i s</w>", "s e", "se m", "sem a", "sema n", "t i", "ti c</w>"]
-    parts = ["t", "h", "e</w>", "a", "s", "k</w>", "i", "s</w>", "e", "m", "n", "c</w>", "th", "ta", "tas", "se", "sem", "sema", "ti"]
-    vocab = {"<|startoftext|>": 49406, "<|endoftext|>": 49407, **{p: 100 + k for k, p in enumerate(parts)},
-             **dict(zip(pieces, final_ids, strict=True))}
+    merges = [
+        "t h",
+        "th e</w>",
+        "t a",
+        "ta s",
+        "tas k</w>",
+        "i s</w>",
+        "s e",
+        "se m",
+        "sem a",
+        "sema n",
+        "t i",
+        "ti c</w>",
+    ]
+    parts = [
+        "t",
+        "h",
+        "e</w>",
+        "a",
+        "s",
+        "k</w>",
+        "i",
+        "s</w>",
+        "e",
+        "m",
+        "n",
+        "c</w>",
+        "th",
+        "ta",
+        "tas",
+        "se",
+        "sem",
+        "sema",
+        "ti",
+    ]
+    vocab = {
+        "<|startoftext|>": 49406,
+        "<|endoftext|>": 49407,
+        **{p: 100 + k for k, p in enumerate(parts)},
+        **dict(zip(pieces, final_ids, strict=True)),
+    }
     return CLIPTokenizer(vocab=vocab, merges=[tuple(m.split()) for m in merges])
 
 
@@ -198,8 +254,10 @@ def test_task_token_ids_are_checked_against_the_checkpoints_tokenizer(tmp_path, 
     with pytest.raises(TaskTokenMismatchError) as error:
         OneFormerSegmenter(str(other), device="cpu")
     message = str(error.value)
-    assert message.startswith(f"{other}: its tokenizer encodes the OneFormer task prompt 'the task is semantic' as "
-                              "[49406, 518, 10549, 533, 3000, 1550, 49407]")
+    assert message.startswith(
+        f"{other}: its tokenizer encodes the OneFormer task prompt 'the task is semantic' as "
+        "[49406, 518, 10549, 533, 3000, 1550, 49407]"
+    )
     assert "[49406, 518, 10549, 533, 29119, 1550, 49407]" in message
 
     clip = _model_copy(model, tmp_path / "clip_vocab")

@@ -19,18 +19,47 @@ from lerobot_safernav.sim.runner import EpisodeResult
 
 def episode(method="vint", success=True, collisions=0, path=10.0, time=50.0, reason=None, env="TE"):
     empty = np.zeros((0, 2))
-    return EpisodeResult(method, "robomaster", env, 0, 1, success, reason or ("goal_node" if success else "stuck"), collisions,
-                         path, time, int(time * 4), path, 0.1, 12.0, 1.0, np.zeros((2, 3)), empty, np.zeros(1, int), np.zeros(1),
-                         np.zeros(1), empty)
+    return EpisodeResult(
+        method,
+        "robomaster",
+        env,
+        0,
+        1,
+        success,
+        reason or ("goal_node" if success else "stuck"),
+        collisions,
+        path,
+        time,
+        int(time * 4),
+        path,
+        0.1,
+        12.0,
+        1.0,
+        np.zeros((2, 3)),
+        empty,
+        np.zeros(1, int),
+        np.zeros(1),
+        np.zeros(1),
+        empty,
+    )
 
 
 def test_aggregate_follows_the_papers_table_over_successful_runs():
-    runs = [episode(collisions=1, path=14.0, time=70.0), episode(collisions=3, path=16.0, time=90.0),
-            episode(success=False, collisions=5), episode(success=False, collisions=0, reason="timeout")]
+    runs = [
+        episode(collisions=1, path=14.0, time=70.0),
+        episode(collisions=3, path=16.0, time=90.0),
+        episode(success=False, collisions=5),
+        episode(success=False, collisions=0, reason="timeout"),
+    ]
     a = aggregate(runs)
     assert a["goal_rate"] == 0.5 and a["successes"] == 2 and a["trials"] == 4
     assert a["collisions_per_success"] == 2.0 and a["collisions_per_run"] == 2.25
-    assert a["distance_mean"] == 15.0 and a["distance_std"] == 1.0 and a["time_mean"] == 80.0 and a["time_std"] == 10.0
+    assert (
+        a["distance_mean"] == 15.0
+        and a["distance_std"] == 1.0
+        and a["time_mean"] == 80.0
+        and a["time_std"] == 10.0
+    )
     assert a["trials_with_collision"] == 3 and a["end_reasons"] == {"goal_node": 2, "stuck": 1, "timeout": 1}
     assert a["spl"] == pytest.approx((12 / 14 + 12 / 16) / 4)  # reference path 12 m; failures count 0
     low, high = a["goal_rate_ci95"]
@@ -42,21 +71,34 @@ def test_aggregate_follows_the_papers_table_over_successful_runs():
 
 
 def test_tables_are_formatted_like_the_papers():
-    agg = {"robomaster": {"TE": {"vint": aggregate([episode(collisions=2, path=14.59, time=80.0), episode(success=False)]),
-                                 "safernav": aggregate([episode(success=False, collisions=1)])}}}
+    agg = {
+        "robomaster": {
+            "TE": {
+                "vint": aggregate([episode(collisions=2, path=14.59, time=80.0), episode(success=False)]),
+                "safernav": aggregate([episode(success=False, collisions=1)]),
+            }
+        }
+    }
     table = static_table(agg, ["safernav", "vint"], ["robomaster"], ["te"])
     lines = table.splitlines()
     assert "| **Robot & Model** | TE Goal% | TE #Coll. | TE Dist. (m) | TE Time (s) |" in lines
     assert "| **RoboMaster** | | | | |" in lines
     assert "| SAFER-Nav | 0 | N/A | N/A | N/A |" in lines
     assert "| ViNT | 50 | 2.00 | 14.59 | 80.00 |" in lines
-    dyn = {"robomaster": {"corner_appear": {"vint": aggregate([episode(collisions=1), episode(), episode(collisions=4)])}}}
+    dyn = {
+        "robomaster": {
+            "corner_appear": {"vint": aggregate([episode(collisions=1), episode(), episode(collisions=4)])}
+        }
+    }
     assert "| ViNT | 2/3 |" in dynamic_table(dyn, ["vint"], "robomaster", ["corner_appear"])
 
 
 def test_trials_are_paired_across_methods_and_independent_across_envs():
     assert trial_seed(0, "TE", 3, 0) == trial_seed(0, "TE", 3, 0)
-    assert len({trial_seed(0, "TE", t, 0) for t in range(10)} | {trial_seed(0, "CY", t, 0) for t in range(10)}) == 20
+    assert (
+        len({trial_seed(0, "TE", t, 0) for t in range(10)} | {trial_seed(0, "CY", t, 0) for t in range(10)})
+        == 20
+    )
     assert trial_seed(0, "TE", 0, 0) != trial_seed(0, "TE", 0, 1) != trial_seed(1, "TE", 0, 0)
 
 
@@ -65,7 +107,11 @@ def test_checkpoint_roles_check_type_and_ablation_switches(tmp_path):
 
     (tmp_path / "direct").mkdir()
     make_safernav_config(use_seg_only_branch=False)._save_pretrained(tmp_path / "direct")  # config.json only
-    assert check_checkpoint_role(tmp_path / "direct", "safernav_direct") == {"type": "safernav", "use_direct_path": True, "use_seg_only_branch": False}
+    assert check_checkpoint_role(tmp_path / "direct", "safernav_direct") == {
+        "type": "safernav",
+        "use_direct_path": True,
+        "use_seg_only_branch": False,
+    }
     with pytest.raises(ValueError, match="use_seg_only_branch=False, expected True"):
         check_checkpoint_role(tmp_path / "direct", "safernav")
     with pytest.raises(ValueError, match="a 'safernav' checkpoint, expected 'vint'"):
@@ -78,24 +124,55 @@ def test_cli_benchmark_writes_tables_json_and_readable_plots(tmp_path, capsys):
     from lerobot_safernav.sim.cli import main
 
     out = tmp_path / "bench"
-    main(["benchmark", "--out", str(out), "--methods", "oracle,route", "--robots", "robomaster", "--envs", "te",
-          "--trials", "2", "--dynamic", "front_approach", "--dynamic-trials", "1", "--goal-at-m", "7.5", "--threads", "0"])
+    main(
+        [
+            "benchmark",
+            "--out",
+            str(out),
+            "--methods",
+            "oracle,route",
+            "--robots",
+            "robomaster",
+            "--envs",
+            "te",
+            "--trials",
+            "2",
+            "--dynamic",
+            "front_approach",
+            "--dynamic-trials",
+            "1",
+            "--goal-at-m",
+            "7.5",
+            "--threads",
+            "0",
+        ]
+    )
     printed = capsys.readouterr().out
     tables = (out / "tables.md").read_text()
     assert tables in printed
     assert "| Oracle planner (privileged) | 100 | 0.00 |" in tables  # reaches the goal, never touches a box
-    assert "| **Model** | (ii) Front-approach |" in tables and "| Oracle planner (privileged) | 0/1 |" in tables
+    assert (
+        "| **Model** | (ii) Front-approach |" in tables and "| Oracle planner (privileged) | 0/1 |" in tables
+    )
     results = json.loads((out / "results.json").read_text())
     assert len(results["episodes"]) == 2 * 2 + 2 * 1
     oracle_te = results["static"]["robomaster"]["TE"]["oracle"]
     assert oracle_te["successes"] == 2 and oracle_te["collisions_per_success"] == 0.0
-    assert 6.0 < oracle_te["distance_mean"] < 8.0 and oracle_te["time_mean"] == pytest.approx(oracle_te["distance_mean"] / 0.2, rel=0.15)
+    assert 6.0 < oracle_te["distance_mean"] < 8.0 and oracle_te["time_mean"] == pytest.approx(
+        oracle_te["distance_mean"] / 0.2, rel=0.15
+    )
     route_te = results["static"]["robomaster"]["TE"]["route"]
-    assert route_te["trials_with_collision"] >= 1 and route_te["successes"] < 2  # blind to the boxes on the route
+    assert (
+        route_te["trials_with_collision"] >= 1 and route_te["successes"] < 2
+    )  # blind to the boxes on the route
     first = results["episodes"][0]
     assert len(first["trajectory"]) == first["steps"] + 1 and first["method"] == "oracle"
     plots = sorted(p.name for p in (out / "trajectories").iterdir())
-    assert plots == ["robomaster_CY-front_approach_trial0.png", "robomaster_TE_trial0.png", "robomaster_TE_trial1.png"]
+    assert plots == [
+        "robomaster_CY-front_approach_trial0.png",
+        "robomaster_TE_trial0.png",
+        "robomaster_TE_trial1.png",
+    ]
     for png in [out / "scatter.png", *(out / "trajectories").iterdir()]:
         image = np.asarray(Image.open(png).convert("L"))
         assert min(image.shape) >= 300 and image.std() > 10  # a real picture, not a blank canvas

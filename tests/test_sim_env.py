@@ -43,7 +43,9 @@ def test_env_passes_gymnasium_env_checker_without_warnings():
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         check_env(env.unwrapped)
-    assert [str(w.message) for w in caught if "WARN" in str(w.message)] == []  # gymnasium's logger.warn prefix
+    assert [
+        str(w.message) for w in caught if "WARN" in str(w.message)
+    ] == []  # gymnasium's logger.warn prefix
     env.reset(seed=0)
     frame = env.render()
     assert frame.dtype == np.uint8 and frame.shape == (128, 518, 3)  # 3 panels of 85 + 2 gaps, x2, even
@@ -56,9 +58,14 @@ def test_trial_obstacles_go_into_the_topomap_corridor_and_the_topomap_has_none()
     walls = lambda layout: np.array([b.center for b in layout.world.boxes if b.kind == KIND_WALL])  # noqa: E731
     assert np.array_equal(walls(free), walls(test))  # same building: walls, doors, posters
     assert sum(b.kind == KIND_BOX for b in free.world.boxes) == 0
-    assert len(test.obstacle_ids) == 8 and all(test.world.box(i).ood for i in test.obstacle_ids)  # TE's 8 OOD boxes
+    assert len(test.obstacle_ids) == 8 and all(
+        test.world.box(i).ood for i in test.obstacle_ids
+    )  # TE's 8 OOD boxes
     _, other = trial_layouts(spec, obstacle_seed=8)
-    assert not np.allclose([test.world.box(i).center for i in test.obstacle_ids], [other.world.box(i).center for i in other.obstacle_ids])
+    assert not np.allclose(
+        [test.world.box(i).center for i in test.obstacle_ids],
+        [other.world.box(i).center for i in other.obstacle_ids],
+    )
     _, dynamic = trial_layouts(ScenarioSpec("cy", obstacles=False, dynamic="front_approach"), obstacle_seed=3)
     assert [b.kind for b in dynamic.world.boxes].count(KIND_ROBOT) == 1 and dynamic.obstacle_ids == []
     assert dynamic.world.box(dynamic.dynamic.object_id).kind == KIND_ROBOT
@@ -78,14 +85,16 @@ def test_topomap_nodes_are_every_six_expert_frames_and_end_at_the_goal():
 
 
 def test_step_drives_waypoint_two_through_the_pd_controller():
-    assert waypoint_command(forward_action(0.1, 0.0)) == pytest.approx((0.2, 0.0))  # 0.1 m / 0.25 s -> 0.4, clipped
+    assert waypoint_command(forward_action(0.1, 0.0)) == pytest.approx(
+        (0.2, 0.0)
+    )  # 0.1 m / 0.25 s -> 0.4, clipped
     assert waypoint_command(forward_action(0.025, 0.0)) == pytest.approx((0.1, 0.0))
     v, w = waypoint_command(forward_action(0.05, 0.05))
     assert v == pytest.approx(0.2) and w == pytest.approx(0.8)  # atan(1) / 0.25 = 3.1 -> 0.8 rad/s
     env = SaferNavCorridorEnv(**SHORT)
     env.reset(seed=0, options={"obstacle_seed": 0})
     start = env.sim.robot.pose.copy()
-    _, reward, *_ , info = env.step(forward_action(0.1, 0.0))
+    _, reward, *_, info = env.step(forward_action(0.1, 0.0))
     moved = env.sim.robot.pose - start
     assert np.hypot(*moved[:2]) == pytest.approx(0.05, abs=1e-9) and moved[2] == pytest.approx(0.0, abs=1e-12)
     assert info["path_length"] == pytest.approx(0.05) and info["time"] == 0.25
@@ -116,11 +125,15 @@ def test_driving_into_a_wall_is_one_collision_then_stuck():
     assert terminated and not truncated
     assert info["end_reason"] == "stuck" and not info["is_success"] and info["time"] == pytest.approx(10.0)
     assert info["collisions"] == 1  # pressing against the wall for seconds is one collision onset
-    assert env.sim.robot.pose[1] == pytest.approx(1.78 / 2 - 0.16, abs=0.01)  # wall face minus half the footprint length
+    assert env.sim.robot.pose[1] == pytest.approx(
+        1.78 / 2 - 0.16, abs=0.01
+    )  # wall face minus half the footprint length
 
 
 def test_privileged_subgoal_follows_vints_rule_on_true_distances():
-    task = CorridorTask(ScenarioSpec("te", obstacles=False), "robomaster", TaskSettings(goal_at_m=3.0, randomize_start=False))
+    task = CorridorTask(
+        ScenarioSpec("te", obstacles=False), "robomaster", TaskSettings(goal_at_m=3.0, randomize_start=False)
+    )
     task.reset(0, np.random.default_rng(0))
     # at the start (node 0 within 3 steps) ViNT follows node 1 and localizes there
     assert privileged_subgoal(task, 0) == (1, 1)
@@ -155,7 +168,12 @@ def test_lerobot_maps_env_observations_to_the_policy_keys():
     config = make_env_config("safernav_corridor", layout="te", goal_at_m=3.0)
     assert config.gym_id == GYM_ID
     features = env_to_policy_features(config)
-    assert features[schema.IMAGE_KEY].shape == features[schema.MASK_KEY].shape == features[schema.GOAL_IMAGE_KEY].shape == (3, 64, 85)
+    assert (
+        features[schema.IMAGE_KEY].shape
+        == features[schema.MASK_KEY].shape
+        == features[schema.GOAL_IMAGE_KEY].shape
+        == (3, 64, 85)
+    )
     assert features[schema.ACTION_KEY].shape == (20,)
     envs = config.create_envs(n_envs=1)
     vec = envs["safernav_corridor"][0]
@@ -173,16 +191,20 @@ def test_lerobot_maps_env_observations_to_the_policy_keys():
 def test_saved_policy_processors_accept_lerobot_evals_overrides(tmp_path):
     """lerobot-eval loads the policy pipeline with an override for 'rename_observations_processor';
     the loader refuses overrides for steps the saved pipeline does not have."""
+    from conftest import make_safernav_config
     from lerobot.processor import PolicyProcessorPipeline
 
-    from conftest import make_safernav_config
     from lerobot_safernav.processor_navigation import make_navigation_pre_post_processors
 
     pre, _ = make_navigation_pre_post_processors(make_safernav_config())
     pre.save_pretrained(tmp_path)
     PolicyProcessorPipeline.from_pretrained(
-        tmp_path, config_filename="policy_preprocessor.json",
-        overrides={"device_processor": {"device": "cpu"}, "rename_observations_processor": {"rename_map": {}}},
+        tmp_path,
+        config_filename="policy_preprocessor.json",
+        overrides={
+            "device_processor": {"device": "cpu"},
+            "rename_observations_processor": {"rename_map": {}},
+        },
     )
 
 
@@ -202,7 +224,9 @@ def save_random_checkpoint(path: Path) -> None:
     if not any(s.get("registry_name") == "rename_observations_processor" for s in steps["steps"]):
         # Until processor_navigation's pipeline has the step (see the test above), add the identity
         # rename that lerobot-eval overrides, so this test checks the env side of the contract.
-        steps["steps"].insert(0, {"registry_name": "rename_observations_processor", "config": {"rename_map": {}}})
+        steps["steps"].insert(
+            0, {"registry_name": "rename_observations_processor", "config": {"rename_map": {}}}
+        )
         saved.write_text(json.dumps(steps, indent=2))
 
 
@@ -212,10 +236,22 @@ def test_lerobot_eval_runs_an_episode_of_the_env(tmp_path):
     out = tmp_path / "eval"
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1", "PYTHONWARNINGS": "ignore"}
     result = subprocess.run(
-        [str(Path(sys.executable).parent / "lerobot-eval"), f"--policy.path={checkpoint}", "--env.type=safernav_corridor",
-         "--env.goal_at_m=3", "--env.episode_length=3", "--eval.n_episodes=1", "--eval.batch_size=1", "--policy.device=cpu",
-         f"--output_dir={out}"],
-        cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600,
+        [
+            str(Path(sys.executable).parent / "lerobot-eval"),
+            f"--policy.path={checkpoint}",
+            "--env.type=safernav_corridor",
+            "--env.goal_at_m=3",
+            "--env.episode_length=3",
+            "--eval.n_episodes=1",
+            "--eval.batch_size=1",
+            "--policy.device=cpu",
+            f"--output_dir={out}",
+        ],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
     )
     assert result.returncode == 0, result.stderr[-4000:]
     info = json.loads((out / "eval_info.json").read_text())

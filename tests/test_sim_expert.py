@@ -19,15 +19,23 @@ def assert_clean_run(layout, rollout, robot):
     steps = np.linalg.norm(np.diff(rollout.positions, axis=0), axis=1)
     assert steps.max() <= spec.max_linear_speed * 0.25 + 1e-6, "0.05 m per 4 Hz step at most"
     assert steps.mean() > 0.045, "the expert drives at (nearly) full speed"
-    assert np.all(np.abs(rollout.commands[:, 1]) <= spec.max_angular_speed + 1e-12) and np.all(rollout.commands[:, 0] >= 0)
+    assert np.all(np.abs(rollout.commands[:, 1]) <= spec.max_angular_speed + 1e-12) and np.all(
+        rollout.commands[:, 0] >= 0
+    )
     # Every recorded footprint is clear of every box (not only "no contact onset").
     bot = DiffDriveRobot(spec, layout.start_pose)
-    clearance = min(bot.separations(layout.world, np.array([*p, y]))[0].min() for p, y in zip(rollout.positions, rollout.yaws))
+    clearance = min(
+        bot.separations(layout.world, np.array([*p, y]))[0].min()
+        for p, y in zip(rollout.positions, rollout.yaws)
+    )
     assert clearance > 0.02
     assert 0.8 * layout.route_length < rollout.path_length < 1.05 * layout.route_length
 
 
-@pytest.mark.parametrize("make, robot", [(te_layout, "robomaster"), (cy_layout, "robomaster"), (te_layout, "turtlebot4"), (cy_layout, "locobot")])
+@pytest.mark.parametrize(
+    "make, robot",
+    [(te_layout, "robomaster"), (cy_layout, "robomaster"), (te_layout, "turtlebot4"), (cy_layout, "locobot")],
+)
 def test_expert_reaches_the_goal_without_collisions(make, robot):
     layout = make(0)
     rollout = run_expert(layout, robot, rng=0, render=False)
@@ -43,7 +51,9 @@ def test_expert_replans_around_the_moving_robot(scenario):
     assert rollout.reached_goal and rollout.collisions == 0
     assert layout.dynamic._trigger_time is not None, "the robot did move into the scene"
     # The same run blind to the robot (planning on the static map only) runs into it.
-    blind = run_expert(make_layout(scenario, 0), "robomaster", rng=0, render=False, replan_radius=None, max_steps=320)
+    blind = run_expert(
+        make_layout(scenario, 0), "robomaster", rng=0, render=False, replan_radius=None, max_steps=320
+    )
     assert blind.collisions >= 1
 
 
@@ -52,11 +62,16 @@ def test_expert_avoids_boxes_placed_on_the_route():
     layout = random_layout(0, obstacles=False, length_range=(10.0, 10.0), max_turns=0, width_range=(1.8, 1.8))
     for x, y in [(3.0, 0.1), (5.5, -0.1), (8.0, 0.05)]:
         layout.obstacle_ids.append(
-            layout.world.add_box((x, y), (0.2, 0.25), 0.0, 0.4, kind=KIND_BOX, appearance=Appearance((0.6, 0.4, 0.2)))
+            layout.world.add_box(
+                (x, y), (0.2, 0.25), 0.0, 0.4, kind=KIND_BOX, appearance=Appearance((0.6, 0.4, 0.2))
+            )
         )
     rollout = run_expert(layout, "robomaster", rng=1, render=False, steering_noise=0.0)
     assert_clean_run(layout, rollout, "robomaster")
-    near_boxes = [np.abs(rollout.positions[np.argmin(np.abs(rollout.positions[:, 0] - x)), 1] - y) for x, y in [(3.0, 0.1), (5.5, -0.1), (8.0, 0.05)]]
+    near_boxes = [
+        np.abs(rollout.positions[np.argmin(np.abs(rollout.positions[:, 0] - x)), 1] - y)
+        for x, y in [(3.0, 0.1), (5.5, -0.1), (8.0, 0.05)]
+    ]
     assert min(near_boxes) > 0.25 + inflation_radius(ROBOTS["robomaster"]) - 0.05, "passes beside each box"
 
 
@@ -64,7 +79,9 @@ def test_planned_path_keeps_the_inflation_clearance():
     world = World(Appearance((0.5, 0.5, 0.5)))
     world.add_box((0.0, 1.0), (3.0, 0.05), 0.0, 1.0, kind=KIND_BOX, appearance=world.floor)
     world.add_box((0.0, -1.0), (3.0, 0.05), 0.0, 1.0, kind=KIND_BOX, appearance=world.floor)
-    world.add_box((0.0, 0.375), (0.3, 0.575), 0.0, 1.0, kind=KIND_BOX, appearance=world.floor)  # leaves y in [-0.95, -0.2]
+    world.add_box(
+        (0.0, 0.375), (0.3, 0.575), 0.0, 1.0, kind=KIND_BOX, appearance=world.floor
+    )  # leaves y in [-0.95, -0.2]
     spec = ROBOTS["turtlebot4"]
     path = plan_path(world, (-2.5, 0.0), (2.5, 0.0), spec)
     grid = clearance_map(world)
@@ -73,18 +90,26 @@ def test_planned_path_keeps_the_inflation_clearance():
     inflation = inflation_radius(spec)
     assert -0.95 + inflation < path[np.argmin(np.abs(path[:, 0])), 1] < -0.2 - inflation, "through the gap"
     with pytest.raises(RuntimeError, match="no collision-free path"):
-        world.add_box((0.0, -0.65), (0.3, 0.3), 0.0, 1.0, kind=KIND_BOX, appearance=world.floor)  # leaves 0.15 m
+        world.add_box(
+            (0.0, -0.65), (0.3, 0.3), 0.0, 1.0, kind=KIND_BOX, appearance=world.floor
+        )  # leaves 0.15 m
         plan_path(world, (-2.5, 0.0), (2.5, 0.0), spec)
 
 
 def test_expert_frames_are_the_rendered_views_of_its_poses():
     layout = random_layout(3, length_range=(8.0, 8.5))
     rollout = run_expert(layout, "turtlebot4", rng=3, height=32, width=40)
-    assert rollout.rgb.shape == (rollout.num_frames, 32, 40, 3) and rollout.traversable.shape == (rollout.num_frames, 32, 40)
+    assert rollout.rgb.shape == (rollout.num_frames, 32, 40, 3) and rollout.traversable.shape == (
+        rollout.num_frames,
+        32,
+        40,
+    )
     renderer = Renderer(ROBOTS["turtlebot4"].camera, 32, 40)
     for t in (0, rollout.num_frames // 2, rollout.num_frames - 1):
         frame = renderer.render(layout.world, (*rollout.positions[t], rollout.yaws[t]))
-        assert np.array_equal(frame.traversable, rollout.traversable[t]) and np.array_equal(frame.rgb, rollout.rgb[t])
+        assert np.array_equal(frame.traversable, rollout.traversable[t]) and np.array_equal(
+            frame.rgb, rollout.rgb[t]
+        )
 
 
 def test_generated_dataset_matches_re_rendered_frames(tmp_path):
@@ -94,8 +119,15 @@ def test_generated_dataset_matches_re_rendered_frames(tmp_path):
 
     root = tmp_path / "sim"
     generate_dataset(
-        root, "local/sim_test", num_episodes=2, obstacles=True, seed=0, height=32, width=40,
-        layout_kwargs={"length_range": (8.0, 8.5)}, progress=False,
+        root,
+        "local/sim_test",
+        num_episodes=2,
+        obstacles=True,
+        seed=0,
+        height=32,
+        width=40,
+        layout_kwargs={"length_range": (8.0, 8.5)},
+        progress=False,
     )
     sidecar = load_sidecar(root)
     dataset = LeRobotDataset("local/sim_test", root=root)
@@ -119,7 +151,9 @@ def test_generated_dataset_matches_re_rendered_frames(tmp_path):
             if t % 7 == 0 or t == entry["num_frames"] - 1:
                 frame = renderer.render(layout.world, pose)
                 assert np.array_equal(schema.image_to_mask(item[schema.MASK_KEY].numpy()), frame.traversable)
-                stored_rgb = np.round(item[schema.IMAGE_KEY].numpy().transpose(1, 2, 0) * 255).astype(np.uint8)
+                stored_rgb = np.round(item[schema.IMAGE_KEY].numpy().transpose(1, 2, 0) * 255).astype(
+                    np.uint8
+                )
                 assert np.array_equal(stored_rgb, frame.rgb)
         poses = np.array(poses)
         assert np.linalg.norm(poses[-1, :2] - layout.goal) < 0.15
@@ -134,8 +168,20 @@ def test_obstacle_free_dataset_has_no_boxes(tmp_path):
     from lerobot_safernav.sim.datagen import generate_dataset, load_sidecar
 
     dataset = generate_dataset(
-        tmp_path / "free", "local/sim_free", num_episodes=1, obstacles=False, robot="locobot", seed=5, height=24, width=32,
-        layout_kwargs={"length_range": (8.0, 8.5)}, progress=False,
+        tmp_path / "free",
+        "local/sim_free",
+        num_episodes=1,
+        obstacles=False,
+        robot="locobot",
+        seed=5,
+        height=24,
+        width=32,
+        layout_kwargs={"length_range": (8.0, 8.5)},
+        progress=False,
     )
     entry = load_sidecar(tmp_path / "free")["episodes"][0]
-    assert entry["num_boxes"] == 0 and entry["robot"] == "locobot" and dataset.num_frames == entry["num_frames"] >= 30
+    assert (
+        entry["num_boxes"] == 0
+        and entry["robot"] == "locobot"
+        and dataset.num_frames == entry["num_frames"] >= 30
+    )

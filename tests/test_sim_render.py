@@ -13,7 +13,16 @@ from lerobot_safernav.sim.render import (
     render_frame,
     rotate_rays_to_world,
 )
-from lerobot_safernav.sim.world import FLOOR_ID, KIND_BOX, KIND_WALL, SKY_ID, Appearance, World, cy_layout, te_layout
+from lerobot_safernav.sim.world import (
+    FLOOR_ID,
+    KIND_BOX,
+    KIND_WALL,
+    SKY_ID,
+    Appearance,
+    World,
+    cy_layout,
+    te_layout,
+)
 
 
 def empty_world(ceiling=None) -> World:
@@ -27,7 +36,12 @@ def row_of(y_img: float, focal: float, height: int) -> float:
 
 @pytest.mark.parametrize(
     "size, x_offset, robot_pose",
-    [((64, 85), 0.0, (0.0, 0.0, 0.0)), ((120, 160), 0.0, (0.0, 0.0, 0.0)), ((64, 85), 0.07, (3.0, -1.0, 2.2)), ((64, 85), -0.06, (-1.0, 4.0, -0.9))],
+    [
+        ((64, 85), 0.0, (0.0, 0.0, 0.0)),
+        ((120, 160), 0.0, (0.0, 0.0, 0.0)),
+        ((64, 85), 0.07, (3.0, -1.0, 2.2)),
+        ((64, 85), -0.06, (-1.0, 4.0, -0.9)),
+    ],
 )
 def test_box_straight_ahead_covers_the_projected_rectangle(size, x_offset, robot_pose):
     height, width = size
@@ -37,8 +51,12 @@ def test_box_straight_ahead_covers_the_projected_rectangle(size, x_offset, robot
     x, y, yaw = robot_pose
     ahead = x_offset + distance + box_depth / 2  # box centre, straight ahead of the robot
     box_id = world.add_box(
-        (x + ahead * np.cos(yaw), y + ahead * np.sin(yaw)), (box_depth / 2, box_width / 2), yaw, box_height,
-        kind=KIND_BOX, appearance=Appearance((1, 0, 0)),
+        (x + ahead * np.cos(yaw), y + ahead * np.sin(yaw)),
+        (box_depth / 2, box_width / 2),
+        yaw,
+        box_height,
+        kind=KIND_BOX,
+        appearance=Appearance((1, 0, 0)),
     )
     frame = Renderer(camera, height, width).render(world, robot_pose)
     f = camera.focal_px(width)
@@ -58,7 +76,13 @@ def test_box_straight_ahead_covers_the_projected_rectangle(size, x_offset, robot
     below_horizon = ii > height / 2
     assert np.array_equal(frame.traversable, below_horizon & ~inside)
     # The camera's own projection of the box corners agrees with the rendered rectangle.
-    corners = camera.project(np.array([[x_offset + distance, box_width / 2, box_height], [x_offset + distance, -box_width / 2, 0.0]]), height, width)
+    corners = camera.project(
+        np.array(
+            [[x_offset + distance, box_width / 2, box_height], [x_offset + distance, -box_width / 2, 0.0]]
+        ),
+        height,
+        width,
+    )
     assert np.allclose(corners[:, 0], [col_lo, col_hi]) and np.allclose(corners[:, 1], [row_top, row_bottom])
 
 
@@ -75,7 +99,9 @@ def test_floor_only_rows_below_the_horizon_are_traversable(pitch_deg):
     assert abs(first_floor_row - horizon_row) <= 1
     assert per_row[:first_floor_row].sum() == 0 and per_row[first_floor_row:].all()
     assert np.array_equal(frame.object_id == FLOOR_ID, frame.traversable)
-    assert np.all(frame.object_id[~frame.traversable] == SKY_ID) and np.all(np.isinf(frame.depth[~frame.traversable]))
+    assert np.all(frame.object_id[~frame.traversable] == SKY_ID) and np.all(
+        np.isinf(frame.depth[~frame.traversable])
+    )
 
 
 def test_floor_depth_equals_the_analytic_range():
@@ -108,7 +134,12 @@ def test_rays_and_projection_invert_each_other(robot):
     jj, ii = np.meshgrid(np.arange(width) + 0.5, np.arange(height) + 0.5)
     assert np.allclose(pixels[..., 0], jj, atol=1e-6) and np.allclose(pixels[..., 1], ii, atol=1e-6)
     # The horizontal field of view: the outermost pixel edges on the middle row look hfov/2 sideways.
-    edge = camera.project(origin + np.array([[np.cos(np.radians(camera.hfov_deg / 2)), np.sin(np.radians(camera.hfov_deg / 2)), 0.0]]), height, width)
+    edge = camera.project(
+        origin
+        + np.array([[np.cos(np.radians(camera.hfov_deg / 2)), np.sin(np.radians(camera.hfov_deg / 2)), 0.0]]),
+        height,
+        width,
+    )
     assert edge[0, 0] == pytest.approx(0.0, abs=1e-6)
 
 
@@ -128,12 +159,17 @@ def test_windowed_caster_equals_brute_force(robot):
     layout = cy_layout(3)
     renderer = Renderer(ROBOTS[robot].camera, 48, 64)
     rng = np.random.default_rng(0)
-    along_route = [[*point_at_arclength(layout.route, s)[0] + rng.uniform(-0.5, 0.5, 2), rng.uniform(-np.pi, np.pi)] for s in rng.uniform(0, 24, 12)]
+    along_route = [
+        [*point_at_arclength(layout.route, s)[0] + rng.uniform(-0.5, 0.5, 2), rng.uniform(-np.pi, np.pi)]
+        for s in rng.uniform(0, 24, 12)
+    ]
     for pose in [[4.0, -3.0, -np.pi / 2 + 0.3], [3.6, -9.0, -np.pi / 2 - 0.6], [1.0, 0.0, 2.5], *along_route]:
         origin, yaw = np.array([pose[0], pose[1], renderer.camera.height_m]), pose[2]
         origin[:2] += renderer.camera.x_offset_m * np.array([np.cos(yaw), np.sin(yaw)])
         dirs = rotate_rays_to_world(renderer.robot_rays_by_column, yaw)
-        t_fast, i_fast, _ = (a.reshape(-1) for a in cast_boxes_windowed(origin, dirs, renderer.rays, layout.world.arrays, yaw))
+        t_fast, i_fast, _ = (
+            a.reshape(-1) for a in cast_boxes_windowed(origin, dirs, renderer.rays, layout.world.arrays, yaw)
+        )
         t_ref, i_ref, _ = cast_boxes(origin, dirs.reshape(-1, 3), layout.world.arrays)
         assert np.array_equal(np.isfinite(t_fast), np.isfinite(t_ref))
         hit = np.isfinite(t_ref)

@@ -89,7 +89,9 @@ def test_grazing_a_wall_turning_away_and_back_counts_two(contact_model):
             assert min_separation(robot, world) >= 0.0, "never penetrates"
             if result.in_contact == until_contact:
                 return
-        raise AssertionError(f"no {'contact' if until_contact else 'release'} within {max_steps} steps: {trace}")
+        raise AssertionError(
+            f"no {'contact' if until_contact else 'release'} within {max_steps} steps: {trace}"
+        )
 
     drive(0.3, until_contact=True)  # veer left into the wall
     for _ in range(3):  # keep pushing: still the same contact

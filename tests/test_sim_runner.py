@@ -19,14 +19,22 @@ from lerobot_safernav.sim.adapters import (
     RouteFollowerAdapter,
 )
 from lerobot_safernav.sim.camera import get_robot
-from lerobot_safernav.sim.care import CARE_PARAMS, care_correct, correction_angle, obstacle_points, rotate_waypoints
+from lerobot_safernav.sim.care import (
+    CARE_PARAMS,
+    care_correct,
+    correction_angle,
+    obstacle_points,
+    rotate_waypoints,
+)
 from lerobot_safernav.sim.env import CorridorTask, ScenarioSpec, TaskSettings
 from lerobot_safernav.sim.geometry import project_to_polyline
 from lerobot_safernav.sim.render import Renderer
 from lerobot_safernav.sim.runner import run_episode
 from lerobot_safernav.sim.world import KIND_BOX, Appearance, make_layout
 
-STRAIGHT = ScenarioSpec("random", obstacles=False, layout_kwargs=(("length_range", (6.0, 6.0)), ("max_turns", 0)))
+STRAIGHT = ScenarioSpec(
+    "random", obstacles=False, layout_kwargs=(("length_range", (6.0, 6.0)), ("max_turns", 0))
+)
 
 
 @pytest.fixture
@@ -46,7 +54,9 @@ class ImageMatchModel(nn.Module):
 
     def __init__(self, scale: float):
         super().__init__()
-        self.scale = nn.Parameter(torch.tensor(scale), requires_grad=False)  # (the Navigator reads device/dtype off it)
+        self.scale = nn.Parameter(
+            torch.tensor(scale), requires_grad=False
+        )  # (the Navigator reads device/dtype off it)
 
     def encode_observations(self, rgb):
         return rgb.flatten(1)[:, :4]
@@ -77,8 +87,15 @@ class ImageMatchPolicy(nn.Module):
     def __init__(self, scale: float):
         super().__init__()
         self.model = ImageMatchModel(scale)
-        self.config = SimpleNamespace(context_size=5, fps=4, metric_waypoint_spacing=0.05, image_height=64, image_width=85, device="cpu",
-                                      uses_masks=False)
+        self.config = SimpleNamespace(
+            context_size=5,
+            fps=4,
+            metric_waypoint_spacing=0.05,
+            image_height=64,
+            image_width=85,
+            device="cpu",
+            uses_masks=False,
+        )
 
     def reset(self):
         pass
@@ -97,12 +114,16 @@ def test_topomap_localization_picks_the_right_node_on_a_straight_corridor():
     task = CorridorTask(STRAIGHT, "robomaster", TaskSettings(randomize_start=False))
     task.reset(11, np.random.default_rng(0))
     policy = ImageMatchPolicy(calibrated_scale(task.recorded.topomap))
-    adapter = PolicyAdapter(policy, "image-match", LocalizationSettings(encoder_backend="eager"))  # its own split API
+    adapter = PolicyAdapter(
+        policy, "image-match", LocalizationSettings(encoder_backend="eager")
+    )  # its own split API
     result = run_episode(task, adapter, obstacle_seed=11, start_seed=0)
     assert result.success and result.end_reason == "goal_node" and result.collisions == 0
     arcs = task.recorded.node_arcs
     seen_from = result.trajectory[: len(result.closest_nodes)]  # the pose at each decision
-    true_nearest = np.array([np.argmin(np.abs(arcs - project_to_polyline(task.layout.route, pose[:2])[0])) for pose in seen_from])
+    true_nearest = np.array(
+        [np.argmin(np.abs(arcs - project_to_polyline(task.layout.route, pose[:2])[0])) for pose in seen_from]
+    )
     # ViNT localizes at the nearest node, or at the next one once the nearest is within 3 steps;
     # an image-difference distance is right most of the time and never far off
     offset = result.closest_nodes - true_nearest
@@ -138,8 +159,18 @@ class ClaimAtOnce(Adapter):
 
 
 def test_episodes_end_stuck_at_timeout_or_on_a_false_goal_claim():
-    stuck = run_episode(CorridorTask(STRAIGHT, "robomaster", TaskSettings(stuck_seconds=5.0)), Spin(), obstacle_seed=11, start_seed=0)
-    assert stuck.end_reason == "stuck" and stuck.time == pytest.approx(5.0) and stuck.path_length == 0.0 and not stuck.success
+    stuck = run_episode(
+        CorridorTask(STRAIGHT, "robomaster", TaskSettings(stuck_seconds=5.0)),
+        Spin(),
+        obstacle_seed=11,
+        start_seed=0,
+    )
+    assert (
+        stuck.end_reason == "stuck"
+        and stuck.time == pytest.approx(5.0)
+        and stuck.path_length == 0.0
+        and not stuck.success
+    )
     short = TaskSettings(timeout_factor=0.1, stuck_seconds=100.0)
     task = CorridorTask(STRAIGHT, "robomaster", short)
     timeout = run_episode(task, Spin(), obstacle_seed=11, start_seed=0)
@@ -153,7 +184,14 @@ def box_ahead_depth(robot="robomaster", lateral=0.2, distance=0.8):
     centre and ``lateral`` to the left."""
     layout = make_layout("random", 3, obstacles=False, length_range=(6.0, 6.0), max_turns=0)
     x, y, _ = layout.start_pose
-    layout.world.add_box((x + distance + 0.1, y + lateral), (0.1, 0.1), 0.0, 0.4, kind=KIND_BOX, appearance=Appearance((0.8, 0.2, 0.2)))
+    layout.world.add_box(
+        (x + distance + 0.1, y + lateral),
+        (0.1, 0.1),
+        0.0,
+        0.4,
+        kind=KIND_BOX,
+        appearance=Appearance((0.8, 0.2, 0.2)),
+    )
     spec = get_robot(robot)
     return Renderer(spec.camera, 64, 85).render(layout.world, layout.start_pose).depth, spec
 
@@ -183,8 +221,14 @@ def test_care_rotates_the_trajectory_away_clipped_to_45_degrees():
 
 
 def test_care_uses_each_robots_published_parameters():
-    assert CARE_PARAMS["robomaster"].safety_margin == -0.1 and CARE_PARAMS["robomaster"].proximity_threshold == 1.0
-    assert CARE_PARAMS["turtlebot4"].safety_margin == 0.2 and CARE_PARAMS["turtlebot4"].proximity_threshold == 1.2
+    assert (
+        CARE_PARAMS["robomaster"].safety_margin == -0.1
+        and CARE_PARAMS["robomaster"].proximity_threshold == 1.0
+    )
+    assert (
+        CARE_PARAMS["turtlebot4"].safety_margin == 0.2
+        and CARE_PARAMS["turtlebot4"].proximity_threshold == 1.2
+    )
     assert CARE_PARAMS["locobot"].safety_margin == 0.05 and CARE_PARAMS["locobot"].proximity_threshold == 1.0
 
 
@@ -193,13 +237,23 @@ def test_safernav_blends_and_care_corrects_in_closed_loop(one_thread):
 
     settings = TaskSettings(goal_at_m=3.0, timeout_factor=0.05)  # 3 steps
     safernav = random_policy("safernav", metric_waypoint_spacing=0.05)
-    safernav = run_episode(CorridorTask(ScenarioSpec("te"), "robomaster", settings), PolicyAdapter(safernav, "safernav"),
-                           obstacle_seed=0, start_seed=0)
+    safernav = run_episode(
+        CorridorTask(ScenarioSpec("te"), "robomaster", settings),
+        PolicyAdapter(safernav, "safernav"),
+        obstacle_seed=0,
+        start_seed=0,
+    )
     assert 1 <= len(safernav.gammas) <= 3 and np.all((safernav.gammas >= 0) & (safernav.gammas <= 0.3))
     vint = random_policy("vint", metric_waypoint_spacing=0.05)
-    care = run_episode(CorridorTask(ScenarioSpec("te"), "robomaster", settings), CareAdapter(vint, "vint+care", "robomaster"),
-                       obstacle_seed=0, start_seed=0)
-    assert len(care.corrections) >= 1 and np.all(np.abs(care.corrections[~np.isnan(care.corrections)]) <= np.pi / 4 + 1e-9)
+    care = run_episode(
+        CorridorTask(ScenarioSpec("te"), "robomaster", settings),
+        CareAdapter(vint, "vint+care", "robomaster"),
+        obstacle_seed=0,
+        start_seed=0,
+    )
+    assert len(care.corrections) >= 1 and np.all(
+        np.abs(care.corrections[~np.isnan(care.corrections)]) <= np.pi / 4 + 1e-9
+    )
     assert np.all(np.isnan(care.gammas))  # vint: no blending
 
 
@@ -229,7 +283,9 @@ def test_privileged_runner_mode_drives_exactly_like_lerobot_eval_in_the_env(one_
     task = CorridorTask(ScenarioSpec("te"), "robomaster", TaskSettings(goal_at_m=3.0, timeout_factor=0.1))
     result = run_episode(task, PolicyAdapter(policy, "vint", privileged=True), obstacle_seed=5, start_seed=0)
     assert result.end_reason == info["end_reason"] and result.steps == env.sim.steps >= 1
-    assert result.path_length > 0.1 or np.ptp(result.trajectory[:, 2]) > 0.1  # the robot moved: not a vacuous match
+    assert (
+        result.path_length > 0.1 or np.ptp(result.trajectory[:, 2]) > 0.1
+    )  # the robot moved: not a vacuous match
     # two computations of the same network (full forward vs incremental encoding, 1e-5 apart)
     assert np.allclose(result.trajectory, np.array(env.sim.trace.poses), atol=1e-4)
 
@@ -243,12 +299,25 @@ def test_batched_trials_equal_separate_runs(one_thread):
     policy = random_policy("safernav", metric_waypoint_spacing=0.05)
     settings = TaskSettings(goal_at_m=3.0, timeout_factor=0.3)
     trials = [(0, 0, 0), (7, 3, 1)]
-    separate = [run_episode(CorridorTask(ScenarioSpec("te"), "robomaster", settings), PolicyAdapter(policy, "safernav"),
-                            obstacle_seed=o, start_seed=s, trial=t) for o, s, t in trials]
-    batched = run_episodes([CorridorTask(ScenarioSpec("te"), "robomaster", settings) for _ in trials],
-                           [PolicyAdapter(policy, "safernav") for _ in trials], trials)
+    separate = [
+        run_episode(
+            CorridorTask(ScenarioSpec("te"), "robomaster", settings),
+            PolicyAdapter(policy, "safernav"),
+            obstacle_seed=o,
+            start_seed=s,
+            trial=t,
+        )
+        for o, s, t in trials
+    ]
+    batched = run_episodes(
+        [CorridorTask(ScenarioSpec("te"), "robomaster", settings) for _ in trials],
+        [PolicyAdapter(policy, "safernav") for _ in trials],
+        trials,
+    )
     assert [r.trial for r in batched] == [0, 1]
-    assert separate[0].steps != separate[1].steps or not np.allclose(separate[0].trajectory, separate[1].trajectory)
+    assert separate[0].steps != separate[1].steps or not np.allclose(
+        separate[0].trajectory, separate[1].trajectory
+    )
     for one, together in zip(separate, batched):
         assert together.end_reason == one.end_reason and together.steps == one.steps >= 5
         np.testing.assert_allclose(together.trajectory, one.trajectory, atol=1e-5)
@@ -257,7 +326,10 @@ def test_batched_trials_equal_separate_runs(one_thread):
 
 
 def nan_heads(z, seg_tokens=None):
-    return NavigationOutput(distance=torch.full((z.shape[0], 1), float("nan")), action=torch.full((z.shape[0], 5, 4), float("nan")))
+    return NavigationOutput(
+        distance=torch.full((z.shape[0], 1), float("nan")),
+        action=torch.full((z.shape[0], 5, 4), float("nan")),
+    )
 
 
 def test_a_policy_giving_nan_ends_the_trial_as_policy_nan(one_thread):
@@ -265,8 +337,12 @@ def test_a_policy_giving_nan_ends_the_trial_as_policy_nan(one_thread):
 
     policy = random_policy("vint", metric_waypoint_spacing=0.05)
     policy.model.heads = nan_heads  # a broken checkpoint
-    result = run_episode(CorridorTask(ScenarioSpec("te"), "robomaster", TaskSettings(goal_at_m=3.0)), PolicyAdapter(policy, "vint"),
-                         obstacle_seed=0, start_seed=0)
+    result = run_episode(
+        CorridorTask(ScenarioSpec("te"), "robomaster", TaskSettings(goal_at_m=3.0)),
+        PolicyAdapter(policy, "vint"),
+        obstacle_seed=0,
+        start_seed=0,
+    )
     assert result.end_reason == "policy_nan" and result.steps == 0 and not result.success
 
 

@@ -15,7 +15,9 @@ def test_wilson_interval_matches_the_formula_and_stays_in_the_unit_interval():
         centre = (p + z * z / (2 * n)) / (1 + z * z / n)
         half = z / (1 + z * z / n) * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
         low, high = wilson_interval(k, n)
-        assert low == pytest.approx(max(0.0, centre - half), abs=1e-12) and high == pytest.approx(min(1.0, centre + half), abs=1e-12)
+        assert low == pytest.approx(max(0.0, centre - half), abs=1e-12) and high == pytest.approx(
+            min(1.0, centre + half), abs=1e-12
+        )
         assert 0.0 <= low <= p <= high <= 1.0
     assert wilson_interval(0, 10)[0] == 0.0 and wilson_interval(0, 10)[1] == pytest.approx(0.2775, abs=1e-4)
     assert wilson_interval(10, 10)[1] == 1.0 and wilson_interval(10, 10)[0] == pytest.approx(0.7225, abs=1e-4)
@@ -29,14 +31,16 @@ def test_bootstrap_interval_is_reproducible_and_brackets_the_mean():
     low, high = bootstrap_mean_interval(values, seed=3)
     assert (low, high) == bootstrap_mean_interval(values, seed=3)
     assert low < np.mean(values) < high
-    assert 0.0 <= low and high <= 5.0
+    assert low >= 0.0 and high <= 5.0
     assert bootstrap_mean_interval([2, 2, 2]) == (2.0, 2.0)  # no spread, no interval width
     assert all(math.isnan(v) for v in bootstrap_mean_interval([]))
 
 
 def test_spl_by_hand():
     # success with a 10 % detour, failure, success on the shortest path
-    assert spl([True, False, True], [10.0, 8.0, 5.0], [11.0, 3.0, 5.0]) == pytest.approx((10 / 11 + 0 + 1) / 3)
+    assert spl([True, False, True], [10.0, 8.0, 5.0], [11.0, 3.0, 5.0]) == pytest.approx(
+        (10 / 11 + 0 + 1) / 3
+    )
     assert spl([True], [4.0], [3.5]) == pytest.approx(1.0)  # shorter than the reference: capped at 1
     with pytest.raises(ValueError, match="one entry per trial"):
         spl([True], [1.0, 2.0], [1.0])

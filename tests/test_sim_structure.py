@@ -62,7 +62,9 @@ def test_no_two_modules_import_each_other():
     modules = module_names()
     assert "lerobot_safernav.sim.planning" in modules and "lerobot_safernav.sim.world" in modules
     graph = {name: imported_modules(name, modules) for name in modules}
-    mutual = sorted({tuple(sorted((a, b))) for a, targets in graph.items() for b in targets if a in graph.get(b, ())})
+    mutual = sorted(
+        {tuple(sorted((a, b))) for a, targets in graph.items() for b in targets if a in graph.get(b, ())}
+    )
     assert not mutual, "modules importing each other: " + "; ".join(f"{a} <-> {b}" for a, b in mutual)
 
 
@@ -104,9 +106,13 @@ def test_plan_path_raises_no_path_error_for_a_blocked_corridor():
 
 def test_replanning_tracker_waits_while_the_moving_box_blocks_the_way():
     world = closed_corridor()
-    box_id = world.add_box((3.0, 0.0), (0.2, 0.8), 0.0, 0.5, kind=KIND_BOX, appearance=Appearance((0.9, 0.1, 0.1)))
+    box_id = world.add_box(
+        (3.0, 0.0), (0.2, 0.8), 0.0, 0.5, kind=KIND_BOX, appearance=Appearance((0.9, 0.1, 0.1))
+    )
     spec = get_robot("robomaster")
-    planner = ReplanningTracker(clearance_map(world, ignore_ids=[box_id]), START, GOAL, spec, inflation_radius(spec))
+    planner = ReplanningTracker(
+        clearance_map(world, ignore_ids=[box_id]), START, GOAL, spec, inflation_radius(spec)
+    )
     pose = np.array([0.4, 0.0, 0.0])
     first = planner.tracker
     planner.observe(world.box(box_id), pose[:2])  # 2.6 m away: not near enough to re-plan

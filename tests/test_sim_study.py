@@ -22,14 +22,23 @@ def test_training_log_steps_are_counted_across_a_resume(tmp_path):
         "INFO step:1K smpl:16K ep:16 epch:0.07 loss:0.7 grdn:4.7 lr:3.2e-04 updt_s:2.7 data_s:0.06 loss_dist:120.0 loss_action:0.3\n"
     )
     rows = read_training_log(log)
-    assert [r["step"] for r in rows] == [25, 50, 75, 100]  # "1K" is step 100 here; the resumed 75 replaces the first
-    assert rows[2]["loss"] == 0.8 and rows[0]["lr"] == pytest.approx(6.5e-05) and rows[3]["loss_action"] == 0.3
+    assert [r["step"] for r in rows] == [
+        25,
+        50,
+        75,
+        100,
+    ]  # "1K" is step 100 here; the resumed 75 replaces the first
+    assert (
+        rows[2]["loss"] == 0.8 and rows[0]["lr"] == pytest.approx(6.5e-05) and rows[3]["loss_action"] == 0.3
+    )
 
 
 def test_stages_run_in_order_write_markers_and_are_skipped_once_done(tmp_path, monkeypatch):
     calls = []
     for stage in STAGES:
-        monkeypatch.setattr(Study, f"stage_{stage}", lambda self, stage=stage: calls.append(stage) or {"ran": stage})
+        monkeypatch.setattr(
+            Study, f"stage_{stage}", lambda self, stage=stage: calls.append(stage) or {"ran": stage}
+        )
     run_study("demo", tmp_path / "out", tmp_path / "work")
     assert calls == list(STAGES)
     marker = json.loads((tmp_path / "work" / "vint" / "done.json").read_text())
@@ -62,7 +71,9 @@ def test_an_interrupted_training_stage_resumes_from_its_last_checkpoint(tmp_path
     (last / "training_state").mkdir()
     (last / "training_state" / "training_step.json").write_text('{"step": 20}')
     study._train("vint", {"type": "vint"}, "data_free", 40)
-    assert "--resume=true" in commands[1] and any("checkpoints/last/pretrained_model/train_config.json" in c for c in commands[1])
+    assert "--resume=true" in commands[1] and any(
+        "checkpoints/last/pretrained_model/train_config.json" in c for c in commands[1]
+    )
     log = (tmp_path / "work" / "vint" / "train.log").read_text()
     assert "# start step 20" in log and log.count("# log_freq 1") == 2
 
@@ -72,10 +83,16 @@ def episode(method, env, success, collisions):
 
 
 def test_gate_g4_needs_as_many_goals_and_a_third_of_the_collisions():
-    episodes = ([episode("vint", "TE", True, 3), episode("vint", "CY", False, 3)]
-                + [episode("safernav", "TE", True, 1), episode("safernav", "CY", True, 0)]
-                + [episode("vint", "CY-front_approach", False, 9)])  # dynamic runs are not pooled
-    assert pooled(episodes, "vint") == {"trials": 3, "goal_rate": pytest.approx(1 / 3), "collisions_per_run": 5.0}
+    episodes = (
+        [episode("vint", "TE", True, 3), episode("vint", "CY", False, 3)]
+        + [episode("safernav", "TE", True, 1), episode("safernav", "CY", True, 0)]
+        + [episode("vint", "CY-front_approach", False, 9)]
+    )  # dynamic runs are not pooled
+    assert pooled(episodes, "vint") == {
+        "trials": 3,
+        "goal_rate": pytest.approx(1 / 3),
+        "collisions_per_run": 5.0,
+    }
     lines, verdicts = gate_lines(None, {"episodes": episodes})
     assert verdicts == {"g4": True}  # 100 % >= 50 %, 0.5 <= 3 / 3
     episodes[3]["collisions"] = 2  # 1.5 > 1.0

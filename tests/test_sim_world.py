@@ -3,7 +3,12 @@
 import numpy as np
 import pytest
 
-from lerobot_safernav.sim.geometry import point_at_arclength, points_to_rect_distance, polyline_arclengths, project_to_polyline
+from lerobot_safernav.sim.geometry import (
+    point_at_arclength,
+    points_to_rect_distance,
+    polyline_arclengths,
+    project_to_polyline,
+)
 from lerobot_safernav.sim.world import (
     KIND_BOX,
     KIND_ROBOT,
@@ -37,7 +42,9 @@ def wall_clearance(layout, arcs) -> np.ndarray:
 
 
 def obstacle_arcs(layout) -> np.ndarray:
-    return np.array([project_to_polyline(layout.route, layout.world.box(i).center)[0] for i in layout.obstacle_ids])
+    return np.array(
+        [project_to_polyline(layout.route, layout.world.box(i).center)[0] for i in layout.obstacle_ids]
+    )
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
@@ -106,7 +113,9 @@ def test_random_layouts_cover_the_training_ranges():
     assert set(turns) == {0, 1, 2}
     assert boxes.min() >= 0 and boxes.max() <= 13 and len(set(boxes)) > 5
     for lay in layouts:
-        assert set(np.abs(np.diff(np.degrees(np.arctan2(*np.diff(lay.route, axis=0).T[::-1]))) % 180)) <= {90.0}
+        assert set(np.abs(np.diff(np.degrees(np.arctan2(*np.diff(lay.route, axis=0).T[::-1]))) % 180)) <= {
+            90.0
+        }
         assert all(min_lateral_gap(lay, i) >= MIN_GAP - 1e-9 for i in lay.obstacle_ids)
     assert all(len(random_layout(s, obstacles=False).obstacle_ids) == 0 for s in range(5))
     # Same seed, same layout.
@@ -129,7 +138,10 @@ def test_corner_appear_robot_waits_then_enters_the_path():
     centers = [dyn.update(world, 10 + t, (*ego_near, 0.0))[0] for t in np.arange(0, 20, 0.25)]
     steps = np.linalg.norm(np.diff(centers, axis=0), axis=1)
     assert steps.max() <= dyn.speed * 0.25 + 1e-9
-    assert np.allclose(centers[-1], dyn.stop) and abs(project_to_polyline(layout.route, dyn.stop)[1]) <= 0.15 + 1e-9
+    assert (
+        np.allclose(centers[-1], dyn.stop)
+        and abs(project_to_polyline(layout.route, dyn.stop)[1]) <= 0.15 + 1e-9
+    )
     assert np.allclose(world.box(dyn.object_id).center, dyn.stop), "the world sees the moved box"
 
 
@@ -148,7 +160,10 @@ def test_front_approach_robot_drives_head_on_and_stops_before_the_ego():
     assert abs(np.cos(yaw - heading) + 1) < 1e-9, "facing the ego robot"
     # Replaying the same ego trajectory gives the same motion.
     dyn.reset(world)
-    again = [project_to_polyline(layout.route, dyn.update(world, t, (*ego_xy, heading))[0])[0] for t in np.arange(0, 120, 0.25)]
+    again = [
+        project_to_polyline(layout.route, dyn.update(world, t, (*ego_xy, heading))[0])[0]
+        for t in np.arange(0, 120, 0.25)
+    ]
     assert np.allclose(arcs, again)
 
 

@@ -81,7 +81,9 @@ def shapes_without(state_dict: dict[str, torch.Tensor], patterns: Iterable[str])
 
 def assert_bit_identical(actual: dict[str, torch.Tensor], expected: dict[str, torch.Tensor]) -> None:
     assert sorted(actual) == sorted(expected)
-    different = [k for k in expected if actual[k].dtype != expected[k].dtype or not torch.equal(actual[k], expected[k])]
+    different = [
+        k for k in expected if actual[k].dtype != expected[k].dtype or not torch.equal(actual[k], expected[k])
+    ]
     assert different == []
 
 
@@ -107,14 +109,24 @@ def test_released_format_loads_without_vint_code(
     assert len(state_dict) == RELEASED_NUM_TENSORS == 799
     assert not any(k.startswith("module.") for k in state_dict)
     assert_bit_identical(state_dict, released["originals"][variant])
-    assert sum(v.numel() for k, v in state_dict.items() if not k.endswith(("running_mean", "running_var", "num_batches_tracked", "pos_enc"))) == 29_662_397
+    assert (
+        sum(
+            v.numel()
+            for k, v in state_dict.items()
+            if not k.endswith(("running_mean", "running_var", "num_batches_tracked", "pos_enc"))
+        )
+        == 29_662_397
+    )
 
 
 def test_released_format_other_entries_become_stubs(
     released: dict[str, object], foreign_packages_unimportable: None
 ) -> None:
     checkpoint = torch.load(
-        released["paths"]["data_parallel"], map_location="cpu", weights_only=False, pickle_module=stubbing_pickle_module()
+        released["paths"]["data_parallel"],
+        map_location="cpu",
+        weights_only=False,
+        pickle_module=stubbing_pickle_module(),
     )
 
     assert sorted(checkpoint) == ["avg_total_test_loss", "epoch", "model", "optimizer", "scheduler"]
@@ -220,7 +232,9 @@ def test_not_a_checkpoint_is_named(tmp_path: Path) -> None:
 # --------------------------------------------------------------------------- matching
 
 
-def test_match_accounts_for_every_tensor(released: dict[str, object], caplog: pytest.LogCaptureFixture) -> None:
+def test_match_accounts_for_every_tensor(
+    released: dict[str, object], caplog: pytest.LogCaptureFixture
+) -> None:
     source = released["originals"]["plain"]
     expected = shapes_without(source, KNOWN_UNUSED_VINT_KEYS)
     sa_layer = sum(k.startswith("decoder.sa_layer.") for k in source)
@@ -256,13 +270,19 @@ def test_two_layer_checkpoint_names_every_missing_layer_tensor(released: dict[st
     with pytest.raises(CheckpointMismatchError) as error:
         match_state_dict(source, four_layer_shapes, source_name=str(path))
 
-    missing = [k for k in four_layer_shapes if k.startswith(("decoder.sa_decoder.layers.2.", "decoder.sa_decoder.layers.3."))]
+    missing = [
+        k
+        for k in four_layer_shapes
+        if k.startswith(("decoder.sa_decoder.layers.2.", "decoder.sa_decoder.layers.3."))
+    ]
     assert len(source) == 799 - 2 * TENSORS_PER_DECODER_LAYER
     assert error.value.missing == sorted(missing)
     assert len(error.value.missing) == 24
     assert (error.value.unexpected, error.value.mismatched) == ([], [])
     message = str(error.value)
-    assert message.startswith(f"Checkpoint {path} does not match the model: 24 missing, 0 unexpected, 0 shape mismatches.")
+    assert message.startswith(
+        f"Checkpoint {path} does not match the model: 24 missing, 0 unexpected, 0 shape mismatches."
+    )
     assert "  decoder.sa_decoder.layers.2.linear1.weight\n" in message
     assert all(f"  {k}" in message for k in missing)
 
@@ -358,7 +378,9 @@ def test_legacy_serialization_format_loads(tmp_path: Path) -> None:
     assert_bit_identical(state_dict, original)
 
 
-def test_unanticipated_foreign_plain_object_does_not_break_loading(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_unanticipated_foreign_plain_object_does_not_break_loading(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     class TrainConfig:  # a vint_train class that is not an nn.Module
         def __init__(self) -> None:
             self.lr = 5e-4

@@ -4,17 +4,17 @@ import math
 
 import pytest
 import torch
+from conftest import make_safernav_config
 from torch import nn
 from torch.nn import functional as F
+from vint_standin import RELEASED_NUM_TENSORS, write_released_format_checkpoint
 
-from conftest import make_safernav_config
 from lerobot_safernav.configuration_vint import ViNTConfig
 from lerobot_safernav.modeling_safernav import SaferNavPolicy
 from lerobot_safernav.modeling_vint import ViNTPolicy
 from lerobot_safernav.schema import policy_features
 from lerobot_safernav.vint_checkpoint import CheckpointMismatchError
 from lerobot_safernav.vint_import import main as import_main
-from vint_standin import RELEASED_NUM_TENSORS, write_released_format_checkpoint
 
 UNUSED = ("decoder.sa_layer.", "obs_encoder._fc.", "goal_encoder._fc.")
 
@@ -52,7 +52,9 @@ def reference_vint_forward(state, obs_img, goal_img, context_size=5, heads=4):
     obs_encoder, goal_encoder = encoder("obs_encoder.", 3), encoder("goal_encoder.", 6)
     layer = nn.TransformerEncoderLayer(512, heads, 2048, activation="gelu", batch_first=True, norm_first=True)
     decoder = nn.TransformerEncoder(layer, num_layers=4, enable_nested_tensor=False).eval()
-    decoder.load_state_dict({k[len("decoder.sa_decoder.") :]: v for k, v in state.items() if k.startswith("decoder.sa_decoder.")})
+    decoder.load_state_dict(
+        {k[len("decoder.sa_decoder.") :]: v for k, v in state.items() if k.startswith("decoder.sa_decoder.")}
+    )
     batch = obs_img.shape[0]
     obsgoal = torch.cat([obs_img[:, 3 * context_size :], goal_img], dim=1)
     goal_encoding = linear("compress_goal_enc")(pooled(goal_encoder, obsgoal)).unsqueeze(1)
@@ -125,7 +127,10 @@ def test_mis_shaped_tensor_named_with_both_shapes(tmp_path, released):
     bad["compress_goal_enc.weight"] = torch.zeros(256, 1280)
     path = tmp_path / "bad.pt"
     torch.save(bad, path)
-    with pytest.raises(CheckpointMismatchError, match=r"compress_goal_enc.weight: checkpoint \[256, 1280\] vs model \[512, 1280\]"):
+    with pytest.raises(
+        CheckpointMismatchError,
+        match=r"compress_goal_enc.weight: checkpoint \[256, 1280\] vs model \[512, 1280\]",
+    ):
         ViNTPolicy(vint_config(vint_checkpoint=str(path)))
 
 
@@ -144,14 +149,18 @@ def test_cli_converts_to_safetensors_and_writes_loadable_folders(tmp_path, relea
         p.name for p in folder.iterdir()
     }
     reloaded = ViNTPolicy.from_pretrained(folder)
-    assert torch.equal(reloaded.model.backbone.goal_encoder._conv_stem.weight, state["goal_encoder._conv_stem.weight"])
+    assert torch.equal(
+        reloaded.model.backbone.goal_encoder._conv_stem.weight, state["goal_encoder._conv_stem.weight"]
+    )
     assert torch.equal(reloaded.model.action_predictor[0].bias, state["action_predictor.0.bias"])
     assert "vint.safetensors" in reloaded.config.initialized_from
     # a vint policy folder is itself a valid source for SAFER-Nav
     safernav = tmp_path / "safernav_policy"
     import_main([str(folder), str(safernav), "--as", "safernav"])
     start = SaferNavPolicy.from_pretrained(safernav)
-    assert torch.equal(start.model.backbone.decoder.output_layers[4].weight, state["decoder.output_layers.4.weight"])
+    assert torch.equal(
+        start.model.backbone.decoder.output_layers[4].weight, state["decoder.output_layers.4.weight"]
+    )
     assert math.isclose(start.config.metric_waypoint_spacing, 0.255)
 
 
@@ -176,18 +185,22 @@ def test_cli_errors_are_one_line_with_exit_2_and_debug_shows_them(tmp_path, caps
     with pytest.raises(SystemExit) as stop:
         import_main(["./nowhere/vint.pth", str(tmp_path / "out")])
     assert stop.value.code == 2
-    assert _stderr_lines(capsys) == ["safernav-import-vint: error: ViNT checkpoint './nowhere/vint.pth' does not exist "
-                                     "[--debug shows the traceback]"]
+    assert _stderr_lines(capsys) == [
+        "safernav-import-vint: error: ViNT checkpoint './nowhere/vint.pth' does not exist "
+        "[--debug shows the traceback]"
+    ]
     path = tmp_path / "vint2.pth"
     write_released_format_checkpoint(path, num_layers=2)
     with pytest.raises(SystemExit) as stop:
         import_main([str(path), str(tmp_path / "out2")])
     assert stop.value.code == 2
     lines = [line for line in _stderr_lines(capsys) if "error:" in line]
-    assert lines == [f"safernav-import-vint: error: checkpoint {path} does not fit the model: 24 missing, 0 unexpected, "
-                     "0 mis-shaped tensors (first: decoder.sa_decoder.layers.2.linear1.bias); Architecture differences: "
-                     "mha_num_attention_layers: checkpoint 2 vs config 4; check that it is a ViNT checkpoint of the "
-                     "configured architecture (--debug lists every key) [--debug shows the traceback]"]
+    assert lines == [
+        f"safernav-import-vint: error: checkpoint {path} does not fit the model: 24 missing, 0 unexpected, "
+        "0 mis-shaped tensors (first: decoder.sa_decoder.layers.2.linear1.bias); Architecture differences: "
+        "mha_num_attention_layers: checkpoint 2 vs config 4; check that it is a ViNT checkpoint of the "
+        "configured architecture (--debug lists every key) [--debug shows the traceback]"
+    ]
     with pytest.raises(CheckpointMismatchError, match="mha_num_attention_layers: checkpoint 2 vs config 4"):
         import_main([str(path), str(tmp_path / "out3"), "--debug"])
 

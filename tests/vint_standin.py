@@ -62,14 +62,32 @@ def _make_standin_classes() -> SimpleNamespace:
     """Fresh stand-in classes (new objects on every call: nothing is shared between tests)."""
     GlobalParams = collections.namedtuple(
         "GlobalParams",
-        ["width_coefficient", "depth_coefficient", "image_size", "dropout_rate", "num_classes",
-         "batch_norm_momentum", "batch_norm_epsilon", "drop_connect_rate", "depth_divisor",
-         "min_depth", "include_top"],
+        [
+            "width_coefficient",
+            "depth_coefficient",
+            "image_size",
+            "dropout_rate",
+            "num_classes",
+            "batch_norm_momentum",
+            "batch_norm_epsilon",
+            "drop_connect_rate",
+            "depth_divisor",
+            "min_depth",
+            "include_top",
+        ],
     )
     BlockArgs = collections.namedtuple(
         "BlockArgs",
-        ["num_repeat", "kernel_size", "stride", "expand_ratio", "input_filters", "output_filters",
-         "se_ratio", "id_skip"],
+        [
+            "num_repeat",
+            "kernel_size",
+            "stride",
+            "expand_ratio",
+            "input_filters",
+            "output_filters",
+            "se_ratio",
+            "id_skip",
+        ],
     )
 
     class Conv2dStaticSamePadding(ours.StaticSamePadConv2d):
@@ -93,8 +111,16 @@ def _make_standin_classes() -> SimpleNamespace:
             self._fc = nn.Linear(ours.NUM_FEATURES, 1000)
             self._global_params = GlobalParams(1.0, 1.0, 224, 0.2, 1000, 0.99, 1e-3, 0.2, 8, None, True)
             self._blocks_args = [
-                BlockArgs(s.num_repeat, s.kernel_size, [s.stride], s.expand_ratio, s.in_channels,
-                          s.out_channels, 0.25, True)
+                BlockArgs(
+                    s.num_repeat,
+                    s.kernel_size,
+                    [s.stride],
+                    s.expand_ratio,
+                    s.in_channels,
+                    s.out_channels,
+                    0.25,
+                    True,
+                )
                 for s in ours.B0_STAGES
             ]
             # Same layout, so switching the class only changes the path pickle records.
@@ -108,23 +134,42 @@ def _make_standin_classes() -> SimpleNamespace:
             self.register_buffer("pos_enc", sinusoidal_positions(max_seq_len, d_model))
 
     class MultiLayerDecoder(nn.Module):
-        def __init__(self, embed_dim: int, seq_len: int, output_layers: list[int], nhead: int,
-                     num_layers: int, ff_dim_factor: int) -> None:
+        def __init__(
+            self,
+            embed_dim: int,
+            seq_len: int,
+            output_layers: list[int],
+            nhead: int,
+            num_layers: int,
+            ff_dim_factor: int,
+        ) -> None:
             super().__init__()
             self.positional_encoding = PositionalEncoding(embed_dim, max_seq_len=seq_len)
             self.sa_layer = nn.TransformerEncoderLayer(
-                d_model=embed_dim, nhead=nhead, dim_feedforward=ff_dim_factor * embed_dim,
-                activation="gelu", batch_first=True, norm_first=True,
+                d_model=embed_dim,
+                nhead=nhead,
+                dim_feedforward=ff_dim_factor * embed_dim,
+                activation="gelu",
+                batch_first=True,
+                norm_first=True,
             )
             # enable_nested_tensor=False only silences torch's norm_first warning; no tensors change.
-            self.sa_decoder = nn.TransformerEncoder(self.sa_layer, num_layers=num_layers, enable_nested_tensor=False)
+            self.sa_decoder = nn.TransformerEncoder(
+                self.sa_layer, num_layers=num_layers, enable_nested_tensor=False
+            )
             widths = [seq_len * embed_dim, embed_dim, *output_layers]
             self.output_layers = nn.ModuleList(nn.Linear(a, b) for a, b in zip(widths[:-1], widths[1:]))
 
     class ViNT(nn.Module):
-        def __init__(self, context_size: int = 5, len_traj_pred: int = 5, obs_encoding_size: int = 512,
-                     mha_num_attention_heads: int = 4, mha_num_attention_layers: int = 4,
-                     mha_ff_dim_factor: int = 4) -> None:
+        def __init__(
+            self,
+            context_size: int = 5,
+            len_traj_pred: int = 5,
+            obs_encoding_size: int = 512,
+            mha_num_attention_heads: int = 4,
+            mha_num_attention_layers: int = 4,
+            mha_ff_dim_factor: int = 4,
+        ) -> None:
             super().__init__()
             self.context_size = context_size
             self.len_trajectory_pred = len_traj_pred
@@ -138,16 +183,24 @@ def _make_standin_classes() -> SimpleNamespace:
             self.compress_obs_enc = nn.Linear(ours.NUM_FEATURES, obs_encoding_size)
             self.compress_goal_enc = nn.Linear(ours.NUM_FEATURES, obs_encoding_size)
             self.decoder = MultiLayerDecoder(
-                embed_dim=obs_encoding_size, seq_len=context_size + 2, output_layers=[256, 128, 64, 32],
-                nhead=mha_num_attention_heads, num_layers=mha_num_attention_layers,
+                embed_dim=obs_encoding_size,
+                seq_len=context_size + 2,
+                output_layers=[256, 128, 64, 32],
+                nhead=mha_num_attention_heads,
+                num_layers=mha_num_attention_layers,
                 ff_dim_factor=mha_ff_dim_factor,
             )
             self.dist_predictor = nn.Sequential(nn.Linear(32, 1))
             self.action_predictor = nn.Sequential(nn.Linear(32, len_traj_pred * self.num_action_params))
 
     class GradualWarmupScheduler:
-        def __init__(self, optimizer: torch.optim.Optimizer, multiplier: float, total_epoch: int,
-                     after_scheduler: object) -> None:
+        def __init__(
+            self,
+            optimizer: torch.optim.Optimizer,
+            multiplier: float,
+            total_epoch: int,
+            after_scheduler: object,
+        ) -> None:
             self.optimizer = optimizer
             self.multiplier = multiplier
             self.total_epoch = total_epoch
@@ -156,10 +209,23 @@ def _make_standin_classes() -> SimpleNamespace:
             self.base_lrs = [group["lr"] for group in optimizer.param_groups]
             self.last_epoch = 0
 
-    return SimpleNamespace(**{c.__name__: c for c in (
-        GlobalParams, BlockArgs, Conv2dStaticSamePadding, MemoryEfficientSwish, MBConvBlock,
-        EfficientNet, PositionalEncoding, MultiLayerDecoder, ViNT, GradualWarmupScheduler,
-    )})
+    return SimpleNamespace(
+        **{
+            c.__name__: c
+            for c in (
+                GlobalParams,
+                BlockArgs,
+                Conv2dStaticSamePadding,
+                MemoryEfficientSwish,
+                MBConvBlock,
+                EfficientNet,
+                PositionalEncoding,
+                MultiLayerDecoder,
+                ViNT,
+                GradualWarmupScheduler,
+            )
+        }
+    )
 
 
 _CLASS_HOMES = {
@@ -234,7 +300,9 @@ def write_released_format_checkpoint(
             "model": nn.DataParallel(vint) if data_parallel else vint,
             "optimizer": optimizer,
             "avg_total_test_loss": np.float64(1.5),
-            "scheduler": classes.GradualWarmupScheduler(optimizer, multiplier=1, total_epoch=4, after_scheduler=cosine),
+            "scheduler": classes.GradualWarmupScheduler(
+                optimizer, multiplier=1, total_epoch=4, after_scheduler=cosine
+            ),
         }
         torch.save(checkpoint, path)
     return original

@@ -57,7 +57,11 @@ from dataset_conversion.sources.ros1_bags import (
     quaternion_to_yaw,
     zero_order_hold_samples,
 )
-from dataset_conversion.sources.vint_folders import TRAJ_DATA_FILE, VintTrajectorySource, read_vint_data_splits
+from dataset_conversion.sources.vint_folders import (
+    TRAJ_DATA_FILE,
+    VintTrajectorySource,
+    read_vint_data_splits,
+)
 
 __all__ = [
     "FORWARD_EPS_M",

@@ -144,10 +144,15 @@ def check_poses(positions: np.ndarray, yaws: np.ndarray, file: str) -> None:
     """Raise SourceError naming ``file`` for NaN/inf poses (with the first bad frame)."""
     bad = first_non_finite(positions, yaws)
     if bad is not None:
-        raise SourceError(file, f"non-finite pose at frame {bad}: position {positions[bad].tolist()}, yaw {float(yaws[bad])}")
+        raise SourceError(
+            file,
+            f"non-finite pose at frame {bad}: position {positions[bad].tolist()}, yaw {float(yaws[bad])}",
+        )
 
 
-def forward_segments(positions: np.ndarray, yaws: np.ndarray, eps: float = FORWARD_EPS_M) -> list[tuple[int, int]]:
+def forward_segments(
+    positions: np.ndarray, yaws: np.ndarray, eps: float = FORWARD_EPS_M
+) -> list[tuple[int, int]]:
     """[start, stop) frame ranges of maximal forward-moving runs, as ViNT's ``filter_backwards`` cuts.
 
     Step i-1 -> i is forward when its displacement projected on heading yaw[i-1] is >= ``eps``;
@@ -168,7 +173,6 @@ def forward_segments(positions: np.ndarray, yaws: np.ndarray, eps: float = FORWA
     if start is not None:
         segments.append((start, len(positions)))
     return segments
-
 
 
 @runtime_checkable

@@ -45,7 +45,9 @@ class FieldSpec:
             raise ValueError(f"field spec '{spec}' must look like KEY, KEY[i] or KEY[i:j]")
         start = match.group("start")
         stop = match.group("stop")
-        return cls(match.group("key"), None if start is None else int(start), None if stop is None else int(stop))
+        return cls(
+            match.group("key"), None if start is None else int(start), None if stop is None else int(stop)
+        )
 
     def width(self, feature_dim: int) -> int:
         if self.start is None:
@@ -110,7 +112,9 @@ class LeRobotDatasetSource(SourceDefaults):
             from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
 
             if self.root is None:
-                raise ValueError(f"LeRobotDataset source '{self.repo_id}' needs a local root (call prepare() first)")
+                raise ValueError(
+                    f"LeRobotDataset source '{self.repo_id}' needs a local root (call prepare() first)"
+                )
             self._meta = LeRobotDatasetMetadata(self.repo_id, root=self.root)
         return self._meta
 
@@ -130,25 +134,44 @@ class LeRobotDatasetSource(SourceDefaults):
         root = self.root
         if self.image_key not in features or features[self.image_key]["dtype"] not in ("image", "video"):
             images = sorted(k for k, v in features.items() if v["dtype"] in ("image", "video"))
-            raise ValueError(f"{root}: image key '{self.image_key}' is not an image/video feature (image features: {images})")
+            raise ValueError(
+                f"{root}: image key '{self.image_key}' is not an image/video feature (image features: {images})"
+            )
         for spec_text, want in ((self.position_field, 2), (self.yaw_field, 1)):
             spec = FieldSpec.parse(spec_text)
             if spec.key not in features:
-                raise ValueError(f"{root}: pose field '{spec.key}' not in the dataset's features {sorted(features)}")
+                raise ValueError(
+                    f"{root}: pose field '{spec.key}' not in the dataset's features {sorted(features)}"
+                )
             dim = int(np.prod(features[spec.key]["shape"]))
             stop = spec.stop if spec.stop is not None else (spec.start + 1 if spec.start is not None else dim)
             if stop > dim or spec.width(dim) != want:
-                raise ValueError(f"{root}: field '{spec}' selects {spec.width(dim)} of {dim} values of '{spec.key}', expected {want}")
+                raise ValueError(
+                    f"{root}: field '{spec}' selects {spec.width(dim)} of {dim} values of '{spec.key}', expected {want}"
+                )
         if self.fps() + 1e-9 < self.target_fps:
-            raise ValueError(f"{root}: source frame rate {self.fps()} Hz is below the target {self.target_fps} Hz")
+            raise ValueError(
+                f"{root}: source frame rate {self.fps()} Hz is below the target {self.target_fps} Hz"
+            )
 
     def list_items(self) -> list[SourceItem]:
-        return [SourceItem(name=f"episode_{ep:06d}", path=str(self.root)) for ep in range(self.meta.total_episodes)]
+        return [
+            SourceItem(name=f"episode_{ep:06d}", path=str(self.root))
+            for ep in range(self.meta.total_episodes)
+        ]
 
     def describe(self) -> dict[str, Any]:
-        return {"kind": self.kind, "format": "LeRobotDataset v3", "repo_id": self.repo_id, "root": self.root,
-                "image_key": self.image_key, "position_field": self.position_field, "yaw_field": self.yaw_field,
-                "source_fps": self.source_fps, "resampling": "fixed time grid, nearest source frame"}
+        return {
+            "kind": self.kind,
+            "format": "LeRobotDataset v3",
+            "repo_id": self.repo_id,
+            "root": self.root,
+            "image_key": self.image_key,
+            "position_field": self.position_field,
+            "yaw_field": self.yaw_field,
+            "source_fps": self.source_fps,
+            "resampling": "fixed time grid, nearest source frame",
+        }
 
     def _episode_table(self, ep: int):
         import pyarrow.compute as pc
@@ -157,8 +180,10 @@ class LeRobotDatasetSource(SourceDefaults):
         path = Path(self.root) / self.meta.get_data_file_path(ep)  # also loads meta.episodes
         row = self.meta.episodes[ep]
         pos, yaw = FieldSpec.parse(self.position_field), FieldSpec.parse(self.yaw_field)
-        columns = sorted({"timestamp", "frame_index", "episode_index", pos.key, yaw.key}
-                         | ({self.image_key} if self.meta.features[self.image_key]["dtype"] == "image" else set()))
+        columns = sorted(
+            {"timestamp", "frame_index", "episode_index", pos.key, yaw.key}
+            | ({self.image_key} if self.meta.features[self.image_key]["dtype"] == "image" else set())
+        )
         try:
             table = pq.read_table(path, columns=columns)
         except Exception as err:
@@ -175,9 +200,17 @@ class LeRobotDatasetSource(SourceDefaults):
         where = f"{path} (episode {ep})"
         pos_spec, yaw_spec = FieldSpec.parse(self.position_field), FieldSpec.parse(self.yaw_field)
         timestamps = np.asarray(table["timestamp"], dtype=np.float64)
-        picks = fixed_grid_indices(timestamps, self.target_fps) if self.fps() != self.target_fps else np.arange(len(timestamps))
-        all_positions = pos_spec.select(np.stack(table[pos_spec.key].to_numpy(zero_copy_only=False))).astype(np.float64)
-        all_yaws = yaw_spec.select(np.stack(table[yaw_spec.key].to_numpy(zero_copy_only=False)))[:, 0].astype(np.float64)
+        picks = (
+            fixed_grid_indices(timestamps, self.target_fps)
+            if self.fps() != self.target_fps
+            else np.arange(len(timestamps))
+        )
+        all_positions = pos_spec.select(np.stack(table[pos_spec.key].to_numpy(zero_copy_only=False))).astype(
+            np.float64
+        )
+        all_yaws = yaw_spec.select(np.stack(table[yaw_spec.key].to_numpy(zero_copy_only=False)))[:, 0].astype(
+            np.float64
+        )
         check_poses(all_positions, all_yaws, where)  # any bad source row, even one resampling would drop
         positions, yaws = all_positions[picks], all_yaws[picks]
         frame_indices = np.asarray(table["frame_index"])[picks]
@@ -210,7 +243,11 @@ class LeRobotDatasetSource(SourceDefaults):
         row = self.meta.episodes[ep]
         shift = float(row[f"videos/{self.image_key}/from_timestamp"])
         try:
-            frames = decode_video_frames(video, [shift + float(t) for t in timestamps], 1e-4, self.video_backend, return_uint8=True)
+            frames = decode_video_frames(
+                video, [shift + float(t) for t in timestamps], 1e-4, self.video_backend, return_uint8=True
+            )
         except Exception as err:
-            raise SourceError(video, f"cannot decode frames of {where} ({type(err).__name__}: {err})") from err
+            raise SourceError(
+                video, f"cannot decode frames of {where} ({type(err).__name__}: {err})"
+            ) from err
         return [np.ascontiguousarray(f.permute(1, 2, 0).numpy()) for f in frames]

@@ -71,7 +71,9 @@ def _odometry_pose(msg, ang_offset: float) -> tuple[float, float, float]:
     return float(pose.position.x), float(pose.position.y), quaternion_to_yaw(q.x, q.y, q.z, q.w) + ang_offset
 
 
-def zero_order_hold_samples(messages, image_topic: str, odom_topic: str, rate_hz: float, start_ns: int, decode_odom):
+def zero_order_hold_samples(
+    messages, image_topic: str, odom_topic: str, rate_hz: float, start_ns: int, decode_odom
+):
     """ViNT's synchronisation: walk messages in record-time order keeping the latest image and
     odometry; whenever ``rate`` has elapsed since the last sample (and both exist), emit the pair.
 
@@ -109,7 +111,9 @@ class RosBagSource(SourceDefaults):
     def output_fps(self) -> int:
         """The dataset's frame rate is the sampling rate (LeRobot stores an integer fps)."""
         if abs(self.rate_hz - round(self.rate_hz)) > 1e-9 or self.rate_hz <= 0:
-            raise ValueError(f"sample rate {self.rate_hz} Hz must be a positive integer (a LeRobotDataset's fps is an int)")
+            raise ValueError(
+                f"sample rate {self.rate_hz} Hz must be a positive integer (a LeRobotDataset's fps is an int)"
+            )
         return int(round(self.rate_hz))
 
     def bag_files(self) -> list[Path]:
@@ -131,14 +135,23 @@ class RosBagSource(SourceDefaults):
         by_name: dict[str, Path] = {}
         for path in files:
             if path.stem in by_name and by_name[path.stem] != path:
-                raise ValueError(f"two bags share the name '{path.stem}': {by_name[path.stem]} and {path}; episode names must be unique")
+                raise ValueError(
+                    f"two bags share the name '{path.stem}': {by_name[path.stem]} and {path}; episode names must be unique"
+                )
             by_name[path.stem] = path
         return [SourceItem(name=name, path=str(by_name[name])) for name in sorted(by_name)]
 
     def describe(self) -> dict[str, Any]:
-        return {"kind": self.kind, "format": "ROS 1 bags (rosbags)", "paths": [str(p) for p in self.paths],
-                "image_topic": self.image_topic, "odom_topic": self.odom_topic, "rate_hz": self.rate_hz,
-                "ang_offset": self.ang_offset, "synchronisation": "zero-order hold on record time (ViNT process_bags)"}
+        return {
+            "kind": self.kind,
+            "format": "ROS 1 bags (rosbags)",
+            "paths": [str(p) for p in self.paths],
+            "image_topic": self.image_topic,
+            "odom_topic": self.odom_topic,
+            "rate_hz": self.rate_hz,
+            "ang_offset": self.ang_offset,
+            "synchronisation": "zero-order hold on record time (ViNT process_bags)",
+        }
 
     def _read_samples(self, bag: Path) -> list[_Sample]:
         from rosbags.rosbag1 import Reader
@@ -163,7 +176,12 @@ class RosBagSource(SourceDefaults):
                     return _odometry_pose(typestore.deserialize_ros1(raw, odom_type), self.ang_offset)
 
                 samples = zero_order_hold_samples(
-                    payloads(), self.image_topic, self.odom_topic, self.rate_hz, reader.start_time, decode_odom
+                    payloads(),
+                    self.image_topic,
+                    self.odom_topic,
+                    self.rate_hz,
+                    reader.start_time,
+                    decode_odom,
                 )
                 for sample in samples:  # keep only the JPEG bytes of the sampled images
                     _keep_jpeg_bytes(sample, typestore, image_type)
@@ -172,7 +190,9 @@ class RosBagSource(SourceDefaults):
         except Exception as err:  # rosbags raises ReaderError, struct errors... for damaged bags
             raise SourceError(bag, f"unreadable bag ({type(err).__name__}: {err})") from err
         if not samples:
-            raise SourceError(bag, f"no synchronised {self.image_topic} + {self.odom_topic} samples at {self.rate_hz} Hz")
+            raise SourceError(
+                bag, f"no synchronised {self.image_topic} + {self.odom_topic} samples at {self.rate_hz} Hz"
+            )
         return samples
 
     def load(self, item: SourceItem) -> tuple[list[RawEpisode], list[Issue]]:
@@ -190,8 +210,9 @@ class RosBagSource(SourceDefaults):
             mask_keys=[],
             read_frame=lambda i: _sample_frame(samples[i], files[i]),
             source_file=str(bag),
-            timestamps_s=np.array([(s.image_time_ns - samples[0].image_time_ns) / 1e9 for s in samples]),  # the frames' times
+            timestamps_s=np.array(
+                [(s.image_time_ns - samples[0].image_time_ns) / 1e9 for s in samples]
+            ),  # the frames' times
             numbered_segments=True,
         )
         return [episode], []
-

@@ -112,8 +112,12 @@ class VintTrajectorySource(SourceDefaults):
         return read_vint_data_splits(self.data_splits) if self.data_splits else None
 
     def describe(self) -> dict[str, Any]:
-        return {"kind": self.kind, "format": "ViNT trajectory folders (<traj>/<i>.jpg + traj_data.pkl)",
-                "root": str(self.root), "data_splits": self.data_splits}
+        return {
+            "kind": self.kind,
+            "format": "ViNT trajectory folders (<traj>/<i>.jpg + traj_data.pkl)",
+            "root": str(self.root),
+            "data_splits": self.data_splits,
+        }
 
     def load(self, item: SourceItem) -> tuple[list[RawEpisode], list[Issue]]:
         folder = Path(item.path)
@@ -123,10 +127,15 @@ class VintTrajectorySource(SourceDefaults):
         positions, yaws = _load_traj_data(pkl)
         frames = _numbered_jpgs(folder)
         if len(frames) != len(positions):
-            raise SourceError(pkl, f"mismatched lengths: {len(positions)} poses but {len(frames)} <i>.jpg images in {folder}")
+            raise SourceError(
+                pkl,
+                f"mismatched lengths: {len(positions)} poses but {len(frames)} <i>.jpg images in {folder}",
+            )
         missing = [i for i in range(len(positions)) if i not in frames]
         if missing:
-            raise SourceError(folder / f"{missing[0]}.jpg", f"missing (images must be numbered 0..{len(positions) - 1})")
+            raise SourceError(
+                folder / f"{missing[0]}.jpg", f"missing (images must be numbered 0..{len(positions) - 1})"
+            )
         check_poses(positions, yaws, str(pkl))
         paths = [frames[i] for i in range(len(positions))]
         episode = RawEpisode(
@@ -139,4 +148,3 @@ class VintTrajectorySource(SourceDefaults):
             source_file=str(folder),
         )
         return [episode], []
-

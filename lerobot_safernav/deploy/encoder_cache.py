@@ -103,7 +103,9 @@ class GoalImageCache:
 
     def window(self, nodes: range) -> Tensor:
         if nodes.start < 0 or nodes.stop > len(self) or len(nodes) == 0:
-            raise IndexError(f"candidate nodes {nodes.start}..{nodes.stop - 1} are outside the topomap's 0..{len(self) - 1}")
+            raise IndexError(
+                f"candidate nodes {nodes.start}..{nodes.stop - 1} are outside the topomap's 0..{len(self) - 1}"
+            )
         return self.images[nodes.start : nodes.stop]
 
 
@@ -137,18 +139,39 @@ class IncrementalEncoder:
         seg_tokens = self.model.encode_masks(masks) if self.with_masks and masks is not None else None
         return obs_tokens, seg_tokens
 
-    def remember_frame(self, frame_id: int, rgb: Tensor, obs_token: Tensor, mask: Tensor | None = None,
-                       seg_tokens: Tensor | None = None, mask_age: int = 0) -> EncodedFrame:
+    def remember_frame(
+        self,
+        frame_id: int,
+        rgb: Tensor,
+        obs_token: Tensor,
+        mask: Tensor | None = None,
+        seg_tokens: Tensor | None = None,
+        mask_age: int = 0,
+    ) -> EncodedFrame:
         """Cache one encoded frame ((1, 3, H, W) RGB, (1, 1, H, W) mask) under ``frame_id``."""
         if self.with_masks and (mask is None or seg_tokens is None):
             raise ValueError("a SAFER-Nav model needs the frame's traversability mask and its tokens")
-        frame = EncodedFrame(frame_id, rgb[0], obs_token, mask[0] if self.with_masks else None,
-                             seg_tokens if self.with_masks else None, mask_age)
+        frame = EncodedFrame(
+            frame_id,
+            rgb[0],
+            obs_token,
+            mask[0] if self.with_masks else None,
+            seg_tokens if self.with_masks else None,
+            mask_age,
+        )
         self.cache.put(frame)
         return frame
 
     @torch.no_grad()
-    def encode_frame(self, frame_id: int, rgb: Tensor, mask: Tensor | None = None, *, seg_tokens: Tensor | None = None, mask_age: int = 0) -> EncodedFrame:
+    def encode_frame(
+        self,
+        frame_id: int,
+        rgb: Tensor,
+        mask: Tensor | None = None,
+        *,
+        seg_tokens: Tensor | None = None,
+        mask_age: int = 0,
+    ) -> EncodedFrame:
         """Encode one (1, 3, H, W) frame and, for SAFER-Nav, its (1, 1, H, W) mask, and cache both.
 
         ``seg_tokens`` given (a held mask's tokens) skips the mask encoding: the tokens of a mask
@@ -159,7 +182,9 @@ class IncrementalEncoder:
         if self.with_masks and mask is None:
             raise ValueError("a SAFER-Nav model needs the frame's traversability mask")
         obs_tokens, new_seg = self.encode_batch(rgb, mask if seg_tokens is None else None)
-        return self.remember_frame(frame_id, rgb, obs_tokens[0], mask, seg_tokens if new_seg is None else new_seg[0], mask_age)
+        return self.remember_frame(
+            frame_id, rgb, obs_tokens[0], mask, seg_tokens if new_seg is None else new_seg[0], mask_age
+        )
 
     @torch.no_grad()
     def candidates(self, window: Sequence[EncodedFrame], goal_images: Tensor) -> CandidateOutputs:
@@ -168,23 +193,35 @@ class IncrementalEncoder:
         return self.candidates_batch([window], [goal_images])[0]
 
     @torch.no_grad()
-    def candidates_batch(self, windows: Sequence[Sequence[EncodedFrame]], goal_images: Sequence[Tensor]) -> list[CandidateOutputs]:
+    def candidates_batch(
+        self, windows: Sequence[Sequence[EncodedFrame]], goal_images: Sequence[Tensor]
+    ) -> list[CandidateOutputs]:
         """:meth:`candidates` of several contexts (one per robot or trial), each against its own K_i
         goal images, as one network batch of sum(K_i) candidates."""
         counts = [g.shape[0] for g in goal_images]
-        owner = torch.repeat_interleave(torch.arange(len(windows)), torch.tensor(counts)).to(goal_images[0].device)
+        owner = torch.repeat_interleave(torch.arange(len(windows)), torch.tensor(counts)).to(
+            goal_images[0].device
+        )
         current = torch.stack([w[-1].rgb for w in windows])  # (N, 3, H, W)
         goal_tokens = self.model.encode_goals(current[owner], torch.cat(list(goal_images)))  # (sum K, d)
         obs_tokens = torch.stack([torch.stack([f.obs_token for f in w]) for w in windows])  # (N, T, d)
         z = self.model.decode(obs_tokens[owner], goal_tokens)
         seg_tokens = None
         if self.with_masks:
-            frame_tokens = torch.stack([torch.stack([f.seg_tokens for f in w]) for w in windows])  # (N, T, G, d)
+            frame_tokens = torch.stack(
+                [torch.stack([f.seg_tokens for f in w]) for w in windows]
+            )  # (N, T, G, d)
             seg_tokens = self.model.refine_masks(frame_tokens)[owner]
         out = self.model.heads(z, seg_tokens)
         parts = []
         for rows in torch.split(torch.arange(owner.numel()), counts):
-            parts.append(CandidateOutputs(out.distance[rows, 0], out.action[rows], None if out.seg_action is None else out.seg_action[rows]))
+            parts.append(
+                CandidateOutputs(
+                    out.distance[rows, 0],
+                    out.action[rows],
+                    None if out.seg_action is None else out.seg_action[rows],
+                )
+            )
         return parts
 
     def reset(self) -> None:
@@ -192,7 +229,14 @@ class IncrementalEncoder:
 
 
 @torch.no_grad()
-def full_recompute(model: nn.Module, context: Tensor, goal_images: Tensor, masks: Tensor | None = None, *, batched: bool = True) -> CandidateOutputs:
+def full_recompute(
+    model: nn.Module,
+    context: Tensor,
+    goal_images: Tensor,
+    masks: Tensor | None = None,
+    *,
+    batched: bool = True,
+) -> CandidateOutputs:
     """The naive path: the full network on (context, goal, masks) for every candidate goal.
 
     ``context`` (T, 3, H, W) and ``masks`` (T, 1, H, W) are the window oldest first; ``goal_images``

@@ -46,9 +46,14 @@ import torch
 from torch import Tensor
 
 from lerobot_safernav import navigation
-from lerobot_safernav.deploy.encoder_cache import CandidateOutputs, EncodedFrame, GoalImageCache, IncrementalEncoder
-from lerobot_safernav.deploy.preprocess import FramePreprocessor
 from lerobot_safernav.blending import blend_actions
+from lerobot_safernav.deploy.encoder_cache import (
+    CandidateOutputs,
+    EncodedFrame,
+    GoalImageCache,
+    IncrementalEncoder,
+)
+from lerobot_safernav.deploy.preprocess import FramePreprocessor
 from lerobot_safernav.segmentation import SegmentationError
 from lerobot_safernav.vint_backbone import metric_waypoints
 
@@ -114,7 +119,9 @@ class Command:
     gamma: float | None = None  # blend weight of this step (None: no blending, e.g. vint)
     waypoint: np.ndarray | None = None  # (4,) followed waypoint, metres, robot frame
     distances: np.ndarray | None = None  # (K,) temporal distances of the candidate nodes
-    stopped_reason: str | None = None  # goal_reached | waypoint_timeout | segmentation_missing | no_waypoint_yet | policy_nan
+    stopped_reason: str | None = (
+        None  # goal_reached | waypoint_timeout | segmentation_missing | no_waypoint_yet | policy_nan
+    )
     timestamp: float = 0.0
     stepped: bool = False  # the model ran on this call (a new context frame)
     candidate_start: int | None = None  # node of distances[0]
@@ -154,9 +161,14 @@ class DecisionRequest:
     subgoal: int | None = None
 
 
-def step_navigators(navigators: Sequence[Navigator], frames: Sequence[np.ndarray], timestamps: Sequence[float],
-                    masks: Sequence[np.ndarray | None] | None = None, mask_ages: Sequence[int] | None = None,
-                    subgoals: Sequence[int | None] | None = None) -> list[Command]:
+def step_navigators(
+    navigators: Sequence[Navigator],
+    frames: Sequence[np.ndarray],
+    timestamps: Sequence[float],
+    masks: Sequence[np.ndarray | None] | None = None,
+    mask_ages: Sequence[int] | None = None,
+    subgoals: Sequence[int | None] | None = None,
+) -> list[Command]:
     """``navigators[i].step(frames[i], timestamps[i], masks[i], mask_age=mask_ages[i])`` for all i, with
     one encoder batch for the new frames and one for all candidates. ``Navigator.step`` is this with
     one navigator, so batched and separate steps run the same code and differ only by the network's
@@ -172,7 +184,9 @@ def step_navigators(navigators: Sequence[Navigator], frames: Sequence[np.ndarray
     commands: list[Command | None] = [None] * len(navigators)
     requests = {}
     for i, nav in enumerate(navigators):
-        result = nav.begin_step(frames[i], timestamps[i], masks[i], mask_age=mask_ages[i], subgoal=subgoals[i])
+        result = nav.begin_step(
+            frames[i], timestamps[i], masks[i], mask_age=mask_ages[i], subgoal=subgoals[i]
+        )
         if isinstance(result, Command):
             commands[i] = result
         else:
@@ -187,13 +201,17 @@ def step_navigators(navigators: Sequence[Navigator], frames: Sequence[np.ndarray
         seg_of = dict(zip(new_masks, seg_tokens)) if new_masks else {}
         decisions = {}
         for row, i in enumerate(order):
-            result = navigators[i]._accept(requests[i], obs_tokens[row], seg_of.get(i, requests[i].seg_tokens))
+            result = navigators[i]._accept(
+                requests[i], obs_tokens[row], seg_of.get(i, requests[i].seg_tokens)
+            )
             if isinstance(result, Command):
                 commands[i] = result
             else:
                 decisions[i] = result
         if decisions:
-            outputs = encoder.candidates_batch([d.context for d in decisions.values()], [d.goal_images for d in decisions.values()])
+            outputs = encoder.candidates_batch(
+                [d.context for d in decisions.values()], [d.goal_images for d in decisions.values()]
+            )
             for (i, decision), out in zip(decisions.items(), outputs):
                 commands[i] = navigators[i]._complete(decision, out)
     return commands
@@ -214,15 +232,19 @@ def policy_model(policy) -> torch.nn.Module:
 
     model = getattr(policy, "model", None)
     if not isinstance(model, NavigationModel):
-        raise TypeError(f"expected a navigation policy (safernav, vint) whose model implements NavigationModel, "
-                        f"got {type(policy).__name__}")
+        raise TypeError(
+            f"expected a navigation policy (safernav, vint) whose model implements NavigationModel, "
+            f"got {type(policy).__name__}"
+        )
     return model
 
 
 class Navigator:
     """Camera frames -> velocity commands for a ``safernav`` or ``vint`` policy over a topomap."""
 
-    def __init__(self, policy, topomap: navigation.Topomap, segmenter=None, *, config: NavigatorConfig | None = None):
+    def __init__(
+        self, policy, topomap: navigation.Topomap, segmenter=None, *, config: NavigatorConfig | None = None
+    ):
         self.model = policy_model(policy)
         self.policy = policy.eval()
         self.config = config or NavigatorConfig()
@@ -240,9 +262,13 @@ class Navigator:
         self.topomap = topomap
         self.goal_node = navigation.resolve_goal_node(self.config.goal_node, len(topomap))
         if not 0 <= self.config.start_node <= self.goal_node:
-            raise ValueError(f"start node {self.config.start_node} must be within 0..goal node {self.goal_node}")
+            raise ValueError(
+                f"start node {self.config.start_node} must be within 0..goal node {self.goal_node}"
+            )
         weight = next(self.model.parameters())  # inputs follow the model's device and dtype
-        self.preprocess = FramePreprocessor(pcfg.image_height, pcfg.image_width, device=weight.device, dtype=weight.dtype)
+        self.preprocess = FramePreprocessor(
+            pcfg.image_height, pcfg.image_width, device=weight.device, dtype=weight.dtype
+        )
         with torch.no_grad():
             self.goals = GoalImageCache(self.preprocess.goal_tensors(topomap.images))
         self.reset()
@@ -253,7 +279,9 @@ class Navigator:
         self.policy.reset()
         self.encoder.reset()
         # every decision frame of the last P context periods; the context takes every r-th
-        self.window: deque[EncodedFrame] = deque(maxlen=(self.context_len - 1) * self.decisions_per_context + 1)
+        self.window: deque[EncodedFrame] = deque(
+            maxlen=(self.context_len - 1) * self.decisions_per_context + 1
+        )
         self.next_frame_id = 0
         self.next_decision_time: float | None = None
         self.last_timestamp: float | None = None
@@ -267,7 +295,9 @@ class Navigator:
         self.steps = 0
 
     # ----- public API -----
-    def step(self, rgb: np.ndarray, timestamp: float, mask: np.ndarray | None = None, *, mask_age: int = 0) -> Command:
+    def step(
+        self, rgb: np.ndarray, timestamp: float, mask: np.ndarray | None = None, *, mask_age: int = 0
+    ) -> Command:
         """Process one camera frame (H, W, 3) uint8 RGB taken at ``timestamp`` seconds.
 
         ``mask``: an (H, W) traversability mask (nonzero = traversable), at the camera frame's or
@@ -283,13 +313,22 @@ class Navigator:
             return self._stop(timestamp, GOAL_REACHED)
         last = self.last_command
         if last is None or last.stopped or self.last_waypoint_time is None:
-            return self._stop(timestamp, last.stopped_reason if last is not None and last.stopped else NO_WAYPOINT_YET)
+            return self._stop(
+                timestamp, last.stopped_reason if last is not None and last.stopped else NO_WAYPOINT_YET
+            )
         if timestamp - self.last_waypoint_time > self.config.waypoint_timeout_s:
             return self._stop(timestamp, WAYPOINT_TIMEOUT)
         return replace(last, timestamp=float(timestamp), stepped=False)
 
-    def begin_step(self, rgb: np.ndarray, timestamp: float, mask: np.ndarray | None = None, *, mask_age: int = 0,
-                   subgoal: int | None = None) -> FrameRequest | Command:
+    def begin_step(
+        self,
+        rgb: np.ndarray,
+        timestamp: float,
+        mask: np.ndarray | None = None,
+        *,
+        mask_age: int = 0,
+        subgoal: int | None = None,
+    ) -> FrameRequest | Command:
         """The first phase of :meth:`step` (used by :func:`step_navigators`): a Command when this frame
         needs no network (not due, goal reached, no mask yet), else the frame to encode.
 
@@ -327,7 +366,15 @@ class Navigator:
             self.next_decision_time += self.decision_period
 
     def _stop(self, timestamp: float, reason: str, **fields) -> Command:
-        return Command(0.0, 0.0, self.reached_goal, self.closest_node, stopped_reason=reason, timestamp=float(timestamp), **fields)
+        return Command(
+            0.0,
+            0.0,
+            self.reached_goal,
+            self.closest_node,
+            stopped_reason=reason,
+            timestamp=float(timestamp),
+            **fields,
+        )
 
     def _frame_mask(self, cropped: np.ndarray, mask: np.ndarray | None) -> np.ndarray | None:
         """This frame's mask: the caller's, else the segmenter's; None when late or failed."""
@@ -343,7 +390,9 @@ class Navigator:
     # The three phases of a step (``step_navigators`` runs them for many navigators, with one
     # network batch per phase): _begin (what to encode), _accept (the encoded frame joins the
     # context), _complete (the candidates' outputs become a command).
-    def _begin(self, rgb: np.ndarray, timestamp: float, mask: np.ndarray | None, mask_age: int) -> FrameRequest | Command:
+    def _begin(
+        self, rgb: np.ndarray, timestamp: float, mask: np.ndarray | None, mask_age: int
+    ) -> FrameRequest | Command:
         if self.reached_goal:
             return self._stop(timestamp, GOAL_REACHED)
         if not self._due_for_decision(timestamp):
@@ -367,19 +416,27 @@ class Navigator:
             request.mask_age = self.held_mask_age
         return request
 
-    def _accept(self, request: FrameRequest, obs_token: Tensor, seg_tokens: Tensor | None) -> DecisionRequest | Command:
-        frame = self.encoder.remember_frame(request.frame_id, request.rgb, obs_token, request.mask, seg_tokens, request.mask_age)
+    def _accept(
+        self, request: FrameRequest, obs_token: Tensor, seg_tokens: Tensor | None
+    ) -> DecisionRequest | Command:
+        frame = self.encoder.remember_frame(
+            request.frame_id, request.rgb, obs_token, request.mask, seg_tokens, request.mask_age
+        )
         if self.with_masks and request.seg_tokens is None:  # a new mask: it is the one to hold
             self.held_mask, self.held_mask_age = (request.mask, seg_tokens), request.mask_age
         self._push(frame)
         self.encoder.cache.retain(f.frame_id for f in self.window)
         if self.with_masks and frame.mask_age > self.config.max_mask_age_frames:
-            return self._remember(self._stop(request.timestamp, SEGMENTATION_MISSING, mask_age=frame.mask_age))
+            return self._remember(
+                self._stop(request.timestamp, SEGMENTATION_MISSING, mask_age=frame.mask_age)
+            )
         if request.subgoal is not None:
             nodes = range(request.subgoal, request.subgoal + 1)
         else:
             nodes = navigation.candidate_window(self.closest_node, self.config.radius, self.goal_node)
-        return DecisionRequest(request.timestamp, frame, nodes, self.context(), self.goals.window(nodes), request.subgoal)
+        return DecisionRequest(
+            request.timestamp, frame, nodes, self.context(), self.goals.window(nodes), request.subgoal
+        )
 
     def _push(self, frame: EncodedFrame) -> None:
         if not self.window:
@@ -404,7 +461,9 @@ class Navigator:
         # One gamma per step from the masks; it broadcasts over the K candidates, whose actions
         # differ only through the goal.
         self.gamma_prev = self.policy.blend_weight(masks, self.gamma_prev)
-        return blend_actions(out.action, out.seg_action, self.gamma_prev), float(self.gamma_prev.reshape(-1)[0])
+        return blend_actions(out.action, out.seg_action, self.gamma_prev), float(
+            self.gamma_prev.reshape(-1)[0]
+        )
 
     def _complete(self, decision: DecisionRequest, out: CandidateOutputs) -> Command:
         timestamp, frame, nodes = decision.timestamp, decision.frame, decision.nodes
@@ -414,14 +473,26 @@ class Navigator:
         if not (np.isfinite(chunks).all() and np.isfinite(distances).all()):
             logger.error("the policy's outputs are not finite (NaN/inf) at t=%.2f s: stopping", timestamp)
             self.last_waypoint_time = None
-            return self._remember(self._stop(timestamp, POLICY_NAN, distances=distances, stepped=True, candidate_start=nodes.start))
+            return self._remember(
+                self._stop(
+                    timestamp, POLICY_NAN, distances=distances, stepped=True, candidate_start=nodes.start
+                )
+            )
         if decision.subgoal is not None:  # the caller localizes: follow its node
             followed = 0
-            loc = navigation.Localization(np.array(chunks[0, self.config.waypoint_index]), self.closest_node, False)
+            loc = navigation.Localization(
+                np.array(chunks[0, self.config.waypoint_index]), self.closest_node, False
+            )
         else:
             followed, _ = navigation.chosen_candidate(distances, self.config.close_threshold)
             loc = navigation.localize_and_choose(
-                distances, chunks, self.closest_node, nodes.start, self.goal_node, self.config.close_threshold, self.config.waypoint_index
+                distances,
+                chunks,
+                self.closest_node,
+                nodes.start,
+                self.goal_node,
+                self.config.close_threshold,
+                self.config.waypoint_index,
             )
         self.closest_node, self.reached_goal = loc.closest_node, loc.reached_goal
         self.steps += 1
@@ -433,12 +504,16 @@ class Navigator:
             candidate_start=nodes.start,
             chunk=chunks[followed],
             main_chunk=metric_waypoints(out.action[followed], self.spacing).cpu().numpy(),
-            seg_chunk=None if out.seg_action is None else metric_waypoints(out.seg_action[followed], self.spacing).cpu().numpy(),
+            seg_chunk=None
+            if out.seg_action is None
+            else metric_waypoints(out.seg_action[followed], self.spacing).cpu().numpy(),
             mask_age=frame.mask_age if self.with_masks else None,
         )
         if loc.reached_goal:
             self.last_waypoint_time = None
             return self._remember(self._stop(timestamp, GOAL_REACHED, **extras))
-        v, w = navigation.pd_controller(loc.waypoint, dt=self.dt, max_v=self.config.max_v, max_w=self.config.max_w)
+        v, w = navigation.pd_controller(
+            loc.waypoint, dt=self.dt, max_v=self.config.max_v, max_w=self.config.max_w
+        )
         self.last_waypoint_time = timestamp
         return self._remember(Command(v, w, False, self.closest_node, timestamp=timestamp, **extras))

@@ -58,7 +58,9 @@ class FramePreprocessor:
         if mask.ndim == 3 and mask.shape[-1] in (1, 3):
             mask = mask[..., 0]
         if mask.ndim != 2:
-            raise ValueError(f"mask must be (H, W) (or (H, W, 1|3) with equal channels), got shape {mask.shape}")
+            raise ValueError(
+                f"mask must be (H, W) (or (H, W, 1|3) with equal channels), got shape {mask.shape}"
+            )
         if mask.shape != tuple(cropped_shape):
             mask = center_crop_to_aspect(mask)
         binary = resize_mask_nearest(mask != 0, (self.width, self.height))

@@ -59,6 +59,8 @@ def random_policy(kind: str = "safernav", seed: int = 0, **config_overrides):
     config_overrides.setdefault("device", "cpu")
     if "allow_random_backbone" in {f.name for f in dataclasses.fields(policy_class.config_class)}:
         config_overrides.setdefault("allow_random_backbone", True)  # random on purpose
-    policy = policy_class(policy_class.config_class(input_features=inputs, output_features=outputs, **config_overrides))
+    policy = policy_class(
+        policy_class.config_class(input_features=inputs, output_features=outputs, **config_overrides)
+    )
     calibrate_batchnorm(policy.model, seed=seed)
     return policy.eval()

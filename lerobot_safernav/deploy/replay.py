@@ -81,7 +81,10 @@ def read_image_folder(folder: str | Path) -> RecordedEpisode:
 
         with traj.open("rb") as fh:
             data = pickle.load(fh)
-        position, yaw = np.asarray(data["position"], dtype=np.float64), np.asarray(data["yaw"], dtype=np.float64).reshape(-1)
+        position, yaw = (
+            np.asarray(data["position"], dtype=np.float64),
+            np.asarray(data["yaw"], dtype=np.float64).reshape(-1),
+        )
         if len(position) == len(frames) == len(yaw):
             poses = np.concatenate([position[:, :2], yaw[:, None]], axis=1)
     return RecordedEpisode(frames, poses=poses, source=str(folder))
@@ -108,13 +111,23 @@ def read_dataset_episode(root: str | Path, episode: int, repo_id: str | None = N
     dataset = LeRobotDataset(repo_id, root=root, episodes=[episode])
     rows = [dataset[i] for i in range(len(dataset))]
     frames = [_to_uint8_hwc(r[schema.IMAGE_KEY]) for r in rows]
-    masks = [schema.image_to_mask(_to_uint8_hwc(r[schema.MASK_KEY])) for r in rows] if schema.MASK_KEY in rows[0] else None
-    poses = np.stack([r[schema.POSE_KEY].numpy() for r in rows]).astype(np.float64) if schema.POSE_KEY in rows[0] else None
+    masks = (
+        [schema.image_to_mask(_to_uint8_hwc(r[schema.MASK_KEY])) for r in rows]
+        if schema.MASK_KEY in rows[0]
+        else None
+    )
+    poses = (
+        np.stack([r[schema.POSE_KEY].numpy() for r in rows]).astype(np.float64)
+        if schema.POSE_KEY in rows[0]
+        else None
+    )
     timestamps = np.array([float(r["timestamp"]) for r in rows])
     return RecordedEpisode(frames, timestamps, masks, poses, source=f"{root} episode {episode}")
 
 
-def topomap_from_dataset_episode(root: str | Path, episode: int, every: int = 4, repo_id: str | None = None) -> navigation.Topomap:
+def topomap_from_dataset_episode(
+    root: str | Path, episode: int, every: int = 4, repo_id: str | None = None
+) -> navigation.Topomap:
     """A topomap of every ``every``-th frame (and the last) of a recorded LeRobotDataset episode, as
     ViNT's create_topomap.py records one node per interval while a traversal is replayed."""
     return navigation.Topomap.from_frames(read_dataset_episode(root, episode, repo_id).frames, every)
@@ -154,11 +167,15 @@ def mask_overlay(frame: np.ndarray, mask: np.ndarray | None, alpha: float = 0.45
 
 def status_text(cmd: Command, index: int, num_nodes: int) -> str:
     gamma = "n/a" if cmd.gamma is None else f"{cmd.gamma:.2f}"
-    lines = [f"frame {index}  t={cmd.timestamp:.2f}s  {'step' if cmd.stepped else 'hold'}",
-             f"node {cmd.closest_node}/{num_nodes - 1}  gamma={gamma}",
-             f"v={cmd.v:.2f} m/s  w={cmd.w:+.2f} rad/s"]
+    lines = [
+        f"frame {index}  t={cmd.timestamp:.2f}s  {'step' if cmd.stepped else 'hold'}",
+        f"node {cmd.closest_node}/{num_nodes - 1}  gamma={gamma}",
+        f"v={cmd.v:.2f} m/s  w={cmd.w:+.2f} rad/s",
+    ]
     if cmd.distances is not None:
-        lines.append(f"min dist {float(np.min(cmd.distances)):.1f} @ node {cmd.candidate_start + int(np.argmin(cmd.distances))}")
+        lines.append(
+            f"min dist {float(np.min(cmd.distances)):.1f} @ node {cmd.candidate_start + int(np.argmin(cmd.distances))}"
+        )
     if cmd.stopped_reason:
         lines.append(f"STOP: {cmd.stopped_reason}")
     return "\n".join(lines)
@@ -176,7 +193,9 @@ class FrameRenderer:
         self.plt = plt
         self.spacing = spacing
         self.num_nodes = num_nodes
-        self.fig, (self.ax_img, self.ax_top) = plt.subplots(1, 2, figsize=(8.0, 3.6), dpi=dpi, gridspec_kw={"width_ratios": [1.33, 1.0]})
+        self.fig, (self.ax_img, self.ax_top) = plt.subplots(
+            1, 2, figsize=(8.0, 3.6), dpi=dpi, gridspec_kw={"width_ratios": [1.33, 1.0]}
+        )
 
     def render(self, frame: np.ndarray, mask: np.ndarray | None, cmd: Command, index: int) -> np.ndarray:
         ax_img, ax = self.ax_img, self.ax_top
@@ -185,8 +204,18 @@ class FrameRenderer:
         ax_img.imshow(mask_overlay(frame, mask))
         ax_img.set_axis_off()
         ax_img.set_title("camera (4:3 crop); red tint = not traversable", fontsize=8)
-        ax_img.text(0.01, 0.99, status_text(cmd, index, self.num_nodes), transform=ax_img.transAxes, va="top", ha="left",
-                    fontsize=7.5, family="monospace", color="white", bbox={"facecolor": "black", "alpha": 0.6, "pad": 2, "edgecolor": "none"})
+        ax_img.text(
+            0.01,
+            0.99,
+            status_text(cmd, index, self.num_nodes),
+            transform=ax_img.transAxes,
+            va="top",
+            ha="left",
+            fontsize=7.5,
+            family="monospace",
+            color="white",
+            bbox={"facecolor": "black", "alpha": 0.6, "pad": 2, "edgecolor": "none"},
+        )
         if cmd.main_chunk is not None:
             _top_down(ax, cmd.main_chunk, color="tab:blue", ls="--", marker=".", lw=1.2, label="main")
         if cmd.seg_chunk is not None:
@@ -194,7 +223,15 @@ class FrameRenderer:
         if cmd.chunk is not None:
             _top_down(ax, cmd.chunk, color="tab:green", marker="o", ms=3, lw=1.8, label="blended")
         if cmd.waypoint is not None:
-            ax.plot([-cmd.waypoint[1]], [cmd.waypoint[0]], marker="*", ms=12, color="tab:red", ls="none", label="to PD")
+            ax.plot(
+                [-cmd.waypoint[1]],
+                [cmd.waypoint[0]],
+                marker="*",
+                ms=12,
+                color="tab:red",
+                ls="none",
+                label="to PD",
+            )
         if cmd.v > 0 or cmd.w != 0:
             arc = integrate_commands([replace(cmd, timestamp=t) for t in np.linspace(0.0, 1.0, 11)])
             ax.plot(-arc[:, 1], arc[:, 0], color="0.4", lw=1.0, ls="-.", label="(v, w) for 1 s")
@@ -207,7 +244,9 @@ class FrameRenderer:
         ax.set_xlabel("y (m, left <)", fontsize=8)
         ax.set_ylabel("x (m, forward)", fontsize=8)
         ax.tick_params(labelsize=7)
-        ax.set_xticks(ax.get_xticks(), [f"{round(-t, 6) + 0.0:g}" for t in ax.get_xticks()])  # +y is drawn to the left
+        ax.set_xticks(
+            ax.get_xticks(), [f"{round(-t, 6) + 0.0:g}" for t in ax.get_xticks()]
+        )  # +y is drawn to the left
         ax.set_xlim(-extent, extent)
         title = "waypoints (robot frame)" if cmd.chunk is not None else "no prediction"
         ax.set_title(title, fontsize=8)
@@ -239,7 +278,9 @@ def integrate_commands(commands: Sequence[Command], start_pose=(0.0, 0.0, 0.0)) 
 
 def to_world(pose: np.ndarray, local_xy: np.ndarray) -> np.ndarray:
     c, s = math.cos(pose[2]), math.sin(pose[2])
-    return pose[:2] + np.stack([c * local_xy[:, 0] - s * local_xy[:, 1], s * local_xy[:, 0] + c * local_xy[:, 1]], axis=1)
+    return pose[:2] + np.stack(
+        [c * local_xy[:, 0] - s * local_xy[:, 1], s * local_xy[:, 0] + c * local_xy[:, 1]], axis=1
+    )
 
 
 def draw_path(path_file: Path, commands: Sequence[Command], poses: np.ndarray | None, title: str) -> Path:
@@ -251,7 +292,13 @@ def draw_path(path_file: Path, commands: Sequence[Command], poses: np.ndarray | 
     recorded = poses is not None
     track = np.asarray(poses, dtype=np.float64) if recorded else integrate_commands(commands)
     fig, ax = plt.subplots(figsize=(5.5, 5.0), dpi=100)
-    ax.plot(track[:, 0], track[:, 1], color="0.5", lw=1.5, label="recorded path" if recorded else "integrated (v, w)")
+    ax.plot(
+        track[:, 0],
+        track[:, 1],
+        color="0.5",
+        lw=1.5,
+        label="recorded path" if recorded else "integrated (v, w)",
+    )
     for pose, cmd in zip(track, commands):
         if cmd.stepped and cmd.chunk is not None:
             pts = to_world(pose, np.concatenate([np.zeros((1, 2)), cmd.chunk[:, :2]]))
@@ -260,9 +307,19 @@ def draw_path(path_file: Path, commands: Sequence[Command], poses: np.ndarray | 
             ax.plot(wp[0], wp[1], marker=".", color="tab:red", ms=4)
     gammas = np.array([np.nan if c.gamma is None else c.gamma for c in commands])
     stopped = np.array([c.stopped for c in commands])
-    sc = ax.scatter(track[:, 0], track[:, 1], c=np.nan_to_num(gammas), cmap=GAMMA_CMAP, vmin=0.0, vmax=0.3, s=14, zorder=3)
+    sc = ax.scatter(
+        track[:, 0], track[:, 1], c=np.nan_to_num(gammas), cmap=GAMMA_CMAP, vmin=0.0, vmax=0.3, s=14, zorder=3
+    )
     if stopped.any():
-        ax.scatter(track[stopped, 0], track[stopped, 1], marker="x", color="tab:red", s=30, zorder=4, label="stop command")
+        ax.scatter(
+            track[stopped, 0],
+            track[stopped, 1],
+            marker="x",
+            color="tab:red",
+            s=30,
+            zorder=4,
+            label="stop command",
+        )
     ax.plot(*track[0, :2], marker="o", color="black", ms=7, ls="none", label="start")
     ax.plot(*track[-1, :2], marker="s", color="black", ms=7, ls="none", label="end")
     ax.plot([], [], color="tab:green", label="blended waypoints / step")
@@ -342,7 +399,9 @@ def replay(
         if renderer is not None:
             renderer.close()
     if draw:
-        result.path_file = draw_path(out_dir / PATH_FILE, result.commands, episode.poses, f"replay of {Path(episode.source).name}")
+        result.path_file = draw_path(
+            out_dir / PATH_FILE, result.commands, episode.poses, f"replay of {Path(episode.source).name}"
+        )
     if video and images:
         result.video_file = write_video(out_dir / VIDEO_FILE, images, fps)
     result.summary_file = out_dir / SUMMARY_FILE
@@ -367,13 +426,25 @@ def displayed_mask(navigator: Navigator, given: np.ndarray | None, cropped_shape
 
 def summarize(commands: Sequence[Command]) -> list[dict]:
     """One JSON-friendly record per frame (the numbers the PNGs show)."""
+
     def listed(a):
         return None if a is None else np.round(np.asarray(a, dtype=np.float64), 5).tolist()
 
     return [
-        {"t": c.timestamp, "stepped": c.stepped, "v": c.v, "w": c.w, "gamma": c.gamma, "closest_node": c.closest_node,
-         "reached_goal": c.reached_goal, "stopped_reason": c.stopped_reason, "waypoint": listed(c.waypoint),
-         "distances": listed(c.distances), "candidate_start": c.candidate_start, "mask_age": c.mask_age}
+        {
+            "t": c.timestamp,
+            "stepped": c.stepped,
+            "v": c.v,
+            "w": c.w,
+            "gamma": c.gamma,
+            "closest_node": c.closest_node,
+            "reached_goal": c.reached_goal,
+            "stopped_reason": c.stopped_reason,
+            "waypoint": listed(c.waypoint),
+            "distances": listed(c.distances),
+            "candidate_start": c.candidate_start,
+            "mask_age": c.mask_age,
+        }
         for c in commands
     ]
 
@@ -387,16 +458,25 @@ def load_policy(path: str):
 
 @cli_main("safernav-replay")
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(description="Replay recorded frames through the SAFER-Nav deployment loop.")
+    parser = argparse.ArgumentParser(
+        description="Replay recorded frames through the SAFER-Nav deployment loop."
+    )
     parser.add_argument("--policy", required=True, help="safernav or vint checkpoint folder / Hub id")
     src = parser.add_mutually_exclusive_group(required=True)
     src.add_argument("--frames", help="folder of 0.jpg, 1.jpg, ... (ViNT trajectory layout)")
     src.add_argument("--dataset", help="root of a SAFER-Nav LeRobotDataset")
     parser.add_argument("--episode", type=int, default=0)
-    parser.add_argument("--topomap", help="topomap folder (0.png, 1.png, ...); default: built from the recording")
-    parser.add_argument("--topomap-every", type=int, default=4, help="node every k frames when built from the recording")
-    parser.add_argument("--segmenter", default=None, help="segmenter spec (lerobot_safernav.segmentation.make_segmenter); "
-                        "default: the dataset's masks")
+    parser.add_argument(
+        "--topomap", help="topomap folder (0.png, 1.png, ...); default: built from the recording"
+    )
+    parser.add_argument(
+        "--topomap-every", type=int, default=4, help="node every k frames when built from the recording"
+    )
+    parser.add_argument(
+        "--segmenter",
+        default=None,
+        help="segmenter spec (lerobot_safernav.segmentation.make_segmenter); default: the dataset's masks",
+    )
     parser.add_argument("--ignore-recorded-masks", action="store_true")
     parser.add_argument("--out", required=True)
     parser.add_argument("--video", action="store_true")
@@ -408,19 +488,40 @@ def main(argv=None) -> None:
     args = parser.parse_args(argv)
 
     policy = load_policy(args.policy)
-    episode = read_image_folder(args.frames) if args.frames else read_dataset_episode(args.dataset, args.episode)
-    topomap = navigation.Topomap.from_folder(args.topomap) if args.topomap else navigation.Topomap.from_frames(episode.frames, args.topomap_every)
+    episode = (
+        read_image_folder(args.frames) if args.frames else read_dataset_episode(args.dataset, args.episode)
+    )
+    topomap = (
+        navigation.Topomap.from_folder(args.topomap)
+        if args.topomap
+        else navigation.Topomap.from_frames(episode.frames, args.topomap_every)
+    )
     segmenter = None
     if args.segmenter:
         from lerobot_safernav.segmentation import make_segmenter
 
         segmenter = make_segmenter(args.segmenter)
-    config = NavigatorConfig(goal_node=args.goal_node, radius=args.radius, close_threshold=args.close_threshold, waypoint_index=args.waypoint)
-    result = replay(policy, episode, topomap, args.out, segmenter=segmenter, config=config,
-                    use_recorded_masks=not args.ignore_recorded_masks, video=args.video)
+    config = NavigatorConfig(
+        goal_node=args.goal_node,
+        radius=args.radius,
+        close_threshold=args.close_threshold,
+        waypoint_index=args.waypoint,
+    )
+    result = replay(
+        policy,
+        episode,
+        topomap,
+        args.out,
+        segmenter=segmenter,
+        config=config,
+        use_recorded_masks=not args.ignore_recorded_masks,
+        video=args.video,
+    )
     stops = sum(c.stopped for c in result.commands)
-    print(f"{len(result.frame_files)} frames -> {args.out} ({stops} stop commands, final node {result.commands[-1].closest_node}"
-          f"/{len(topomap) - 1}, reached goal: {result.commands[-1].reached_goal})")
+    print(
+        f"{len(result.frame_files)} frames -> {args.out} ({stops} stop commands, final node {result.commands[-1].closest_node}"
+        f"/{len(topomap) - 1}, reached goal: {result.commands[-1].reached_goal})"
+    )
 
 
 if __name__ == "__main__":

@@ -51,7 +51,9 @@ def raw_image_to_rgb(msg) -> np.ndarray:
             f"image data has {data.size} bytes and step {step}; a {width}x{height} {encoding} image needs "
             f"step >= {width * channels} and {step * height} bytes"
         )
-    pixels = data[: step * height].reshape(height, step)[:, : width * channels].reshape(height, width, channels)
+    pixels = (
+        data[: step * height].reshape(height, step)[:, : width * channels].reshape(height, width, channels)
+    )
     if encoding == "mono8":
         return np.repeat(pixels, 3, axis=-1)
     if encoding.startswith("bgr"):
@@ -65,7 +67,9 @@ def compressed_image_to_rgb(msg) -> np.ndarray:
 
     image = cv2.imdecode(_bytes(msg.data), cv2.IMREAD_COLOR)  # always BGR order
     if image is None:
-        raise ValueError(f"could not decode a compressed image (format '{getattr(msg, 'format', '?')}', {len(msg.data)} bytes)")
+        raise ValueError(
+            f"could not decode a compressed image (format '{getattr(msg, 'format', '?')}', {len(msg.data)} bytes)"
+        )
     return np.ascontiguousarray(image[..., ::-1])
 
 
@@ -128,9 +132,14 @@ class NodeParameters:
         from lerobot_safernav.deploy.navigator import NavigatorConfig
 
         return NavigatorConfig(
-            waypoint_index=self.waypoint_index, close_threshold=self.close_threshold, radius=self.radius,
-            goal_node=self.goal_node, max_v=self.max_v, max_w=self.max_w,
-            waypoint_timeout_s=self.waypoint_timeout_s, max_mask_age_frames=self.max_mask_age_frames,
+            waypoint_index=self.waypoint_index,
+            close_threshold=self.close_threshold,
+            radius=self.radius,
+            goal_node=self.goal_node,
+            max_v=self.max_v,
+            max_w=self.max_w,
+            waypoint_timeout_s=self.waypoint_timeout_s,
+            max_mask_age_frames=self.max_mask_age_frames,
         )
 
     @classmethod
@@ -160,7 +169,12 @@ def build_navigator(params: NodeParameters):
         segmenter = make_segmenter(params.segmenter, device=params.device or None, batch_size=1)
     elif policy.config.uses_masks:
         raise ValueError("a safernav policy needs traversability masks: set the 'segmenter' parameter")
-    return Navigator(policy, navigation.Topomap.from_folder(params.topomap_dir), segmenter, config=params.navigator_config())
+    return Navigator(
+        policy,
+        navigation.Topomap.from_folder(params.topomap_dir),
+        segmenter,
+        config=params.navigator_config(),
+    )
 
 
 def _require_rclpy():
@@ -195,9 +209,13 @@ def create_node(params: NodeParameters | None = None, navigator=None):
             self.cmd_pub = self.create_publisher(Twist, self.params.cmd_vel_topic, 1)
             self.goal_pub = self.create_publisher(Bool, self.params.reached_goal_topic, 1)
             msg_type = CompressedImage if self.params.uses_compressed_images else Image
-            self.create_subscription(msg_type, self.params.image_topic, self.on_image, qos_profile_sensor_data)
+            self.create_subscription(
+                msg_type, self.params.image_topic, self.on_image, qos_profile_sensor_data
+            )
             self.create_timer(1.0 / self.params.control_rate_hz, self.on_timer)
-            self.get_logger().info(f"navigating over {len(self.navigator.topomap)} nodes, camera {self.params.image_topic}")
+            self.get_logger().info(
+                f"navigating over {len(self.navigator.topomap)} nodes, camera {self.params.image_topic}"
+            )
 
         def now(self) -> float:
             return self.get_clock().now().nanoseconds * 1e-9
@@ -205,7 +223,9 @@ def create_node(params: NodeParameters | None = None, navigator=None):
         def on_image(self, msg) -> None:
             cmd = self.navigator.step(image_msg_to_rgb(msg), self.now())
             if cmd.stepped:
-                self.get_logger().debug(f"node {cmd.closest_node} v={cmd.v:.2f} w={cmd.w:.2f} gamma={cmd.gamma} stop={cmd.stopped_reason}")
+                self.get_logger().debug(
+                    f"node {cmd.closest_node} v={cmd.v:.2f} w={cmd.w:.2f} gamma={cmd.gamma} stop={cmd.stopped_reason}"
+                )
 
         def on_timer(self) -> None:
             cmd = self.navigator.command_at(self.now())

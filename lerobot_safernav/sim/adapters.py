@@ -82,7 +82,9 @@ class PolicyAdapter(Adapter):
     navigator follows that node's waypoints; this separates the action path from the distance head
     (``--localization privileged``). Otherwise the navigator localizes by the policy's distances."""
 
-    def __init__(self, policy, name: str, settings: LocalizationSettings | None = None, *, privileged: bool = False):
+    def __init__(
+        self, policy, name: str, settings: LocalizationSettings | None = None, *, privileged: bool = False
+    ):
         from lerobot_safernav.deploy import NavigatorConfig
 
         self.policy = policy.eval()
@@ -92,8 +94,11 @@ class PolicyAdapter(Adapter):
         # The simulator steps at 4 Hz: one decision per step; the context keeps the policy's own
         # frame spacing (1/fps: 0.25 s for 4 Hz data, 1 s for the 0.2 m-per-step study data).
         self.navigator_config = NavigatorConfig(
-            waypoint_index=self.settings.waypoint_index, close_threshold=self.settings.close_threshold, radius=self.settings.radius,
-            encoder_backend=self.settings.encoder_backend, decision_rate_hz=1.0 / DT,
+            waypoint_index=self.settings.waypoint_index,
+            close_threshold=self.settings.close_threshold,
+            radius=self.settings.radius,
+            encoder_backend=self.settings.encoder_backend,
+            decision_rate_hz=1.0 / DT,
         )
         self.navigator = None
         self._topomap_id = None
@@ -121,17 +126,30 @@ class PolicyAdapter(Adapter):
         if not self.privileged:
             return None
         s = self.settings
-        self.subgoal, self.closest = privileged_subgoal(self.task, self.closest, s.radius, s.close_threshold,
-                                                        self.policy.config.metric_waypoint_spacing)
-        return Decision(0.0, 0.0, self.closest, True) if self.closest == self.task.recorded.goal_node else None
+        self.subgoal, self.closest = privileged_subgoal(
+            self.task, self.closest, s.radius, s.close_threshold, self.policy.config.metric_waypoint_spacing
+        )
+        return (
+            Decision(0.0, 0.0, self.closest, True) if self.closest == self.task.recorded.goal_node else None
+        )
 
     def act(self, obs: SimObservation) -> Decision:
         return act_batched([self], [obs])[0]
 
     def decision_from(self, cmd, obs: SimObservation) -> Decision:
         """The step's decision from the navigator's command (CARE corrects it first)."""
-        return Decision(cmd.v, cmd.w, self.closest if self.privileged else cmd.closest_node, cmd.reached_goal, cmd.waypoint,
-                        cmd.chunk, cmd.gamma, None, cmd.distances, failure=failure_of(cmd))
+        return Decision(
+            cmd.v,
+            cmd.w,
+            self.closest if self.privileged else cmd.closest_node,
+            cmd.reached_goal,
+            cmd.waypoint,
+            cmd.chunk,
+            cmd.gamma,
+            None,
+            cmd.distances,
+            failure=failure_of(cmd),
+        )
 
 
 def failure_of(cmd) -> str | None:
@@ -157,9 +175,13 @@ def act_batched(adapters: list[Adapter], observations: list[SimObservation]) -> 
             groups.setdefault(id(adapter.policy), []).append(i)
     for members in groups.values():
         obs = [observations[i] for i in members]
-        commands = step_navigators([adapters[i].navigator for i in members], [o.rgb for o in obs], [o.time for o in obs],
-                                   [adapters[i].mask_of(o) for i, o in zip(members, obs)],
-                                   subgoals=[adapters[i].subgoal for i in members])
+        commands = step_navigators(
+            [adapters[i].navigator for i in members],
+            [o.rgb for o in obs],
+            [o.time for o in obs],
+            [adapters[i].mask_of(o) for i, o in zip(members, obs)],
+            subgoals=[adapters[i].subgoal for i in members],
+        )
         for i, cmd, o in zip(members, commands, obs):
             decisions[i] = adapters[i].decision_from(cmd, o)
     return decisions
@@ -167,10 +189,14 @@ def act_batched(adapters: list[Adapter], observations: list[SimObservation]) -> 
 
 def pd_command(waypoint: np.ndarray, task: CorridorTask) -> tuple[float, float]:
     spec = task.robot_spec
-    return navigation.pd_controller(waypoint, dt=DT, max_v=spec.max_linear_speed, max_w=spec.max_angular_speed)
+    return navigation.pd_controller(
+        waypoint, dt=DT, max_v=spec.max_linear_speed, max_w=spec.max_angular_speed
+    )
 
 
-def care_waypoints(chunk: np.ndarray, obs: SimObservation, task: CorridorTask, params: CareParams) -> tuple[np.ndarray, float]:
+def care_waypoints(
+    chunk: np.ndarray, obs: SimObservation, task: CorridorTask, params: CareParams
+) -> tuple[np.ndarray, float]:
     """CARE's rotation of a (5, 4) metric chunk from this step's depth: (corrected chunk, angle)."""
     corrected, angle, _ = care_correct(chunk, obs.depth, task.robot_spec.camera, params)
     return corrected, angle
@@ -179,8 +205,16 @@ def care_waypoints(chunk: np.ndarray, obs: SimObservation, task: CorridorTask, p
 class CareAdapter(PolicyAdapter):
     """ViNT (or any policy) + CARE's repulsive rotation of the followed waypoints."""
 
-    def __init__(self, policy, name: str, robot: str, settings: LocalizationSettings | None = None, params: CareParams | None = None,
-                 *, privileged: bool = False):
+    def __init__(
+        self,
+        policy,
+        name: str,
+        robot: str,
+        settings: LocalizationSettings | None = None,
+        params: CareParams | None = None,
+        *,
+        privileged: bool = False,
+    ):
         super().__init__(policy, name, settings, privileged=privileged)
         self.params = params or CARE_PARAMS[robot]
 
@@ -233,7 +267,9 @@ class OracleAdapter(_PrivilegedAdapter):
 
     def reset(self, task: CorridorTask) -> None:
         super().reset(task)
-        self.planner = ReplanningTracker.on_layout(task.layout, task.robot_spec, task.robot.pose[:2], task.goal_xy)
+        self.planner = ReplanningTracker.on_layout(
+            task.layout, task.robot_spec, task.robot.pose[:2], task.goal_xy
+        )
 
     def act(self, obs: SimObservation) -> Decision:
         dynamic = self.task.layout.dynamic
@@ -251,6 +287,7 @@ def load_policy(path: str, device: str = "cpu"):
 
     policy, _, _ = load_checkpoint(path)
     policy.config.device = device
-    preprocessor, _ = make_pre_post_processors(policy.config, pretrained_path=path,
-                                               preprocessor_overrides={"device_processor": {"device": device}})
+    preprocessor, _ = make_pre_post_processors(
+        policy.config, pretrained_path=path, preprocessor_overrides={"device_processor": {"device": device}}
+    )
     return policy.to(device).eval(), preprocessor

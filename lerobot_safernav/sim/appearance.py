@@ -51,12 +51,16 @@ def sample_box_appearance(rng: np.random.Generator, ood: bool) -> Appearance:
     else:
         color = hsv_color(rng.uniform(0, 1), rng.uniform(0.0, TRAIN_MAX_SATURATION), rng.uniform(0.3, 0.9))
         pattern = int(rng.choice(TRAIN_BOX_PATTERNS))
-    return Appearance(color, pattern, scale=rng.uniform(0.08, 0.25), contrast=rng.uniform(0.15, 0.45), seed=random_seed(rng))
+    return Appearance(
+        color, pattern, scale=rng.uniform(0.08, 0.25), contrast=rng.uniform(0.15, 0.45), seed=random_seed(rng)
+    )
 
 
 def sample_world(rng: np.random.Generator) -> World:
     """An empty world with randomized floor, ceiling, wall trim and lighting (per episode)."""
-    floor_pattern = int(rng.choice([PATTERN_PLAIN, PATTERN_CHECKER, PATTERN_NOISE, PATTERN_TILES, PATTERN_STRIPES]))
+    floor_pattern = int(
+        rng.choice([PATTERN_PLAIN, PATTERN_CHECKER, PATTERN_NOISE, PATTERN_TILES, PATTERN_STRIPES])
+    )
     floor = Appearance(
         hsv_color(rng.uniform(0, 1), rng.uniform(0.0, 0.45), rng.uniform(0.3, 0.75)),
         floor_pattern,
@@ -97,9 +101,7 @@ def sample_wall_appearance(rng: np.random.Generator) -> Appearance:
     )
 
 
-
 def robot_obstacle_appearance(rng: np.random.Generator) -> Appearance:
     """A grey robot body with dark bands: unlike any training box."""
     color = hsv_color(rng.uniform(0, 1), rng.uniform(0, 0.2), rng.uniform(0.35, 0.5))
     return Appearance(color, PATTERN_BANDS, scale=0.12, contrast=0.6, seed=random_seed(rng))
-

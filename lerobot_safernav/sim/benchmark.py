@@ -43,7 +43,6 @@ from .adapters import (
     RouteFollowerAdapter,
     load_policy,
 )
-from .care import CARE_PARAMS
 from .env import TOPOMAP_EVERY, CorridorTask, ScenarioSpec, TaskSettings
 from .runner import EpisodeResult, run_episodes
 from .stats import bootstrap_mean_interval, spl, wilson_interval
@@ -65,8 +64,12 @@ METHODS: dict[str, MethodSpec] = {
     "safernav": MethodSpec("SAFER-Nav", "safernav", color="tab:blue", marker="*"),
     "vint": MethodSpec("ViNT", "vint", color="tab:red", marker="s"),
     "vint+care": MethodSpec("ViNT + CARE", "vint", care=True, color="teal", marker="D"),
-    "safernav-direct": MethodSpec("SAFER-Nav, direct path only", "safernav_direct", color="tab:purple", marker="v"),
-    "safernav-seg": MethodSpec("SAFER-Nav, seg-only branch only", "safernav_seg", color="tab:orange", marker="^"),
+    "safernav-direct": MethodSpec(
+        "SAFER-Nav, direct path only", "safernav_direct", color="tab:purple", marker="v"
+    ),
+    "safernav-seg": MethodSpec(
+        "SAFER-Nav, seg-only branch only", "safernav_seg", color="tab:orange", marker="^"
+    ),
     "oracle": MethodSpec("Oracle planner (privileged)", None, color="k", marker="P"),
     "route": MethodSpec("Route follower (privileged, blind)", None, color="tab:brown", marker="X"),
 }
@@ -77,7 +80,12 @@ ABLATION_SWITCHES = {
     "safernav_seg": {"use_direct_path": False, "use_seg_only_branch": True},
 }
 LOCALIZATIONS = ("policy", "privileged")
-CHECKPOINT_TYPES = {"vint": "vint", "safernav": "safernav", "safernav_direct": "safernav", "safernav_seg": "safernav"}
+CHECKPOINT_TYPES = {
+    "vint": "vint",
+    "safernav": "safernav",
+    "safernav_direct": "safernav",
+    "safernav_seg": "safernav",
+}
 
 
 @dataclass
@@ -118,14 +126,20 @@ def check_checkpoint_role(path: str | Path, role: str) -> dict:
 
     config = PreTrainedConfig.from_pretrained(str(path))
     if config.type != CHECKPOINT_TYPES[role]:
-        raise ValueError(f"--{role.replace('_', '-')} {path}: a '{config.type}' checkpoint, expected '{CHECKPOINT_TYPES[role]}'")
+        raise ValueError(
+            f"--{role.replace('_', '-')} {path}: a '{config.type}' checkpoint, expected '{CHECKPOINT_TYPES[role]}'"
+        )
     for name, expected in ABLATION_SWITCHES.get(role, {}).items():
         if getattr(config, name) != expected:
-            raise ValueError(f"--{role.replace('_', '-')} {path}: {name}={getattr(config, name)}, expected {expected}")
+            raise ValueError(
+                f"--{role.replace('_', '-')} {path}: {name}={getattr(config, name)}, expected {expected}"
+            )
     return {"type": config.type, **{k: getattr(config, k) for k in ABLATION_SWITCHES.get(role, {})}}
 
 
-def make_adapter(method: str, robot: str, policies: dict, localization: LocalizationSettings, mode: str = "policy") -> Adapter:
+def make_adapter(
+    method: str, robot: str, policies: dict, localization: LocalizationSettings, mode: str = "policy"
+) -> Adapter:
     """The adapter of ``method`` for ``robot``; ``policies``: role -> (policy, preprocessor);
     ``mode``: localization by the policy's distances (ViNT) or privileged (the env's)."""
     spec = METHODS[method]
@@ -171,7 +185,11 @@ def aggregate(results: list[EpisodeResult]) -> dict:
         "goal_rate_ci95": wilson_interval(len(successes), len(results)),
         "collisions_per_run_ci95": bootstrap_mean_interval([r.collisions for r in results]),
         "trials_with_collision_ci95": wilson_interval(with_collision, len(results)),
-        "spl": spl([r.success for r in results], [r.reference_length for r in results], [r.path_length for r in results]),
+        "spl": spl(
+            [r.success for r in results],
+            [r.reference_length for r in results],
+            [r.path_length for r in results],
+        ),
         "collisions_per_success": float(np.mean([r.collisions for r in successes])) if successes else None,
         "collisions_per_run": float(np.mean([r.collisions for r in results])) if results else None,
         "trials_with_collision": with_collision,
@@ -192,7 +210,11 @@ def _num(value: float | None, std: float | None = None, digits: int = 2) -> str:
 def static_table(static: dict, methods: list[str], robots: list[str], envs: list[str]) -> str:
     """Table 1 of the paper: per robot, one row per method, goal % / #coll. / distance / time per env."""
     envs_up = [e.upper() for e in envs]
-    header = "| **Robot & Model** | " + " | ".join(f"{e} Goal% | {e} #Coll. | {e} Dist. (m) | {e} Time (s)" for e in envs_up) + " |"
+    header = (
+        "| **Robot & Model** | "
+        + " | ".join(f"{e} Goal% | {e} #Coll. | {e} Dist. (m) | {e} Time (s)" for e in envs_up)
+        + " |"
+    )
     lines = [
         "**Table 1.** Static obstacles: goal arrival rate (%), collisions per run, distance (m) and completion time (s), "
         "the last three over the successful runs (N/A: no successful run).",
@@ -206,8 +228,12 @@ def static_table(static: dict, methods: list[str], robots: list[str], envs: list
             cells = []
             for env in envs_up:
                 a = static[robot][env][method]
-                cells += [f"{100 * a['goal_rate']:.0f}", _num(a["collisions_per_success"]), _num(a["distance_mean"], a["distance_std"]),
-                          _num(a["time_mean"], a["time_std"])]
+                cells += [
+                    f"{100 * a['goal_rate']:.0f}",
+                    _num(a["collisions_per_success"]),
+                    _num(a["distance_mean"], a["distance_std"]),
+                    _num(a["time_mean"], a["time_std"]),
+                ]
             lines.append(f"| {METHODS[method].label} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -221,7 +247,10 @@ def dynamic_table(dynamic: dict, methods: list[str], robot: str, scenarios: list
         "|" + "---|" * (1 + len(scenarios)),
     ]
     for method in methods:
-        cells = [f"{dynamic[robot][s][method]['trials_with_collision']}/{dynamic[robot][s][method]['trials']}" for s in scenarios]
+        cells = [
+            f"{dynamic[robot][s][method]['trials_with_collision']}/{dynamic[robot][s][method]['trials']}"
+            for s in scenarios
+        ]
         lines.append(f"| {METHODS[method].label} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -242,7 +271,9 @@ def ablation_table(static: dict, methods: list[str], robots: list[str], envs: li
             for env in envs_up:
                 a = static[robot][env][method]
                 cells += [f"{a['successes']}/{a['trials']}", _num(a["collisions_per_run"])]
-            lines.append(f"| {ROBOT_LABELS.get(robot, robot)}: {METHODS[method].label} | " + " | ".join(cells) + " |")
+            lines.append(
+                f"| {ROBOT_LABELS.get(robot, robot)}: {METHODS[method].label} | " + " | ".join(cells) + " |"
+            )
     return "\n".join(lines)
 
 
@@ -256,18 +287,23 @@ def _interval(ci: tuple[float, float], scale: float = 1.0, digits: int = 2) -> s
 def details_table(groups: dict[tuple[str, str, str], dict]) -> str:
     """Every (robot, env, method): successes with a 95 % Wilson interval, collisions per run over all
     runs with a 95 % bootstrap interval, SPL, and how the runs ended."""
-    lines = ["**Run details.** Goal rate with its 95 % Wilson interval; collisions per run over all runs with a 95 % "
-             "bootstrap interval; SPL (success weighted by path length, L = the planner's path around the static "
-             "obstacles); end reasons: goal_node (claimed within 0.75 m of the goal), false_arrival (claimed farther), "
-             "stuck, timeout, policy_nan (the policy's output was not finite).", "",
-             "| Robot | Env | Method | Goal | Goal % [95 % CI] | #Coll./run [95 % CI] | SPL | trials with coll. | end reasons |",
-             "|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "**Run details.** Goal rate with its 95 % Wilson interval; collisions per run over all runs with a 95 % "
+        "bootstrap interval; SPL (success weighted by path length, L = the planner's path around the static "
+        "obstacles); end reasons: goal_node (claimed within 0.75 m of the goal), false_arrival (claimed farther), "
+        "stuck, timeout, policy_nan (the policy's output was not finite).",
+        "",
+        "| Robot | Env | Method | Goal | Goal % [95 % CI] | #Coll./run [95 % CI] | SPL | trials with coll. | end reasons |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
     for (robot, env, method), a in groups.items():
         reasons = ", ".join(f"{k} {v}" for k, v in sorted(a["end_reasons"].items()))
-        lines.append(f"| {ROBOT_LABELS.get(robot, robot)} | {env} | {METHODS[method].label} | {a['successes']}/{a['trials']} | "
-                     f"{100 * a['goal_rate']:.0f} {_interval(a['goal_rate_ci95'], 100, 0)} | "
-                     f"{_num(a['collisions_per_run'])} {_interval(a['collisions_per_run_ci95'])} | {_num(a['spl'])} | "
-                     f"{a['trials_with_collision']}/{a['trials']} | {reasons} |")
+        lines.append(
+            f"| {ROBOT_LABELS.get(robot, robot)} | {env} | {METHODS[method].label} | {a['successes']}/{a['trials']} | "
+            f"{100 * a['goal_rate']:.0f} {_interval(a['goal_rate_ci95'], 100, 0)} | "
+            f"{_num(a['collisions_per_run'])} {_interval(a['collisions_per_run_ci95'])} | {_num(a['spl'])} | "
+            f"{a['trials_with_collision']}/{a['trials']} | {reasons} |"
+        )
     return "\n".join(lines)
 
 
@@ -297,19 +333,42 @@ def save_scatter(path: Path, static: dict, methods: list[str], robots: list[str]
         for i, method in enumerate(methods):
             a, spec = static[robot][env][method], METHODS[method]
             hollow = a["collisions_per_success"] is None
-            x = (a["collisions_per_run"] if hollow else a["collisions_per_success"]) + (i - (len(methods) - 1) / 2) * dodge
-            ax.scatter([x], [100 * a["goal_rate"]], marker=spec.marker, s=90 if spec.marker == "*" else 55,
-                       facecolors="none" if hollow else spec.color, edgecolors=spec.color, linewidths=1.5, zorder=3)
+            x = (a["collisions_per_run"] if hollow else a["collisions_per_success"]) + (
+                i - (len(methods) - 1) / 2
+            ) * dodge
+            ax.scatter(
+                [x],
+                [100 * a["goal_rate"]],
+                marker=spec.marker,
+                s=90 if spec.marker == "*" else 55,
+                facecolors="none" if hollow else spec.color,
+                edgecolors=spec.color,
+                linewidths=1.5,
+                zorder=3,
+            )
         ax.set_title(f"{ROBOT_LABELS.get(robot, robot)} ({env})", fontsize=10)
         ax.set_xlim(-0.1 * x_max, 1.1 * x_max)
         ax.set_ylim(-5, 105)
         ax.grid(True, linestyle=":")
         ax.set_xlabel("collisions per run", fontsize=9)
     axes[0][0].set_ylabel("goal arrival rate (%)", fontsize=9)
-    handles = [plt.Line2D([], [], linestyle="", marker=METHODS[m].marker, color=METHODS[m].color, markersize=8, label=METHODS[m].label)
-               for m in methods]
+    handles = [
+        plt.Line2D(
+            [],
+            [],
+            linestyle="",
+            marker=METHODS[m].marker,
+            color=METHODS[m].color,
+            markersize=8,
+            label=METHODS[m].label,
+        )
+        for m in methods
+    ]
     fig.legend(handles=handles, loc="lower center", ncol=min(len(methods), 3), fontsize=8, frameon=False)
-    fig.suptitle("Static obstacles: goal rate vs collisions per run (hollow: no successful run, x over all runs)", fontsize=10)
+    fig.suptitle(
+        "Static obstacles: goal rate vs collisions per run (hollow: no successful run, x over all runs)",
+        fontsize=10,
+    )
     fig.tight_layout(rect=(0, 0.08 + 0.06 * ((len(methods) + 2) // 3), 1, 0.93))
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -329,10 +388,20 @@ def draw_map(ax, layout, nodes: np.ndarray | None = None) -> None:
         if box.kind == KIND_BOX:
             ax.add_patch(Polygon(corners, closed=True, facecolor="0.78", edgecolor="0.2", lw=0.8, zorder=2))
         elif box.kind == KIND_ROBOT:
-            ax.add_patch(Polygon(corners, closed=True, facecolor="lightsteelblue", edgecolor="navy", lw=0.8, zorder=2))
+            ax.add_patch(
+                Polygon(corners, closed=True, facecolor="lightsteelblue", edgecolor="navy", lw=0.8, zorder=2)
+            )
         else:
             ax.add_patch(Polygon(corners, closed=True, facecolor="0.35", edgecolor="none", zorder=2))
-    ax.plot(layout.route[:, 0], layout.route[:, 1], "--", color="0.55", lw=0.7, label="corridor centreline", zorder=1)
+    ax.plot(
+        layout.route[:, 0],
+        layout.route[:, 1],
+        "--",
+        color="0.55",
+        lw=0.7,
+        label="corridor centreline",
+        zorder=1,
+    )
     if nodes is not None:
         ax.plot(nodes[:, 0], nodes[:, 1], ".", color="0.45", ms=3, label="topomap nodes", zorder=3)
         ax.plot(*nodes[-1, :2], "*", color="gold", mec="k", ms=15, label="goal node", zorder=7)
@@ -340,7 +409,9 @@ def draw_map(ax, layout, nodes: np.ndarray | None = None) -> None:
     ax.set_aspect("equal")
 
 
-def plot_extent(layout, results: list[EpisodeResult], nodes: np.ndarray | None, margin: float = 1.2) -> tuple[float, float, float, float]:
+def plot_extent(
+    layout, results: list[EpisodeResult], nodes: np.ndarray | None, margin: float = 1.2
+) -> tuple[float, float, float, float]:
     """(x0, x1, y0, y1): the topomap's route and every run with a margin, within the world's bounds
     (a shortened route is shown, not the whole corridor)."""
     points = [r.trajectory[:, :2] for r in results] + [r.obstacle_xy for r in results if len(r.obstacle_xy)]
@@ -352,7 +423,9 @@ def plot_extent(layout, results: list[EpisodeResult], nodes: np.ndarray | None, 
     return max(lo[0], wx0 - 0.2), min(hi[0], wx1 + 0.2), max(lo[1], wy0 - 0.2), min(hi[1], wy1 + 0.2)
 
 
-def save_trajectories(path: Path, layout, results: list[EpisodeResult], title: str, nodes: np.ndarray | None = None) -> None:
+def save_trajectories(
+    path: Path, layout, results: list[EpisodeResult], title: str, nodes: np.ndarray | None = None
+) -> None:
     """Every method's path in one trial over the top-down corridor map (``layout``: the trial's)."""
     plt = _pyplot()
     if layout.dynamic is not None:  # drawn where it started; each run's path of it is drawn below
@@ -370,14 +443,30 @@ def save_trajectories(path: Path, layout, results: list[EpisodeResult], title: s
         ax.plot(r.trajectory[:, 0], r.trajectory[:, 1], "-", color=m.color, lw=1.8, label=label, zorder=5)
         ax.plot(*r.trajectory[-1, :2], "o", color=m.color, mec="k", ms=6, zorder=6)
         if len(r.collision_points):
-            ax.plot(r.collision_points[:, 0], r.collision_points[:, 1], "x", color=m.color, ms=10, mew=2.5, zorder=6)
+            ax.plot(
+                r.collision_points[:, 0],
+                r.collision_points[:, 1],
+                "x",
+                color=m.color,
+                ms=10,
+                mew=2.5,
+                zorder=6,
+            )
         if len(r.obstacle_xy):  # where the moving robot went in this run (it reacts to the ego robot)
             ax.plot(r.obstacle_xy[:, 0], r.obstacle_xy[:, 1], "-", color=m.color, lw=5, alpha=0.25, zorder=4)
             ax.plot(*r.obstacle_xy[-1], "s", color=m.color, mec="navy", ms=8, alpha=0.8, zorder=6)
     ax.plot([], [], "x", color="k", ms=8, mew=2, label="collision onset")
     ax.plot([], [], "o", color="w", mec="k", ms=6, label="end of run")
     if layout.dynamic is not None:
-        ax.plot([], [], "-", color="k", lw=5, alpha=0.25, label="moving robot's path in that run (square: its end)")
+        ax.plot(
+            [],
+            [],
+            "-",
+            color="k",
+            lw=5,
+            alpha=0.25,
+            label="moving robot's path in that run (square: its end)",
+        )
     ax.set_xlim(x0, x1)
     ax.set_ylim(y0, y1)
     ax.set_title(title, fontsize=10)
@@ -403,8 +492,14 @@ class BenchmarkReport:
 
 
 def _task_settings(s: BenchmarkSettings, height: int, width: int) -> TaskSettings:
-    return TaskSettings(height=height, width=width, topomap_every=s.topomap_every, goal_at_m=s.goal_at_m,
-                        timeout_factor=s.timeout_factor, stuck_seconds=s.stuck_seconds)
+    return TaskSettings(
+        height=height,
+        width=width,
+        topomap_every=s.topomap_every,
+        goal_at_m=s.goal_at_m,
+        timeout_factor=s.timeout_factor,
+        stuck_seconds=s.stuck_seconds,
+    )
 
 
 def _input_size(policies: dict) -> tuple[int, int]:
@@ -418,11 +513,25 @@ def _log(message: str) -> None:
     print(message, flush=True)
 
 
-def run_settings(label: str, spec: ScenarioSpec, robot: str, trials: int, methods: list[str], policies: dict,
-                 settings: BenchmarkSettings, size: tuple[int, int], out: Path, counter: list[int], total: int) -> list[EpisodeResult]:
+def run_settings(
+    label: str,
+    spec: ScenarioSpec,
+    robot: str,
+    trials: int,
+    methods: list[str],
+    policies: dict,
+    settings: BenchmarkSettings,
+    size: tuple[int, int],
+    out: Path,
+    counter: list[int],
+    total: int,
+) -> list[EpisodeResult]:
     """All trials of all methods in one robot x scenario: per method, its trials run as one batch
     (``runner.run_episodes``); one trajectory plot per trial."""
-    seeds = [(trial_seed(settings.seed, label, t, 0), trial_seed(settings.seed, label, t, 1), t) for t in range(trials)]
+    seeds = [
+        (trial_seed(settings.seed, label, t, 0), trial_seed(settings.seed, label, t, 1), t)
+        for t in range(trials)
+    ]
     localization = LocalizationSettings(settings.radius, settings.close_threshold, settings.waypoint_index)
     by_trial: dict[int, list[EpisodeResult]] = defaultdict(list)
     tasks = []
@@ -431,21 +540,30 @@ def run_settings(label: str, spec: ScenarioSpec, robot: str, trials: int, method
         adapters = [make_adapter(method, robot, policies, localization, settings.localization) for _ in seeds]
         for result in run_episodes(tasks, adapters, seeds, env_name=label):
             counter[0] += 1
-            _log(f"[{counter[0]}/{total}] {robot} {label} trial {result.trial} {method}: "
-                 f"{'goal' if result.success else result.end_reason}, {result.collisions} coll., {result.path_length:.1f} m, "
-                 f"{result.time:.0f} s sim, {result.wall_time:.1f} s wall per trial")
+            _log(
+                f"[{counter[0]}/{total}] {robot} {label} trial {result.trial} {method}: "
+                f"{'goal' if result.success else result.end_reason}, {result.collisions} coll., {result.path_length:.1f} m, "
+                f"{result.time:.0f} s sim, {result.wall_time:.1f} s wall per trial"
+            )
             by_trial[result.trial].append(result)
     if settings.plots and tasks:
         for trial, (obstacle_seed, start_seed, _) in enumerate(seeds):
             task = tasks[trial]
             task.reset(obstacle_seed, np.random.default_rng(start_seed))  # the trial's layout, for the map
             title = f"{ROBOT_LABELS.get(robot, robot)} {label}, trial {trial} (obstacle seed {obstacle_seed})"
-            save_trajectories(out / "trajectories" / f"{robot}_{label}_trial{trial}.png", task.layout, by_trial[trial], title,
-                              nodes=task.recorded.node_poses)
+            save_trajectories(
+                out / "trajectories" / f"{robot}_{label}_trial{trial}.png",
+                task.layout,
+                by_trial[trial],
+                title,
+                nodes=task.recorded.node_poses,
+            )
     return [r for t in sorted(by_trial) for r in by_trial[t]]
 
 
-def run_benchmark(checkpoints: dict[str, str], methods: list[str], settings: BenchmarkSettings, out_dir: str | Path) -> BenchmarkReport:
+def run_benchmark(
+    checkpoints: dict[str, str], methods: list[str], settings: BenchmarkSettings, out_dir: str | Path
+) -> BenchmarkReport:
     """Run every method in every setting, write tables / JSON / plots to ``out_dir``."""
     started = time.perf_counter()
     out = Path(out_dir)
@@ -456,13 +574,20 @@ def run_benchmark(checkpoints: dict[str, str], methods: list[str], settings: Ben
     needed = {METHODS[m].checkpoint for m in methods} - {None}
     missing = sorted(r for r in needed if not checkpoints.get(r))
     if missing:
-        raise ValueError(f"methods {methods} need the checkpoints {['--' + r.replace('_', '-') for r in missing]}")
-    checkpoint_info = {role: {"path": str(checkpoints[role]), **check_checkpoint_role(checkpoints[role], role)} for role in sorted(needed)}
+        raise ValueError(
+            f"methods {methods} need the checkpoints {['--' + r.replace('_', '-') for r in missing]}"
+        )
+    checkpoint_info = {
+        role: {"path": str(checkpoints[role]), **check_checkpoint_role(checkpoints[role], role)}
+        for role in sorted(needed)
+    }
     policies = {role: load_policy(checkpoints[role], settings.device) for role in sorted(needed)}
     size = _input_size(policies)
     dynamic_trials = settings.trials if settings.dynamic_trials is None else settings.dynamic_trials
-    total = len(methods) * (len(settings.robots) * len(settings.envs) * settings.trials
-                            + len(settings.dynamic_robots) * len(settings.dynamic) * dynamic_trials)
+    total = len(methods) * (
+        len(settings.robots) * len(settings.envs) * settings.trials
+        + len(settings.dynamic_robots) * len(settings.dynamic) * dynamic_trials
+    )
     counter = [0]
     results: list[EpisodeResult] = []
     for robot in settings.robots:
@@ -472,33 +597,77 @@ def run_benchmark(checkpoints: dict[str, str], methods: list[str], settings: Ben
             if env == "random" and settings.random_length_range is not None:
                 kwargs += (("length_range", tuple(settings.random_length_range)),)
             spec = ScenarioSpec(env, obstacles=settings.obstacles, layout_kwargs=kwargs)
-            results += run_settings(env.upper(), spec, robot, settings.trials, methods, policies, settings, size, out, counter, total)
+            results += run_settings(
+                env.upper(),
+                spec,
+                robot,
+                settings.trials,
+                methods,
+                policies,
+                settings,
+                size,
+                out,
+                counter,
+                total,
+            )
     if dynamic_trials > 0:
         for robot in settings.dynamic_robots:
             for scenario in settings.dynamic:
                 spec = ScenarioSpec("cy", obstacles=False, dynamic=scenario)
-                results += run_settings(spec.name, spec, robot, dynamic_trials, methods, policies, settings, size, out, counter, total)
+                results += run_settings(
+                    spec.name,
+                    spec,
+                    robot,
+                    dynamic_trials,
+                    methods,
+                    policies,
+                    settings,
+                    size,
+                    out,
+                    counter,
+                    total,
+                )
     report = summarize(results, methods, settings, time.perf_counter() - started)
     write_outputs(out, report, methods, settings, checkpoint_info)
     return report
 
 
-def summarize(results: list[EpisodeResult], methods: list[str], settings: BenchmarkSettings, wall_time: float) -> BenchmarkReport:
+def summarize(
+    results: list[EpisodeResult], methods: list[str], settings: BenchmarkSettings, wall_time: float
+) -> BenchmarkReport:
     groups: dict[tuple[str, str, str], list[EpisodeResult]] = defaultdict(list)
     for r in results:
         groups[(r.robot, r.env, r.method)].append(r)
     aggregates = {key: aggregate(group) for key, group in groups.items()}
-    static = {robot: {env.upper(): {m: aggregates[(robot, env.upper(), m)] for m in methods} for env in settings.envs}
-              for robot in settings.robots if settings.envs and all((robot, env.upper(), m) in aggregates for env in settings.envs for m in methods)}
-    dynamic = {robot: {s: {m: aggregates[(robot, f"CY-{s}", m)] for m in methods} for s in settings.dynamic}
-               for robot in settings.dynamic_robots
-               if settings.dynamic and all((robot, f"CY-{s}", m) in aggregates for s in settings.dynamic for m in methods)}
-    route = "full routes" if settings.goal_at_m is None else f"routes cut at the first topomap node {settings.goal_at_m:g} m along"
-    localization = ("ViNT's topomap localization by the policies' distances" if settings.localization == "policy"
-                    else "privileged localization (subgoal from the true route position, as the env gives lerobot-eval)")
-    parts = [f"Closed loop in the corridor simulator: {localization}; radius {settings.radius}, close threshold "
-             f"{settings.close_threshold:g}, waypoint {settings.waypoint_index}; {route}; timeout {settings.timeout_factor:g} x the "
-             f"expert's time, stuck after {settings.stuck_seconds:g} s without 0.2 m of progress; seed {settings.seed}."]
+    static = {
+        robot: {
+            env.upper(): {m: aggregates[(robot, env.upper(), m)] for m in methods} for env in settings.envs
+        }
+        for robot in settings.robots
+        if settings.envs
+        and all((robot, env.upper(), m) in aggregates for env in settings.envs for m in methods)
+    }
+    dynamic = {
+        robot: {s: {m: aggregates[(robot, f"CY-{s}", m)] for m in methods} for s in settings.dynamic}
+        for robot in settings.dynamic_robots
+        if settings.dynamic
+        and all((robot, f"CY-{s}", m) in aggregates for s in settings.dynamic for m in methods)
+    }
+    route = (
+        "full routes"
+        if settings.goal_at_m is None
+        else f"routes cut at the first topomap node {settings.goal_at_m:g} m along"
+    )
+    localization = (
+        "ViNT's topomap localization by the policies' distances"
+        if settings.localization == "policy"
+        else "privileged localization (subgoal from the true route position, as the env gives lerobot-eval)"
+    )
+    parts = [
+        f"Closed loop in the corridor simulator: {localization}; radius {settings.radius}, close threshold "
+        f"{settings.close_threshold:g}, waypoint {settings.waypoint_index}; {route}; timeout {settings.timeout_factor:g} x the "
+        f"expert's time, stuck after {settings.stuck_seconds:g} s without 0.2 m of progress; seed {settings.seed}."
+    ]
     if static:
         parts.append(static_table(static, methods, list(static), settings.envs))
     for robot in dynamic:
@@ -507,16 +676,20 @@ def summarize(results: list[EpisodeResult], methods: list[str], settings: Benchm
         parts.append(ablation_table(static, methods, list(static), settings.envs))
     parts.append(details_table(aggregates))
     minutes = wall_time / 60
-    parts.append(f"{len(results)} episodes in {minutes:.1f} min wall time "
-                 f"({sum(r.steps for r in results)} steps, {sum(r.steps for r in results) / max(wall_time, 1e-9):.1f} steps/s).")
+    parts.append(
+        f"{len(results)} episodes in {minutes:.1f} min wall time "
+        f"({sum(r.steps for r in results)} steps, {sum(r.steps for r in results) / max(wall_time, 1e-9):.1f} steps/s)."
+    )
     return BenchmarkReport(results, static, dynamic, "\n\n".join(parts) + "\n", wall_time)
 
 
 def _settings_json(settings: BenchmarkSettings) -> dict:
-    return {k: v for k, v in asdict(settings).items()}
+    return asdict(settings)
 
 
-def write_outputs(out: Path, report: BenchmarkReport, methods: list[str], settings: BenchmarkSettings, checkpoint_info: dict) -> None:
+def write_outputs(
+    out: Path, report: BenchmarkReport, methods: list[str], settings: BenchmarkSettings, checkpoint_info: dict
+) -> None:
     (out / "tables.md").write_text(report.tables)
     payload = {
         "settings": _settings_json(settings),

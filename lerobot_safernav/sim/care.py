@@ -74,7 +74,11 @@ def obstacle_points(depth: np.ndarray, camera: CameraModel, params: CareParams) 
     """CARE's top-down obstacle set (M, 2) in the robot frame (x forward, y left) [m]."""
     points = camera_frame_points(depth, camera)
     height_above_floor = camera.height_m - points[:, 1]
-    keep = (points[:, 2] > 0) & (points[:, 2] <= params.proximity_threshold) & (points[:, 1] >= -VERTICAL_THRESHOLD_M)
+    keep = (
+        (points[:, 2] > 0)
+        & (points[:, 2] <= params.proximity_threshold)
+        & (points[:, 1] >= -VERTICAL_THRESHOLD_M)
+    )
     keep &= height_above_floor >= params.ground_clearance
     lateral, forward = points[keep, 0], np.maximum(points[keep, 2] - params.safety_margin, 1e-3)
     resolution = TOP_VIEW_PX / params.proximity_threshold  # px per metre
@@ -91,7 +95,9 @@ def obstacle_points(depth: np.ndarray, camera: CameraModel, params: CareParams) 
     return np.stack([forward[nearest], -lateral[nearest]], axis=1)
 
 
-def repulsive_forces(points: np.ndarray, obstacles: np.ndarray, influence_range: float = INFLUENCE_RANGE_M) -> np.ndarray:
+def repulsive_forces(
+    points: np.ndarray, obstacles: np.ndarray, influence_range: float = INFLUENCE_RANGE_M
+) -> np.ndarray:
     """(K, 2) APF force at each of K points: sum of (p - o) / |p - o|^4 over obstacles within range."""
     points = np.asarray(points, dtype=np.float64).reshape(-1, 2)
     if len(obstacles) == 0:
@@ -103,7 +109,9 @@ def repulsive_forces(points: np.ndarray, obstacles: np.ndarray, influence_range:
     return np.sum(weight[..., None] * delta, axis=1)
 
 
-def correction_angle(waypoints: np.ndarray, obstacles: np.ndarray, influence_range: float = INFLUENCE_RANGE_M) -> float:
+def correction_angle(
+    waypoints: np.ndarray, obstacles: np.ndarray, influence_range: float = INFLUENCE_RANGE_M
+) -> float:
     """CARE's rotation [rad]: direction of the strongest force over the waypoints, clipped to +-pi/4;
     0 when no obstacle is within range of any waypoint."""
     forces = repulsive_forces(np.asarray(waypoints)[:, :2], obstacles, influence_range)
@@ -125,7 +133,9 @@ def rotate_waypoints(waypoints: np.ndarray, angle: float) -> np.ndarray:
     return waypoints
 
 
-def care_correct(waypoints: np.ndarray, depth: np.ndarray, camera: CameraModel, params: CareParams) -> tuple[np.ndarray, float, int]:
+def care_correct(
+    waypoints: np.ndarray, depth: np.ndarray, camera: CameraModel, params: CareParams
+) -> tuple[np.ndarray, float, int]:
     """(corrected waypoints, rotation angle, number of obstacle points) for one step."""
     obstacles = obstacle_points(depth, camera, params)
     angle = correction_angle(waypoints, obstacles, params.influence_range)

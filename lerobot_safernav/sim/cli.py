@@ -24,11 +24,15 @@ def main(argv=None) -> None:
     add_debug_flag(parser)
     commands = parser.add_subparsers(dest="command", required=True)
 
-    gen = commands.add_parser("generate", help="write expert episodes in random corridors as a LeRobotDataset")
+    gen = commands.add_parser(
+        "generate", help="write expert episodes in random corridors as a LeRobotDataset"
+    )
     gen.add_argument("--root", required=True, help="dataset directory (must not exist)")
     gen.add_argument("--repo-id", required=True)
     gen.add_argument("--episodes", type=int, required=True)
-    gen.add_argument("--obstacles", action=argparse.BooleanOptionalAction, default=True, help="0-13 boxes per corridor")
+    gen.add_argument(
+        "--obstacles", action=argparse.BooleanOptionalAction, default=True, help="0-13 boxes per corridor"
+    )
     gen.add_argument("--robot", choices=sorted(ROBOTS), default="robomaster")
     gen.add_argument("--seed", type=int, default=0)
     gen.add_argument("--height", type=int, default=64)
@@ -36,9 +40,14 @@ def main(argv=None) -> None:
     gen.add_argument("--max-steps", type=int, default=None)
     gen.add_argument("--min-length", type=float, default=8.0, help="corridor length range [m]")
     gen.add_argument("--max-length", type=float, default=25.0)
-    gen.add_argument("--frame-stride", type=int, default=1, choices=[1, 2, 4],
-                     help="keep every k-th frame of the 4 Hz, 0.05 m/step expert (k phases = k episodes): "
-                     "4 gives 1 Hz, 0.2 m per step, near HuRoN's 0.255 m")
+    gen.add_argument(
+        "--frame-stride",
+        type=int,
+        default=1,
+        choices=[1, 2, 4],
+        help="keep every k-th frame of the 4 Hz, 0.05 m/step expert (k phases = k episodes): "
+        "4 gives 1 Hz, 0.2 m per step, near HuRoN's 0.255 m",
+    )
 
     preview = commands.add_parser("preview", help="save an RGB|mask|depth strip and top-down maps")
     preview.add_argument("--strip", default="/tmp/sim_strip.png")
@@ -47,12 +56,21 @@ def main(argv=None) -> None:
 
     add_benchmark_parser(commands)
 
-    study = commands.add_parser("study", help="the paper's comparison in the simulator: data, training, gates, benchmark, report "
-                                "(every stage resumable)")
-    study.add_argument("--scale", choices=["demo", "full"], default="full", help="demo: a pipeline check at toy size")
-    study.add_argument("--out", default="results/sim_study", help="small results: tables.md, results.json, plots")
+    study = commands.add_parser(
+        "study",
+        help="the paper's comparison in the simulator: data, training, gates, benchmark, report "
+        "(every stage resumable)",
+    )
+    study.add_argument(
+        "--scale", choices=["demo", "full"], default="full", help="demo: a pipeline check at toy size"
+    )
+    study.add_argument(
+        "--out", default="results/sim_study", help="small results: tables.md, results.json, plots"
+    )
     study.add_argument("--work", default="outputs/sim_study", help="datasets and checkpoints")
-    study.add_argument("--stages", default=None, help="comma-separated subset of the stages (default: all, in order)")
+    study.add_argument(
+        "--stages", default=None, help="comma-separated subset of the stages (default: all, in order)"
+    )
     study.add_argument("--redo", default="", help="comma-separated stages to run again although marked done")
     study.add_argument("--threads", type=int, default=2, help="torch threads of training and evaluation")
     study.add_argument("--seed", type=int, default=0)
@@ -62,13 +80,20 @@ def main(argv=None) -> None:
         run_benchmark_command(args)
         return
     if args.command == "study":
-        from .study import run_study
-
         import torch
 
+        from .study import run_study
+
         torch.set_num_threads(args.threads)
-        study = run_study(args.scale, args.out, args.work, stages=_names(args.stages) if args.stages else None,
-                          redo=_names(args.redo), threads=args.threads, seed=args.seed)
+        study = run_study(
+            args.scale,
+            args.out,
+            args.work,
+            stages=_names(args.stages) if args.stages else None,
+            redo=_names(args.redo),
+            threads=args.threads,
+            seed=args.seed,
+        )
         print(f"study ({args.scale}) done: {study.out}/tables.md")
         return
     if args.command == "generate":
@@ -102,65 +127,130 @@ def _names(text: str) -> list[str]:
 
 
 def add_benchmark_parser(commands) -> None:
-    bench = commands.add_parser("benchmark", help="closed-loop trials of checkpoints: the paper's tables, scatter and trajectory plots")
-    bench.add_argument("--out", required=True, help="output folder (tables.md, results.json, scatter.png, trajectories/)")
-    bench.add_argument("--vint", help="vint checkpoint (pretrained_model folder or Hub id): rows ViNT and ViNT + CARE")
+    bench = commands.add_parser(
+        "benchmark",
+        help="closed-loop trials of checkpoints: the paper's tables, scatter and trajectory plots",
+    )
+    bench.add_argument(
+        "--out", required=True, help="output folder (tables.md, results.json, scatter.png, trajectories/)"
+    )
+    bench.add_argument(
+        "--vint", help="vint checkpoint (pretrained_model folder or Hub id): rows ViNT and ViNT + CARE"
+    )
     bench.add_argument("--safernav", help="safernav checkpoint: row SAFER-Nav")
-    bench.add_argument("--safernav-direct-only", dest="safernav_direct", help="ablation checkpoint trained with use_seg_only_branch=false")
-    bench.add_argument("--safernav-seg-only", dest="safernav_seg", help="ablation checkpoint trained with use_direct_path=false")
-    bench.add_argument("--methods", default=None, help="comma-separated subset of: safernav, vint, vint+care, safernav-direct, "
-                       "safernav-seg, oracle, route (default: every method whose checkpoint is given)")
+    bench.add_argument(
+        "--safernav-direct-only",
+        dest="safernav_direct",
+        help="ablation checkpoint trained with use_seg_only_branch=false",
+    )
+    bench.add_argument(
+        "--safernav-seg-only",
+        dest="safernav_seg",
+        help="ablation checkpoint trained with use_direct_path=false",
+    )
+    bench.add_argument(
+        "--methods",
+        default=None,
+        help="comma-separated subset of: safernav, vint, vint+care, safernav-direct, "
+        "safernav-seg, oracle, route (default: every method whose checkpoint is given)",
+    )
     bench.add_argument("--robots", default="robomaster,turtlebot4,locobot")
     bench.add_argument("--envs", default="te,cy")
     bench.add_argument("--trials", type=int, default=10, help="trials per robot x env (the paper: 10)")
-    bench.add_argument("--obstacles", action=argparse.BooleanOptionalAction, default=True,
-                       help="OOD boxes in TE/CY (the paper's static setting); --no-obstacles: the bare corridors")
-    bench.add_argument("--dynamic", default="corner_appear,front_approach", help='dynamic CY scenarios, or "none"')
+    bench.add_argument(
+        "--obstacles",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="OOD boxes in TE/CY (the paper's static setting); --no-obstacles: the bare corridors",
+    )
+    bench.add_argument(
+        "--dynamic", default="corner_appear,front_approach", help='dynamic CY scenarios, or "none"'
+    )
     bench.add_argument("--dynamic-robots", default="robomaster")
     bench.add_argument("--dynamic-trials", type=int, default=None, help="default: --trials")
-    bench.add_argument("--seed", type=int, default=0, help="obstacle layouts and start poses (shared by all methods)")
+    bench.add_argument(
+        "--seed", type=int, default=0, help="obstacle layouts and start poses (shared by all methods)"
+    )
     bench.add_argument("--radius", type=int, default=4, help="topomap localization radius (ViNT: 4)")
     bench.add_argument("--close-threshold", type=float, default=3.0, help="ViNT: 3 steps")
     bench.add_argument("--waypoint-index", type=int, default=2, help="ViNT: 2")
-    bench.add_argument("--topomap-every", type=int, default=6, help="frames between topomap nodes (1.5 s at 4 Hz)")
-    bench.add_argument("--goal-at-m", type=float, default=None, help="end the route at the first node this far (short runs)")
-    bench.add_argument("--localization", choices=["policy", "privileged"], default="policy",
-                       help="policy: ViNT's protocol (the policy's distances pick the node); privileged: the subgoal "
-                       "from the true route position, as the env gives it to lerobot-eval (tests the action path alone)")
+    bench.add_argument(
+        "--topomap-every", type=int, default=6, help="frames between topomap nodes (1.5 s at 4 Hz)"
+    )
+    bench.add_argument(
+        "--goal-at-m", type=float, default=None, help="end the route at the first node this far (short runs)"
+    )
+    bench.add_argument(
+        "--localization",
+        choices=["policy", "privileged"],
+        default="policy",
+        help="policy: ViNT's protocol (the policy's distances pick the node); privileged: the subgoal "
+        "from the true route position, as the env gives it to lerobot-eval (tests the action path alone)",
+    )
     bench.add_argument("--timeout-factor", type=float, default=3.0, help="timeout = this x the expert's time")
-    bench.add_argument("--stuck-seconds", type=float, default=20.0, help="failure after this long without 0.2 m of progress")
+    bench.add_argument(
+        "--stuck-seconds", type=float, default=20.0, help="failure after this long without 0.2 m of progress"
+    )
     bench.add_argument("--device", default="cpu", help="torch device of the policies (cuda on a GPU)")
-    bench.add_argument("--threads", type=int, default=1, help="torch CPU threads; the per-step batches are small, and "
-                       "with 2 threads on a busy 2-core machine a step measured 10x slower than with 1 (0: torch's default)")
+    bench.add_argument(
+        "--threads",
+        type=int,
+        default=1,
+        help="torch CPU threads; the per-step batches are small, and "
+        "with 2 threads on a busy 2-core machine a step measured 10x slower than with 1 (0: torch's default)",
+    )
     bench.add_argument("--no-plots", action="store_true", help="tables and JSON only")
 
 
 def run_benchmark_command(args) -> None:
     from .benchmark import METHODS, BenchmarkSettings, run_benchmark
 
-    checkpoints = {role: getattr(args, role) for role in ("vint", "safernav", "safernav_direct", "safernav_seg") if getattr(args, role)}
+    checkpoints = {
+        role: getattr(args, role)
+        for role in ("vint", "safernav", "safernav_direct", "safernav_seg")
+        if getattr(args, role)
+    }
     if args.methods is not None:
         methods = _names(args.methods)
     else:
-        methods = [m for m, spec in METHODS.items() if spec.checkpoint is not None and spec.checkpoint in checkpoints]
+        methods = [
+            m for m, spec in METHODS.items() if spec.checkpoint is not None and spec.checkpoint in checkpoints
+        ]
     if not methods:
-        raise SystemExit("nothing to run: give checkpoints (--vint / --safernav / ...) or --methods (e.g. oracle,route)")
+        raise SystemExit(
+            "nothing to run: give checkpoints (--vint / --safernav / ...) or --methods (e.g. oracle,route)"
+        )
     if args.threads:
         import torch
 
         torch.set_num_threads(args.threads)
     settings = BenchmarkSettings(
-        robots=_names(args.robots), envs=_names(args.envs), trials=args.trials, obstacles=args.obstacles, dynamic=_names(args.dynamic),
-        dynamic_robots=_names(args.dynamic_robots), dynamic_trials=args.dynamic_trials, seed=args.seed, radius=args.radius,
-        close_threshold=args.close_threshold, waypoint_index=args.waypoint_index, topomap_every=args.topomap_every,
-        goal_at_m=args.goal_at_m, timeout_factor=args.timeout_factor, stuck_seconds=args.stuck_seconds,
-        localization=args.localization, device=args.device,
+        robots=_names(args.robots),
+        envs=_names(args.envs),
+        trials=args.trials,
+        obstacles=args.obstacles,
+        dynamic=_names(args.dynamic),
+        dynamic_robots=_names(args.dynamic_robots),
+        dynamic_trials=args.dynamic_trials,
+        seed=args.seed,
+        radius=args.radius,
+        close_threshold=args.close_threshold,
+        waypoint_index=args.waypoint_index,
+        topomap_every=args.topomap_every,
+        goal_at_m=args.goal_at_m,
+        timeout_factor=args.timeout_factor,
+        stuck_seconds=args.stuck_seconds,
+        localization=args.localization,
+        device=args.device,
         plots=not args.no_plots,
     )
     report = run_benchmark(checkpoints, methods, settings, args.out)
     print()
     print(report.tables)
-    print(f"wrote {args.out}/tables.md, results.json" + ("" if args.no_plots else ", scatter.png, trajectories/"))
+    print(
+        f"wrote {args.out}/tables.md, results.json"
+        + ("" if args.no_plots else ", scatter.png, trajectories/")
+    )
 
 
 if __name__ == "__main__":

@@ -27,7 +27,9 @@ WALL_THICKNESS = 0.1
 END_MARGIN = 0.6  # corridor extends this far behind the start and beyond the goal
 MIN_GAP = 0.75  # lateral free gap every box leaves: widest robot (0.341 m) + 2 x 0.2 m margin
 MIN_BOX_SPACING = 1.0  # along-route spacing of box centres [m]
-SLALOM_GAP = 0.65  # face-to-face distance [m] to weave between boxes on opposite sides (widest robot: 0.341 m)
+SLALOM_GAP = (
+    0.65  # face-to-face distance [m] to weave between boxes on opposite sides (widest robot: 0.341 m)
+)
 
 
 def _segment_frames(line: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -37,7 +39,9 @@ def _segment_frames(line: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return direction, np.stack([-direction[:, 1], direction[:, 0]], axis=1)
 
 
-def _subtract_intervals(span: tuple[float, float], holes: list[tuple[float, float]]) -> list[tuple[float, float]]:
+def _subtract_intervals(
+    span: tuple[float, float], holes: list[tuple[float, float]]
+) -> list[tuple[float, float]]:
     pieces = [span]
     for lo, hi in holes:
         pieces = [p for a, b in pieces for p in ((a, min(b, lo)), (max(a, hi), b)) if p[1] - p[0] > 1e-6]
@@ -82,8 +86,11 @@ def add_corridor_walls(
             start_long = float((offsets[k] - line[k]) @ direction[k])
             end_long = float((offsets[k + 1] - line[k]) @ direction[k])
 
-            def outer_at(corner: int) -> bool:
-                turn = direction[corner - 1, 0] * direction[corner, 1] - direction[corner - 1, 1] * direction[corner, 0]
+            def outer_at(corner: int, side: float = side) -> bool:
+                turn = (
+                    direction[corner - 1, 0] * direction[corner, 1]
+                    - direction[corner - 1, 1] * direction[corner, 0]
+                )
                 return side * turn < 0
 
             # Extend by the thickness at corridor ends (to meet the end caps) and at outer corners
@@ -109,7 +116,7 @@ def add_corridor_walls(
                         appearance=appearance,
                     )
                 )
-    for end_point, end_dir, end_normal, sign in (
+    for end_point, end_dir, _end_normal, sign in (
         (line[0], direction[0], normal[0], -1.0),
         (line[-1], direction[-1], normal[-1], 1.0),
     ):
@@ -147,10 +154,26 @@ def add_side_corridor(
     half_main = main_width / 2
     yaw_into = float(np.arctan2(into[1], into[0]))
     for sign in (-1.0, 1.0):  # the two side walls, outside the opening
-        center = point + into * (half_main + (depth + thickness) / 2) + sign * along * (width / 2 + thickness / 2)
-        world.add_box(center, ((depth + thickness) / 2, thickness / 2), yaw_into, height, kind=KIND_WALL, appearance=appearance)
+        center = (
+            point + into * (half_main + (depth + thickness) / 2) + sign * along * (width / 2 + thickness / 2)
+        )
+        world.add_box(
+            center,
+            ((depth + thickness) / 2, thickness / 2),
+            yaw_into,
+            height,
+            kind=KIND_WALL,
+            appearance=appearance,
+        )
     center = point + into * (half_main + depth + thickness / 2)
-    world.add_box(center, (thickness / 2, width / 2 + thickness), yaw_into, height, kind=KIND_WALL, appearance=appearance)
+    world.add_box(
+        center,
+        (thickness / 2, width / 2 + thickness),
+        yaw_into,
+        height,
+        kind=KIND_WALL,
+        appearance=appearance,
+    )
     return point, into
 
 
@@ -176,13 +199,29 @@ def add_wall_landmarks(
             while s < hi:
                 is_door = rng.uniform() < 0.5
                 panel_width = rng.uniform(0.8, 1.0) if is_door else rng.uniform(0.4, 0.9)
-                if s + panel_width / 2 < hi and not any(a - panel_width <= s <= b + panel_width for a, b in skip):
+                if s + panel_width / 2 < hi and not any(
+                    a - panel_width <= s <= b + panel_width for a, b in skip
+                ):
                     point, heading = point_at_arclength(route, s)
                     normal = np.array([-np.sin(heading), np.cos(heading)])
-                    base, top = (0.0, rng.uniform(1.9, 2.1)) if is_door else (rng.uniform(0.8, 1.2), rng.uniform(1.5, 1.9))
+                    base, top = (
+                        (0.0, rng.uniform(1.9, 2.1))
+                        if is_door
+                        else (rng.uniform(0.8, 1.2), rng.uniform(1.5, 1.9))
+                    )
                     color = hsv_color(rng.uniform(0, 1), rng.uniform(0.1, 0.8), rng.uniform(0.2, 0.9))
-                    pattern = PATTERN_PLAIN if is_door else int(rng.choice([PATTERN_NOISE, PATTERN_STRIPES, PATTERN_BANDS]))
-                    appearance = Appearance(color, pattern, scale=rng.uniform(0.05, 0.3), contrast=rng.uniform(0.1, 0.5), seed=random_seed(rng))
+                    pattern = (
+                        PATTERN_PLAIN
+                        if is_door
+                        else int(rng.choice([PATTERN_NOISE, PATTERN_STRIPES, PATTERN_BANDS]))
+                    )
+                    appearance = Appearance(
+                        color,
+                        pattern,
+                        scale=rng.uniform(0.05, 0.3),
+                        contrast=rng.uniform(0.1, 0.5),
+                        seed=random_seed(rng),
+                    )
                     ids.append(
                         world.add_box(
                             point + side * normal * (width / 2),
@@ -298,12 +337,21 @@ def route_from_segments(lengths, turns) -> np.ndarray:
     return np.round(np.array(points), 12)
 
 
-
-def add_doorway(world: World, route, width: float, arc: float, door_width: float, appearance: Appearance, thickness: float = 0.15) -> None:
+def add_doorway(
+    world: World,
+    route,
+    width: float,
+    arc: float,
+    door_width: float,
+    appearance: Appearance,
+    thickness: float = 0.15,
+) -> None:
     """Two wall stubs across the corridor at route arc ``arc`` leaving a centred ``door_width`` gap."""
     point, heading = point_at_arclength(route, arc)
     normal = np.array([-np.sin(heading), np.cos(heading)])
     stub = (width - door_width) / 2
     for side in (-1.0, 1.0):
         center = point + side * normal * (door_width / 2 + stub / 2)
-        world.add_box(center, (thickness / 2, stub / 2), heading, WALL_HEIGHT, kind=KIND_WALL, appearance=appearance)
+        world.add_box(
+            center, (thickness / 2, stub / 2), heading, WALL_HEIGHT, kind=KIND_WALL, appearance=appearance
+        )

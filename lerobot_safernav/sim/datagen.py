@@ -70,7 +70,9 @@ def generate_dataset(
     ``min_frames``: the fewest frames of one (strided) episode. Returns the finalized dataset.
     """
     if frame_stride not in FRAME_STRIDES:
-        raise ValueError(f"frame_stride must be one of {FRAME_STRIDES} (LeRobot needs an integer fps = 4 / stride), got {frame_stride}")
+        raise ValueError(
+            f"frame_stride must be one of {FRAME_STRIDES} (LeRobot needs an integer fps = 4 / stride), got {frame_stride}"
+        )
     from tqdm.auto import tqdm
 
     spec = get_robot(robot)
@@ -82,11 +84,15 @@ def generate_dataset(
         width=width,
         fps=FPS // frame_stride,
         metric_waypoint_spacing=METRIC_WAYPOINT_SPACING * frame_stride,
-        mask_source=schema.mask_source_record("simulator", exact=True, note="object ids of the raycaster: floor = traversable"),
+        mask_source=schema.mask_source_record(
+            "simulator", exact=True, note="object ids of the raycaster: floor = traversable"
+        ),
         robot_type=spec.name,
     )
     entries = []
-    bar = tqdm(total=num_episodes, desc=f"sim episodes ({spec.name}, obstacles={obstacles})", disable=not progress)
+    bar = tqdm(
+        total=num_episodes, desc=f"sim episodes ({spec.name}, obstacles={obstacles})", disable=not progress
+    )
     for episode in range(num_episodes):
         for attempt in range(max_attempts):
             entry = {
@@ -111,7 +117,11 @@ def generate_dataset(
                 )
             except NoPathError:  # no path in this layout: try another one
                 continue
-            if rollout.reached_goal and rollout.collisions == 0 and rollout.num_frames // frame_stride >= min_frames:
+            if (
+                rollout.reached_goal
+                and rollout.collisions == 0
+                and rollout.num_frames // frame_stride >= min_frames
+            ):
                 break
         else:
             raise RuntimeError(f"episode {episode}: no successful expert run in {max_attempts} layouts")
@@ -125,25 +135,31 @@ def generate_dataset(
                 rollout.yaws[kept],
                 source=f"sim run {episode} phase {phase} (layout seed {entry['layout_seed']})",
             )
-            entries.append({
-                **entry,
-                "episode_index": len(entries),
-                "run": episode,
-                "phase": phase,
-                "frame_stride": frame_stride,
-                "num_frames": len(rollout.positions[kept]),
-                "route_length": layout.route_length,
-                "width_m": layout.width,
-                "num_turns": layout.num_turns,
-                "num_boxes": len(layout.obstacle_ids),
-                "path_length": rollout.path_length,
-            })
+            entries.append(
+                {
+                    **entry,
+                    "episode_index": len(entries),
+                    "run": episode,
+                    "phase": phase,
+                    "frame_stride": frame_stride,
+                    "num_frames": len(rollout.positions[kept]),
+                    "route_length": layout.route_length,
+                    "width_m": layout.width,
+                    "num_turns": layout.num_turns,
+                    "num_boxes": len(layout.obstacle_ids),
+                    "path_length": rollout.path_length,
+                }
+            )
         bar.update(1)
         bar.set_postfix(frames=sum(e["num_frames"] for e in entries))
     bar.close()
     dataset.finalize()
-    (Path(root) / SIDECAR).write_text(json.dumps({"seed": seed, "fps": FPS // frame_stride, "frame_stride": frame_stride,
-                                                  "episodes": entries}, indent=1))
+    (Path(root) / SIDECAR).write_text(
+        json.dumps(
+            {"seed": seed, "fps": FPS // frame_stride, "frame_stride": frame_stride, "episodes": entries},
+            indent=1,
+        )
+    )
     return dataset
 
 

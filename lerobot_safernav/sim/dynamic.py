@@ -69,12 +69,22 @@ class DynamicObstacle:
             self._trigger_time = float(t)
         progress = self._progress
         if self._stop_progress is None and self._trigger_time is not None and self._last_time is not None:
-            progress = min(progress + self.speed * max(t - max(self._last_time, self._trigger_time), 0.0), self.path_length)
+            progress = min(
+                progress + self.speed * max(t - max(self._last_time, self._trigger_time), 0.0),
+                self.path_length,
+            )
         self._last_time = float(t)
         center = self._center_at(progress)
         if ego_half_size is not None and progress > self._progress:
             box = world.box(self.object_id)
-            sep, _ = rect_separation(ego_pose[:2], np.asarray(ego_half_size), ego_pose[2], center[None], box.half_size[None], np.array([self.yaw]))
+            sep, _ = rect_separation(
+                ego_pose[:2],
+                np.asarray(ego_half_size),
+                ego_pose[2],
+                center[None],
+                box.half_size[None],
+                np.array([self.yaw]),
+            )
             if sep[0] < 0.05:
                 progress, center = self._progress, self._center_at(self._progress)
         self._progress = progress

@@ -93,7 +93,9 @@ class ScenarioSpec:
         if self.layout not in DEFAULT_BUILDING_SEEDS:
             raise ValueError(f"layout must be one of {sorted(DEFAULT_BUILDING_SEEDS)}, got {self.layout!r}")
         if self.dynamic is not None and (self.layout != "cy" or self.dynamic not in DYNAMIC_SCENARIOS):
-            raise ValueError(f"dynamic scenarios {DYNAMIC_SCENARIOS} run in the cy layout, got {self.layout!r}/{self.dynamic!r}")
+            raise ValueError(
+                f"dynamic scenarios {DYNAMIC_SCENARIOS} run in the cy layout, got {self.layout!r}/{self.dynamic!r}"
+            )
 
     @property
     def name(self) -> str:
@@ -127,27 +129,49 @@ def copy_obstacles(donor: Layout, target: Layout, max_arc: float | None = None) 
     the trial's obstacles in the building's corridor. Boxes beyond route arc ``max_arc`` are left out."""
     new_ids = {}
     for box in donor.world.boxes:
-        beyond = max_arc is not None and box.kind == KIND_BOX and project_to_polyline(donor.route, box.center)[0] > max_arc
+        beyond = (
+            max_arc is not None
+            and box.kind == KIND_BOX
+            and project_to_polyline(donor.route, box.center)[0] > max_arc
+        )
         if box.kind in (KIND_BOX, KIND_ROBOT) and not beyond:
             new_ids[box.object_id] = target.world.add_box(
-                box.center, box.half_size, box.yaw, box.top, kind=box.kind, appearance=box.appearance, base=box.base, ood=box.ood
+                box.center,
+                box.half_size,
+                box.yaw,
+                box.top,
+                kind=box.kind,
+                appearance=box.appearance,
+                base=box.base,
+                ood=box.ood,
             )
     target.obstacle_ids = [new_ids[i] for i in donor.obstacle_ids if i in new_ids]
     if donor.dynamic is not None:
-        target.dynamic = dataclasses.replace(donor.dynamic, object_id=new_ids[donor.dynamic.object_id], route=target.route)
+        target.dynamic = dataclasses.replace(
+            donor.dynamic, object_id=new_ids[donor.dynamic.object_id], route=target.route
+        )
     target.name = donor.name
     return target
 
 
-def trial_layouts(spec: ScenarioSpec, obstacle_seed: int, max_obstacle_arc: float | None = None) -> tuple[Layout, Layout]:
+def trial_layouts(
+    spec: ScenarioSpec, obstacle_seed: int, max_obstacle_arc: float | None = None
+) -> tuple[Layout, Layout]:
     """(obstacle-free building, test layout) of one trial; static boxes only up to route arc
     ``max_obstacle_arc`` (None: all)."""
     building = spec.building(obstacle_seed)
     test = free_layout(spec, building)
     if spec.obstacles or spec.dynamic:
-        donor = _layout(spec, obstacle_seed if spec.fixed_geometry else building, obstacles=spec.obstacles and not spec.dynamic, dynamic=spec.dynamic)
+        donor = _layout(
+            spec,
+            obstacle_seed if spec.fixed_geometry else building,
+            obstacles=spec.obstacles and not spec.dynamic,
+            dynamic=spec.dynamic,
+        )
         if not np.allclose(donor.route, test.route) or abs(donor.width - test.width) > 1e-9:
-            raise RuntimeError(f"{spec.name}: obstacle layout {obstacle_seed} has another geometry than the building {building}")
+            raise RuntimeError(
+                f"{spec.name}: obstacle layout {obstacle_seed} has another geometry than the building {building}"
+            )
         copy_obstacles(donor, test, max_obstacle_arc)
     return free_layout(spec, building), test
 
@@ -188,7 +212,15 @@ def node_indices(num_frames: int, every: int, arcs: np.ndarray, goal_at_m: float
 
 
 @functools.lru_cache(maxsize=16)
-def _record(spec: ScenarioSpec, building_seed: int, robot: str, height: int, width: int, every: int, goal_at_m: float | None) -> RecordedTopomap:
+def _record(
+    spec: ScenarioSpec,
+    building_seed: int,
+    robot: str,
+    height: int,
+    width: int,
+    every: int,
+    goal_at_m: float | None,
+) -> RecordedTopomap:
     layout = free_layout(spec, building_seed)
     robot_spec = get_robot(robot)
     rollout = run_expert(layout, robot_spec, rng=0, render=False, randomize_start=False, steering_noise=0.0)
@@ -210,13 +242,28 @@ def _record(spec: ScenarioSpec, building_seed: int, robot: str, height: int, wid
     )
 
 
-def record_topomap(spec: ScenarioSpec, building_seed: int, robot: str, *, height: int = 64, width: int = 85,
-                   every: int = TOPOMAP_EVERY, goal_at_m: float | None = None) -> RecordedTopomap:
+def record_topomap(
+    spec: ScenarioSpec,
+    building_seed: int,
+    robot: str,
+    *,
+    height: int = 64,
+    width: int = 85,
+    every: int = TOPOMAP_EVERY,
+    goal_at_m: float | None = None,
+) -> RecordedTopomap:
     """Topomap of the obstacle-free building from the expert's noise-free traversal (cached: every
     trial in a building shares it, as the paper's trials share one graph per corridor)."""
     building = dataclasses.replace(spec, obstacles=False, dynamic=None)  # CY's dynamic trials share CY's map
-    return _record(building, int(building_seed), get_robot(robot).name, int(height), int(width), int(every),
-                   None if goal_at_m is None else float(goal_at_m))
+    return _record(
+        building,
+        int(building_seed),
+        get_robot(robot).name,
+        int(height),
+        int(width),
+        int(every),
+        None if goal_at_m is None else float(goal_at_m),
+    )
 
 
 # --------------------------------------------------------------------------------------------
@@ -264,7 +311,9 @@ _REFERENCE_LENGTHS: dict[tuple, float] = {}  # every method of a benchmark share
 class CorridorTask:
     """One trial at a time: reset with an obstacle seed, observe, step (v, w), end."""
 
-    def __init__(self, spec: ScenarioSpec, robot: str | RobotSpec = "robomaster", settings: TaskSettings | None = None):
+    def __init__(
+        self, spec: ScenarioSpec, robot: str | RobotSpec = "robomaster", settings: TaskSettings | None = None
+    ):
         self.spec = spec
         self.robot_spec = get_robot(robot)
         self.settings = settings or TaskSettings()
@@ -276,10 +325,21 @@ class CorridorTask:
         s = self.settings
         self.obstacle_seed = int(obstacle_seed)
         self.building_seed = self.spec.building(obstacle_seed)
-        self.recorded = record_topomap(self.spec, self.building_seed, self.robot_spec.name, height=s.height, width=s.width,
-                                       every=s.topomap_every, goal_at_m=s.goal_at_m)
+        self.recorded = record_topomap(
+            self.spec,
+            self.building_seed,
+            self.robot_spec.name,
+            height=s.height,
+            width=s.width,
+            every=s.topomap_every,
+            goal_at_m=s.goal_at_m,
+        )
         _, self.layout = trial_layouts(self.spec, obstacle_seed, self.max_obstacle_arc)
-        start = randomized_start(self.layout, self.robot_spec, rng) if s.randomize_start else self.layout.start_pose.copy()
+        start = (
+            randomized_start(self.layout, self.robot_spec, rng)
+            if s.randomize_start
+            else self.layout.start_pose.copy()
+        )
         self.robot = DiffDriveRobot(self.robot_spec, start, contact_model=s.contact_model)
         self.collisions = CollisionCounter()
         self.trace = EpisodeTrace(poses=[self.robot.pose.copy()])
@@ -290,7 +350,11 @@ class CorridorTask:
         self.success = False
         self.progress = self.route_arc()
         self._mark_arc, self._mark_time = self.progress, 0.0
-        self.max_steps = None if s.timeout_factor is None else int(math.ceil(s.timeout_factor * self.recorded.expert_steps))
+        self.max_steps = (
+            None
+            if s.timeout_factor is None
+            else int(math.ceil(s.timeout_factor * self.recorded.expert_steps))
+        )
         self._frame: tuple[int, Frame] | None = None
 
     @property
@@ -321,7 +385,13 @@ class CorridorTask:
         """SPL's L_i: the expert planner's path (clearance-weighted A*, smoothed) from this trial's start
         to the goal node around the static obstacles [m]; a moving obstacle is left out."""
         start = self.trace.poses[0]
-        key = (self.spec, self.robot_spec.name, self.obstacle_seed, self.settings.goal_at_m, tuple(np.round(start, 6)))
+        key = (
+            self.spec,
+            self.robot_spec.name,
+            self.obstacle_seed,
+            self.settings.goal_at_m,
+            tuple(np.round(start, 6)),
+        )
         if key not in _REFERENCE_LENGTHS:
             ignore = [self.layout.dynamic.object_id] if self.layout.dynamic is not None else []
             path = plan_path(self.layout.world, start[:2], self.goal_xy, self.robot_spec, ignore_ids=ignore)
@@ -337,11 +407,15 @@ class CorridorTask:
         if self._frame is None or self._frame[0] != self.steps:
             dynamic = self.layout.dynamic
             if dynamic is not None:
-                xy, _ = dynamic.update(self.layout.world, self.time, self.robot.pose, self.robot_spec.half_size)
+                xy, _ = dynamic.update(
+                    self.layout.world, self.time, self.robot.pose, self.robot_spec.half_size
+                )
                 self.trace.obstacle_xy.append(np.asarray(xy).copy())
             self._frame = (self.steps, self.renderer.render(self.layout.world, self.robot.pose))
         frame = self._frame[1]
-        return SimObservation(frame.rgb.copy(), frame.traversable.copy(), frame.depth.copy(), self.time, self.steps)
+        return SimObservation(
+            frame.rgb.copy(), frame.traversable.copy(), frame.depth.copy(), self.time, self.steps
+        )
 
     def step(self, v: float, w: float) -> float:
         """Drive (v, w) for one 0.25 s step; returns the route progress gained [m]."""
@@ -393,9 +467,13 @@ class CorridorTask:
         }
 
 
-def privileged_subgoal(task: CorridorTask, closest_node: int, radius: int = navigation.DEFAULT_RADIUS,
-                       close_threshold: float = navigation.DEFAULT_CLOSE_THRESHOLD,
-                       metric_waypoint_spacing: float = METRIC_WAYPOINT_SPACING) -> tuple[int, int]:
+def privileged_subgoal(
+    task: CorridorTask,
+    closest_node: int,
+    radius: int = navigation.DEFAULT_RADIUS,
+    close_threshold: float = navigation.DEFAULT_CLOSE_THRESHOLD,
+    metric_waypoint_spacing: float = METRIC_WAYPOINT_SPACING,
+) -> tuple[int, int]:
     """(subgoal node, new localization) by ViNT's rule on the *true* temporal distances (route arc
     gaps in the policy's steps of ``metric_waypoint_spacing`` metres) of the candidate window, instead
     of the policy's predicted ones."""
@@ -410,8 +488,9 @@ def privileged_subgoal(task: CorridorTask, closest_node: int, radius: int = navi
 # The gymnasium env
 
 
-def waypoint_command(action: np.ndarray, waypoint_index: int = navigation.DEFAULT_WAYPOINT_INDEX,
-                     spec: RobotSpec | None = None) -> tuple[float, float]:
+def waypoint_command(
+    action: np.ndarray, waypoint_index: int = navigation.DEFAULT_WAYPOINT_INDEX, spec: RobotSpec | None = None
+) -> tuple[float, float]:
     """Flattened (20,) metric waypoints -> (v, w) by ViNT's PD controller on waypoint ``waypoint_index``."""
     waypoints = np.asarray(action, dtype=np.float64).reshape(schema.HORIZON, schema.WAYPOINT_DIM)
     waypoint = waypoints[waypoint_index]
@@ -463,24 +542,43 @@ class SaferNavCorridorEnv(gym.Env):
         render_mode: str | None = None,
     ) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
+            raise ValueError(
+                f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}"
+            )
         self.render_mode = render_mode
-        kwargs = tuple(sorted((k, tuple(v) if isinstance(v, list) else v) for k, v in (layout_kwargs or {}).items()))
+        kwargs = tuple(
+            sorted((k, tuple(v) if isinstance(v, list) else v) for k, v in (layout_kwargs or {}).items())
+        )
         spec = ScenarioSpec(layout.lower(), bool(obstacles), dynamic or None, building_seed, kwargs)
-        settings = TaskSettings(height=image_height, width=image_width, topomap_every=topomap_every, goal_at_m=goal_at_m,
-                                success_radius=success_radius, timeout_factor=timeout_factor, stuck_seconds=stuck_seconds)
+        settings = TaskSettings(
+            height=image_height,
+            width=image_width,
+            topomap_every=topomap_every,
+            goal_at_m=goal_at_m,
+            success_radius=success_radius,
+            timeout_factor=timeout_factor,
+            stuck_seconds=stuck_seconds,
+        )
         self.sim = CorridorTask(spec, robot, settings)
-        self.radius, self.close_threshold, self.waypoint_index = int(radius), float(close_threshold), int(waypoint_index)
+        self.radius, self.close_threshold, self.waypoint_index = (
+            int(radius),
+            float(close_threshold),
+            int(waypoint_index),
+        )
         # lerobot-eval passes these to the policy as the language task (ours ignore it)
         self.task = self.task_description = schema.DEFAULT_TASK
         image = spaces.Box(0, 255, (image_height, image_width, 3), np.uint8)
         self.observation_space = spaces.Dict(
             {
                 "pixels": spaces.Dict({"image": image, "mask": image, "goal_image": image}),
-                "agent_pos": spaces.Box(np.array([-50.0, -50.0, -np.pi], np.float32), np.array([50.0, 50.0, np.pi], np.float32)),
+                "agent_pos": spaces.Box(
+                    np.array([-50.0, -50.0, -np.pi], np.float32), np.array([50.0, 50.0, np.pi], np.float32)
+                ),
             }
         )
-        self.action_space = spaces.Box(-ACTION_LIMIT_M, ACTION_LIMIT_M, (schema.HORIZON * schema.WAYPOINT_DIM,), np.float32)
+        self.action_space = spaces.Box(
+            -ACTION_LIMIT_M, ACTION_LIMIT_M, (schema.HORIZON * schema.WAYPOINT_DIM,), np.float32
+        )
         self._closest = 0
         self._subgoal = 0
 
@@ -498,7 +596,9 @@ class SaferNavCorridorEnv(gym.Env):
     def step(self, action):
         v, w = waypoint_command(action, self.waypoint_index, self.sim.robot_spec)
         reward = self.sim.step(v, w)
-        self._subgoal, self._closest = privileged_subgoal(self.sim, self._closest, self.radius, self.close_threshold)
+        self._subgoal, self._closest = privileged_subgoal(
+            self.sim, self._closest, self.radius, self.close_threshold
+        )
         if self._closest == self.sim.recorded.goal_node:
             self.sim.claim_goal()
         terminated = self.sim.end_reason in ("goal_node", "false_arrival", "stuck")
@@ -508,9 +608,17 @@ class SaferNavCorridorEnv(gym.Env):
     def _observation(self) -> dict:
         sensed = self.sim.observe()
         goal = np.array(self.sim.recorded.topomap[self._subgoal])
-        pose = np.clip(self.sim.robot.pose, self.observation_space["agent_pos"].low, self.observation_space["agent_pos"].high)
+        pose = np.clip(
+            self.sim.robot.pose,
+            self.observation_space["agent_pos"].low,
+            self.observation_space["agent_pos"].high,
+        )
         return {
-            "pixels": {"image": sensed.rgb, "mask": schema.mask_to_image(sensed.traversable), "goal_image": goal},
+            "pixels": {
+                "image": sensed.rgb,
+                "mask": schema.mask_to_image(sensed.traversable),
+                "goal_image": goal,
+            },
             "agent_pos": pose.astype(np.float32),
         }
 
@@ -522,16 +630,22 @@ class SaferNavCorridorEnv(gym.Env):
         if self.render_mode != "rgb_array" or self.sim.layout is None:
             return None
         sensed = self.sim.observe()
-        return side_by_side(sensed.rgb, schema.mask_to_image(sensed.traversable), self.sim.recorded.topomap[self._subgoal])
+        return side_by_side(
+            sensed.rgb, schema.mask_to_image(sensed.traversable), self.sim.recorded.topomap[self._subgoal]
+        )
 
 
 def register_env() -> None:
     """Register :data:`GYM_ID` once (importing this module does it). The registration itself is
     ``env_config.register_gym_env``: that light module is what LeRobot's vector-env worker processes
     import (they unpickle the env config), so the id must not depend on importing this one."""
-    from .env_config import ENTRY_POINT, GYM_ID as REGISTERED_ID, register_gym_env
+    from .env_config import ENTRY_POINT, register_gym_env
+    from .env_config import GYM_ID as REGISTERED_ID
 
-    assert REGISTERED_ID == GYM_ID and ENTRY_POINT == f"{__name__}:SaferNavCorridorEnv", (REGISTERED_ID, ENTRY_POINT)
+    assert REGISTERED_ID == GYM_ID and f"{__name__}:SaferNavCorridorEnv" == ENTRY_POINT, (
+        REGISTERED_ID,
+        ENTRY_POINT,
+    )
     register_gym_env()
 
 

@@ -83,7 +83,9 @@ class SaferNavCorridorEnvConfig(EnvConfig):
     def __post_init__(self) -> None:
         image_shape = (self.image_height, self.image_width, 3)
         self.features = {
-            schema.ACTION_KEY: PolicyFeature(type=FeatureType.ACTION, shape=(schema.HORIZON * schema.WAYPOINT_DIM,)),
+            schema.ACTION_KEY: PolicyFeature(
+                type=FeatureType.ACTION, shape=(schema.HORIZON * schema.WAYPOINT_DIM,)
+            ),
             "pixels/image": PolicyFeature(type=FeatureType.VISUAL, shape=image_shape),
             "pixels/mask": PolicyFeature(type=FeatureType.VISUAL, shape=image_shape),
             "pixels/goal_image": PolicyFeature(type=FeatureType.VISUAL, shape=image_shape),

@@ -27,7 +27,15 @@ import numpy as np
 from .camera import RobotSpec, get_robot
 from .geometry import polyline_arclengths, wrap_angle
 from .layouts import Layout
-from .planning import DEFAULT_MARGIN, ClearanceMap, NoPathError, add_box_clearance, clearance_map, inflation_radius, plan_on_grid
+from .planning import (
+    DEFAULT_MARGIN,
+    ClearanceMap,
+    NoPathError,
+    add_box_clearance,
+    clearance_map,
+    inflation_radius,
+    plan_on_grid,
+)
 from .render import Renderer
 from .robot import CollisionCounter, DiffDriveRobot
 from .scene import Box
@@ -39,7 +47,14 @@ REPLAN_MIN_MOVE = 0.1  # m: ... once it has moved this far since the last plan
 class PurePursuit:
     """Pure-pursuit path tracker producing (v, w) commands within the robot's limits."""
 
-    def __init__(self, path: np.ndarray, spec: RobotSpec, *, lookahead: float = 0.3, turn_in_place_angle: float = np.radians(60)) -> None:
+    def __init__(
+        self,
+        path: np.ndarray,
+        spec: RobotSpec,
+        *,
+        lookahead: float = 0.3,
+        turn_in_place_angle: float = np.radians(60),
+    ) -> None:
         self.path = np.asarray(path, dtype=np.float64)
         self.arcs = polyline_arclengths(self.path)
         self.spec = spec
@@ -58,7 +73,9 @@ class PurePursuit:
     def command(self, pose: np.ndarray) -> tuple[float, float]:
         s = self.progress(pose[:2])
         target_s = min(s + self.lookahead, self.arcs[-1])
-        target = np.array([np.interp(target_s, self.arcs, self.path[:, 0]), np.interp(target_s, self.arcs, self.path[:, 1])])
+        target = np.array(
+            [np.interp(target_s, self.arcs, self.path[:, 0]), np.interp(target_s, self.arcs, self.path[:, 1])]
+        )
         delta = target - pose[:2]
         distance = float(np.hypot(*delta))
         alpha = float(wrap_angle(np.arctan2(delta[1], delta[0]) - pose[2]))
@@ -105,7 +122,16 @@ class ReplanningTracker:
         self.waiting = False
 
     @classmethod
-    def on_layout(cls, layout: Layout, spec: RobotSpec, start_xy, goal_xy=None, *, margin: float = DEFAULT_MARGIN, **kwargs) -> "ReplanningTracker":
+    def on_layout(
+        cls,
+        layout: Layout,
+        spec: RobotSpec,
+        start_xy,
+        goal_xy=None,
+        *,
+        margin: float = DEFAULT_MARGIN,
+        **kwargs,
+    ) -> ReplanningTracker:
         """On the layout's static map (every box but the moving obstacle), to ``goal_xy`` (default
         the layout's goal), inflated for ``spec`` by ``margin``."""
         ignore = [layout.dynamic.object_id] if layout.dynamic is not None else []
@@ -119,11 +145,16 @@ class ReplanningTracker:
         if self.replan_radius is None:
             return
         near = np.linalg.norm(obstacle.center - robot_xy) < self.replan_radius
-        moved = self.planned_obstacle_xy is None or np.linalg.norm(obstacle.center - self.planned_obstacle_xy) > self.min_move
+        moved = (
+            self.planned_obstacle_xy is None
+            or np.linalg.norm(obstacle.center - self.planned_obstacle_xy) > self.min_move
+        )
         if near and (moved or self.waiting):
             grid = add_box_clearance(self.static_grid, obstacle)
             try:
-                self.tracker = PurePursuit(plan_on_grid(grid, robot_xy, self.goal_xy, self.inflation), self.spec)
+                self.tracker = PurePursuit(
+                    plan_on_grid(grid, robot_xy, self.goal_xy, self.inflation), self.spec
+                )
                 self.waiting = False
             except NoPathError:  # the obstacle blocks the way for now
                 self.waiting = True
@@ -132,6 +163,7 @@ class ReplanningTracker:
     def command(self, pose: np.ndarray) -> tuple[float, float]:
         """(v, w): the tracker's command, or (0, 0) while waiting for the obstacle."""
         return (0.0, 0.0) if self.waiting else self.tracker.command(pose)
+
 
 @dataclass
 class ExpertRollout:
@@ -155,15 +187,29 @@ class ExpertRollout:
         return float(polyline_arclengths(self.positions)[-1])
 
 
-def randomized_start(layout: Layout, spec: RobotSpec, rng: np.random.Generator, lateral: float = 0.2, yaw: float = 0.25, along: float = 0.3) -> np.ndarray:
+def randomized_start(
+    layout: Layout,
+    spec: RobotSpec,
+    rng: np.random.Generator,
+    lateral: float = 0.2,
+    yaw: float = 0.25,
+    along: float = 0.3,
+) -> np.ndarray:
     """The layout's start pose shifted by up to ``lateral``/``along`` metres and turned by up to
     ``yaw`` radians, at a pose where the footprint is well clear of the walls."""
     robot = DiffDriveRobot(spec, layout.start_pose)
     x, y, heading = layout.start_pose
-    forward, left = np.array([np.cos(heading), np.sin(heading)]), np.array([-np.sin(heading), np.cos(heading)])
+    forward, left = (
+        np.array([np.cos(heading), np.sin(heading)]),
+        np.array([-np.sin(heading), np.cos(heading)]),
+    )
     room = max(layout.width / 2 - spec.half_diagonal - 0.1, 0.0)
     for _ in range(20):
-        xy = np.array([x, y]) + forward * rng.uniform(0, along) + left * rng.uniform(-1, 1) * min(lateral, room)
+        xy = (
+            np.array([x, y])
+            + forward * rng.uniform(0, along)
+            + left * rng.uniform(-1, 1) * min(lateral, room)
+        )
         pose = np.array([xy[0], xy[1], heading + rng.uniform(-yaw, yaw)])
         sep, _ = robot.separations(layout.world, pose)
         if np.all(sep > 0.05):
@@ -214,7 +260,11 @@ def run_expert(
     renderer = Renderer(spec.camera, height, width) if render else None
     if dynamic is not None:
         dynamic.reset(layout.world)
-    max_steps = max_steps if max_steps is not None else int(3 * layout.route_length / (spec.max_linear_speed * dt)) + 40
+    max_steps = (
+        max_steps
+        if max_steps is not None
+        else int(3 * layout.route_length / (spec.max_linear_speed * dt)) + 40
+    )
     poses, commands, frames = [], [], []
     noise, rho = 0.0, 0.8
     reached = False

@@ -87,7 +87,9 @@ def rect_separation(
     return separation, np.stack([axis_x * sign, axis_y * sign], axis=1)
 
 
-def rect_gap(center, half, yaw: float, centers: np.ndarray, halves: np.ndarray, yaws: np.ndarray) -> np.ndarray:
+def rect_gap(
+    center, half, yaw: float, centers: np.ndarray, halves: np.ndarray, yaws: np.ndarray
+) -> np.ndarray:
     """Only the separation (N,) of :func:`rect_separation` (no normals): the cheap test used in
     the robot's inner loop. Negative = overlapping."""
     ca, sa = math.cos(yaw), math.sin(yaw)
@@ -103,7 +105,9 @@ def rect_gap(center, half, yaw: float, centers: np.ndarray, halves: np.ndarray, 
     return np.maximum(gap, np.abs(dy * cb - dx * sb) - (hb1 + ha0 * abs_sin + ha1 * abs_cos))
 
 
-def points_to_rect_distance(points: np.ndarray, center: np.ndarray, half: np.ndarray, yaw: float) -> np.ndarray:
+def points_to_rect_distance(
+    points: np.ndarray, center: np.ndarray, half: np.ndarray, yaw: float
+) -> np.ndarray:
     """Euclidean distance (M,) from M points to an oriented rectangle; 0 inside it."""
     points = np.asarray(points, dtype=np.float64)
     cos, sin = np.cos(yaw), np.sin(yaw)

@@ -124,7 +124,7 @@ def te_layout(rng=None, obstacles: bool = True, *, ood: bool = True, verify: boo
     return _first_passable(lambda: _te_once(rng, obstacles, ood, seed), obstacles and verify, "TE")
 
 
-def _first_passable(build, verify: bool, name: str, attempts: int = 20) -> "Layout":
+def _first_passable(build, verify: bool, name: str, attempts: int = 20) -> Layout:
     for _ in range(attempts):
         layout = build()
         if not verify or is_passable(layout):
@@ -132,7 +132,7 @@ def _first_passable(build, verify: bool, name: str, attempts: int = 20) -> "Layo
     raise RuntimeError(f"{name}: no passable box placement in {attempts} draws")
 
 
-def is_passable(layout: "Layout", robot: str = "turtlebot4") -> bool:
+def is_passable(layout: Layout, robot: str = "turtlebot4") -> bool:
     """Whether the expert's planner finds a path from start to goal for ``robot`` (default the
     widest footprint of the paper, 0.341 x 0.339 m) around the static boxes."""
     ignore = [layout.dynamic.object_id] if layout.dynamic is not None else []
@@ -143,7 +143,7 @@ def is_passable(layout: "Layout", robot: str = "turtlebot4") -> bool:
     return True
 
 
-def _te_once(rng: np.random.Generator, obstacles: bool, ood: bool, seed) -> "Layout":
+def _te_once(rng: np.random.Generator, obstacles: bool, ood: bool, seed) -> Layout:
     arcs = np.cumsum(TE_SEGMENTS)
     straight = (arcs[0] + STRAIGHT_END_MARGIN, arcs[1] - STRAIGHT_END_MARGIN)
     layout, wall_appearance = _layout(
@@ -157,13 +157,21 @@ def _te_once(rng: np.random.Generator, obstacles: bool, ood: bool, seed) -> "Lay
         ood=ood,
         seed=seed,
     )
-    add_doorway(layout.world, layout.route, TE_WIDTH, layout.route_length - TE_DOORWAY_BEFORE_GOAL, TE_DOORWAY_WIDTH, wall_appearance)
+    add_doorway(
+        layout.world,
+        layout.route,
+        TE_WIDTH,
+        layout.route_length - TE_DOORWAY_BEFORE_GOAL,
+        TE_DOORWAY_WIDTH,
+        wall_appearance,
+    )
     layout.doorway_width = TE_DOORWAY_WIDTH
     return layout
 
 
-
-def cy_layout(rng=None, obstacles: bool = True, *, ood: bool = True, dynamic: str | None = None, verify: bool = True) -> Layout:
+def cy_layout(
+    rng=None, obstacles: bool = True, *, ood: bool = True, dynamic: str | None = None, verify: bool = True
+) -> Layout:
     """The paper's CY: 24.5 m, 1.7 m wide, right turn, 15 m straight holding 13 boxes, left turn.
 
     The straight has a dead-end side corridor on its left at route arc 13 m (used by
@@ -176,7 +184,7 @@ def cy_layout(rng=None, obstacles: bool = True, *, ood: bool = True, dynamic: st
     return _first_passable(lambda: _cy_once(rng, obstacles, ood, dynamic, seed), obstacles and verify, "CY")
 
 
-def _cy_once(rng: np.random.Generator, obstacles: bool, ood: bool, dynamic: str | None, seed) -> "Layout":
+def _cy_once(rng: np.random.Generator, obstacles: bool, ood: bool, dynamic: str | None, seed) -> Layout:
     arcs = np.cumsum(CY_SEGMENTS)
     straight = (arcs[0] + STRAIGHT_END_MARGIN, arcs[1] - STRAIGHT_END_MARGIN)
     opening = (CY_SIDE_CORRIDOR_ARC, 1.0, CY_SIDE_CORRIDOR_WIDTH)
@@ -193,7 +201,12 @@ def _cy_once(rng: np.random.Generator, obstacles: bool, ood: bool, dynamic: str 
         seed=seed,
     )
     origin, into = add_side_corridor(
-        layout.world, layout.route, CY_WIDTH, *opening, depth=CY_SIDE_CORRIDOR_DEPTH, appearance=wall_appearance
+        layout.world,
+        layout.route,
+        CY_WIDTH,
+        *opening,
+        depth=CY_SIDE_CORRIDOR_DEPTH,
+        appearance=wall_appearance,
     )
     if dynamic is not None:
         layout.dynamic = _add_dynamic_obstacle(layout, rng, dynamic, origin, into)
@@ -201,8 +214,9 @@ def _cy_once(rng: np.random.Generator, obstacles: bool, ood: bool, dynamic: str 
     return layout
 
 
-
-def _add_dynamic_obstacle(layout: Layout, rng: np.random.Generator, scenario: str, origin, into) -> DynamicObstacle:
+def _add_dynamic_obstacle(
+    layout: Layout, rng: np.random.Generator, scenario: str, origin, into
+) -> DynamicObstacle:
     length, width, height = TURTLEBOT4_SIZE
     half = np.array([length / 2, width / 2])
     appearance = robot_obstacle_appearance(rng)
@@ -221,8 +235,12 @@ def _add_dynamic_obstacle(layout: Layout, rng: np.random.Generator, scenario: st
         trigger_arc = rng.uniform(arcs[0] - 1.0, arcs[0] + 1.0)
         speed, stop_gap = 0.2, rng.uniform(1.2, 1.8)
     else:
-        raise ValueError(f"unknown dynamic scenario {scenario!r}; expected 'corner_appear' or 'front_approach'")
-    object_id = layout.world.add_box(start, half, yaw, height, kind=KIND_ROBOT, appearance=appearance, ood=True)
+        raise ValueError(
+            f"unknown dynamic scenario {scenario!r}; expected 'corner_appear' or 'front_approach'"
+        )
+    object_id = layout.world.add_box(
+        start, half, yaw, height, kind=KIND_ROBOT, appearance=appearance, ood=True
+    )
     return DynamicObstacle(
         scenario=scenario,
         object_id=object_id,
@@ -258,7 +276,9 @@ def random_layout(
         num_turns -= 1
     num_segments = num_turns + 1
     segments = min_segment + (length - num_segments * min_segment) * rng.dirichlet(np.ones(num_segments))
-    segments = segments * (length / segments.sum())  # a single segment shorter than min_segment keeps the length
+    segments = segments * (
+        length / segments.sum()
+    )  # a single segment shorter than min_segment keeps the length
     turns = rng.choice([-np.pi / 2, np.pi / 2], size=num_turns)
     arcs = np.concatenate([[0.0], np.cumsum(segments)])
     corner_clearance = width / 2 + 0.7
@@ -270,7 +290,15 @@ def random_layout(
             intervals.append((lo, hi))
     box_count = int(rng.integers(0, max_boxes + 1)) if obstacles and intervals else 0
     layout, _ = _layout(
-        "random", rng, segments, turns, width, box_count=box_count, box_intervals=intervals, ood=ood, seed=seed
+        "random",
+        rng,
+        segments,
+        turns,
+        width,
+        box_count=box_count,
+        box_intervals=intervals,
+        ood=ood,
+        seed=seed,
     )
     return layout
 
@@ -285,7 +313,9 @@ def make_layout(name: str, rng=None, **kwargs) -> Layout:
     if key.startswith("cy-"):
         return cy_layout(rng, obstacles=kwargs.pop("obstacles", False), dynamic=key[3:], **kwargs)
     if key not in LAYOUTS:
-        raise ValueError(f"unknown layout {name!r}; expected one of {sorted(LAYOUTS)} or cy-corner_appear / cy-front_approach")
+        raise ValueError(
+            f"unknown layout {name!r}; expected one of {sorted(LAYOUTS)} or cy-corner_appear / cy-front_approach"
+        )
     return LAYOUTS[key](rng, **kwargs)
 
 

@@ -47,7 +47,9 @@ class ClearanceMap:
 
     def to_cell(self, xy) -> tuple[int, int]:
         col, row = np.round((np.asarray(xy, dtype=np.float64) - self.origin) / self.resolution).astype(int)
-        return int(np.clip(row, 0, self.clearance.shape[0] - 1)), int(np.clip(col, 0, self.clearance.shape[1] - 1))
+        return int(np.clip(row, 0, self.clearance.shape[0] - 1)), int(
+            np.clip(col, 0, self.clearance.shape[1] - 1)
+        )
 
     def to_world(self, cells: np.ndarray) -> np.ndarray:
         """(K, 2) (row, col) -> (K, 2) world xy."""
@@ -68,7 +70,9 @@ class ClearanceMap:
         return top * (1 - fr) + bottom * fr
 
 
-def clearance_map(world: World, resolution: float = GRID_RESOLUTION, ignore_ids=(), cap: float = CLEARANCE_CAP) -> ClearanceMap:
+def clearance_map(
+    world: World, resolution: float = GRID_RESOLUTION, ignore_ids=(), cap: float = CLEARANCE_CAP
+) -> ClearanceMap:
     """Distance from every grid cell to the nearest box (walls and obstacles, minus ``ignore_ids``),
     computed exactly per box inside a window of ``cap`` around it."""
     x_min, y_min, x_max, y_max = world.bounds()
@@ -76,7 +80,7 @@ def clearance_map(world: World, resolution: float = GRID_RESOLUTION, ignore_ids=
     cols = int(np.ceil((x_max - x_min) / resolution)) + 1
     rows = int(np.ceil((y_max - y_min) / resolution)) + 1
     clearance = np.full((rows, cols), cap)
-    ignore = set(int(i) for i in ignore_ids)
+    ignore = {int(i) for i in ignore_ids}
     for box in world.boxes:
         if box.object_id in ignore:
             continue
@@ -104,7 +108,9 @@ def inflation_radius(spec: RobotSpec, margin: float = DEFAULT_MARGIN) -> float:
 _NEIGHBOURS = [(-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)]
 
 
-def astar(free: np.ndarray, step_cost: np.ndarray, start: tuple[int, int], goal: tuple[int, int]) -> list[tuple[int, int]]:
+def astar(
+    free: np.ndarray, step_cost: np.ndarray, start: tuple[int, int], goal: tuple[int, int]
+) -> list[tuple[int, int]]:
     """8-connected A* on a grid. Moving into cell c costs (move length in cells) x step_cost[c]
     (step_cost >= 1, so the Euclidean heuristic is admissible). Diagonal moves may not cut an
     occupied corner. Returns the cells from start to goal, or [] if the goal is unreachable."""
@@ -158,7 +164,9 @@ def resample_polyline(points: np.ndarray, spacing: float) -> np.ndarray:
     return np.stack([np.interp(samples, arcs, points[:, 0]), np.interp(samples, arcs, points[:, 1])], axis=1)
 
 
-def smooth_path(points: np.ndarray, grid: ClearanceMap, min_clearance: float, iterations: int = 60, rate: float = 0.5) -> np.ndarray:
+def smooth_path(
+    points: np.ndarray, grid: ClearanceMap, min_clearance: float, iterations: int = 60, rate: float = 0.5
+) -> np.ndarray:
     """Laplacian smoothing (endpoints fixed) that rejects any move ending closer than
     ``min_clearance`` to an obstacle, then resampling every ``grid.resolution``."""
     path = resample_polyline(points, grid.resolution)
@@ -185,7 +193,9 @@ def add_box_clearance(grid: ClearanceMap, box, cap: float = CLEARANCE_CAP) -> Cl
     if c0 < c1 and r0 < r1:
         xs = grid.origin[0] + np.arange(c0, c1) * grid.resolution
         ys = grid.origin[1] + np.arange(r0, r1) * grid.resolution
-        distance = points_to_rect_distance(np.stack(np.meshgrid(xs, ys), axis=-1), box.center, box.half_size, box.yaw)
+        distance = points_to_rect_distance(
+            np.stack(np.meshgrid(xs, ys), axis=-1), box.center, box.half_size, box.yaw
+        )
         np.minimum(clearance[r0:r1, c0:c1], distance, out=clearance[r0:r1, c0:c1])
     return ClearanceMap(clearance, grid.origin, grid.resolution)
 
@@ -200,8 +210,16 @@ def plan_on_grid(grid: ClearanceMap, start_xy, goal_xy, inflation: float) -> np.
     start, goal = _nearest_free(grid, free, start_xy), _nearest_free(grid, free, goal_xy)
     cells = astar(free, step_cost, start, goal)
     if not cells:
-        raise NoPathError(f"no collision-free path from {np.round(start_xy, 2)} to {np.round(goal_xy, 2)} (inflation {inflation:.2f} m)")
-    points = np.vstack([np.asarray(start_xy, dtype=np.float64)[None], grid.to_world(np.array(cells))[1:-1], np.asarray(goal_xy, dtype=np.float64)[None]])
+        raise NoPathError(
+            f"no collision-free path from {np.round(start_xy, 2)} to {np.round(goal_xy, 2)} (inflation {inflation:.2f} m)"
+        )
+    points = np.vstack(
+        [
+            np.asarray(start_xy, dtype=np.float64)[None],
+            grid.to_world(np.array(cells))[1:-1],
+            np.asarray(goal_xy, dtype=np.float64)[None],
+        ]
+    )
     return smooth_path(points, grid, inflation)
 
 
@@ -219,7 +237,9 @@ def plan_path(
     points 5 cm apart, on the map of all boxes but ``ignore_ids``. Raises :class:`NoPathError` if
     no path exists."""
     spec = get_robot(robot)
-    return plan_on_grid(clearance_map(world, resolution, ignore_ids), start_xy, goal_xy, inflation_radius(spec, margin))
+    return plan_on_grid(
+        clearance_map(world, resolution, ignore_ids), start_xy, goal_xy, inflation_radius(spec, margin)
+    )
 
 
 def _nearest_free(grid: ClearanceMap, free: np.ndarray, xy) -> tuple[int, int]:
@@ -231,4 +251,3 @@ def _nearest_free(grid: ClearanceMap, free: np.ndarray, xy) -> tuple[int, int]:
         raise NoPathError("the map has no free cell")
     nearest = int(np.argmin((rows - cell[0]) ** 2 + (cols - cell[1]) ** 2))
     return int(rows[nearest]), int(cols[nearest])
-

@@ -12,8 +12,8 @@ import numpy as np
 
 from .camera import get_robot
 from .geometry import point_at_arclength, rect_corners
-from .render import Frame, Renderer
 from .layouts import Layout, cy_layout, te_layout
+from .render import Frame, Renderer
 from .scene import KIND_BOX, KIND_ROBOT, KIND_WALL
 
 
@@ -60,7 +60,9 @@ def save_strip(path: str, seed: int = 0, height: int = 64, width: int = 85) -> N
     for ax, (title, layout, robot, pose) in zip(axes, cases):
         if layout.dynamic is not None:
             layout.dynamic.reset(layout.world)
-            layout.world.set_box_pose(layout.dynamic.object_id, pose_on_route(layout, 15.0)[:2], layout.dynamic.yaw)
+            layout.world.set_box_pose(
+                layout.dynamic.object_id, pose_on_route(layout, 15.0)[:2], layout.dynamic.yaw
+            )
         frame = Renderer(get_robot(robot).camera, height, width).render(layout.world, pose)
         ax.imshow(frame_row(frame))
         ax.set_title(f"{title}  (RGB | mask | depth)", fontsize=8)
@@ -84,7 +86,10 @@ def draw_layout(ax, layout: Layout, path: np.ndarray | None = None) -> None:
     ax.plot(*layout.start_pose[:2], "go", ms=5)
     ax.plot(*layout.goal, "m*", ms=10)
     ax.set_aspect("equal")
-    ax.set_title(f"{layout.name}: {layout.route_length:.1f} m, {layout.width:.2f} m wide, {len(layout.obstacle_ids)} boxes", fontsize=9)
+    ax.set_title(
+        f"{layout.name}: {layout.route_length:.1f} m, {layout.width:.2f} m wide, {len(layout.obstacle_ids)} boxes",
+        fontsize=9,
+    )
 
 
 def save_maps(path: str, seed: int = 0, with_expert: bool = True) -> None:
@@ -100,7 +105,9 @@ def save_maps(path: str, seed: int = 0, with_expert: bool = True) -> None:
         if with_expert:
             from .expert import run_expert
 
-            trajectory = run_expert(layout, "robomaster", rng=np.random.default_rng(seed), render=False).positions
+            trajectory = run_expert(
+                layout, "robomaster", rng=np.random.default_rng(seed), render=False
+            ).positions
         draw_layout(ax, layout, trajectory)
         ax.legend(fontsize=7, loc="best")
     fig.tight_layout()

@@ -67,7 +67,9 @@ class Frame:
 def camera_pose(camera: CameraModel, pose) -> tuple[np.ndarray, float]:
     """World position (3,) of the optical centre and the camera yaw for a robot pose (x, y, yaw)."""
     x, y, yaw = (float(p) for p in pose)
-    origin = np.array([x + camera.x_offset_m * np.cos(yaw), y + camera.x_offset_m * np.sin(yaw), camera.height_m])
+    origin = np.array(
+        [x + camera.x_offset_m * np.cos(yaw), y + camera.x_offset_m * np.sin(yaw), camera.height_m]
+    )
     return origin, yaw
 
 
@@ -88,7 +90,9 @@ def _safe_inverse(values: np.ndarray) -> np.ndarray:
     return 1.0 / np.where(np.abs(values) < tiny, tiny, values)
 
 
-def cast_boxes(origin: np.ndarray, dirs: np.ndarray, boxes: BoxArrays) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def cast_boxes(
+    origin: np.ndarray, dirs: np.ndarray, boxes: BoxArrays
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """First hit of P rays from one origin against N oriented boxes (vectorized slab test).
 
     Returns ``(t (P,), box_index (P,), face_axis (P,))``: the ray parameter of the entry point
@@ -97,7 +101,11 @@ def cast_boxes(origin: np.ndarray, dirs: np.ndarray, boxes: BoxArrays) -> tuple[
     """
     num_rays = len(dirs)
     if len(boxes) == 0:
-        return np.full(num_rays, np.inf, dirs.dtype), np.full(num_rays, -1), np.zeros(num_rays, dtype=np.int64)
+        return (
+            np.full(num_rays, np.inf, dirs.dtype),
+            np.full(num_rays, -1),
+            np.zeros(num_rays, dtype=np.int64),
+        )
     dtype = dirs.dtype
     cos, sin = np.cos(boxes.yaws).astype(dtype), np.sin(boxes.yaws).astype(dtype)
     rel = (origin[:2] - boxes.centers).astype(dtype)
@@ -114,14 +122,18 @@ def cast_boxes(origin: np.ndarray, dirs: np.ndarray, boxes: BoxArrays) -> tuple[
     near_x, far_x = slab(-half_x - origin_x, half_x - origin_x, _safe_inverse(dir_x))
     near_y, far_y = slab(-half_y - origin_y, half_y - origin_y, _safe_inverse(dir_y))
     inv_z = _safe_inverse(dirs[:, 2])[None, :]
-    near_z, far_z = slab((boxes.bases - origin[2]).astype(dtype), (boxes.tops - origin[2]).astype(dtype), inv_z)
+    near_z, far_z = slab(
+        (boxes.bases - origin[2]).astype(dtype), (boxes.tops - origin[2]).astype(dtype), inv_z
+    )
     near = np.maximum(np.maximum(near_x, near_y), near_z)
     far = np.minimum(np.minimum(far_x, far_y), far_z)
     t = np.where((near <= far) & (near > _EPS), near, np.inf)
     index = np.argmin(t, axis=0)
     rays = np.arange(num_rays)
     t_hit = t[index, rays]
-    axis = np.where(near_x[index, rays] >= near[index, rays], 0, np.where(near_y[index, rays] >= near[index, rays], 1, 2))
+    axis = np.where(
+        near_x[index, rays] >= near[index, rays], 0, np.where(near_y[index, rays] >= near[index, rays], 1, 2)
+    )
     index = np.where(np.isfinite(t_hit), index, -1)
     return t_hit, index, axis
 
@@ -158,7 +170,7 @@ class RayBundle:
     row_slope_high: np.ndarray
 
     @classmethod
-    def from_rays(cls, rays_hw: np.ndarray, dtype=np.float32) -> "RayBundle":
+    def from_rays(cls, rays_hw: np.ndarray, dtype=np.float32) -> RayBundle:
         rays = np.ascontiguousarray(np.swapaxes(rays_hw, 0, 1)).astype(dtype)  # (W, H, 3)
         horizontal = np.hypot(rays[..., 0], rays[..., 1]).astype(np.float64)
         azimuths = np.arctan2(rays[..., 1], rays[..., 0]).astype(np.float64)
@@ -212,7 +224,12 @@ def cast_boxes_windowed(
             continue
         # A ray of slope s is at height h + s * r after r metres horizontally; it can meet the box
         # only for r in [near, far], so s must lie between these bounds.
-        near = max(float(points_to_rect_distance(origin[None, :2], boxes.centers[i], boxes.halves[i], boxes.yaws[i])[0]), 1e-6)
+        near = max(
+            float(
+                points_to_rect_distance(origin[None, :2], boxes.centers[i], boxes.halves[i], boxes.yaws[i])[0]
+            ),
+            1e-6,
+        )
         base_z, top_z = float(boxes.bases[i] - origin[2]), float(boxes.tops[i] - origin[2])
         slope_low = base_z / near if base_z <= 0 else base_z / far[i]
         slope_high = top_z / near if top_z >= 0 else top_z / far[i]
@@ -249,7 +266,11 @@ def cast_boxes_windowed(
 def _hash01(ix: np.ndarray, iy: np.ndarray, seed: np.ndarray) -> np.ndarray:
     """Deterministic pseudo-random value in [0, 1) per integer lattice cell (a 32-bit mix)."""
     mask = np.int64(0xFFFFFFFF)
-    h = (ix.astype(np.int64) * 374761393 + iy.astype(np.int64) * 668265263 + (np.asarray(seed, np.int64) & 0x7FFFFFFF) * 2246822519) & mask
+    h = (
+        ix.astype(np.int64) * 374761393
+        + iy.astype(np.int64) * 668265263
+        + (np.asarray(seed, np.int64) & 0x7FFFFFFF) * 2246822519
+    ) & mask
     h = ((h ^ (h >> 13)) * 1274126177) & mask
     h = h ^ (h >> 16)
     return h.astype(np.float64) / 4294967296.0
@@ -265,7 +286,9 @@ def _value_noise(u: np.ndarray, v: np.ndarray, seed: np.ndarray) -> np.ndarray:
     return (c00 * (1 - fu) + c10 * fu) * (1 - fv) + (c01 * (1 - fu) + c11 * fu) * fv
 
 
-def pattern_darkening(pattern: int, u: np.ndarray, v: np.ndarray, scale: np.ndarray, seed: np.ndarray) -> np.ndarray:
+def pattern_darkening(
+    pattern: int, u: np.ndarray, v: np.ndarray, scale: np.ndarray, seed: np.ndarray
+) -> np.ndarray:
     """How dark (0..1) texture ``pattern`` is at surface coordinates (u, v) [m]; the caller
     multiplies colour by ``1 - contrast * darkening``. ``scale`` is the pattern period [m]."""
     su, sv = u / scale, v / scale
@@ -295,7 +318,9 @@ def _textured(patterns, u, v, scales, contrasts, seeds) -> np.ndarray:
     out = np.ones(len(u))
     for pattern in np.unique(patterns):
         sel = patterns == pattern
-        out[sel] = 1.0 - contrasts[sel] * pattern_darkening(int(pattern), u[sel], v[sel], scales[sel], seeds[sel])
+        out[sel] = 1.0 - contrasts[sel] * pattern_darkening(
+            int(pattern), u[sel], v[sel], scales[sel], seeds[sel]
+        )
     return out
 
 
@@ -320,7 +345,9 @@ class Renderer:
         origin, yaw = camera_pose(self.camera, pose)
         return origin, np.swapaxes(rotate_rays_to_world(self.robot_rays_by_column, yaw), 0, 1)
 
-    def render(self, world: World, pose, *, noise_std: float = 0.0, rng: np.random.Generator | None = None) -> Frame:
+    def render(
+        self, world: World, pose, *, noise_std: float = 0.0, rng: np.random.Generator | None = None
+    ) -> Frame:
         """Render ``world`` from a robot at ``pose`` (x, y, yaw). ``noise_std`` > 0 adds Gaussian
         pixel noise (in 0..255 units) drawn from ``rng`` to the RGB only."""
         origin, yaw = camera_pose(self.camera, pose)
@@ -342,13 +369,17 @@ class Renderer:
         box_index = box_index[box_rays]
         object_id[box_rays] = boxes.ids[box_index]
 
-        rgb = self._shade(world, origin, dirs, t_hit, box_rays, np.flatnonzero(is_floor), box_index, face_axis[box_rays])
+        rgb = self._shade(
+            world, origin, dirs, t_hit, box_rays, np.flatnonzero(is_floor), box_index, face_axis[box_rays]
+        )
         if noise_std > 0:
             rng = rng if rng is not None else np.random.default_rng(0)
             rgb = rgb + rng.normal(0.0, noise_std / 255.0, rgb.shape).astype(np.float32)
 
         def image(values: np.ndarray) -> np.ndarray:  # column-major ray list -> (H, W, ...) image
-            return np.ascontiguousarray(np.swapaxes(values.reshape(self.width, self.height, *values.shape[1:]), 0, 1))
+            return np.ascontiguousarray(
+                np.swapaxes(values.reshape(self.width, self.height, *values.shape[1:]), 0, 1)
+            )
 
         return Frame(
             rgb=image((np.clip(rgb, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)),
@@ -395,7 +426,10 @@ class Renderer:
         is_ceiling = np.isfinite(t_hit) & (dirs[:, 2] > 0)
         is_ceiling[box_rays] = False
         ceiling_rays = np.flatnonzero(is_ceiling)
-        rgb[ceiling_rays] = np.asarray(world.ceiling_color) * ((light.ambient + 0.25 * light.diffuse) * falloff(ceiling_rays))[:, None]
+        rgb[ceiling_rays] = (
+            np.asarray(world.ceiling_color)
+            * ((light.ambient + 0.25 * light.diffuse) * falloff(ceiling_rays))[:, None]
+        )
 
         # Boxes: texture coordinates on the entered face, Lambert shading with its world normal.
         if len(box_rays):
@@ -409,7 +443,12 @@ class Renderer:
             u = np.where(face_axis == 0, local_y, local_x)
             v = np.where(face_axis == 2, local_y, height)
             tex = _textured(
-                boxes.patterns[box_index], u, v, boxes.scales[box_index], boxes.contrasts[box_index], boxes.seeds[box_index]
+                boxes.patterns[box_index],
+                u,
+                v,
+                boxes.scales[box_index],
+                boxes.contrasts[box_index],
+                boxes.seeds[box_index],
             )
             normal_local_x = np.where(face_axis == 0, np.sign(local_x), 0.0)
             normal_local_y = np.where(face_axis == 1, np.sign(local_y), 0.0)
@@ -422,7 +461,11 @@ class Renderer:
             lit = light.ambient + light.diffuse * np.maximum(cos_light, 0.0)
             colors = boxes.colors[box_index]
             if world.wall_trim_height > 0:  # a darker skirting board along the foot of walls
-                trim = (boxes.kinds[box_index] == KIND_WALL) & (face_axis < 2) & (height < world.wall_trim_height)
+                trim = (
+                    (boxes.kinds[box_index] == KIND_WALL)
+                    & (face_axis < 2)
+                    & (height < world.wall_trim_height)
+                )
                 colors = np.where(trim[:, None], np.asarray(world.wall_trim_color), colors)
             rgb[box_rays] = colors * (tex * lit * falloff(box_rays))[:, None]
         return rgb
@@ -431,7 +474,9 @@ class Renderer:
 _RENDERERS: dict[tuple, Renderer] = {}
 
 
-def render_frame(world: World, camera: CameraModel | str, pose, height: int = 64, width: int = 85, **kwargs) -> Frame:
+def render_frame(
+    world: World, camera: CameraModel | str, pose, height: int = 64, width: int = 85, **kwargs
+) -> Frame:
     """Render one frame; ``camera`` is a :class:`CameraModel` or a robot name. Renderers (their
     precomputed rays) are cached per (camera, size)."""
     if isinstance(camera, str):

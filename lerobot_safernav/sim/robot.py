@@ -46,7 +46,9 @@ def integrate_unicycle(pose: np.ndarray, v: float, w: float, dt: float) -> np.nd
         return np.array([x + v * np.cos(yaw) * dt, y + v * np.sin(yaw) * dt, yaw])
     new_yaw = yaw + w * dt
     radius = v / w
-    return np.array([x + radius * (np.sin(new_yaw) - np.sin(yaw)), y - radius * (np.cos(new_yaw) - np.cos(yaw)), new_yaw])
+    return np.array(
+        [x + radius * (np.sin(new_yaw) - np.sin(yaw)), y - radius * (np.cos(new_yaw) - np.cos(yaw)), new_yaw]
+    )
 
 
 @dataclass
@@ -98,18 +100,29 @@ class DiffDriveRobot:
         w = float(np.clip(w, -self.spec.max_angular_speed, self.spec.max_angular_speed))
         return v, w
 
-    def separations(self, world: World, pose=None, candidates: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def separations(
+        self, world: World, pose=None, candidates: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """SAT separation (N,) and normals (N, 2, pointing from each box to the robot) of the
         footprint at ``pose`` to the world's boxes (or to the ``candidates`` indices only)."""
         pose = self.pose if pose is None else pose
         b = world.arrays
         index = slice(None) if candidates is None else candidates
-        return rect_separation(pose[:2], self.half_size, pose[2], b.centers[index], b.halves[index], b.yaws[index])
+        return rect_separation(
+            pose[:2], self.half_size, pose[2], b.centers[index], b.halves[index], b.yaws[index]
+        )
 
     def gaps(self, world: World, pose, candidates: np.ndarray) -> np.ndarray:
         """SAT separation of the footprint at ``pose`` to the candidate boxes (no normals: fast)."""
         b = world.arrays
-        return rect_gap(pose, self.half_size, float(pose[2]), b.centers[candidates], b.halves[candidates], b.yaws[candidates])
+        return rect_gap(
+            pose,
+            self.half_size,
+            float(pose[2]),
+            b.centers[candidates],
+            b.halves[candidates],
+            b.yaws[candidates],
+        )
 
     def _nearby(self, world: World, reach: float) -> np.ndarray:
         """Indices of boxes whose bounding circle comes within ``reach`` of the footprint's."""
@@ -123,7 +136,9 @@ class DiffDriveRobot:
     def _free(self, world: World, pose: np.ndarray, candidates: np.ndarray) -> bool:
         return len(candidates) == 0 or bool(self.gaps(world, pose, candidates).min() > 0.0)
 
-    def _pushed_out(self, world: World, pose: np.ndarray, candidates: np.ndarray, max_push: float, iterations: int = 4) -> np.ndarray | None:
+    def _pushed_out(
+        self, world: World, pose: np.ndarray, candidates: np.ndarray, max_push: float, iterations: int = 4
+    ) -> np.ndarray | None:
         """``pose`` moved out of any box it overlaps along the minimum translation vectors, or
         None if that takes more than ``max_push`` metres or does not converge."""
         pose = pose.copy()
@@ -139,7 +154,9 @@ class DiffDriveRobot:
                 return None
         return pose if self._free(world, pose, candidates) else None
 
-    def _finish_blocked_substep(self, world: World, pose: np.ndarray, rest: np.ndarray, candidates: np.ndarray) -> np.ndarray:
+    def _finish_blocked_substep(
+        self, world: World, pose: np.ndarray, rest: np.ndarray, candidates: np.ndarray
+    ) -> np.ndarray:
         """Pose after the part ``rest`` (dx, dy, dyaw) of a sub-step that the contact blocked."""
         turned = pose + np.array([0.0, 0.0, rest[2]])
         if self.contact_model == "slide":

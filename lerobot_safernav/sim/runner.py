@@ -50,7 +50,14 @@ class EpisodeResult:
     def summary(self) -> dict:
         """JSON-friendly metrics (no per-step arrays)."""
         out = asdict(self)
-        for key in ("trajectory", "collision_points", "closest_nodes", "gammas", "corrections", "obstacle_xy"):
+        for key in (
+            "trajectory",
+            "collision_points",
+            "closest_nodes",
+            "gammas",
+            "corrections",
+            "obstacle_xy",
+        ):
             out.pop(key)
         return out
 
@@ -69,14 +76,26 @@ def _value(x: float | None) -> float:
     return np.nan if x is None else float(x)
 
 
-def run_episode(task: CorridorTask, adapter: Adapter, *, obstacle_seed: int, start_seed: int, trial: int = 0,
-                env_name: str | None = None) -> EpisodeResult:
+def run_episode(
+    task: CorridorTask,
+    adapter: Adapter,
+    *,
+    obstacle_seed: int,
+    start_seed: int,
+    trial: int = 0,
+    env_name: str | None = None,
+) -> EpisodeResult:
     """Reset ``task`` for one trial and drive it with ``adapter`` until the episode ends."""
     return run_episodes([task], [adapter], [(obstacle_seed, start_seed, trial)], env_name=env_name)[0]
 
 
-def run_episodes(tasks: list[CorridorTask], adapters: list[Adapter], trials: list[tuple[int, int, int]], *,
-                 env_name: str | None = None) -> list[EpisodeResult]:
+def run_episodes(
+    tasks: list[CorridorTask],
+    adapters: list[Adapter],
+    trials: list[tuple[int, int, int]],
+    *,
+    env_name: str | None = None,
+) -> list[EpisodeResult]:
     """Run independent trials in lockstep: ``tasks[i]`` driven by ``adapters[i]`` for trial
     ``trials[i] = (obstacle_seed, start_seed, trial)``. Each step renders every running trial, then
     ``act_batched`` runs the policies with one network batch per policy for all of them; a trial
@@ -101,12 +120,20 @@ def run_episodes(tasks: list[CorridorTask], adapters: list[Adapter], trials: lis
                 tasks[i].step(decision.v, decision.w)
         running = [i for i in running if not tasks[i].done]
     wall = (time.perf_counter() - started) / max(len(tasks), 1)
-    return [_result(task, adapter, trial, decisions[i], env_name, wall)
-            for i, (task, adapter, trial) in enumerate(zip(tasks, adapters, trials))]
+    return [
+        _result(task, adapter, trial, decisions[i], env_name, wall)
+        for i, (task, adapter, trial) in enumerate(zip(tasks, adapters, trials))
+    ]
 
 
-def _result(task: CorridorTask, adapter: Adapter, trial: tuple[int, int, int], decisions: list[Decision],
-            env_name: str | None, wall_time: float) -> EpisodeResult:
+def _result(
+    task: CorridorTask,
+    adapter: Adapter,
+    trial: tuple[int, int, int],
+    decisions: list[Decision],
+    env_name: str | None,
+    wall_time: float,
+) -> EpisodeResult:
     metrics = task.metrics()
     return EpisodeResult(
         method=adapter.name,

@@ -118,7 +118,7 @@ class BoxArrays:
     def __len__(self) -> int:
         return len(self.ids)
 
-    def subset(self, index: np.ndarray) -> "BoxArrays":
+    def subset(self, index: np.ndarray) -> BoxArrays:
         return BoxArrays(**{name: getattr(self, name)[index] for name in self.__dataclass_fields__})
 
 

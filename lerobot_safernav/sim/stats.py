@@ -34,8 +34,9 @@ def wilson_interval(successes: int, trials: int, z: float = Z_95) -> tuple[float
     return max(0.0, min(centre - half, p)), min(1.0, max(centre + half, p))
 
 
-def bootstrap_mean_interval(values: Sequence[float], *, resamples: int = 5000, level: float = 0.95,
-                            seed: int = 0) -> tuple[float, float]:
+def bootstrap_mean_interval(
+    values: Sequence[float], *, resamples: int = 5000, level: float = 0.95, seed: int = 0
+) -> tuple[float, float]:
     """Percentile-bootstrap interval of the mean of ``values`` ((nan, nan) when empty)."""
     data = np.asarray(values, dtype=np.float64)
     if data.size == 0:
@@ -53,7 +54,9 @@ def spl(successes: Sequence[bool], shortest: Sequence[float], driven: Sequence[f
     length = np.asarray(shortest, dtype=np.float64)
     path = np.asarray(driven, dtype=np.float64)
     if not (s.shape == length.shape == path.shape):
-        raise ValueError(f"successes, shortest and driven must have one entry per trial: {s.shape}, {length.shape}, {path.shape}")
+        raise ValueError(
+            f"successes, shortest and driven must have one entry per trial: {s.shape}, {length.shape}, {path.shape}"
+        )
     if s.size == 0:
         return math.nan
     if np.any(length <= 0):

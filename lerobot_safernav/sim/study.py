@@ -39,7 +39,17 @@ from pathlib import Path
 from lerobot_safernav.sim.datagen import FPS, METRIC_WAYPOINT_SPACING
 from lerobot_safernav.sim.study_report import write_report
 
-STAGES = ("data_free", "data_boxes", "vint", "gates", "safernav", "safernav_direct", "safernav_seg", "benchmark", "report")
+STAGES = (
+    "data_free",
+    "data_boxes",
+    "vint",
+    "gates",
+    "safernav",
+    "safernav_direct",
+    "safernav_seg",
+    "benchmark",
+    "report",
+)
 ABLATIONS = {
     "safernav": {},
     "safernav_direct": {"use_seg_only_branch": False},  # direct path only
@@ -71,7 +81,9 @@ class StudyScale:
     dynamic: tuple[str, ...] = ("corner_appear", "front_approach")
     random_trials: int = 100
     random_length: tuple[float, float] = (8.0, 16.0)
-    random_localization: str = "privileged"  # 100 corridors x 5 methods: 2 encoder passes per step instead of ~11
+    random_localization: str = (
+        "privileged"  # 100 corridors x 5 methods: 2 encoder passes per step instead of ~11
+    )
     gate_trials: int = 5
     goal_at_m: float | None = None
     topomap_every: int = 20  # 4 Hz frames between topomap nodes: 1 m at 0.2 m/s, 5 steps of the data
@@ -86,10 +98,26 @@ class StudyScale:
 
 
 SCALES = {
-    "demo": StudyScale("demo", free_runs=3, box_runs=3, corridor_length=(6.0, 9.0), vint_steps=40, safernav_steps=30,
-                       batch_size=8, checkpoints=2, robots=("robomaster",), trials=1, dynamic=(), random_trials=2,
-                       random_length=(6.0, 8.0), gate_trials=1, goal_at_m=6.0),
-    "full": StudyScale("full", free_runs=60, box_runs=60, corridor_length=(8.0, 25.0), vint_steps=1000, safernav_steps=500),
+    "demo": StudyScale(
+        "demo",
+        free_runs=3,
+        box_runs=3,
+        corridor_length=(6.0, 9.0),
+        vint_steps=40,
+        safernav_steps=30,
+        batch_size=8,
+        checkpoints=2,
+        robots=("robomaster",),
+        trials=1,
+        dynamic=(),
+        random_trials=2,
+        random_length=(6.0, 8.0),
+        gate_trials=1,
+        goal_at_m=6.0,
+    ),
+    "full": StudyScale(
+        "full", free_runs=60, box_runs=60, corridor_length=(8.0, 25.0), vint_steps=1000, safernav_steps=500
+    ),
 }
 
 
@@ -114,14 +142,21 @@ class Study:
 
     def mark_done(self, stage: str, seconds: float, **info) -> None:
         self.marker(stage).parent.mkdir(parents=True, exist_ok=True)
-        self.marker(stage).write_text(json.dumps({"stage": stage, "seconds": round(seconds, 1), **info}, indent=1))
+        self.marker(stage).write_text(
+            json.dumps({"stage": stage, "seconds": round(seconds, 1), **info}, indent=1)
+        )
 
     def say(self, message: str) -> None:
         line = f"[study {time.strftime('%H:%M:%S')}] {message}"
         print(line, flush=True)
 
     def environment(self) -> dict:
-        env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": str(self.threads), "WANDB_MODE": "disabled"}
+        env = {
+            **os.environ,
+            "HF_HUB_OFFLINE": "1",
+            "OMP_NUM_THREADS": str(self.threads),
+            "WANDB_MODE": "disabled",
+        }
         env.setdefault("PYTHONWARNINGS", "ignore")
         return env
 
@@ -149,8 +184,15 @@ class Study:
         if root.exists():  # an interrupted generation: LeRobot cannot append, so start it again
             shutil.rmtree(root)
         root.parent.mkdir(parents=True, exist_ok=True)
-        dataset = generate_dataset(root, f"local/study_{stage}", num_episodes=runs, obstacles=obstacles, seed=seed,
-                                   frame_stride=self.scale.frame_stride, layout_kwargs={"length_range": self.scale.corridor_length})
+        dataset = generate_dataset(
+            root,
+            f"local/study_{stage}",
+            num_episodes=runs,
+            obstacles=obstacles,
+            seed=seed,
+            frame_stride=self.scale.frame_stride,
+            layout_kwargs={"length_range": self.scale.corridor_length},
+        )
         return {"episodes": dataset.num_episodes, "frames": dataset.num_frames, "root": str(root)}
 
     def stage_data_free(self) -> dict:
@@ -173,28 +215,46 @@ class Study:
         save_freq = max(steps // self.scale.checkpoints, 1)
         config = {
             "dataset": {"repo_id": f"local/study_{dataset_stage}", "root": str(self.dataset(dataset_stage))},
-            "policy": {"device": "cpu", "push_to_hub": False, "metric_waypoint_spacing": self.scale.spacing,
-                       "fps": self.scale.fps, "scheduler_warmup_steps": max(steps // 10, 1),
-                       # runs of hundreds of steps: BatchNorm statistics that keep up with the weights
-                       # (ViNT's 0.01 averages over ~100 steps), and the start-up contexts a 1 Hz
-                       # context has for its first 5 s in closed loop (see the configs' docstrings)
-                       "batch_norm_momentum": 0.1, "train_on_episode_starts": True, **policy},
+            "policy": {
+                "device": "cpu",
+                "push_to_hub": False,
+                "metric_waypoint_spacing": self.scale.spacing,
+                "fps": self.scale.fps,
+                "scheduler_warmup_steps": max(steps // 10, 1),
+                # runs of hundreds of steps: BatchNorm statistics that keep up with the weights
+                # (ViNT's 0.01 averages over ~100 steps), and the start-up contexts a 1 Hz
+                # context has for its first 5 s in closed loop (see the configs' docstrings)
+                "batch_norm_momentum": 0.1,
+                "train_on_episode_starts": True,
+                **policy,
+            },
             # one loader process beside the training's threads: the data decoding overlaps the step
-            "steps": steps, "batch_size": self.scale.batch_size, "num_workers": 1, "log_freq": max(steps // 40, 1),
-            "save_freq": save_freq, "seed": 1000 + self.seed, "output_dir": str(run_dir),
+            "steps": steps,
+            "batch_size": self.scale.batch_size,
+            "num_workers": 1,
+            "log_freq": max(steps // 40, 1),
+            "save_freq": save_freq,
+            "seed": 1000 + self.seed,
+            "output_dir": str(run_dir),
         }
         (directory / "train_config.yaml").write_text(yaml.safe_dump(config, sort_keys=False))
         last = run_dir / "checkpoints" / "last"
         if (last / "pretrained_model" / "train_config.json").is_file():
             start = json.loads((last / "training_state" / "training_step.json").read_text())["step"]
-            command = [str(Path(sys.executable).parent / "lerobot-train"),
-                       f"--config_path={last / 'pretrained_model' / 'train_config.json'}", "--resume=true"]
+            command = [
+                str(Path(sys.executable).parent / "lerobot-train"),
+                f"--config_path={last / 'pretrained_model' / 'train_config.json'}",
+                "--resume=true",
+            ]
             self.say(f"{stage}: resuming {run_dir} at step {start}")
         else:
             start = 0
             if run_dir.exists():
                 shutil.rmtree(run_dir)  # started but never checkpointed
-            command = [str(Path(sys.executable).parent / "lerobot-train"), f"--config_path={directory / 'train_config.yaml'}"]
+            command = [
+                str(Path(sys.executable).parent / "lerobot-train"),
+                f"--config_path={directory / 'train_config.yaml'}",
+            ]
         with log.open("a") as handle:
             # read_training_log counts steps from these two lines (LeRobot logs 1,250 as "1K")
             handle.write(f"\n# start step {start}\n# log_freq {config['log_freq']}\n$ {' '.join(command)}\n")
@@ -202,14 +262,24 @@ class Study:
             result = subprocess.run(command, stdout=handle, stderr=subprocess.STDOUT, env=self.environment())
         if result.returncode != 0:
             raise RuntimeError(f"{stage}: lerobot-train failed (exit {result.returncode}); see {log}")
-        return {"checkpoint": str(self.checkpoint(stage)), "steps": steps, "samples": steps * self.scale.batch_size}
+        return {
+            "checkpoint": str(self.checkpoint(stage)),
+            "steps": steps,
+            "samples": steps * self.scale.batch_size,
+        }
 
     def stage_vint(self) -> dict:
-        return self._train("vint", {"type": "vint", "optimizer_lr": self.scale.vint_lr}, "data_free", self.scale.vint_steps)
+        return self._train(
+            "vint", {"type": "vint", "optimizer_lr": self.scale.vint_lr}, "data_free", self.scale.vint_steps
+        )
 
     def _safernav(self, stage: str) -> dict:
-        policy = {"type": "safernav", "vint_checkpoint": str(self.checkpoint("vint")), "optimizer_lr": self.scale.safernav_lr,
-                  **ABLATIONS[stage]}
+        policy = {
+            "type": "safernav",
+            "vint_checkpoint": str(self.checkpoint("vint")),
+            "optimizer_lr": self.scale.safernav_lr,
+            **ABLATIONS[stage],
+        }
         return self._train(stage, policy, "data_boxes", self.scale.safernav_steps)
 
     def stage_safernav(self) -> dict:
@@ -225,8 +295,16 @@ class Study:
         from lerobot_safernav.sim.benchmark import BenchmarkSettings
 
         s = self.scale
-        base = dict(robots=list(s.robots), envs=list(s.envs), trials=s.trials, dynamic=list(s.dynamic), dynamic_robots=["robomaster"],
-                    seed=self.seed, topomap_every=s.topomap_every, goal_at_m=s.goal_at_m)
+        base = dict(
+            robots=list(s.robots),
+            envs=list(s.envs),
+            trials=s.trials,
+            dynamic=list(s.dynamic),
+            dynamic_robots=["robomaster"],
+            seed=self.seed,
+            topomap_every=s.topomap_every,
+            goal_at_m=s.goal_at_m,
+        )
         return BenchmarkSettings(**{**base, **overrides})
 
     def stage_gates(self) -> dict:
@@ -236,14 +314,22 @@ class Study:
         results = {}
         free = dict(robots=["robomaster"], obstacles=False, dynamic=[], trials=self.scale.gate_trials)
         for gate, localization in (("g1_privileged", "privileged"), ("g2_topomap", "policy")):
-            report = run_benchmark(vint, ["vint"], self.benchmark_settings(localization=localization, **free), self.out / "gates" / gate)
+            report = run_benchmark(
+                vint,
+                ["vint"],
+                self.benchmark_settings(localization=localization, **free),
+                self.out / "gates" / gate,
+            )
             results[gate] = _goal_rate(report)
         curve = []
         for checkpoint in sorted((self.stage_dir("vint") / "run" / "checkpoints").glob("[0-9]*")):
             step = int(checkpoint.name)
-            report = run_benchmark({"vint": str(checkpoint / "pretrained_model")}, ["vint"],
-                                   self.benchmark_settings(localization="privileged", plots=False, **free),
-                                   self.stage_dir("gates") / f"curve_{step}")
+            report = run_benchmark(
+                {"vint": str(checkpoint / "pretrained_model")},
+                ["vint"],
+                self.benchmark_settings(localization="privileged", plots=False, **free),
+                self.stage_dir("gates") / f"curve_{step}",
+            )
             curve.append({"step": step, "samples": step * self.scale.batch_size, **_goal_rate(report)})
         results["learning_curve"] = curve
         (self.out / "gates" / "gates.json").write_text(json.dumps(results, indent=1))
@@ -252,21 +338,39 @@ class Study:
     def stage_benchmark(self) -> dict:
         from lerobot_safernav.sim.benchmark import run_benchmark
 
-        checkpoints = {"vint": str(self.checkpoint("vint")), "safernav": str(self.checkpoint("safernav")),
-                       "safernav_direct": str(self.checkpoint("safernav_direct")), "safernav_seg": str(self.checkpoint("safernav_seg"))}
+        checkpoints = {
+            "vint": str(self.checkpoint("vint")),
+            "safernav": str(self.checkpoint("safernav")),
+            "safernav_direct": str(self.checkpoint("safernav_direct")),
+            "safernav_seg": str(self.checkpoint("safernav_seg")),
+        }
         methods = ["safernav", "vint", "vint+care", "safernav-direct", "safernav-seg"]
         started = time.perf_counter()
         main = run_benchmark(checkpoints, methods, self.benchmark_settings(), self.out / "benchmark")
         main_seconds = time.perf_counter() - started
         started = time.perf_counter()
-        held_out = run_benchmark(checkpoints, methods,
-                                 self.benchmark_settings(robots=["robomaster"], envs=["random"], dynamic=[], trials=self.scale.random_trials,
-                                                         localization=self.scale.random_localization, random_length_range=self.scale.random_length,
-                                                         goal_at_m=None, plots=False),
-                                 self.out / "random")
+        held_out = run_benchmark(
+            checkpoints,
+            methods,
+            self.benchmark_settings(
+                robots=["robomaster"],
+                envs=["random"],
+                dynamic=[],
+                trials=self.scale.random_trials,
+                localization=self.scale.random_localization,
+                random_length_range=self.scale.random_length,
+                goal_at_m=None,
+                plots=False,
+            ),
+            self.out / "random",
+        )
         steps = sum(r.steps for r in main.results)
-        return {"benchmark_seconds": round(main_seconds, 1), "benchmark_steps": steps,
-                "random_seconds": round(time.perf_counter() - started, 1), "random_steps": sum(r.steps for r in held_out.results)}
+        return {
+            "benchmark_seconds": round(main_seconds, 1),
+            "benchmark_steps": steps,
+            "random_seconds": round(time.perf_counter() - started, 1),
+            "random_steps": sum(r.steps for r in held_out.results),
+        }
 
     def stage_report(self) -> dict:
         return write_report(self, [stage for stage in STAGES if stage != "report"])
@@ -274,14 +378,27 @@ class Study:
 
 def _goal_rate(report) -> dict:
     results = report.results
-    return {"trials": len(results), "successes": sum(r.success for r in results),
-            "goal_rate": sum(r.success for r in results) / max(len(results), 1),
-            "collisions_per_run": sum(r.collisions for r in results) / max(len(results), 1),
-            "end_reasons": {k: sum(r.end_reason == k for r in results) for k in sorted({r.end_reason for r in results})}}
+    return {
+        "trials": len(results),
+        "successes": sum(r.success for r in results),
+        "goal_rate": sum(r.success for r in results) / max(len(results), 1),
+        "collisions_per_run": sum(r.collisions for r in results) / max(len(results), 1),
+        "end_reasons": {
+            k: sum(r.end_reason == k for r in results) for k in sorted({r.end_reason for r in results})
+        },
+    }
 
 
-def run_study(scale: str, out: str | Path, work: str | Path, *, stages: list[str] | None = None, redo: list[str] | None = None,
-              threads: int = 2, seed: int = 0) -> Study:
+def run_study(
+    scale: str,
+    out: str | Path,
+    work: str | Path,
+    *,
+    stages: list[str] | None = None,
+    redo: list[str] | None = None,
+    threads: int = 2,
+    seed: int = 0,
+) -> Study:
     """Run (or resume) the study; ``redo`` forgets those stages' markers first."""
     if scale not in SCALES:
         raise ValueError(f"unknown scale '{scale}'; expected one of {sorted(SCALES)}")

@@ -30,9 +30,20 @@ def _load(path: Path) -> dict | None:
 
 def commit_hash() -> str:
     try:
-        head = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, cwd=Path(__file__).parent, timeout=10)
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True, text=True,
-                               cwd=Path(__file__).parent, timeout=10)
+        head = subprocess.run(
+            ["git", "rev-parse", "HEAD"],
+            capture_output=True,
+            text=True,
+            cwd=Path(__file__).parent,
+            timeout=10,
+        )
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            cwd=Path(__file__).parent,
+            timeout=10,
+        )
         return head.stdout.strip() + (" (with uncommitted changes)" if dirty.stdout.strip() else "")
     except (OSError, subprocess.SubprocessError):
         return "unknown"
@@ -43,44 +54,71 @@ def pooled(episodes: list[dict], method: str, **where) -> dict:
     chosen = [e for e in episodes if e["method"] == method and all(e.get(k) == v for k, v in where.items())]
     if not chosen:
         return {"trials": 0, "goal_rate": None, "collisions_per_run": None}
-    return {"trials": len(chosen), "goal_rate": float(np.mean([e["success"] for e in chosen])),
-            "collisions_per_run": float(np.mean([e["collisions"] for e in chosen]))}
+    return {
+        "trials": len(chosen),
+        "goal_rate": float(np.mean([e["success"] for e in chosen])),
+        "collisions_per_run": float(np.mean([e["collisions"] for e in chosen])),
+    }
 
 
 def gate_lines(gates: dict | None, benchmark: dict | None) -> tuple[list[str], dict]:
     lines, verdicts = ["## Gates", ""], {}
     if gates:
-        for key, threshold, name in (("g1_privileged", G1_MIN, "G1 (privileged localization, obstacle-free TE/CY)"),
-                                     ("g2_topomap", G2_MIN, "G2 (ViNT's topomap localization, obstacle-free TE/CY)")):
+        for key, threshold, name in (
+            ("g1_privileged", G1_MIN, "G1 (privileged localization, obstacle-free TE/CY)"),
+            ("g2_topomap", G2_MIN, "G2 (ViNT's topomap localization, obstacle-free TE/CY)"),
+        ):
             g = gates[key]
             passed = g["goal_rate"] >= threshold
             verdicts[key] = passed
-            lines.append(f"- {name}: ViNT reached {g['successes']}/{g['trials']} goals ({100 * g['goal_rate']:.0f} %; "
-                         f"needs {100 * threshold:.0f} %): **{'passed' if passed else 'not reached'}**. End reasons: {g['end_reasons']}.")
+            lines.append(
+                f"- {name}: ViNT reached {g['successes']}/{g['trials']} goals ({100 * g['goal_rate']:.0f} %; "
+                f"needs {100 * threshold:.0f} %): **{'passed' if passed else 'not reached'}**. End reasons: {g['end_reasons']}."
+            )
     if benchmark:
         static = [e for e in benchmark["episodes"] if "-" not in e["env"]]
         vint, safer = pooled(static, "vint"), pooled(static, "safernav")
         if vint["trials"]:
-            lines.append(f"- G3 (OOD boxes, all static TE/CY trials pooled): ViNT goal rate {100 * vint['goal_rate']:.0f} %, "
-                         f"{vint['collisions_per_run']:.2f} collisions per run over {vint['trials']} runs.")
+            lines.append(
+                f"- G3 (OOD boxes, all static TE/CY trials pooled): ViNT goal rate {100 * vint['goal_rate']:.0f} %, "
+                f"{vint['collisions_per_run']:.2f} collisions per run over {vint['trials']} runs."
+            )
         if vint["trials"] and safer["trials"]:
             goal_ok = safer["goal_rate"] >= vint["goal_rate"]
-            collision_ok = safer["collisions_per_run"] <= G4_COLLISION_RATIO * vint["collisions_per_run"] if vint["collisions_per_run"] else safer["collisions_per_run"] == 0
+            collision_ok = (
+                safer["collisions_per_run"] <= G4_COLLISION_RATIO * vint["collisions_per_run"]
+                if vint["collisions_per_run"]
+                else safer["collisions_per_run"] == 0
+            )
             verdicts["g4"] = bool(goal_ok and collision_ok)
-            lines.append(f"- G4: SAFER-Nav goal rate {100 * safer['goal_rate']:.0f} % vs ViNT {100 * vint['goal_rate']:.0f} % "
-                         f"({'at least as often' if goal_ok else 'less often'}), {safer['collisions_per_run']:.2f} vs "
-                         f"{vint['collisions_per_run']:.2f} collisions per run (needs <= 1/3: "
-                         f"{'yes' if collision_ok else 'no'}): **{'passed' if verdicts['g4'] else 'not reached'}**.")
-            for method, label in (("safernav-direct", "direct path only"), ("safernav-seg", "seg-only branch only")):
+            lines.append(
+                f"- G4: SAFER-Nav goal rate {100 * safer['goal_rate']:.0f} % vs ViNT {100 * vint['goal_rate']:.0f} % "
+                f"({'at least as often' if goal_ok else 'less often'}), {safer['collisions_per_run']:.2f} vs "
+                f"{vint['collisions_per_run']:.2f} collisions per run (needs <= 1/3: "
+                f"{'yes' if collision_ok else 'no'}): **{'passed' if verdicts['g4'] else 'not reached'}**."
+            )
+            for method, label in (
+                ("safernav-direct", "direct path only"),
+                ("safernav-seg", "seg-only branch only"),
+            ):
                 p = pooled(static, method)
                 if p["trials"]:
-                    lines.append(f"  - ablation, {label}: goal rate {100 * p['goal_rate']:.0f} %, {p['collisions_per_run']:.2f} collisions per run.")
+                    lines.append(
+                        f"  - ablation, {label}: goal rate {100 * p['goal_rate']:.0f} %, {p['collisions_per_run']:.2f} collisions per run."
+                    )
     if gates and gates.get("learning_curve"):
-        lines += ["", "ViNT's goal rate in the obstacle-free TE/CY (privileged localization) against its training samples:", "",
-                  "| step | samples | goals | goal rate | collisions/run |", "|---|---|---|---|---|"]
+        lines += [
+            "",
+            "ViNT's goal rate in the obstacle-free TE/CY (privileged localization) against its training samples:",
+            "",
+            "| step | samples | goals | goal rate | collisions/run |",
+            "|---|---|---|---|---|",
+        ]
         for point in gates["learning_curve"]:
-            lines.append(f"| {point['step']} | {point['samples']} | {point['successes']}/{point['trials']} | "
-                         f"{100 * point['goal_rate']:.0f} % | {point['collisions_per_run']:.2f} |")
+            lines.append(
+                f"| {point['step']} | {point['samples']} | {point['successes']}/{point['trials']} | "
+                f"{100 * point['goal_rate']:.0f} % | {point['collisions_per_run']:.2f} |"
+            )
     return lines, verdicts
 
 
@@ -100,8 +138,12 @@ def save_training_curves(path: Path, logs: dict[str, list[dict]]) -> None:
         for key in ("loss", "loss_dist", "loss_action", "loss_safe", "loss_dir"):
             if all(key in r for r in rows):
                 values = [r[key] for r in rows]
-                ax.plot(steps, values, label=key + (" (/100)" if key == "loss_dist" else ""),
-                        **({"ls": "--"} if key == "loss" else {}))
+                ax.plot(
+                    steps,
+                    values,
+                    label=key + (" (/100)" if key == "loss_dist" else ""),
+                    **({"ls": "--"} if key == "loss" else {}),
+                )
                 if key == "loss_dist":
                     ax.lines[-1].set_ydata(np.asarray(values) / 100)
         ax.set_yscale("log")
@@ -123,21 +165,31 @@ def write_report(study, stages: list[str]) -> dict:
     gates = _load(out / "gates" / "gates.json")
     benchmark = _load(out / "benchmark" / "results.json")
     held_out = _load(out / "random" / "results.json")
-    logs = {stage: read_training_log(study.stage_dir(stage) / "train.log")
-            for stage in ("vint", "safernav", "safernav_direct", "safernav_seg") if (study.stage_dir(stage) / "train.log").is_file()}
+    logs = {
+        stage: read_training_log(study.stage_dir(stage) / "train.log")
+        for stage in ("vint", "safernav", "safernav_direct", "safernav_seg")
+        if (study.stage_dir(stage) / "train.log").is_file()
+    }
     save_training_curves(out / "training_curves.png", logs)
-    command = " ".join(["safernav-sim", "study", "--scale", study.scale.name, "--out", str(out), "--work", str(work)])
+    command = " ".join(
+        ["safernav-sim", "study", "--scale", study.scale.name, "--out", str(out), "--work", str(work)]
+    )
     header = [
         f"# Simulator study ({'pipeline check at toy scale: these numbers are not results' if study.scale.name == 'demo' else 'full scale'})",
         "",
         f"Produced by `{command}` at commit `{commit_hash()}` on {time.strftime('%Y-%m-%d')} "
         f"({platform.machine()}, {study.threads} torch threads, Python {sys.version.split()[0]}). Nothing here is edited by hand.",
         "",
-        "## Where the time went", "", "| stage | minutes | what |", "|---|---|---|",
+        "## Where the time went",
+        "",
+        "| stage | minutes | what |",
+        "|---|---|---|",
     ]
     for stage, marker in markers.items():
         if marker:
-            what = ", ".join(f"{k}={v}" for k, v in marker.items() if k not in ("stage", "seconds", "root", "checkpoint"))
+            what = ", ".join(
+                f"{k}={v}" for k, v in marker.items() if k not in ("stage", "seconds", "root", "checkpoint")
+            )
             header.append(f"| {stage} | {marker['seconds'] / 60:.1f} | {what} |")
     total = sum(m["seconds"] for m in markers.values() if m)
     header += [f"| total | {total / 60:.1f} | |", ""]
@@ -146,14 +198,25 @@ def write_report(study, stages: list[str]) -> dict:
     if (out / "benchmark" / "tables.md").is_file():
         parts.append("## Benchmark (TE, CY, dynamic)\n\n" + (out / "benchmark" / "tables.md").read_text())
     if (out / "random" / "tables.md").is_file():
-        parts.append("## Randomized held-out corridors with OOD boxes\n\n" + (out / "random" / "tables.md").read_text())
-    parts.append("Plots: `benchmark/scatter.png` (goal rate vs collisions per run), `benchmark/trajectories/` (per-trial paths), "
-                 "`training_curves.png` (loss terms vs step), `gates/` (the gates' tables).")
+        parts.append(
+            "## Randomized held-out corridors with OOD boxes\n\n" + (out / "random" / "tables.md").read_text()
+        )
+    parts.append(
+        "Plots: `benchmark/scatter.png` (goal rate vs collisions per run), `benchmark/trajectories/` (per-trial paths), "
+        "`training_curves.png` (loss terms vs step), `gates/` (the gates' tables)."
+    )
     (out / "tables.md").write_text("\n\n".join(parts) + "\n")
     payload = {
-        "command": command, "commit": commit_hash(), "scale": study.scale.__dict__, "stages": markers, "gates": gates,
-        "verdicts": verdicts, "training": {k: v[-1] if v else None for k, v in logs.items()},
-        "benchmark": {k: benchmark[k] for k in ("static", "dynamic", "settings", "wall_time_s")} if benchmark else None,
+        "command": command,
+        "commit": commit_hash(),
+        "scale": study.scale.__dict__,
+        "stages": markers,
+        "gates": gates,
+        "verdicts": verdicts,
+        "training": {k: v[-1] if v else None for k, v in logs.items()},
+        "benchmark": {k: benchmark[k] for k in ("static", "dynamic", "settings", "wall_time_s")}
+        if benchmark
+        else None,
         "random": {k: held_out[k] for k in ("static", "settings", "wall_time_s")} if held_out else None,
     }
     (out / "results.json").write_text(json.dumps(payload, indent=1, default=str))
@@ -173,5 +236,8 @@ def read_training_log(path: Path) -> list[dict]:
             log_freq = int(line.split()[-1])
         elif (match := re.search(r" step:\S+ smpl:\S+ .*? (loss:.*)$", line)) is not None:
             step += log_freq
-            rows[step] = {"step": step, **{k: float(v) for k, v in re.findall(r"(\w+):(-?[0-9.]+(?:e-?\d+)?)", match.group(1))}}
+            rows[step] = {
+                "step": step,
+                **{k: float(v) for k, v in re.findall(r"(\w+):(-?[0-9.]+(?:e-?\d+)?)", match.group(1))},
+            }
     return [rows[k] for k in sorted(rows)]
