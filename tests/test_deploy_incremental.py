@@ -192,3 +192,24 @@ def test_each_context_frame_is_encoded_once(safernav, monkeypatch):
         6,
         7,
     ]
+
+
+def test_bfloat16_encoders_stay_close_to_float32(safernav):
+    """encoder_dtype="bfloat16" is a different (faster) computation: close to float32, not equal."""
+    g = torch.Generator().manual_seed(8)
+    rgb, goals = torch.randn(6, 3, 64, 85, generator=g), torch.randn(4, 3, 64, 85, generator=g)
+    masks = (torch.rand(6, 1, 64, 85, generator=g) > 0.3).float()
+    outputs = {}
+    for dtype in ("float32", "bfloat16"):
+        encoder = IncrementalEncoder(safernav.model, "eager", dtype)
+        window = [encoder.encode_frame(i, rgb[i : i + 1], masks[i : i + 1]) for i in range(6)]
+        outputs[dtype] = encoder.candidates(window, goals)
+    fp32, bf16 = outputs["float32"], outputs["bfloat16"]
+    assert bf16.distance.dtype == torch.float32  # the decoder and heads run in float32
+    assert not torch.equal(fp32.action, bf16.action)
+    assert (fp32.distance - bf16.distance).abs().max() < 0.05
+    assert (fp32.action - bf16.action).abs().max() < 0.1 and (
+        fp32.seg_action - bf16.seg_action
+    ).abs().max() < 0.1
+    with pytest.raises(ValueError, match="unknown encoder dtype 'float16'"):
+        IncrementalEncoder(safernav.model, "eager", "float16")

@@ -33,6 +33,7 @@ installed here.
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
@@ -110,6 +111,7 @@ class GoalImageCache:
 
 
 ENCODER_BACKENDS = ("eager", "channels_last")
+ENCODER_DTYPES = {"float32": None, "bfloat16": torch.bfloat16}
 
 
 class IncrementalEncoder:
@@ -117,13 +119,23 @@ class IncrementalEncoder:
 
     Backends: ``"eager"`` runs the model as configured; ``"channels_last"`` also makes its EfficientNet
     encoders take channels-last inputs (``EfficientNetB0.use_channels_last``: the policies' default,
-    measured faster on CPUs; same outputs to float rounding)."""
+    measured faster on CPUs; same outputs to float rounding).
 
-    def __init__(self, model: nn.Module, backend: str = "eager"):
+    ``encoder_dtype`` ``"bfloat16"`` runs the per-frame and per-goal encoders (the EfficientNets, almost
+    all of a step's work) under bf16 autocast and the decoder and heads in float32; CPUs with AMX-BF16
+    run it faster (``bench/bench_deploy.py`` gives the speed and the outputs' difference to float32,
+    which stays the reference in the equality tests)."""
+
+    def __init__(self, model: nn.Module, backend: str = "eager", encoder_dtype: str = "float32"):
         if backend not in ENCODER_BACKENDS:
             raise ValueError(f"unknown encoder backend '{backend}'; expected one of {ENCODER_BACKENDS}")
+        if encoder_dtype not in ENCODER_DTYPES:
+            raise ValueError(
+                f"unknown encoder dtype '{encoder_dtype}'; expected one of {tuple(ENCODER_DTYPES)}"
+            )
         self.model = model
         self.backend = backend
+        self.encoder_dtype = encoder_dtype
         self.with_masks = bool(model.uses_masks)
         self.cache = FrameTokenCache()
         if backend == "channels_last":
@@ -135,9 +147,18 @@ class IncrementalEncoder:
     def encode_batch(self, rgb: Tensor, masks: Tensor | None = None) -> tuple[Tensor, Tensor | None]:
         """(N, 3, H, W) frames -> (N, d) observation tokens, and (M, 1, H, W) masks -> (M, G, d)
         segmentation grid tokens (None without masks); one network batch each."""
-        obs_tokens = self.model.encode_observations(rgb)
-        seg_tokens = self.model.encode_masks(masks) if self.with_masks and masks is not None else None
+        with self._encoder_precision():
+            obs_tokens = self.model.encode_observations(rgb).float()
+            seg_tokens = (
+                self.model.encode_masks(masks).float() if self.with_masks and masks is not None else None
+            )
         return obs_tokens, seg_tokens
+
+    def _encoder_precision(self):
+        dtype = ENCODER_DTYPES[self.encoder_dtype]
+        if dtype is None:
+            return contextlib.nullcontext()
+        return torch.autocast(next(self.model.parameters()).device.type, dtype=dtype)
 
     def remember_frame(
         self,
@@ -203,7 +224,8 @@ class IncrementalEncoder:
             goal_images[0].device
         )
         current = torch.stack([w[-1].rgb for w in windows])  # (N, 3, H, W)
-        goal_tokens = self.model.encode_goals(current[owner], torch.cat(list(goal_images)))  # (sum K, d)
+        with self._encoder_precision():  # (sum K, d)
+            goal_tokens = self.model.encode_goals(current[owner], torch.cat(list(goal_images))).float()
         obs_tokens = torch.stack([torch.stack([f.obs_token for f in w]) for w in windows])  # (N, T, d)
         z = self.model.decode(obs_tokens[owner], goal_tokens)
         seg_tokens = None

@@ -98,6 +98,9 @@ class NavigatorConfig:
     encoder_backend: str = "channels_last"
     """Per-frame encoders: "channels_last" (default, measured faster) or "eager" (the model's own
     methods); both give the same outputs to 1e-5 (see ``encoder_cache``)."""
+    encoder_dtype: str = "float32"
+    """Precision of the per-frame and per-goal encoders: "float32" (the reference) or "bfloat16" (bf16
+    autocast, faster on CPUs with AMX-BF16; the decoder and heads stay float32; see ``encoder_cache``)."""
 
     def __post_init__(self) -> None:
         if self.max_mask_age_frames < 0:
@@ -250,7 +253,7 @@ class Navigator:
         self.config = config or NavigatorConfig()
         self.segmenter = segmenter
         pcfg = policy.config
-        self.encoder = IncrementalEncoder(self.model, self.config.encoder_backend)
+        self.encoder = IncrementalEncoder(self.model, self.config.encoder_backend, self.config.encoder_dtype)
         self.with_masks = self.encoder.with_masks
         self.context_len = pcfg.context_size + 1
         context_fps = float(self.config.context_fps or pcfg.fps)

@@ -72,6 +72,7 @@ class LocalizationSettings:
     close_threshold: float = navigation.DEFAULT_CLOSE_THRESHOLD
     waypoint_index: int = navigation.DEFAULT_WAYPOINT_INDEX
     encoder_backend: str = "channels_last"  # deploy.encoder_cache: same outputs as "eager", faster on CPUs
+    encoder_dtype: str = "float32"  # "bfloat16": the encoders under bf16 autocast (deploy.encoder_cache)
 
 
 class PolicyAdapter(Adapter):
@@ -98,6 +99,7 @@ class PolicyAdapter(Adapter):
             close_threshold=self.settings.close_threshold,
             radius=self.settings.radius,
             encoder_backend=self.settings.encoder_backend,
+            encoder_dtype=self.settings.encoder_dtype,
             decision_rate_hz=1.0 / DT,
         )
         self.navigator = None

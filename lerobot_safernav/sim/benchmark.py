@@ -107,6 +107,9 @@ class BenchmarkSettings:
     timeout_factor: float = 3.0
     stuck_seconds: float = 20.0
     localization: str = "policy"  # "policy": ViNT's protocol; "privileged": the env's / lerobot-eval's
+    encoder_dtype: str = (
+        "float32"  # "bfloat16": every policy's encoders under bf16 autocast (faster on AMX CPUs)
+    )
     device: str = "cpu"
     plots: bool = True
 
@@ -532,7 +535,12 @@ def run_settings(
         (trial_seed(settings.seed, label, t, 0), trial_seed(settings.seed, label, t, 1), t)
         for t in range(trials)
     ]
-    localization = LocalizationSettings(settings.radius, settings.close_threshold, settings.waypoint_index)
+    localization = LocalizationSettings(
+        settings.radius,
+        settings.close_threshold,
+        settings.waypoint_index,
+        encoder_dtype=settings.encoder_dtype,
+    )
     by_trial: dict[int, list[EpisodeResult]] = defaultdict(list)
     tasks = []
     for method in methods:

@@ -191,6 +191,13 @@ def add_benchmark_parser(commands) -> None:
     bench.add_argument(
         "--stuck-seconds", type=float, default=20.0, help="failure after this long without 0.2 m of progress"
     )
+    bench.add_argument(
+        "--encoder-dtype",
+        choices=["float32", "bfloat16"],
+        default="float32",
+        help="precision of every policy's per-frame and per-goal encoders (bfloat16: autocast, "
+        "faster on CPUs with AMX; decoder and heads stay float32)",
+    )
     bench.add_argument("--device", default="cpu", help="torch device of the policies (cuda on a GPU)")
     bench.add_argument(
         "--threads",
@@ -241,6 +248,7 @@ def run_benchmark_command(args) -> None:
         timeout_factor=args.timeout_factor,
         stuck_seconds=args.stuck_seconds,
         localization=args.localization,
+        encoder_dtype=args.encoder_dtype,
         device=args.device,
         plots=not args.no_plots,
     )
