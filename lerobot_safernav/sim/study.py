@@ -77,9 +77,10 @@ class StudyScale:
     checkpoints: int = 4  # saved per training run (the learning curve's points)
     robots: tuple[str, ...] = ("robomaster", "turtlebot4", "locobot")
     envs: tuple[str, ...] = ("te", "cy")
-    trials: int = 10
+    trials: int = 5  # per robot x env and per dynamic scenario (the paper: 10; 5 fit the CPU budget)
     dynamic: tuple[str, ...] = ("corner_appear", "front_approach")
     random_trials: int = 100
+    random_methods: tuple[str, ...] = ("safernav", "vint")
     random_length: tuple[float, float] = (8.0, 16.0)
     random_localization: str = (
         "privileged"  # 100 corridors x 5 methods: 2 encoder passes per step instead of ~11
@@ -336,6 +337,9 @@ class Study:
         return results
 
     def stage_benchmark(self) -> dict:
+        """The comparison (SAFER-Nav, ViNT, ViNT + CARE on every robot, TE/CY and the dynamic scenarios),
+        the ablations (paper §5.4: the RoboMaster in TE and CY, the same trials as the full model's),
+        and the randomized held-out corridors; each ``run_benchmark`` writes its tables and plots."""
         from lerobot_safernav.sim.benchmark import run_benchmark
 
         checkpoints = {
@@ -344,33 +348,34 @@ class Study:
             "safernav_direct": str(self.checkpoint("safernav_direct")),
             "safernav_seg": str(self.checkpoint("safernav_seg")),
         }
-        methods = ["safernav", "vint", "vint+care", "safernav-direct", "safernav-seg"]
-        started = time.perf_counter()
-        main = run_benchmark(checkpoints, methods, self.benchmark_settings(), self.out / "benchmark")
-        main_seconds = time.perf_counter() - started
-        started = time.perf_counter()
-        held_out = run_benchmark(
-            checkpoints,
-            methods,
-            self.benchmark_settings(
-                robots=["robomaster"],
-                envs=["random"],
-                dynamic=[],
-                trials=self.scale.random_trials,
-                localization=self.scale.random_localization,
-                random_length_range=self.scale.random_length,
-                goal_at_m=None,
-                plots=False,
+        s = self.scale
+        runs = {
+            "benchmark": (["safernav", "vint", "vint+care"], self.benchmark_settings()),
+            "ablation": (
+                ["safernav", "safernav-direct", "safernav-seg"],
+                self.benchmark_settings(robots=["robomaster"], dynamic=[]),
             ),
-            self.out / "random",
-        )
-        steps = sum(r.steps for r in main.results)
-        return {
-            "benchmark_seconds": round(main_seconds, 1),
-            "benchmark_steps": steps,
-            "random_seconds": round(time.perf_counter() - started, 1),
-            "random_steps": sum(r.steps for r in held_out.results),
+            "random": (
+                list(s.random_methods),
+                self.benchmark_settings(
+                    robots=["robomaster"],
+                    envs=["random"],
+                    dynamic=[],
+                    trials=s.random_trials,
+                    localization=s.random_localization,
+                    random_length_range=s.random_length,
+                    goal_at_m=None,
+                    plots=False,
+                ),
+            ),
         }
+        info = {}
+        for name, (methods, settings) in runs.items():
+            started = time.perf_counter()
+            report = run_benchmark(checkpoints, methods, settings, self.out / name)
+            info[f"{name}_minutes"] = round((time.perf_counter() - started) / 60, 1)
+            info[f"{name}_steps"] = sum(r.steps for r in report.results)
+        return info
 
     def stage_report(self) -> dict:
         return write_report(self, [stage for stage in STAGES if stage != "report"])

@@ -61,7 +61,9 @@ def pooled(episodes: list[dict], method: str, **where) -> dict:
     }
 
 
-def gate_lines(gates: dict | None, benchmark: dict | None) -> tuple[list[str], dict]:
+def gate_lines(
+    gates: dict | None, benchmark: dict | None, ablation: dict | None = None
+) -> tuple[list[str], dict]:
     lines, verdicts = ["## Gates", ""], {}
     if gates:
         for key, threshold, name in (
@@ -97,14 +99,17 @@ def gate_lines(gates: dict | None, benchmark: dict | None) -> tuple[list[str], d
                 f"{vint['collisions_per_run']:.2f} collisions per run (needs <= 1/3: "
                 f"{'yes' if collision_ok else 'no'}): **{'passed' if verdicts['g4'] else 'not reached'}**."
             )
+            ablations = [e for e in (ablation or {}).get("episodes", []) if "-" not in e["env"]]
             for method, label in (
+                ("safernav", "full model"),
                 ("safernav-direct", "direct path only"),
                 ("safernav-seg", "seg-only branch only"),
             ):
-                p = pooled(static, method)
+                p = pooled(ablations, method)
                 if p["trials"]:
                     lines.append(
-                        f"  - ablation, {label}: goal rate {100 * p['goal_rate']:.0f} %, {p['collisions_per_run']:.2f} collisions per run."
+                        f"  - ablation (RoboMaster, TE + CY), {label}: goal rate {100 * p['goal_rate']:.0f} %, "
+                        f"{p['collisions_per_run']:.2f} collisions per run over {p['trials']} runs."
                     )
     if gates and gates.get("learning_curve"):
         lines += [
@@ -164,6 +169,7 @@ def write_report(study, stages: list[str]) -> dict:
     markers = {stage: _load(study.marker(stage)) for stage in stages}
     gates = _load(out / "gates" / "gates.json")
     benchmark = _load(out / "benchmark" / "results.json")
+    ablation = _load(out / "ablation" / "results.json")
     held_out = _load(out / "random" / "results.json")
     logs = {
         stage: read_training_log(study.stage_dir(stage) / "train.log")
@@ -193,10 +199,12 @@ def write_report(study, stages: list[str]) -> dict:
             header.append(f"| {stage} | {marker['seconds'] / 60:.1f} | {what} |")
     total = sum(m["seconds"] for m in markers.values() if m)
     header += [f"| total | {total / 60:.1f} | |", ""]
-    lines, verdicts = gate_lines(gates, benchmark)
+    lines, verdicts = gate_lines(gates, benchmark, ablation)
     parts = ["\n".join(header), "\n".join(lines)]
     if (out / "benchmark" / "tables.md").is_file():
         parts.append("## Benchmark (TE, CY, dynamic)\n\n" + (out / "benchmark" / "tables.md").read_text())
+    if (out / "ablation" / "tables.md").is_file():
+        parts.append("## Ablation (RoboMaster, TE and CY)\n\n" + (out / "ablation" / "tables.md").read_text())
     if (out / "random" / "tables.md").is_file():
         parts.append(
             "## Randomized held-out corridors with OOD boxes\n\n" + (out / "random" / "tables.md").read_text()
