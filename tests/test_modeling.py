@@ -231,3 +231,26 @@ def test_cpu_threads_leave_busy_cores_to_others():
     assert (
         cpu_threads_for(None, usable=2, load=0.0, environment={"OMP_NUM_THREADS": "2"}) is None
     )  # the user's setting wins
+
+
+def test_safernav_refuses_placeholder_or_unrecorded_masks_naming_the_flag():
+    from types import SimpleNamespace
+
+    from lerobot_safernav import schema
+
+    def meta(mask_source):
+        features = schema.dataset_features(64, 85, 0.255, mask_source)
+        return SimpleNamespace(features=features, repo_id="user/data", fps=4)
+
+    config = make_safernav_config()
+    with pytest.raises(schema.SchemaError, match="placeholders.*--segmenter oneformer"):
+        SaferNavPolicy(config, dataset_meta=meta(schema.mask_source_record("none")))
+    with pytest.raises(
+        schema.SchemaError, match="does not record what produced its masks.*allow_unrecorded_masks"
+    ):
+        SaferNavPolicy(config, dataset_meta=meta(None))
+    recorded = meta(schema.mask_source_record("oneformer", model_id="shi-labs/oneformer_ade20k_swin_large"))
+    assert SaferNavPolicy(config, dataset_meta=recorded).config is config  # real masks: accepted
+    assert (
+        SaferNavPolicy(make_safernav_config(allow_unrecorded_masks=True), dataset_meta=meta(None)) is not None
+    )

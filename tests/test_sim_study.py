@@ -99,6 +99,10 @@ def test_gate_g4_needs_as_many_goals_and_a_third_of_the_collisions():
     _, verdicts = gate_lines(None, {"episodes": episodes})
     assert verdicts == {"g4": False}
     assert any("G3" in line and "50 %" in line for line in lines)
-    ablation = {"episodes": [episode("safernav-direct", "TE", False, 2), episode("safernav-direct", "CY", True, 0)]}
+    ablation = {
+        "episodes": [episode("safernav-direct", "TE", False, 2), episode("safernav-direct", "CY", True, 0)]
+    }
     lines, _ = gate_lines(None, {"episodes": episodes}, ablation)
-    assert any("direct path only: goal rate 50 %, 1.00 collisions per run over 2 runs" in line for line in lines)
+    assert any(
+        "direct path only: goal rate 50 %, 1.00 collisions per run over 2 runs" in line for line in lines
+    )
