@@ -45,6 +45,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
+from timing import median_seconds  # noqa: E402  (bench/ is the script's folder)
+
 from lerobot_safernav.deploy import Navigator, NavigatorConfig  # noqa: E402
 from lerobot_safernav.deploy.encoder_cache import (  # noqa: E402
     ENCODER_BACKENDS,
@@ -111,14 +113,7 @@ def time_navigators(navigators: dict, frames, steps: int, warmup: int, masks: di
 
 
 def time_calls(fn, repeats: int, warmup: int = 1) -> float:
-    for _ in range(warmup):
-        fn()
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return median_ms(times)
+    return 1000 * median_seconds(fn, repeats, warmup)
 
 
 def output_difference(policy, navigator: Navigator) -> float:

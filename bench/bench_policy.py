@@ -11,7 +11,6 @@ latency (ms) of safernav against vint.
 from __future__ import annotations
 
 import argparse
-import statistics
 import sys
 import tempfile
 import time
@@ -20,6 +19,8 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+
+from timing import median_seconds  # noqa: E402  (bench/ is the script's folder)
 
 from lerobot_safernav import schema  # noqa: E402
 from lerobot_safernav.configuration_safernav import SaferNavConfig  # noqa: E402
@@ -40,17 +41,6 @@ def synthetic_batch(batch: int, window: int = 26) -> dict[str, torch.Tensor]:
         schema.ACTION_KEY: torch.randn(batch, 1, 20) * 0.05,
         "episode_index": torch.arange(batch),
     }
-
-
-def median_seconds(fn, repeats: int, warmup: int = 1) -> float:
-    for _ in range(warmup):
-        fn()
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
 
 
 def training_step_seconds(policy, batch, repeats: int) -> float:

@@ -25,10 +25,10 @@ import statistics
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import torch
+from timing import median_seconds  # noqa: E402  (bench/ is the script's folder)
 
 from lerobot_safernav import schema
 from lerobot_safernav.configuration_safernav import SaferNavConfig
@@ -40,17 +40,6 @@ from lerobot_safernav.modeling_vint import ViNTPolicy
 H, W = schema.DEFAULT_IMAGE_SIZE
 WINDOW = 26
 BIN = Path(sys.executable).parent
-
-
-def median_seconds(fn, repeats: int, warmup: int = 1) -> float:
-    for _ in range(warmup):
-        fn()
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
 
 
 def encoder_rates(batch: int, repeats: int, channels_last: bool = True) -> tuple[float, float]:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 
 import torch
 
@@ -16,10 +17,15 @@ import lerobot_safernav  # noqa: F401  (registers the policy types and processor
 from lerobot_safernav import schema
 
 
-def load_policy(path_or_repo: str):
-    """Policy and its saved pre/post-processors, as LeRobot's own scripts load them."""
+def load_policy(path_or_repo: str, device: str = "cpu"):
+    """Policy (eval mode, on ``device``) and its saved pre/post-processors, as LeRobot's own scripts
+    load them. A checkpoint saved without processors (``policy.save_pretrained`` from Python) gets
+    fresh ones from its config, with a warning: the navigation processors hold no fitted state (their
+    normalization is identity, the model scales actions by the metric spacing itself), so nothing is
+    lost."""
     from lerobot.configs.policies import PreTrainedConfig
     from lerobot.policies.factory import get_policy_class, make_pre_post_processors
+    from lerobot.processor.pipeline import ProcessorMigrationError
 
     from lerobot_safernav.modeling_navigation import NavigationPolicy
 
@@ -32,8 +38,21 @@ def load_policy(path_or_repo: str):
             "(safernav, vint)"
         )
     policy = policy_class.from_pretrained(path_or_repo, config=config)
-    pre, post = make_pre_post_processors(policy.config, pretrained_path=path_or_repo)
-    return policy, pre, post
+    policy.config.device = device
+    overrides = {"device_processor": {"device": device}}
+    try:
+        pre, post = make_pre_post_processors(
+            policy.config, pretrained_path=path_or_repo, preprocessor_overrides=overrides
+        )
+    except ProcessorMigrationError:
+        logging.warning(
+            "%s has no policy_preprocessor.json / policy_postprocessor.json; using the %s processors "
+            "built from its config",
+            path_or_repo,
+            config.type,
+        )
+        pre, post = make_pre_post_processors(policy.config)
+    return policy.to(device).eval(), pre, post
 
 
 @torch.no_grad()

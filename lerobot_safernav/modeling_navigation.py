@@ -78,6 +78,19 @@ class NavigationModel(Protocol):
         """(B, T, 3, H, W) context, (B, 3, H, W) goal, (B, T, 1, H, W) masks (or None)."""
 
 
+class ViNTBackboneParts:
+    """The ``NavigationModel`` methods of a network built on ``self.backbone``, a ``ViNTBackbone``."""
+
+    def encode_observations(self, frames: Tensor) -> Tensor:
+        return self.backbone.encode_frames(frames)
+
+    def encode_goals(self, current: Tensor, goals: Tensor) -> Tensor:
+        return self.backbone.encode_goals(current, goals)
+
+    def decode(self, obs_tokens: Tensor, goal_tokens: Tensor) -> Tensor:
+        return self.backbone.decode(obs_tokens, goal_tokens)
+
+
 class NavigationPolicy(ModelCardMixin, PreTrainedPolicy):
     """A goal-conditioned navigation policy on LeRobot datasets of the package's schema.
 

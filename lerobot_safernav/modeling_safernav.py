@@ -17,7 +17,7 @@ from lerobot_safernav.configuration_safernav import SaferNavConfig
 from lerobot_safernav.efficientnet import EfficientNetB0
 from lerobot_safernav.frozen_tokens import DatasetFrameTokens, context_frame_indices
 from lerobot_safernav.goal_sampling import GoalSample
-from lerobot_safernav.modeling_navigation import NavigationOutput, NavigationPolicy
+from lerobot_safernav.modeling_navigation import NavigationOutput, NavigationPolicy, ViNTBackboneParts
 from lerobot_safernav.policy_common import TrainingInputs, masked_mean, vint_masked_mean
 from lerobot_safernav.safe_target import (
     SafeTargetParams,
@@ -146,7 +146,7 @@ class SegOnlyActionBranch(nn.Module):
 SaferNavOutput = NavigationOutput  # (the name of the first version)
 
 
-class SaferNavModel(nn.Module):
+class SaferNavModel(ViNTBackboneParts, nn.Module):
     """The SAFER-Nav network on normalized inputs (§4.2, §4.3); a ``NavigationModel``."""
 
     uses_masks = True
@@ -180,16 +180,7 @@ class SaferNavModel(nn.Module):
                 return self.backbone(context, goal)
         return self.backbone(context, goal)
 
-    # ----- NavigationModel: per-frame and per-goal parts, for the incremental encoder -----
-    def encode_observations(self, frames: Tensor) -> Tensor:
-        return self.backbone.encode_frames(frames)
-
-    def encode_goals(self, current: Tensor, goals: Tensor) -> Tensor:
-        return self.backbone.encode_goals(current, goals)
-
-    def decode(self, obs_tokens: Tensor, goal_tokens: Tensor) -> Tensor:
-        return self.backbone.decode(obs_tokens, goal_tokens)
-
+    # ----- NavigationModel (with ViNTBackboneParts): per-frame and per-goal parts, for the incremental encoder -----
     def encode_masks(self, masks: Tensor) -> Tensor:
         return self.seg_branch.encode_frames(masks)
 

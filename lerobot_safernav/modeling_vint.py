@@ -10,12 +10,12 @@ from __future__ import annotations
 from torch import Tensor, nn
 
 from lerobot_safernav.configuration_vint import ViNTConfig
-from lerobot_safernav.modeling_navigation import NavigationOutput, NavigationPolicy
+from lerobot_safernav.modeling_navigation import NavigationOutput, NavigationPolicy, ViNTBackboneParts
 from lerobot_safernav.policy_common import TrainingInputs, masked_mean, vint_masked_mean
 from lerobot_safernav.vint_backbone import ViNTBackbone, waypoints_from_head
 
 
-class ViNTModel(nn.Module):
+class ViNTModel(ViNTBackboneParts, nn.Module):
     """ViNT's network on normalized inputs: z -> distance (B, 1) and waypoints (B, H, 4); a
     ``NavigationModel`` without masks."""
 
@@ -28,15 +28,6 @@ class ViNTModel(nn.Module):
         latent = self.backbone.latent_dim
         self.dist_predictor = nn.Sequential(nn.Linear(latent, 1))
         self.action_predictor = nn.Sequential(nn.Linear(latent, self.horizon * 4))
-
-    def encode_observations(self, frames: Tensor) -> Tensor:
-        return self.backbone.encode_frames(frames)
-
-    def encode_goals(self, current: Tensor, goals: Tensor) -> Tensor:
-        return self.backbone.encode_goals(current, goals)
-
-    def decode(self, obs_tokens: Tensor, goal_tokens: Tensor) -> Tensor:
-        return self.backbone.decode(obs_tokens, goal_tokens)
 
     def encode_masks(self, masks: Tensor) -> Tensor:
         raise TypeError("ViNT reads no traversability masks")

@@ -317,14 +317,17 @@ def test_push_to_hub_uploads_config_weights_processors_and_model_card(tmp_path, 
             f"--output_dir={tmp_path / 'out'}",
             "--policy.push_to_hub=true",
             "--policy.repo_id=user/safernav-test",
+            "--policy.allow_random_backbone=true",
         ],
         cwd=tmp_path,
     )
     uploads = json.loads(record.read_text())
     assert [u["repo_id"] for u in uploads] == ["user/safernav-test"] * 3
     assert uploads[0]["files"] == ["README.md", "config.json", "model.safetensors", "train_config.json"]
-    assert uploads[1]["files"] == ["policy_preprocessor.json"]
-    assert uploads[2]["files"] == ["policy_postprocessor.json"]
+    for upload, name in zip(uploads[1:], ("policy_preprocessor", "policy_postprocessor"), strict=True):
+        # the pipeline's JSON and the (identity) normalizer's state file, which from_pretrained reads
+        assert upload["files"][0] == f"{name}.json"
+        assert all(f.startswith(f"{name}_step_") and f.endswith(".safetensors") for f in upload["files"][1:])
     card = uploads[0]["card"]
     assert "SAFER-Nav" in card and "Segmentation-Aware Fine-Tuning" in card
     assert "local/safernav_test" in card and "0.05 m per step" in card
@@ -345,10 +348,12 @@ def test_from_pretrained_by_repo_id_from_a_prefilled_offline_cache(tmp_path, saf
         import torch
         from lerobot_safernav.check_checkpoint import load_policy
         by_id, pre, post = load_policy("user/safernav-demo")
-        by_path, _, _ = load_policy({str(checkpoint)!r})
+        by_path, pre_path, _ = load_policy({str(checkpoint)!r})
         a, b = by_id.state_dict(), by_path.state_dict()
         assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
-        print("steps", len(pre.steps), "equal", len(a))
+        names = [type(s).__name__ for s in pre.steps]
+        assert names == [type(s).__name__ for s in pre_path.steps], names
+        print("steps", ",".join(names), "equal", len(a))
     """)
     (tmp_path / "by_id.py").write_text(script)
     out = run(
@@ -356,4 +361,4 @@ def test_from_pretrained_by_repo_id_from_a_prefilled_offline_cache(tmp_path, saf
         cwd=tmp_path,
         env={**ENV, "HF_HOME": str(tmp_path / "hf_home")},
     )
-    assert "steps 4 equal" in out
+    assert "NavigationObservationProcessorStep" in out and "equal" in out

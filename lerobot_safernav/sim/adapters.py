@@ -282,14 +282,8 @@ class OracleAdapter(_PrivilegedAdapter):
 
 def load_policy(path: str, device: str = "cpu"):
     """A ``vint`` / ``safernav`` checkpoint (folder or Hub id) in eval mode on ``device``, and its
-    saved preprocessor (on ``device`` too)."""
-    from lerobot.policies.factory import make_pre_post_processors
-
+    preprocessor (on ``device`` too)."""
     from lerobot_safernav.check_checkpoint import load_policy as load_checkpoint
 
-    policy, _, _ = load_checkpoint(path)
-    policy.config.device = device
-    preprocessor, _ = make_pre_post_processors(
-        policy.config, pretrained_path=path, preprocessor_overrides={"device_processor": {"device": device}}
-    )
-    return policy.to(device).eval(), preprocessor
+    policy, preprocessor, _ = load_checkpoint(path, device=device)
+    return policy, preprocessor
