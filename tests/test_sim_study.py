@@ -106,3 +106,18 @@ def test_gate_g4_needs_as_many_goals_and_a_third_of_the_collisions():
     assert any(
         "direct path only: goal rate 50 %, 1.00 collisions per run over 2 runs" in line for line in lines
     )
+
+
+def test_report_of_a_partial_study_names_the_stages_not_run(tmp_path):
+    from lerobot_safernav.sim.study_report import write_report
+
+    study = Study(SCALES["demo"], tmp_path / "out", tmp_path / "work")
+    study.out.mkdir(parents=True)
+    study.mark_done("data_free", 90.0, episodes=3)
+    study.mark_done("vint", 30.0, steps=40)
+    info = write_report(study, ["data_free", "vint", "gates", "benchmark"])
+    tables = (study.out / "tables.md").read_text()
+    assert "| data_free | 1.5 | episodes=3 |" in tables and "| total | 2.0 | |" in tables
+    assert "Not run (no done-marker): gates, benchmark;" in tables
+    assert info["minutes"] == 2.0
+    assert json.loads((study.out / "results.json").read_text())["stages"]["gates"] is None

@@ -148,11 +148,18 @@ class IncrementalEncoder:
         """(N, 3, H, W) frames -> (N, d) observation tokens, and (M, 1, H, W) masks -> (M, G, d)
         segmentation grid tokens (None without masks); one network batch each."""
         with self._encoder_precision():
-            obs_tokens = self.model.encode_observations(rgb).float()
+            obs_tokens = self._model_dtype(self.model.encode_observations(rgb))
             seg_tokens = (
-                self.model.encode_masks(masks).float() if self.with_masks and masks is not None else None
+                self._model_dtype(self.model.encode_masks(masks))
+                if self.with_masks and masks is not None
+                else None
             )
         return obs_tokens, seg_tokens
+
+    def _model_dtype(self, tokens: Tensor) -> Tensor:
+        # autocast hands back bf16 tokens; the decoder and heads run in the model's own dtype
+        # (float32, or float64 in the equality tests)
+        return tokens.to(next(self.model.parameters()).dtype)
 
     def _encoder_precision(self):
         dtype = ENCODER_DTYPES[self.encoder_dtype]
@@ -225,7 +232,9 @@ class IncrementalEncoder:
         )
         current = torch.stack([w[-1].rgb for w in windows])  # (N, 3, H, W)
         with self._encoder_precision():  # (sum K, d)
-            goal_tokens = self.model.encode_goals(current[owner], torch.cat(list(goal_images))).float()
+            goal_tokens = self._model_dtype(
+                self.model.encode_goals(current[owner], torch.cat(list(goal_images)))
+            )
         obs_tokens = torch.stack([torch.stack([f.obs_token for f in w]) for w in windows])  # (N, T, d)
         z = self.model.decode(obs_tokens[owner], goal_tokens)
         seg_tokens = None

@@ -11,13 +11,16 @@ the first unfinished one; a training stage interrupted midway resumes from its l
 3. ``gates``: ViNT in the obstacle-free TE and CY, with privileged localization (gate G1) and with
    its own topomap localization (G2), and G1 at the intermediate checkpoints (goal rate vs training
    samples).
-4. ``safernav``, ``safernav_direct``, ``safernav_seg``: ``lerobot-train --policy.type=safernav`` from
-   the ViNT checkpoint with the backbone frozen (paper §4.5) on ``data_boxes``: the full model and
-   the two ablations (§5.4: ``use_seg_only_branch=false``, ``use_direct_path=false``).
-5. ``benchmark``: ``safernav-sim benchmark`` of ViNT, ViNT + CARE (on the same ViNT), SAFER-Nav and
-   the ablations: TE and CY with out-of-distribution boxes per robot, the dynamic scenarios, and
-   randomized held-out corridors with OOD boxes (one row per method).
-6. ``report``: ``<out>/tables.md``, ``results.json``, the scatter and trajectory plots, the training
+4. ``safernav``: ``lerobot-train --policy.type=safernav`` from the ViNT checkpoint with the backbone
+   frozen (paper §4.5) on ``data_boxes``.
+5. ``benchmark``: ``safernav-sim benchmark`` of SAFER-Nav, ViNT and ViNT + CARE (on the same ViNT):
+   TE and CY with out-of-distribution boxes per robot, and the dynamic scenarios.
+6. ``random``: randomized held-out corridors with OOD boxes (one row per method).
+7. ``safernav_direct``, ``safernav_seg``, ``ablation``: the two ablations (§5.4:
+   ``use_seg_only_branch=false``, ``use_direct_path=false``) trained like ``safernav`` and compared
+   with it on the RoboMaster in TE and CY. The comparison comes first so that a CPU budget that
+   runs out leaves the paper's main result, not the ablations.
+8. ``report``: ``<out>/tables.md``, ``results.json``, the scatter and trajectory plots, the training
    curves from LeRobot's logs, the gates, the command, the commit and where the time went.
 
 ``--scale demo`` runs everything at toy size (a pipeline check, its numbers are not results);
@@ -45,9 +48,11 @@ STAGES = (
     "vint",
     "gates",
     "safernav",
+    "benchmark",
+    "random",
     "safernav_direct",
     "safernav_seg",
-    "benchmark",
+    "ablation",
     "report",
 )
 ABLATIONS = {
@@ -117,7 +122,7 @@ SCALES = {
         goal_at_m=6.0,
     ),
     "full": StudyScale(
-        "full", free_runs=60, box_runs=60, corridor_length=(8.0, 25.0), vint_steps=1000, safernav_steps=500
+        "full", free_runs=60, box_runs=60, corridor_length=(8.0, 25.0), vint_steps=1000, safernav_steps=300
     ),
 }
 
@@ -323,59 +328,57 @@ class Study:
             )
             results[gate] = _goal_rate(report)
         curve = []
-        for checkpoint in sorted((self.stage_dir("vint") / "run" / "checkpoints").glob("[0-9]*")):
+        checkpoints = self.stage_dir("vint") / "run" / "checkpoints"
+        for checkpoint in sorted(checkpoints.glob("[0-9]*")):
             step = int(checkpoint.name)
-            report = run_benchmark(
-                {"vint": str(checkpoint / "pretrained_model")},
-                ["vint"],
-                self.benchmark_settings(localization="privileged", plots=False, **free),
-                self.stage_dir("gates") / f"curve_{step}",
-            )
-            curve.append({"step": step, "samples": step * self.scale.batch_size, **_goal_rate(report)})
+            if checkpoint.resolve() == (checkpoints / "last").resolve():
+                rates = results["g1_privileged"]  # the same checkpoint and trials as G1
+            else:
+                rates = _goal_rate(
+                    run_benchmark(
+                        {"vint": str(checkpoint / "pretrained_model")},
+                        ["vint"],
+                        self.benchmark_settings(localization="privileged", plots=False, **free),
+                        self.stage_dir("gates") / f"curve_{step}",
+                    )
+                )
+            curve.append({"step": step, "samples": step * self.scale.batch_size, **rates})
         results["learning_curve"] = curve
         (self.out / "gates" / "gates.json").write_text(json.dumps(results, indent=1))
         return results
 
-    def stage_benchmark(self) -> dict:
-        """The comparison (SAFER-Nav, ViNT, ViNT + CARE on every robot, TE/CY and the dynamic scenarios),
-        the ablations (paper §5.4: the RoboMaster in TE and CY, the same trials as the full model's),
-        and the randomized held-out corridors; each ``run_benchmark`` writes its tables and plots."""
+    def _benchmark(self, name: str, methods: list[str], settings) -> dict:
+        """``run_benchmark`` into ``<out>/<name>`` (its tables, results and plots)."""
         from lerobot_safernav.sim.benchmark import run_benchmark
 
-        checkpoints = {
-            "vint": str(self.checkpoint("vint")),
-            "safernav": str(self.checkpoint("safernav")),
-            "safernav_direct": str(self.checkpoint("safernav_direct")),
-            "safernav_seg": str(self.checkpoint("safernav_seg")),
-        }
+        trained = ("vint", "safernav", "safernav_direct", "safernav_seg")
+        checkpoints = {stage: str(self.checkpoint(stage)) for stage in trained}
+        report = run_benchmark(checkpoints, methods, settings, self.out / name)
+        return {"trials": len(report.results), "env_steps": sum(r.steps for r in report.results)}
+
+    def stage_benchmark(self) -> dict:
+        """SAFER-Nav, ViNT and ViNT + CARE on every robot in TE and CY, and the dynamic scenarios."""
+        return self._benchmark("benchmark", ["safernav", "vint", "vint+care"], self.benchmark_settings())
+
+    def stage_random(self) -> dict:
+        """Randomized held-out corridors with OOD boxes, one row per method."""
         s = self.scale
-        runs = {
-            "benchmark": (["safernav", "vint", "vint+care"], self.benchmark_settings()),
-            "ablation": (
-                ["safernav", "safernav-direct", "safernav-seg"],
-                self.benchmark_settings(robots=["robomaster"], dynamic=[]),
-            ),
-            "random": (
-                list(s.random_methods),
-                self.benchmark_settings(
-                    robots=["robomaster"],
-                    envs=["random"],
-                    dynamic=[],
-                    trials=s.random_trials,
-                    localization=s.random_localization,
-                    random_length_range=s.random_length,
-                    goal_at_m=None,
-                    plots=False,
-                ),
-            ),
-        }
-        info = {}
-        for name, (methods, settings) in runs.items():
-            started = time.perf_counter()
-            report = run_benchmark(checkpoints, methods, settings, self.out / name)
-            info[f"{name}_minutes"] = round((time.perf_counter() - started) / 60, 1)
-            info[f"{name}_steps"] = sum(r.steps for r in report.results)
-        return info
+        settings = self.benchmark_settings(
+            robots=["robomaster"],
+            envs=["random"],
+            dynamic=[],
+            trials=s.random_trials,
+            localization=s.random_localization,
+            random_length_range=s.random_length,
+            goal_at_m=None,
+            plots=False,
+        )
+        return self._benchmark("random", list(s.random_methods), settings)
+
+    def stage_ablation(self) -> dict:
+        """Paper §5.4 on the RoboMaster in TE and CY: the full model and both ablations, same trials."""
+        settings = self.benchmark_settings(robots=["robomaster"], dynamic=[])
+        return self._benchmark("ablation", ["safernav", "safernav-direct", "safernav-seg"], settings)
 
     def stage_report(self) -> dict:
         return write_report(self, [stage for stage in STAGES if stage != "report"])

@@ -199,6 +199,9 @@ def write_report(study, stages: list[str]) -> dict:
             header.append(f"| {stage} | {marker['seconds'] / 60:.1f} | {what} |")
     total = sum(m["seconds"] for m in markers.values() if m)
     header += [f"| total | {total / 60:.1f} | |", ""]
+    not_run = [stage for stage, marker in markers.items() if not marker]
+    if not_run:
+        header += [f"Not run (no done-marker): {', '.join(not_run)}; their tables are absent below.", ""]
     lines, verdicts = gate_lines(gates, benchmark, ablation)
     parts = ["\n".join(header), "\n".join(lines)]
     if (out / "benchmark" / "tables.md").is_file():
