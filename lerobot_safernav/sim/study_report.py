@@ -194,7 +194,9 @@ def write_report(study, stages: list[str]) -> dict:
     for stage, marker in markers.items():
         if marker:
             what = ", ".join(
-                f"{k}={v}" for k, v in marker.items() if k not in ("stage", "seconds", "root", "checkpoint")
+                f"{k}={v}"
+                for k, v in marker.items()
+                if k not in ("stage", "seconds", "root", "checkpoint") and not isinstance(v, dict | list)
             )
             header.append(f"| {stage} | {marker['seconds'] / 60:.1f} | {what} |")
     total = sum(m["seconds"] for m in markers.values() if m)
