@@ -1,22 +1,26 @@
 """Data loading of the policies' 26-frame window (6 context + 20 goal candidates) per worker process,
-for the storage formats LeRobot offers, measured side by side on the same simulated episodes.
+for the schema's storage formats, measured side by side on the same simulated episodes.
 
-    .venv/bin/python bench/bench_loader.py [--runs 4] [--samples 200]
+    .venv/bin/python bench/bench_loader.py [--runs 4] [--samples 200] [--size H W]
 
-* ``png``: RGB and masks as PNG images in parquet (the schema's format so far);
-* ``video``: RGB and masks as lossless H.264 (yuv444p, crf 0; LeRobot's video path, torchcodec);
-  the masks come back bit-exact after the 0.5 threshold and RGB within 2/255, checked here.
+* ``png``: RGB and masks as PNG images in parquet (``--storage image``);
+* ``video``: both keys as lossless H.264 (``--storage video``: yuv444p, CRF 0, GOP 2, x264 fastdecode);
+  the masks come back bit-exact after the 0.5 threshold and RGB within 2/255, checked here;
+* ``video-slow``: the same without the fastdecode tuning, to show what it buys.
 
-Why the window costs what it costs: LeRobot gives every ``observation.*`` key the same delta indices
-and reads each key's 26 frames with one query, and for image columns ``datasets`` decodes every
-image column of those rows for each key's query (its custom-transform path), so a PNG sample decodes
-2 + 2 x 2 x 26 = 106 images where the policy uses 7 RGB frames and 6 masks. Video keys are skipped
-by that query and decoded by timestamp instead.
+What a window costs: LeRobot gives every ``observation.*`` key the same delta indices and reads
+each key's 26 frames with one query; for image columns ``datasets`` decodes every image column of
+those rows for each key's query (its custom-transform path), so a PNG window decodes
+2 + 2 x 2 x 26 = 106 images. Video keys are skipped by that query and decoded by timestamp:
+2 x 26 = 52 frames (plus two cheap numeric queries for their timestamps). The policy uses 7 RGB
+frames and 6 masks of them; the other 39 are the goal candidates of ViNT's goal sampling, drawn in
+the policy because LeRobot 0.6.1 has no per-sample or per-key window.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import shutil
 import statistics
@@ -27,24 +31,23 @@ from pathlib import Path
 import numpy as np
 
 
-def write(root: Path, runs: int, video: bool) -> tuple[np.ndarray, np.ndarray]:
-    from lerobot.configs.video import RGBEncoderConfig
+def write(
+    root: Path, runs: int, storage: str, fast_decode: bool, size: tuple[int, int]
+) -> tuple[np.ndarray, np.ndarray]:
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     from lerobot_safernav import schema
     from lerobot_safernav.sim.expert import run_expert
     from lerobot_safernav.sim.layouts import random_layout
 
-    features = schema.dataset_features(64, 85, 0.2, schema.mask_source_record("simulator"))
+    video = storage == "video"
     kwargs = {}
     if video:
-        for key in (schema.IMAGE_KEY, schema.MASK_KEY):
-            features[key]["dtype"] = "video"
-        kwargs["rgb_encoder"] = RGBEncoderConfig(vcodec="h264", pix_fmt="yuv444p", crf=0, g=2)
+        kwargs["rgb_encoder"] = dataclasses.replace(schema.video_encoder(), fast_decode=int(fast_decode))
     dataset = LeRobotDataset.create(
         "local/loader",
         fps=1,
-        features=features,
+        features=schema.dataset_features(*size, 0.2, schema.mask_source_record("simulator"), storage),
         root=root,
         use_videos=video,
         image_writer_threads=0,
@@ -53,7 +56,11 @@ def write(root: Path, runs: int, video: bool) -> tuple[np.ndarray, np.ndarray]:
     rgb, masks = [], []
     for run in range(runs):
         rollout = run_expert(
-            random_layout(500 + run, obstacles=True, length_range=(10.0, 14.0)), "robomaster", rng=run
+            random_layout(500 + run, obstacles=True, length_range=(10.0, 14.0)),
+            "robomaster",
+            rng=run,
+            height=size[0],
+            width=size[1],
         )
         kept = slice(0, None, 4)
         schema.write_episode(
@@ -72,7 +79,10 @@ def rate(root: Path, samples: int) -> float:
 
     window = [float(d) for d in range(-5, 21)]
     dataset = LeRobotDataset(
-        "local/loader", root=root, delta_timestamps={schema.IMAGE_KEY: window, schema.MASK_KEY: window}
+        "local/loader",
+        root=root,
+        delta_timestamps={schema.IMAGE_KEY: window, schema.MASK_KEY: window},
+        return_uint8=True,  # as lerobot-train's make_dataset asks
     )
     rng = np.random.default_rng(0)
     order = rng.integers(0, len(dataset), samples)
@@ -107,15 +117,20 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--runs", type=int, default=4)
     parser.add_argument("--samples", type=int, default=200)
+    parser.add_argument("--size", type=int, nargs=2, default=(64, 85), metavar=("H", "W"), help="frame size")
     args = parser.parse_args()
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     print(f"load average before: {os.getloadavg()}")
     results = {}
     with tempfile.TemporaryDirectory() as tmp:
-        for name, video in (("png", False), ("video", True)):
+        for name, storage, fast in (
+            ("png", "image", False),
+            ("video", "video", True),
+            ("video-slow", "video", False),
+        ):
             root = Path(tmp) / name
             started = time.perf_counter()
-            rgb, masks = write(root, args.runs, video)
+            rgb, masks = write(root, args.runs, storage, fast, tuple(args.size))
             written = time.perf_counter() - started
             size = sum(f.stat().st_size for f in root.rglob("*") if f.suffix in (".parquet", ".mp4")) / len(
                 rgb
@@ -123,12 +138,15 @@ def main() -> None:
             wrong, worst = exactness(root, rgb, masks)
             results[name] = rate(root, args.samples)
             print(
-                f"{name:6s} {results[name]:6.1f} samples/s per worker; {size / 1024:5.1f} KiB/frame on disk; written in {written:.0f} s; "
+                f"{name:10s} {results[name]:6.1f} samples/s per worker; {size / 1024:5.1f} KiB/frame on disk; written in {written:.0f} s; "
                 f"mask pixels wrong: {wrong}; RGB max error {worst:.0f}/255",
                 flush=True,
             )
             shutil.rmtree(root)
-    print(f"video / png: {results['video'] / results['png']:.2f}x")
+    print(
+        f"frames {args.size[0]}x{args.size[1]}: video / png {results['video'] / results['png']:.2f}x, "
+        f"video-slow / png {results['video-slow'] / results['png']:.2f}x"
+    )
     print(f"load average after: {os.getloadavg()}")
 
 

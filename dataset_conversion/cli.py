@@ -3,7 +3,8 @@
 Sub-commands::
 
     safernav-convert vint ROOT --output OUT [--data-splits ROOT/../data_splits/sacson]
-    safernav-convert bags BAG_OR_DIR... --output OUT [--image-topic ...] [--odom-topic ...]
+    safernav-convert bags BAG_OR_DIR... --output OUT [--robot NAME] [--image-topic ...] [--odom-topic ...]
+    safernav-convert bags --list-topics BAG...  # ROS 1 .bag files or ROS 2 bag folders (sqlite3, MCAP)
     safernav-convert lerobot REPO_ID [--root DIR] --output OUT [--image-key ...] [--position-field ...]
     safernav-convert merge SHARD... --output OUT
     safernav-convert tiny-model DIR            # a tiny random OneFormer, to try everything offline
@@ -41,6 +42,7 @@ from dataset_conversion.sources import (
     VINT_SAMPLE_RATE_HZ,
     LeRobotDatasetSource,
     RosBagSource,
+    SourceError,
     VintTrajectorySource,
 )
 from dataset_conversion.splits import parse_shard
@@ -48,6 +50,7 @@ from dataset_conversion.writer import NothingToWriteError
 from lerobot_safernav import schema
 from lerobot_safernav.cli_errors import add_debug_flag, cli_main
 from lerobot_safernav.image_ops import parse_size
+from lerobot_safernav.robots import ROBOT_PRESETS, robot_preset
 from lerobot_safernav.segmentation import (
     DEFAULT_ONEFORMER_ID,
     SEGMENTER_SPEC_HELP,
@@ -65,12 +68,12 @@ def _spacing(text: str) -> float | None:
     return value
 
 
-def _add_common(parser: argparse.ArgumentParser, default_spacing: str) -> None:
+def _add_common(parser: argparse.ArgumentParser, default_spacing: str, output_required: bool = True) -> None:
     out = parser.add_argument_group("output")
     out.add_argument(
         "--output",
         "-o",
-        required=True,
+        required=output_required,
         type=Path,
         help="dataset folder to write (must not exist unless --overwrite)",
     )
@@ -90,7 +93,16 @@ def _add_common(parser: argparse.ArgumentParser, default_spacing: str) -> None:
         type=_spacing,
         help="metres per step recorded in the dataset: a number, or 'auto' = measured mean step of the poses (default %(default)s)",
     )
-    out.add_argument("--robot-type", default="sacson")
+    out.add_argument(
+        "--robot-type", default=None, help="recorded in the dataset (default: --robot, else sacson)"
+    )
+    out.add_argument(
+        "--storage",
+        choices=schema.STORAGE_FORMATS,
+        default=schema.DEFAULT_STORAGE,
+        help="frames as PNG in parquet (image: exact) or lossless H.264 (video: masks exact, RGB within "
+        "2/255; loads 1.1-1.7x faster at 64x85, 2-3x at 120x160); default %(default)s",
+    )
     out.add_argument("--license", default="mit", help="licence id for the dataset card (HuRoN/SACSoN: mit)")
     out.add_argument("--overwrite", action="store_true", help="replace an existing output folder")
     seg = parser.add_argument_group("segmentation")
@@ -168,10 +180,33 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_common(vint, default_spacing=str(SACSON_METRIC_WAYPOINT_SPACING))
 
-    bags = sub.add_parser("bags", help="raw SACSoN ROS 1 bags")
-    bags.add_argument("paths", nargs="+", help=".bag files or folders searched recursively")
-    bags.add_argument("--image-topic", default=SACSON_IMAGE_TOPIC)
-    bags.add_argument("--odom-topic", default=SACSON_ODOM_TOPIC)
+    bags = sub.add_parser("bags", help="raw ROS 1 bags or ROS 2 bags (sqlite3, MCAP)")
+    bags.add_argument(
+        "paths",
+        nargs="+",
+        help="ROS 1 .bag files, ROS 2 bag folders (holding metadata.yaml), or folders searched recursively",
+    )
+    bags.add_argument(
+        "--list-topics",
+        action="store_true",
+        help="print each bag's topics (type, messages, mean rate) and exit; nothing is converted",
+    )
+    bags.add_argument(
+        "--robot",
+        choices=sorted(ROBOT_PRESETS),
+        default=None,
+        help="a robot preset (lerobot_safernav.robots): its topics and robot type are the defaults",
+    )
+    bags.add_argument(
+        "--image-topic",
+        default=None,
+        help=f"sensor_msgs/CompressedImage or Image topic (default: the robot's, else {SACSON_IMAGE_TOPIC})",
+    )
+    bags.add_argument(
+        "--odom-topic",
+        default=None,
+        help=f"nav_msgs/Odometry topic (default: the robot's, else {SACSON_ODOM_TOPIC})",
+    )
     bags.add_argument("--sample-rate", type=float, default=VINT_SAMPLE_RATE_HZ, help="Hz (ViNT: 4)")
     bags.add_argument(
         "--ang-offset",
@@ -179,7 +214,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=0.0,
         help="added to the odometry yaw (ViNT's ang_offset, sacson: 0)",
     )
-    _add_common(bags, default_spacing="auto")
+    _add_common(bags, default_spacing="auto", output_required=False)  # not needed with --list-topics
 
     ler = sub.add_parser("lerobot", help="an existing LeRobotDataset (e.g. lerobot/berkeley_gnm_sac_son)")
     ler.add_argument("repo_id")
@@ -216,10 +251,11 @@ def source_from_args(args: argparse.Namespace):
             root=str(args.root), data_splits=str(args.data_splits) if args.data_splits else None
         )
     if args.command == "bags":
+        preset = robot_preset(args.robot) if args.robot else None
         return RosBagSource(
             paths=list(args.paths),
-            image_topic=args.image_topic,
-            odom_topic=args.odom_topic,
+            image_topic=args.image_topic or (preset.image_topic if preset else SACSON_IMAGE_TOPIC),
+            odom_topic=args.odom_topic or (preset.odom_topic if preset else SACSON_ODOM_TOPIC),
             rate_hz=args.sample_rate,
             ang_offset=args.ang_offset,
         )
@@ -255,7 +291,8 @@ def options_from_args(args: argparse.Namespace) -> RunOptions:
         val_fraction=args.val_fraction,
         seed=args.seed,
         metric_waypoint_spacing=args.metric_waypoint_spacing,
-        robot_type=args.robot_type,
+        robot_type=args.robot_type or getattr(args, "robot", None) or "sacson",
+        storage=args.storage,
         license=args.license,
         num_workers=args.num_workers,
         shard=parse_shard(args.shard),
@@ -264,7 +301,7 @@ def options_from_args(args: argparse.Namespace) -> RunOptions:
     )
 
 
-@cli_main("safernav-convert", expected=(NothingToWriteError, SegmentationError))
+@cli_main("safernav-convert", expected=(NothingToWriteError, SegmentationError, SourceError))
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(
@@ -277,6 +314,14 @@ def main(argv: list[str] | None = None) -> int:
             f"tiny OneFormer written to {build_tiny_oneformer(args.folder)}; use --segmenter oneformer:{args.folder}"
         )
         return 0
+    if args.command == "bags" and args.list_topics:
+        from dataset_conversion.sources.ros_bags import find_bags, format_topics, list_topics
+
+        for bag in find_bags(list(args.paths)):
+            print(format_topics(bag, list_topics(bag)))
+        return 0
+    if args.command == "bags" and args.output is None:
+        raise SystemExit("the following arguments are required: --output/-o (or --list-topics)")
     if args.command == "merge":
         from dataset_conversion.merge import merge_shards
 

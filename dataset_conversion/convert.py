@@ -80,6 +80,7 @@ class RunOptions:
     seed: int = 0
     metric_waypoint_spacing: float | None = None  # None = measured from the poses ("auto")
     robot_type: str = "sacson"
+    storage: str = "image"  # lerobot_safernav.schema.STORAGE_FORMATS: PNG in parquet, or lossless video
     license: str | None = "mit"
     num_workers: int = 0
     shard: tuple[int, int] = (0, 1)
@@ -137,6 +138,7 @@ def run_config(
         if options.metric_waypoint_spacing is not None
         else "auto",
         "robot_type": options.robot_type,
+        "storage": options.storage,
         "items_sha256": _order_digest(ordered),
         "num_items": len(ordered),
     }
@@ -315,6 +317,7 @@ def run_conversion(source: DataSource, options: RunOptions) -> dict:
         robot_type=options.robot_type,
         fixed_spacing=options.metric_waypoint_spacing,
         mask_source=mask_source,
+        storage=options.storage,
         overwrite=options.overwrite,
     )
     if options.staging_dir is None and not options.keep_staging:

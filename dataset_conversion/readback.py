@@ -22,9 +22,18 @@ def _decode_png(cell: dict) -> np.ndarray:
         return np.asarray(pil)
 
 
+def _decode_videos(root: Path, keys: list[str]) -> dict[str, np.ndarray]:
+    """The frames of the video ``keys``, in index order, as LeRobot decodes them (uint8 HWC)."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    dataset = LeRobotDataset(root.name, root=root, return_uint8=True)
+    rows = sorted((int(item["index"]), item) for item in (dataset[i] for i in range(len(dataset))))
+    return {key: np.stack([item[key].permute(1, 2, 0).numpy() for _, item in rows]) for key in keys}
+
+
 def read_frames(root: str | Path) -> dict[str, np.ndarray]:
     """All rows of the dataset at ``root`` in index order: RGB (N,H,W,3) uint8, traversable masks
-    (N,H,W) bool (from the stored PNG), raw mask images, and the numeric columns."""
+    (N,H,W) bool (from the stored PNG or video frame), raw mask images, and the numeric columns."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
@@ -36,8 +45,12 @@ def read_frames(root: str | Path) -> dict[str, np.ndarray]:
     for key in COLUMNS:
         values = table[key].to_pylist()
         out[key] = np.asarray(values)
-    out["rgb"] = np.stack([_decode_png(c) for c in table[schema.IMAGE_KEY].to_pylist()])
-    out["mask_image"] = np.stack([_decode_png(c) for c in table[schema.MASK_KEY].to_pylist()])
+    videos = [key for key in (schema.IMAGE_KEY, schema.MASK_KEY) if key not in table.column_names]
+    decoded = _decode_videos(Path(root), videos) if videos else {}
+    for name, key in (("rgb", schema.IMAGE_KEY), ("mask_image", schema.MASK_KEY)):
+        out[name] = (
+            decoded[key] if key in decoded else np.stack([_decode_png(c) for c in table[key].to_pylist()])
+        )
     out["traversable"] = np.stack([schema.image_to_mask(m) for m in out["mask_image"]])
     return out
 

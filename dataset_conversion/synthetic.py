@@ -1,8 +1,9 @@
 """Small synthetic inputs in each real on-disk format, for tests, benchmarks and offline demos.
 
 * :func:`write_vint_trajectory` - a ViNT trajectory folder (``<i>.jpg`` + ``traj_data.pkl``);
-* :func:`write_sacson_bag` - a ROS 1 bag with ``sensor_msgs/CompressedImage`` JPEGs and
-  ``nav_msgs/Odometry``, written with ``rosbags`` (ROS 1 Noetic type store);
+* :func:`write_sacson_bag` - a ROS 1 bag, or a ROS 2 bag (sqlite3 or MCAP), with
+  ``sensor_msgs/CompressedImage`` JPEGs (or raw ``sensor_msgs/Image``) and ``nav_msgs/Odometry``,
+  written with ``rosbags`` (ROS 1 Noetic / ROS 2 Humble type stores);
 * :func:`write_lerobot_source` - a LeRobotDataset laid out like the Hub's
   ``lerobot/berkeley_gnm_sac_son`` (``observation.images.image``, ``observation.state`` = x, y, yaw).
 
@@ -16,6 +17,7 @@ import math
 import pickle
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from PIL import Image
@@ -69,47 +71,52 @@ def _quaternion_from_yaw(typestore, yaw: float):
     return quat(x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2))
 
 
-def write_sacson_bag(
-    path: str | Path,
+def _bag_messages(
+    typestore,
     images: Sequence[tuple[int, np.ndarray]],
     odometry: Sequence[tuple[int, float, float, float]],
     *,
-    image_topic: str = SACSON_IMAGE_TOPIC,
-    odom_topic: str = SACSON_ODOM_TOPIC,
-    corrupt_image_at: set[int] | None = None,
-) -> Path:
-    """Write a ROS 1 bag: ``images`` = [(time_ns, rgb)], ``odometry`` = [(time_ns, x, y, yaw)].
-
-    Images become JPEG ``CompressedImage`` messages; ``corrupt_image_at`` (indices into ``images``)
-    get garbage bytes instead, to exercise the unreadable-image path.
-    """
-    from rosbags.rosbag1 import Writer
-    from rosbags.typesys import Stores, get_typestore
-
-    ts = get_typestore(Stores.ROS1_NOETIC)
-    types = ts.types
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    corrupt_image_at = corrupt_image_at or set()
+    image_topic: str,
+    odom_topic: str,
+    corrupt_image_at: set[int],
+    raw_images: bool,
+    with_seq: bool,
+) -> list[tuple[int, int, str, Any]]:
+    """(time_ns, order, topic, message) of a recording, in record order, built with ``typestore``."""
+    types = typestore.types
 
     def header(time_ns: int, seq: int, frame: str):
         stamp = types["builtin_interfaces/msg/Time"](
             sec=time_ns // 1_000_000_000, nanosec=time_ns % 1_000_000_000
         )
-        return types["std_msgs/msg/Header"](seq=seq, stamp=stamp, frame_id=frame)
+        seq_field = {"seq": seq} if with_seq else {}  # ROS 2 headers have no sequence number
+        return types["std_msgs/msg/Header"](**seq_field, stamp=stamp, frame_id=frame)
 
     messages = []
     for k, (time_ns, rgb) in enumerate(images):
-        data = b"\xff\xd8 not a jpeg" if k in corrupt_image_at else jpeg_bytes(rgb)
-        msg = types["sensor_msgs/msg/CompressedImage"](
-            header=header(time_ns, k, "camera"), format="jpeg", data=np.frombuffer(data, dtype=np.uint8)
-        )
+        if raw_images:
+            rgb = np.ascontiguousarray(rgb)
+            data = rgb[: max(1, rgb.shape[0] // 2)] if k in corrupt_image_at else rgb  # truncated data
+            msg = types["sensor_msgs/msg/Image"](
+                header=header(time_ns, k, "camera"),
+                height=rgb.shape[0],
+                width=rgb.shape[1],
+                encoding="rgb8",
+                is_bigendian=0,
+                step=rgb.shape[1] * 3,
+                data=data.reshape(-1).astype(np.uint8),
+            )
+        else:
+            data = b"\xff\xd8 not a jpeg" if k in corrupt_image_at else jpeg_bytes(rgb)
+            msg = types["sensor_msgs/msg/CompressedImage"](
+                header=header(time_ns, k, "camera"), format="jpeg", data=np.frombuffer(data, dtype=np.uint8)
+            )
         messages.append((time_ns, 0, image_topic, msg))
     zeros36 = np.zeros(36, dtype=np.float64)
     for k, (time_ns, x, y, yaw) in enumerate(odometry):
         pose = types["geometry_msgs/msg/Pose"](
             position=types["geometry_msgs/msg/Point"](x=x, y=y, z=0.0),
-            orientation=_quaternion_from_yaw(ts, yaw),
+            orientation=_quaternion_from_yaw(typestore, yaw),
         )
         vec = types["geometry_msgs/msg/Vector3"]
         twist = types["geometry_msgs/msg/Twist"](
@@ -123,19 +130,74 @@ def write_sacson_bag(
         )
         messages.append((time_ns, 1, odom_topic, msg))
     messages.sort(key=lambda m: (m[0], m[1]))
-    if path.exists():
-        path.unlink()
-    with Writer(path) as writer:
-        # a topic without messages gets no connection, as in a recording where it never published
+    return messages
+
+
+def write_sacson_bag(
+    path: str | Path,
+    images: Sequence[tuple[int, np.ndarray]],
+    odometry: Sequence[tuple[int, float, float, float]],
+    *,
+    image_topic: str = SACSON_IMAGE_TOPIC,
+    odom_topic: str = SACSON_ODOM_TOPIC,
+    corrupt_image_at: set[int] | None = None,
+    raw_images: bool = False,
+    ros2_storage: str | None = None,
+) -> Path:
+    """Write a bag: ``images`` = [(time_ns, rgb)], ``odometry`` = [(time_ns, x, y, yaw)].
+
+    ROS 1 (``path`` a ``.bag`` file, Noetic types) unless ``ros2_storage`` is ``"sqlite3"`` or ``"mcap"``
+    (``path`` the bag folder, Humble types, CDR). Images become JPEG ``CompressedImage`` messages, or
+    rgb8 ``Image`` messages with ``raw_images``; ``corrupt_image_at`` (indices into ``images``) get
+    garbage JPEG bytes or truncated pixel data, to exercise the unreadable-image path. A topic without
+    messages gets no connection, as in a recording where it never published.
+    """
+    import shutil
+
+    from rosbags.typesys import Stores, get_typestore
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    ros2 = ros2_storage is not None
+    typestore = get_typestore(Stores.ROS2_HUMBLE if ros2 else Stores.ROS1_NOETIC)
+    messages = _bag_messages(
+        typestore,
+        images,
+        odometry,
+        image_topic=image_topic,
+        odom_topic=odom_topic,
+        corrupt_image_at=corrupt_image_at or set(),
+        raw_images=raw_images,
+        with_seq=not ros2,
+    )
+    image_type = "sensor_msgs/msg/Image" if raw_images else "sensor_msgs/msg/CompressedImage"
+    if ros2:
+        from rosbags.rosbag2 import StoragePlugin, Writer
+
+        plugins = {"sqlite3": StoragePlugin.SQLITE3, "mcap": StoragePlugin.MCAP}
+        if ros2_storage not in plugins:
+            raise ValueError(f"ros2_storage must be one of {sorted(plugins)}, got {ros2_storage!r}")
+        if path.exists():
+            shutil.rmtree(path)
+        writer = Writer(path, version=8, storage_plugin=plugins[ros2_storage])
+        serialize = typestore.serialize_cdr
+    else:
+        from rosbags.rosbag1 import Writer
+
+        if path.exists():
+            path.unlink()
+        writer = Writer(path)
+        serialize = typestore.serialize_ros1
+    with writer:
         connections = {}
         if images:
-            connections[image_topic] = writer.add_connection(
-                image_topic, "sensor_msgs/msg/CompressedImage", typestore=ts
-            )
+            connections[image_topic] = writer.add_connection(image_topic, image_type, typestore=typestore)
         if odometry:
-            connections[odom_topic] = writer.add_connection(odom_topic, "nav_msgs/msg/Odometry", typestore=ts)
+            connections[odom_topic] = writer.add_connection(
+                odom_topic, "nav_msgs/msg/Odometry", typestore=typestore
+            )
         for time_ns, _, topic, msg in messages:
-            writer.write(connections[topic], time_ns, ts.serialize_ros1(msg, msg.__msgtype__))
+            writer.write(connections[topic], time_ns, serialize(msg, msg.__msgtype__))
     return path
 
 

@@ -280,6 +280,7 @@ def write_dataset(
     fixed_spacing: float | None,
     mask_source: dict,
     overwrite: bool = False,
+    storage: str = schema.DEFAULT_STORAGE,
 ) -> dict:
     """Write the episodes of ``records`` (in order) to a new LeRobotDataset at ``output``; ``mask_source``
     (:func:`lerobot_safernav.schema.mask_source_record`) goes into its ``meta/info.json`` and the manifest."""
@@ -325,6 +326,7 @@ def write_dataset(
         metric_waypoint_spacing=spacing,
         mask_source=mask_source,
         robot_type=robot_type,
+        storage=storage,
     )
     total = sum(len(rec["episodes"]) for rec in records)
     index = 0

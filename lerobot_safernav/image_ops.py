@@ -92,3 +92,39 @@ def resize_mask_nearest(mask: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     rows = nearest_indices(mask.shape[0], height)
     cols = nearest_indices(mask.shape[1], width)
     return mask[rows[:, None], cols[None, :]]
+
+
+# ROS image messages (duck-typed: the ROS 2 node's rclpy messages and rosbags' deserialized ones).
+RAW_ENCODINGS = {"rgb8": 3, "bgr8": 3, "rgba8": 4, "bgra8": 4, "mono8": 1}
+
+
+def message_bytes(data) -> np.ndarray:
+    """A message's ``data`` (bytes, bytearray, array.array('B'), memoryview or list) as uint8."""
+    try:
+        return np.frombuffer(memoryview(data), dtype=np.uint8)
+    except TypeError:
+        return np.asarray(data, dtype=np.uint8)
+
+
+def raw_image_to_rgb(msg) -> np.ndarray:
+    """``sensor_msgs/Image`` (rgb8, bgr8, rgba8, bgra8, mono8; rows padded to ``step``) -> (H, W, 3) uint8 RGB."""
+    encoding = str(msg.encoding).lower()
+    if encoding not in RAW_ENCODINGS:
+        raise ValueError(f"unsupported image encoding '{msg.encoding}'; supported: {sorted(RAW_ENCODINGS)}")
+    channels = RAW_ENCODINGS[encoding]
+    height, width = int(msg.height), int(msg.width)
+    step = int(getattr(msg, "step", 0) or width * channels)
+    data = message_bytes(msg.data)
+    if step < width * channels or data.size < step * height:
+        raise ValueError(
+            f"image data has {data.size} bytes and step {step}; a {width}x{height} {encoding} image needs "
+            f"step >= {width * channels} and {step * height} bytes"
+        )
+    pixels = (
+        data[: step * height].reshape(height, step)[:, : width * channels].reshape(height, width, channels)
+    )
+    if encoding == "mono8":
+        return np.repeat(pixels, 3, axis=-1)
+    if encoding.startswith("bgr"):
+        pixels = pixels[..., 2::-1]
+    return np.ascontiguousarray(pixels[..., :3])

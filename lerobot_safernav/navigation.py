@@ -189,6 +189,43 @@ def integer_named_images(folder: str | Path) -> list[Path]:
     return files
 
 
+def topomap_node_indices(
+    times_s: Sequence[float] | np.ndarray,
+    positions: np.ndarray | None = None,
+    *,
+    every_s: float | None = None,
+    every_m: float | None = None,
+    include_last: bool = True,
+) -> list[int]:
+    """The frames of a traversal that become topomap nodes: the first, then each frame ``every_s``
+    seconds (ViNT's ``create_topomap.py`` keeps one per second of playback) or ``every_m`` metres of
+    travelled path (``positions``, (T, 2)) after the previous node; plus the last frame with
+    ``include_last``, so the map ends where the traversal ended."""
+    if (every_s is None) == (every_m is None):
+        raise ValueError("give exactly one of every_s (seconds) or every_m (metres)")
+    spacing = every_s if every_s is not None else every_m
+    if not spacing > 0:
+        raise ValueError(f"the node spacing must be > 0, got {spacing}")
+    times = np.asarray(times_s, dtype=np.float64)
+    if len(times) == 0:
+        raise ValueError("no frames to build a topomap from")
+    if every_s is not None:
+        along = times
+    else:
+        if positions is None or len(positions) != len(times):
+            raise ValueError("a node spacing in metres needs a (T, 2) position per frame (odometry)")
+        steps = np.linalg.norm(np.diff(np.asarray(positions, dtype=np.float64)[:, :2], axis=0), axis=1)
+        along = np.concatenate([[0.0], np.cumsum(steps)])
+    nodes = [0]
+    for i in range(1, len(along)):
+        # a small tolerance so frames on an exact grid (0.25 s steps, 1 s spacing) are not skipped
+        if along[i] - along[nodes[-1]] >= spacing - 1e-9:
+            nodes.append(i)
+    if include_last and nodes[-1] != len(along) - 1:
+        nodes.append(len(along) - 1)
+    return nodes
+
+
 @dataclass
 class Topomap:
     """The goal images of a topological map, node 0 first, each (H, W, 3) uint8 RGB as recorded

@@ -11,10 +11,10 @@ ViNT's processing of SACSoN):
 ================================  =========  ================  ===============================================
 key                               dtype      shape             meaning / unit
 ================================  =========  ================  ===============================================
-``observation.image``             image      (H, W, 3) uint8   RGB camera frame
-``observation.mask``              image      (H, W, 3) uint8   traversability mask, 255 = traversable floor,
-                                                               0 = not traversable, the 3 channels equal
-                                                               (stored as PNG: lossless, ~0.1 kB per frame)
+``observation.image``             image or   (H, W, 3) uint8   RGB camera frame
+                                  video
+``observation.mask``              image or   (H, W, 3) uint8   traversability mask, 255 = traversable floor,
+                                  video                        0 = not traversable, the 3 channels equal
 ``pose``                          float32    (3,)              robot pose in the episode's world frame:
                                                                x [m], y [m], yaw [rad]
 ``action``                        float32    (20,)             the next H=5 poses in the robot frame of this
@@ -26,9 +26,16 @@ key                               dtype      shape             meaning / unit
 The metric spacing between frames (metres per step, ViNT's ``metric_waypoint_spacing``) is a
 property of the data source and is recorded in the pose feature's ``info`` block.
 
-Masks are stored as 3-channel PNG images rather than 1-channel arrays because LeRobot 0.6.1 rejects
+Masks are stored as 3-channel images rather than 1-channel arrays because LeRobot 0.6.1 rejects
 1-channel uint8 images and would mean/std-normalize a numeric ``observation.*`` array per pixel;
-as images they are lossless, compact and visible in ``lerobot-dataset-viz``.
+as images they are compact and visible in ``lerobot-dataset-viz``.
+
+Storage (:data:`STORAGE_FORMATS`, chosen when a dataset is created): ``image`` stores PNG in the
+parquet files (exact, the default); ``video`` stores both keys as lossless H.264 (:func:`video_encoder`):
+masks come back bit-exact, RGB within 2/255 (the RGB -> YUV 4:4:4 rounding). Video loads the policies'
+26-frame windows faster (``bench/bench_loader.py``: 1.1-1.7x per worker at 64x85, 2.1-2.9x at 120x160)
+because ``datasets`` decodes every image column of every queried row for each ``observation.*`` key
+(106 PNG decodes per window) while video keys are decoded by timestamp (52 frames).
 """
 
 from __future__ import annotations
@@ -54,6 +61,10 @@ POSE_KEY = "pose"
 ACTION_KEY = "action"
 # Not stored in datasets: at inference the goal image (a topological-map node) is passed under this key.
 GOAL_IMAGE_KEY = "observation.goal_image"
+
+# "image": PNG in parquet (exact); "video": lossless H.264 per key (see the module docstring).
+STORAGE_FORMATS = ("image", "video")
+DEFAULT_STORAGE = "image"
 
 POSE_NAMES = ["x", "y", "yaw"]
 WAYPOINT_NAMES = ["x", "y", "cos_yaw", "sin_yaw"]
@@ -107,18 +118,42 @@ def require_real_masks(
     return record
 
 
+def check_storage(storage: str) -> str:
+    if storage not in STORAGE_FORMATS:
+        raise SchemaError(f"storage '{storage}' is not one of {list(STORAGE_FORMATS)}")
+    return storage
+
+
+def video_encoder():
+    """LeRobot's encoder settings for ``video`` storage: H.264 at CRF 0 (lossless) in YUV 4:4:4.
+
+    Not LeRobot's default (AV1, 4:2:0, CRF 30): chroma subsampling and lossy coding smear the masks'
+    floor/obstacle edges, which the obstacle analysis (safe target, rho, gamma) reads pixel by pixel.
+    GOP 2 keeps a random 26-frame window cheap to seek; ``fast_decode`` (x264's fastdecode tuning:
+    no CABAC, no deblocking) decodes 2.5x faster at 64x85 for a few percent more bytes."""
+    from lerobot.configs.video import RGBEncoderConfig
+
+    return RGBEncoderConfig(vcodec="h264", pix_fmt="yuv444p", crf=0, g=2, fast_decode=1)
+
+
 def dataset_features(
-    height: int, width: int, metric_waypoint_spacing: float, mask_source: Mapping[str, Any] | None = None
+    height: int,
+    width: int,
+    metric_waypoint_spacing: float,
+    mask_source: Mapping[str, Any] | None = None,
+    storage: str = DEFAULT_STORAGE,
 ) -> dict[str, dict[str, Any]]:
     """LeRobot feature spec of a SAFER-Nav dataset with frames of ``height`` x ``width`` pixels.
 
-    ``mask_source`` (see :func:`mask_source_record`) is recorded in the mask feature's ``info``."""
+    ``mask_source`` (see :func:`mask_source_record`) is recorded in the mask feature's ``info``;
+    ``storage`` is ``image`` (PNG) or ``video`` (lossless H.264), see :data:`STORAGE_FORMATS`."""
+    dtype = check_storage(storage)
     image_names = ["height", "width", "channels"]
-    mask = {"dtype": "image", "shape": (height, width, 3), "names": image_names}
+    mask = {"dtype": dtype, "shape": (height, width, 3), "names": image_names}
     if mask_source is not None:
         mask["info"] = {MASK_SOURCE_INFO_KEY: dict(mask_source)}
     return {
-        IMAGE_KEY: {"dtype": "image", "shape": (height, width, 3), "names": image_names},
+        IMAGE_KEY: {"dtype": dtype, "shape": (height, width, 3), "names": image_names},
         MASK_KEY: mask,
         POSE_KEY: {
             "dtype": "float32",
@@ -217,19 +252,23 @@ def create_dataset(
     mask_source: Mapping[str, Any] | None,
     robot_type: str = "unknown",
     image_writer_threads: int = 0,
+    storage: str = DEFAULT_STORAGE,
 ):
     """Create an empty SAFER-Nav LeRobotDataset v3 at ``root`` (which must not exist); ``mask_source``
-    (:func:`mask_source_record`, None only for data without a known source) goes into its metadata."""
+    (:func:`mask_source_record`, None only for data without a known source) goes into its metadata;
+    ``storage``: ``image`` (PNG) or ``video`` (lossless H.264, :func:`video_encoder`)."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
+    video = check_storage(storage) == "video"
     return LeRobotDataset.create(
         repo_id=repo_id,
         fps=fps,
-        features=dataset_features(height, width, metric_waypoint_spacing, mask_source),
+        features=dataset_features(height, width, metric_waypoint_spacing, mask_source, storage),
         root=root,
         robot_type=robot_type,
-        use_videos=False,
+        use_videos=video,
         image_writer_threads=image_writer_threads,
+        **({"rgb_encoder": video_encoder()} if video else {}),
     )
 
 

@@ -24,12 +24,10 @@ def safernav_policy():
     return SaferNavPolicy(make_safernav_config())
 
 
-@pytest.fixture(scope="session")
-def sim_dataset(tmp_path_factory):
-    """A small simulated SAFER-Nav dataset (3 expert episodes with obstacles), made once per run."""
+def _small_sim_dataset(tmp_path_factory, storage: str):
     from lerobot_safernav.sim.datagen import generate_dataset
 
-    root = tmp_path_factory.mktemp("sim_data") / "dataset"
+    root = tmp_path_factory.mktemp(f"sim_data_{storage}") / "dataset"
     generate_dataset(
         root,
         "local/safernav_test",
@@ -37,5 +35,19 @@ def sim_dataset(tmp_path_factory):
         obstacles=True,
         seed=5,
         layout_kwargs={"length_range": (5.0, 6.0)},
+        storage=storage,
+        progress=False,
     )
     return root
+
+
+@pytest.fixture(scope="session")
+def sim_dataset(tmp_path_factory):
+    """A small simulated SAFER-Nav dataset (3 expert episodes with obstacles), made once per run."""
+    return _small_sim_dataset(tmp_path_factory, "image")
+
+
+@pytest.fixture(scope="session")
+def sim_dataset_video(tmp_path_factory):
+    """The same episodes as ``sim_dataset``, stored as lossless video."""
+    return _small_sim_dataset(tmp_path_factory, "video")

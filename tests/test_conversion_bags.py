@@ -11,6 +11,11 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,8 +23,9 @@ from tiny_segmenters import one_torch_thread, tiny_oneformer_dir  # noqa: F401 (
 
 from dataset_conversion.convert import RunOptions, SegmenterOptions, format_summary, run_conversion
 from dataset_conversion.pipeline import FrameOptions
-from dataset_conversion.readback import read_frames
-from dataset_conversion.sources import RosBagSource, forward_segments, zero_order_hold_samples
+from dataset_conversion.readback import frames_equal, read_frames
+from dataset_conversion.sources import RosBagSource, SourceError, forward_segments, zero_order_hold_samples
+from dataset_conversion.sources.ros_bags import list_topics
 from dataset_conversion.synthetic import write_sacson_bag
 from dataset_conversion.tiny_models import corridor_frames
 from lerobot_safernav import schema
@@ -51,14 +57,27 @@ def image(i: int) -> np.ndarray:
     return frame
 
 
-def write_bag(path, duration_s: float = 10.0, *, with_odometry: bool = True, corrupt_image_at=None):
+def write_bag(
+    path,
+    duration_s: float = 10.0,
+    *,
+    with_odometry: bool = True,
+    corrupt_image_at=None,
+    ros2_storage=None,
+    raw_images=False,
+):
     images = [(BASE_NS + 100 * MS * i, image(i)) for i in range(int(round(duration_s * 10)))]
     odometry = [
         (BASE_NS + 50 * MS + 100 * MS * i, *pose_at(0.05 + 0.1 * i))
         for i in range(int(round(duration_s * 10)))
     ]
     return write_sacson_bag(
-        path, images, odometry if with_odometry else [], corrupt_image_at=corrupt_image_at
+        path,
+        images,
+        odometry if with_odometry else [],
+        corrupt_image_at=corrupt_image_at,
+        ros2_storage=ros2_storage,
+        raw_images=raw_images,
     )
 
 
@@ -91,27 +110,38 @@ def test_forward_segments_cut_like_vint_filter_backwards():
     assert forward_segments(positions[:3], np.full(3, math.pi)) == []
 
 
-@pytest.fixture(scope="module")
-def bags(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("bags")
-    write_bag(folder / "a_drive.bag")
-    write_bag(folder / "b_corrupt.bag", corrupt_image_at={7})  # image 7 is sample k=3, in segment 0
-    write_bag(folder / "c_no_odom.bag", duration_s=2.0, with_odometry=False)
-    write_bag(folder / "d_short.bag", duration_s=2.0)  # 7 samples: shorter than one training sample
+def write_recordings(folder, ros2_storage=None):
+    """The four recordings of the tests, as ROS 1 ``<name>.bag`` files or ROS 2 ``<name>/`` bag folders."""
+    suffix = "" if ros2_storage else ".bag"
+    write_bag(folder / f"a_drive{suffix}", ros2_storage=ros2_storage)
+    # image 7 is sample k=3, in segment 0
+    write_bag(folder / f"b_corrupt{suffix}", corrupt_image_at={7}, ros2_storage=ros2_storage)
+    write_bag(folder / f"c_no_odom{suffix}", duration_s=2.0, with_odometry=False, ros2_storage=ros2_storage)
+    # 7 samples: shorter than one training sample
+    write_bag(folder / f"d_short{suffix}", duration_s=2.0, ros2_storage=ros2_storage)
     return folder
 
 
 @pytest.fixture(scope="module")
-def converted(bags, tmp_path_factory):
-    out = tmp_path_factory.mktemp("bag_out") / "dataset"
-    model = tiny_oneformer_dir(tmp_path_factory)
+def bags(tmp_path_factory):
+    return write_recordings(tmp_path_factory.mktemp("bags"))
+
+
+def convert_bags(paths, out, model):
     options = RunOptions(
         output=out,
         segmenter=SegmenterOptions(spec=f"oneformer:{model}", device="cpu", batch_size=8),
         frames=FrameOptions(image_size=None),
         val_fraction=0.0,
     )
-    manifest = run_conversion(RosBagSource(paths=[str(bags)]), options)
+    return run_conversion(RosBagSource(paths=[str(p) for p in paths]), options)
+
+
+@pytest.fixture(scope="module")
+def converted(bags, tmp_path_factory):
+    out = tmp_path_factory.mktemp("bag_out") / "dataset"
+    model = tiny_oneformer_dir(tmp_path_factory)
+    manifest = convert_bags([bags], out, model)
     return out, manifest, read_frames(out), model
 
 
@@ -226,3 +256,76 @@ def test_bag_time_spacing_is_recorded(converted):
     assert spacing["min_step_s"] == pytest.approx(0.2) and spacing["max_step_s"] == pytest.approx(0.3)
     assert spacing["max_abs_deviation_s"] == pytest.approx(0.05)
     assert abs(spacing["mean_s"] - 0.25) < 0.01
+
+
+def _episode_summary(manifest):
+    return (
+        [(ep["name"], ep["num_frames"]) for rec in manifest["items"] for ep in rec["episodes"]],
+        {r["name"]: r["frames"] for r in manifest["items"]},
+        sorted((i["item"], re.sub(r" at 0x[0-9a-f]+", "", i["reason"])) for i in manifest["issues"]),
+    )
+
+
+@pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
+def test_ros2_bags_convert_to_the_dataset_of_the_same_recording_as_ros1(storage, converted, tmp_path_factory):
+    """The same four recordings as ROS 2 bag folders: the same frames, poses, labels, episodes, drops
+    and issues (the corrupt JPEG included) as the ROS 1 bags."""
+    _, ros1_manifest, ros1_frames, model = converted
+    folder = write_recordings(tmp_path_factory.mktemp(f"ros2_{storage}"), ros2_storage=storage)
+    assert (folder / "a_drive" / "metadata.yaml").is_file()
+    assert list((folder / "a_drive").glob("*.mcap" if storage == "mcap" else "*.db3"))
+    out = tmp_path_factory.mktemp(f"ros2_{storage}_out") / "dataset"
+    manifest = convert_bags([folder], out, model)
+    assert frames_equal(read_frames(out), ros1_frames) == []
+    assert _episode_summary(manifest) == _episode_summary(ros1_manifest)
+    corrupt = [i["file"] for i in manifest["issues"] if i["reason"].startswith("unreadable image")]
+    assert corrupt == [f"{folder / 'b_corrupt'}@/fisheye_image/compressed:{BASE_NS + 700 * MS}"]
+
+
+def test_raw_image_messages_keep_their_exact_pixels(tmp_path):
+    """sensor_msgs/Image (rgb8) in a ROS 2 bag: no JPEG in between, so the index code is exact; a
+    message with truncated pixel data is one unreadable frame."""
+    bag = write_bag(tmp_path / "raw", ros2_storage="mcap", raw_images=True, corrupt_image_at={7})
+    source = RosBagSource(paths=[str(bag / "raw.mcap")])  # a storage file names its bag folder
+    assert [it.name for it in source.list_items()] == ["raw"]
+    episode = source.load(source.list_items()[0])[0][0]
+    samples = expected_samples()
+    codes = [int(episode.read_frame(i)[4, 4, 0]) for i in range(episode.num_frames) if i != 2]
+    assert codes == [2 * samples[k][0] + 20 for k in range(episode.num_frames) if k != 2]
+    with pytest.raises(SourceError, match=r"unreadable image message .*needs step >= 192 and 9216 bytes"):
+        episode.read_frame(2)  # sample k=3 is image 7
+
+
+def test_list_topics_gives_type_count_and_rate(bags, tmp_path):
+    ros2 = write_bag(tmp_path / "rec", duration_s=5.0, ros2_storage="sqlite3")
+    for path in (bags / "a_drive.bag", ros2):
+        topics = list_topics(path)
+        assert [(t["topic"], t["type"], t["count"]) for t in topics] == [
+            ("/fisheye_image/compressed", "sensor_msgs/msg/CompressedImage", 100 if path.suffix else 50),
+            ("/odometry", "nav_msgs/msg/Odometry", 100 if path.suffix else 50),
+        ]
+        assert all(t["rate_hz"] == pytest.approx(10.0, rel=0.02) for t in topics)
+    result = subprocess.run(
+        [str(Path(sys.executable).parent / "safernav-convert"), "bags", "--list-topics", str(ros2)],
+        capture_output=True,
+        text=True,
+        env={**os.environ, "HF_HUB_OFFLINE": "1"},
+    )
+    assert result.returncode == 0, result.stderr
+    assert (
+        "/odometry" in result.stdout
+        and "nav_msgs/msg/Odometry" in result.stdout
+        and "50 msgs" in result.stdout
+    )
+    missing = subprocess.run(
+        [
+            str(Path(sys.executable).parent / "safernav-convert"),
+            "bags",
+            "--list-topics",
+            str(tmp_path / "none"),
+        ],
+        capture_output=True,
+        text=True,
+    )
+    assert missing.returncode == 2 and missing.stderr.strip().count("\n") == 0
+    assert "does not exist" in missing.stderr

@@ -219,6 +219,19 @@ def test_every_corrupt_input_is_in_the_summary(converted, tree):
         assert file in summary
 
 
+def test_video_storage_converts_to_the_same_frames(converted, tree, model_dir, tmp_path):
+    root, _ = tree
+    reference = converted[2]
+    out = tmp_path / "video"
+    run_conversion(VintTrajectorySource(str(root)), options(out, model_dir, storage="video"))
+    frames = read_frames(out)
+    info = json.loads((out / "meta/info.json").read_text())
+    assert {info["features"][k]["dtype"] for k in (schema.IMAGE_KEY, schema.MASK_KEY)} == {"video"}
+    assert set(frames_equal(frames, reference)) <= {"mask_image", "rgb"}  # poses, labels, order: equal
+    np.testing.assert_array_equal(frames["traversable"], reference["traversable"])
+    assert np.abs(frames["rgb"].astype(int) - reference["rgb"].astype(int)).max() <= 2
+
+
 def test_interrupted_then_resumed_run_equals_uninterrupted(converted, tree, model_dir, tmp_path):
     root, _ = tree
     reference_out, reference_manifest, reference = converted

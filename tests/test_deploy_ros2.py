@@ -116,6 +116,20 @@ def test_stamp_and_parameters():
         NodeParameters.from_mapping({"max_speed": 1.0})
 
 
+def test_robot_preset_sets_topics_and_limits_unless_given():
+    from lerobot_safernav.robots import ROBOT_PRESETS
+
+    params = NodeParameters.from_mapping({"robot": "robomaster", "max_w": 0.5})
+    preset = ROBOT_PRESETS["robomaster"]
+    assert (params.image_topic, params.max_v, params.max_w) == (preset.image_topic, 0.2, 0.5)
+    assert params.uses_compressed_images  # robomaster_ros publishes compressed frames
+    assert NodeParameters.from_mapping({"robot": "locobot"}).image_topic == "/usb_cam/image_raw"
+    with pytest.raises(
+        ValueError, match=r"unknown robot 'spot'; presets: \['locobot', 'robomaster', 'turtlebot4'\]"
+    ):
+        NodeParameters.from_mapping({"robot": "spot"})
+
+
 @pytest.mark.skipif(importlib.util.find_spec("rclpy") is not None, reason="rclpy is installed here")
 def test_main_without_rclpy_says_what_is_missing():
     with pytest.raises(ImportError, match="needs rclpy"):

@@ -10,6 +10,7 @@ import sys
 import textwrap
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from safetensors.torch import load_file
@@ -89,6 +90,15 @@ def test_vint_trains_with_lerobot_train_and_no_discovery_flag(vint_checkpoint):
     assert (checkpoint / "model.safetensors").is_file() and (
         checkpoint / "policy_preprocessor.json"
     ).is_file()
+
+
+def test_a_video_dataset_trains_like_the_png_one(tmp_path, vint_checkpoint, sim_dataset_video):
+    """Same episodes stored as lossless video (masks exact, RGB within 2/255): lerobot-train reads them
+    as uint8 frames and the seeded run's losses match the PNG run's."""
+    _, log = train(tmp_path, "vint_video", "vint", sim_dataset_video, "--policy.scheduler_warmup_steps=1")
+    png_losses, video_losses = logged(vint_checkpoint[1], "loss"), logged(log, "loss")
+    assert len(video_losses) == 2
+    np.testing.assert_allclose(video_losses, png_losses, rtol=1e-2)
 
 
 def test_safernav_fine_tunes_from_vint_with_frozen_backbone_and_falling_loss(

@@ -1,12 +1,10 @@
 """Closed-loop runs: ViNT's topomap localization through the deployment Navigator, the scripted
 references, the end conditions, CARE's correction and the policy adapters."""
 
-from types import SimpleNamespace
-
 import numpy as np
 import pytest
 import torch
-from torch import nn
+from image_match_policy import ImageMatchPolicy, calibrated_scale
 
 from lerobot_safernav.modeling_navigation import NavigationOutput
 from lerobot_safernav.sim.adapters import (
@@ -44,70 +42,6 @@ def one_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(before)
-
-
-class ImageMatchModel(nn.Module):
-    """A ``NavigationModel`` with an image-difference 'distance': how far a goal image is from the live
-    frame, by mean squared difference of the normalized pixels; waypoints straight ahead."""
-
-    uses_masks = False
-
-    def __init__(self, scale: float):
-        super().__init__()
-        self.scale = nn.Parameter(
-            torch.tensor(scale), requires_grad=False
-        )  # (the Navigator reads device/dtype off it)
-
-    def encode_observations(self, rgb):
-        return rgb.flatten(1)[:, :4]
-
-    def encode_goals(self, current, goals):
-        return ((current - goals) ** 2).mean(dim=(1, 2, 3))[:, None]
-
-    def decode(self, obs_tokens, goal_tokens):
-        return goal_tokens
-
-    def encode_masks(self, masks):
-        raise TypeError("no masks")
-
-    refine_masks = encode_masks
-
-    def heads(self, z, seg_tokens=None):
-        straight = torch.zeros(z.shape[0], 5, 4)
-        straight[:, :, 0] = torch.arange(1, 6, dtype=torch.float32)  # 1 step per waypoint, straight ahead
-        straight[:, :, 2] = 1.0
-        return NavigationOutput(distance=z * self.scale, action=straight)
-
-
-class ImageMatchPolicy(nn.Module):
-    """A stand-in ``vint`` policy for the Navigator: distances from image similarity, waypoints ahead."""
-
-    name = "vint"
-
-    def __init__(self, scale: float):
-        super().__init__()
-        self.model = ImageMatchModel(scale)
-        self.config = SimpleNamespace(
-            context_size=5,
-            fps=4,
-            metric_waypoint_spacing=0.05,
-            image_height=64,
-            image_width=85,
-            device="cpu",
-            uses_masks=False,
-        )
-
-    def reset(self):
-        pass
-
-
-def calibrated_scale(topomap) -> float:
-    """Image difference -> frames: consecutive nodes (6 frames apart) count as 6."""
-    from lerobot_safernav.deploy.preprocess import FramePreprocessor
-
-    goals = FramePreprocessor().goal_tensors(topomap.images)
-    steps = ((goals[1:] - goals[:-1]) ** 2).mean(dim=(1, 2, 3))
-    return float(6.0 / steps.median())
 
 
 def test_topomap_localization_picks_the_right_node_on_a_straight_corridor():

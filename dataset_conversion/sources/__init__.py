@@ -16,7 +16,7 @@ in the summary and the manifest.
 1. :class:`VintTrajectorySource` (``vint_folders``) - ViNT-processed folders
    ``<root>/<traj>/{0..T-1}.jpg`` plus ``traj_data.pkl`` (``{"position": (T, 2), "yaw": (T,)}``),
    optionally with ViNT's ``data_splits/<name>/{train,test}/traj_names.txt``. Frame keys: ``<traj>/<i>``.
-2. :class:`RosBagSource` (``ros1_bags``) - raw SACSoN ROS 1 bags read with the pure-Python
+2. :class:`RosBagSource` (``ros_bags``) - raw ROS 1 and ROS 2 (sqlite3, MCAP) bags read with the pure-Python
    ``rosbags`` library: ``/fisheye_image/compressed`` (``sensor_msgs/CompressedImage``) and
    ``/odometry`` (``nav_msgs/Odometry``), synchronised and resampled as ViNT's ``process_bags.py``
    does (zero-order hold at 4 Hz on bag record times; the steps alternate as the messages fall, e.g.
@@ -50,7 +50,7 @@ from dataset_conversion.sources.base import (
     read_rgb_file,
 )
 from dataset_conversion.sources.lerobot_dataset import FieldSpec, LeRobotDatasetSource, fixed_grid_indices
-from dataset_conversion.sources.ros1_bags import (
+from dataset_conversion.sources.ros_bags import (
     SACSON_IMAGE_TOPIC,
     SACSON_ODOM_TOPIC,
     RosBagSource,

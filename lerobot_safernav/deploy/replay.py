@@ -18,6 +18,7 @@ Command line::
 
     python -m lerobot_safernav.deploy.replay --policy CKPT --frames DIR --topomap DIR --out OUT
     python -m lerobot_safernav.deploy.replay --policy CKPT --dataset ROOT --episode 3 --topomap-every 4 --out OUT
+    safernav-replay --policy CKPT --bag BAG [--robot turtlebot4] --topomap TOPOMAP --out OUT
 """
 
 from __future__ import annotations
@@ -31,33 +32,22 @@ from pathlib import Path
 
 import numpy as np
 
-from lerobot_safernav import navigation, schema
+from lerobot_safernav import navigation
 from lerobot_safernav.cli_errors import add_debug_flag, cli_main
 from lerobot_safernav.deploy.navigator import Command, Navigator, NavigatorConfig
+from lerobot_safernav.deploy.recordings import (  # noqa: F401 (the readers' old home)
+    RecordedEpisode,
+    read_bag_recording,
+    read_dataset_episode,
+    read_image_folder,
+    topomap_from_dataset_episode,
+)
+from lerobot_safernav.deploy.topomap import add_bag_arguments, read_bag_from_args
 
 FRAME_FILE = "frame_{:05d}.png"
 PATH_FILE = "path.png"
 VIDEO_FILE = "replay.mp4"
 SUMMARY_FILE = "replay.json"
-
-
-@dataclass
-class RecordedEpisode:
-    """Frames of a recording; masks, poses (x, y, yaw in a world frame) and timestamps when known."""
-
-    frames: list[np.ndarray]
-    timestamps: np.ndarray | None = None
-    masks: list[np.ndarray] | None = None
-    poses: np.ndarray | None = None
-    source: str = "frames"
-
-    def __post_init__(self) -> None:
-        n = len(self.frames)
-        if n == 0:
-            raise ValueError(f"{self.source}: no frames")
-        for name, values in (("timestamps", self.timestamps), ("masks", self.masks), ("poses", self.poses)):
-            if values is not None and len(values) != n:
-                raise ValueError(f"{self.source}: {len(values)} {name} for {n} frames")
 
 
 @dataclass
@@ -67,70 +57,6 @@ class ReplayResult:
     path_file: Path | None = None
     video_file: Path | None = None
     summary_file: Path | None = None
-
-
-def read_image_folder(folder: str | Path) -> RecordedEpisode:
-    """``<folder>/<i>.jpg|png`` sorted by integer name (ViNT's trajectory layout); if the folder also
-    has ViNT's ``traj_data.pkl`` ({"position": (T, 2), "yaw": (T,)}), its poses are used."""
-    files = navigation.integer_named_images(folder)
-    frames = [navigation.load_rgb(p) for p in files]
-    poses = None
-    traj = Path(folder) / "traj_data.pkl"
-    if traj.is_file():
-        import pickle
-
-        with traj.open("rb") as fh:
-            data = pickle.load(fh)
-        position, yaw = (
-            np.asarray(data["position"], dtype=np.float64),
-            np.asarray(data["yaw"], dtype=np.float64).reshape(-1),
-        )
-        if len(position) == len(frames) == len(yaw):
-            poses = np.concatenate([position[:, :2], yaw[:, None]], axis=1)
-    return RecordedEpisode(frames, poses=poses, source=str(folder))
-
-
-def _to_uint8_hwc(image) -> np.ndarray:
-    """A LeRobot image tensor (3, H, W) float in [0, 1] (or uint8) -> (H, W, 3) uint8."""
-    arr = image.numpy() if hasattr(image, "numpy") else np.asarray(image)
-    if arr.ndim == 3 and arr.shape[0] == 3 and arr.shape[-1] != 3:
-        arr = np.moveaxis(arr, 0, -1)
-    if arr.dtype != np.uint8:
-        arr = np.clip(np.rint(arr * 255.0), 0, 255).astype(np.uint8)
-    return np.ascontiguousarray(arr)
-
-
-def read_dataset_episode(root: str | Path, episode: int, repo_id: str | None = None) -> RecordedEpisode:
-    """One episode of a SAFER-Nav LeRobotDataset at ``root``: frames, masks, poses, timestamps."""
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
-
-    repo_id = repo_id or Path(root).name
-    meta = LeRobotDatasetMetadata(repo_id, root=root)
-    if not 0 <= episode < meta.total_episodes:
-        raise ValueError(f"dataset '{root}' has episodes 0..{meta.total_episodes - 1}, not {episode}")
-    dataset = LeRobotDataset(repo_id, root=root, episodes=[episode])
-    rows = [dataset[i] for i in range(len(dataset))]
-    frames = [_to_uint8_hwc(r[schema.IMAGE_KEY]) for r in rows]
-    masks = (
-        [schema.image_to_mask(_to_uint8_hwc(r[schema.MASK_KEY])) for r in rows]
-        if schema.MASK_KEY in rows[0]
-        else None
-    )
-    poses = (
-        np.stack([r[schema.POSE_KEY].numpy() for r in rows]).astype(np.float64)
-        if schema.POSE_KEY in rows[0]
-        else None
-    )
-    timestamps = np.array([float(r["timestamp"]) for r in rows])
-    return RecordedEpisode(frames, timestamps, masks, poses, source=f"{root} episode {episode}")
-
-
-def topomap_from_dataset_episode(
-    root: str | Path, episode: int, every: int = 4, repo_id: str | None = None
-) -> navigation.Topomap:
-    """A topomap of every ``every``-th frame (and the last) of a recorded LeRobotDataset episode, as
-    ViNT's create_topomap.py records one node per interval while a traversal is replayed."""
-    return navigation.Topomap.from_frames(read_dataset_episode(root, episode, repo_id).frames, every)
 
 
 # ----- drawing -----
@@ -465,7 +391,11 @@ def main(argv=None) -> None:
     src = parser.add_mutually_exclusive_group(required=True)
     src.add_argument("--frames", help="folder of 0.jpg, 1.jpg, ... (ViNT trajectory layout)")
     src.add_argument("--dataset", help="root of a SAFER-Nav LeRobotDataset")
+    src.add_argument(
+        "--bag", help="a ROS 1 .bag file or ROS 2 bag folder, sampled at 4 Hz as the conversion does"
+    )
     parser.add_argument("--episode", type=int, default=0)
+    add_bag_arguments(parser)
     parser.add_argument(
         "--topomap", help="topomap folder (0.png, 1.png, ...); default: built from the recording"
     )
@@ -488,9 +418,12 @@ def main(argv=None) -> None:
     args = parser.parse_args(argv)
 
     policy = load_policy(args.policy)
-    episode = (
-        read_image_folder(args.frames) if args.frames else read_dataset_episode(args.dataset, args.episode)
-    )
+    if args.bag:
+        episode = read_bag_from_args(args)
+    elif args.frames:
+        episode = read_image_folder(args.frames)
+    else:
+        episode = read_dataset_episode(args.dataset, args.episode)
     topomap = (
         navigation.Topomap.from_folder(args.topomap)
         if args.topomap

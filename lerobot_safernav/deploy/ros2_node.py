@@ -25,47 +25,14 @@ from typing import Any
 import numpy as np
 
 from lerobot_safernav import navigation
-
-RAW_ENCODINGS = {"rgb8": 3, "bgr8": 3, "rgba8": 4, "bgra8": 4, "mono8": 1}
-
-
-def _bytes(data) -> np.ndarray:
-    """A message's ``data`` (bytes, bytearray, array.array('B'), memoryview or list) as uint8."""
-    try:
-        return np.frombuffer(memoryview(data), dtype=np.uint8)
-    except TypeError:
-        return np.asarray(data, dtype=np.uint8)
-
-
-def raw_image_to_rgb(msg) -> np.ndarray:
-    """``sensor_msgs/Image`` (rgb8, bgr8, rgba8, bgra8, mono8; rows padded to ``step``) -> (H, W, 3) uint8 RGB."""
-    encoding = str(msg.encoding).lower()
-    if encoding not in RAW_ENCODINGS:
-        raise ValueError(f"unsupported image encoding '{msg.encoding}'; supported: {sorted(RAW_ENCODINGS)}")
-    channels = RAW_ENCODINGS[encoding]
-    height, width = int(msg.height), int(msg.width)
-    step = int(getattr(msg, "step", 0) or width * channels)
-    data = _bytes(msg.data)
-    if step < width * channels or data.size < step * height:
-        raise ValueError(
-            f"image data has {data.size} bytes and step {step}; a {width}x{height} {encoding} image needs "
-            f"step >= {width * channels} and {step * height} bytes"
-        )
-    pixels = (
-        data[: step * height].reshape(height, step)[:, : width * channels].reshape(height, width, channels)
-    )
-    if encoding == "mono8":
-        return np.repeat(pixels, 3, axis=-1)
-    if encoding.startswith("bgr"):
-        pixels = pixels[..., 2::-1]
-    return np.ascontiguousarray(pixels[..., :3])
+from lerobot_safernav.image_ops import message_bytes, raw_image_to_rgb  # noqa: F401 (re-exported)
 
 
 def compressed_image_to_rgb(msg) -> np.ndarray:
     """``sensor_msgs/CompressedImage`` (jpeg or png) -> (H, W, 3) uint8 RGB via ``cv2.imdecode``."""
     import cv2
 
-    image = cv2.imdecode(_bytes(msg.data), cv2.IMREAD_COLOR)  # always BGR order
+    image = cv2.imdecode(message_bytes(msg.data), cv2.IMREAD_COLOR)  # always BGR order
     if image is None:
         raise ValueError(
             f"could not decode a compressed image (format '{getattr(msg, 'format', '?')}', {len(msg.data)} bytes)"
@@ -105,6 +72,9 @@ class NodeParameters:
 
     policy_path: str = ""
     topomap_dir: str = ""
+    robot: str = ""
+    """A preset of ``lerobot_safernav.robots`` (robomaster, turtlebot4, locobot): the defaults of the
+    camera and cmd_vel topics and the speed limits; parameters given explicitly still win."""
     segmenter: str = ""
     """``make_segmenter`` spec, e.g. 'oneformer:/models/oneformer_ade20k_swin_tiny'; required for safernav."""
     image_topic: str = "/usb_cam/image_raw"  # ViNT's IMAGE_TOPIC
@@ -142,13 +112,29 @@ class NodeParameters:
             max_mask_age_frames=self.max_mask_age_frames,
         )
 
+    def with_robot(self, name: str) -> NodeParameters:
+        """These parameters with a robot preset's topics and limits."""
+        from lerobot_safernav.robots import robot_preset
+
+        preset = robot_preset(name)
+        return dataclasses.replace(
+            self,
+            robot=name,
+            image_topic=preset.image_topic,
+            cmd_vel_topic=preset.cmd_vel_topic,
+            max_v=preset.max_v,
+            max_w=preset.max_w,
+        )
+
     @classmethod
     def from_mapping(cls, values: dict[str, Any]) -> NodeParameters:
+        """Parameters from a mapping; with ``robot``, the preset fills what the mapping leaves out."""
         names = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(values) - names)
         if unknown:
             raise ValueError(f"unknown node parameters {unknown}; known: {sorted(names)}")
-        return cls(**values)
+        base = cls().with_robot(values["robot"]) if values.get("robot") else cls()
+        return dataclasses.replace(base, **values)
 
 
 def build_navigator(params: NodeParameters):
@@ -201,9 +187,12 @@ def create_node(params: NodeParameters | None = None, navigator=None):
     class SaferNavNode(Node):
         def __init__(self):
             super().__init__("safernav_navigator")
-            values = {}
+            robot = self.declare_parameter("robot", defaults.robot).value
+            base = defaults.with_robot(robot) if robot else defaults  # the preset's values as defaults
+            values = {"robot": robot}
             for f in dataclasses.fields(NodeParameters):
-                values[f.name] = self.declare_parameter(f.name, getattr(defaults, f.name)).value
+                if f.name != "robot":
+                    values[f.name] = self.declare_parameter(f.name, getattr(base, f.name)).value
             self.params = NodeParameters.from_mapping(values)
             self.navigator = navigator or build_navigator(self.params)
             self.cmd_pub = self.create_publisher(Twist, self.params.cmd_vel_topic, 1)

@@ -23,6 +23,8 @@ from functools import lru_cache
 
 import numpy as np
 
+from lerobot_safernav.robots import ROBOT_PRESETS, RobotPreset
+
 
 @dataclass(frozen=True)
 class CameraModel:
@@ -124,32 +126,28 @@ class RobotSpec:
         return float(np.hypot(self.length_m, self.width_m) / 2)
 
 
-ROBOTS: dict[str, RobotSpec] = {
-    "robomaster": RobotSpec(
-        "robomaster",
-        CameraModel(hfov_deg=120.0, projection="pinhole", height_m=0.240, x_offset_m=0.070),
-        length_m=0.320,
-        width_m=0.240,
-        height_m=0.270,
-        published_resolution=(640, 360),
-    ),
-    "turtlebot4": RobotSpec(
-        "turtlebot4",
-        CameraModel(hfov_deg=69.4, projection="pinhole", height_m=0.245, x_offset_m=-0.060),
-        length_m=0.341,
-        width_m=0.339,
-        height_m=0.351,
-        published_resolution=(320, 200),
-    ),
-    "locobot": RobotSpec(
-        "locobot",
-        CameraModel(hfov_deg=170.0, projection="fisheye", height_m=0.340, x_offset_m=0.010),
-        length_m=0.341,
-        width_m=0.339,
-        height_m=0.350,
-        published_resolution=(320, 240),
-    ),
-}
+def robot_spec(preset: RobotPreset) -> RobotSpec:
+    """The simulated robot of a :class:`~lerobot_safernav.robots.RobotPreset` (the paper's table)."""
+    length, width, height = preset.size_m
+    camera = CameraModel(
+        hfov_deg=preset.hfov_deg,
+        projection=preset.projection,
+        height_m=preset.camera_height_m,
+        x_offset_m=preset.camera_x_offset_m,
+    )
+    return RobotSpec(
+        preset.name,
+        camera,
+        length_m=length,
+        width_m=width,
+        height_m=height,
+        max_linear_speed=preset.max_v,
+        max_angular_speed=preset.max_w,
+        published_resolution=preset.published_resolution,
+    )
+
+
+ROBOTS: dict[str, RobotSpec] = {name: robot_spec(preset) for name, preset in ROBOT_PRESETS.items()}
 
 
 def get_robot(robot: str | RobotSpec) -> RobotSpec:

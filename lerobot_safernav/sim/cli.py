@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 
+from .. import schema
 from ..cli_errors import add_debug_flag, cli_main
 from .camera import ROBOTS
 
@@ -37,6 +38,13 @@ def main(argv=None) -> None:
     gen.add_argument("--seed", type=int, default=0)
     gen.add_argument("--height", type=int, default=64)
     gen.add_argument("--width", type=int, default=85)
+    gen.add_argument(
+        "--storage",
+        choices=schema.STORAGE_FORMATS,
+        default=schema.DEFAULT_STORAGE,
+        help="frames as PNG (image: exact) or lossless H.264 (video: masks exact, RGB within 2/255, "
+        "loads 1.1-1.7x faster at 64x85); default %(default)s",
+    )
     gen.add_argument("--max-steps", type=int, default=None)
     gen.add_argument("--min-length", type=float, default=8.0, help="corridor length range [m]")
     gen.add_argument("--max-length", type=float, default=25.0)
@@ -111,6 +119,7 @@ def main(argv=None) -> None:
             max_steps=args.max_steps,
             layout_kwargs={"length_range": (args.min_length, args.max_length)},
             frame_stride=args.frame_stride,
+            storage=args.storage,
         )
         print(f"wrote {dataset.num_episodes} episodes, {dataset.num_frames} frames to {args.root}")
     else:

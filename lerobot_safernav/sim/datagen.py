@@ -61,13 +61,15 @@ def generate_dataset(
     steering_noise: float = 0.1,
     frame_stride: int = 1,
     progress: bool = True,
+    storage: str = schema.DEFAULT_STORAGE,
 ):
     """Write ``num_episodes`` expert runs to a new LeRobotDataset at ``root`` (must not exist), each
     as ``frame_stride`` episodes (see the module docstring).
 
     ``obstacles``: corridors with 0-13 training-appearance boxes, or obstacle-free corridors.
     ``layout_kwargs`` go to :func:`random_layout` (e.g. ``length_range=(8, 10)`` for small tests).
-    ``min_frames``: the fewest frames of one (strided) episode. Returns the finalized dataset.
+    ``min_frames``: the fewest frames of one (strided) episode. ``storage``: ``image`` (PNG) or
+    ``video`` (lossless H.264), :data:`lerobot_safernav.schema.STORAGE_FORMATS`. Returns the finalized dataset.
     """
     if frame_stride not in FRAME_STRIDES:
         raise ValueError(
@@ -88,6 +90,7 @@ def generate_dataset(
             "simulator", exact=True, note="object ids of the raycaster: floor = traversable"
         ),
         robot_type=spec.name,
+        storage=storage,
     )
     entries = []
     bar = tqdm(

@@ -1,14 +1,16 @@
-"""Raw SACSoN ROS 1 bags: :class:`RosBagSource`.
+"""Raw ROS bags, ROS 1 (``.bag``) and ROS 2 (a folder with ``metadata.yaml`` and sqlite3 ``.db3`` or
+``.mcap`` storage): :class:`RosBagSource`.
 
-Read with the pure-Python ``rosbags`` library: ``/fisheye_image/compressed``
-(``sensor_msgs/CompressedImage``) and ``/odometry`` (``nav_msgs/Odometry``), synchronised and
-resampled as ViNT's ``process_bags.py`` does (:func:`zero_order_hold_samples`: zero-order hold at
-4 Hz on bag record times; the steps alternate as the messages fall, e.g. 0.2/0.3 s, and the
-manifest records them). One item per bag; episodes are named ``<bag stem>_<k>`` (k-th forward
-segment) and frame keys are ``<bag stem>_<k>/<i>``, the names ``process_bags.py`` gives its output
-folders.
+One code path for both generations: ``rosbags``' ``AnyReader`` (pure Python, no ROS install) reads
+the image topic (``sensor_msgs/CompressedImage`` JPEG/PNG, or raw ``sensor_msgs/Image`` in rgb8, bgr8,
+rgba8, bgra8, mono8) and the odometry topic (``nav_msgs/Odometry``), synchronised and resampled as
+ViNT's ``process_bags.py`` does (:func:`zero_order_hold_samples`: zero-order hold at 4 Hz on bag
+record times; the steps alternate as the messages fall, e.g. 0.2/0.3 s, and the manifest records
+them). One item per bag; episodes are named ``<bag name>_<k>`` (k-th forward segment; the name is a
+ROS 1 bag's stem or a ROS 2 bag's folder) and frame keys are ``<bag name>_<k>/<i>``, the names
+``process_bags.py`` gives its output folders. :func:`list_topics` says what a bag holds.
 
-(Named ``ros1_bags``, not ``rosbags``, so that it never shadows the ``rosbags`` library it imports.)
+(Named ``ros_bags``, not ``rosbags``, so that it never shadows the ``rosbags`` library it imports.)
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ from dataset_conversion.sources.base import (
     check_poses,
     decode_rgb,
 )
+from lerobot_safernav.image_ops import message_bytes, raw_image_to_rgb
 
 SACSON_IMAGE_TOPIC = "/fisheye_image/compressed"
 SACSON_ODOM_TOPIC = "/odometry"
@@ -39,10 +42,15 @@ def quaternion_to_yaw(x: float, y: float, z: float, w: float) -> float:
     return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
+ROS2_METADATA_FILE = "metadata.yaml"
+
+
 @dataclass
 class _Sample:
     time_ns: int
-    image: bytes | None  # None when the image message cannot be deserialized (see image_error)
+    # The serialized message until sampled, then the compressed bytes (CompressedImage) or the RGB
+    # array (raw Image); None when the message cannot be decoded (see image_error).
+    image: bytes | np.ndarray | None
     image_time_ns: int
     x: float
     y: float
@@ -50,11 +58,12 @@ class _Sample:
     image_error: str | None = None
 
 
-def _keep_jpeg_bytes(sample: _Sample, typestore, image_type: str) -> None:
-    """Replace a sample's serialized image message by its JPEG bytes; a message that does not
-    deserialize makes only this frame unreadable (dropped later), not the whole bag."""
+def _keep_image(sample: _Sample, deserialize, image_type: str) -> None:
+    """Replace a sample's serialized image message by what its frame is decoded from; a message that
+    does not deserialize makes only this frame unreadable (dropped later), not the whole bag."""
     try:
-        sample.image = bytes(typestore.deserialize_ros1(sample.image, image_type).data)
+        msg = deserialize(sample.image, image_type)
+        sample.image = raw_image_to_rgb(msg) if hasattr(msg, "encoding") else bytes(message_bytes(msg.data))
     except Exception as err:  # rosbags raises struct/index/value errors for truncated messages
         sample.image, sample.image_error = None, f"unreadable image message ({type(err).__name__}: {err})"
 
@@ -62,7 +71,78 @@ def _keep_jpeg_bytes(sample: _Sample, typestore, image_type: str) -> None:
 def _sample_frame(sample: _Sample, file: str) -> np.ndarray:
     if sample.image is None:
         raise SourceError(file, sample.image_error or "unreadable image message")
+    if isinstance(sample.image, np.ndarray):
+        return sample.image
     return decode_rgb(sample.image, file)
+
+
+def is_ros2_bag(path: Path) -> bool:
+    return path.is_dir() and (path / ROS2_METADATA_FILE).is_file()
+
+
+def bag_name(path: Path) -> str:
+    """A ROS 1 bag's file stem, a ROS 2 bag's folder name."""
+    return path.name if is_ros2_bag(path) else path.stem
+
+
+def find_bags(paths: list[str]) -> list[Path]:
+    """The bags named by ``paths``: ROS 1 ``.bag`` files, ROS 2 bag folders (their ``metadata.yaml``,
+    ``.db3`` or ``.mcap`` files name the folder too), and every bag under other folders."""
+    files: list[Path] = []
+    for raw in paths:
+        path = Path(raw)
+        if is_ros2_bag(path) or (path.is_file() and path.suffix == ".bag"):
+            files.append(path)
+        elif path.is_file() and (path.suffix in (".db3", ".mcap") or path.name == ROS2_METADATA_FILE):
+            if not is_ros2_bag(path.parent):
+                raise SourceError(
+                    path,
+                    f"a ROS 2 bag is the folder holding {ROS2_METADATA_FILE}, and {path.parent} has none",
+                )
+            files.append(path.parent)
+        elif path.is_dir():
+            ros2 = sorted(m.parent for m in path.rglob(ROS2_METADATA_FILE))
+            files.extend(ros2)
+            files.extend(p for p in sorted(path.rglob("*.bag")) if p.is_file())
+        elif path.exists():
+            raise SourceError(path, "not a bag: expected a ROS 1 .bag file or a ROS 2 bag folder")
+        else:
+            raise FileNotFoundError(f"bag path '{path}' does not exist")
+    return files
+
+
+def open_bag(path: Path):
+    """``rosbags``' reader for either generation; ROS 2 types missing from a bag come from Humble's store."""
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    return AnyReader([path], default_typestore=get_typestore(Stores.ROS2_HUMBLE))
+
+
+def list_topics(path: Path) -> list[dict[str, Any]]:
+    """What a bag holds, per topic: message type, count and mean rate over the bag's duration."""
+    try:
+        with open_bag(path) as reader:
+            duration_s = max(reader.duration, 1) / 1e9
+            counts: dict[str, dict[str, Any]] = {}
+            for conn in reader.connections:
+                entry = counts.setdefault(conn.topic, {"topic": conn.topic, "type": conn.msgtype, "count": 0})
+                entry["count"] += int(conn.msgcount)
+    except Exception as err:  # rosbags raises ReaderError, struct errors... for damaged bags
+        raise SourceError(path, f"unreadable bag ({type(err).__name__}: {err})") from err
+    return [
+        {**entry, "rate_hz": entry["count"] / duration_s if entry["count"] > 1 else 0.0}
+        for _, entry in sorted(counts.items())
+    ]
+
+
+def format_topics(path: Path, topics: list[dict[str, Any]]) -> str:
+    width = max([len(t["topic"]) for t in topics] + [5])
+    lines = [f"{path}:"] + [
+        f"  {t['topic']:<{width}}  {t['type']:<34} {t['count']:>7} msgs  {t['rate_hz']:6.2f} Hz"
+        for t in topics
+    ]
+    return "\n".join(lines)
 
 
 def _odometry_pose(msg, ang_offset: float) -> tuple[float, float, float]:
@@ -98,7 +178,8 @@ def zero_order_hold_samples(
 
 @dataclass
 class RosBagSource(SourceDefaults):
-    """Raw ROS 1 bags (``.bag``), one item per bag; every forward-motion segment becomes an episode."""
+    """Raw ROS 1 bags (``.bag``) and ROS 2 bags (folders, sqlite3 or MCAP), one item per bag; every
+    forward-motion segment becomes an episode."""
 
     paths: list[str]
     image_topic: str = SACSON_IMAGE_TOPIC
@@ -117,34 +198,26 @@ class RosBagSource(SourceDefaults):
         return int(round(self.rate_hz))
 
     def bag_files(self) -> list[Path]:
-        files: list[Path] = []
-        for raw in self.paths:
-            path = Path(raw)
-            if path.is_dir():
-                files.extend(sorted(path.rglob("*.bag")))
-            elif path.is_file():
-                files.append(path)
-            else:
-                raise FileNotFoundError(f"bag path '{path}' does not exist")
-        return files
+        return find_bags(list(self.paths))
 
     def list_items(self) -> list[SourceItem]:
         files = self.bag_files()
         if not files:
-            raise FileNotFoundError(f"no .bag files under {self.paths}")
+            raise FileNotFoundError(f"no ROS 1 .bag files or ROS 2 bag folders under {self.paths}")
         by_name: dict[str, Path] = {}
         for path in files:
-            if path.stem in by_name and by_name[path.stem] != path:
+            name = bag_name(path)
+            if name in by_name and by_name[name] != path:
                 raise ValueError(
-                    f"two bags share the name '{path.stem}': {by_name[path.stem]} and {path}; episode names must be unique"
+                    f"two bags share the name '{name}': {by_name[name]} and {path}; episode names must be unique"
                 )
-            by_name[path.stem] = path
+            by_name[name] = path
         return [SourceItem(name=name, path=str(by_name[name])) for name in sorted(by_name)]
 
     def describe(self) -> dict[str, Any]:
         return {
             "kind": self.kind,
-            "format": "ROS 1 bags (rosbags)",
+            "format": "ROS 1 / ROS 2 bags (rosbags AnyReader)",
             "paths": [str(p) for p in self.paths],
             "image_topic": self.image_topic,
             "odom_topic": self.odom_topic,
@@ -154,12 +227,8 @@ class RosBagSource(SourceDefaults):
         }
 
     def _read_samples(self, bag: Path) -> list[_Sample]:
-        from rosbags.rosbag1 import Reader
-        from rosbags.typesys import Stores, get_typestore
-
-        typestore = get_typestore(Stores.ROS1_NOETIC)
         try:
-            with Reader(bag) as reader:
+            with open_bag(bag) as reader:
                 topics = {c.topic: c for c in reader.connections}
                 for topic in (self.image_topic, self.odom_topic):
                     if topic not in topics:
@@ -173,7 +242,7 @@ class RosBagSource(SourceDefaults):
                         yield conn.topic, time_ns, bytes(raw)
 
                 def decode_odom(raw: bytes):
-                    return _odometry_pose(typestore.deserialize_ros1(raw, odom_type), self.ang_offset)
+                    return _odometry_pose(reader.deserialize(raw, odom_type), self.ang_offset)
 
                 samples = zero_order_hold_samples(
                     payloads(),
@@ -183,8 +252,8 @@ class RosBagSource(SourceDefaults):
                     reader.start_time,
                     decode_odom,
                 )
-                for sample in samples:  # keep only the JPEG bytes of the sampled images
-                    _keep_jpeg_bytes(sample, typestore, image_type)
+                for sample in samples:  # keep only the sampled images, decodable
+                    _keep_image(sample, reader.deserialize, image_type)
         except SourceError:
             raise
         except Exception as err:  # rosbags raises ReaderError, struct errors... for damaged bags
