@@ -8,6 +8,7 @@ Sub-commands::
     safernav-convert lerobot REPO_ID [--root DIR] --output OUT [--image-key ...] [--position-field ...]
     safernav-convert merge SHARD... --output OUT
     safernav-convert tiny-model DIR            # a tiny random OneFormer, to try everything offline
+    safernav-convert sim-bag BAG [--robot turtlebot4] [--seconds 120]   # a simulated drive, as a bag
 
 Common conversion options: ``--segmenter`` (default OneFormer ``shi-labs/oneformer_ade20k_swin_large``;
 ``none`` writes placeholder masks, every pixel non-traversable), ``--class-ids 3,13,29``, ``--device``,
@@ -242,6 +243,16 @@ def build_parser() -> argparse.ArgumentParser:
         "tiny-model", help="write a tiny random-init OneFormer (for trying the CLI offline)"
     )
     tiny.add_argument("folder", type=Path)
+
+    sim_bag = sub.add_parser(
+        "sim-bag",
+        help="write a bag of a simulated robot's drive on its preset topics (for trying bags offline)",
+    )
+    sim_bag.add_argument("path", type=Path, help="ROS 2 bag folder (or ROS 1 .bag file with --storage ros1)")
+    sim_bag.add_argument("--robot", choices=sorted(ROBOT_PRESETS), default="turtlebot4")
+    sim_bag.add_argument("--seconds", type=float, default=120.0)
+    sim_bag.add_argument("--storage", choices=["mcap", "sqlite3", "ros1"], default="mcap")
+    sim_bag.add_argument("--seed", type=int, default=0)
     return parser
 
 
@@ -313,6 +324,20 @@ def main(argv: list[str] | None = None) -> int:
         print(
             f"tiny OneFormer written to {build_tiny_oneformer(args.folder)}; use --segmenter oneformer:{args.folder}"
         )
+        return 0
+    if args.command == "sim-bag":
+        from dataset_conversion.synthetic import write_simulated_drive
+
+        if args.path.exists():
+            raise FileExistsError(f"{args.path} exists; choose a new path")
+        path, frames = write_simulated_drive(
+            args.path,
+            args.robot,
+            seconds=args.seconds,
+            ros2_storage=None if args.storage == "ros1" else args.storage,
+            seed=args.seed,
+        )
+        print(f"wrote {frames} frames ({frames / 4:.0f} s at 4 Hz) of a simulated {args.robot} to {path}")
         return 0
     if args.command == "bags" and args.list_topics:
         from dataset_conversion.sources.ros_bags import find_bags, format_topics, list_topics

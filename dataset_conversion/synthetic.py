@@ -4,6 +4,7 @@
 * :func:`write_sacson_bag` - a ROS 1 bag, or a ROS 2 bag (sqlite3 or MCAP), with
   ``sensor_msgs/CompressedImage`` JPEGs (or raw ``sensor_msgs/Image``) and ``nav_msgs/Odometry``,
   written with ``rosbags`` (ROS 1 Noetic / ROS 2 Humble type stores);
+* :func:`write_simulated_drive` - a bag of a simulated robot preset's drive (for the own-robot workflow);
 * :func:`write_lerobot_source` - a LeRobotDataset laid out like the Hub's
   ``lerobot/berkeley_gnm_sac_son`` (``observation.images.image``, ``observation.state`` = x, y, yaw).
 
@@ -199,6 +200,53 @@ def write_sacson_bag(
         for time_ns, _, topic, msg in messages:
             writer.write(connections[topic], time_ns, serialize(msg, msg.__msgtype__))
     return path
+
+
+def write_simulated_drive(
+    path: str | Path,
+    robot: str = "turtlebot4",
+    *,
+    seconds: float = 120.0,
+    ros2_storage: str | None = "mcap",
+    seed: int = 0,
+) -> tuple[Path, int]:
+    """A bag of about ``seconds`` of a simulated robot driving a corridor with boxes (the simulator's
+    planner expert at 0.2 m/s), on the robot preset's topics and at its published resolution: raw
+    ``sensor_msgs/Image`` (or ``CompressedImage`` where the topic ends in ``/compressed``) at 4 Hz and
+    ``nav_msgs/Odometry`` 10 ms after each frame. For trying the own-robot workflow offline; returns
+    (the bag's path, its number of frames)."""
+    from lerobot_safernav.robots import robot_preset
+    from lerobot_safernav.sim.expert import run_expert
+    from lerobot_safernav.sim.layouts import random_layout
+
+    preset = robot_preset(robot)
+    width, height = preset.published_resolution
+    length = seconds * preset.max_v
+    rollout = run_expert(
+        random_layout(seed, obstacles=True, length_range=(length, length), max_turns=1),
+        robot,
+        rng=seed,
+        height=height,
+        width=width,
+        max_steps=int(seconds * 4),
+    )
+    start = 1_700_000_000 * 10**9
+    period = 250_000_000
+    images = [(start + k * period, frame) for k, frame in enumerate(rollout.rgb)]
+    odometry = [
+        (start + k * period + 10_000_000, float(p[0]), float(p[1]), float(yaw))
+        for k, (p, yaw) in enumerate(zip(rollout.positions, rollout.yaws))
+    ]
+    written = write_sacson_bag(
+        path,
+        images,
+        odometry,
+        image_topic=preset.image_topic,
+        odom_topic=preset.odom_topic,
+        raw_images=not preset.image_topic.endswith("/compressed"),
+        ros2_storage=ros2_storage,
+    )
+    return written, len(images)
 
 
 def write_lerobot_source(

@@ -329,3 +329,55 @@ def test_list_topics_gives_type_count_and_rate(bags, tmp_path):
     )
     assert missing.returncode == 2 and missing.stderr.strip().count("\n") == 0
     assert "does not exist" in missing.stderr
+
+
+def test_a_robot_preset_bag_converts_with_its_topics_crop_and_robot_type(tmp_path_factory):
+    """A simulated TurtleBot4 drive (raw 320x200 sensor_msgs/Image on the preset's topics) through the
+    command line with --robot: ViNT's 4:3 centre crop (266x200) resized to 85x64, robot type recorded."""
+    from lerobot_safernav.deploy.recordings import read_bag_recording
+    from lerobot_safernav.image_ops import center_crop_to_aspect, resize_rgb
+    from lerobot_safernav.robots import ROBOT_PRESETS
+
+    tmp = tmp_path_factory.mktemp("preset")
+    model = tiny_oneformer_dir(tmp_path_factory)
+    cli = str(Path(sys.executable).parent / "safernav-convert")
+    env = {**os.environ, "HF_HUB_OFFLINE": "1"}
+    made = subprocess.run(
+        [cli, "sim-bag", str(tmp / "rec"), "--robot", "turtlebot4", "--seconds", "6"],
+        capture_output=True,
+        text=True,
+        env=env,
+    )
+    assert made.returncode == 0, made.stderr
+    convert = [cli, "bags", str(tmp / "rec"), "--robot", "turtlebot4", "-o", str(tmp / "data")]
+    result = subprocess.run(
+        [*convert, "--segmenter", f"oneformer:{model}", "--val-fraction", "0"],
+        capture_output=True,
+        text=True,
+        env=env,
+    )
+    assert result.returncode == 0, result.stderr[-2000:]
+    info = json.loads((tmp / "data" / "meta" / "info.json").read_text())
+    assert info["robot_type"] == "turtlebot4"
+    assert info["features"][schema.POSE_KEY]["info"]["metric_waypoint_spacing"] == pytest.approx(
+        0.05, rel=0.05
+    )
+    preset = ROBOT_PRESETS["turtlebot4"]
+    recording = read_bag_recording(tmp / "rec", preset.image_topic, preset.odom_topic)
+    assert recording.frames[0].shape == (200, 320, 3)
+    frames = read_frames(tmp / "data")
+    expected = resize_rgb(center_crop_to_aspect(recording.frames[0]), (85, 64))
+    assert center_crop_to_aspect(recording.frames[0]).shape == (200, 266, 3)
+    np.testing.assert_array_equal(frames["rgb"][0], expected)
+    # the same bag without --robot looks for HuRoN's topics and says which ones the bag has
+    wrong = subprocess.run(
+        [cli, "bags", str(tmp / "rec"), "-o", str(tmp / "wrong"), "--segmenter", f"oneformer:{model}"],
+        capture_output=True,
+        text=True,
+        env=env,
+    )
+    assert wrong.returncode == 2
+    assert (
+        "topic '/fisheye_image/compressed' not in bag (has ['/camera/color/image_raw', '/odom'])"
+        in wrong.stderr
+    )

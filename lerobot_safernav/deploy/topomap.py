@@ -49,17 +49,19 @@ def save_contact_sheet(path: Path, images: list[np.ndarray], labels: list[str], 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    cols = min(6, len(images))
+    small = len(images) <= 24  # a long map gets smaller thumbnails, 12 a row, so the sheet stays readable
+    cols = min(6 if small else 12, len(images))
+    thumb = 2.2 if small else 1.2
     rows = math.ceil(len(images) / cols)
     aspect = images[0].shape[0] / images[0].shape[1]
     fig, axes = plt.subplots(
-        rows, cols, figsize=(2.2 * cols, (2.2 * aspect + 0.35) * rows + 0.5), squeeze=False
+        rows, cols, figsize=(thumb * cols, (thumb * aspect + 0.35) * rows + 0.5), squeeze=False
     )
     for ax in axes.flat:
         ax.axis("off")
     for ax, img, label in zip(axes.flat, images, labels):
         ax.imshow(img)
-        ax.set_title(label, fontsize=8)
+        ax.set_title(label, fontsize=8 if small else 6)
     fig.suptitle(title, fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
