@@ -1,13 +1,14 @@
 """SAFER-Nav (segmentation-aware fine-tuning of ViNT) as a LeRobot 0.6.1 policy plugin.
 
-Importing the package registers the ``safernav`` and ``vint`` policy types and the custom processor
+Importing the package registers the ``safernav``, ``vint`` and ``nomad`` policy types and the custom processor
 steps, so that ``lerobot-train --policy.type=safernav`` and ``from_pretrained`` work in a fresh process.
 """
 
 from lerobot_safernav import processor_navigation  # noqa: F401  (registers the processor step)
+from lerobot_safernav.configuration_nomad import NoMaDConfig
 from lerobot_safernav.configuration_safernav import SaferNavConfig
 from lerobot_safernav.configuration_vint import ViNTConfig
 from lerobot_safernav.sim import env_config  # noqa: F401  (registers --env.type=safernav_corridor; no simulator import)
 
-__all__ = ["SaferNavConfig", "ViNTConfig"]
+__all__ = ["NoMaDConfig", "SaferNavConfig", "ViNTConfig"]
 __version__ = "0.1.0"

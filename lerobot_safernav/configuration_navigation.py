@@ -144,17 +144,7 @@ class ViNTArchitectureMixin:
         return CosineAnnealingWithWarmupSchedulerConfig(num_warmup_steps=self.scheduler_warmup_steps)
 
     def validate_vint_features(self) -> None:
-        not_identity = {
-            k: str(v)
-            for k, v in self.normalization_mapping.items()
-            if NormalizationMode(v) is not NormalizationMode.IDENTITY
-        }
-        if not_identity:
-            raise ValueError(
-                f"normalization_mapping {not_identity} is not supported: RGB gets ImageNet's mean/std in the observation "
-                "step, masks must stay binary and waypoints are scaled by metric_waypoint_spacing inside the policy; "
-                "leave every entry IDENTITY"
-            )
+        self.validate_normalization()
         if schema.IMAGE_KEY not in self.input_features:
             raise ValueError(
                 f"{type(self).__name__} needs input feature '{schema.IMAGE_KEY}' (got {sorted(self.input_features)}); "
@@ -166,4 +156,17 @@ class ViNTArchitectureMixin:
             raise ValueError(
                 f"{type(self).__name__} needs output feature '{schema.ACTION_KEY}' of shape {expected}, "
                 f"got {None if action is None else tuple(action.shape)}"
+            )
+
+    def validate_normalization(self) -> None:
+        not_identity = {
+            k: str(v)
+            for k, v in self.normalization_mapping.items()
+            if NormalizationMode(v) is not NormalizationMode.IDENTITY
+        }
+        if not_identity:
+            raise ValueError(
+                f"normalization_mapping {not_identity} is not supported: RGB gets ImageNet's mean/std in the observation "
+                "step, masks must stay binary and waypoints are scaled by metric_waypoint_spacing inside the policy; "
+                "leave every entry IDENTITY"
             )

@@ -267,6 +267,17 @@ class EfficientNetB0(nn.Module):
                 module.momentum = momentum
         return self
 
+    def use_group_norm(self, features_per_group: int = 16) -> EfficientNetB0:
+        """Replace every BatchNorm by ``GroupNorm(num_features // features_per_group, num_features)``, as
+        NoMaD's ``replace_bn_with_gn`` does (batch statistics do not suit its EMA and diffusion
+        training). The modules keep their names, so NoMaD's ``weight``/``bias`` tensors load 1:1."""
+        for parent in list(self.modules()):
+            for name, child in list(parent.named_children()):
+                if isinstance(child, nn.BatchNorm2d):
+                    groups = child.num_features // features_per_group
+                    setattr(parent, name, nn.GroupNorm(groups, child.num_features))
+        return self
+
     def use_channels_last(self, enabled: bool = True) -> EfficientNetB0:
         """Feed the convolutions channels-last (NHWC) inputs, so every activation is NHWC: oneDNN (CPU)
         and cuDNN (GPU) run them faster (``bench/bench_train.py``: forward+backward 1.5x here), and the

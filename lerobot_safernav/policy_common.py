@@ -112,9 +112,39 @@ def batch_seeded_randomness(batch: dict[str, Tensor]):
 
 
 def action_chunk(batch: dict[str, Tensor], horizon: int) -> Tensor:
-    """The batch's ``action`` ((B, 20) or (B, 1, 20)) as (B, H, 4) metric waypoints."""
+    """The batch's ``action`` as (B, H, 4) metric waypoints: (B, 20) or (B, 1, 20) holds the schema's 5
+    waypoints; (B, K, 20), the actions of frames t, t+5, ..., are chained to more
+    (:func:`chained_waypoints`)."""
     action = batch[schema.ACTION_KEY]
-    return action.reshape(action.shape[0], horizon, 4)
+    if action.dim() == 3 and action.shape[1] > 1:
+        return chained_waypoints(action, horizon)
+    return action.reshape(action.shape[0], horizon, schema.WAYPOINT_DIM)
+
+
+def chained_waypoints(actions: Tensor, horizon: int) -> Tensor:
+    """(B, K, 5*4) waypoint labels of frames t, t+5, t+10, ... (each in its own frame's robot frame)
+    -> the first ``horizon`` waypoints after t in t's robot frame, (B, horizon, 4).
+
+    Exact: the pose of t+5k in t's frame is the last waypoint chained so far, and each block is rotated
+    and shifted by it (SE(2) composition), which is what ViNT's ``_compute_actions`` computes for a
+    longer horizon from the poses. Frames past an episode's end hold the last pose (the schema pads so)."""
+    batch, blocks = actions.shape[:2]
+    steps = actions.reshape(batch, blocks, schema.HORIZON, schema.WAYPOINT_DIM)
+    chained = [steps[:, 0]]
+    for k in range(1, blocks):
+        origin = chained[-1][:, -1]  # pose of frame t+5k in t's frame: x, y, cos, sin
+        x0, y0, c0, s0 = (origin[:, i : i + 1] for i in range(4))
+        block = steps[:, k]
+        x, y, c, s = block[..., 0], block[..., 1], block[..., 2], block[..., 3]
+        chained.append(
+            torch.stack(
+                [x0 + c0 * x - s0 * y, y0 + s0 * x + c0 * y, c0 * c - s0 * s, s0 * c + c0 * s], dim=-1
+            )
+        )
+    waypoints = torch.cat(chained, dim=1)
+    if waypoints.shape[1] < horizon:
+        raise ValueError(f"{blocks} action blocks give {waypoints.shape[1]} waypoints, fewer than {horizon}")
+    return waypoints[:, :horizon]
 
 
 def masked_mean(values: Tensor, mask: Tensor) -> Tensor:

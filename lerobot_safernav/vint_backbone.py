@@ -90,21 +90,47 @@ class ViNTDecoder(nn.Module):
         return x
 
 
-class ViNTBackbone(nn.Module):
-    """Observation encoder psi, goal-fusion encoder phi and transformer f with its MLP to z (§4.2)."""
+class FrameGoalEncoders(nn.Module):
+    """ViNT's two EfficientNet-B0 encoders and their projections to ``dim``: psi, one token per frame,
+    and phi, one token per (current frame, goal) pair fused on channels. Shared by ViNT's backbone and
+    NoMaD's vision encoder (which swaps the BatchNorms for GroupNorms), with the checkpoints' names."""
 
-    def __init__(self, config):
+    def __init__(self, config, dim: int, *, group_norm: bool = False):
         super().__init__()
-        dim = config.obs_encoding_size
         self.context_size = config.context_size
         self.obs_encoder = EfficientNetB0(in_channels=3, dropout_rate=config.encoder_dropout)
         self.goal_encoder = EfficientNetB0(in_channels=6, dropout_rate=config.encoder_dropout)
         for encoder in (self.obs_encoder, self.goal_encoder):
-            encoder.set_batch_norm_momentum(config.batch_norm_momentum).use_channels_last(
-                config.channels_last
-            )
+            if group_norm:
+                encoder.use_group_norm()
+            else:
+                encoder.set_batch_norm_momentum(config.batch_norm_momentum)
+            encoder.use_channels_last(config.channels_last)
         self.compress_obs_enc = nn.Linear(EFFICIENTNET_FEATURES, dim)
         self.compress_goal_enc = nn.Linear(EFFICIENTNET_FEATURES, dim)
+
+    def encode_frames(self, frames: Tensor) -> Tensor:
+        """psi: (N, 3, H, W) normalized frames -> (N, d) observation tokens."""
+        return self.compress_obs_enc(self.obs_encoder.pooled_features(frames))
+
+    def encode_goals(self, current: Tensor, goal: Tensor) -> Tensor:
+        """phi: early fusion of the current frame and the goal stacked on channels -> (N, d)."""
+        return self.compress_goal_enc(self.goal_encoder.pooled_features(torch.cat([current, goal], dim=1)))
+
+    def context_tokens(self, context: Tensor, goal: Tensor) -> tuple[Tensor, Tensor]:
+        """(B, P+1, 3, H, W) context (oldest first) and (B, 3, H, W) goal -> observation tokens
+        (B, P+1, d) and goal tokens (B, d)."""
+        batch, frames = context.shape[:2]
+        obs_tokens = self.encode_frames(context.flatten(0, 1)).reshape(batch, frames, -1)
+        return obs_tokens, self.encode_goals(context[:, -1], goal)
+
+
+class ViNTBackbone(FrameGoalEncoders):
+    """Observation encoder psi, goal-fusion encoder phi and transformer f with its MLP to z (§4.2)."""
+
+    def __init__(self, config):
+        dim = config.obs_encoding_size
+        super().__init__(config, dim)
         self.decoder = ViNTDecoder(
             dim=dim,
             seq_len=config.context_size + 2,
@@ -119,23 +145,13 @@ class ViNTBackbone(nn.Module):
     def latent_dim(self) -> int:
         return self.decoder.output_layers[-1].out_features
 
-    def encode_frames(self, frames: Tensor) -> Tensor:
-        """psi: (N, 3, H, W) normalized frames -> (N, d) observation tokens."""
-        return self.compress_obs_enc(self.obs_encoder.pooled_features(frames))
-
-    def encode_goals(self, current: Tensor, goal: Tensor) -> Tensor:
-        """phi: early fusion of the current frame and the goal stacked on channels -> (N, d)."""
-        return self.compress_goal_enc(self.goal_encoder.pooled_features(torch.cat([current, goal], dim=1)))
-
     def decode(self, obs_tokens: Tensor, goal_tokens: Tensor) -> Tensor:
         """f + MLP: (B, P+1, d) observation tokens (oldest first) and (B, d) goal tokens -> z (B, 32)."""
         return self.decoder(torch.cat([obs_tokens, goal_tokens[:, None]], dim=1))
 
     def forward(self, context: Tensor, goal: Tensor) -> Tensor:
         """(B, P+1, 3, H, W) context (oldest first) and (B, 3, H, W) goal -> z (B, 32)."""
-        batch, frames = context.shape[:2]
-        obs_tokens = self.encode_frames(context.flatten(0, 1)).reshape(batch, frames, -1)
-        return self.decode(obs_tokens, self.encode_goals(context[:, -1], goal))
+        return self.decode(*self.context_tokens(context, goal))
 
 
 def waypoints_from_head(raw: Tensor, horizon: int) -> Tensor:

@@ -148,19 +148,20 @@ def start_vint_from_checkpoint(model, config) -> None:
 
 
 def write_policy_folder(source: str, out_dir: Path, policy_type: str, **config_overrides) -> Path:
-    """Build a ``vint`` or ``safernav`` policy from ``source`` and save it (weights, config, processors)
-    as a LeRobot ``pretrained_model`` folder."""
+    """Build a ``vint``, ``safernav`` or ``nomad`` policy from ``source`` and save it (weights, config,
+    processors) as a LeRobot ``pretrained_model`` folder."""
     from lerobot.policies.factory import get_policy_class
 
     from lerobot_safernav.schema import policy_features
 
     inputs, outputs = policy_features()  # a policy that reads no masks drops them (validate_features)
     config_class = get_policy_class(policy_type).config_class
+    checkpoint_field = "nomad_checkpoint" if policy_type == "nomad" else "vint_checkpoint"
     config = config_class(
         input_features=inputs,
         output_features=outputs,
-        vint_checkpoint=source,
         device="cpu",
+        **{checkpoint_field: source},
         **config_overrides,
     )
     policy = get_policy_class(policy_type)(config)
@@ -190,16 +191,19 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(
         prog="safernav-import-vint",
         description="Import ViNT weights (vint.pth from a TRUSTED source, its .safetensors, or a vint "
-        "checkpoint) into a LeRobot-loadable policy folder, or convert vint.pth to safetensors once.",
+        "checkpoint) into a LeRobot-loadable policy folder, or convert vint.pth to safetensors once; "
+        "--as nomad imports NoMaD's nomad.pth (a plain state_dict) the same way.",
     )
     parser.add_argument("source", help="vint.pth, a .safetensors file, a vint policy folder or Hub repo id")
     parser.add_argument("out", type=Path, help="output folder (or .safetensors file with --as safetensors)")
-    parser.add_argument("--as", dest="kind", choices=["vint", "safernav", "safetensors"], default="vint")
+    parser.add_argument(
+        "--as", dest="kind", choices=["vint", "safernav", "nomad", "safetensors"], default="vint"
+    )
     parser.add_argument(
         "--mha-num-attention-heads",
         type=int,
         default=4,
-        help="cannot be read from the tensors (vint.yaml: 4)",
+        help="cannot be read from the tensors (vint.yaml and nomad.yaml: 4)",
     )
     parser.add_argument(
         "--metric-waypoint-spacing", type=float, default=None, help="metres per step of your data"

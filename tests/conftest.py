@@ -24,10 +24,10 @@ def safernav_policy():
     return SaferNavPolicy(make_safernav_config())
 
 
-def _small_sim_dataset(tmp_path_factory, storage: str):
+def _small_sim_dataset(tmp_path_factory, storage: str, height: int = 64, width: int = 85):
     from lerobot_safernav.sim.datagen import generate_dataset
 
-    root = tmp_path_factory.mktemp(f"sim_data_{storage}") / "dataset"
+    root = tmp_path_factory.mktemp(f"sim_data_{storage}_{height}") / "dataset"
     generate_dataset(
         root,
         "local/safernav_test",
@@ -37,6 +37,8 @@ def _small_sim_dataset(tmp_path_factory, storage: str):
         layout_kwargs={"length_range": (5.0, 6.0)},
         storage=storage,
         progress=False,
+        height=height,
+        width=width,
     )
     return root
 
@@ -45,6 +47,12 @@ def _small_sim_dataset(tmp_path_factory, storage: str):
 def sim_dataset(tmp_path_factory):
     """A small simulated SAFER-Nav dataset (3 expert episodes with obstacles), made once per run."""
     return _small_sim_dataset(tmp_path_factory, "image")
+
+
+@pytest.fixture(scope="session")
+def sim_dataset_96(tmp_path_factory):
+    """The same episodes at 96x128, large enough for NoMaD's 96x96 input."""
+    return _small_sim_dataset(tmp_path_factory, "image", 96, 128)
 
 
 @pytest.fixture(scope="session")

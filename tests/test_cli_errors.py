@@ -181,7 +181,13 @@ def test_every_console_script_is_wrapped():
     from importlib.metadata import entry_points
 
     scripts = {e.name: e for e in entry_points(group="console_scripts") if e.name.startswith("safernav-")}
-    assert sorted(scripts) == ["safernav-convert", "safernav-import-vint", "safernav-replay", "safernav-sim"]
+    assert sorted(scripts) == [
+        "safernav-convert",
+        "safernav-import-vint",
+        "safernav-replay",
+        "safernav-sim",
+        "safernav-topomap",
+    ]
     for entry in scripts.values():
         main = entry.load()
         assert main.__wrapped__ is not None, entry.name  # decorated with cli_errors.cli_main

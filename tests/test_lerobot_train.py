@@ -101,6 +101,59 @@ def test_a_video_dataset_trains_like_the_png_one(tmp_path, vint_checkpoint, sim_
     np.testing.assert_allclose(video_losses, png_losses, rtol=1e-2)
 
 
+def test_nomad_trains_and_reloads_in_a_fresh_process_with_identical_samples(tmp_path, sim_dataset_96):
+    """NoMaD through stock lerobot-train (its EMA updated by LeRobot's policy.update hook), then loaded
+    by two fresh processes: with the same noise seed they sample the same trajectories."""
+    checkpoint, log = train(tmp_path, "nomad", "nomad", sim_dataset_96, "--policy.scheduler_warmup_steps=1")
+    assert len(logged(log, "loss_diffusion")) == 2 and len(logged(log, "goal_masked_fraction")) == 2
+    weights = load_file(str(checkpoint / "model.safetensors"))
+    assert int(weights["ema_updates"]) == 2
+    # two updates copy the weights (NoMaD's EMA decay is 0 for them)
+    key = "noise_pred_net.final_conv.1.weight"
+    assert torch.equal(weights[f"ema.{key}"], weights[f"model.{key}"])
+    script = textwrap.dedent(f"""
+        import sys, torch
+        from lerobot_safernav.check_checkpoint import load_policy
+        policy, pre, post = load_policy({str(checkpoint)!r})
+        g = torch.Generator().manual_seed(0)
+        torch.manual_seed(7)
+        actions = []
+        for step in range(2):
+            obs = {{"observation.image": torch.rand(3, 96, 128, generator=g),
+                   "observation.goal_image": torch.rand(3, 96, 128, generator=g)}}
+            actions.append(post(policy.select_action(pre(obs))))
+        torch.save(torch.stack(actions), sys.argv[1])
+    """)
+    (tmp_path / "load.py").write_text(script)
+    first, second = tmp_path / "a.pt", tmp_path / "b.pt"
+    run([sys.executable, str(tmp_path / "load.py"), str(first)], cwd=tmp_path)
+    run([sys.executable, str(tmp_path / "load.py"), str(second)], cwd=tmp_path)
+    a, b = torch.load(first), torch.load(second)
+    assert a.shape == (2, 1, 32) and torch.equal(a, b)
+
+
+def test_nomad_refuses_a_dataset_too_small_for_its_input(tmp_path, sim_dataset):
+    result = subprocess.run(
+        [
+            str(BIN / "lerobot-train"),
+            "--policy.type=nomad",
+            "--dataset.repo_id=local/safernav_test",
+            f"--dataset.root={sim_dataset}",
+            "--steps=1",
+            "--policy.device=cpu",
+            SPACING,
+            f"--output_dir={tmp_path / 'out'}",
+        ],
+        cwd=tmp_path,
+        env=ENV,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert result.returncode != 0
+    assert "stores 85x64 frames, smaller than NoMaD's 96x96 input" in result.stdout + result.stderr
+
+
 def test_safernav_fine_tunes_from_vint_with_frozen_backbone_and_falling_loss(
     vint_checkpoint, safernav_from_vint
 ):

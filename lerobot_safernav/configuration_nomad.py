@@ -1,0 +1,117 @@
+"""Configuration of the ``nomad`` baseline policy: NoMaD as released (Sridhar et al., ICRA 2024).
+
+NoMaD shares ViNT's two EfficientNet-B0 encoders (with GroupNorm instead of BatchNorm), its goal
+sampling and data path (``ViNTArchitectureMixin``), and replaces ViNT's MLP and linear heads by a
+goal-masking transformer with a mean pool, a distance MLP and a 1-D conditional U-Net that predicts
+the noise of a DDPM over normalized waypoint steps. Every default is ``train/config/nomad.yaml``'s
+(or ``data_config.yaml``'s for the action statistics).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from lerobot.configs import PreTrainedConfig
+
+from lerobot_safernav import schema
+from lerobot_safernav.configuration_navigation import ViNTArchitectureMixin
+
+
+@PreTrainedConfig.register_subclass("nomad")
+@dataclass
+class NoMaDConfig(ViNTArchitectureMixin, PreTrainedConfig):
+    """NoMaD: context 3, 256-d tokens, 4 layers x 4 heads, 8 waypoints of (x, y), 10 DDPM steps."""
+
+    # Overrides of the shared ViNT settings (nomad.yaml).
+    context_size: int = 3
+    """P: 4 RGB frames o_{t-3:t} (nomad.yaml context_size: 3)."""
+    image_width: int = 96
+    """NoMaD reads 96x96 frames (nomad.yaml image_size: [96, 96])."""
+    image_height: int = 96
+    len_traj_pred: int = 8
+    """8 waypoints of (x, y); no heading is learned (learn_angle: False). ``select_action`` returns
+    (x, y, cos, sin) per waypoint with the heading of the step towards it, like the other policies."""
+    obs_encoding_size: int = 256
+    """Token size of the encoders and of the U-Net's condition (encoding_size: 256)."""
+    min_action_distance: int = 3
+    """The diffusion loss applies to goals 3 < offset < 20 steps ahead (action.min_dist_cat: 3)."""
+    max_action_distance: int = 20
+    """(action.max_dist_cat: 20)."""
+    optimizer_lr: float = 1e-4
+    """AdamW learning rate (nomad.yaml lr: 1e-4)."""
+    optimizer_weight_decay: float = 0.01
+    """PyTorch's AdamW default, which NoMaD's train.py keeps."""
+    optimizer_betas: list[float] = field(default_factory=lambda: [0.9, 0.999])
+    optimizer_grad_clip_norm: float = 10.0
+    """NoMaD trains unclipped (clipping: False); a loose bound against spikes."""
+    scheduler_warmup_steps: int = 500
+    """Linear warm-up then cosine decay (nomad.yaml: 4 warm-up epochs of 100); set it to 4 percent of
+    ``--steps`` to mirror that."""
+
+    # NoMaD's own settings.
+    goal_mask_prob: float = 0.5
+    """Probability that a training sample's goal token is masked (goal-free exploration) (goal_mask_prob)."""
+    alpha: float = 1e-4
+    """loss = alpha * distance loss + (1 - alpha) * diffusion loss (nomad.yaml alpha: 1e-4)."""
+    down_dims: list[int] = field(default_factory=lambda: [64, 128, 256])
+    """Channels of the conditional U-Net's levels (down_dims)."""
+    diffusion_step_embed_dim: int = 256
+    """Sinusoidal timestep embedding width (diffusion_policy's ConditionalUnet1D default)."""
+    kernel_size: int = 3
+    """U-Net convolution kernel (ConditionalUnet1D default)."""
+    n_groups: int = 8
+    """GroupNorm groups in the U-Net blocks (ConditionalUnet1D default)."""
+    use_film_scale_modulation: bool = False
+    """FiLM with a scale as well as a bias (cond_predict_scale: False)."""
+    num_diffusion_iters: int = 10
+    """DDPM steps, in training and at inference (num_diffusion_iters: 10)."""
+    beta_schedule: str = "squaredcos_cap_v2"
+    """diffusers DDPMScheduler schedule, as NoMaD builds it."""
+    clip_sample: bool = True
+    """Clip the denoised sample to [-1, 1] at each step, as NoMaD's scheduler does."""
+    action_stats_min: list[float] = field(default_factory=lambda: [-2.5, -4.0])
+    """Per-step (dx, dy) minimum, in network units, mapped to -1 (data_config.yaml action_stats)."""
+    action_stats_max: list[float] = field(default_factory=lambda: [5.0, 4.0])
+    """Per-step (dx, dy) maximum, mapped to +1."""
+    num_samples: int = 8
+    """Trajectories sampled per decision at deployment; the first is followed (navigate.py --num-samples 8)."""
+    ema_power: float = 0.75
+    """EMA of the weights (diffusers EMAModel(power=0.75), as NoMaD's training); the EMA copy is what
+    is saved and evaluated. Set ``use_ema=false`` to save the raw weights."""
+    use_ema: bool = True
+    """Keep the EMA copy (``NoMaDPolicy.update`` after each optimizer step)."""
+
+    nomad_checkpoint: str | None = None
+    """Initialize from the released ``nomad.pth`` (a raw state_dict), its safetensors conversion, or a
+    ``nomad`` checkpoint folder / Hub repo id; strict: every tensor mapped or skipped by name."""
+    push_to_hub: bool = False
+    """Upload the final checkpoint (needs ``--policy.repo_id``)."""
+
+    @property
+    def vint_checkpoint(self) -> str | None:
+        """NoMaD starts from ``nomad_checkpoint``; the shared constructor asks this name."""
+        return self.nomad_checkpoint
+
+    @property
+    def action_delta_indices(self) -> list[int]:
+        """The dataset's ``action`` holds 5 waypoints per frame; 8 are chained from frames t, t+5
+        (``policy_common.chained_waypoints``)."""
+        return list(range(0, self.len_traj_pred, schema.HORIZON))
+
+    def validate_features(self) -> None:
+        self.validate_normalization()
+        if schema.IMAGE_KEY not in self.input_features:
+            raise ValueError(
+                f"NoMaDConfig needs input feature '{schema.IMAGE_KEY}' (got {sorted(self.input_features)}); "
+                "datasets must follow lerobot_safernav.schema"
+            )
+        # The dataset's labels are 5-waypoint actions (chained to 8 in the policy), so the shared
+        # check of the output size is made against the schema's horizon.
+        action = self.output_features.get(schema.ACTION_KEY)
+        expected = (schema.HORIZON * schema.WAYPOINT_DIM,)
+        if action is None or tuple(action.shape) != expected:
+            raise ValueError(
+                f"NoMaDConfig needs output feature '{schema.ACTION_KEY}' of shape {expected} (the schema's "
+                f"5 waypoints), got {None if action is None else tuple(action.shape)}"
+            )
+        self.input_features.pop(schema.MASK_KEY, None)  # NoMaD reads no masks
