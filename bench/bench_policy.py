@@ -5,7 +5,7 @@
 Prints: training throughput (samples/s, forward + backward + AdamW step on in-memory batches) of
 SAFER-Nav with the frozen backbone (the paper's setting) against a fully trainable one; data loading
 throughput of LeRobot's 26-frame goal window against a 6-frame context-only window; select_action
-latency (ms) of safernav against vint.
+latency (ms) of safernav, vint and nomad (8 trajectories x 10 DDPM steps at 96x96, as NoMaD deploys).
 """
 
 from __future__ import annotations
@@ -23,8 +23,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from timing import median_seconds  # noqa: E402  (bench/ is the script's folder)
 
 from lerobot_safernav import schema  # noqa: E402
+from lerobot_safernav.configuration_nomad import NoMaDConfig  # noqa: E402
 from lerobot_safernav.configuration_safernav import SaferNavConfig  # noqa: E402
 from lerobot_safernav.configuration_vint import ViNTConfig  # noqa: E402
+from lerobot_safernav.modeling_nomad import NoMaDPolicy  # noqa: E402
 from lerobot_safernav.modeling_safernav import SaferNavPolicy  # noqa: E402
 from lerobot_safernav.modeling_vint import ViNTPolicy  # noqa: E402
 
@@ -56,13 +58,13 @@ def training_step_seconds(policy, batch, repeats: int) -> float:
     return median_seconds(step, repeats)
 
 
-def select_action_ms(policy, repeats: int) -> float:
+def select_action_ms(policy, repeats: int, size: tuple[int, int] = (H, W)) -> float:
     policy.eval()
     policy.reset()
     obs = {
-        schema.IMAGE_KEY: torch.randn(1, 3, H, W),
-        schema.MASK_KEY: torch.ones(1, 1, H, W),
-        schema.GOAL_IMAGE_KEY: torch.randn(1, 3, H, W),
+        schema.IMAGE_KEY: torch.randn(1, 3, *size),
+        schema.MASK_KEY: torch.ones(1, 1, *size),
+        schema.GOAL_IMAGE_KEY: torch.randn(1, 3, *size),
     }
     return 1000 * median_seconds(lambda: policy.select_action(obs), repeats, warmup=2)
 
@@ -90,12 +92,27 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     inputs, outputs = schema.policy_features()
     torch.manual_seed(0)
-    frozen = SaferNavPolicy(SaferNavConfig(device="cpu", input_features=inputs, output_features=outputs))
+    # random weights are fine for timing (the refusal guards training runs)
+    frozen = SaferNavPolicy(
+        SaferNavConfig(
+            device="cpu", input_features=inputs, output_features=outputs, allow_random_backbone=True
+        )
+    )
     trainable = SaferNavPolicy(
-        SaferNavConfig(device="cpu", input_features=inputs, output_features=outputs, freeze_backbone=False)
+        SaferNavConfig(
+            device="cpu",
+            input_features=inputs,
+            output_features=outputs,
+            freeze_backbone=False,
+            cpu_threads=args.threads,
+        )
     )
     vint_inputs, _ = schema.policy_features(with_mask=False)
-    vint = ViNTPolicy(ViNTConfig(device="cpu", input_features=vint_inputs, output_features=outputs))
+    vint = ViNTPolicy(
+        ViNTConfig(
+            device="cpu", input_features=vint_inputs, output_features=outputs, cpu_threads=args.threads
+        )
+    )
     batch = synthetic_batch(args.batch)
 
     total = sum(p.numel() for p in frozen.parameters())
@@ -113,9 +130,18 @@ def main() -> None:
     )
     print(f"  ratio frozen / trainable throughput: {t_full / t_frozen:.2f}x")
 
+    nomad_inputs, _ = schema.policy_features(96, 96, with_mask=False)
+    nomad = NoMaDPolicy(
+        NoMaDConfig(
+            device="cpu", input_features=nomad_inputs, output_features=outputs, cpu_threads=args.threads
+        )
+    )
     ms_safernav, ms_vint = select_action_ms(frozen, 10), select_action_ms(vint, 10)
+    ms_nomad = select_action_ms(nomad, 10, size=(96, 96))
     print(
-        f"select_action latency: safernav {ms_safernav:.1f} ms, vint {ms_vint:.1f} ms, ratio {ms_safernav / ms_vint:.2f}x"
+        f"select_action latency (batch 1): safernav {ms_safernav:.1f} ms, vint {ms_vint:.1f} ms, nomad "
+        f"{ms_nomad:.1f} ms ({nomad.config.num_samples} samples x {nomad.config.num_diffusion_iters} DDPM steps, "
+        f"96x96); safernav / vint {ms_safernav / ms_vint:.2f}x, nomad / vint {ms_nomad / ms_vint:.2f}x"
     )
 
     from lerobot_safernav.sim.datagen import generate_dataset
