@@ -151,6 +151,11 @@ class NavigationPolicy(ModelCardMixin, PreTrainedPolicy):
         (None after a reset); pure, the caller keeps the state. None: no blending."""
         return None
 
+    def inference_model(self) -> nn.Module:
+        """The network deployment runs (``deploy.Navigator``): the trained one, unless a policy keeps
+        another copy for inference (``nomad``: its EMA)."""
+        return self.model
+
     # ----- LeRobot plumbing -----
     def get_optim_params(self):
         return [p for p in self.parameters() if p.requires_grad]

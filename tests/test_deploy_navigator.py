@@ -261,3 +261,24 @@ def test_inputs_that_cannot_be_right_are_refused(vint, topomap):
         NavigatorConfig(max_mask_age_frames=-1)
     with pytest.raises(TypeError, match="expected a navigation policy"):
         Navigator(object(), topomap)
+
+
+def test_nomad_runs_in_the_navigator_on_its_ema_copy(topomap):
+    """NoMaD in the deployment loop: its EMA weights, the diffusion head sampled once per step for all
+    candidate nodes in one batch, the PD command from the followed candidate's first trajectory."""
+    from lerobot_safernav.deploy.navigator import policy_model
+
+    nomad = random_policy("nomad", seed=2)
+    assert policy_model(nomad) is nomad.ema
+    config = NavigatorConfig(**FAR_GOAL)
+    runs = []
+    for _ in range(2):
+        torch.manual_seed(0)
+        navigator = Navigator(nomad, topomap, config=config)
+        commands = [navigator.step(img, 0.25 * i) for i, img in enumerate(frames(4, seed=6))]
+        runs.append(commands)
+    for first, second in zip(*runs):
+        assert first.stepped and not first.stopped
+        assert first.chunk.shape == (8, 4) and np.isfinite(first.chunk).all()
+        assert (first.v, first.w) == pd_controller(first.waypoint, dt=0.25, max_v=0.2, max_w=0.8)
+        np.testing.assert_array_equal(first.chunk, second.chunk)  # the same noise seed, the same samples

@@ -233,10 +233,12 @@ def decisions_per_context_frame(decision_rate_hz: float, context_fps: float) -> 
 def policy_model(policy) -> torch.nn.Module:
     from lerobot_safernav.modeling_navigation import NavigationModel
 
-    model = getattr(policy, "model", None)
+    # a policy may run another copy than the one it trains (nomad: the EMA weights)
+    inference_model = getattr(policy, "inference_model", None)
+    model = inference_model() if callable(inference_model) else getattr(policy, "model", None)
     if not isinstance(model, NavigationModel):
         raise TypeError(
-            f"expected a navigation policy (safernav, vint) whose model implements NavigationModel, "
+            f"expected a navigation policy (safernav, vint, nomad) whose model implements NavigationModel, "
             f"got {type(policy).__name__}"
         )
     return model

@@ -24,6 +24,8 @@ def calibrate_batchnorm(model: nn.Module, batch: int = 4, seed: int = 0) -> nn.M
     """Set the BatchNorm running statistics of a ``SaferNavModel`` / ``ViNTModel`` from one forward
     pass on random inputs (normalized-image-like RGB, random binary masks); returns it in eval mode."""
     norms = [m for m in model.modules() if isinstance(m, nn.modules.batchnorm._BatchNorm)]
+    if not norms:  # e.g. nomad (GroupNorm): nothing to calibrate
+        return model.eval()
     momenta = [m.momentum for m in norms]
     for m in norms:
         m.reset_running_stats()
