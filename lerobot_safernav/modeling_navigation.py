@@ -42,6 +42,7 @@ class NavigationOutput:
     seg_action: Tensor | None = None  # (B, H, 4) a second, blended action path (SAFER-Nav's seg-only branch)
     z: Tensor | None = None  # (B, d_z) the latent the heads read
     seg_tokens: Tensor | None = None  # (B, T*G, d) refined segmentation tokens (SAFER-Nav)
+    samples: Tensor | None = None  # (B, S, H, 4) sampled trajectories, ``action`` the first (NoMaD)
 
 
 @runtime_checkable

@@ -193,8 +193,13 @@ class NoMaDModel(nn.Module):
         return unnormalize_steps(sample, self.action_min, self.action_max)
 
     def heads(self, z: Tensor, seg_tokens: Tensor | None = None) -> NavigationOutput:
+        """Distance and ``num_samples`` trajectories per condition, in one denoising batch; the action
+        is the first sample (navigate.py follows ``naction[0]``; NoMaD + CARE chooses among them)."""
+        samples = self.config.num_samples
+        steps = self.sample_steps(z.repeat_interleave(samples, dim=0))
+        trajectories = waypoints_from_steps(steps).reshape(z.shape[0], samples, self.horizon, 4)
         return NavigationOutput(
-            distance=self.dist_pred_net(z), action=waypoints_from_steps(self.sample_steps(z)), z=z
+            distance=self.dist_pred_net(z), action=trajectories[:, 0], z=z, samples=trajectories
         )
 
     def forward(self, context: Tensor, goal: Tensor, masks: Tensor | None = None) -> NavigationOutput:
@@ -311,10 +316,7 @@ class NoMaDPolicy(NavigationPolicy):
         model = self.inference_model()
         self.history.push(batch[schema.IMAGE_KEY])
         context = self.history.stacked()[0]
-        cond = model.decode(*model.vision_encoder.context_tokens(context, batch[schema.GOAL_IMAGE_KEY]))
-        self.last_distance = model.dist_pred_net(cond)[:, 0]
-        samples = self.config.num_samples
-        steps = model.sample_steps(cond.repeat_interleave(samples, dim=0))
-        waypoints = metric_waypoints(waypoints_from_steps(steps), self.config.metric_waypoint_spacing)
-        self.last_samples = waypoints.reshape(cond.shape[0], samples, *waypoints.shape[1:])
+        out = model(context, batch[schema.GOAL_IMAGE_KEY])
+        self.last_distance = out.distance[:, 0]
+        self.last_samples = metric_waypoints(out.samples, self.config.metric_waypoint_spacing)
         return self.last_samples[:, 0]

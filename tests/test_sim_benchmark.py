@@ -181,3 +181,31 @@ def test_cli_benchmark_writes_tables_json_and_readable_plots(tmp_path, capsys):
 def test_every_method_has_a_distinct_plot_style():
     styles = [(m.color, m.marker) for m in METHODS.values()]
     assert len(set(styles)) == len(styles) and len({m.color for m in METHODS.values()}) == len(METHODS)
+
+
+def test_cli_benchmark_has_the_nomad_rows(tmp_path, capsys):
+    """``--nomad CKPT`` adds NoMaD and NoMaD + CARE to every table (a random network: rows, not results)."""
+    from lerobot_safernav.deploy.random_policy import random_policy
+    from lerobot_safernav.sim.cli import main
+
+    random_policy("nomad", seed=0, metric_waypoint_spacing=0.05).save_pretrained(tmp_path / "nomad")
+    out = tmp_path / "bench"
+    args = ["benchmark", "--out", str(out), "--nomad", str(tmp_path / "nomad"), "--robots", "robomaster"]
+    args += [
+        "--envs",
+        "te",
+        "--trials",
+        "1",
+        "--dynamic",
+        "none",
+        "--goal-at-m",
+        "2",
+        "--timeout-factor",
+        "0.1",
+    ]
+    main([*args, "--threads", "0", "--no-plots"])
+    tables = (out / "tables.md").read_text()
+    assert "| NoMaD |" in tables and "| NoMaD + CARE |" in tables
+    results = json.loads((out / "results.json").read_text())
+    assert sorted(results["static"]["robomaster"]["TE"]) == ["nomad", "nomad+care"]
+    assert results["checkpoints"]["nomad"]["type"] == "nomad"

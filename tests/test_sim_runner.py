@@ -285,3 +285,58 @@ def test_the_env_refuses_nan_waypoints_with_a_clear_error():
 
     with pytest.raises(ValueError, match="non-finite waypoints.*broken checkpoint"):
         waypoint_command(np.full(20, np.nan))
+
+
+def test_nomad_care_rotates_every_sample_and_follows_the_least_turning_one():
+    from types import SimpleNamespace
+
+    from lerobot_safernav.deploy.navigator import Command
+    from lerobot_safernav.deploy.random_policy import random_policy
+    from lerobot_safernav.sim.adapters import closest_in_bearing
+
+    assert closest_in_bearing(np.array([[1.0, 0.0], [1.0, 1.0]]), None) == 0
+    assert closest_in_bearing(np.array([[1.0, 0.0], [1.0, 1.0], [-1.0, 0.1]]), np.array([1.0, 0.9])) == 1
+    assert (
+        closest_in_bearing(np.array([[1.0, 0.0], [-1.0, -0.01]]), np.array([-1.0, 0.01])) == 1
+    )  # wraps at pi
+
+    def trajectory(bearing):
+        steps = np.arange(1, 9)[:, None] * 0.05 * np.array([np.cos(bearing), np.sin(bearing)])
+        return np.concatenate([steps, np.tile([np.cos(bearing), np.sin(bearing)], (8, 1))], axis=1)
+
+    samples = np.stack([trajectory(b) for b in (0.0, 0.4, -0.4)])
+    depth, spec = box_ahead_depth(lateral=0.2)
+    adapter = CareAdapter(random_policy("nomad", metric_waypoint_spacing=0.05), "nomad+care", "robomaster")
+    adapter.task = SimpleNamespace(robot_spec=spec)
+    obs = SimpleNamespace(depth=depth)
+    cmd = Command(0.1, 0.0, False, 0, waypoint=samples[0, 2], chunk=samples[0], samples=samples, stepped=True)
+    first = adapter.decision_from(cmd, obs)
+    expected, angle, _ = care_correct(samples[0], depth, spec.camera, CARE_PARAMS["robomaster"])
+    np.testing.assert_allclose(first.chunk, expected)
+    assert first.correction == pytest.approx(angle) and abs(angle) > 0.1  # the box ahead-left turns it
+    adapter.previous_waypoint = care_correct(samples[1], depth, spec.camera, CARE_PARAMS["robomaster"])[0][2]
+    second = adapter.decision_from(cmd, obs)  # the left sample, corrected, turns least from that
+    np.testing.assert_allclose(
+        second.chunk, care_correct(samples[1], depth, spec.camera, CARE_PARAMS["robomaster"])[0]
+    )
+
+
+def test_nomad_drives_a_closed_loop_trial_with_and_without_care(one_thread):
+    from lerobot_safernav.deploy.random_policy import random_policy
+
+    settings = TaskSettings(goal_at_m=3.0, timeout_factor=0.05)  # 3 steps
+    nomad = random_policy("nomad", metric_waypoint_spacing=0.05)
+    # privileged subgoals, so a random network's distances cannot end the trial by a false arrival
+    adapters = (
+        PolicyAdapter(nomad, "nomad", privileged=True),
+        CareAdapter(nomad, "nomad+care", "robomaster", privileged=True),
+    )
+    for adapter in adapters:
+        result = run_episode(
+            CorridorTask(ScenarioSpec("te"), "robomaster", settings), adapter, obstacle_seed=0, start_seed=0
+        )
+        assert result.end_reason == "timeout" and result.steps == len(result.trajectory) - 1 >= 2
+        assert np.all(np.isnan(result.gammas))  # nomad: no blending
+    assert len(result.corrections) >= 1 and np.all(
+        np.abs(result.corrections[~np.isnan(result.corrections)]) <= np.pi / 4 + 1e-9
+    )

@@ -48,6 +48,7 @@ class CandidateOutputs:
     distance: Tensor  # (K,) temporal distance, in frames
     action: Tensor  # (K, H, 4) main action
     seg_action: Tensor | None  # (K, H, 4) segmentation-only action (safernav with that branch)
+    samples: Tensor | None = None  # (K, S, H, 4) sampled trajectories (nomad), ``action`` the first
 
 
 @dataclass
@@ -251,6 +252,7 @@ class IncrementalEncoder:
                     out.distance[rows, 0],
                     out.action[rows],
                     None if out.seg_action is None else out.seg_action[rows],
+                    None if out.samples is None else out.samples[rows],
                 )
             )
         return parts

@@ -131,6 +131,7 @@ class Command:
     chunk: np.ndarray | None = None  # (H, 4) blended metric waypoints of the followed candidate
     main_chunk: np.ndarray | None = None  # (H, 4) main action of that candidate (metres)
     seg_chunk: np.ndarray | None = None  # (H, 4) segmentation-only action (metres), safernav only
+    samples: np.ndarray | None = None  # (S, H, 4) the followed candidate's sampled trajectories (nomad)
     mask_age: int | None = None  # context frames since the current frame's mask was produced
 
     @property
@@ -512,6 +513,9 @@ class Navigator:
             seg_chunk=None
             if out.seg_action is None
             else metric_waypoints(out.seg_action[followed], self.spacing).cpu().numpy(),
+            samples=None
+            if out.samples is None
+            else metric_waypoints(out.samples[followed], self.spacing).cpu().numpy(),
             mask_age=frame.mask_age if self.with_masks else None,
         )
         if loc.reached_goal:

@@ -204,8 +204,20 @@ def care_waypoints(
     return corrected, angle
 
 
+def closest_in_bearing(waypoints: np.ndarray, previous: np.ndarray | None) -> int:
+    """Index of the (S, >=2) waypoint whose bearing from the robot is closest to ``previous``'s, 0
+    without one (CARE's ``_select_closest_traj_angle`` over NoMaD's samples)."""
+    if previous is None:
+        return 0
+    bearing = np.arctan2(waypoints[:, 1], waypoints[:, 0])
+    turn = np.angle(np.exp(1j * (bearing - np.arctan2(previous[1], previous[0]))))
+    return int(np.argmin(np.abs(turn)))
+
+
 class CareAdapter(PolicyAdapter):
-    """ViNT (or any policy) + CARE's repulsive rotation of the followed waypoints."""
+    """ViNT or NoMaD (or any policy) + CARE's repulsive rotation of the followed waypoints. With
+    sampled trajectories (NoMaD) CARE rotates each and follows the one whose waypoint turns least from
+    the previously followed one, as CARE's navigate_care.py does for NoMaD."""
 
     def __init__(
         self,
@@ -219,13 +231,25 @@ class CareAdapter(PolicyAdapter):
     ):
         super().__init__(policy, name, settings, privileged=privileged)
         self.params = params or CARE_PARAMS[robot]
+        self.previous_waypoint: np.ndarray | None = None
+
+    def reset(self, task: CorridorTask) -> None:
+        super().reset(task)
+        self.previous_waypoint = None
 
     def decision_from(self, cmd, obs: SimObservation) -> Decision:
         decision = super().decision_from(cmd, obs)
         if cmd.stopped or cmd.chunk is None:
             return decision
-        chunk, angle = care_waypoints(cmd.chunk, obs, self.task, self.params)
-        waypoint = chunk[self.settings.waypoint_index]
+        index = self.settings.waypoint_index
+        if cmd.samples is not None:
+            corrected = [care_waypoints(sample, obs, self.task, self.params) for sample in cmd.samples]
+            pick = closest_in_bearing(np.stack([c[index] for c, _ in corrected]), self.previous_waypoint)
+            chunk, angle = corrected[pick]
+        else:
+            chunk, angle = care_waypoints(cmd.chunk, obs, self.task, self.params)
+        waypoint = chunk[index]
+        self.previous_waypoint = waypoint
         v, w = pd_command(waypoint, self.task)
         return dataclasses.replace(decision, v=v, w=w, waypoint=waypoint, chunk=chunk, correction=angle)
 

@@ -15,7 +15,8 @@ robot, RoboMaster by default as in the paper) N more. It writes to ``<out>/``:
 * ``trajectories/<robot>_<env>_trial<k>.png``: every method's path of that trial over the corridor
   map, with collisions marked.
 
-Methods: ``safernav``, ``vint``, ``vint+care`` (ViNT + CARE's APF on simulated depth),
+Methods: ``safernav``, ``vint``, ``vint+care`` (ViNT + CARE's APF on simulated depth), ``nomad``,
+``nomad+care`` (CARE rotates each of NoMaD's 8 samples and follows the one turning least),
 ``safernav-direct`` / ``safernav-seg`` (the ablations, their own checkpoints), and the privileged
 references ``oracle`` (A* on the true map) and ``route`` (blind pure pursuit on the topomap route).
 """
@@ -64,6 +65,8 @@ METHODS: dict[str, MethodSpec] = {
     "safernav": MethodSpec("SAFER-Nav", "safernav", color="tab:blue", marker="*"),
     "vint": MethodSpec("ViNT", "vint", color="tab:red", marker="s"),
     "vint+care": MethodSpec("ViNT + CARE", "vint", care=True, color="teal", marker="D"),
+    "nomad": MethodSpec("NoMaD", "nomad", color="tab:green", marker="o"),
+    "nomad+care": MethodSpec("NoMaD + CARE", "nomad", care=True, color="olive", marker="h"),
     "safernav-direct": MethodSpec(
         "SAFER-Nav, direct path only", "safernav_direct", color="tab:purple", marker="v"
     ),
@@ -82,6 +85,7 @@ ABLATION_SWITCHES = {
 LOCALIZATIONS = ("policy", "privileged")
 CHECKPOINT_TYPES = {
     "vint": "vint",
+    "nomad": "nomad",
     "safernav": "safernav",
     "safernav_direct": "safernav",
     "safernav_seg": "safernav",

@@ -147,6 +147,7 @@ def add_benchmark_parser(commands) -> None:
         "--vint", help="vint checkpoint (pretrained_model folder or Hub id): rows ViNT and ViNT + CARE"
     )
     bench.add_argument("--safernav", help="safernav checkpoint: row SAFER-Nav")
+    bench.add_argument("--nomad", help="nomad checkpoint: rows NoMaD and NoMaD + CARE")
     bench.add_argument(
         "--safernav-direct-only",
         dest="safernav_direct",
@@ -223,7 +224,7 @@ def run_benchmark_command(args) -> None:
 
     checkpoints = {
         role: getattr(args, role)
-        for role in ("vint", "safernav", "safernav_direct", "safernav_seg")
+        for role in ("vint", "safernav", "safernav_direct", "safernav_seg", "nomad")
         if getattr(args, role)
     }
     if args.methods is not None:
