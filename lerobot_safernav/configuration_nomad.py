@@ -29,8 +29,9 @@ class NoMaDConfig(ViNTArchitectureMixin, PreTrainedConfig):
     """NoMaD reads 96x96 frames (nomad.yaml image_size: [96, 96])."""
     image_height: int = 96
     len_traj_pred: int = 8
-    """8 waypoints of (x, y); no heading is learned (learn_angle: False). ``select_action`` returns
-    (x, y, cos, sin) per waypoint with the heading of the step towards it, like the other policies."""
+    """8 waypoints of (x, y); no heading is learned (learn_angle: False). ``predict_action_chunk``
+    returns (x, y, cos, sin) per waypoint, the heading that of the step towards it; ``select_action``
+    the first 5 in the dataset's ``action`` layout."""
     obs_encoding_size: int = 256
     """Token size of the encoders and of the U-Net's condition (encoding_size: 256)."""
     min_action_distance: int = 3

@@ -320,3 +320,10 @@ class NoMaDPolicy(NavigationPolicy):
         self.last_distance = out.distance[:, 0]
         self.last_samples = metric_waypoints(out.samples, self.config.metric_waypoint_spacing)
         return self.last_samples[:, 0]
+
+    @torch.no_grad()
+    def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
+        """(B, 20): the first 5 of the 8 waypoints in the dataset's ``action`` layout, which the output
+        feature, the simulator env and ``lerobot-eval`` expect (the controller follows waypoint 2);
+        ``predict_action_chunk`` gives all 8."""
+        return self.predict_action_chunk(batch)[:, : schema.HORIZON].flatten(1)

@@ -129,7 +129,7 @@ def test_nomad_trains_and_reloads_in_a_fresh_process_with_identical_samples(tmp_
     run([sys.executable, str(tmp_path / "load.py"), str(first)], cwd=tmp_path)
     run([sys.executable, str(tmp_path / "load.py"), str(second)], cwd=tmp_path)
     a, b = torch.load(first), torch.load(second)
-    assert a.shape == (2, 1, 32) and torch.equal(a, b)
+    assert a.shape == (2, 1, 20) and torch.equal(a, b)
 
 
 def test_nomad_refuses_a_dataset_too_small_for_its_input(tmp_path, sim_dataset):

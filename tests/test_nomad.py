@@ -189,7 +189,8 @@ def test_sampling_is_seeded_and_returns_metric_waypoints():
     policy.reset()
     torch.manual_seed(1)
     other = policy.select_action(obs)
-    assert first.shape == (2, 32) and torch.equal(first, second) and not torch.equal(first, other)
+    assert first.shape == (2, 20) and torch.equal(first, second) and not torch.equal(first, other)
+    torch.testing.assert_close(other.reshape(2, 5, 4), policy.last_samples[:, 0, :5])  # the last call
     assert policy.last_samples.shape == (2, 8, 8, 4) and policy.last_distance.shape == (2,)
     steps = policy.last_samples[..., :2].diff(
         dim=2, prepend=torch.zeros_like(policy.last_samples[..., :1, :2])
