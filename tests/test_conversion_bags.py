@@ -11,11 +11,7 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import re
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -296,7 +292,9 @@ def test_raw_image_messages_keep_their_exact_pixels(tmp_path):
         episode.read_frame(2)  # sample k=3 is image 7
 
 
-def test_list_topics_gives_type_count_and_rate(bags, tmp_path):
+def test_list_topics_gives_type_count_and_rate(bags, tmp_path, capsys):
+    from dataset_conversion.cli import main
+
     ros2 = write_bag(tmp_path / "rec", duration_s=5.0, ros2_storage="sqlite3")
     for path in (bags / "a_drive.bag", ros2):
         topics = list_topics(path)
@@ -305,58 +303,28 @@ def test_list_topics_gives_type_count_and_rate(bags, tmp_path):
             ("/odometry", "nav_msgs/msg/Odometry", 100 if path.suffix else 50),
         ]
         assert all(t["rate_hz"] == pytest.approx(10.0, rel=0.02) for t in topics)
-    result = subprocess.run(
-        [str(Path(sys.executable).parent / "safernav-convert"), "bags", "--list-topics", str(ros2)],
-        capture_output=True,
-        text=True,
-        env={**os.environ, "HF_HUB_OFFLINE": "1"},
-    )
-    assert result.returncode == 0, result.stderr
-    assert (
-        "/odometry" in result.stdout
-        and "nav_msgs/msg/Odometry" in result.stdout
-        and "50 msgs" in result.stdout
-    )
-    missing = subprocess.run(
-        [
-            str(Path(sys.executable).parent / "safernav-convert"),
-            "bags",
-            "--list-topics",
-            str(tmp_path / "none"),
-        ],
-        capture_output=True,
-        text=True,
-    )
-    assert missing.returncode == 2 and missing.stderr.strip().count("\n") == 0
-    assert "does not exist" in missing.stderr
+    assert main(["bags", "--list-topics", str(ros2)]) == 0
+    printed = capsys.readouterr().out
+    assert "/odometry" in printed and "nav_msgs/msg/Odometry" in printed and "50 msgs" in printed
+    with pytest.raises(SystemExit) as stop:
+        main(["bags", "--list-topics", str(tmp_path / "none")])
+    err = capsys.readouterr().err
+    assert stop.value.code == 2 and err.count("\n") == 1 and "does not exist" in err
 
 
-def test_a_robot_preset_bag_converts_with_its_topics_crop_and_robot_type(tmp_path_factory):
+def test_a_robot_preset_bag_converts_with_its_topics_crop_and_robot_type(tmp_path_factory, capsys):
     """A simulated TurtleBot4 drive (raw 320x200 sensor_msgs/Image on the preset's topics) through the
     command line with --robot: ViNT's 4:3 centre crop (266x200) resized to 85x64, robot type recorded."""
+    from dataset_conversion.cli import main
     from lerobot_safernav.deploy.recordings import read_bag_recording
     from lerobot_safernav.image_ops import center_crop_to_aspect, resize_rgb
     from lerobot_safernav.robots import ROBOT_PRESETS
 
     tmp = tmp_path_factory.mktemp("preset")
     model = tiny_oneformer_dir(tmp_path_factory)
-    cli = str(Path(sys.executable).parent / "safernav-convert")
-    env = {**os.environ, "HF_HUB_OFFLINE": "1"}
-    made = subprocess.run(
-        [cli, "sim-bag", str(tmp / "rec"), "--robot", "turtlebot4", "--seconds", "6"],
-        capture_output=True,
-        text=True,
-        env=env,
-    )
-    assert made.returncode == 0, made.stderr
-    convert = [cli, "bags", str(tmp / "rec"), "--robot", "turtlebot4", "-o", str(tmp / "data")]
-    result = subprocess.run(
-        [*convert, "--segmenter", f"oneformer:{model}", "--val-fraction", "0"],
-        capture_output=True,
-        text=True,
-        env=env,
-    )
-    assert result.returncode == 0, result.stderr[-2000:]
+    assert main(["sim-bag", str(tmp / "rec"), "--robot", "turtlebot4", "--seconds", "5"]) == 0
+    convert = ["bags", str(tmp / "rec"), "--robot", "turtlebot4", "-o", str(tmp / "data")]
+    assert main([*convert, "--segmenter", f"oneformer:{model}", "--val-fraction", "0"]) == 0
     info = json.loads((tmp / "data" / "meta" / "info.json").read_text())
     assert info["robot_type"] == "turtlebot4"
     assert info["features"][schema.POSE_KEY]["info"]["metric_waypoint_spacing"] == pytest.approx(
@@ -370,14 +338,11 @@ def test_a_robot_preset_bag_converts_with_its_topics_crop_and_robot_type(tmp_pat
     assert center_crop_to_aspect(recording.frames[0]).shape == (200, 266, 3)
     np.testing.assert_array_equal(frames["rgb"][0], expected)
     # the same bag without --robot looks for HuRoN's topics and says which ones the bag has
-    wrong = subprocess.run(
-        [cli, "bags", str(tmp / "rec"), "-o", str(tmp / "wrong"), "--segmenter", f"oneformer:{model}"],
-        capture_output=True,
-        text=True,
-        env=env,
-    )
-    assert wrong.returncode == 2
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as stop:
+        main(["bags", str(tmp / "rec"), "-o", str(tmp / "wrong"), "--segmenter", f"oneformer:{model}"])
+    assert stop.value.code == 2
     assert (
         "topic '/fisheye_image/compressed' not in bag (has ['/camera/color/image_raw', '/odom'])"
-        in wrong.stderr
+        in capsys.readouterr().err
     )

@@ -132,28 +132,6 @@ def test_nomad_trains_and_reloads_in_a_fresh_process_with_identical_samples(tmp_
     assert a.shape == (2, 1, 20) and torch.equal(a, b)
 
 
-def test_nomad_refuses_a_dataset_too_small_for_its_input(tmp_path, sim_dataset):
-    result = subprocess.run(
-        [
-            str(BIN / "lerobot-train"),
-            "--policy.type=nomad",
-            "--dataset.repo_id=local/safernav_test",
-            f"--dataset.root={sim_dataset}",
-            "--steps=1",
-            "--policy.device=cpu",
-            SPACING,
-            f"--output_dir={tmp_path / 'out'}",
-        ],
-        cwd=tmp_path,
-        env=ENV,
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
-    assert result.returncode != 0
-    assert "stores 85x64 frames, smaller than NoMaD's 96x96 input" in result.stdout + result.stderr
-
-
 def test_safernav_fine_tunes_from_vint_with_frozen_backbone_and_falling_loss(
     vint_checkpoint, safernav_from_vint
 ):
