@@ -33,7 +33,7 @@ as images they are compact and visible in ``lerobot-dataset-viz``.
 Storage (:data:`STORAGE_FORMATS`, chosen when a dataset is created): ``image`` stores PNG in the
 parquet files (exact, the default); ``video`` stores both keys as lossless H.264 (:func:`video_encoder`):
 masks come back bit-exact, RGB within 2/255 (the RGB -> YUV 4:4:4 rounding). Video loads the policies'
-26-frame windows faster (``bench/bench_loader.py``: 1.1-1.7x per worker at 64x85, 2.1-2.9x at 120x160)
+26-frame windows faster (``bench/bench_loader.py``: 1.1-1.7x per worker at 64x85, 1.9-2.9x at 120x160)
 because ``datasets`` decodes every image column of every queried row for each ``observation.*`` key
 (106 PNG decodes per window) while video keys are decoded by timestamp (52 frames).
 """
