@@ -143,7 +143,9 @@ class ViNTArchitectureMixin:
     def get_scheduler_preset(self) -> CosineAnnealingWithWarmupSchedulerConfig:
         return CosineAnnealingWithWarmupSchedulerConfig(num_warmup_steps=self.scheduler_warmup_steps)
 
-    def validate_vint_features(self) -> None:
+    def validate_vint_features(self, label_waypoints: int | None = None) -> None:
+        """Identity normalization, the RGB input, and an ``action`` output of ``label_waypoints``
+        waypoints (default ``len_traj_pred``; a policy that chains longer labels passes the schema's)."""
         self.validate_normalization()
         if schema.IMAGE_KEY not in self.input_features:
             raise ValueError(
@@ -151,7 +153,7 @@ class ViNTArchitectureMixin:
                 "datasets must follow lerobot_safernav.schema"
             )
         action = self.output_features.get(schema.ACTION_KEY)
-        expected = (self.len_traj_pred * schema.WAYPOINT_DIM,)
+        expected = ((label_waypoints or self.len_traj_pred) * schema.WAYPOINT_DIM,)
         if action is None or tuple(action.shape) != expected:
             raise ValueError(
                 f"{type(self).__name__} needs output feature '{schema.ACTION_KEY}' of shape {expected}, "

@@ -100,19 +100,7 @@ class NoMaDConfig(ViNTArchitectureMixin, PreTrainedConfig):
         return list(range(0, self.len_traj_pred, schema.HORIZON))
 
     def validate_features(self) -> None:
-        self.validate_normalization()
-        if schema.IMAGE_KEY not in self.input_features:
-            raise ValueError(
-                f"NoMaDConfig needs input feature '{schema.IMAGE_KEY}' (got {sorted(self.input_features)}); "
-                "datasets must follow lerobot_safernav.schema"
-            )
-        # The dataset's labels are 5-waypoint actions (chained to 8 in the policy), so the shared
-        # check of the output size is made against the schema's horizon.
-        action = self.output_features.get(schema.ACTION_KEY)
-        expected = (schema.HORIZON * schema.WAYPOINT_DIM,)
-        if action is None or tuple(action.shape) != expected:
-            raise ValueError(
-                f"NoMaDConfig needs output feature '{schema.ACTION_KEY}' of shape {expected} (the schema's "
-                f"5 waypoints), got {None if action is None else tuple(action.shape)}"
-            )
+        # The dataset's labels are 5-waypoint actions (chained to 8 in the policy), so the output size
+        # is checked against the schema's horizon.
+        self.validate_vint_features(label_waypoints=schema.HORIZON)
         self.input_features.pop(schema.MASK_KEY, None)  # NoMaD reads no masks

@@ -12,16 +12,14 @@ token size, layers, U-Net widths) are checked against the config.
 
 from __future__ import annotations
 
-import json
 import logging
 import re
 from collections.abc import Mapping
-from pathlib import Path
 
 import torch
-from safetensors.torch import load_file
 
 from lerobot_safernav.vint_checkpoint import CheckpointMismatchError, load_vint_state_dict, match_state_dict
+from lerobot_safernav.vint_import import checkpoint_file, policy_folder_state
 
 logger = logging.getLogger(__name__)
 
@@ -53,24 +51,10 @@ def nomad_names_to_model(state: Mapping[str, torch.Tensor]) -> dict[str, torch.T
 def nomad_state_from_source(source: str) -> dict[str, torch.Tensor]:
     """NoMaD-named tensors from ``nomad.pth`` / ``.safetensors``, or this package's names from a
     ``nomad`` policy folder or Hub repo id (its EMA weights when it has them, as NoMaD deploys those)."""
-    path = Path(source)
-    if path.is_file():
+    path = checkpoint_file(source, "NoMaD")
+    if path is not None:
         return nomad_names_to_model(load_vint_state_dict(path, allow_pickle=False))
-    if not path.exists() and (
-        source.endswith((".pth", ".pt", ".safetensors")) or source.startswith((".", "/"))
-    ):
-        raise FileNotFoundError(f"NoMaD checkpoint '{source}' does not exist")
-    from lerobot_safernav.vint_import import policy_folder
-
-    folder = policy_folder(source)
-    config_file, weights = folder / "config.json", folder / "model.safetensors"
-    for required in (config_file, weights):
-        if not required.is_file():
-            raise FileNotFoundError(f"{folder} is not a LeRobot policy folder: {required.name} is missing")
-    policy_type = json.loads(config_file.read_text()).get("type")
-    if policy_type != "nomad":
-        raise ValueError(f"{config_file}: policy type '{policy_type}' is not nomad")
-    state = load_file(str(weights))
+    state = policy_folder_state(source, ("nomad",), "is not nomad")
     prefix = "ema." if any(k.startswith("ema.") for k in state) else "model."
     return {k.removeprefix(prefix): v for k, v in state.items() if k.startswith(prefix)}
 

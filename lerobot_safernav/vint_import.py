@@ -59,24 +59,41 @@ def policy_folder(source: str) -> Path:
     return Path(snapshot_download(repo_id=source, allow_patterns=["config.json", "model.safetensors"]))
 
 
-def vint_state_from_source(source: str) -> dict[str, torch.Tensor]:
-    """ViNT-named tensors from a checkpoint file, a LeRobot policy folder or a Hub repo id."""
+def checkpoint_file(source: str, what: str) -> Path | None:
+    """``source`` as a checkpoint file, or None when it names a policy folder or Hub repo id; a source
+    that looks like a file path (``.pth``, ``.pt``, ``.safetensors``, ``./``, ``/``) but does not exist
+    raises, naming the ``what`` checkpoint."""
     path = Path(source)
     if path.is_file():
-        return load_vint_state_dict(path)
+        return path
     if not path.exists() and (
         source.endswith((".pth", ".pt", ".safetensors")) or source.startswith((".", "/"))
     ):
-        raise FileNotFoundError(f"ViNT checkpoint '{source}' does not exist")
+        raise FileNotFoundError(f"{what} checkpoint '{source}' does not exist")
+    return None
+
+
+def policy_folder_state(source: str, accepted: tuple[str, ...], refusal: str) -> dict[str, torch.Tensor]:
+    """The saved tensors of a LeRobot policy folder or Hub repo id whose type is one of ``accepted``
+    (else ``ValueError`` "<config>: policy type '<type>' <refusal>")."""
     folder = policy_folder(source)
     config_file, weights = folder / "config.json", folder / "model.safetensors"
     for required in (config_file, weights):
         if not required.is_file():
             raise FileNotFoundError(f"{folder} is not a LeRobot policy folder: {required.name} is missing")
     policy_type = json.loads(config_file.read_text()).get("type")
-    if policy_type not in POLICY_TYPES_WITH_VINT_BACKBONE:
-        raise ValueError(f"{config_file}: policy type '{policy_type}' has no ViNT backbone")
-    return vint_names_from_policy_state(load_file(str(weights)))
+    if policy_type not in accepted:
+        raise ValueError(f"{config_file}: policy type '{policy_type}' {refusal}")
+    return load_file(str(weights))
+
+
+def vint_state_from_source(source: str) -> dict[str, torch.Tensor]:
+    """ViNT-named tensors from a checkpoint file, a LeRobot policy folder or a Hub repo id."""
+    path = checkpoint_file(source, "ViNT")
+    if path is not None:
+        return load_vint_state_dict(path)
+    state = policy_folder_state(source, POLICY_TYPES_WITH_VINT_BACKBONE, "has no ViNT backbone")
+    return vint_names_from_policy_state(state)
 
 
 def architecture_differences(state: Mapping[str, torch.Tensor], config) -> list[str]:

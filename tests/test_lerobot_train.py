@@ -82,6 +82,30 @@ def logged(log, key):
     return [float(v) for v in re.findall(rf" {key}:([0-9.]+)", log)]
 
 
+def actions_of_two_fresh_processes(tmp_path, checkpoint, observation: str, steps: int, noise_seed=None):
+    """Load ``checkpoint`` in two fresh processes and return the (steps, 1, D) actions each selects on
+    the same ``observation`` (a Python expression drawing from the generator ``g``), with
+    ``torch.manual_seed(noise_seed)`` first when given (a sampling policy's noise)."""
+    seeding = "" if noise_seed is None else f"torch.manual_seed({noise_seed})"
+    script = textwrap.dedent(f"""
+        import sys, torch
+        from lerobot_safernav.check_checkpoint import load_policy
+        policy, pre, post = load_policy({str(checkpoint)!r})
+        g = torch.Generator().manual_seed(0)
+        {seeding}
+        actions = []
+        for step in range({steps}):
+            obs = {observation}
+            actions.append(post(policy.select_action(pre(obs))))
+        torch.save(torch.stack(actions), sys.argv[1])
+    """)
+    (tmp_path / "load.py").write_text(script)
+    first, second = tmp_path / "a.pt", tmp_path / "b.pt"
+    run([sys.executable, str(tmp_path / "load.py"), str(first)], cwd=tmp_path)
+    run([sys.executable, str(tmp_path / "load.py"), str(second)], cwd=tmp_path)
+    return torch.load(first), torch.load(second)
+
+
 def test_vint_trains_with_lerobot_train_and_no_discovery_flag(vint_checkpoint):
     checkpoint, log = vint_checkpoint
     config = json.loads((checkpoint / "config.json").read_text())
@@ -111,24 +135,9 @@ def test_nomad_trains_and_reloads_in_a_fresh_process_with_identical_samples(tmp_
     # two updates copy the weights (NoMaD's EMA decay is 0 for them)
     key = "noise_pred_net.final_conv.1.weight"
     assert torch.equal(weights[f"ema.{key}"], weights[f"model.{key}"])
-    script = textwrap.dedent(f"""
-        import sys, torch
-        from lerobot_safernav.check_checkpoint import load_policy
-        policy, pre, post = load_policy({str(checkpoint)!r})
-        g = torch.Generator().manual_seed(0)
-        torch.manual_seed(7)
-        actions = []
-        for step in range(2):
-            obs = {{"observation.image": torch.rand(3, 96, 128, generator=g),
-                   "observation.goal_image": torch.rand(3, 96, 128, generator=g)}}
-            actions.append(post(policy.select_action(pre(obs))))
-        torch.save(torch.stack(actions), sys.argv[1])
-    """)
-    (tmp_path / "load.py").write_text(script)
-    first, second = tmp_path / "a.pt", tmp_path / "b.pt"
-    run([sys.executable, str(tmp_path / "load.py"), str(first)], cwd=tmp_path)
-    run([sys.executable, str(tmp_path / "load.py"), str(second)], cwd=tmp_path)
-    a, b = torch.load(first), torch.load(second)
+    observation = """{"observation.image": torch.rand(3, 96, 128, generator=g),
+                   "observation.goal_image": torch.rand(3, 96, 128, generator=g)}"""
+    a, b = actions_of_two_fresh_processes(tmp_path, checkpoint, observation, steps=2, noise_seed=7)
     assert a.shape == (2, 1, 20) and torch.equal(a, b)
 
 
@@ -157,25 +166,10 @@ def test_safernav_fine_tunes_from_vint_with_frozen_backbone_and_falling_loss(
 
 def test_checkpoint_reloads_in_a_fresh_process_with_identical_actions(tmp_path, safernav_from_vint):
     checkpoint, _ = safernav_from_vint
-    script = textwrap.dedent(f"""
-        import sys, torch
-        sys.path.insert(0, {str(Path(__file__).parent)!r})
-        from lerobot_safernav.check_checkpoint import load_policy
-        policy, pre, post = load_policy({str(checkpoint)!r})
-        g = torch.Generator().manual_seed(0)
-        actions = []
-        for step in range(3):
-            obs = {{"observation.image": torch.rand(3, 64, 85, generator=g),
+    observation = """{"observation.image": torch.rand(3, 64, 85, generator=g),
                    "observation.mask": (torch.rand(3, 64, 85, generator=g) > 0.3).float(),
-                   "observation.goal_image": torch.rand(3, 64, 85, generator=g)}}
-            actions.append(post(policy.select_action(pre(obs))))
-        torch.save(torch.stack(actions), sys.argv[1])
-    """)
-    (tmp_path / "load.py").write_text(script)
-    first, second = tmp_path / "a.pt", tmp_path / "b.pt"
-    run([sys.executable, str(tmp_path / "load.py"), str(first)], cwd=tmp_path)
-    run([sys.executable, str(tmp_path / "load.py"), str(second)], cwd=tmp_path)
-    a, b = torch.load(first), torch.load(second)
+                   "observation.goal_image": torch.rand(3, 64, 85, generator=g)}"""
+    a, b = actions_of_two_fresh_processes(tmp_path, checkpoint, observation, steps=3)
     assert a.shape == (3, 1, 20)
     assert torch.equal(a, b)
 
