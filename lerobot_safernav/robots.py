@@ -46,10 +46,6 @@ class RobotPreset:
         width, height = self.published_resolution
         return center_crop_box(height, width)
 
-    def metric_waypoint_spacing(self, fps: float) -> float:
-        """Metres per policy step at full speed (ViNT's controller scales waypoints by max_v / rate)."""
-        return self.max_v / fps
-
 
 ROBOT_PRESETS: dict[str, RobotPreset] = {
     "robomaster": RobotPreset(
