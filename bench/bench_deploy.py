@@ -1,6 +1,7 @@
 """CPU cost of the deployment loop, measured side by side in one run.
 
     .venv/bin/python bench/bench_deploy.py [--threads 2] [--steps 15] [--radius 4] [--full-size-segmenters]
+        [--distilled DIR]
 
 Prints, at the policy's 64x85 input with a random-init SAFER-Nav policy (BatchNorm calibrated on random
 inputs, so activations are O(1) as with trained weights, see ``deploy.random_policy``):
@@ -8,17 +9,21 @@ inputs, so activations are O(1) as with trained weights, see ``deploy.random_pol
 1. ms per control step (masks given, so no segmentation), median over ``--steps`` steps after a
    warm-up, with 2r+2 = 10 candidate topomap nodes: the naive step (ViNT's navigate.py: the whole
    network on the candidate batch, re-encoding the 6 frames, the 6 masks and every goal pair) and
-   the incremental step with each encoder backend (eager, channels_last), the
-   naive / incremental ratio, and the largest output difference between the paths;
+   the incremental step with each encoder backend (eager, channels_last, onnxruntime) in float32 and channels-last
+   with bf16-autocast encoders, the naive / incremental ratio, and the largest output difference to
+   the naive float32 path;
 2. ms per segmentation call (``traversable_masks`` on one camera frame, 120x160 by default as ViNT's
    camera and HuRoN's frames, including pre- and post-processing: the label map is computed at the
-   camera frame's size, as dataset conversion does) for tiny random-init OneFormer and SegFormer models (built offline) at the
+   camera frame's size, as dataset conversion does) for the distilled floor segmenter
+   (``--distilled DIR``, else a random-init one of the same architecture and size) and for tiny
+   random-init OneFormer and SegFormer models (built offline) at the
    released ADE20K checkpoints' processor sizes (OneFormer: shortest edge 512 -> 512x682 for a 4:3
    frame; SegFormer-B0: 512x512) and at the tiny models' own 64-px sizes. With
    ``--full-size-segmenters`` also architecture-sized random-init models (OneFormer with the
    default Swin-T config, SegFormer-B0) at 512, which is what a real checkpoint costs;
 3. end-to-end ``Navigator.step`` (crop + resize + segmentation + encoding + blending + localization +
-   PD) with masks given and with each tiny segmenter, in ms and control rate (Hz).
+   PD) with masks given, with the distilled segmenter (torch float32, bf16 and ONNX Runtime encoders) and with each tiny
+   segmenter (and, with ``--full-size-segmenters``, the architecture-sized ones), in ms and Hz.
 
 Timings on a shared machine are noisy: the load average is printed before and after, and the
 variants of parts 1 and 3 take turns step by step so a load change hits them alike. Two torch
@@ -30,6 +35,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import logging
 import os
 import statistics
 import sys
@@ -50,7 +56,6 @@ from timing import median_seconds  # noqa: E402  (bench/ is the script's folder)
 from lerobot_safernav.deploy import Navigator, NavigatorConfig  # noqa: E402
 from lerobot_safernav.deploy.encoder_cache import (  # noqa: E402
     ENCODER_BACKENDS,
-    EncodedFrame,
     IncrementalEncoder,
     full_recompute,
 )
@@ -63,18 +68,21 @@ START_NODE = 15  # window start..start+2r+1 stays inside the map
 
 
 class NaiveEncoder(IncrementalEncoder):
-    """ViNT's navigate.py: keep the frames, run the whole network on the window for every candidate."""
+    """ViNT's navigate.py: keep the frames, run the whole network on the window for every candidate.
 
-    def encode_frame(self, frame_id, rgb, mask=None, *, seg_tokens=None, mask_age=0):
-        frame = EncodedFrame(frame_id, rgb[0], None, None if mask is None else mask[0], None, mask_age)
-        self.cache.put(frame)
-        return frame
+    ``step_navigators`` calls ``encode_batch`` and ``candidates_batch``: the first only hands back
+    placeholder tokens (navigate.py encodes nothing when a frame arrives), the second recomputes all."""
 
-    def candidates(self, window, goal_images):
-        self.cache.retain(f.frame_id for f in window)
-        context = torch.stack([f.rgb for f in window])
-        masks = torch.stack([f.mask for f in window]) if self.with_masks else None
-        return full_recompute(self.model, context, goal_images, masks, batched=True)
+    def encode_batch(self, rgb, masks=None):
+        return torch.zeros(rgb.shape[0], 1), None if masks is None else torch.zeros(masks.shape[0], 1, 1)
+
+    def candidates_batch(self, windows, goal_images):
+        out = []
+        for window, goals in zip(windows, goal_images):
+            context = torch.stack([f.rgb for f in window])
+            masks = torch.stack([f.mask for f in window]) if self.with_masks else None
+            out.append(full_recompute(self.model, context, goals, masks, batched=True))
+        return out
 
 
 def camera_frames(n: int, seed: int = 0) -> list[np.ndarray]:
@@ -189,6 +197,19 @@ def build_segmenters(folder: Path, full_size: bool):
     return segmenters
 
 
+def distilled_segmenter(folder: str | None, height: int, width: int):
+    """The distilled floor segmenter of ``folder`` (safernav-distill-segmenter), else a random-init one at
+    the policy's input size: the same network, so the same cost."""
+    from lerobot_safernav.floor_segmenter import DistilledSegmenter, FloorSegmenterNet
+
+    if folder:
+        return DistilledSegmenter(folder, device="cpu", batch_size=1)
+    torch.manual_seed(0)
+    return DistilledSegmenter(
+        "random-init", device="cpu", batch_size=1, model=FloorSegmenterNet(height, width)
+    )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--threads", type=int, default=2)
@@ -201,16 +222,24 @@ def main() -> None:
         "--camera", default="120x160", help="camera frame HxW (ViNT's camera_front.yaml and HuRoN: 120x160)"
     )
     parser.add_argument("--skip-segmentation", action="store_true", help="only part 1")
+    parser.add_argument(
+        "--distilled",
+        default=None,
+        help="a safernav-distill-segmenter folder (default: random init, same cost)",
+    )
     args = parser.parse_args()
     global CAMERA_HW
     CAMERA_HW = tuple(int(v) for v in args.camera.lower().split("x"))
 
     torch.set_num_threads(args.threads)
     warnings.filterwarnings("ignore")
+    # slow segmenters are late on every step by design here; the timings below say by how much
+    logging.getLogger("lerobot_safernav.deploy.realtime").setLevel(logging.ERROR)
     print(
         f"torch {torch.__version__}, {args.threads} threads, {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f}"
     )
     policy = random_policy("safernav", seed=0)
+    torch.set_num_threads(args.threads)  # the policy sets its own by the load average (cpu_threads)
     topomap = Topomap(camera_frames(TOPOMAP_NODES, seed=1))
     frames = camera_frames(8, seed=2)
     mask = floor_mask()
@@ -223,19 +252,20 @@ def main() -> None:
     )
     navigators = {"naive": Navigator(policy, topomap, config=NavigatorConfig(**config))}
     navigators["naive"].encoder = NaiveEncoder(policy.model)
-    for backend in ENCODER_BACKENDS:
-        navigators[backend] = Navigator(
-            policy, topomap, config=NavigatorConfig(encoder_backend=backend, **config)
+    variants = [(backend, "float32") for backend in ENCODER_BACKENDS] + [("channels_last", "bfloat16")]
+    for backend, dtype in variants:
+        navigators[f"{backend} {dtype}"] = Navigator(
+            policy, topomap, config=NavigatorConfig(encoder_backend=backend, encoder_dtype=dtype, **config)
         )
     step_ms = time_navigators(navigators, frames, args.steps, args.warmup, dict.fromkeys(navigators, mask))
-    naive_ms = step_ms["naive"]
+    naive_ms = step_ms.pop("naive")
     print(f"   naive (full network per candidate, batched as ViNT): {naive_ms:8.1f} ms")
-    incremental = {backend: step_ms[backend] for backend in ENCODER_BACKENDS}
-    for backend in ENCODER_BACKENDS:
-        diff = output_difference(policy, navigators[backend])
+    incremental = step_ms
+    for name, ms in incremental.items():
+        diff = output_difference(policy, navigators[name])
         print(
-            f"   incremental, {backend:13s}:                        {incremental[backend]:8.1f} ms   "
-            f"naive/incremental = {naive_ms / incremental[backend]:5.2f}x   max |diff| vs naive {diff:.1e} (network units)"
+            f"   incremental, {name:22s}:               {ms:8.1f} ms   "
+            f"naive/incremental = {naive_ms / ms:5.2f}x   max |diff| vs naive fp32 {diff:.1e} (network units)"
         )
 
     if args.skip_segmentation:
@@ -247,6 +277,11 @@ def main() -> None:
         segmenters = build_segmenters(Path(tmp), args.full_size_segmenters)
         frame = frames[0]
         seg_ms = {}
+        distilled = distilled_segmenter(args.distilled, h, w)
+        seg_ms[("distilled", "")] = time_calls(lambda: distilled.traversable_masks([frame]), args.seg_repeats)
+        print(
+            f"   {'distilled LR-ASPP':22s} at {f'{h}x{w} (its input)':20s}: {seg_ms[('distilled', '')]:8.1f} ms"
+        )
         for name, (segmenter, sizes) in segmenters.items():
             for label, size in sizes.items():
                 segmenter.processor.size = size
@@ -257,31 +292,40 @@ def main() -> None:
                 seg_ms[(name, label)] = time_calls(segment, args.seg_repeats)
                 print(f"   {name:22s} at {label:20s}: {seg_ms[(name, label)]:8.1f} ms")
 
-        fastest = min(incremental, key=incremental.get)
-        print(
-            f"\n3. end-to-end Navigator.step ({fastest} encoders, {candidates} candidates; ms, median of {args.steps})"
-        )
-        rows = {"masks given": (None, None)}
+        print(f"\n3. end-to-end Navigator.step ({candidates} candidates; ms, median of {args.steps})")
+        rows = {
+            "masks given, fp32": (None, None, "float32"),
+            "distilled, fp32": (distilled, None, "float32"),
+            "distilled, bf16 encoders": (distilled, None, "bfloat16"),
+            "distilled, onnxruntime encoders": (distilled, None, "onnxruntime"),
+        }
         rows.update(
             {
-                f"{name} at {label}": (segmenter, size)
+                f"{name} at {label}, fp32": (segmenter, size, "float32")
                 for name, (segmenter, sizes) in segmenters.items()
-                if "tiny" in name
                 for label, size in sizes.items()
+                if "tiny" in name or args.full_size_segmenters
             }
         )
-        for label, (segmenter, size) in rows.items():
-            if segmenter is not None:
-                # each tiny segmenter appears at two sizes: give each row its own copy of the processor
+        for label, (segmenter, size, dtype) in rows.items():
+            if size is not None:
+                # a segmenter appears at several sizes: give each row its own copy of the processor
                 segmenter = copy.copy(segmenter)
                 segmenter.processor = copy.deepcopy(segmenter.processor)
                 segmenter.processor.size = size
             rows[label] = Navigator(
-                policy, topomap, segmenter, config=NavigatorConfig(encoder_backend=fastest, **config)
+                policy,
+                topomap,
+                segmenter,
+                config=NavigatorConfig(
+                    encoder_backend="onnxruntime" if dtype == "onnxruntime" else "channels_last",
+                    encoder_dtype="float32" if dtype == "onnxruntime" else dtype,
+                    **config,
+                ),
             )
-        e2e_ms = time_navigators(rows, frames, args.steps, args.warmup, {"masks given": mask})
+        e2e_ms = time_navigators(rows, frames, args.steps, args.warmup, {"masks given, fp32": mask})
         for label, ms in e2e_ms.items():
-            print(f"   {label:40s}: {ms:8.1f} ms = {1000.0 / ms:6.2f} Hz")
+            print(f"   {label:48s}: {ms:8.1f} ms = {1000.0 / ms:6.2f} Hz")
     print(f"\nload average after: {os.getloadavg()[0]:.2f}")
 
 

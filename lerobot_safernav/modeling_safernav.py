@@ -120,6 +120,11 @@ class DirectPathBridge(nn.Module):
         self.norm = nn.LayerNorm(latent_dim)
 
     def forward(self, z: Tensor, tokens: Tensor) -> Tensor:
+        """(B, 32) latents, (B, 24, 512) tokens; or (1, 24, 512) tokens shared by all B latents, which
+        attend as B queries of one sequence (the same attention, without B copies of its keys)."""
+        if tokens.shape[0] == 1 and z.shape[0] > 1:
+            attended, _ = self.attention(self.query(z)[None], tokens, tokens, need_weights=False)
+            return self.norm(z + self.out(attended[0]))
         attended, _ = self.attention(self.query(z)[:, None], tokens, tokens, need_weights=False)
         return self.norm(z + self.out(attended[:, 0]))
 
@@ -188,10 +193,13 @@ class SaferNavModel(ViNTBackboneParts, nn.Module):
         return self.seg_branch.refine(frame_tokens)
 
     def heads(self, z: Tensor, seg_tokens: Tensor | None = None) -> NavigationOutput:
-        """Everything after z and the 24 tokens; shared by the full forward and incremental inference."""
+        """Everything after z and the 24 tokens; shared by the full forward and incremental inference.
+        (1, 24, d) ``seg_tokens`` serve every row of z (a robot's candidate goals share one context)."""
         if self.bridge is not None:
             z = self.bridge(z, seg_tokens)
         seg_action = self.seg_action_branch(seg_tokens) if self.seg_action_branch is not None else None
+        if seg_action is not None and seg_action.shape[0] != z.shape[0]:
+            seg_action = seg_action.expand(z.shape[0], *seg_action.shape[1:])
         return NavigationOutput(
             distance=self.dist_head(z),
             action=waypoints_from_head(self.action_head(z), self.config.len_traj_pred),

@@ -499,7 +499,8 @@ class EmptyMaskSegmenter:
 
 SEGMENTER_SPEC_HELP = (
     "'oneformer[:MODEL_ID_OR_DIR]' (default model shi-labs/oneformer_ade20k_swin_large), "
-    "'segformer[:MODEL_ID_OR_DIR]', 'masks:PNG_FOLDER' (precomputed masks), or 'none' (placeholder masks: every "
+    "'segformer[:MODEL_ID_OR_DIR]', 'distilled:DIR_OR_HUB_ID' (a floor segmenter made by safernav-distill-segmenter), "
+    "'masks:PNG_FOLDER' (precomputed masks), or 'none' (placeholder masks: every "
     "pixel NON-traversable, recorded as placeholders; only for throughput tests or adding real masks later)"
 )
 
@@ -508,6 +509,7 @@ _MASK_SOURCE_BACKENDS = {
     "oneformer": "oneformer",
     "segformer": "segformer",
     "precomputed_png": "masks",
+    "distilled": "distilled",
     "none": "none",
 }
 
@@ -523,6 +525,7 @@ def mask_source_of_provenance(provenance: dict[str, Any], model_id: str | None =
         revision=provenance.get("revision"),
         class_ids=provenance.get("class_ids"),
         label_space=provenance.get("label_space"),
+        **({"teacher": provenance["teacher"]} if "teacher" in provenance else {}),
     )
 
 
@@ -555,6 +558,14 @@ def make_segmenter(
             batch_size=batch_size,
             class_ids=ids,
         )
+    if kind == "distilled":
+        from lerobot_safernav.floor_segmenter import DistilledSegmenter
+
+        if not arg:
+            raise ValueError(
+                "segmenter spec 'distilled:' needs a folder or Hub id, e.g. 'distilled:outputs/floor_seg'"
+            )
+        return DistilledSegmenter(arg, revision=revision, device=device, batch_size=batch_size)
     if kind == "masks":
         if not arg:
             raise ValueError("segmenter spec 'masks:' needs a folder, e.g. 'masks:/data/huron_masks'")

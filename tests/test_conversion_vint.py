@@ -598,3 +598,30 @@ def test_cli_runs_offline_end_to_end(tree, model_dir, tmp_path, monkeypatch, cap
         assert text in card
     scripts = {e.name: e.value for e in entry_points(group="console_scripts")}
     assert scripts["safernav-convert"] == "dataset_conversion.cli:main"
+
+
+def test_a_distilled_segmenter_makes_the_masks_and_is_recorded(tree, tmp_path):
+    """--segmenter distilled:DIR: each mask is the distilled network's on the 4:3-cropped source frame,
+    resized as every segmenter's; the dataset records the backend and the teacher it came from."""
+    import torch
+
+    from lerobot_safernav.floor_segmenter import DistilledSegmenter, FloorSegmenterNet
+
+    root, _ = tree
+    torch.manual_seed(3)
+    FloorSegmenterNet(64, 85, teacher={"backend": "oneformer", "model_id": "tiny"}).save_pretrained(
+        tmp_path / "seg"
+    )
+    spec = SegmenterOptions(spec=f"distilled:{tmp_path / 'seg'}", device="cpu", batch_size=BATCH)
+    manifest = run_conversion(VintTrajectorySource(str(root)), options(tmp_path / "ds", None, segmenter=spec))
+    frames = read_frames(tmp_path / "ds")
+    segmenter = DistilledSegmenter(str(tmp_path / "seg"), device="cpu")
+    for e, name in enumerate(_episodes_in_order(manifest)):
+        cropped = [
+            center_crop_to_aspect(read_rgb_file(root / name / f"{i}.jpg")) for i in range(GOOD[name][0])
+        ]
+        expected = np.stack([resize_mask_nearest(m, (85, 64)) for m in segmenter.traversable_masks(cropped)])
+        np.testing.assert_array_equal(frames["traversable"][frames["episode_index"] == e], expected)
+    record = schema.mask_source_of(json.loads((tmp_path / "ds" / "meta/info.json").read_text())["features"])
+    assert record["backend"] == "distilled" and not record["placeholder"]
+    assert record["teacher"] == {"backend": "oneformer", "model_id": "tiny"}

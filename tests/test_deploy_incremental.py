@@ -12,6 +12,7 @@ Two kinds of check:
 """
 
 import copy
+import dataclasses
 from collections import deque
 
 import numpy as np
@@ -99,7 +100,8 @@ def test_incremental_equals_full_recompute_in_float64(kind, safernav, vint):
     assert_outputs_equal(incremental, naive, EXACT)
 
 
-def test_float32_outputs_equal_naive_to_1e5_for_both_encoder_backends(safernav):
+def test_float32_outputs_equal_naive_to_1e5_for_every_encoder_backend(safernav, tmp_path, monkeypatch):
+    monkeypatch.setenv("SAFERNAV_ONNX_CACHE", str(tmp_path / "onnx"))
     g = torch.Generator().manual_seed(5)
     rgb, goals = torch.randn(6, 3, 64, 85, generator=g), torch.randn(3, 3, 64, 85, generator=g)
     masks = (torch.rand(6, 1, 64, 85, generator=g) > 0.3).float()
@@ -114,8 +116,8 @@ def test_float32_outputs_equal_naive_to_1e5_for_both_encoder_backends(safernav):
     naive = full_recompute(reference, rgb, goals, masks, batched=False)
     spacing = safernav.config.metric_waypoint_spacing
     layout = safernav.model.backbone.obs_encoder._conv_stem.weight.is_contiguous()
-    for backend in ("eager", "channels_last"):
-        encoder = IncrementalEncoder(safernav.model, backend)
+    for backend in ("eager", "channels_last", "onnxruntime"):
+        encoder = IncrementalEncoder(safernav.model, backend, image_size=(64, 85), context_len=6)
         window = [encoder.encode_frame(i, rgb[i : i + 1], masks[i : i + 1]) for i in range(6)]
         out = encoder.candidates(window, goals)
         assert_outputs_equal(out, naive, atol=5e-5)  # network units
@@ -129,6 +131,39 @@ def test_float32_outputs_equal_naive_to_1e5_for_both_encoder_backends(safernav):
     )  # the policy's weights are untouched
     with pytest.raises(ValueError, match="unknown encoder backend 'onnx'"):
         IncrementalEncoder(safernav.model, "onnx")
+    # the export is cached under the weights' fingerprint: five graphs, reused by the next encoder
+    (folder,) = (tmp_path / "onnx").iterdir()
+    assert sorted(p.name for p in folder.iterdir()) == [
+        "decode.onnx",
+        "encode_goals.onnx",
+        "encode_masks.onnx",
+        "encode_observations.onnx",
+        "refine_masks.onnx",
+    ]
+    stamps = {p: p.stat().st_mtime_ns for p in folder.iterdir()}
+    IncrementalEncoder(safernav.model, "onnxruntime", image_size=(64, 85), context_len=6)
+    assert {p: p.stat().st_mtime_ns for p in folder.iterdir()} == stamps
+
+
+def test_onnxruntime_navigator_follows_the_torch_one(vint, tmp_path, monkeypatch):
+    """vint (no masks) through the Navigator: the same commands as torch's to 1e-5; a changed
+    weight gets a new export, never the stale one."""
+    monkeypatch.setenv("SAFERNAV_ONNX_CACHE", str(tmp_path / "onnx"))
+    topomap = far_goal_topomap()
+    navigators = [
+        Navigator(vint, topomap, config=dataclasses.replace(FAR_GOAL, encoder_backend=backend))
+        for backend in ("eager", "onnxruntime")
+    ]
+    for i, frame in enumerate(random_frames(4, seed=3)):
+        torch_cmd, onnx_cmd = (nav.step(frame, 0.25 * i) for nav in navigators)
+        assert onnx_cmd.stepped and onnx_cmd.closest_node == torch_cmd.closest_node
+        assert np.allclose(onnx_cmd.distances, torch_cmd.distances, atol=TOL, rtol=0)
+        assert np.allclose(onnx_cmd.chunk[:, :2], torch_cmd.chunk[:, :2], atol=TOL, rtol=0)
+    changed = copy.deepcopy(vint)
+    with torch.no_grad():
+        changed.model.backbone.goal_encoder._conv_stem.weight.mul_(1.01)
+    Navigator(changed, topomap, config=dataclasses.replace(FAR_GOAL, encoder_backend="onnxruntime"))
+    assert len(list((tmp_path / "onnx").iterdir())) == 2
 
 
 def test_navigator_decision_equals_naive_step(safernav):

@@ -5,6 +5,7 @@ import json
 
 import numpy as np
 import pytest
+import torch
 
 from lerobot_safernav.sim.benchmark import (
     METHODS,
@@ -209,3 +210,65 @@ def test_cli_benchmark_has_the_nomad_rows(tmp_path, capsys):
     results = json.loads((out / "results.json").read_text())
     assert sorted(results["static"]["robomaster"]["TE"]) == ["nomad", "nomad+care"]
     assert results["checkpoints"]["nomad"]["type"] == "nomad"
+
+
+def test_cli_benchmark_has_the_segmenter_row(tmp_path, capsys):
+    """``--safernav CKPT --segmenter distilled:DIR`` adds SAFER-Nav on the segmenter's masks beside SAFER-Nav
+    on the exact masks, on the same trials (random networks: rows, not results)."""
+    from lerobot_safernav.deploy.random_policy import random_policy
+    from lerobot_safernav.floor_segmenter import FloorSegmenterNet
+    from lerobot_safernav.sim.cli import main
+
+    random_policy("safernav", seed=0, metric_waypoint_spacing=0.05).save_pretrained(tmp_path / "safernav")
+    torch.manual_seed(0)
+    FloorSegmenterNet(64, 85, teacher={"backend": "simulator"}).save_pretrained(tmp_path / "seg")
+    out = tmp_path / "bench"
+    args = [
+        "benchmark",
+        "--out",
+        str(out),
+        "--safernav",
+        str(tmp_path / "safernav"),
+        "--robots",
+        "robomaster",
+    ]
+    args += [
+        "--envs",
+        "te",
+        "--trials",
+        "1",
+        "--dynamic",
+        "none",
+        "--goal-at-m",
+        "2",
+        "--timeout-factor",
+        "0.1",
+    ]
+    main([*args, "--segmenter", f"distilled:{tmp_path / 'seg'}", "--threads", "0", "--no-plots"])
+    tables = (out / "tables.md").read_text()
+    assert "| SAFER-Nav |" in tables and "| SAFER-Nav, segmenter masks |" in tables
+    results = json.loads((out / "results.json").read_text())
+    assert sorted(results["static"]["robomaster"]["TE"]) == ["safernav", "safernav-segmenter"]
+    assert results["checkpoints"]["segmenter"]["backend"] == "distilled"
+    assert results["checkpoints"]["segmenter"]["teacher"] == {"backend": "simulator"}
+    segmented = [e for e in results["episodes"] if e["method"] == "safernav-segmenter"]
+    # masks arrived every step (without them the navigator stops: segmentation_missing, no motion)
+    assert len(segmented) == 1 and segmented[0]["path_length"] > 0.05
+    with pytest.raises(SystemExit):  # the row without a segmenter: one line
+        main([*args, "--methods", "safernav-segmenter", "--threads", "0", "--no-plots"])
+    assert "need --segmenter" in capsys.readouterr().err
+
+
+def test_a_segmented_adapter_leaves_the_masks_to_its_navigator():
+    from lerobot_safernav.deploy.random_policy import random_policy
+    from lerobot_safernav.sim.adapters import PolicyAdapter
+
+    class Floor:
+        def traversable_masks(self, images, keys=None):
+            return [np.ones(im.shape[:2], dtype=bool) for im in images]
+
+    policy = random_policy("safernav", seed=0, metric_waypoint_spacing=0.05)
+    segmenter = Floor()
+    exact, segmented = PolicyAdapter(policy, "safernav"), PolicyAdapter(policy, "s", segmenter=segmenter)
+    obs = type("Obs", (), {"traversable": np.zeros((64, 85), dtype=bool)})()
+    assert exact.mask_of(obs) is obs.traversable and segmented.mask_of(obs) is None

@@ -5,6 +5,8 @@
   encoding, blending, topomap localization, ViNT's PD controller and the stop rules.
 * ``encoder_cache.py``: per-frame token caches and the batched candidate evaluation, with the
   naive full recompute it must equal.
+* ``realtime.py``: dropped-frame and late-step accounting, and a replay at the camera's rate
+  against the wall clock (``safernav-replay --realtime``).
 * ``replay.py``: a recorded image folder or LeRobotDataset episode -> annotated PNGs and a path plot.
 * ``ros2_node.py``: a thin ``rclpy`` adapter; importing this package never imports ``rclpy``.
 """

@@ -25,7 +25,9 @@ What the encoder needs from a policy's network is the ``NavigationModel`` interf
 Encoder backends (``IncrementalEncoder(model, backend=...)``): ``"eager"`` runs the model as
 configured; ``"channels_last"`` feeds its EfficientNet encoders channels-last inputs (the policies'
 default since ``channels_last`` became a config field), which measured faster on a 2-core CPU
-(``bench/bench_deploy.py``) and gives the same outputs to 1e-5. TorchScript (trace + freeze, BatchNorm folded into the convolutions) was tried
+(``bench/bench_deploy.py``) and gives the same outputs to 1e-5; ``"onnxruntime"`` runs the encoder
+calls and the transformers in ONNX Runtime (``onnx_encoders``: a step 1.4-1.5x faster than torch's on
+this CPU, the same outputs to 1e-5; its export is cached on disk), with the heads in torch. TorchScript (trace + freeze, BatchNorm folded into the convolutions) was tried
 and dropped: it was no faster than channels-last, its outputs differed from the model's by more
 than 1e-5 after the heads, and ``torch.jit`` is deprecated in torch 2.11. ONNX Runtime is not
 installed here.
@@ -111,7 +113,7 @@ class GoalImageCache:
         return self.images[nodes.start : nodes.stop]
 
 
-ENCODER_BACKENDS = ("eager", "channels_last")
+ENCODER_BACKENDS = ("eager", "channels_last", "onnxruntime")
 ENCODER_DTYPES = {"float32": None, "bfloat16": torch.bfloat16}
 
 
@@ -127,7 +129,14 @@ class IncrementalEncoder:
     run it faster (``bench/bench_deploy.py`` gives the speed and the outputs' difference to float32,
     which stays the reference in the equality tests)."""
 
-    def __init__(self, model: nn.Module, backend: str = "eager", encoder_dtype: str = "float32"):
+    def __init__(
+        self,
+        model: nn.Module,
+        backend: str = "eager",
+        encoder_dtype: str = "float32",
+        image_size: tuple[int, int] | None = None,
+        context_len: int | None = None,
+    ):
         if backend not in ENCODER_BACKENDS:
             raise ValueError(f"unknown encoder backend '{backend}'; expected one of {ENCODER_BACKENDS}")
         if encoder_dtype not in ENCODER_DTYPES:
@@ -143,15 +152,27 @@ class IncrementalEncoder:
             for module in model.modules():
                 if hasattr(module, "use_channels_last"):
                     module.use_channels_last(True)
+        # what runs the per-frame and per-goal encoders: the network itself, or its ONNX export
+        self.encoders = model
+        if backend == "onnxruntime":
+            from lerobot_safernav.deploy.onnx_encoders import OnnxEncoders
+
+            if image_size is None or context_len is None:
+                raise ValueError(
+                    "encoder backend 'onnxruntime' needs the policy's image_size (H, W) and context_len"
+                )
+            if encoder_dtype != "float32":
+                raise ValueError("encoder backend 'onnxruntime' runs float32; use encoder_dtype='float32'")
+            self.encoders = OnnxEncoders(model, *image_size, context_len)
 
     @torch.no_grad()
     def encode_batch(self, rgb: Tensor, masks: Tensor | None = None) -> tuple[Tensor, Tensor | None]:
         """(N, 3, H, W) frames -> (N, d) observation tokens, and (M, 1, H, W) masks -> (M, G, d)
         segmentation grid tokens (None without masks); one network batch each."""
         with self._encoder_precision():
-            obs_tokens = self._model_dtype(self.model.encode_observations(rgb))
+            obs_tokens = self._model_dtype(self.encoders.encode_observations(rgb))
             seg_tokens = (
-                self._model_dtype(self.model.encode_masks(masks))
+                self._model_dtype(self.encoders.encode_masks(masks))
                 if self.with_masks and masks is not None
                 else None
             )
@@ -234,16 +255,18 @@ class IncrementalEncoder:
         current = torch.stack([w[-1].rgb for w in windows])  # (N, 3, H, W)
         with self._encoder_precision():  # (sum K, d)
             goal_tokens = self._model_dtype(
-                self.model.encode_goals(current[owner], torch.cat(list(goal_images)))
+                self.encoders.encode_goals(current[owner], torch.cat(list(goal_images)))
             )
         obs_tokens = torch.stack([torch.stack([f.obs_token for f in w]) for w in windows])  # (N, T, d)
-        z = self.model.decode(obs_tokens[owner], goal_tokens)
+        z = self.encoders.decode(obs_tokens[owner], goal_tokens)
         seg_tokens = None
         if self.with_masks:
             frame_tokens = torch.stack(
                 [torch.stack([f.seg_tokens for f in w]) for w in windows]
             )  # (N, T, G, d)
-            seg_tokens = self.model.refine_masks(frame_tokens)[owner]
+            seg_tokens = self.encoders.refine_masks(frame_tokens)
+            # one context: its tokens serve all candidates as they are; several: one copy per candidate
+            seg_tokens = seg_tokens if len(windows) == 1 else seg_tokens[owner]
         out = self.model.heads(z, seg_tokens)
         parts = []
         for rows in torch.split(torch.arange(owner.numel()), counts):

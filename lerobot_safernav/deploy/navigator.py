@@ -32,11 +32,16 @@ fixes and additions SAFER-Nav needs (paper §4.7):
    (``command_at(now)`` checks it without a frame, e.g. from a control timer), segmentation
    missing, non-finite policy outputs (``policy_nan``: a broken checkpoint must not move the robot).
    A stop command is (0, 0).
+6. **Keeping up** (``deploy.realtime``): each ``step`` is timed (``Command.compute_s``); with
+   ``camera_fps`` the frames missing between timestamps are counted (``Command.dropped_frames``) and
+   logged; a step over ``max_step_s`` is counted (``late_steps``) and, with ``overrun="stop"``,
+   stops the robot (``fell_behind``) instead of acting on ever older frames.
 """
 
 from __future__ import annotations
 
 import logging
+import time
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
@@ -54,6 +59,7 @@ from lerobot_safernav.deploy.encoder_cache import (
     IncrementalEncoder,
 )
 from lerobot_safernav.deploy.preprocess import FramePreprocessor
+from lerobot_safernav.deploy.realtime import FELL_BEHIND, OVERRUN_MODES, StepTiming
 from lerobot_safernav.segmentation import SegmentationError
 from lerobot_safernav.vint_backbone import metric_waypoints
 
@@ -96,8 +102,18 @@ class NavigatorConfig:
     context_tolerance_s: float = 0.01
     """A frame this much before its context slot still counts as on time (timestamp jitter)."""
     encoder_backend: str = "channels_last"
-    """Per-frame encoders: "channels_last" (default, measured faster) or "eager" (the model's own
-    methods); both give the same outputs to 1e-5 (see ``encoder_cache``)."""
+    """Per-frame and per-goal encoders: "channels_last" (default; torch), "eager" (the model's own
+    layout) or "onnxruntime" (ONNX Runtime, a step 1.4x faster on a 2-core CPU, exported once and
+    cached on disk, CPU only); all give the same outputs to 1e-5 (see ``encoder_cache``, ``onnx_encoders``)."""
+    camera_fps: float | None = None
+    """Rate the frames arrive at; with it the navigator counts the frames missing between consecutive
+    timestamps (the loop was busy, or the camera stalled) and logs them (``deploy.realtime``)."""
+    overrun: str = "drop"
+    """A step slower than ``max_step_s``: "drop" counts and logs it and goes on with the newest frame
+    (the frames that arrived meanwhile are skipped); "stop" stops the robot (reason fell_behind) until
+    ``reset()``."""
+    max_step_s: float | None = None
+    """Compute budget of one step; None: one decision period (0.25 s at 4 Hz)."""
     encoder_dtype: str = "float32"
     """Precision of the per-frame and per-goal encoders: "float32" (the reference) or "bfloat16" (bf16
     autocast, faster on CPUs with AMX-BF16; the decoder and heads stay float32; see ``encoder_cache``)."""
@@ -109,6 +125,10 @@ class NavigatorConfig:
             raise ValueError(f"waypoint_timeout_s must be positive, got {self.waypoint_timeout_s}")
         if self.max_v < 0 or self.max_w < 0:
             raise ValueError(f"velocity limits must be >= 0, got max_v={self.max_v}, max_w={self.max_w}")
+        if self.overrun not in OVERRUN_MODES:
+            raise ValueError(f"overrun must be one of {OVERRUN_MODES}, got {self.overrun!r}")
+        if self.camera_fps is not None and self.camera_fps <= 0:
+            raise ValueError(f"camera_fps must be positive, got {self.camera_fps}")
 
 
 @dataclass
@@ -133,6 +153,9 @@ class Command:
     seg_chunk: np.ndarray | None = None  # (H, 4) segmentation-only action (metres), safernav only
     samples: np.ndarray | None = None  # (S, H, 4) the followed candidate's sampled trajectories (nomad)
     mask_age: int | None = None  # context frames since the current frame's mask was produced
+    compute_s: float | None = None  # wall time of this step() call
+    dropped_frames: int = 0  # camera frames missed since reset (NavigatorConfig.camera_fps)
+    late_steps: int = 0  # steps over NavigatorConfig.max_step_s since reset
 
     @property
     def stopped(self) -> bool:
@@ -256,7 +279,13 @@ class Navigator:
         self.config = config or NavigatorConfig()
         self.segmenter = segmenter
         pcfg = policy.config
-        self.encoder = IncrementalEncoder(self.model, self.config.encoder_backend, self.config.encoder_dtype)
+        self.encoder = IncrementalEncoder(
+            self.model,
+            self.config.encoder_backend,
+            self.config.encoder_dtype,
+            image_size=(pcfg.image_height, pcfg.image_width),
+            context_len=pcfg.context_size + 1,
+        )
         self.with_masks = self.encoder.with_masks
         self.context_len = pcfg.context_size + 1
         context_fps = float(self.config.context_fps or pcfg.fps)
@@ -299,6 +328,8 @@ class Navigator:
         self.last_command: Command | None = None
         self.gamma_prev: Tensor | None = None  # blending hysteresis (§4.6)
         self.steps = 0
+        self.timing = StepTiming()
+        self.fell_behind = False
 
     # ----- public API -----
     def step(
@@ -309,8 +340,27 @@ class Navigator:
         ``mask``: an (H, W) traversability mask (nonzero = traversable), at the camera frame's or
         at the 4:3-cropped frame's size; None: use the segmenter (if any). ``mask_age``: how many
         context frames older than this frame the given mask is (0: computed on this frame).
+
+        The step is timed and missed camera frames are counted (``NavigatorConfig.camera_fps``,
+        ``overrun``, ``max_step_s``; see ``deploy.realtime``).
         """
-        return step_navigators([self], [rgb], [timestamp], [mask], [mask_age])[0]
+        if self.fell_behind:
+            return self._stop(timestamp, FELL_BEHIND, **self._timing_fields())
+        self.timing.arrive(float(timestamp), self.config.camera_fps)
+        start = time.perf_counter()
+        cmd = step_navigators([self], [rgb], [timestamp], [mask], [mask_age])[0]
+        elapsed = time.perf_counter() - start
+        budget = self.config.max_step_s or self.decision_period
+        if self.timing.finish(elapsed, budget) and self.config.overrun == "stop":
+            self.fell_behind = True
+            logger.error(
+                "stopping: a step took %.0f ms, over the %.0f ms budget", 1000 * elapsed, 1000 * budget
+            )
+            cmd = self._remember(self._stop(timestamp, FELL_BEHIND))
+        return replace(cmd, compute_s=elapsed, **self._timing_fields())
+
+    def _timing_fields(self) -> dict:
+        return {"dropped_frames": self.timing.dropped_frames, "late_steps": self.timing.late_steps}
 
     def command_at(self, timestamp: float) -> Command:
         """The command for ``timestamp`` from the latest waypoint, without a new frame (a control

@@ -35,6 +35,7 @@ import numpy as np
 from lerobot_safernav import navigation
 from lerobot_safernav.cli_errors import add_debug_flag, cli_main
 from lerobot_safernav.deploy.navigator import Command, Navigator, NavigatorConfig
+from lerobot_safernav.deploy.realtime import OVERRUN_MODES, replay_at_camera_rate
 from lerobot_safernav.deploy.recordings import (  # noqa: F401 (the readers' old home)
     RecordedEpisode,
     read_bag_recording,
@@ -48,6 +49,7 @@ FRAME_FILE = "frame_{:05d}.png"
 PATH_FILE = "path.png"
 VIDEO_FILE = "replay.mp4"
 SUMMARY_FILE = "replay.json"
+TIMING_FILE = "timing.json"
 
 
 @dataclass
@@ -335,6 +337,53 @@ def replay(
     return result
 
 
+def replay_timed(
+    policy,
+    episode: RecordedEpisode,
+    topomap: navigation.Topomap,
+    out_dir: str | Path,
+    *,
+    camera_fps: float | None = None,
+    segmenter=None,
+    config: NavigatorConfig | None = None,
+    use_recorded_masks: bool = True,
+) -> dict:
+    """Replay ``episode`` against the wall clock at ``camera_fps`` (default: the recording's rate)
+    with :func:`~lerobot_safernav.deploy.realtime.replay_at_camera_rate`, nothing drawn, and write
+    ``timing.json``: each step's frame, compute time and command, the dropped frames (counted by the
+    replay and by the navigator) and the late steps. Returns the summary."""
+    if camera_fps is None:
+        times = episode.timestamps
+        camera_fps = 1.0 / float(np.median(np.diff(times))) if times is not None and len(times) > 1 else None
+        camera_fps = camera_fps or float(policy.config.fps)
+    config = replace(config or NavigatorConfig(), camera_fps=camera_fps)
+    navigator = Navigator(policy, topomap, segmenter, config=config)
+    masks = episode.masks if (use_recorded_masks and episode.masks is not None) else None
+    record = replay_at_camera_rate(navigator, episode.frames, camera_fps, masks)
+    last = record.commands[-1]
+    summary = {
+        **record.summary(),
+        "navigator_dropped_frames": last.dropped_frames,
+        "late_steps": last.late_steps,
+        "max_step_ms": 1000 * (config.max_step_s or navigator.decision_period),
+        "overrun": config.overrun,
+        "reached_goal": bool(last.reached_goal),
+    }
+    steps = [
+        {
+            "frame": i,
+            "compute_ms": 1000 * seconds,
+            "decision": c.stepped,
+            "stopped_reason": c.stopped_reason,
+        }
+        for i, c, seconds in zip(record.stepped_frames, record.commands, record.compute_s)
+    ]
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / TIMING_FILE).write_text(json.dumps({"summary": summary, "steps": steps}, indent=1))
+    return summary
+
+
 def displayed_mask(navigator: Navigator, given: np.ndarray | None, cropped_shape) -> np.ndarray | None:
     """The mask to draw over the cropped frame: the caller's, cropped like the frame (full
     resolution), else the one the policy's current context frame used (at the policy's resolution)."""
@@ -414,6 +463,29 @@ def main(argv=None) -> None:
     parser.add_argument("--radius", type=int, default=navigation.DEFAULT_RADIUS)
     parser.add_argument("--close-threshold", type=float, default=navigation.DEFAULT_CLOSE_THRESHOLD)
     parser.add_argument("--waypoint", type=int, default=navigation.DEFAULT_WAYPOINT_INDEX)
+    timing = parser.add_argument_group("real time (--realtime: nothing drawn, timing.json written)")
+    timing.add_argument(
+        "--realtime",
+        action="store_true",
+        help="play the frames against the wall clock at the camera's rate, always stepping on the newest "
+        "frame, and measure each step's compute time and the frames dropped",
+    )
+    timing.add_argument("--camera-fps", type=float, default=None, help="default: the recording's rate")
+    timing.add_argument(
+        "--overrun",
+        choices=OVERRUN_MODES,
+        default="drop",
+        help="a step over --max-step-ms: drop (count it, go on with the newest frame) or stop the robot",
+    )
+    timing.add_argument(
+        "--max-step-ms",
+        type=float,
+        default=None,
+        help="compute budget of a step (default: one decision period)",
+    )
+    timing.add_argument(
+        "--encoder-dtype", choices=["float32", "bfloat16"], default="float32", help="the policy's encoders"
+    )
     add_debug_flag(parser)
     args = parser.parse_args(argv)
 
@@ -439,7 +511,30 @@ def main(argv=None) -> None:
         radius=args.radius,
         close_threshold=args.close_threshold,
         waypoint_index=args.waypoint,
+        overrun=args.overrun,
+        max_step_s=None if args.max_step_ms is None else args.max_step_ms / 1000.0,
+        encoder_dtype=args.encoder_dtype,
     )
+    if args.realtime:
+        summary = replay_timed(
+            policy,
+            episode,
+            topomap,
+            args.out,
+            camera_fps=args.camera_fps,
+            segmenter=segmenter,
+            config=config,
+            use_recorded_masks=not args.ignore_recorded_masks,
+        )
+        print(
+            f"{summary['frames_offered']} frames at {summary['camera_fps']:.1f} Hz: {summary['frames_stepped']} "
+            f"stepped, {summary['frames_dropped']} dropped, {summary['decisions']} decisions, step ms median "
+            f"{summary['step_ms_median']:.1f} / p95 {summary['step_ms_p95']:.1f} / max {summary['step_ms_max']:.1f}, "
+            f"{summary['late_steps']} over the {summary['max_step_ms']:.0f} ms budget"
+            + (f", stopped: {', '.join(summary['stopped_reasons'])}" if summary["stopped_reasons"] else "")
+            + f" -> {Path(args.out) / TIMING_FILE}"
+        )
+        return
     result = replay(
         policy,
         episode,

@@ -91,6 +91,14 @@ class NodeParameters:
     waypoint_timeout_s: float = navigation.DEFAULT_WAYPOINT_TIMEOUT_S
     max_mask_age_frames: int = 2
     control_rate_hz: float = 9.0  # ViNT pd_controller.py RATE
+    encoder_backend: str = "channels_last"
+    """'onnxruntime' on a CPU robot: the step measured 1.4x faster (bench/bench_deploy.py)."""
+    camera_fps: float = 0.0
+    """The camera's rate; > 0: frames the node had no time for are counted and logged."""
+    overrun: str = "drop"
+    """A step over max_step_s: 'drop' (log it, go on with the newest frame) or 'stop' the robot."""
+    max_step_s: float = 0.0
+    """Compute budget of a step; 0: one decision period."""
     device: str = ""
     """Policy and segmenter device ('' = the policy's configured device)."""
 
@@ -110,6 +118,10 @@ class NodeParameters:
             max_w=self.max_w,
             waypoint_timeout_s=self.waypoint_timeout_s,
             max_mask_age_frames=self.max_mask_age_frames,
+            encoder_backend=self.encoder_backend,
+            camera_fps=self.camera_fps or None,
+            overrun=self.overrun,
+            max_step_s=self.max_step_s or None,
         )
 
     def with_robot(self, name: str) -> NodeParameters:

@@ -10,7 +10,8 @@ An adapter sees the robot's :class:`~.env.SimObservation` each 4 Hz step and ret
   :func:`act_batched`),
   SAFER-Nav's blending with hysteresis, ViNT's localization (radius 4, close threshold 3, waypoint
   2) and PD controller at 0.2 m/s / 0.8 rad/s. SAFER-Nav receives the simulator's exact masks (the
-  paper's OneFormer masks are not modelled). The paper's two ablations are ``safernav`` checkpoints
+  paper's OneFormer masks are not modelled), or, given a ``segmenter`` (e.g. a distilled floor
+  segmenter), the navigator segments each rendered frame itself, as on a robot. The paper's two ablations are ``safernav`` checkpoints
   trained with ``use_seg_only_branch=False`` (direct path only: no seg-only action, no blending)
   or ``use_direct_path=False`` (seg-only branch only); the adapter needs nothing special for them.
 * :class:`CareAdapter`: the same, with CARE's APF rotation of the followed trajectory from the
@@ -84,12 +85,20 @@ class PolicyAdapter(Adapter):
     (``--localization privileged``). Otherwise the navigator localizes by the policy's distances."""
 
     def __init__(
-        self, policy, name: str, settings: LocalizationSettings | None = None, *, privileged: bool = False
+        self,
+        policy,
+        name: str,
+        settings: LocalizationSettings | None = None,
+        *,
+        privileged: bool = False,
+        segmenter=None,
     ):
         from lerobot_safernav.deploy import NavigatorConfig
 
         self.policy = policy.eval()
         self.name = name
+        # None: the simulator's exact masks; a Segmenter: the navigator segments each frame itself
+        self.segmenter = segmenter
         self.settings = settings or LocalizationSettings()
         self.privileged = privileged
         # The simulator steps at 4 Hz: one decision per step; the context keeps the policy's own
@@ -114,13 +123,15 @@ class PolicyAdapter(Adapter):
         topomap = task.recorded.topomap
         if self.navigator is None or self._topomap_id != id(topomap):
             # building the navigator preprocesses the goal images once per topomap
-            self.navigator = Navigator(self.policy, topomap, config=self.navigator_config)
+            self.navigator = Navigator(self.policy, topomap, self.segmenter, config=self.navigator_config)
             self._topomap_id = id(topomap)
         self.navigator.reset()
         self.closest, self.subgoal = 0, None
 
     def mask_of(self, obs: SimObservation):
-        return obs.traversable if self.policy.config.uses_masks else None
+        if self.segmenter is not None or not self.policy.config.uses_masks:
+            return None
+        return obs.traversable
 
     def localize(self) -> Decision | None:
         """Privileged mode: the subgoal and localization from the true position, and the goal claim

@@ -59,10 +59,14 @@ class MethodSpec:
     care: bool = False
     color: str = "k"
     marker: str = "o"
+    segmented: bool = False  # masks from BenchmarkSettings.segmenter instead of the exact ones
 
 
 METHODS: dict[str, MethodSpec] = {
     "safernav": MethodSpec("SAFER-Nav", "safernav", color="tab:blue", marker="*"),
+    "safernav-segmenter": MethodSpec(
+        "SAFER-Nav, segmenter masks", "safernav", color="tab:cyan", marker="p", segmented=True
+    ),
     "vint": MethodSpec("ViNT", "vint", color="tab:red", marker="s"),
     "vint+care": MethodSpec("ViNT + CARE", "vint", care=True, color="teal", marker="D"),
     "nomad": MethodSpec("NoMaD", "nomad", color="tab:green", marker="o"),
@@ -114,6 +118,8 @@ class BenchmarkSettings:
     encoder_dtype: str = (
         "float32"  # "bfloat16": every policy's encoders under bf16 autocast (faster on AMX CPUs)
     )
+    segmenter: str | None = None
+    """``make_segmenter`` spec of the masks of method ``safernav-segmenter`` (e.g. ``distilled:DIR``)."""
     device: str = "cpu"
     plots: bool = True
 
@@ -145,10 +151,16 @@ def check_checkpoint_role(path: str | Path, role: str) -> dict:
 
 
 def make_adapter(
-    method: str, robot: str, policies: dict, localization: LocalizationSettings, mode: str = "policy"
+    method: str,
+    robot: str,
+    policies: dict,
+    localization: LocalizationSettings,
+    mode: str = "policy",
+    segmenter=None,
 ) -> Adapter:
     """The adapter of ``method`` for ``robot``; ``policies``: role -> (policy, preprocessor);
-    ``mode``: localization by the policy's distances (ViNT) or privileged (the env's)."""
+    ``mode``: localization by the policy's distances (ViNT) or privileged (the env's); ``segmenter``:
+    the masks of a ``segmented`` method."""
     spec = METHODS[method]
     if method == "oracle":
         return OracleAdapter()
@@ -158,7 +170,11 @@ def make_adapter(
     privileged = mode == "privileged"
     if spec.care:
         return CareAdapter(policy, method, robot, localization, privileged=privileged)
-    return PolicyAdapter(policy, method, localization, privileged=privileged)
+    if spec.segmented and segmenter is None:
+        raise ValueError(f"method {method} needs a segmenter (--segmenter, e.g. distilled:DIR)")
+    return PolicyAdapter(
+        policy, method, localization, privileged=privileged, segmenter=segmenter if spec.segmented else None
+    )
 
 
 def trial_seed(seed: int, env: str, trial: int, stream: int) -> int:
@@ -532,6 +548,7 @@ def run_settings(
     out: Path,
     counter: list[int],
     total: int,
+    segmenter=None,
 ) -> list[EpisodeResult]:
     """All trials of all methods in one robot x scenario: per method, its trials run as one batch
     (``runner.run_episodes``); one trajectory plot per trial."""
@@ -549,7 +566,10 @@ def run_settings(
     tasks = []
     for method in methods:
         tasks = [CorridorTask(spec, robot, _task_settings(settings, *size)) for _ in seeds]
-        adapters = [make_adapter(method, robot, policies, localization, settings.localization) for _ in seeds]
+        adapters = [
+            make_adapter(method, robot, policies, localization, settings.localization, segmenter)
+            for _ in seeds
+        ]
         for result in run_episodes(tasks, adapters, seeds, env_name=label):
             counter[0] += 1
             _log(
@@ -594,6 +614,14 @@ def run_benchmark(
         for role in sorted(needed)
     }
     policies = {role: load_policy(checkpoints[role], settings.device) for role in sorted(needed)}
+    segmenter = None
+    if any(METHODS[m].segmented for m in methods):
+        if not settings.segmenter:
+            raise ValueError(f"methods {methods} need --segmenter (e.g. distilled:DIR) for their masks")
+        from lerobot_safernav.segmentation import make_segmenter
+
+        segmenter = make_segmenter(settings.segmenter, device=settings.device, batch_size=1)
+        checkpoint_info["segmenter"] = {"spec": settings.segmenter, **segmenter.provenance()}
     size = _input_size(policies)
     dynamic_trials = settings.trials if settings.dynamic_trials is None else settings.dynamic_trials
     total = len(methods) * (
@@ -621,6 +649,7 @@ def run_benchmark(
                 out,
                 counter,
                 total,
+                segmenter,
             )
     if dynamic_trials > 0:
         for robot in settings.dynamic_robots:
@@ -638,6 +667,7 @@ def run_benchmark(
                     out,
                     counter,
                     total,
+                    segmenter,
                 )
     report = summarize(results, methods, settings, time.perf_counter() - started)
     write_outputs(out, report, methods, settings, checkpoint_info)

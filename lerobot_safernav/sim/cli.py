@@ -208,6 +208,12 @@ def add_benchmark_parser(commands) -> None:
         help="precision of every policy's per-frame and per-goal encoders (bfloat16: autocast, "
         "faster on CPUs with AMX; decoder and heads stay float32)",
     )
+    bench.add_argument(
+        "--segmenter",
+        default=None,
+        help="segmenter spec for method safernav-segmenter (SAFER-Nav on masks the navigator computes "
+        "from the rendered frames, e.g. distilled:outputs/floor_seg); with --safernav it adds that row",
+    )
     bench.add_argument("--device", default="cpu", help="torch device of the policies (cuda on a GPU)")
     bench.add_argument(
         "--threads",
@@ -231,7 +237,11 @@ def run_benchmark_command(args) -> None:
         methods = _names(args.methods)
     else:
         methods = [
-            m for m, spec in METHODS.items() if spec.checkpoint is not None and spec.checkpoint in checkpoints
+            m
+            for m, spec in METHODS.items()
+            if spec.checkpoint is not None
+            and spec.checkpoint in checkpoints
+            and (args.segmenter or not spec.segmented)
         ]
     if not methods:
         raise SystemExit(
@@ -259,6 +269,7 @@ def run_benchmark_command(args) -> None:
         stuck_seconds=args.stuck_seconds,
         localization=args.localization,
         encoder_dtype=args.encoder_dtype,
+        segmenter=args.segmenter,
         device=args.device,
         plots=not args.no_plots,
     )

@@ -1,0 +1,408 @@
+"""``safernav-distill-segmenter``: train a :class:`~lerobot_safernav.floor_segmenter.FloorSegmenterNet`
+on a SAFER-Nav dataset's own (RGB, mask) pairs and report how well it stands in for the teacher.
+
+The teacher is whatever made the dataset's masks (OneFormer for converted HuRoN, the simulator's exact
+object ids for simulated data; the dataset's ``mask_source`` says which, and is recorded with the
+student). The split is the dataset's own: ``meta/info.json`` ``splits["val"]`` when the conversion
+made one, else the last ``ceil(n * val_fraction)`` episodes, the rule ``lerobot-train
+--dataset.eval_split`` applies, so the held-out episodes are never trained on.
+
+Besides pixel IoU the report measures what the policy reads from the masks (§4.4, §4.6), on each
+held-out frame's 6-frame context window (the frame and its 5 predecessors of the same episode, the
+first repeated at the start as LeRobot pads): the perspective obstacle ratio rho, the multi-band
+obstacle detection, and the instantaneous blend weight gamma_now, student against teacher.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import shutil
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import Tensor
+from torch.nn import functional as F
+
+from lerobot_safernav import schema
+from lerobot_safernav.blending import instantaneous_blend_weight
+from lerobot_safernav.cli_errors import add_debug_flag, cli_main
+from lerobot_safernav.floor_segmenter import METRICS_FILE, FloorSegmenterNet, frames_to_tensor
+from lerobot_safernav.safe_target import SafeTargetParams, analyze_obstacles
+
+
+@dataclass
+class DistillConfig:
+    steps: int = 3000
+    batch_size: int = 32
+    lr: float = 1e-3
+    weight_decay: float = 1e-4
+    eval_every: int = 250
+    seed: int = 0
+    input_size: tuple[int, int] | None = None
+    """(height, width) the network runs at; None: the dataset's stored frame size."""
+    val_fraction: float = 0.1
+    """Held-out share when the dataset records no validation split."""
+    context_frames: int = 6
+    """Frames per window of the obstacle analysis (SAFER-Nav's context 5 + the current frame)."""
+
+
+# ----- split and data -----
+def held_out_episodes(info: dict, episode_ids: list[int], val_fraction: float) -> list[int]:
+    """Validation episodes: the dataset's ``splits["val"]`` range, else the last ceil(n * fraction)."""
+    val = (info.get("splits") or {}).get("val")
+    if val:
+        start, _, stop = str(val).partition(":")
+        return [e for e in episode_ids if int(start) <= e < int(stop)]
+    if not 0.0 < val_fraction < 1.0:
+        raise ValueError(f"val_fraction must be in (0, 1), got {val_fraction}")
+    count = math.ceil(len(episode_ids) * val_fraction)
+    return sorted(episode_ids)[-count:]
+
+
+def load_pairs(root: str | Path) -> dict:
+    """RGB (N, H, W, 3) uint8, teacher masks (N, H, W) bool, episode and frame indices, the dataset's
+    info and mask source. Placeholder masks are refused (there is nothing to distil)."""
+    from dataset_conversion.readback import read_frames
+
+    root = Path(root)
+    info_file = root / "meta" / "info.json"
+    if not info_file.is_file():
+        raise FileNotFoundError(f"{root} is not a LeRobotDataset (no meta/info.json)")
+    info = json.loads(info_file.read_text())
+    schema.validate_dataset_features(info["features"], source=str(root))
+    teacher = schema.require_real_masks(info["features"], source=str(root))
+    frames = read_frames(root)
+    return {
+        "rgb": frames["rgb"],
+        "masks": frames["traversable"],
+        "episode_index": frames["episode_index"].astype(np.int64),
+        "frame_index": frames["frame_index"].astype(np.int64),
+        "info": info,
+        "teacher": teacher,
+    }
+
+
+def context_windows(masks: np.ndarray, episode_index: np.ndarray, length: int) -> np.ndarray:
+    """(N, length, H, W): each frame with its ``length - 1`` predecessors of the same episode, oldest
+    first; before an episode's first frame that frame is repeated (LeRobot's padding). Frames must be
+    in index order (episodes contiguous)."""
+    n = len(masks)
+    rows = np.arange(n)[:, None] + np.arange(-length + 1, 1)[None, :]
+    starts = np.zeros(n, dtype=np.int64)
+    for i in range(1, n):
+        starts[i] = starts[i - 1] if episode_index[i] == episode_index[i - 1] else i
+    return masks[np.maximum(rows, starts[:, None])]
+
+
+# ----- metrics -----
+def mask_iou(pred: Tensor, target: Tensor) -> float:
+    """Intersection over union of the traversable pixels of two bool mask stacks (1.0 when both empty)."""
+    pred, target = pred.bool(), target.bool()
+    union = (pred | target).sum().item()
+    return 1.0 if union == 0 else (pred & target).sum().item() / union
+
+
+def obstacle_analysis_agreement(
+    student: Tensor, teacher: Tensor, params: SafeTargetParams, eta: float, gamma_max: float
+) -> dict[str, float]:
+    """How far the policy's reading of student masks is from its reading of the teacher's, over
+    (B, T, H, W) traversable windows: rho and gamma_now errors, detection agreement and rates."""
+    a, b = analyze_obstacles(student, params), analyze_obstacles(teacher, params)
+    gamma_a = instantaneous_blend_weight(a.rho, a.detected, eta, gamma_max)
+    gamma_b = instantaneous_blend_weight(b.rho, b.detected, eta, gamma_max)
+    rho_err, gamma_err = (a.rho - b.rho).abs(), (gamma_a - gamma_b).abs()
+    return {
+        "rho_mae": float(rho_err.mean()),
+        "rho_p95_error": float(rho_err.quantile(0.95)),
+        "gamma_now_mae": float(gamma_err.mean()),
+        "detection_agreement": float((a.detected == b.detected).float().mean()),
+        "detected_rate_student": float(a.detected.float().mean()),
+        "detected_rate_teacher": float(b.detected.float().mean()),
+        "teacher_mean_rho": float(b.rho.mean()),
+    }
+
+
+def predict_masks(model: FloorSegmenterNet, rgb: np.ndarray, batch_size: int = 64) -> Tensor:
+    """(N, H, W) bool student masks of (N, H, W, 3) uint8 frames."""
+    model.eval()
+    out = []
+    with torch.inference_mode():
+        for start in range(0, len(rgb), batch_size):
+            out.append(model(frames_to_tensor(rgb[start : start + batch_size]))[:, 0] > 0)
+    return torch.cat(out)
+
+
+def held_out_report(
+    model: FloorSegmenterNet, data: dict, val_rows: np.ndarray, config: DistillConfig
+) -> dict[str, float]:
+    """IoU, pixel accuracy and the obstacle-analysis agreement on the held-out frames."""
+    from lerobot_safernav.configuration_safernav import SaferNavConfig
+
+    pred = predict_masks(model, data["rgb"][val_rows])
+    teacher = torch.from_numpy(data["masks"][val_rows])
+    policy = SaferNavConfig(device="cpu")
+    windows = [
+        torch.from_numpy(context_windows(m, data["episode_index"][val_rows], config.context_frames))
+        for m in (pred.numpy(), teacher.numpy())
+    ]
+    report = {
+        "frames": len(val_rows),
+        "iou": mask_iou(pred, teacher),
+        "obstacle_iou": mask_iou(~pred, ~teacher),
+        "pixel_accuracy": float((pred == teacher).float().mean()),
+    }
+    report.update(
+        obstacle_analysis_agreement(
+            windows[0],
+            windows[1],
+            SafeTargetParams.from_config(policy),
+            policy.blend_eta,
+            policy.blend_gamma_max,
+        )
+    )
+    return report
+
+
+# ----- training -----
+def augment(rgb: Tensor, masks: Tensor, generator: torch.Generator) -> tuple[Tensor, Tensor]:
+    """Horizontal flips (the floor rule is left-right symmetric) and brightness/contrast jitter."""
+    flip = torch.rand(len(rgb), generator=generator) < 0.5
+    rgb = torch.where(flip[:, None, None, None], rgb.flip(-1), rgb)
+    masks = torch.where(flip[:, None, None, None], masks.flip(-1), masks)
+    gain = 1.0 + 0.4 * (torch.rand(len(rgb), 1, 1, 1, generator=generator) - 0.5)
+    bias = 0.2 * (torch.rand(len(rgb), 1, 1, 1, generator=generator) - 0.5)
+    return (rgb * gain + bias).clamp(0.0, 1.0), masks
+
+
+def train_floor_segmenter(
+    data: dict, train_rows: np.ndarray, val_rows: np.ndarray, config: DistillConfig, progress: bool = True
+) -> tuple[FloorSegmenterNet, list[dict]]:
+    """Train a fresh network with binary cross-entropy on the teacher masks; returns it and the
+    history (step, train loss, and every ``eval_every`` steps the validation loss and IoU)."""
+    from tqdm.auto import tqdm
+
+    torch.manual_seed(config.seed)
+    generator = torch.Generator().manual_seed(config.seed)
+    height, width = config.input_size or data["rgb"].shape[1:3]
+    model = FloorSegmenterNet(height, width, teacher=data["teacher"])
+    optimizer = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    schedule = torch.optim.lr_scheduler.OneCycleLR(optimizer, config.lr, total_steps=config.steps)
+    rgb_all, masks_all = data["rgb"], data["masks"]
+    history: list[dict] = []
+    bar = tqdm(range(1, config.steps + 1), desc="distilling floor segmenter", disable=not progress)
+    for step in bar:
+        model.train()
+        rows = train_rows[torch.randint(len(train_rows), (config.batch_size,), generator=generator).numpy()]
+        rgb = frames_to_tensor(rgb_all[rows])
+        target = torch.from_numpy(masks_all[rows])[:, None].float()
+        rgb, target = augment(rgb, target, generator)
+        loss = F.binary_cross_entropy_with_logits(model(rgb), target)
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+        schedule.step()
+        entry = {"step": step, "train_loss": loss.item()}
+        if step % config.eval_every == 0 or step == config.steps:
+            entry.update(validation_metrics(model, data, val_rows))
+            bar.set_postfix(loss=f"{entry['train_loss']:.3f}", val_iou=f"{entry['val_iou']:.3f}")
+        history.append(entry)
+    model.eval()
+    return model, history
+
+
+def validation_metrics(model: FloorSegmenterNet, data: dict, val_rows: np.ndarray) -> dict[str, float]:
+    model.eval()
+    with torch.inference_mode():
+        logits = torch.cat(
+            [model(frames_to_tensor(data["rgb"][val_rows[s : s + 64]])) for s in range(0, len(val_rows), 64)]
+        )
+    target = torch.from_numpy(data["masks"][val_rows])[:, None]
+    loss = F.binary_cross_entropy_with_logits(logits, target.float())
+    return {"val_loss": float(loss), "val_iou": mask_iou(logits > 0, target)}
+
+
+# ----- outputs -----
+def plot_curves(history: list[dict], path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    steps = [h["step"] for h in history]
+    evals = [h for h in history if "val_iou" in h]
+    fig, (ax_loss, ax_iou) = plt.subplots(1, 2, figsize=(10, 3.6))
+    window = max(1, len(history) // 50)
+    smooth = np.convolve([h["train_loss"] for h in history], np.ones(window) / window, mode="valid")
+    ax_loss.plot(steps[window - 1 :], smooth, label=f"train (mean of {window} steps)")
+    ax_loss.plot([h["step"] for h in evals], [h["val_loss"] for h in evals], "o-", label="held-out")
+    ax_loss.set(xlabel="step", ylabel="binary cross-entropy", yscale="log", title="loss")
+    ax_loss.legend()
+    ax_iou.plot([h["step"] for h in evals], [h["val_iou"] for h in evals], "o-", color="C2")
+    ax_iou.set(xlabel="step", ylabel="IoU (traversable)", ylim=(0, 1), title="held-out IoU vs teacher")
+    ax_iou.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_examples(model: FloorSegmenterNet, data: dict, rows: np.ndarray, path: Path) -> Path:
+    """Held-out frames: RGB | teacher | student | disagreement (red: student says floor, blue: misses it)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    pred = predict_masks(model, data["rgb"][rows]).numpy()
+    fig, axes = plt.subplots(len(rows), 4, figsize=(8, 1.6 * len(rows)), squeeze=False)
+    for r, (row, student) in enumerate(zip(rows, pred)):
+        teacher = data["masks"][row]
+        diff = np.zeros((*teacher.shape, 3))
+        diff[student & ~teacher] = (1, 0, 0)
+        diff[~student & teacher] = (0, 0, 1)
+        for c, (img, title) in enumerate(
+            ((data["rgb"][row], "RGB"), (teacher, "teacher"), (student, "student"), (diff, "difference"))
+        ):
+            axes[r, c].imshow(img, cmap="gray" if img.ndim == 2 else None, vmin=0, vmax=1)
+            axes[r, c].set_axis_off()
+            if r == 0:
+                axes[r, c].set_title(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def model_card(report: dict) -> str:
+    m, teacher = report["held_out"], report["teacher"] or {}
+    source = ", ".join(f"{k}={v}" for k, v in teacher.items() if k != "placeholder" and v is not None)
+    return f"""---
+library_name: lerobot-safernav
+tags: [robotics, navigation, traversability, semantic-segmentation, safernav]
+---
+# Floor segmenter distilled for SAFER-Nav
+
+torchvision LR-ASPP MobileNetV3-Large (random init), input {report["input_size"][0]}x{report["input_size"][1]},
+one traversable logit per pixel, trained by `safernav-distill-segmenter` on the masks of the dataset
+`{report["dataset"]}`: teacher {source or "unrecorded"}.
+
+Held-out episodes {report["val_episodes"]} ({m["frames"]} frames), student against teacher:
+
+| metric | value |
+|---|---|
+| IoU (traversable) | {m["iou"]:.3f} |
+| IoU (obstacle) | {m["obstacle_iou"]:.3f} |
+| pixel accuracy | {m["pixel_accuracy"]:.3f} |
+| rho mean abs error | {m["rho_mae"]:.4f} (teacher's mean rho {m["teacher_mean_rho"]:.3f}) |
+| multi-band detection agreement | {m["detection_agreement"]:.3f} |
+| gamma_now mean abs error | {m["gamma_now_mae"]:.4f} |
+
+Use: `--segmenter distilled:<this folder or Hub id>` (safernav-convert, safernav-replay, the ROS 2 node,
+`safernav-sim benchmark --segmenter`), or `DistilledSegmenter("<id>")` with a `Navigator`.
+Training: {report["config"]["steps"]} steps, batch {report["config"]["batch_size"]}, {report["train_seconds"]:.0f} s.
+"""
+
+
+def write_folder(model: FloorSegmenterNet, report: dict, out: Path) -> None:
+    model.save_pretrained(out)
+    (out / METRICS_FILE).write_text(json.dumps(report, indent=2))
+    (out / "README.md").write_text(model_card(report))
+
+
+@cli_main("safernav-distill-segmenter")
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(
+        description="Distil a small floor segmenter from a SAFER-Nav dataset's own masks (a CPU stand-in for OneFormer)."
+    )
+    parser.add_argument("--dataset", required=True, help="root of a SAFER-Nav LeRobotDataset with real masks")
+    parser.add_argument("--out", required=True, help="output folder (config.json, model.safetensors, card)")
+    defaults = DistillConfig()
+    parser.add_argument("--steps", type=int, default=defaults.steps)
+    parser.add_argument("--batch-size", type=int, default=defaults.batch_size)
+    parser.add_argument("--lr", type=float, default=defaults.lr)
+    parser.add_argument("--eval-every", type=int, default=defaults.eval_every)
+    parser.add_argument("--seed", type=int, default=defaults.seed)
+    parser.add_argument(
+        "--input-size",
+        type=int,
+        nargs=2,
+        metavar=("H", "W"),
+        help="network input; default the stored frame size",
+    )
+    parser.add_argument(
+        "--val-fraction",
+        type=float,
+        default=defaults.val_fraction,
+        help="held-out share of episodes when the dataset records no validation split",
+    )
+    parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing output folder")
+    parser.add_argument("--push-to-hub", metavar="REPO_ID", help="also upload the folder to this Hub repo")
+    add_debug_flag(parser)
+    args = parser.parse_args(argv)
+    out = Path(args.out)
+    if out.exists() and not args.overwrite:
+        raise FileExistsError(f"{out} exists; pass --overwrite to replace it")
+    if args.steps < 1 or args.batch_size < 1 or args.eval_every < 1:
+        raise ValueError("--steps, --batch-size and --eval-every must be >= 1")
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    config = DistillConfig(
+        steps=args.steps,
+        batch_size=args.batch_size,
+        lr=args.lr,
+        eval_every=args.eval_every,
+        seed=args.seed,
+        input_size=tuple(args.input_size) if args.input_size else None,
+        val_fraction=args.val_fraction,
+    )
+    data = load_pairs(args.dataset)
+    episodes = sorted(set(data["episode_index"].tolist()))
+    val_episodes = held_out_episodes(data["info"], episodes, config.val_fraction)
+    if len(val_episodes) in (0, len(episodes)):
+        raise ValueError(
+            f"{args.dataset}: {len(episodes)} episodes give {len(val_episodes)} held-out ones; "
+            "the distillation needs at least one episode on each side"
+        )
+    is_val = np.isin(data["episode_index"], val_episodes)
+    train_rows, val_rows = np.flatnonzero(~is_val), np.flatnonzero(is_val)
+    print(f"{len(train_rows)} training frames, {len(val_rows)} held-out frames (episodes {val_episodes})")
+    start = time.perf_counter()
+    model, history = train_floor_segmenter(data, train_rows, val_rows, config)
+    seconds = time.perf_counter() - start
+    report = {
+        "dataset": str(args.dataset),
+        "teacher": data["teacher"],
+        "input_size": list(model.input_size),
+        "val_episodes": val_episodes,
+        "config": asdict(config),
+        "train_seconds": seconds,
+        "held_out": held_out_report(model, data, val_rows, config),
+        "history": history,
+    }
+    if out.exists():
+        shutil.rmtree(out)
+    write_folder(model, report, out)
+    plot_curves(history, out / "curves.png")
+    picks = val_rows[np.linspace(0, len(val_rows) - 1, min(6, len(val_rows))).astype(int)]
+    plot_examples(model, data, picks, out / "examples.png")
+    m = report["held_out"]
+    print(
+        f"{out}: held-out IoU {m['iou']:.3f}, rho error {m['rho_mae']:.4f}, detection agreement "
+        f"{m['detection_agreement']:.3f}, gamma_now error {m['gamma_now_mae']:.4f} ({seconds:.0f} s)"
+    )
+    if args.push_to_hub:
+        from huggingface_hub import create_repo, upload_folder
+
+        create_repo(args.push_to_hub, exist_ok=True)
+        upload_folder(repo_id=args.push_to_hub, folder_path=str(out))
+        print(f"uploaded {out} to https://huggingface.co/{args.push_to_hub}")
+
+
+if __name__ == "__main__":
+    main()
