@@ -143,7 +143,7 @@ def output_difference(policy, navigator: Navigator) -> float:
 def build_segmenters(folder: Path, full_size: bool):
     """{name: (segmenter, {size label: processor size})}."""
     from dataset_conversion.tiny_models import build_tiny_oneformer, build_tiny_segformer
-    from lerobot_safernav.segmentation import OneFormerSegmenter, SegFormerSegmenter
+    from lerobot_safernav.segmentation_hf import OneFormerSegmenter, SegFormerSegmenter
 
     oneformer_sizes = {
         "512 (ADE ckpt)": {"shortest_edge": 512, "longest_edge": 2048},

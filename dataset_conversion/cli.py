@@ -12,7 +12,7 @@ Sub-commands::
 
 Common conversion options: ``--segmenter`` (default OneFormer ``shi-labs/oneformer_ade20k_swin_large``;
 ``none`` writes placeholder masks, every pixel non-traversable), ``--class-ids 3,13,29``, ``--device``,
-``--batch-size``, ``--image-size 85x64|native``, ``--val-fraction``/``--seed``, ``--num-workers``,
+``--batch-size``, ``--image-size 128x96|WxH|native``, ``--val-fraction``/``--seed``, ``--num-workers``,
 ``--shard i/n``, ``--staging-dir``, ``--keep-staging``, ``--metric-waypoint-spacing auto|METRES``,
 ``--keep-backward``. Every source is cut where the robot does not move forward (ViNT's
 ``filter_backwards``; ``--keep-backward`` keeps those frames), and an unreadable frame is dropped
@@ -85,8 +85,9 @@ def _add_common(parser: argparse.ArgumentParser, default_spacing: str, output_re
     )
     out.add_argument(
         "--image-size",
-        default="85x64",
-        help="WIDTHxHEIGHT or 'native' (the 4:3-cropped source size); default %(default)s",
+        default=f"{schema.DEFAULT_STORED_SIZE[1]}x{schema.DEFAULT_STORED_SIZE[0]}",
+        help="WIDTHxHEIGHT or 'native' (the 4:3-cropped source size); default %(default)s, which covers "
+        "vint/safernav's 85x64 and nomad's 96x96 inputs (each policy's processor resizes)",
     )
     out.add_argument(
         "--metric-waypoint-spacing",

@@ -11,7 +11,8 @@ Each source trajectory (:class:`~dataset_conversion.sources.RawEpisode`) is
    and after it become separate episodes (a gap in the data, like a cut), each kept if long enough;
 3. per frame: centre-cropped to 4:3 (ViNT's training crop), segmented at the *cropped
    full-resolution* size, then RGB resized with PIL (ViNT's filter) and the mask with nearest
-   neighbour to the output size (default 85x64, or the cropped native size), in batches.
+   neighbour to the output size (default 128x96, ``schema.DEFAULT_STORED_SIZE``, or the cropped
+   native size), in batches.
 
 Every frame an item loses is counted by reason (:class:`FrameTally`), so the summary and the
 manifest say, per input, how many frames were dropped and why.
@@ -45,8 +46,8 @@ class FrameOptions:
     """How frames are turned into dataset rows."""
 
     image_size: tuple[int, int] | None = (
-        schema.DEFAULT_IMAGE_SIZE[1],
-        schema.DEFAULT_IMAGE_SIZE[0],
+        schema.DEFAULT_STORED_SIZE[1],
+        schema.DEFAULT_STORED_SIZE[0],
     )  # (W, H); None = native
     context_size: int = DEFAULT_CONTEXT_SIZE
     horizon: int = schema.HORIZON

@@ -84,7 +84,7 @@ def tiny_oneformer_config():
 
 
 def _encode(processor, frames: list[np.ndarray]) -> dict:
-    from lerobot_safernav.segmentation import semantic_task_inputs
+    from lerobot_safernav.segmentation_hf import semantic_task_inputs
 
     enc = processor(images=frames, task_inputs=["semantic"] * len(frames), return_tensors="pt")
     return {

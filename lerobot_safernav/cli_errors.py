@@ -1,7 +1,7 @@
 """One clear error line instead of a Python traceback for the expected errors of the console scripts.
 
-``safernav-convert``, ``safernav-import-vint``, ``safernav-sim``, ``safernav-replay`` and
-``safernav-topomap`` decorate their ``main(argv=None)`` with :func:`cli_main`. An expected error - a
+``safernav-convert``, ``safernav-import-vint``, ``safernav-sim``, ``safernav-replay``,
+``safernav-topomap`` and ``safernav-distill-segmenter`` decorate their ``main(argv=None)`` with :func:`cli_main`. An expected error - a
 missing or existing file, a bad option value, mismatched staging or checkpoint, a model not in the
 cache: ``OSError`` and
 ``ValueError`` and their subclasses, plus what a script adds - is printed as one line on stderr,

@@ -29,6 +29,14 @@ from huggingface_hub import PyTorchModelHubMixin
 from torch import Tensor, nn
 from torch.nn import functional as F
 
+from lerobot_safernav.segmentation import (
+    ModelNotAvailableError,
+    SegmentationError,
+    _check_images,
+    model_unavailable_message,
+    resolve_device,
+)
+
 ARCHITECTURES = ("lraspp_mobilenet_v3_large",)
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
@@ -107,8 +115,6 @@ class DistilledSegmenter:
         batch_size: int = 8,
         model: FloorSegmenterNet | None = None,
     ) -> None:
-        from lerobot_safernav.segmentation import resolve_device
-
         self.model_id = str(model_id)
         self.revision = revision
         self.device = resolve_device(device)
@@ -121,8 +127,6 @@ class DistilledSegmenter:
     def traversable_masks(
         self, images: Sequence[np.ndarray], keys: Sequence[str] | None = None
     ) -> list[np.ndarray]:
-        from lerobot_safernav.segmentation import _check_images
-
         images = _check_images(images)
         out: list[np.ndarray] = []
         for start in range(0, len(images), self.batch_size):
@@ -136,8 +140,6 @@ class DistilledSegmenter:
         return out
 
     def semantic_maps(self, images: Sequence[np.ndarray]) -> list[np.ndarray]:
-        from lerobot_safernav.segmentation import SegmentationError
-
         raise SegmentationError(
             f"{self.model_id} is a distilled floor segmenter: it predicts traversability only, no ADE20K "
             "classes (use traversable_masks)"
@@ -158,8 +160,6 @@ class DistilledSegmenter:
 
 def load_floor_segmenter(model_id: str | Path, revision: str | None = None) -> FloorSegmenterNet:
     """``FloorSegmenterNet.from_pretrained`` with one clear error for a missing folder or an offline Hub."""
-    from lerobot_safernav.segmentation import ModelNotAvailableError, model_unavailable_message
-
     path = Path(model_id)
     if path.exists() and not (path / "model.safetensors").is_file():
         raise ModelNotAvailableError(

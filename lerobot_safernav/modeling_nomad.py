@@ -264,8 +264,9 @@ class NoMaDPolicy(NavigationPolicy):
         if height < self.config.image_height or width < self.config.image_width:
             raise ValueError(
                 f"dataset '{dataset_meta.repo_id}' stores {width}x{height} frames, smaller than NoMaD's "
-                f"{self.config.image_width}x{self.config.image_height} input; write it at 96x96 or more "
-                "(e.g. safernav-sim generate --height 96 --width 128)"
+                f"{self.config.image_width}x{self.config.image_height} input; write it at the default stored "
+                "size, 128x96 (safernav-convert without --image-size, or safernav-sim generate without "
+                "--height/--width)"
             )
 
     def inference_model(self) -> NoMaDModel:

@@ -3,7 +3,11 @@
 RGB frames (``observation.image`` and, at inference, ``observation.goal_image``) are normalized with
 ImageNet's mean and std, as ViNT's training and deployment code does regardless of the dataset; masks
 are binarized and never mean/std normalized. Both are resized to the policy's input size when they
-come at another size (bilinear for RGB, nearest for masks, so mask boundaries stay sharp).
+come at another size (datasets store 128x96, ``schema.DEFAULT_STORED_SIZE``, for every policy): RGB
+with antialiased bicubic, the filter of PIL's ``Image.resize`` that ViNT's and NoMaD's loaders use
+(torch's antialiased bicubic follows PIL's; within 1/255 on average, a few /255 where PIL clips between
+its two passes, against bilinear's 2/255: ``tests/test_processors.py``), masks nearest, so mask
+boundaries stay sharp. Stored frames are already ViNT's 4:3 crop, so no crop is needed here.
 Waypoints need no step: datasets store them in metres, and the policy converts to its internal
 units with ``metric_waypoint_spacing``.
 
@@ -40,13 +44,16 @@ def as_float_chw(image: Tensor) -> Tensor:
 
 
 def resize_frames(frames: Tensor, height: int, width: int, mode: str) -> Tensor:
-    """Resize (..., C, H, W) to (height, width); a no-op at the right size."""
+    """Resize (..., C, H, W) to (height, width); a no-op at the right size. "bicubic" (for RGB in
+    [0, 1]) is clamped to [0, 1], as PIL's uint8 result is."""
     if frames.shape[-2:] == (height, width):
         return frames
     lead = frames.shape[:-3]
     flat = frames.reshape(-1, *frames.shape[-3:])
-    kwargs = {"align_corners": False, "antialias": True} if mode == "bilinear" else {}
+    kwargs = {"align_corners": False, "antialias": True} if mode in ("bilinear", "bicubic") else {}
     resized = F.interpolate(flat, size=(height, width), mode=mode, **kwargs)
+    if mode == "bicubic":
+        resized = resized.clamp(0.0, 1.0)
     return resized.reshape(*lead, *resized.shape[-3:])
 
 
@@ -84,7 +91,7 @@ class NavigationObservationProcessorStep(ObservationProcessorStep):
         for key in self.rgb_keys:
             if key in observation:
                 frames = resize_frames(
-                    self._batched(observation[key]), self.image_height, self.image_width, "bilinear"
+                    self._batched(observation[key]), self.image_height, self.image_width, "bicubic"
                 )
                 observation[key] = imagenet_normalize(frames)
         if self.mask_key in observation:

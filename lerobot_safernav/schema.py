@@ -36,6 +36,13 @@ masks come back bit-exact, RGB within 2/255 (the RGB -> YUV 4:4:4 rounding). Vid
 26-frame windows faster (``bench/bench_loader.py``: 1.1-1.7x per worker at 64x85, 1.9-2.9x at 120x160)
 because ``datasets`` decodes every image column of every queried row for each ``observation.*`` key
 (106 PNG decodes per window) while video keys are decoded by timestamp (52 frames).
+
+Stored size: one dataset serves every policy, so writers store 4:3 frames of
+:data:`DEFAULT_STORED_SIZE` = 128x96 (W x H; the 4:3 crop of the source, as ViNT's loader crops),
+which covers ViNT's and SAFER-Nav's 85x64 input and NoMaD's 96x96; each policy's processor resizes to
+its own input as its reference loader does (PIL's antialiased bicubic for RGB, nearest for masks;
+``processor_navigation``). Datasets stored at the policy input, e.g. 85x64, keep working for
+``vint``/``safernav`` (no resize) and are refused by ``nomad`` with the command that makes a larger one.
 """
 
 from __future__ import annotations
@@ -47,7 +54,8 @@ from typing import Any
 import numpy as np
 
 DEFAULT_FPS = 4
-DEFAULT_IMAGE_SIZE = (64, 85)  # (height, width): ViNT's 85x64 (W x H) input
+DEFAULT_IMAGE_SIZE = (64, 85)  # (height, width): ViNT's and SAFER-Nav's 85x64 (W x H) policy input
+DEFAULT_STORED_SIZE = (96, 128)  # (height, width) writers store: 4:3, covering 85x64 and NoMaD's 96x96
 HORIZON = 5
 WAYPOINT_DIM = 4
 DEFAULT_TASK = "Navigate to the goal."
@@ -245,8 +253,8 @@ def create_dataset(
     repo_id: str,
     root: str | Path,
     *,
-    height: int = DEFAULT_IMAGE_SIZE[0],
-    width: int = DEFAULT_IMAGE_SIZE[1],
+    height: int = DEFAULT_STORED_SIZE[0],
+    width: int = DEFAULT_STORED_SIZE[1],
     fps: int = DEFAULT_FPS,
     metric_waypoint_spacing: float,
     mask_source: Mapping[str, Any] | None,

@@ -183,6 +183,7 @@ def test_every_console_script_is_wrapped():
     scripts = {e.name: e for e in entry_points(group="console_scripts") if e.name.startswith("safernav-")}
     assert sorted(scripts) == [
         "safernav-convert",
+        "safernav-distill-segmenter",
         "safernav-import-vint",
         "safernav-replay",
         "safernav-sim",

@@ -25,7 +25,8 @@ from dataset_conversion.sources.ros_bags import list_topics
 from dataset_conversion.synthetic import write_sacson_bag
 from dataset_conversion.tiny_models import corridor_frames
 from lerobot_safernav import schema
-from lerobot_safernav.segmentation import OneFormerSegmenter, traversable_from_semantic
+from lerobot_safernav.segmentation import traversable_from_semantic
+from lerobot_safernav.segmentation_hf import OneFormerSegmenter
 
 BASE_NS = 1_700_000_000 * 10**9
 SPEED, YAW0, YAW_RATE, X0, Y0 = 0.4, 0.5, 0.02, 2.0, -1.0
@@ -314,7 +315,8 @@ def test_list_topics_gives_type_count_and_rate(bags, tmp_path, capsys):
 
 def test_a_robot_preset_bag_converts_with_its_topics_crop_and_robot_type(tmp_path_factory, capsys):
     """A simulated TurtleBot4 drive (raw 320x200 sensor_msgs/Image on the preset's topics) through the
-    command line with --robot: ViNT's 4:3 centre crop (266x200) resized to 85x64, robot type recorded."""
+    command line with --robot: ViNT's 4:3 centre crop (266x200) resized to the stored 128x96, robot type
+    recorded."""
     from dataset_conversion.cli import main
     from lerobot_safernav.deploy.recordings import read_bag_recording
     from lerobot_safernav.image_ops import center_crop_to_aspect, resize_rgb
@@ -334,7 +336,7 @@ def test_a_robot_preset_bag_converts_with_its_topics_crop_and_robot_type(tmp_pat
     recording = read_bag_recording(tmp / "rec", preset.image_topic, preset.odom_topic)
     assert recording.frames[0].shape == (200, 320, 3)
     frames = read_frames(tmp / "data")
-    expected = resize_rgb(center_crop_to_aspect(recording.frames[0]), (85, 64))
+    expected = resize_rgb(center_crop_to_aspect(recording.frames[0]), schema.DEFAULT_STORED_SIZE[::-1])
     assert center_crop_to_aspect(recording.frames[0]).shape == (200, 266, 3)
     np.testing.assert_array_equal(frames["rgb"][0], expected)
     # the same bag without --robot looks for HuRoN's topics and says which ones the bag has

@@ -20,7 +20,8 @@ from dataset_conversion.synthetic import straight_poses, write_lerobot_source
 from dataset_conversion.tiny_models import corridor_frames
 from lerobot_safernav import schema
 from lerobot_safernav.image_ops import resize_mask_nearest, resize_rgb
-from lerobot_safernav.segmentation import OneFormerSegmenter, traversable_from_semantic
+from lerobot_safernav.segmentation import traversable_from_semantic
+from lerobot_safernav.segmentation_hf import OneFormerSegmenter
 
 SOURCE_FPS = 8
 LENGTHS = [22, 26, 24, 12]  # episode 2 gets a NaN pose, episode 3 is too short after resampling
@@ -105,10 +106,15 @@ def test_resampled_frames_masks_and_labels(converted, source_root):
         # the source stored PNGs (lossless), so the frames the segmenter saw are exactly these
         picked = [src_frames[i] for i in picks]
         np.testing.assert_array_equal(
-            frames["rgb"][rows], np.stack([resize_rgb(f, (85, 64)) for f in picked])
+            frames["rgb"][rows], np.stack([resize_rgb(f, schema.DEFAULT_STORED_SIZE[::-1]) for f in picked])
         )
         semantic = [m for s in range(0, len(picked), 8) for m in segmenter.semantic_maps(picked[s : s + 8])]
-        expected = np.stack([resize_mask_nearest(traversable_from_semantic(m), (85, 64)) for m in semantic])
+        expected = np.stack(
+            [
+                resize_mask_nearest(traversable_from_semantic(m), schema.DEFAULT_STORED_SIZE[::-1])
+                for m in semantic
+            ]
+        )
         np.testing.assert_array_equal(frames["traversable"][rows], expected)
     spacing = info["features"][schema.POSE_KEY]["info"]["metric_waypoint_spacing"]
     assert spacing == pytest.approx(

@@ -35,7 +35,12 @@ from dataset_conversion.tiny_models import corridor_frames
 from dataset_conversion.writer import MANIFEST_FILE
 from lerobot_safernav import schema
 from lerobot_safernav.image_ops import center_crop_to_aspect, resize_mask_nearest, resize_rgb
-from lerobot_safernav.segmentation import OneFormerSegmenter, traversable_from_semantic
+from lerobot_safernav.segmentation import traversable_from_semantic
+from lerobot_safernav.segmentation_hf import OneFormerSegmenter
+
+# what the conversion stores by default (4:3, covering every policy's input)
+STORED_HW = schema.DEFAULT_STORED_SIZE
+STORED_WH = STORED_HW[::-1]
 
 HEIGHT, WIDTH = 48, 72  # wider than 4:3, so ViNT's centre crop (to 48x64) is exercised
 GOOD = {"traj_a": (12, 0.25), "traj_b": (13, 0.30), "traj_c": (12, 0.25)}  # name: (frames, metres per step)
@@ -121,7 +126,7 @@ def test_frame_counts_split_and_order(converted):
     assert order[:2] == sorted(order[:2])
     lengths = [int((frames["episode_index"] == e).sum()) for e in range(3)]
     assert lengths == [GOOD[name][0] for name in order]
-    assert info["features"][schema.IMAGE_KEY]["shape"] == [64, 85, 3]
+    assert info["features"][schema.IMAGE_KEY]["shape"] == [*STORED_HW, 3]
     assert info["features"][schema.POSE_KEY]["info"]["metric_waypoint_spacing"] == 0.255
 
 
@@ -134,7 +139,7 @@ def test_rgb_poses_and_actions_match_the_source(converted, tree):
             traj = pickle.load(fh)
         expected_rgb = np.stack(
             [
-                resize_rgb(center_crop_to_aspect(read_rgb_file(root / name / f"{i}.jpg")), (85, 64))
+                resize_rgb(center_crop_to_aspect(read_rgb_file(root / name / f"{i}.jpg")), STORED_WH)
                 for i in range(GOOD[name][0])
             ]
         )
@@ -158,7 +163,7 @@ def test_each_mask_is_the_class_rule_on_the_models_semantic_map(converted, tree,
             m for s in range(0, len(cropped), BATCH) for m in segmenter.semantic_maps(cropped[s : s + BATCH])
         ]
         expected = np.stack(
-            [resize_mask_nearest(traversable_from_semantic(m, (3, 13, 29)), (85, 64)) for m in semantic]
+            [resize_mask_nearest(traversable_from_semantic(m, (3, 13, 29)), STORED_WH) for m in semantic]
         )
         np.testing.assert_array_equal(frames["traversable"][frames["episode_index"] == e], expected)
     assert 0.0 < frames["traversable"].mean() < 1.0  # the check above is not trivially all-false/all-true
@@ -325,7 +330,7 @@ def test_parallel_workers_and_merged_shards_equal_a_single_run(tree, mask_folder
     reference = read_frames(tmp_path / "single")
     for e, name in enumerate(_episodes_in_order(single)):  # precomputed source-size masks, cropped + resized
         stored = [np.asarray(Image.open(mask_folder / name / f"{i}.png")) != 0 for i in range(GOOD[name][0])]
-        expected = np.stack([resize_mask_nearest(center_crop_to_aspect(m), (85, 64)) for m in stored])
+        expected = np.stack([resize_mask_nearest(center_crop_to_aspect(m), STORED_WH) for m in stored])
         np.testing.assert_array_equal(reference["traversable"][reference["episode_index"] == e], expected)
     assert single["segmenter"]["backend"] == "precomputed_png"
 
@@ -497,7 +502,7 @@ def test_dataset_loads_in_lerobot_with_history_window_and_exact_masks(converted)
     )
     assert len(ds) == 37 and ds.num_episodes == 3
     item = ds[20]
-    assert tuple(item[schema.MASK_KEY].shape) == (6, 3, 64, 85)
+    assert tuple(item[schema.MASK_KEY].shape) == (6, 3, *STORED_HW)
     for k, t in enumerate(range(15, 21)):
         episode_start = int(np.flatnonzero(frames["episode_index"] == frames["episode_index"][20])[0])
         row = max(t, episode_start)  # LeRobot clamps the window to the episode's first frame
@@ -544,7 +549,7 @@ def test_dataset_goes_through_lerobot_dataset_viz(converted, monkeypatch):
     masks = [e for k, e in logged if k == schema.MASK_KEY]
     images = [e for k, e in logged if k == schema.IMAGE_KEY]
     assert len(masks) == len(images) == frames_in_episode
-    assert masks[0] == ("image", (64, 85, 3))
+    assert masks[0] == ("image", (*STORED_HW, 3))
     assert [e for k, e in logged if k == schema.ACTION_KEY][0] == ("scalars", (20,))
 
 
@@ -620,7 +625,7 @@ def test_a_distilled_segmenter_makes_the_masks_and_is_recorded(tree, tmp_path):
         cropped = [
             center_crop_to_aspect(read_rgb_file(root / name / f"{i}.jpg")) for i in range(GOOD[name][0])
         ]
-        expected = np.stack([resize_mask_nearest(m, (85, 64)) for m in segmenter.traversable_masks(cropped)])
+        expected = np.stack([resize_mask_nearest(m, STORED_WH) for m in segmenter.traversable_masks(cropped)])
         np.testing.assert_array_equal(frames["traversable"][frames["episode_index"] == e], expected)
     record = schema.mask_source_of(json.loads((tmp_path / "ds" / "meta/info.json").read_text())["features"])
     assert record["backend"] == "distilled" and not record["placeholder"]

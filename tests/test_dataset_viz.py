@@ -93,7 +93,7 @@ def test_lerobot_dataset_viz_records_rgb_and_mask(tmp_path):
         if str(chunk.entity_path) == f"/{schema.MASK_KEY}":
             for buffer in buffers:
                 pixels = np.asarray(buffer[0] if isinstance(buffer[0], list) else buffer, dtype=np.uint8)
-                assert pixels.size == 64 * 85 * 3
+                assert pixels.size == schema.DEFAULT_STORED_SIZE[0] * schema.DEFAULT_STORED_SIZE[1] * 3
                 mask_values |= set(np.unique(pixels).tolist())
     assert logged == {f"/{schema.IMAGE_KEY}": frames, f"/{schema.MASK_KEY}": frames}  # every frame, both keys
     assert mask_values == {0, 255}  # the binary mask (255 = floor), not a blank or an RGB frame

@@ -6,7 +6,7 @@ import torch
 
 from lerobot_safernav.blending import hysteresis_blend_weight, instantaneous_blend_weight
 from lerobot_safernav.deploy import Navigator, NavigatorConfig
-from lerobot_safernav.deploy.navigator import (
+from lerobot_safernav.deploy.commands import (
     GOAL_REACHED,
     NO_WAYPOINT_YET,
     SEGMENTATION_MISSING,

@@ -52,7 +52,7 @@ class CostlyNavigator:
         self.clock, self.cost, self.timestamps = clock, cost, []
 
     def step(self, rgb, timestamp, mask=None):
-        from lerobot_safernav.deploy.navigator import Command
+        from lerobot_safernav.deploy.commands import Command
 
         self.clock.now += self.cost(len(self.timestamps))
         self.timestamps.append(timestamp)
@@ -88,16 +88,19 @@ def test_navigator_counts_dropped_frames_from_timestamps(vint, topomap):
 
 
 def test_a_late_step_is_counted_or_stops_the_robot_per_config(vint, topomap):
+    """Every decision is over a 1 us budget; the first after a reset (the backends' warm-up) is exempt."""
     imgs = frames(4)
     tolerant = Navigator(vint, topomap, config=NavigatorConfig(max_step_s=1e-6, **FAR_GOAL))
     cmds = [tolerant.step(img, 0.25 * i) for i, img in enumerate(imgs)]
-    assert [c.late_steps for c in cmds] == [1, 2, 3, 4] and not any(c.stopped for c in cmds)
+    assert [c.late_steps for c in cmds] == [0, 1, 2, 3] and not any(c.stopped for c in cmds)
 
     strict = Navigator(vint, topomap, config=NavigatorConfig(max_step_s=1e-6, overrun="stop", **FAR_GOAL))
     cmds = [strict.step(img, 0.25 * i) for i, img in enumerate(imgs)]
-    assert [c.stopped_reason for c in cmds] == [FELL_BEHIND] * 4  # latched until reset
-    assert (cmds[0].v, cmds[0].w) == (0.0, 0.0) and cmds[-1].late_steps == 1
+    assert [c.stopped_reason for c in cmds] == [None, FELL_BEHIND, FELL_BEHIND, FELL_BEHIND]  # latched
+    assert (cmds[1].v, cmds[1].w) == (0.0, 0.0) and cmds[1].stepped and cmds[-1].late_steps == 1
     assert strict.command_at(1.1).stopped
+    strict.reset()
+    assert not strict.step(imgs[0], 0.0).stopped  # a reset clears the stop; its first decision is exempt
 
     generous = Navigator(vint, topomap, config=NavigatorConfig(overrun="stop", **FAR_GOAL))
     assert not any(generous.step(img, 0.25 * i).stopped for i, img in enumerate(imgs))  # 250 ms budget

@@ -8,16 +8,16 @@ from PIL import Image
 
 from lerobot_safernav import schema
 from lerobot_safernav.deploy import NavigatorConfig
-from lerobot_safernav.deploy.navigator import Command
+from lerobot_safernav.deploy.commands import Command
 from lerobot_safernav.deploy.random_policy import random_policy
 from lerobot_safernav.deploy.replay import (
     FRAME_FILE,
-    integrate_commands,
     read_dataset_episode,
     read_image_folder,
     replay,
     topomap_from_dataset_episode,
 )
+from lerobot_safernav.deploy.replay_drawing import integrate_commands
 from lerobot_safernav.navigation import Topomap
 
 H, W = 64, 85
@@ -80,6 +80,8 @@ def test_replay_of_a_dataset_episode_uses_its_masks_poses_and_timestamps(saferna
     dataset = schema.create_dataset(
         "test/replay",
         tmp_path / "ds",
+        height=H,
+        width=W,
         metric_waypoint_spacing=0.05,
         mask_source=schema.mask_source_record("simulator"),
     )

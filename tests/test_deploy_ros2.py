@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
-from lerobot_safernav.deploy.navigator import Command
+from lerobot_safernav.deploy.commands import Command
 from lerobot_safernav.deploy.ros2_node import (
     NodeParameters,
     image_msg_to_rgb,

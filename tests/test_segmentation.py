@@ -11,21 +11,23 @@ from dataset_conversion.tiny_models import corridor_frames
 from lerobot_safernav import schema
 from lerobot_safernav.segmentation import (
     ADE20K_TRAVERSABLE_IDS,
-    ONEFORMER_SEMANTIC_TASK_TOKEN_IDS,
     SEGMENTER_SPEC_HELP,
     EmptyMaskSegmenter,
     ModelNotAvailableError,
-    OneFormerSegmenter,
     PrecomputedMaskFolder,
-    SegFormerSegmenter,
     SegmentationError,
     Segmenter,
-    TaskTokenMismatchError,
     make_segmenter,
     mask_source_of_provenance,
     parse_class_ids,
-    semantic_task_inputs,
     traversable_from_semantic,
+)
+from lerobot_safernav.segmentation_hf import (
+    ONEFORMER_SEMANTIC_TASK_TOKEN_IDS,
+    OneFormerSegmenter,
+    SegFormerSegmenter,
+    TaskTokenMismatchError,
+    semantic_task_inputs,
 )
 
 

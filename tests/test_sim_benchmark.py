@@ -7,14 +7,9 @@ import numpy as np
 import pytest
 import torch
 
-from lerobot_safernav.sim.benchmark import (
-    METHODS,
-    aggregate,
-    check_checkpoint_role,
-    dynamic_table,
-    static_table,
-    trial_seed,
-)
+from lerobot_safernav.sim.benchmark import aggregate, check_checkpoint_role, trial_seed
+from lerobot_safernav.sim.benchmark_report import dynamic_table, static_table
+from lerobot_safernav.sim.methods import METHODS
 from lerobot_safernav.sim.runner import EpisodeResult
 
 

@@ -290,7 +290,7 @@ def test_the_env_refuses_nan_waypoints_with_a_clear_error():
 def test_nomad_care_rotates_every_sample_and_follows_the_least_turning_one():
     from types import SimpleNamespace
 
-    from lerobot_safernav.deploy.navigator import Command
+    from lerobot_safernav.deploy.commands import Command
     from lerobot_safernav.deploy.random_policy import random_policy
     from lerobot_safernav.sim.adapters import closest_in_bearing
 

@@ -12,7 +12,7 @@ from PIL import Image
 
 from dataset_conversion.synthetic import write_sacson_bag
 from lerobot_safernav import navigation
-from lerobot_safernav.deploy.navigator import NavigatorConfig
+from lerobot_safernav.deploy.commands import NavigatorConfig
 from lerobot_safernav.deploy.recordings import read_bag_recording
 from lerobot_safernav.deploy.replay import replay
 from lerobot_safernav.deploy.topomap import CONTACT_SHEET_FILE, METADATA_FILE, main

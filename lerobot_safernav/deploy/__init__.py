@@ -1,18 +1,19 @@
 """Real-time deployment of ``safernav`` and ``vint`` policies (paper §4.7).
 
-* :class:`Navigator` (``navigator.py``): camera frame in, (v, w) out, no ROS needed; online
+* :class:`Navigator` (``navigator.py``; its config and commands in ``commands.py``): camera frame in, (v, w) out, no ROS needed; online
   segmentation or caller-supplied masks, a context buffer at the training interval, incremental
   encoding, blending, topomap localization, ViNT's PD controller and the stop rules.
 * ``encoder_cache.py``: per-frame token caches and the batched candidate evaluation, with the
   naive full recompute it must equal.
 * ``realtime.py``: dropped-frame and late-step accounting, and a replay at the camera's rate
   against the wall clock (``safernav-replay --realtime``).
-* ``replay.py``: a recorded image folder or LeRobotDataset episode -> annotated PNGs and a path plot.
+* ``replay.py`` (drawing in ``replay_drawing.py``): a recorded image folder or LeRobotDataset episode -> annotated PNGs and a path plot.
 * ``ros2_node.py``: a thin ``rclpy`` adapter; importing this package never imports ``rclpy``.
 """
 
+from lerobot_safernav.deploy.commands import Command, NavigatorConfig
 from lerobot_safernav.deploy.encoder_cache import CandidateOutputs, IncrementalEncoder, full_recompute
-from lerobot_safernav.deploy.navigator import Command, Navigator, NavigatorConfig
+from lerobot_safernav.deploy.navigator import Navigator
 from lerobot_safernav.deploy.preprocess import FramePreprocessor
 from lerobot_safernav.deploy.replay import RecordedEpisode, read_dataset_episode, read_image_folder, replay
 

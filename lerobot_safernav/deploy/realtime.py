@@ -8,7 +8,7 @@ commands age. The :class:`~lerobot_safernav.deploy.navigator.Navigator` therefor
 * counts the frames missing between consecutive timestamps, given the camera's rate
   (``NavigatorConfig.camera_fps``; :func:`missed_frames`), and logs them;
 * times each step; a step slower than ``NavigatorConfig.max_step_s`` (default: one decision period)
-  is *late*: with ``overrun="drop"`` it is counted and logged and the loop goes on with the newest
+  is *late* (the first decision after a reset, which initializes the backends, is exempt): with ``overrun="drop"`` it is counted and logged and the loop goes on with the newest
   frame, with ``overrun="stop"`` the navigator stops (reason ``fell_behind``) until ``reset()``.
 
 :func:`replay_at_camera_rate` plays a recording against the wall clock as a camera would (frame i

@@ -107,7 +107,7 @@ class NodeParameters:
         return self.compressed or self.image_topic.rstrip("/").endswith("/compressed")
 
     def navigator_config(self):
-        from lerobot_safernav.deploy.navigator import NavigatorConfig
+        from lerobot_safernav.deploy.commands import NavigatorConfig
 
         return NavigatorConfig(
             waypoint_index=self.waypoint_index,

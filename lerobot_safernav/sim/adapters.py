@@ -167,7 +167,7 @@ class PolicyAdapter(Adapter):
 
 def failure_of(cmd) -> str | None:
     """A navigator stop that ends a simulated trial: non-finite policy outputs."""
-    from lerobot_safernav.deploy.navigator import POLICY_NAN
+    from lerobot_safernav.deploy.commands import POLICY_NAN
 
     return POLICY_NAN if cmd.stopped_reason == POLICY_NAN else None
 

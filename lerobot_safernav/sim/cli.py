@@ -36,8 +36,13 @@ def main(argv=None) -> None:
     )
     gen.add_argument("--robot", choices=sorted(ROBOTS), default="robomaster")
     gen.add_argument("--seed", type=int, default=0)
-    gen.add_argument("--height", type=int, default=64)
-    gen.add_argument("--width", type=int, default=85)
+    gen.add_argument(
+        "--height",
+        type=int,
+        default=schema.DEFAULT_STORED_SIZE[0],
+        help="stored frame height (default %(default)s: covers vint/safernav's 64 and nomad's 96)",
+    )
+    gen.add_argument("--width", type=int, default=schema.DEFAULT_STORED_SIZE[1])
     gen.add_argument(
         "--storage",
         choices=schema.STORAGE_FORMATS,
@@ -226,7 +231,8 @@ def add_benchmark_parser(commands) -> None:
 
 
 def run_benchmark_command(args) -> None:
-    from .benchmark import METHODS, BenchmarkSettings, run_benchmark
+    from .benchmark import BenchmarkSettings, run_benchmark
+    from .methods import METHODS
 
     checkpoints = {
         role: getattr(args, role)

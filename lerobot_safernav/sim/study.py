@@ -39,6 +39,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from lerobot_safernav import schema
 from lerobot_safernav.sim.datagen import FPS, METRIC_WAYPOINT_SPACING
 from lerobot_safernav.sim.study_report import write_report
 
@@ -198,6 +199,10 @@ class Study:
             seed=seed,
             frame_stride=self.scale.frame_stride,
             layout_kwargs={"length_range": self.scale.corridor_length},
+            # the study trains vint and safernav: their 85x64 input, as its committed results were made
+            # (nomad needs 96x96 or more: safernav-sim generate's default 128x96)
+            height=schema.DEFAULT_IMAGE_SIZE[0],
+            width=schema.DEFAULT_IMAGE_SIZE[1],
         )
         return {"episodes": dataset.num_episodes, "frames": dataset.num_frames, "root": str(root)}
 
