@@ -149,7 +149,13 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp) / "data"
         generate_dataset(
-            root, "local/bench", num_episodes=2, obstacles=True, layout_kwargs={"length_range": (5.0, 6.0)}
+            root,
+            "local/bench",
+            num_episodes=2,
+            obstacles=True,
+            layout_kwargs={"length_range": (5.0, 6.0)},
+            height=H,  # the policy input, as the README's numbers were measured (the default stores 128x96)
+            width=W,
         )
         goal_window = loading_samples_per_second(root, list(range(-5, 21)), 20)
         context_only = loading_samples_per_second(root, list(range(-5, 1)), 20)

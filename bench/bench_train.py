@@ -270,6 +270,8 @@ def main() -> None:
                 seed=4,
                 layout_kwargs={"length_range": (6.0, 8.0)},
                 progress=False,
+                height=H,  # the policy input, as the README's numbers were measured
+                width=W,
             )
             print(
                 f"\nlerobot-train, batch {b}, {args.lerobot_train_steps} steps, num_workers=0 (after the first log interval):"

@@ -67,7 +67,15 @@ def loader_rate(workers: int, samples: int, batch: int) -> float:
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp) / "data"
         generate_dataset(
-            root, "local/gpu_bench", num_episodes=4, obstacles=True, seed=1, frame_stride=4, progress=False
+            root,
+            "local/gpu_bench",
+            num_episodes=4,
+            obstacles=True,
+            seed=1,
+            frame_stride=4,
+            progress=False,
+            height=schema.DEFAULT_IMAGE_SIZE[0],  # the policy input (the default stores 128x96)
+            width=schema.DEFAULT_IMAGE_SIZE[1],
         )
         window = list(range(-5, 21))
         dataset = LeRobotDataset(

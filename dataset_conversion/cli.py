@@ -52,12 +52,8 @@ from lerobot_safernav import schema
 from lerobot_safernav.cli_errors import add_debug_flag, cli_main
 from lerobot_safernav.image_ops import parse_size
 from lerobot_safernav.robots import ROBOT_PRESETS, robot_preset
-from lerobot_safernav.segmentation import (
-    DEFAULT_ONEFORMER_ID,
-    SEGMENTER_SPEC_HELP,
-    SegmentationError,
-    parse_class_ids,
-)
+from lerobot_safernav.segmentation import DEFAULT_ONEFORMER_ID, SegmentationError, parse_class_ids
+from lerobot_safernav.segmenters import SEGMENTER_SPEC_HELP
 
 
 def _spacing(text: str) -> float | None:

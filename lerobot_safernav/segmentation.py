@@ -18,7 +18,7 @@ Backends:
   measurements without a model or for adding real masks later; datasets record them as placeholders
   (:func:`mask_source_of_provenance`), and training refuses them.
 
-:func:`make_segmenter` builds any of them from a one-string spec (the CLI's ``--segmenter``).
+``segmenters.make_segmenter`` builds any of them from a one-string spec (the CLI's ``--segmenter``).
 Model backends run batched, on CUDA when it is available unless a device is given. A Hub model
 that is not in the local cache while offline raises :class:`ModelNotAvailableError`, which says how
 to fetch it and which alternatives need no download.
@@ -33,7 +33,6 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from lerobot_safernav import schema
 from lerobot_safernav.image_ops import center_crop_to_aspect
 
 # ADE20K-150, 0-indexed as OneFormer/SegFormer output them: 3 floor, 13 earth/ground, 29 field.
@@ -250,86 +249,3 @@ class EmptyMaskSegmenter:
             "label_space": "placeholder: every pixel non-traversable",
             "placeholder": True,
         }
-
-
-SEGMENTER_SPEC_HELP = (
-    "'oneformer[:MODEL_ID_OR_DIR]' (default model shi-labs/oneformer_ade20k_swin_large), "
-    "'segformer[:MODEL_ID_OR_DIR]', 'distilled:DIR_OR_HUB_ID' (a floor segmenter made by safernav-distill-segmenter), "
-    "'masks:PNG_FOLDER' (precomputed masks), or 'none' (placeholder masks: every "
-    "pixel NON-traversable, recorded as placeholders; only for throughput tests or adding real masks later)"
-)
-
-# provenance backend -> the --segmenter kind recorded as the dataset's mask source (schema.mask_source_record)
-_MASK_SOURCE_BACKENDS = {
-    "oneformer": "oneformer",
-    "segformer": "segformer",
-    "precomputed_png": "masks",
-    "distilled": "distilled",
-    "none": "none",
-}
-
-
-def mask_source_of_provenance(provenance: dict[str, Any], model_id: str | None = None) -> dict[str, Any]:
-    """The dataset metadata record (:func:`lerobot_safernav.schema.mask_source_record`) of masks made by
-    a segmenter with this ``provenance()``; ``model_id`` overrides the provenance's (e.g. a folder name
-    instead of a machine-specific absolute path)."""
-    backend = _MASK_SOURCE_BACKENDS.get(provenance.get("backend"), str(provenance.get("backend")))
-    return schema.mask_source_record(
-        backend,
-        model_id=provenance.get("model_id") if model_id is None else model_id,
-        revision=provenance.get("revision"),
-        class_ids=provenance.get("class_ids"),
-        label_space=provenance.get("label_space"),
-        **({"teacher": provenance["teacher"]} if "teacher" in provenance else {}),
-    )
-
-
-def make_segmenter(
-    spec: str,
-    *,
-    revision: str | None = None,
-    device: str | None = None,
-    batch_size: int = 8,
-    class_ids: Iterable[int] | str = ADE20K_TRAVERSABLE_IDS,
-) -> Segmenter:
-    """Build a segmenter from ``spec``: {help}."""
-    kind, _, arg = spec.partition(":")
-    kind = kind.strip().lower()
-    arg = arg.strip()
-    ids = parse_class_ids(class_ids)
-    if kind in ("oneformer", "segformer"):
-        from lerobot_safernav.segmentation_hf import OneFormerSegmenter, SegFormerSegmenter
-    if kind == "oneformer":
-        return OneFormerSegmenter(
-            arg or DEFAULT_ONEFORMER_ID,
-            revision=revision,
-            device=device,
-            batch_size=batch_size,
-            class_ids=ids,
-        )
-    if kind == "segformer":
-        return SegFormerSegmenter(
-            arg or DEFAULT_SEGFORMER_ID,
-            revision=revision,
-            device=device,
-            batch_size=batch_size,
-            class_ids=ids,
-        )
-    if kind == "distilled":
-        from lerobot_safernav.floor_segmenter import DistilledSegmenter
-
-        if not arg:
-            raise ValueError(
-                "segmenter spec 'distilled:' needs a folder or Hub id, e.g. 'distilled:outputs/floor_seg'"
-            )
-        return DistilledSegmenter(arg, revision=revision, device=device, batch_size=batch_size)
-    if kind == "masks":
-        if not arg:
-            raise ValueError("segmenter spec 'masks:' needs a folder, e.g. 'masks:/data/huron_masks'")
-        return PrecomputedMaskFolder(arg)
-    if kind == "none":
-        return EmptyMaskSegmenter()
-    raise ValueError(f"unknown segmenter spec '{spec}'; expected {SEGMENTER_SPEC_HELP}")
-
-
-make_segmenter.__doc__ = (make_segmenter.__doc__ or "").format(help=SEGMENTER_SPEC_HELP)

@@ -105,7 +105,7 @@ def test_distillation_loss_falls_and_the_report_is_recomputable(pairs, distilled
 
 
 def test_saved_folder_reloads_to_identical_outputs_and_serves_as_a_segmenter(tmp_path, pairs, distilled):
-    from lerobot_safernav.segmentation import make_segmenter, mask_source_of_provenance
+    from lerobot_safernav.segmenters import make_segmenter, mask_source_of_provenance
 
     model, history, _, val, config = distilled
     report = {
@@ -168,7 +168,8 @@ def test_cli_trains_writes_curves_and_refuses_bad_input(tmp_path, sim_dataset, c
 
 
 def test_a_folder_that_is_not_a_segmenter_is_one_clear_error(tmp_path):
-    from lerobot_safernav.segmentation import ModelNotAvailableError, make_segmenter
+    from lerobot_safernav.segmentation import ModelNotAvailableError
+    from lerobot_safernav.segmenters import make_segmenter
 
     with pytest.raises(ModelNotAvailableError, match="no model.safetensors"):
         make_segmenter(f"distilled:{tmp_path}")

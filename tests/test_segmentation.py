@@ -11,14 +11,11 @@ from dataset_conversion.tiny_models import corridor_frames
 from lerobot_safernav import schema
 from lerobot_safernav.segmentation import (
     ADE20K_TRAVERSABLE_IDS,
-    SEGMENTER_SPEC_HELP,
     EmptyMaskSegmenter,
     ModelNotAvailableError,
     PrecomputedMaskFolder,
     SegmentationError,
     Segmenter,
-    make_segmenter,
-    mask_source_of_provenance,
     parse_class_ids,
     traversable_from_semantic,
 )
@@ -29,6 +26,7 @@ from lerobot_safernav.segmentation_hf import (
     TaskTokenMismatchError,
     semantic_task_inputs,
 )
+from lerobot_safernav.segmenters import SEGMENTER_SPEC_HELP, make_segmenter, mask_source_of_provenance
 
 
 def test_traversable_from_semantic_default_floor_classes():

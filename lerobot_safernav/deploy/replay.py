@@ -246,7 +246,7 @@ def main(argv=None) -> None:
     parser.add_argument(
         "--segmenter",
         default=None,
-        help="segmenter spec (lerobot_safernav.segmentation.make_segmenter); default: the dataset's masks",
+        help="segmenter spec (lerobot_safernav.segmenters.make_segmenter); default: the dataset's masks",
     )
     parser.add_argument("--ignore-recorded-masks", action="store_true")
     parser.add_argument("--out", required=True)
@@ -301,7 +301,7 @@ def main(argv=None) -> None:
     )
     segmenter = None
     if args.segmenter:
-        from lerobot_safernav.segmentation import make_segmenter
+        from lerobot_safernav.segmenters import make_segmenter
 
         segmenter = make_segmenter(args.segmenter)
     config = NavigatorConfig(

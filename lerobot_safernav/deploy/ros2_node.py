@@ -162,7 +162,7 @@ def build_navigator(params: NodeParameters):
         policy.to(params.device)
     segmenter = None
     if params.segmenter:
-        from lerobot_safernav.segmentation import make_segmenter
+        from lerobot_safernav.segmenters import make_segmenter
 
         segmenter = make_segmenter(params.segmenter, device=params.device or None, batch_size=1)
     elif policy.config.uses_masks:

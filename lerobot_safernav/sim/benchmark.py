@@ -311,7 +311,7 @@ def run_benchmark(
     if any(METHODS[m].segmented for m in methods):
         if not settings.segmenter:
             raise ValueError(f"methods {methods} need --segmenter (e.g. distilled:DIR) for their masks")
-        from lerobot_safernav.segmentation import make_segmenter
+        from lerobot_safernav.segmenters import make_segmenter
 
         segmenter = make_segmenter(settings.segmenter, device=settings.device, batch_size=1)
         checkpoint_info["segmenter"] = {"spec": settings.segmenter, **segmenter.provenance()}
