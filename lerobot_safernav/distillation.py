@@ -43,8 +43,9 @@ class DistillConfig:
     weight_decay: float = 1e-4
     eval_every: int = 250
     seed: int = 0
-    input_size: tuple[int, int] | None = None
-    """(height, width) the network runs at; None: the dataset's stored frame size."""
+    input_size: tuple[int, int] = schema.DEFAULT_IMAGE_SIZE
+    """(height, width) the network runs at: by default the policy's 64x85, the size SAFER-Nav reads its
+    masks at (frames stored larger are resized in; the loss is taken at the stored size)."""
     val_fraction: float = 0.1
     """Held-out share when the dataset records no validation split."""
     context_frames: int = 6
@@ -188,7 +189,7 @@ def train_floor_segmenter(
 
     torch.manual_seed(config.seed)
     generator = torch.Generator().manual_seed(config.seed)
-    height, width = config.input_size or data["rgb"].shape[1:3]
+    height, width = config.input_size
     model = FloorSegmenterNet(height, width, teacher=data["teacher"])
     optimizer = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     schedule = torch.optim.lr_scheduler.OneCycleLR(optimizer, config.lr, total_steps=config.steps)
@@ -332,7 +333,7 @@ def main(argv=None) -> None:
         type=int,
         nargs=2,
         metavar=("H", "W"),
-        help="network input; default the stored frame size",
+        help="network input (default 64 85: the policy's, where SAFER-Nav reads its masks)",
     )
     parser.add_argument(
         "--val-fraction",
@@ -358,7 +359,7 @@ def main(argv=None) -> None:
         lr=args.lr,
         eval_every=args.eval_every,
         seed=args.seed,
-        input_size=tuple(args.input_size) if args.input_size else None,
+        input_size=tuple(args.input_size) if args.input_size else defaults.input_size,
         val_fraction=args.val_fraction,
     )
     data = load_pairs(args.dataset)

@@ -177,3 +177,16 @@ def test_a_folder_that_is_not_a_segmenter_is_one_clear_error(tmp_path):
         DistilledSegmenter("someone/floor-seg-that-is-not-cached")
     with pytest.raises(ValueError, match="needs a folder or Hub id"):
         make_segmenter("distilled:")
+
+
+def test_frames_stored_larger_train_a_network_at_the_policy_input(sim_dataset_96):
+    """The default input is the policy's 64x85 (where SAFER-Nav reads masks); 128x96 frames are resized
+    in and the logits back out, so the loss and the masks are at the stored size."""
+    pairs = load_pairs(sim_dataset_96)
+    assert pairs["rgb"].shape[1:3] == (96, 128)
+    rows = np.arange(len(pairs["rgb"]))
+    model, history = train_floor_segmenter(
+        pairs, rows, rows[:8], DistillConfig(steps=2, batch_size=4, eval_every=2)
+    )
+    assert model.input_size == (64, 85) and len(history) == 2 and "val_iou" in history[-1]
+    assert tuple(predict_masks(model, pairs["rgb"][:3]).shape) == (3, 96, 128)
