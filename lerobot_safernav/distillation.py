@@ -128,14 +128,18 @@ def obstacle_analysis_agreement(
     }
 
 
+def predict_logits(model: FloorSegmenterNet, rgb: np.ndarray, batch_size: int = 64) -> Tensor:
+    """(N, 1, H, W) traversable logits of (N, H, W, 3) uint8 frames, in eval mode, batch by batch."""
+    model.eval()
+    with torch.inference_mode():
+        return torch.cat(
+            [model(frames_to_tensor(rgb[s : s + batch_size])) for s in range(0, len(rgb), batch_size)]
+        )
+
+
 def predict_masks(model: FloorSegmenterNet, rgb: np.ndarray, batch_size: int = 64) -> Tensor:
     """(N, H, W) bool student masks of (N, H, W, 3) uint8 frames."""
-    model.eval()
-    out = []
-    with torch.inference_mode():
-        for start in range(0, len(rgb), batch_size):
-            out.append(model(frames_to_tensor(rgb[start : start + batch_size]))[:, 0] > 0)
-    return torch.cat(out)
+    return predict_logits(model, rgb, batch_size)[:, 0] > 0
 
 
 def held_out_report(
@@ -217,11 +221,7 @@ def train_floor_segmenter(
 
 
 def validation_metrics(model: FloorSegmenterNet, data: dict, val_rows: np.ndarray) -> dict[str, float]:
-    model.eval()
-    with torch.inference_mode():
-        logits = torch.cat(
-            [model(frames_to_tensor(data["rgb"][val_rows[s : s + 64]])) for s in range(0, len(val_rows), 64)]
-        )
+    logits = predict_logits(model, data["rgb"][val_rows])
     target = torch.from_numpy(data["masks"][val_rows])[:, None]
     loss = F.binary_cross_entropy_with_logits(logits, target.float())
     return {"val_loss": float(loss), "val_iou": mask_iou(logits > 0, target)}

@@ -29,6 +29,7 @@ from huggingface_hub import PyTorchModelHubMixin
 from torch import Tensor, nn
 from torch.nn import functional as F
 
+from lerobot_safernav.processor_navigation import IMAGENET_MEAN, IMAGENET_STD, resize_frames
 from lerobot_safernav.segmentation import (
     ModelNotAvailableError,
     SegmentationError,
@@ -38,8 +39,6 @@ from lerobot_safernav.segmentation import (
 )
 
 ARCHITECTURES = ("lraspp_mobilenet_v3_large",)
-IMAGENET_MEAN = (0.485, 0.456, 0.406)
-IMAGENET_STD = (0.229, 0.224, 0.225)
 METRICS_FILE = "distillation.json"  # the held-out report, written next to the weights
 
 
@@ -84,16 +83,11 @@ class FloorSegmenterNet(
 
     def forward(self, rgb: Tensor) -> Tensor:
         size = rgb.shape[-2:]
-        x = rgb if tuple(size) == self.input_size else resize_images(rgb, self.input_size)
+        x = resize_frames(rgb, *self.input_size, "bilinear")  # a no-op at the input size
         logits = self.net((x - self.mean) / self.std)["out"]
         if tuple(size) != self.input_size:
             logits = F.interpolate(logits, size=tuple(size), mode="bilinear", align_corners=False)
         return logits
-
-
-def resize_images(rgb: Tensor, size: tuple[int, int]) -> Tensor:
-    """(B, 3, H, W) in [0, 1] -> (B, 3, *size): bilinear with antialiasing, as training resizes."""
-    return F.interpolate(rgb, size=size, mode="bilinear", align_corners=False, antialias=True)
 
 
 def frames_to_tensor(images: Sequence[np.ndarray]) -> Tensor:

@@ -179,17 +179,9 @@ def test_every_method_has_a_distinct_plot_style():
     assert len(set(styles)) == len(styles) and len({m.color for m in METHODS.values()}) == len(METHODS)
 
 
-def test_cli_benchmark_has_the_nomad_rows(tmp_path, capsys):
-    """``--nomad CKPT`` adds NoMaD and NoMaD + CARE to every table (a random network: rows, not results)."""
-    from lerobot_safernav.deploy.random_policy import random_policy
-    from lerobot_safernav.sim.cli import main
-
-    random_policy("nomad", seed=0, metric_waypoint_spacing=0.05).save_pretrained(tmp_path / "nomad")
-    out = tmp_path / "bench"
-    args = ["benchmark", "--out", str(out), "--nomad", str(tmp_path / "nomad"), "--robots", "robomaster"]
-    args += [
-        "--envs",
-        "te",
+def one_short_trial(out, *checkpoints: str) -> list[str]:
+    """``safernav-sim benchmark`` arguments for one 2 m RoboMaster TE trial with a short timeout."""
+    return ["benchmark", "--out", str(out), *checkpoints, "--robots", "robomaster", "--envs", "te"] + [
         "--trials",
         "1",
         "--dynamic",
@@ -199,6 +191,16 @@ def test_cli_benchmark_has_the_nomad_rows(tmp_path, capsys):
         "--timeout-factor",
         "0.1",
     ]
+
+
+def test_cli_benchmark_has_the_nomad_rows(tmp_path, capsys):
+    """``--nomad CKPT`` adds NoMaD and NoMaD + CARE to every table (a random network: rows, not results)."""
+    from lerobot_safernav.deploy.random_policy import random_policy
+    from lerobot_safernav.sim.cli import main
+
+    random_policy("nomad", seed=0, metric_waypoint_spacing=0.05).save_pretrained(tmp_path / "nomad")
+    out = tmp_path / "bench"
+    args = one_short_trial(out, "--nomad", str(tmp_path / "nomad"))
     main([*args, "--threads", "0", "--no-plots"])
     tables = (out / "tables.md").read_text()
     assert "| NoMaD |" in tables and "| NoMaD + CARE |" in tables
@@ -218,27 +220,7 @@ def test_cli_benchmark_has_the_segmenter_row(tmp_path, capsys):
     torch.manual_seed(0)
     FloorSegmenterNet(64, 85, teacher={"backend": "simulator"}).save_pretrained(tmp_path / "seg")
     out = tmp_path / "bench"
-    args = [
-        "benchmark",
-        "--out",
-        str(out),
-        "--safernav",
-        str(tmp_path / "safernav"),
-        "--robots",
-        "robomaster",
-    ]
-    args += [
-        "--envs",
-        "te",
-        "--trials",
-        "1",
-        "--dynamic",
-        "none",
-        "--goal-at-m",
-        "2",
-        "--timeout-factor",
-        "0.1",
-    ]
+    args = one_short_trial(out, "--safernav", str(tmp_path / "safernav"))
     main([*args, "--segmenter", f"distilled:{tmp_path / 'seg'}", "--threads", "0", "--no-plots"])
     tables = (out / "tables.md").read_text()
     assert "| SAFER-Nav |" in tables and "| SAFER-Nav, segmenter masks |" in tables

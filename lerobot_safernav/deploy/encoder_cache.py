@@ -29,8 +29,7 @@ default since ``channels_last`` became a config field), which measured faster on
 calls and the transformers in ONNX Runtime (``onnx_encoders``: a step 1.4-1.5x faster than torch's on
 this CPU, the same outputs to 1e-5; its export is cached on disk), with the heads in torch. TorchScript (trace + freeze, BatchNorm folded into the convolutions) was tried
 and dropped: it was no faster than channels-last, its outputs differed from the model's by more
-than 1e-5 after the heads, and ``torch.jit`` is deprecated in torch 2.11. ONNX Runtime is not
-installed here.
+than 1e-5 after the heads, and ``torch.jit`` is deprecated in torch 2.11.
 """
 
 from __future__ import annotations

@@ -21,7 +21,7 @@ import logging
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -46,7 +46,6 @@ class StepTiming:
     frames: int = 0
     dropped_frames: int = 0
     late_steps: int = 0
-    compute_s: list[float] = field(default_factory=list)
     last_timestamp: float | None = None
 
     def arrive(self, timestamp: float, camera_fps: float | None) -> int:
@@ -66,8 +65,7 @@ class StepTiming:
         return missed
 
     def finish(self, seconds: float, budget_s: float) -> bool:
-        """Record a step's compute time; True when it was late (slower than ``budget_s``)."""
-        self.compute_s.append(seconds)
+        """True when a step that took ``seconds`` was late (slower than ``budget_s``); counts it."""
         late = seconds > budget_s
         if late:
             self.late_steps += 1

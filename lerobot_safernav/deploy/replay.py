@@ -67,9 +67,6 @@ class ReplayResult:
     summary_file: Path | None = None
 
 
-# ----- drawing -----
-
-
 def replay(
     policy,
     recording: RecordedEpisode | Sequence[np.ndarray],
