@@ -14,6 +14,7 @@ from lerobot.optim import AdamWConfig
 from lerobot.optim.schedulers import CosineAnnealingWithWarmupSchedulerConfig
 
 from lerobot_safernav import schema
+from lerobot_safernav.goal_sampling import action_offsets
 
 
 @dataclass
@@ -67,6 +68,14 @@ class ViNTArchitectureMixin:
     ``normalize: True`` does, and outputs are multiplied back, so actions are metric outside the
     network. 0.255 m is HuRoN/SACSoN's (ViNT data_config.yaml); datasets record theirs and training
     refuses a dataset whose value differs."""
+    contexts_per_window: int = 1
+    """Contexts drawn from each loaded window (pair expansion, ``goal_sampling``): C current frames
+    ``context_stride`` apart, which share their observation frames, so the encoder passes per pair fall
+    from P + 2 to 1 + (P + (C - 1) s + 1) / (C G). 1 is ViNT's sampling (one context per sample)."""
+    goals_per_context: int = 1
+    """Goals drawn by ViNT's rule for each context (G); each is a (context, goal) pair of the loss."""
+    context_stride: int = 1
+    """Frames between the current frames of a window's contexts (s)."""
     train_on_episode_starts: bool = False
     """Also train on each episode's first P frames, whose context LeRobot pads by repeating the
     episode's first frame, which is what a deployed context holds at start-up (the first frame fills
@@ -116,9 +125,16 @@ class ViNTArchitectureMixin:
         and ViNT never samples them either."""
         return self.len_traj_pred
 
+    @property
+    def pairs_per_window(self) -> int:
+        """(context, goal) pairs of the loss per loaded window: C * G."""
+        return self.contexts_per_window * self.goals_per_context
+
     def window_delta_indices(self) -> list[int]:
-        """Frames LeRobot loads per sample: the context (-P..0) then the goal candidates (1..20)."""
-        return list(range(-self.context_size, self.max_goal_distance + 1))
+        """Frames LeRobot loads per window: the first context (-P..0), the later contexts' current
+        frames, then every context's goal candidates, up to (C - 1) s + 20."""
+        last = (self.contexts_per_window - 1) * self.context_stride + self.max_goal_distance
+        return list(range(-self.context_size, last + 1))
 
     @property
     def observation_delta_indices(self) -> list[int]:
@@ -126,7 +142,14 @@ class ViNTArchitectureMixin:
 
     @property
     def action_delta_indices(self) -> list[int]:
-        return [0]  # the dataset's `action` already holds the next 5 waypoints
+        """The ``action`` frames of each context's current frame (each holds its next 5 waypoints),
+        and those 5, 10, ... later when ``len_traj_pred`` > 5 (chained: ``policy_common.context_labels``)."""
+        return action_offsets(self.len_traj_pred, self.contexts_per_window, self.context_stride)
+
+    def validate_pair_layout(self) -> None:
+        for name in ("contexts_per_window", "goals_per_context", "context_stride"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
 
     @property
     def reward_delta_indices(self) -> None:

@@ -93,12 +93,6 @@ class NoMaDConfig(ViNTArchitectureMixin, PreTrainedConfig):
         """NoMaD starts from ``nomad_checkpoint``; the shared constructor asks this name."""
         return self.nomad_checkpoint
 
-    @property
-    def action_delta_indices(self) -> list[int]:
-        """The dataset's ``action`` holds 5 waypoints per frame; 8 are chained from frames t, t+5
-        (``policy_common.chained_waypoints``)."""
-        return list(range(0, self.len_traj_pred, schema.HORIZON))
-
     def validate_features(self) -> None:
         # The dataset's labels are 5-waypoint actions (chained to 8 in the policy), so the output size
         # is checked against the schema's horizon.

@@ -32,16 +32,20 @@ CHECKSUM_RTOL = (
 )
 
 
-def context_frame_indices(index: Tensor, context_is_pad: Tensor) -> Tensor:
-    """Absolute dataset indices of the P+1 context frames, oldest first: (B, P+1).
+def window_frame_indices(index: Tensor, frames_is_pad: Tensor, context_size: int) -> Tensor:
+    """Absolute dataset indices of a window's first F frames (deltas -P .. F-1-P), oldest first: (B, F).
 
-    ``index``: (B,) LeRobot's ``index`` of each sample's current frame; ``context_is_pad``: (B, P+1)
-    the window's padding flags for deltas -P..0. LeRobot fills a padded slot with the episode's
-    first frame, which is the first unpadded slot's frame."""
-    frames = context_is_pad.shape[1]
-    deltas = torch.arange(-(frames - 1), 1, device=index.device)
-    first_real = (~context_is_pad).to(torch.int64).argmax(dim=1)  # slot of the episode's first frame
-    slots = torch.maximum(torch.arange(frames, device=index.device)[None], first_real[:, None])
+    ``index``: (B,) LeRobot's ``index`` of each window's frame at delta 0; ``frames_is_pad``: (B, F)
+    the window's padding flags for those deltas. LeRobot fills a slot before the episode start with
+    its first frame and a slot past its end with its last frame (it clamps the query indices), which
+    are the first and last unpadded slots' frames."""
+    frames = frames_is_pad.shape[1]
+    positions = torch.arange(frames, device=index.device)
+    deltas = positions - context_size
+    real = (~frames_is_pad).to(torch.int64)
+    first_real = real.argmax(dim=1)  # slot of the episode's first frame in the window
+    last_real = frames - 1 - real.flip(1).argmax(dim=1)
+    slots = torch.minimum(torch.maximum(positions[None], first_real[:, None]), last_real[:, None])
     return index.reshape(-1, 1).to(torch.int64) + deltas[slots]
 
 

@@ -1,23 +1,26 @@
-"""ViNT's goal sampling inside LeRobot's standard training loop.
+"""ViNT's goal sampling inside LeRobot's standard training loop, with several (context, goal) pairs
+per loaded window.
 
 LeRobot gives every ``observation.*`` key the same delta indices and drops batch keys that are not
 ``observation.*`` / ``action`` / ``*_is_pad`` / index keys, so a goal image cannot be a separate
 dataset column with its own offsets. Instead each sample loads one window of frames,
-``-P .. +max_goal_distance`` (26 frames by default): the first P+1 are the context, the rest are the
-goal candidates. The policy's ``forward`` then draws the goal from that window exactly as
-``ViNT_Dataset._sample_goal`` does:
+``-P .. (C - 1) * s + max_goal_distance``: C contexts whose current frames sit ``s`` frames apart
+(``contexts_per_window``, ``context_stride``), each followed by its full goal range. Each context
+draws ``goals_per_context`` goals exactly as ``ViNT_Dataset._sample_goal`` does:
 
-* offset ~ uniform over {0, 1, ..., n}, n = min(20, frames left in the episode);
-* offset 0 means a *negative*: the goal is a frame of another sample of the batch (a random frame of
-  the dataset, from another episode whenever the batch has one), labelled with the maximum distance;
+* offset ~ uniform over {0, 1, ..., n}, n = min(20, frames left in the episode after that context);
+* offset 0 means a *negative*: the goal is a frame of another window of the batch (from another
+  episode whenever the batch has one), labelled with the maximum distance;
 * the distance label is the offset, the action loss applies only to positive goals with
   ``min_action_distance < offset < max_action_distance`` (1..9).
 
-ViNT only indexes frames with a full context and a full 5-step horizon; here every frame is a sample,
-so the others are masked out of all losses (``valid``), which gives the same sample set.
+Why several pairs per window: the network's cost is its EfficientNet passes. One pair alone costs
+P + 2 of them (P + 1 observation frames, one goal fusion); C contexts of one window share their
+observation frames (P + (C - 1) * s + 1 passes for all of them), so a pair costs
+1 + (P + (C - 1) * s + 1) / (C * G) passes. With C = G = 1 this is today's single pair per window.
 
-Cost: 26 RGB frames and 26 masks are decoded per sample where ViNT decodes 7 images; only 7 RGB
-frames and 6 masks are encoded by the network.
+ViNT only indexes frames with a full context and a full 5-step horizon; here every context of every
+window is drawn, so the others are masked out of all losses (``valid``), which gives ViNT's set.
 """
 
 from __future__ import annotations
@@ -27,10 +30,13 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from lerobot_safernav import schema
+
 
 @dataclass
 class GoalSample:
-    """A goal drawn for each sample of a batch (all (B,))."""
+    """The (context, goal) pairs drawn from a batch of windows, all (N,) with N = B * C * G, ordered
+    window-major, then context, then goal (with C = G = 1, pair i is window i)."""
 
     source_sample: Tensor  # batch index whose window holds the goal frame
     source_frame: Tensor  # index of the goal frame inside that window
@@ -38,6 +44,28 @@ class GoalSample:
     is_negative: Tensor  # bool
     valid: Tensor  # bool: full context and full action horizon
     action_mask: Tensor  # bool: the action loss applies
+    window: Tensor | None = None  # the window (batch row) the pair's context comes from
+    context: Tensor | None = None  # which of the window's C contexts (0 = the oldest)
+    current_frame: Tensor | None = None  # window index of the context's current frame
+
+    def __post_init__(self) -> None:
+        pairs = self.source_sample.shape[0]
+        if self.window is None:  # one pair per window
+            self.window = torch.arange(pairs, device=self.source_sample.device)
+        if self.context is None:
+            self.context = torch.zeros_like(self.window)
+
+
+def action_offsets(horizon: int, contexts: int = 1, stride: int = 1) -> list[int]:
+    """The ``action`` frames a training window needs: for each context's current frame k * stride, the
+    frames k * stride + 5 j whose 5-waypoint actions chain to ``horizon`` waypoints."""
+    blocks = -(-horizon // schema.HORIZON)
+    return sorted({k * stride + schema.HORIZON * j for k in range(contexts) for j in range(blocks)})
+
+
+def window_length(context_size: int, max_goal_distance: int, contexts: int = 1, stride: int = 1) -> int:
+    """Frames of a window holding ``contexts`` contexts ``stride`` apart and each one's goal range."""
+    return context_size + (contexts - 1) * stride + max_goal_distance + 1
 
 
 def sample_goals(
@@ -51,53 +79,78 @@ def sample_goals(
     max_action_distance: int,
     generator: torch.Generator | None = None,
     padded_context_is_valid: bool = False,
+    contexts_per_window: int = 1,
+    goals_per_context: int = 1,
+    context_stride: int = 1,
 ) -> GoalSample:
-    """Draw ViNT goals from LeRobot windows.
+    """Draw ViNT goals from LeRobot windows: ``goals_per_context`` for each of ``contexts_per_window``
+    contexts per window.
 
-    ``window_is_pad``: (B, P+1+max_goal_distance) bool, LeRobot's ``<key>_is_pad`` of the window.
-    ``episode_index``: (B,) episode of each sample (None: negatives may come from any other sample).
-    ``padded_context_is_valid``: also keep samples whose context reaches before the episode start
-    (LeRobot repeats the first frame there); ViNT's dataset does not index them (False).
+    ``window_is_pad``: (B, window_length(...)) bool, LeRobot's ``<key>_is_pad`` of the window.
+    ``episode_index``: (B,) episode of each window (None: negatives may come from any other window).
+    ``padded_context_is_valid``: also keep contexts that reach before the episode start (LeRobot
+    repeats the first frame there); ViNT's dataset does not index them (False).
     """
     batch_size = window_is_pad.shape[0]
+    contexts, goals_each = contexts_per_window, goals_per_context
+    expected = window_length(context_size, max_goal_distance, contexts, context_stride)
+    if window_is_pad.shape[1] != expected:
+        raise ValueError(
+            f"windows of {window_is_pad.shape[1]} frames, but {contexts} contexts {context_stride} apart with "
+            f"context_size={context_size} and max_goal_distance={max_goal_distance} need {expected}"
+        )
     device = window_is_pad.device
-    current = context_size
-    future_is_pad = window_is_pad[:, current + 1 :]
-    frames_ahead = (~future_is_pad).long().cumprod(dim=1).sum(dim=1)  # frames left before the first pad
-    context_is_pad = (
-        window_is_pad[:, current : current + 1]
-        if padded_context_is_valid
-        else window_is_pad[:, : current + 1]
-    )
-    valid = ~context_is_pad.any(dim=1) & (frames_ahead >= horizon)
+    currents = context_size + context_stride * torch.arange(contexts, device=device)  # (C,)
+    ahead = currents[:, None] + 1 + torch.arange(max_goal_distance, device=device)  # (C, max_goal)
+    future_is_pad = window_is_pad[:, ahead]  # (B, C, max_goal)
+    frames_ahead = (~future_is_pad).long().cumprod(dim=2).sum(dim=2)  # frames left before the first pad
+    first = 0 if padded_context_is_valid else context_size
+    behind = currents[:, None] - first + torch.arange(first + 1, device=device)  # (C, P+1) or (C, 1)
+    context_is_pad = window_is_pad[:, behind].any(dim=2)
+    valid = ~context_is_pad & (frames_ahead >= horizon)  # (B, C)
 
-    uniform = torch.rand(batch_size, generator=generator, device=device)
-    offset = torch.minimum((uniform * (frames_ahead + 1).float()).long(), frames_ahead)
+    pairs = batch_size * contexts * goals_each
+    uniform = torch.rand(batch_size, contexts, goals_each, generator=generator, device=device)
+    per_pair = (batch_size, contexts, goals_each)
+    frames_ahead = frames_ahead[..., None].expand(per_pair)
+    offset = torch.minimum((uniform * (frames_ahead + 1).float()).long(), frames_ahead).reshape(pairs)
+    window = torch.arange(batch_size, device=device)[:, None, None].expand(per_pair).reshape(pairs)
+    context = torch.arange(contexts, device=device)[None, :, None].expand(per_pair).reshape(pairs)
+    current = currents[context]
+    valid = valid[..., None].expand(per_pair).reshape(pairs)
     is_negative = offset == 0
-    other = negative_partners(episode_index, batch_size, device, generator)
+    other = negative_partners(episode_index, batch_size, device, generator, rows=window)
     if batch_size == 1:
-        # A batch of one has no other sample to take a negative from: fall back to a positive.
+        # A batch of one has no other window to take a negative from: fall back to a positive.
         is_negative = torch.zeros_like(is_negative)
         offset = offset.clamp(min=1)
-    source_sample = torch.where(is_negative, other, torch.arange(batch_size, device=device))
-    source_frame = torch.where(is_negative, torch.full_like(offset, current), current + offset)
+    source_sample = torch.where(is_negative, other, window)
+    source_frame = torch.where(is_negative, current, current + offset)
     distance = torch.where(is_negative, torch.full_like(offset, max_goal_distance), offset).float()
     action_mask = valid & ~is_negative & (offset > min_action_distance) & (offset < max_action_distance)
-    return GoalSample(source_sample, source_frame, distance, is_negative, valid, action_mask)
+    return GoalSample(
+        source_sample, source_frame, distance, is_negative, valid, action_mask, window, context, current
+    )
 
 
 def negative_partners(
-    episode_index: Tensor | None, batch_size: int, device, generator: torch.Generator | None = None
+    episode_index: Tensor | None,
+    batch_size: int,
+    device,
+    generator: torch.Generator | None = None,
+    rows: Tensor | None = None,
 ) -> Tensor:
-    """For each sample, a random other sample of the batch, from another episode when one exists."""
-    scores = torch.rand(batch_size, batch_size, generator=generator, device=device)
-    scores.fill_diagonal_(-2.0)
+    """For each row, a random window of the batch other than the row's own (``rows``: the window of
+    each row; default one row per window), from another episode when one exists."""
+    rows = torch.arange(batch_size, device=device) if rows is None else rows
+    scores = torch.rand(rows.shape[0], batch_size, generator=generator, device=device)
+    scores[torch.arange(rows.shape[0], device=device), rows] = -2.0
     if episode_index is not None:
-        same_episode = episode_index.reshape(-1, 1) == episode_index.reshape(1, -1)
+        same_episode = episode_index.reshape(-1)[rows].reshape(-1, 1) == episode_index.reshape(1, -1)
         scores = torch.where(same_episode, scores - 1.0, scores)  # other episodes first
     return scores.argmax(dim=1)
 
 
 def gather_goal_frames(window: Tensor, goals: GoalSample) -> Tensor:
-    """The goal frame of each sample from (B, T, C, H, W) windows: (B, C, H, W)."""
+    """The goal frame of each pair from (B, T, C, H, W) windows: (N, C, H, W)."""
     return window[goals.source_sample, goals.source_frame]

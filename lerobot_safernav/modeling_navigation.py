@@ -110,6 +110,7 @@ class NavigationPolicy(ModelCardMixin, PreTrainedPolicy):
     def __init__(self, config, dataset_stats=None, dataset_meta=None, **kwargs):
         super().__init__(config)
         config.validate_features()
+        config.validate_pair_layout()
         apply_cpu_threads(config)
         if dataset_meta is not None:
             check_dataset_matches_config(dataset_meta, config)
@@ -137,8 +138,38 @@ class NavigationPolicy(ModelCardMixin, PreTrainedPolicy):
         """Refuse a configuration this policy cannot train sensibly."""
 
     def training_outputs(self, inputs: TrainingInputs, batch: dict[str, Tensor]) -> NavigationOutput:
-        """The network on a training batch (a policy may reuse cached work, e.g. frozen tokens)."""
-        return self.model(inputs.context, inputs.goal, inputs.masks)
+        """The network on a training batch's (context, goal) pairs."""
+        z = self.training_latent(
+            inputs, batch
+        )  # before the masks: the random draws' order of the first version
+        seg_tokens = self.training_seg_tokens(inputs) if self.model.uses_masks else None
+        return self.model.heads(z, seg_tokens)
+
+    def training_latent(self, inputs: TrainingInputs, batch: dict[str, Tensor]) -> Tensor:
+        """(N, d_z) latent of every pair."""
+        return self.model.decode(*self.training_tokens(inputs, batch))
+
+    def training_tokens(self, inputs: TrainingInputs, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
+        """(N, P+1, d) observation tokens and (N, d) goal tokens of every pair: each window frame is
+        encoded once for all the contexts that read it, each pair's goal fusion once."""
+        frame_tokens = self.window_frame_tokens(inputs, batch)
+        obs_tokens = frame_tokens[inputs.goals.window[:, None], inputs.context_slots()]
+        return obs_tokens, self.model.encode_goals(inputs.current, inputs.goal)
+
+    def window_frame_tokens(self, inputs: TrainingInputs, batch: dict[str, Tensor]) -> Tensor:
+        """(B, F, d) observation token of every context frame of every window (a policy may reuse
+        cached ones: ``safernav``'s frozen tokens)."""
+        windows, frames = inputs.frames.shape[:2]
+        return self.model.encode_observations(inputs.frames.flatten(0, 1)).reshape(windows, frames, -1)
+
+    def training_seg_tokens(self, inputs: TrainingInputs) -> Tensor:
+        """(N, T*G, d) refined segmentation tokens of every pair: each window mask encoded once, each
+        context refined once and shared by its goals."""
+        windows, frames = inputs.window_masks.shape[:2]
+        per_frame = self.model.encode_masks(inputs.window_masks.flatten(0, 1))
+        per_frame = per_frame.reshape(windows, frames, *per_frame.shape[1:])
+        contexts = per_frame[:, inputs.per_context_slots()].flatten(0, 1)  # (B*C, T, G, d)
+        return self.model.refine_masks(contexts)[inputs.context_index()]
 
     def loss_terms(self, out: NavigationOutput, inputs: TrainingInputs) -> dict[str, Tensor]:
         """The loss (key ``loss``) and its parts, as 0-d tensors."""

@@ -176,7 +176,10 @@ class NoMaDModel(nn.Module):
 
     def predict_noise(self, noisy_steps: Tensor, timesteps: Tensor, cond: Tensor) -> Tensor:
         """epsilon for (B, H, 2) noisy normalized steps at (B,) timesteps, given (B, d) conditions."""
-        return self.noise_pred_net(noisy_steps, timesteps.expand(noisy_steps.shape[0]), global_cond=cond)
+        # As floats of the condition's dtype: LeRobot's sinusoidal embedding multiplies them with float32
+        # frequencies, so integer timesteps would pin the U-Net to float32.
+        timesteps = timesteps.expand(noisy_steps.shape[0]).to(cond.dtype)
+        return self.noise_pred_net(noisy_steps, timesteps, global_cond=cond)
 
     def sample_steps(self, cond: Tensor, generator: torch.Generator | None = None) -> Tensor:
         """Denoise Gaussian noise into (B, H, 2) per-step (dx, dy) in network units, one trajectory per
@@ -205,19 +208,19 @@ class NoMaDModel(nn.Module):
     def forward(self, context: Tensor, goal: Tensor, masks: Tensor | None = None) -> NavigationOutput:
         return self.heads(self.decode(*self.vision_encoder.context_tokens(context, goal)))
 
-    def training_forward(self, context: Tensor, goal: Tensor, labels: Tensor, goal_mask_prob: float):
-        """One training draw (``train_nomad``): goal masks, timesteps and noise for the labels' steps."""
-        obs_tokens, goal_tokens = self.vision_encoder.context_tokens(context, goal)
-        batch = context.shape[0]
-        goal_mask = torch.rand(batch, device=context.device) < goal_mask_prob
+    def training_forward(
+        self, obs_tokens: Tensor, goal_tokens: Tensor, labels: Tensor, goal_mask_prob: float
+    ) -> NoMaDTrainingOutput:
+        """One training draw (``train_nomad``) for (B, P+1, d) observation and (B, d) goal tokens:
+        goal masks, timesteps and noise for the labels' steps."""
+        batch, device = obs_tokens.shape[0], obs_tokens.device
+        goal_mask = torch.rand(batch, device=device) < goal_mask_prob
         cond = self.vision_encoder.decode(obs_tokens, goal_tokens, goal_mask)
         positions = labels[..., :2]
         steps = torch.diff(positions, dim=1, prepend=torch.zeros_like(positions[:, :1]))  # get_delta
         clean = normalize_steps(steps, self.action_min, self.action_max)
         noise = torch.randn_like(clean)
-        timesteps = torch.randint(
-            0, self.noise_scheduler.config.num_train_timesteps, (batch,), device=context.device
-        )
+        timesteps = torch.randint(0, self.noise_scheduler.config.num_train_timesteps, (batch,), device=device)
         noisy = self.noise_scheduler.add_noise(clean, noise, timesteps)
         return NoMaDTrainingOutput(
             distance=self.dist_pred_net(cond),
@@ -286,7 +289,7 @@ class NoMaDPolicy(NavigationPolicy):
 
     def training_outputs(self, inputs: TrainingInputs, batch: dict[str, Tensor]) -> NoMaDTrainingOutput:
         return self.model.training_forward(
-            inputs.context, inputs.goal, inputs.labels, self.config.goal_mask_prob
+            *self.training_tokens(inputs, batch), inputs.labels, self.config.goal_mask_prob
         )
 
     def loss_terms(self, out: NoMaDTrainingOutput, inputs: TrainingInputs) -> dict[str, Tensor]:

@@ -15,7 +15,7 @@ from lerobot_safernav import schema
 from lerobot_safernav.blending import hysteresis_blend_weight, instantaneous_blend_weight
 from lerobot_safernav.configuration_safernav import SaferNavConfig
 from lerobot_safernav.efficientnet import EfficientNetB0
-from lerobot_safernav.frozen_tokens import DatasetFrameTokens, context_frame_indices
+from lerobot_safernav.frozen_tokens import DatasetFrameTokens, window_frame_indices
 from lerobot_safernav.goal_sampling import GoalSample
 from lerobot_safernav.modeling_navigation import NavigationOutput, NavigationPolicy, ViNTBackboneParts
 from lerobot_safernav.policy_common import TrainingInputs, masked_mean, vint_masked_mean
@@ -325,9 +325,6 @@ class SaferNavPolicy(NavigationPolicy):
         return self
 
     # ----- training -----
-    def training_outputs(self, inputs: TrainingInputs, batch: dict[str, Tensor]) -> NavigationOutput:
-        return self.model.heads(self.training_latent(inputs, batch), self.model.seg_branch(inputs.masks))
-
     def loss_terms(self, out: NavigationOutput, inputs: TrainingInputs) -> dict[str, Tensor]:
         return safernav_loss_terms(
             out, inputs.labels, inputs.goals, inputs.masks, self.config, self.safe_params
@@ -340,21 +337,27 @@ class SaferNavPolicy(NavigationPolicy):
         return {"token_hit_rate": tokens.hits / (tokens.hits + tokens.misses)}
 
     def training_latent(self, inputs: TrainingInputs, batch: dict[str, Tensor]) -> Tensor:
-        """z of the frozen backbone, with each frame's observation token from ``frame_tokens`` when the
-        batch says which dataset frames it holds (LeRobot's ``index``); the same z as the full forward."""
-        if self.frame_tokens is None or "index" not in batch:
-            return self.model.backbone_latent(inputs.context, inputs.goal)
-        backbone = self.model.backbone
-        batch_size, frames = inputs.context.shape[:2]
+        """z of every pair; without gradient through a frozen backbone."""
+        if not self.config.freeze_backbone:
+            return super().training_latent(inputs, batch)
         with torch.no_grad():
-            indices = context_frame_indices(batch["index"], batch[f"{schema.IMAGE_KEY}_is_pad"][:, :frames])
+            return super().training_latent(inputs, batch)
+
+    def window_frame_tokens(self, inputs: TrainingInputs, batch: dict[str, Tensor]) -> Tensor:
+        """The frozen psi(o) of every window frame from ``frame_tokens`` when the batch says which
+        dataset frames it holds (LeRobot's ``index``): the same tokens as encoding them."""
+        if self.frame_tokens is None or "index" not in batch:
+            return super().window_frame_tokens(inputs, batch)
+        backbone = self.model.backbone
+        windows, frames = inputs.frames.shape[:2]
+        with torch.no_grad():
+            indices = window_frame_indices(
+                batch["index"], batch[f"{schema.IMAGE_KEY}_is_pad"][:, :frames], self.config.context_size
+            )
             tokens = self.frame_tokens.tokens_for(
-                inputs.context.flatten(0, 1), indices.flatten(), backbone.encode_frames, backbone
+                inputs.frames.flatten(0, 1), indices.flatten(), backbone.encode_frames, backbone
             )
-            return backbone.decode(
-                tokens.reshape(batch_size, frames, -1),
-                backbone.encode_goals(inputs.context[:, -1], inputs.goal),
-            )
+        return tokens.reshape(windows, frames, -1)
 
     # ----- inference -----
     def blend_weight(self, masks: Tensor | None, gamma_prev: Tensor | None) -> Tensor:

@@ -14,22 +14,71 @@ import torch
 from torch import Tensor
 
 from lerobot_safernav import schema
-from lerobot_safernav.goal_sampling import GoalSample, gather_goal_frames, sample_goals
+from lerobot_safernav.goal_sampling import GoalSample, action_offsets, gather_goal_frames, sample_goals
 from lerobot_safernav.vint_backbone import normalized_labels
 
 
 @dataclass
 class TrainingInputs:
-    context: Tensor  # (B, P+1, 3, H, W) normalized RGB, oldest first
-    goal: Tensor  # (B, 3, H, W)
-    masks: Tensor | None  # (B, P+1, 1, H, W) binary traversability, when the batch has masks
-    labels: Tensor  # (B, H, 4) waypoints in network units
-    goals: GoalSample
+    """A training batch as (context, goal) pairs over the windows' frames (``goal_sampling``).
+
+    The frames every context of a window reads are kept once per window (``frames``), so a network
+    can encode each of them once; ``context`` and ``context_masks`` give the per-pair view."""
+
+    frames: Tensor  # (B, F, 3, H, W) normalized RGB of the windows' context frames, oldest first
+    window_masks: Tensor | None  # (B, F, 1, H, W) binary traversability, when the batch has masks
+    goal: Tensor  # (N, 3, H, W) the goal image of each pair
+    labels: Tensor  # (N, H, 4) waypoints in network units
+    goals: GoalSample  # per pair: labels, masks, and which window and context it comes from
+    context_size: int
+    context_stride: int = 1
+    contexts_per_window: int = 1
+
+    def context_slots(self) -> Tensor:
+        """(N, P+1) indices into ``frames`` of each pair's context, oldest first."""
+        start = self.goals.context * self.context_stride
+        return start[:, None] + torch.arange(self.context_size + 1, device=start.device)
+
+    def context_index(self) -> Tensor:
+        """(N,) each pair's context among all B*C contexts of the batch (window-major)."""
+        return self.goals.window * self.contexts_per_window + self.goals.context
+
+    def per_context_slots(self) -> Tensor:
+        """(C, P+1) indices into ``frames`` of the C contexts of a window."""
+        starts = torch.arange(self.contexts_per_window, device=self.frames.device) * self.context_stride
+        return starts[:, None] + torch.arange(self.context_size + 1, device=self.frames.device)
+
+    @property
+    def context(self) -> Tensor:
+        """(N, P+1, 3, H, W) each pair's context frames."""
+        return self.frames[self.goals.window[:, None], self.context_slots()]
+
+    @property
+    def current(self) -> Tensor:
+        """(N, 3, H, W) each pair's current frame (the last of its context)."""
+        return self.frames[self.goals.window, self.goals.context * self.context_stride + self.context_size]
+
+    @property
+    def masks(self) -> Tensor | None:
+        """(N, P+1, 1, H, W) each pair's context masks (None without masks)."""
+        if self.window_masks is None:
+            return None
+        return self.window_masks[self.goals.window[:, None], self.context_slots()]
+
+
+def pair_layout(config) -> tuple[int, int, int]:
+    """(contexts per window, goals per context, context stride) of a config (1, 1, 1 if it has none)."""
+    return (
+        getattr(config, "contexts_per_window", 1),
+        getattr(config, "goals_per_context", 1),
+        getattr(config, "context_stride", 1),
+    )
 
 
 def training_inputs(batch: dict[str, Tensor], config) -> TrainingInputs:
-    """Split LeRobot's frame window into context and a ViNT-sampled goal (see ``goal_sampling``)."""
+    """Split LeRobot's frame windows into contexts and ViNT-sampled goals (see ``goal_sampling``)."""
     images = batch[schema.IMAGE_KEY]
+    contexts, goals_each, stride = pair_layout(config)
     goals = sample_goals(
         batch[f"{schema.IMAGE_KEY}_is_pad"],
         batch.get("episode_index"),
@@ -39,16 +88,42 @@ def training_inputs(batch: dict[str, Tensor], config) -> TrainingInputs:
         min_action_distance=config.min_action_distance,
         max_action_distance=config.max_action_distance,
         padded_context_is_valid=config.train_on_episode_starts,
+        contexts_per_window=contexts,
+        goals_per_context=goals_each,
+        context_stride=stride,
     )
-    frames = config.context_size + 1
+    frames = config.context_size + (contexts - 1) * stride + 1
     masks = batch.get(schema.MASK_KEY)
-    return TrainingInputs(
-        context=images[:, :frames],
+    labels = context_labels(batch, config.len_traj_pred, contexts, stride)  # (B*C, H, 4)
+    window_masks = None if masks is None else masks[:, :frames]
+    inputs = TrainingInputs(
+        frames=images[:, :frames],
+        window_masks=window_masks,
         goal=gather_goal_frames(images, goals),
-        masks=None if masks is None else masks[:, :frames],
-        labels=normalized_labels(action_chunk(batch, config.len_traj_pred), config.metric_waypoint_spacing),
+        labels=labels,
         goals=goals,
+        context_size=config.context_size,
+        context_stride=stride,
+        contexts_per_window=contexts,
     )
+    inputs.labels = normalized_labels(labels[inputs.context_index()], config.metric_waypoint_spacing)
+    return inputs
+
+
+def context_labels(batch: dict[str, Tensor], horizon: int, contexts: int = 1, stride: int = 1) -> Tensor:
+    """(B * C, H, 4) metric waypoint labels of each window's C contexts, window-major, from the
+    batch's ``action`` at :func:`action_offsets` ((B, 20) when a window needs one frame's)."""
+    action = batch[schema.ACTION_KEY]
+    offsets = action_offsets(horizon, contexts, stride)
+    action = action.reshape(action.shape[0], len(offsets), -1)
+    blocks = -(-horizon // schema.HORIZON)
+    position = {offset: i for i, offset in enumerate(offsets)}
+    rows = torch.tensor(
+        [[position[k * stride + schema.HORIZON * j] for j in range(blocks)] for k in range(contexts)],
+        device=action.device,
+    )
+    per_context = action[:, rows].flatten(0, 1)  # (B*C, blocks, 20)
+    return action_chunk({schema.ACTION_KEY: per_context}, horizon)
 
 
 logger = logging.getLogger(__name__)

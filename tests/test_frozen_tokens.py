@@ -4,7 +4,7 @@ import pytest
 import torch
 from conftest import make_safernav_config
 
-from lerobot_safernav.frozen_tokens import context_frame_indices
+from lerobot_safernav.frozen_tokens import window_frame_indices
 from lerobot_safernav.modeling_safernav import SaferNavPolicy
 
 H, W, WINDOW = 64, 85, 26
@@ -36,7 +36,7 @@ def windowed_batch(indices, seed=0, pad_first=0):
 
 def test_context_indices_repeat_the_first_frame_where_padded():
     pad = torch.tensor([[True, True, False, False, False, False], [False] * 6])
-    indices = context_frame_indices(torch.tensor([3, 40]), pad)
+    indices = window_frame_indices(torch.tensor([3, 40]), pad, 5)
     assert indices.tolist() == [[0, 0, 0, 1, 2, 3], [35, 36, 37, 38, 39, 40]]
 
 
@@ -65,7 +65,9 @@ def test_cached_tokens_give_the_full_forwards_losses_and_are_reused(policies):
     # 24 context slots, 17 distinct frames (0-2 padded or shared, 5-11 shared by two samples)
     assert len(cached.frame_tokens) == len(
         set(
-            context_frame_indices(first["index"], first["observation.image_is_pad"][:, :6]).flatten().tolist()
+            window_frame_indices(first["index"], first["observation.image_is_pad"][:, :6], 5)
+            .flatten()
+            .tolist()
         )
     )
     misses = cached.frame_tokens.misses

@@ -136,7 +136,7 @@ def test_ema_follows_nomads_decay():
     assert int(policy.ema_updates) == 3 and "ema_updates" in policy.state_dict()
 
 
-def training_batch(batch_size=4, frames=26, seed=0):
+def training_batch(batch_size=4, frames=24, seed=0):  # context_size 3: deltas -3..20
     g = torch.Generator().manual_seed(seed)
     window = torch.rand(batch_size, frames, 3, 96, 96, generator=g)
     pad = torch.zeros(batch_size, frames, dtype=torch.bool)
