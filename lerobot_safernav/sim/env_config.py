@@ -6,11 +6,26 @@
 Kept free of numpy-heavy imports (``lerobot_safernav/__init__.py`` imports it to register the
 type). Importing this module also registers the gym id :data:`GYM_ID` with a string entry point, so
 ``gym.make`` imports the simulator (``sim/env.py``) only when an env is made. The registration lives
-here, not only in ``sim/env.py``, because of ``--eval.batch_size>1``: LeRobot's ``create_envs``
-builds an ``AsyncVectorEnv`` (``context="forkserver"``) whose workers start from a fresh interpreter
-and unpickle an env factory that holds this config; unpickling the config imports this module, which
-registers the id before the worker's ``gym.make`` looks it up (:attr:`package_name`, LeRobot's
-import-if-unregistered hook, runs in the main process only).
+here, not only in ``sim/env.py``, because of ``--eval.batch_size>1 --eval.use_async_envs=true``: the
+``AsyncVectorEnv`` (``context="forkserver"``) workers start from a fresh interpreter and unpickle the
+env factory, :func:`make_corridor_env` of this module with this config; unpickling it imports this
+module, which registers the id before the worker's ``gym.make`` looks it up (:attr:`package_name`,
+LeRobot's import-if-unregistered hook, runs in the main process only).
+
+**Per-episode metrics do not depend on the batch size.** ``lerobot-eval`` steps every sub-env of a
+batch until the longest episode ends and keeps one step past each episode's end
+(``eval_policy``'s mask runs to ``done_index + 1``). With LeRobot's default
+``EnvConfig.create_envs`` (``SAME_STEP`` autoreset, no freeze) that extra step would be the first
+step of a new episode, its reward (route progress) added to the finished one. :meth:`create_envs`
+wraps every sub-env in LeRobot's ``FreezeAfterEpisodeEnd`` with ``NEXT_STEP`` autoreset, as LeRobot's
+own multi-task benchmarks build theirs: a finished sub-env replays its terminal transition with
+reward 0 until ``rollout`` resets it for the next batch, so ``eval_info.json`` holds, per episode,
+what a batch of one gives. What ``lerobot-eval`` reports per episode: ``success`` = the goal reached (the
+env's ``is_success``: the goal node claimed within 0.75 m of it), ``sum_reward`` = route progress
+gained [m], ``max_reward`` = the largest progress of one step. LeRobot 0.6.1 reads no other
+``info`` key (its per-episode record is ``sum_reward``, ``max_reward``, ``success``, ``seed``), so
+collisions and path length, which the env puts in every step's ``info``, are the benchmark's
+(``safernav-sim benchmark``).
 
 LeRobot's ``preprocess_observation`` turns the env's ``pixels`` dict into
 ``observation.images.{image,mask,goal_image}`` and ``agent_pos`` into ``observation.state``;
@@ -22,11 +37,13 @@ LeRobot's ``preprocess_observation`` turns the env's ``pixels`` dict into
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import gymnasium as gym
 from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.envs.configs import EnvConfig
+from lerobot.envs.utils import freeze_after_episode_end
 from lerobot.processor import PolicyProcessorPipeline, RenameObservationsProcessorStep
 
 from lerobot_safernav import schema
@@ -53,6 +70,13 @@ def register_gym_env() -> None:
 
 
 register_gym_env()
+
+
+def make_corridor_env(config: SaferNavCorridorEnvConfig) -> gym.Env:
+    """One sub-env of :meth:`SaferNavCorridorEnvConfig.create_envs`: ``gym.make`` with the config's
+    id and keyword arguments (module level, so a vector-env worker that unpickles it imports this
+    module and with it the gym id)."""
+    return gym.make(config.gym_id, disable_env_checker=config.disable_env_checker, **config.gym_kwargs)
 
 
 @EnvConfig.register_subclass(ENV_TYPE)
@@ -124,6 +148,22 @@ class SaferNavCorridorEnvConfig(EnvConfig):
             "render_mode": self.render_mode,
             "max_episode_steps": self.episode_length,
         }
+
+    def create_envs(
+        self, n_envs: int, use_async_envs: bool = False
+    ) -> dict[str, dict[int, gym.vector.VectorEnv]]:
+        """``{type: {0: vector env}}`` of ``n_envs`` corridor envs, each frozen after its episode
+        ends (LeRobot's ``freeze_after_episode_end``, ``NEXT_STEP`` autoreset); async (forkserver
+        workers) when ``use_async_envs`` and ``n_envs > 1``."""
+        factories = [
+            freeze_after_episode_end(functools.partial(make_corridor_env, self)) for _ in range(n_envs)
+        ]
+        autoreset = gym.vector.AutoresetMode.NEXT_STEP
+        if use_async_envs and n_envs > 1:
+            vec = gym.vector.AsyncVectorEnv(factories, context="forkserver", autoreset_mode=autoreset)
+        else:
+            vec = gym.vector.SyncVectorEnv(factories, autoreset_mode=autoreset)
+        return {self.type: {0: vec}}
 
     def get_env_processors(self):
         pre = PolicyProcessorPipeline(steps=[RenameObservationsProcessorStep(rename_map=dict(IMAGE_RENAMES))])
