@@ -78,26 +78,31 @@ def test_an_interrupted_training_stage_resumes_from_its_last_checkpoint(tmp_path
     assert "# start step 20" in log and log.count("# log_freq 1") == 2
 
 
-def episode(method, env, success, collisions):
-    return {"method": method, "env": env, "success": success, "collisions": collisions}
+def episode(method, env, success, collisions, progress=19.0):
+    return {"method": method, "env": env, "success": success, "collisions": collisions, "progress": progress}
 
 
 def test_gate_g4_needs_as_many_goals_and_a_third_of_the_collisions():
     episodes = (
-        [episode("vint", "TE", True, 3), episode("vint", "CY", False, 3)]
-        + [episode("safernav", "TE", True, 1), episode("safernav", "CY", True, 0)]
-        + [episode("vint", "CY-front_approach", False, 9)]
+        [episode("vint", "TE", True, 3), episode("vint", "CY", False, 3, 4.0)]
+        + [episode("safernav", "TE", True, 1), episode("safernav", "CY", True, 0, 18.0)]
+        + [episode("vint", "CY-front_approach", False, 9, 1.0)]
     )  # dynamic runs are not pooled
     assert pooled(episodes, "vint") == {
         "trials": 3,
         "goal_rate": pytest.approx(1 / 3),
         "collisions_per_run": 5.0,
+        "progress_m": pytest.approx(8.0),
     }
     lines, verdicts = gate_lines(None, {"episodes": episodes})
-    assert verdicts == {"g4": True}  # 100 % >= 50 %, 0.5 <= 3 / 3
+    assert verdicts == {"g4": "passed"}  # 100 % >= 50 %, 0.5 <= 3 / 3
+    assert (
+        "- G4: SAFER-Nav goal rate 100 %, 0.50 collisions and 18.5 m route progress per run; ViNT 50 %, 3.00 and "
+        "11.5 m (goals at least as often; collisions <= 1/3 of ViNT's: yes): **passed**."
+    ) in lines
     episodes[3]["collisions"] = 2  # 1.5 > 1.0
     _, verdicts = gate_lines(None, {"episodes": episodes})
-    assert verdicts == {"g4": False}
+    assert verdicts == {"g4": "not reached"}
     assert any("G3" in line and "50 %" in line for line in lines)
     ablation = {
         "episodes": [episode("safernav-direct", "TE", False, 2), episode("safernav-direct", "CY", True, 0)]
@@ -105,6 +110,37 @@ def test_gate_g4_needs_as_many_goals_and_a_third_of_the_collisions():
     lines, _ = gate_lines(None, {"episodes": episodes}, ablation)
     assert any(
         "direct path only: goal rate 50 %, 1.00 collisions per run over 2 runs" in line for line in lines
+    )
+
+
+def test_gate_g4_is_not_meaningful_while_vint_reaches_no_goal():
+    """make demo's case: nobody arrives, SAFER-Nav collides less because it hardly moves."""
+    episodes = [episode("vint", "TE", False, 1, 2.0), episode("vint", "CY", False, 1, 3.0)] + [
+        episode("safernav", "TE", False, 0, 0.2),
+        episode("safernav", "CY", False, 0, 0.4),
+    ]
+    lines, verdicts = gate_lines(None, {"episodes": episodes})
+    assert verdicts == {"g4": "not meaningful"}
+    assert (
+        "- G4: SAFER-Nav goal rate 0 %, 0.00 collisions and 0.3 m route progress per run; ViNT 0 %, 1.00 and 2.5 m: "
+        "**not meaningful**, ViNT reached no goal in 2 runs, and against a baseline that never arrives fewer "
+        "collisions can just mean that the robot did not move."
+    ) in lines
+    assert not any("passed" in line for line in lines)
+    episodes[0]["success"] = True  # a baseline that arrives makes the comparison a gate again
+    _, verdicts = gate_lines(None, {"episodes": episodes})
+    assert verdicts == {"g4": "not reached"}  # SAFER-Nav 0 % < ViNT 50 %
+
+
+def test_gates_g1_g2_verdicts_name_the_outcome():
+    gates = {
+        "g1_privileged": {"goal_rate": 0.9, "successes": 9, "trials": 10, "end_reasons": {"goal_node": 9}},
+        "g2_topomap": {"goal_rate": 0.5, "successes": 5, "trials": 10, "end_reasons": {"goal_node": 5}},
+    }
+    lines, verdicts = gate_lines(gates, None)
+    assert verdicts == {"g1_privileged": "passed", "g2_topomap": "not reached"}
+    assert any(
+        line.startswith("- G2") and "5/10 goals (50 %; needs 80 %): **not reached**" in line for line in lines
     )
 
 

@@ -6,7 +6,11 @@ LeRobot's training logs, the stage markers); nothing is typed in by hand. The ga
 * G1: trained ViNT reaches >= 90 % of goals in obstacle-free TE and CY with privileged localization;
 * G2: >= 80 % with its own topomap localization;
 * G3: with out-of-distribution boxes, ViNT's goal rate and collisions per run (the baseline regime);
-* G4: SAFER-Nav reaches the goal at least as often as ViNT with <= 1/3 of its collisions per run.
+* G4: SAFER-Nav reaches the goal at least as often as ViNT with <= 1/3 of its collisions per run,
+  reported with both methods' route progress. It is "not meaningful" while ViNT reaches no goal: against
+  a baseline that never arrives, fewer collisions can just mean that the robot did not move.
+
+Each gate's verdict is ``"passed"``, ``"not reached"`` or ``"not meaningful"``.
 """
 
 from __future__ import annotations
@@ -22,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 G1_MIN, G2_MIN, G4_COLLISION_RATIO = 0.9, 0.8, 1 / 3
+PASSED, NOT_REACHED, NOT_MEANINGFUL = "passed", "not reached", "not meaningful"
 
 
 def _load(path: Path) -> dict | None:
@@ -50,15 +55,42 @@ def commit_hash() -> str:
 
 
 def pooled(episodes: list[dict], method: str, **where) -> dict:
-    """Goal rate and collisions per run of ``method`` over the episodes matching ``where``."""
+    """Goal rate, collisions per run and mean route progress [m] of ``method`` over the episodes
+    matching ``where``."""
     chosen = [e for e in episodes if e["method"] == method and all(e.get(k) == v for k, v in where.items())]
     if not chosen:
-        return {"trials": 0, "goal_rate": None, "collisions_per_run": None}
+        return {"trials": 0, "goal_rate": None, "collisions_per_run": None, "progress_m": None}
     return {
         "trials": len(chosen),
         "goal_rate": float(np.mean([e["success"] for e in chosen])),
         "collisions_per_run": float(np.mean([e["collisions"] for e in chosen])),
+        "progress_m": float(np.mean([e["progress"] for e in chosen])),
     }
+
+
+def g4_verdict(safer: dict, vint: dict) -> tuple[str, str]:
+    """(verdict, sentence) of G4 from the pooled SAFER-Nav and ViNT runs (:func:`pooled`)."""
+    measured = (
+        f"SAFER-Nav goal rate {100 * safer['goal_rate']:.0f} %, {safer['collisions_per_run']:.2f} collisions and "
+        f"{safer['progress_m']:.1f} m route progress per run; ViNT {100 * vint['goal_rate']:.0f} %, "
+        f"{vint['collisions_per_run']:.2f} and {vint['progress_m']:.1f} m"
+    )
+    if vint["goal_rate"] == 0:
+        return NOT_MEANINGFUL, (
+            f"{measured}: **{NOT_MEANINGFUL}**, ViNT reached no goal in {vint['trials']} runs, and against a "
+            "baseline that never arrives fewer collisions can just mean that the robot did not move."
+        )
+    goal_ok = safer["goal_rate"] >= vint["goal_rate"]
+    collision_ok = (
+        safer["collisions_per_run"] <= G4_COLLISION_RATIO * vint["collisions_per_run"]
+        if vint["collisions_per_run"]
+        else safer["collisions_per_run"] == 0
+    )
+    verdict = PASSED if goal_ok and collision_ok else NOT_REACHED
+    return verdict, (
+        f"{measured} (goals {'at least as often' if goal_ok else 'less often'}; collisions <= 1/3 of ViNT's: "
+        f"{'yes' if collision_ok else 'no'}): **{verdict}**."
+    )
 
 
 def gate_lines(
@@ -71,11 +103,10 @@ def gate_lines(
             ("g2_topomap", G2_MIN, "G2 (ViNT's topomap localization, obstacle-free TE/CY)"),
         ):
             g = gates[key]
-            passed = g["goal_rate"] >= threshold
-            verdicts[key] = passed
+            verdicts[key] = PASSED if g["goal_rate"] >= threshold else NOT_REACHED
             lines.append(
                 f"- {name}: ViNT reached {g['successes']}/{g['trials']} goals ({100 * g['goal_rate']:.0f} %; "
-                f"needs {100 * threshold:.0f} %): **{'passed' if passed else 'not reached'}**. End reasons: {g['end_reasons']}."
+                f"needs {100 * threshold:.0f} %): **{verdicts[key]}**. End reasons: {g['end_reasons']}."
             )
     if benchmark:
         static = [e for e in benchmark["episodes"] if "-" not in e["env"]]
@@ -86,19 +117,8 @@ def gate_lines(
                 f"{vint['collisions_per_run']:.2f} collisions per run over {vint['trials']} runs."
             )
         if vint["trials"] and safer["trials"]:
-            goal_ok = safer["goal_rate"] >= vint["goal_rate"]
-            collision_ok = (
-                safer["collisions_per_run"] <= G4_COLLISION_RATIO * vint["collisions_per_run"]
-                if vint["collisions_per_run"]
-                else safer["collisions_per_run"] == 0
-            )
-            verdicts["g4"] = bool(goal_ok and collision_ok)
-            lines.append(
-                f"- G4: SAFER-Nav goal rate {100 * safer['goal_rate']:.0f} % vs ViNT {100 * vint['goal_rate']:.0f} % "
-                f"({'at least as often' if goal_ok else 'less often'}), {safer['collisions_per_run']:.2f} vs "
-                f"{vint['collisions_per_run']:.2f} collisions per run (needs <= 1/3: "
-                f"{'yes' if collision_ok else 'no'}): **{'passed' if verdicts['g4'] else 'not reached'}**."
-            )
+            verdicts["g4"], sentence = g4_verdict(safer, vint)
+            lines.append(f"- G4: {sentence}")
             ablations = [e for e in (ablation or {}).get("episodes", []) if "-" not in e["env"]]
             for method, label in (
                 ("safernav", "full model"),
