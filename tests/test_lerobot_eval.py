@@ -86,8 +86,8 @@ def test_lerobot_eval_runs_two_async_envs(tmp_path):
         assert (out / "videos" / "safernav_corridor_0" / f"eval_episode_{episode}.mp4").stat().st_size > 0
 
 
-# TE's first metre: the goal node is 1.2 m along the route, reached in 13-17 steps from the
-# randomized starts, so the episodes of a batch end at different steps.
+# TE's first metre: the goal node is 1.2 m along the route, claimed after 12-16 steps from the
+# randomized starts of seeds 1000-1004, so the episodes of a batch end at different steps.
 SHORT_EVAL = dict(goal_at_m=1.0, episode_length=40)
 START_SEED, N_EPISODES = 1000, 5
 BATCHES = [(1, False), (2, False), (2, True), (5, False), (5, True)]  # (batch_size, use_async_envs)
