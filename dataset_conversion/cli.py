@@ -14,11 +14,12 @@ Common conversion options: ``--segmenter`` (default OneFormer ``shi-labs/oneform
 ``none`` writes placeholder masks, every pixel non-traversable), ``--class-ids 3,13,29``, ``--device``,
 ``--batch-size``, ``--image-size 128x96|WxH|native``, ``--val-fraction``/``--seed``, ``--num-workers``,
 ``--shard i/n``, ``--staging-dir``, ``--keep-staging``, ``--metric-waypoint-spacing auto|METRES``,
-``--keep-backward``. Every source is cut where the robot does not move forward (ViNT's
-``filter_backwards``; ``--keep-backward`` keeps those frames), and an unreadable frame is dropped
-alone, splitting its episode; the summary lists the frames dropped per input and why.
-Rerunning an interrupted command resumes it. Errors are one line (exit status 2); ``--debug``
-shows the traceback.
+``--keep-backward``. Every source is cut where the robot does not move forward (raw bags as ViNT's
+``filter_backwards`` cuts them, trajectories into their whole forward runs; ``--keep-backward``
+keeps those frames), and an unreadable frame is dropped alone, splitting its episode; the summary
+lists the frames dropped per input and why. Options, output folder and topics are checked before
+anything is converted. Rerunning an interrupted command (Ctrl-C: exit status 130) resumes it.
+Errors are one line (exit status 2); ``--debug`` shows the traceback.
 """
 
 from __future__ import annotations
@@ -55,6 +56,8 @@ from lerobot_safernav.robots import ROBOT_PRESETS, robot_preset
 from lerobot_safernav.segmentation import DEFAULT_ONEFORMER_ID, SegmentationError, parse_class_ids
 from lerobot_safernav.segmenters import SEGMENTER_SPEC_HELP
 
+INTERRUPTED_EXIT_CODE = 130  # 128 + SIGINT, what a shell reports for a command stopped by Ctrl-C
+
 
 def _spacing(text: str) -> float | None:
     if text.strip().lower() == "auto":
@@ -82,8 +85,9 @@ def _add_common(parser: argparse.ArgumentParser, default_spacing: str, output_re
     out.add_argument(
         "--image-size",
         default=f"{schema.DEFAULT_STORED_SIZE[1]}x{schema.DEFAULT_STORED_SIZE[0]}",
-        help="WIDTHxHEIGHT or 'native' (the 4:3-cropped source size); default %(default)s, which covers "
-        "vint/safernav's 85x64 and nomad's 96x96 inputs (each policy's processor resizes)",
+        help="WIDTHxHEIGHT (at least 85x64, the smallest policy input) or 'native' (the 4:3-cropped source "
+        "size); default %(default)s, which covers vint/safernav's 85x64 and nomad's 96x96 inputs (each "
+        "policy's processor resizes)",
     )
     out.add_argument(
         "--metric-waypoint-spacing",
@@ -124,7 +128,8 @@ def _add_common(parser: argparse.ArgumentParser, default_spacing: str, output_re
         "--keep-backward",
         action="store_true",
         help="keep backward and stationary stretches; by default every source is cut where a step along the "
-        "previous heading is < 1e-5 m, as ViNT's filter_backwards (dropped frames are reported per input)",
+        "previous heading is < 1e-5 m (raw bags exactly as ViNT's filter_backwards, other sources into whole "
+        "forward runs; dropped frames are reported per input)",
     )
     data.add_argument(
         "--val-fraction",
@@ -187,7 +192,8 @@ def build_parser() -> argparse.ArgumentParser:
     bags.add_argument(
         "--list-topics",
         action="store_true",
-        help="print each bag's topics (type, messages, mean rate) and exit; nothing is converted",
+        help="print each bag's topics (type, messages, mean rate over the topic's own messages) and exit; "
+        "nothing is converted",
     )
     bags.add_argument(
         "--robot",
@@ -339,7 +345,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "bags" and args.list_topics:
         from dataset_conversion.sources.ros_bags import find_bags, format_topics, list_topics
 
-        for bag in find_bags(list(args.paths)):
+        found = find_bags(list(args.paths))
+        if not found:
+            raise FileNotFoundError(f"no ROS 1 .bag files or ROS 2 bag folders under {', '.join(args.paths)}")
+        for bag in found:
             print(format_topics(bag, list_topics(bag)))
         return 0
     if args.command == "bags" and args.output is None:
@@ -356,7 +365,16 @@ def main(argv: list[str] | None = None) -> int:
         options = options_from_args(args)
         if args.restart and options.resolved_staging_dir().exists():
             shutil.rmtree(options.resolved_staging_dir())
-        manifest = run_conversion(source_from_args(args), options)
+        try:
+            manifest = run_conversion(source_from_args(args), options)
+        except KeyboardInterrupt:
+            staged = options.resolved_staging_dir()
+            kept = f"; the items converted so far are kept in {staged}" if staged.exists() else ""
+            print(
+                f"safernav-convert: interrupted{kept}: run the same command again to resume",
+                file=sys.stderr,
+            )
+            return INTERRUPTED_EXIT_CODE
     print(format_summary(manifest))
     print(f"dataset written to {args.output}")
     return 0

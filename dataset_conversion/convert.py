@@ -2,17 +2,23 @@
 
 :func:`run_conversion` is what ``safernav-convert vint|bags|lerobot`` calls:
 
+0. check everything that can be checked before any work: the options (frame size, context size,
+   split share, workers), that the output folder does not exist (unless ``--overwrite``), and the
+   source's own options against its inputs (``DataSource.prepare``: e.g. the bags' topics);
 1. list the source's items (deterministic order) and assign the train/val split (``splits``);
 2. order them train-first and keep this shard's contiguous block (``--shard i/n``);
-3. convert every item not yet staged - in this process or in ``--num-workers`` spawned worker
-   processes, each with its own segmenter - and stage it atomically (``staging``);
+3. convert every item not yet staged from its current input (``staging``: an item's record names
+   the fingerprint of its input's files, so a replaced input is converted again) - in this process
+   or in ``--num-workers`` spawned worker processes, each with its own segmenter - and stage it
+   atomically;
 4. write the LeRobotDataset from the staged items in order (``writer``), recording where the masks
    come from (``mask_source``), then remove the default staging folder (``--keep-staging`` keeps it).
 
 An interrupted run (Ctrl-C, a crash, a killed machine) is resumed by running the same command
 again: staged items are reused, the rest converted, and the dataset written exactly as an
 uninterrupted run would (so the staging folder is kept until the dataset is complete; an explicit
-``--staging-dir``, which shards may share, is never removed). With ``--shard i/n`` the output is one shard; ``safernav-convert merge``
+``--staging-dir``, which shards may share, is never removed). A run that converts no episode
+leaves no staged item behind (nothing is worth resuming), so the corrected command starts afresh. With ``--shard i/n`` the output is one shard; ``safernav-convert merge``
 combines the shards with LeRobot's ``aggregate_datasets``.
 """
 
@@ -24,6 +30,7 @@ import logging
 import math
 import multiprocessing
 import shutil
+import signal
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -33,8 +40,8 @@ from tqdm import tqdm
 from dataset_conversion.pipeline import DROP_REASONS, FrameOptions, convert_item
 from dataset_conversion.sources import DataSource, Issue, SourceError, SourceItem
 from dataset_conversion.splits import VAL, assign_splits, episode_order, shard_slice
-from dataset_conversion.staging import Staging
-from dataset_conversion.writer import MANIFEST_FORMAT, write_dataset
+from dataset_conversion.staging import Staging, input_fingerprint
+from dataset_conversion.writer import MANIFEST_FORMAT, NothingToWriteError, write_dataset
 from lerobot_safernav.segmentation import ADE20K_TRAVERSABLE_IDS, DEFAULT_ONEFORMER_ID
 from lerobot_safernav.segmenters import make_segmenter, mask_source_of_provenance
 
@@ -83,6 +90,17 @@ class RunOptions:
     overwrite: bool = False
     keep_staging: bool = False  # keep the default OUTPUT.staging folder after a successful run
     interrupt_after_items: int | None = None  # test hook: raise SimulatedInterruption after k items
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.val_fraction < 1.0:
+            raise ValueError(f"--val-fraction must be in [0, 1), got {self.val_fraction}")
+        if self.num_workers < 0:
+            raise ValueError(f"--num-workers must be >= 0, got {self.num_workers}")
+
+    def check_output(self) -> None:
+        """Raise FileExistsError when the output folder exists and may not be replaced."""
+        if Path(self.output).exists() and not self.overwrite:
+            raise FileExistsError(f"{self.output} exists; pass --overwrite to replace it")
 
     def resolved_staging_dir(self) -> Path:
         if self.staging_dir is not None:
@@ -140,6 +158,16 @@ def run_config(
     }
 
 
+# What staged items depend on; the split is kept per item (its record's ``staged_for``), and the
+# write-time options (spacing, robot type, storage) and the item list may change on a resume.
+STAGED_CONFIG_KEYS = ("format_version", "source", "segmenter", "frames", "fps")
+
+
+def staged_config(config: dict[str, Any]) -> dict[str, Any]:
+    """The part of :func:`run_config` that a staging folder's items must match."""
+    return {key: config[key] for key in STAGED_CONFIG_KEYS}
+
+
 # ---- worker side ---------------------------------------------------------------------------
 
 _WORKER: dict[str, Any] = {}
@@ -150,6 +178,9 @@ def _init_worker(
 ) -> None:
     import torch
 
+    # Ctrl-C reaches every process of the terminal: the main process stops the pool and says how
+    # to resume, so the workers ignore it instead of printing a traceback each.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     torch.set_num_threads(1)  # N workers on N cores: one intra-op thread each
     _WORKER.update(
         source=source,
@@ -160,9 +191,16 @@ def _init_worker(
 
 
 def convert_and_stage(
-    source: DataSource, item: SourceItem, split: str, segmenter, frames: FrameOptions, staging: Staging
+    source: DataSource,
+    item: SourceItem,
+    staged_for: dict,
+    segmenter,
+    frames: FrameOptions,
+    staging: Staging,
 ) -> dict:
-    """Convert one item and stage it; problems become the record's issues, never exceptions."""
+    """Convert one item and stage it (``staged_for``: its input fingerprint and split); problems
+    become the record's issues, never exceptions."""
+    staging.forget(item.name)  # what an earlier input of this name left
     episodes: list[dict] = []
 
     def stage(index: int, episode) -> None:
@@ -172,11 +210,12 @@ def convert_and_stage(
     try:
         issues, tally = convert_item(source, item, segmenter, frames, stage)
     except SourceError as err:
-        issues = [Issue(item.name, err.file, err.reason)]
+        issues = [Issue.of(item.name, err)]
     record = {
         "name": item.name,
         "path": item.path,
-        "split": split,
+        "split": staged_for["split"],
+        "staged_for": staged_for,
         "status": "converted" if episodes else "skipped",
         "episodes": episodes,
         "issues": [i.to_dict() for i in issues],
@@ -185,10 +224,10 @@ def convert_and_stage(
     return staging.save_record(record)
 
 
-def _worker_task(args: tuple[SourceItem, str]) -> dict:
-    item, split = args
+def _worker_task(args: tuple[SourceItem, dict]) -> dict:
+    item, staged_for = args
     w = _WORKER
-    return convert_and_stage(w["source"], item, split, w["segmenter"], w["frames"], w["staging"])
+    return convert_and_stage(w["source"], item, staged_for, w["segmenter"], w["frames"], w["staging"])
 
 
 # ---- main side -------------------------------------------------------------------------------
@@ -196,7 +235,7 @@ def _worker_task(args: tuple[SourceItem, str]) -> dict:
 
 def _convert_pending(
     source: DataSource,
-    pending: list[tuple[SourceItem, str]],
+    pending: list[tuple[SourceItem, dict]],
     options: RunOptions,
     staging: Staging,
     segmenter,
@@ -204,8 +243,8 @@ def _convert_pending(
     done = 0
     with tqdm(total=len(pending), desc="convert items", unit="item") as bar:
         if options.num_workers <= 0:
-            for item, split in pending:
-                convert_and_stage(source, item, split, segmenter, options.frames, staging)
+            for item, staged_for in pending:
+                convert_and_stage(source, item, staged_for, segmenter, options.frames, staging)
                 done += 1
                 bar.update()
                 if options.interrupt_after_items is not None and done >= options.interrupt_after_items:
@@ -244,7 +283,9 @@ def run_conversion(source: DataSource, options: RunOptions) -> dict:
     """Convert ``source`` (one shard of it) to a SAFER-Nav LeRobotDataset at ``options.output``.
 
     Returns the manifest written to ``meta/safernav_conversion.json`` (summary, issues, provenance).
+    Every check that needs no conversion (the module docstring's step 0) comes first.
     """
+    options.check_output()
     source.prepare()
     ordered, assignment, split_issues = plan(source, options)
     num_val = sum(assignment[it.name] == VAL for it in ordered)
@@ -262,8 +303,14 @@ def run_conversion(source: DataSource, options: RunOptions) -> dict:
         _release_cuda_cache()
     config = run_config(source, options, provenance, ordered)
     mask_source = mask_source_of_provenance(provenance, model_id=config["segmenter"]["model_id"])
-    staging.open(config)
-    pending = [(it, assignment[it.name]) for it in mine if not staging.is_done(it.name)]
+    staging.open(staged_config(config))
+    fingerprints: dict[str, str] = {}  # items of a LeRobotDataset share one root
+    staged_for = {}
+    for it in mine:
+        if it.path not in fingerprints:
+            fingerprints[it.path] = input_fingerprint(it.path)
+        staged_for[it.name] = {"input": fingerprints[it.path], "split": assignment[it.name]}
+    pending = [(it, staged_for[it.name]) for it in mine if not staging.is_done(it.name, staged_for[it.name])]
     logger.info(
         "%d items in shard %d/%d, %d already staged",
         len(mine),
@@ -273,7 +320,8 @@ def run_conversion(source: DataSource, options: RunOptions) -> dict:
     )
     if pending:
         _convert_pending(source, pending, options, staging, segmenter)
-    records = [staging.load_record(it.name) for it in mine]
+    # the fingerprints hold modification times: kept in the staging, not in the manifest
+    records = [{k: v for k, v in staging.load_record(it.name).items() if k != "staged_for"} for it in mine]
     manifest = {
         "format_version": MANIFEST_FORMAT,
         "run_config": config,
@@ -304,18 +352,23 @@ def run_conversion(source: DataSource, options: RunOptions) -> dict:
         },
         "issues_before_conversion": [i.to_dict() for i in split_issues],
     }
-    manifest = write_dataset(
-        Path(options.output),
-        records,
-        staging,
-        manifest,
-        repo_id=options.repo_id,
-        robot_type=options.robot_type,
-        fixed_spacing=options.metric_waypoint_spacing,
-        mask_source=mask_source,
-        storage=options.storage,
-        overwrite=options.overwrite,
-    )
+    try:
+        manifest = write_dataset(
+            Path(options.output),
+            records,
+            staging,
+            manifest,
+            repo_id=options.repo_id,
+            robot_type=options.robot_type,
+            fixed_spacing=options.metric_waypoint_spacing,
+            mask_source=mask_source,
+            storage=options.storage,
+            overwrite=options.overwrite,
+        )
+    except NothingToWriteError:
+        if not any(rec["episodes"] for rec in records):
+            staging.discard([it.name for it in mine])  # nothing worth resuming
+        raise
     if options.staging_dir is None and not options.keep_staging:
         shutil.rmtree(staging.root)  # the dataset is complete; nothing is left to resume
     return manifest

@@ -3,10 +3,12 @@ that skip bad data - the same for every source.
 
 Each source trajectory (:class:`~dataset_conversion.sources.RawEpisode`) is
 
-1. cut wherever the robot does not move forward, as ViNT's ``filter_backwards`` does: a step
-   between consecutive kept frames with displacement along the previous heading
-   ``dx*cos(yaw) + dy*sin(yaw) < 1e-5`` m (backwards, or standing still) ends a segment
-   (``FrameOptions.keep_backward`` / ``--keep-backward`` turns this off);
+1. cut wherever the robot does not move forward: a step with displacement along the previous
+   heading ``dx*cos(yaw) + dy*sin(yaw) < 1e-5`` m (backwards, or standing still; ViNT's
+   ``is_backwards``) ends a segment. Which frames of a forward run are kept is the episode's
+   ``motion_cut`` (``sources.MOTION_CUTS``): a raw bag keeps exactly what ViNT's
+   ``filter_backwards`` keeps, a trajectory (ViNT folder, LeRobotDataset episode) its whole
+   forward runs (``FrameOptions.keep_backward`` / ``--keep-backward`` turns the cut off);
 2. split at every frame that cannot be decoded: that frame alone is dropped, and the frames before
    and after it become separate episodes (a gap in the data, like a cut), each kept if long enough;
 3. per frame: centre-cropped to 4:3 (ViNT's training crop), segmented at the *cropped
@@ -27,6 +29,7 @@ import numpy as np
 
 from dataset_conversion.sources import (
     FORWARD_EPS_M,
+    MOTION_CUTS,
     DataSource,
     Issue,
     RawEpisode,
@@ -39,6 +42,24 @@ from lerobot_safernav.image_ops import center_crop_to_aspect, resize_mask_neares
 from lerobot_safernav.segmentation import SegmentationError
 
 DEFAULT_CONTEXT_SIZE = 5  # ViNT's context_size: 5 past frames + the current one
+# (W, H) of the smallest policy input, ViNT's and SAFER-Nav's 85x64 (the size at which SAFER-Nav's
+# EfficientNet-B0 segmentation encoder yields its 2x2 token grid); NoMaD reads 96x96. Every
+# policy's processor resizes stored frames to its input, so a smaller frame would only be upsampled.
+MIN_IMAGE_SIZE = (schema.DEFAULT_IMAGE_SIZE[1], schema.DEFAULT_IMAGE_SIZE[0])
+
+
+def check_image_size(size: tuple[int, int] | None) -> None:
+    """Raise ValueError for a stored frame size (W, H) smaller than :data:`MIN_IMAGE_SIZE` (None, the
+    native size, is known only once frames are decoded)."""
+    if size is None:
+        return
+    width, height = size
+    if width < MIN_IMAGE_SIZE[0] or height < MIN_IMAGE_SIZE[1]:
+        raise ValueError(
+            f"--image-size {width}x{height} is smaller than {MIN_IMAGE_SIZE[0]}x{MIN_IMAGE_SIZE[1]}, the "
+            "smallest input a policy reads (vint and safernav 85x64, nomad 96x96; each processor would "
+            "upsample smaller frames): use at least 85x64, or the default 128x96, which serves all three"
+        )
 
 
 @dataclass(frozen=True)
@@ -53,6 +74,13 @@ class FrameOptions:
     horizon: int = schema.HORIZON
     batch_size: int = 8
     keep_backward: bool = False  # True: no forward-motion cut (--keep-backward)
+
+    def __post_init__(self) -> None:
+        check_image_size(self.image_size)
+        if self.context_size < 0:
+            raise ValueError(f"--context-size must be >= 0, got {self.context_size}")
+        if self.batch_size < 1:
+            raise ValueError(f"--batch-size must be >= 1, got {self.batch_size}")
 
     @property
     def min_frames(self) -> int:
@@ -71,12 +99,16 @@ class FrameOptions:
     def motion_filter(self) -> str:
         if self.keep_backward:
             return "off (--keep-backward): backward and stationary frames kept"
-        return f"cut where the step along the previous heading is < {FORWARD_EPS_M} m (ViNT filter_backwards)"
+        return (
+            f"cut where the step along the previous heading is < {FORWARD_EPS_M} m; raw bags: "
+            f"{MOTION_CUTS['vint_filter_backwards'][1]}; other sources: {MOTION_CUTS['forward_runs'][1]}"
+        )
 
 
 # Why frames of an input were dropped (FrameTally keys) and how the summary words it.
 DROP_REASONS = {
     "backward_or_stationary": "backward/stationary",
+    "forward_run_end": "at forward-run ends (ViNT's filter_backwards)",
     "unreadable_image": "unreadable image",
     "too_short": "in pieces too short for a training sample",
     "episode_error": "in episodes skipped for an error (listed in the issues)",
@@ -136,13 +168,18 @@ def _segment_name(raw: RawEpisode, k: int, cut: bool) -> str:
 
 
 def motion_segments(raw: RawEpisode, options: FrameOptions, tally: FrameTally) -> list[RawEpisode]:
-    """``raw`` cut into its forward-moving segments (all of it with ``keep_backward``); the frames
-    between segments are counted as dropped."""
+    """``raw`` cut into its forward-moving segments by its ``motion_cut`` (all of it with
+    ``keep_backward``); the frames left out are counted as dropped: backward/stationary, and the
+    forward-run ends that ViNT's filter_backwards leaves out."""
     if options.keep_backward:
-        spans = [(0, raw.num_frames)] if raw.num_frames else []
+        runs = spans = [(0, raw.num_frames)] if raw.num_frames else []
     else:
-        spans = forward_segments(raw.positions, raw.yaws)
-    tally.drop("backward_or_stationary", raw.num_frames - sum(stop - start for start, stop in spans))
+        runs = forward_segments(raw.positions, raw.yaws)
+        spans = MOTION_CUTS[raw.motion_cut][0](raw.positions, raw.yaws)
+    in_runs = sum(stop - start for start, stop in runs)
+    tally.drop("backward_or_stationary", raw.num_frames - in_runs)
+    # frames of forward runs that ViNT's filter_backwards leaves out (none with "forward_runs")
+    tally.drop("forward_run_end", in_runs - sum(stop - start for start, stop in spans))
     cut = spans != [(0, raw.num_frames)]
     segments = []
     for k, (start, stop) in enumerate(spans):
@@ -162,7 +199,7 @@ def readable_pieces(raw: RawEpisode, tally: FrameTally, issues: list[Issue], ite
         try:
             shape = raw.read_frame(i).shape
         except SourceError as err:
-            issues.append(Issue(item, err.file, err.reason))
+            issues.append(Issue.of(item, err))
             continue
         expected = expected or shape
         if shape != expected:
@@ -236,6 +273,7 @@ def _too_short(item: str, raw: RawEpisode, options: FrameOptions) -> Issue:
         raw.source_file,
         f"too short: {raw.num_frames} frames, a training sample needs {options.min_frames} "
         f"(context {options.context_size} + current 1 + horizon {options.horizon})",
+        "too_short",
     )
 
 
@@ -252,7 +290,14 @@ def convert_item(
     for raw in raw_episodes:
         segments = motion_segments(raw, options, tally)
         if not segments and raw.num_frames:
-            issues.append(Issue(item.name, raw.source_file, f"no forward motion in {raw.num_frames} frames"))
+            issues.append(
+                Issue(
+                    item.name,
+                    raw.source_file,
+                    f"no forward motion in {raw.num_frames} frames",
+                    "no_forward_motion",
+                )
+            )
         for segment in segments:
             if segment.num_frames < options.min_frames:  # too short even before decoding: skip the decoding
                 issues.append(_too_short(item.name, segment, options))
@@ -261,7 +306,7 @@ def convert_item(
             try:
                 pieces = readable_pieces(segment, tally, issues, item.name)
             except SourceError as err:
-                issues.append(Issue(item.name, err.file, err.reason))
+                issues.append(Issue.of(item.name, err))
                 tally.drop("episode_error", segment.num_frames)
                 continue
             for piece in pieces:
@@ -272,7 +317,7 @@ def convert_item(
                 try:
                     episode = process_episode(piece, segmenter, options)
                 except SourceError as err:
-                    issues.append(Issue(item.name, err.file, err.reason))
+                    issues.append(Issue.of(item.name, err))
                     tally.drop("episode_error", piece.num_frames)
                     continue
                 except SegmentationError as err:

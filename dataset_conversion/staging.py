@@ -2,13 +2,16 @@
 
 Layout under the staging folder (default ``<output>.staging/``)::
 
-    run_config.json          what the outputs depend on; a resumed run must match it
+    run_config.json          what the staged items depend on (source options, segmenter, frame
+                             options); a resumed run must match it while items are staged
     items/<key>.e<j>.npz     episode j of the item (RGB, bit-packed masks, poses), one file each
     items/<key>.json         the item's record - written last, so it marks the item as done
 
-An interrupted run leaves at most a half-written ``.tmp`` file, which the next run overwrites;
-items with a record are never converted twice, so resuming neither duplicates nor loses
-episodes. The final dataset is written from the records in a fixed order, so an interrupted and
+Each record holds what it was made from (``staged_for``: a fingerprint of the input's files -
+their names, sizes and modification times - and the item's split): an item is done only when
+both still match, so an input replaced at the same path is read again. An interrupted run leaves
+at most a half-written ``.tmp`` file, which the next run overwrites; items done are never
+converted twice, so resuming neither duplicates nor loses episodes. The final dataset is written from the records in a fixed order, so an interrupted and
 resumed run produces the same dataset as an uninterrupted one.
 """
 
@@ -37,6 +40,23 @@ def item_key(name: str) -> str:
     """A file-system-safe, collision-free file stem for an item name."""
     safe = re.sub(r"[^A-Za-z0-9._-]", "_", name)[:80]
     return f"{safe}-{hashlib.sha1(name.encode()).hexdigest()[:8]}"
+
+
+def input_fingerprint(path: str | Path) -> str:
+    """sha256 of the names, sizes and modification times of the files at ``path`` (a file, or every
+    file under a folder): changes when an input is replaced, without reading its contents."""
+    path = Path(path)
+    if path.is_file():
+        base, files = path.parent, [path]
+    elif path.is_dir():
+        base, files = path, sorted(p for p in path.rglob("*") if p.is_file())
+    else:
+        return "missing"
+    digest = hashlib.sha256()
+    for file in files:
+        stat = file.stat()
+        digest.update(f"{file.relative_to(base)}\0{stat.st_size}\0{stat.st_mtime_ns}\n".encode())
+    return digest.hexdigest()
 
 
 def _atomic_write_bytes(path: Path, write) -> None:
@@ -73,10 +93,11 @@ class Staging:
         self.items_dir = self.root / ITEMS_DIR
 
     def open(self, run_config: dict) -> None:
-        """Create the folder, or check that an existing one was made with the same ``run_config``."""
+        """Create the folder, or check that an existing one holding staged items was made with the
+        same ``run_config`` (one with no item staged takes the new config: nothing in it is lost)."""
         self.items_dir.mkdir(parents=True, exist_ok=True)
         path = self.root / RUN_CONFIG_FILE
-        if path.exists():
+        if path.exists() and self.record_names():
             staged = json.loads(path.read_text())
             diffs = _differences(staged, json.loads(json.dumps(run_config)))
             if diffs:
@@ -93,8 +114,35 @@ class Staging:
     def episode_path(self, name: str, index: int) -> Path:
         return self.items_dir / f"{item_key(name)}.e{index}.npz"
 
-    def is_done(self, name: str) -> bool:
-        return self.record_path(name).is_file()
+    def record_names(self) -> list[Path]:
+        """The record files staged (one per item done)."""
+        return sorted(self.items_dir.glob("*.json")) if self.items_dir.is_dir() else []
+
+    def is_done(self, name: str, staged_for: dict | None = None) -> bool:
+        """Whether the item has a record, made (when ``staged_for`` is given) from the same input."""
+        path = self.record_path(name)
+        if not path.is_file():
+            return False
+        return staged_for is None or json.loads(path.read_text()).get("staged_for") == staged_for
+
+    def forget(self, name: str) -> None:
+        """Remove an item's record and episode files (its input changed, or nothing came of it)."""
+        self.record_path(name).unlink(missing_ok=True)
+        for path in self.items_dir.glob(f"{item_key(name)}.e*.npz*"):
+            path.unlink()
+
+    def discard(self, names: list[str]) -> None:
+        """Forget the items ``names``; once no item is staged, remove the folder itself."""
+        for name in names:
+            self.forget(name)
+        if self.record_names() or not self.root.is_dir():
+            return
+        for path in (self.root / RUN_CONFIG_FILE, *self.items_dir.glob("*")):
+            if path.is_file():
+                path.unlink()
+        for folder in (self.items_dir, self.root):
+            if folder.is_dir() and not any(folder.iterdir()):
+                folder.rmdir()
 
     def save_episode(self, item_name: str, index: int, ep: ProcessedEpisode) -> dict:
         """Stage episode ``index`` of an item (one file per episode, so a long bag is never held

@@ -44,6 +44,37 @@ class NothingToWriteError(RuntimeError):
     """No episode survived conversion."""
 
 
+# The fix that fits each cause of a lost input (sources.CAUSES), for the "no episode was converted" error.
+NOTHING_CONVERTED_HINTS = {
+    "missing_topic": "a bag lacks the image or odometry topic: set --image-topic/--odom-topic or --robot "
+    "(safernav-convert bags --list-topics shows the topics)",
+    "empty_input": "an input holds no messages or samples (an empty recording?): check it with "
+    "safernav-convert bags --list-topics",
+    "unreadable_input": "an input is damaged or truncated (an interrupted recording or copy?): copy it "
+    "again or repair it (a ROS 1 bag: rosbag reindex)",
+    "unreadable_image": "its frames cannot be decoded: check the image topic's encoding",
+    "bad_poses": "its poses are not finite: check the odometry",
+    "no_forward_motion": "the robot never moves forward along its heading: check the odometry and "
+    "--ang-offset, or pass --keep-backward",
+    "too_short": "the forward stretches are shorter than a training sample: lower --context-size or "
+    "convert longer drives",
+}
+GENERIC_HINT = "fix the inputs or the options"
+
+
+def nothing_converted_hints(issues: list[dict]) -> list[str]:
+    """The hints of the causes among ``issues``, the most frequent first (the generic one when no
+    issue has a known cause)."""
+    counts: dict[str, int] = {}
+    for issue in issues:
+        cause = issue.get("cause", "")
+        if cause in NOTHING_CONVERTED_HINTS:
+            counts[cause] = counts.get(cause, 0) + 1
+    order = list(NOTHING_CONVERTED_HINTS)
+    causes = sorted(counts, key=lambda c: (-counts[c], order.index(c)))
+    return [NOTHING_CONVERTED_HINTS[c] for c in causes] or [GENERIC_HINT]
+
+
 def incomplete_path(output: Path) -> Path:
     return output.with_name(f".{output.name}.incomplete")
 
@@ -90,6 +121,35 @@ def _mask_source_text(record: dict) -> str:
     return f"{record.get('backend')} (recorded in `meta/info.json`)"
 
 
+def _count(num: int, noun: str) -> str:
+    return f"{num} {noun}" if num == 1 else f"{num} {noun}s"
+
+
+def converted_inputs(manifest: dict) -> str:
+    """What the dataset was converted from, by source kind, with the number of inputs: "3 ROS 1 bags
+    and 1 ROS 2 bag", "12 ViNT trajectory folders", "40 episodes of the LeRobotDataset `x/y`"."""
+    described, items = manifest["source"], manifest["items"]
+    kind = described.get("kind")
+    if kind == "rosbag1":
+        ros1 = sum(rec["path"].endswith(".bag") for rec in items)
+        parts = [
+            _count(ros1, "ROS 1 bag") if ros1 else "",
+            _count(len(items) - ros1, "ROS 2 bag") if len(items) > ros1 else "",
+        ]
+        return " and ".join(p for p in parts if p)
+    if kind == "vint":
+        return _count(len(items), "ViNT trajectory folder")
+    if kind == "lerobot":
+        return f"{_count(len(items), 'episode')} of the LeRobotDataset `{described.get('repo_id')}`"
+    return _count(len(items), f"{kind} input")
+
+
+def input_counts(manifest: dict) -> tuple[int, int]:
+    """(inputs converted, inputs skipped): an input is skipped when none of its episodes was written."""
+    skipped = sum(rec["status"] == "skipped" for rec in manifest["items"])
+    return len(manifest["items"]) - skipped, skipped
+
+
 def card_description(manifest: dict) -> str:
     """Markdown provenance section of the dataset card."""
     seg = manifest["segmenter"]
@@ -97,8 +157,10 @@ def card_description(manifest: dict) -> str:
     totals = manifest["totals"]
     image = manifest["image"]
     split = manifest["split"]
+    converted, skipped = input_counts(manifest)
     rows = [
         ("source", f"`{json.dumps(manifest['source'], sort_keys=True)}`"),
+        ("inputs", f"{converted_inputs(manifest)}: {converted} converted, {skipped} skipped"),
         ("segmenter", f"{seg.get('backend')} `{seg.get('model_id')}`"),
         ("segmenter revision", f"`{seg.get('revision')}`"),
         ("mask source", _mask_source_text(manifest.get("mask_source") or {})),
@@ -114,17 +176,21 @@ def card_description(manifest: dict) -> str:
             "split",
             f"train {totals['train_episodes']} / val {totals['val_episodes']} episodes ({split['method']}, seed {split['seed']})",
         ),
-        ("skipped inputs", f"{len(manifest['issues'])} (listed in `{MANIFEST_FILE}`)"),
+        (
+            "skipped inputs",
+            f"{skipped} of {len(manifest['items'])}; issues: {len(manifest['issues'])} (listed in `{MANIFEST_FILE}`)",
+        ),
         (
             "bytes per frame",
             ", ".join(f"{k} {v:.0f}" for k, v in manifest.get("bytes_per_frame", {}).items()),
         ),
     ]
     return (
-        "SAFER-Nav training data: HuRoN/SACSoN frames with binary traversability masks "
-        "(`observation.mask`, 255 = traversable) made offline by semantic segmentation, world-frame poses "
-        "(`pose`: x, y, yaw) and the next 5 waypoints in the robot frame (`action`, metres), written by "
-        "`safernav-convert` of lerobot-safernav.\n\n"
+        f"SAFER-Nav training data converted from {converted_inputs(manifest)} ({converted} converted, "
+        f"{skipped} skipped): {totals['episodes']} episodes, {totals['frames']} frames with binary "
+        "traversability masks (`observation.mask`, 255 = traversable) made offline by semantic segmentation, "
+        "world-frame poses (`pose`: x, y, yaw) and the next 5 waypoints in the robot frame (`action`, metres), "
+        "written by `safernav-convert` of lerobot-safernav.\n\n"
         + _fmt_table(rows)
         + "\n\nTrain with `lerobot-train --policy.type=safernav --dataset.repo_id=<any id> --dataset.root=<this folder> "
         f"--policy.metric_waypoint_spacing={spacing['value']!r} --dataset.eval_split={split.get('lerobot_eval_split', 0.0)!r}`: "
@@ -133,17 +199,31 @@ def card_description(manifest: dict) -> str:
     )
 
 
+SOURCE_TAGS = {"vint": "vint-trajectories", "rosbag1": "rosbag", "lerobot": "lerobot-dataset"}
+# Only a source that names SACSoN (the Hub's lerobot/berkeley_gnm_sac_son) links SACSoN's pages.
+SACSON_LINKS = {
+    "url": "https://sites.google.com/view/SACSoN-review",
+    "paper": "https://arxiv.org/abs/2306.01874",
+}
+
+
+def _names_sacson(described: dict) -> bool:
+    return "sac_son" in str(described.get("repo_id", "")).lower().replace("sacson", "sac_son")
+
+
 def write_card(root: Path, manifest: dict) -> None:
     from lerobot.datasets.io_utils import load_info
     from lerobot.datasets.utils import create_lerobot_dataset_card
 
+    described = manifest["source"]
+    tags = ["safernav", "navigation", "traversability", SOURCE_TAGS.get(described.get("kind"), "conversion")]
+    links = SACSON_LINKS if _names_sacson(described) else {}
     card = create_lerobot_dataset_card(
-        tags=["safernav", "navigation", "traversability", "huron", "sacson"],
+        tags=tags + (["sacson"] if links else []),
         dataset_info=load_info(root),
         license=manifest.get("license"),
         dataset_description=card_description(manifest),
-        url="https://sites.google.com/view/SACSoN-review",
-        paper="https://arxiv.org/abs/2306.01874",
+        **links,
     )
     card.save(str(root / "README.md"))
 
@@ -296,7 +376,7 @@ def write_dataset(
         first = f"; the first: {issues[0]['file']}: {issues[0]['reason']}" if issues else ""
         raise NothingToWriteError(
             f"no episode was converted from {len(records)} items ({len(issues)} issues{first}); "
-            f"fix the inputs or the options (e.g. --context-size){listing}"
+            f"{'; '.join(nothing_converted_hints(issues))}{listing}"
         )
     height, width = shape
     per_step, distance, steps = measured_spacing(records)

@@ -3,15 +3,16 @@
 The bag's timeline is built so that ViNT's 4 Hz zero-order-hold sampling and its forward-motion
 cut can be derived by hand (see ``expected_samples``): images at 0.0, 0.1, ... s, odometry at
 0.05, 0.15, ... s, the robot drives forward for 4 s, backwards for 2 s, forward again for 4 s.
+The 39 samples move forward over k=1..16 and k=24..39; ViNT's filter_backwards keeps k=1..15
+(not the frame its last forward step reaches) and k=24..37 (the recording's last two frames go).
 ``b_corrupt.bag`` has one garbage JPEG (sample k=3 of its first forward segment): only that frame
-is lost, and the 13 frames after it are an episode of their own.
+is lost, and the 12 frames after it are an episode of their own.
 """
 
 from __future__ import annotations
 
 import json
 import math
-import re
 
 import numpy as np
 import pytest
@@ -20,7 +21,13 @@ from tiny_segmenters import one_torch_thread, tiny_oneformer_dir  # noqa: F401 (
 from dataset_conversion.convert import RunOptions, SegmenterOptions, format_summary, run_conversion
 from dataset_conversion.pipeline import FrameOptions
 from dataset_conversion.readback import frames_equal, read_frames
-from dataset_conversion.sources import RosBagSource, SourceError, forward_segments, zero_order_hold_samples
+from dataset_conversion.sources import (
+    RosBagSource,
+    SourceError,
+    forward_segments,
+    vint_filter_backwards,
+    zero_order_hold_samples,
+)
 from dataset_conversion.sources.ros_bags import list_topics
 from dataset_conversion.synthetic import write_sacson_bag
 from dataset_conversion.tiny_models import corridor_frames
@@ -99,12 +106,65 @@ def test_zero_order_hold_matches_the_hand_derivation():
     assert [(s.image, round(s.x, 6)) for s in samples] == [(i, round(t, 6)) for i, t in expected_samples()]
 
 
+def vint_rule_transcribed(positions: np.ndarray, yaws: np.ndarray, eps: float = 1e-5) -> list[list[int]]:
+    """The frames ViNT's ``process_data_utils.filter_backwards`` (default slacks) keeps, as its loop
+    does it: walk steps i = 1..T-1; a forward step opens a trajectory with frame i-1 or, once open,
+    appends frame i-1 - except at the last step, which closes it without appending; a step that is
+    not forward closes an open trajectory. A trajectory opened at the last step is never closed."""
+    kept, current = [], None
+    last = len(positions) - 1
+    for i in range(1, len(positions)):
+        dx, dy = positions[i] - positions[i - 1]
+        forward = not (dx * math.cos(yaws[i - 1]) + dy * math.sin(yaws[i - 1]) < eps)
+        if forward:
+            if current is None:
+                current = [i - 1]
+            elif i == last:
+                kept.append(current)
+            else:
+                current.append(i - 1)
+        elif current is not None:
+            kept.append(current)
+            current = None
+    return kept
+
+
+def frames_of(spans: list[tuple[int, int]]) -> list[list[int]]:
+    return [list(range(start, stop)) for start, stop in spans]
+
+
 def test_forward_segments_cut_like_vint_filter_backwards():
+    """Raw bags are cut exactly as ViNT's filter_backwards cuts (one frame fewer at the end of each
+    forward run, the recording's last two frames dropped); trajectories keep their whole forward runs."""
     x = np.array([0, 1, 2, 2, 1, 0, 1, 2, 3, 3.000001, 4], dtype=float)  # stop, back, forward, a 1e-6 m step
     positions = np.stack([x, np.zeros_like(x)], 1)
-    assert forward_segments(positions, np.zeros(len(x))) == [(0, 3), (5, 9), (9, 11)]
+    yaws = np.zeros(len(x))
+    assert frames_of(vint_filter_backwards(positions, yaws)) == [[0, 1], [5, 6, 7]]
+    assert vint_rule_transcribed(positions, yaws) == [[0, 1], [5, 6, 7]]
+    assert forward_segments(positions, yaws) == [(0, 3), (5, 9), (9, 11)]  # the project's forward runs
     # heading matters: moving +x while facing -x is backwards
+    assert vint_filter_backwards(positions[:3], np.full(3, math.pi)) == []
     assert forward_segments(positions[:3], np.full(3, math.pi)) == []
+    # ViNT's cut of an already cut (all-forward) trajectory drops 2 more frames; the project's none
+    straight = np.stack([np.arange(8.0), np.zeros(8)], 1)
+    assert frames_of(vint_filter_backwards(straight, np.zeros(8))) == [list(range(6))]
+    assert forward_segments(straight, np.zeros(8)) == [(0, 8)]
+
+
+def test_vint_cut_equals_the_transcribed_rule_on_many_trajectories():
+    rng = np.random.default_rng(0)
+    cases = 0
+    for length in [0, 1, 2, 3, 4, 5, 8, 13, 30]:
+        for _ in range(40):
+            # steps forward, backwards, standing still or sideways, with a heading that turns
+            yaws = np.cumsum(rng.normal(0, 0.3, length))
+            kind = rng.choice(4, size=length, p=[0.55, 0.2, 0.15, 0.1])
+            along = np.select([kind == 0, kind == 1, kind == 2], [0.2, -0.2, 0.0], 1e-6)
+            steps = along[:, None] * np.stack([np.cos(yaws), np.sin(yaws)], 1)
+            positions = np.concatenate([np.zeros((1, 2)), np.cumsum(steps, 0)])[:length]
+            assert frames_of(vint_filter_backwards(positions, yaws)) == vint_rule_transcribed(positions, yaws)
+            cases += 1
+    assert cases == 360
 
 
 def write_recordings(folder, ros2_storage=None):
@@ -145,13 +205,13 @@ def converted(bags, tmp_path_factory):
 def test_bag_segments_frames_and_poses(converted):
     out, manifest, frames, _ = converted
     episodes = [(ep["name"], ep["num_frames"]) for rec in manifest["items"] for ep in rec["episodes"]]
-    # a_drive: forward samples k=1..16 and k=24..39; b_corrupt loses sample k=3 (image 7) alone, which
-    # splits its first segment into k=1..2 (too short) and k=4..16
-    assert episodes == [("a_drive_0", 16), ("a_drive_1", 16), ("b_corrupt_0_part1", 13), ("b_corrupt_1", 16)]
+    # a_drive: ViNT's cut keeps samples k=1..15 and k=24..37; b_corrupt loses sample k=3 (image 7)
+    # alone, which splits its first segment into k=1..2 (too short) and k=4..15
+    assert episodes == [("a_drive_0", 15), ("a_drive_1", 14), ("b_corrupt_0_part1", 12), ("b_corrupt_1", 14)]
     info = json.loads((out / "meta/info.json").read_text())
-    assert info["total_frames"] == 61 and info["fps"] == 4
+    assert info["total_frames"] == 55 and info["fps"] == 4
     samples = expected_samples()
-    for e, ks in enumerate([range(1, 17), range(24, 40), range(4, 17), range(24, 40)]):
+    for e, ks in enumerate([range(1, 16), range(24, 38), range(4, 16), range(24, 38)]):
         rows = frames["episode_index"] == e
         expected_pose = np.array([pose_at(samples[k - 1][1]) for k in ks])
         np.testing.assert_allclose(frames["pose"][rows], expected_pose, atol=1e-5)
@@ -176,7 +236,7 @@ def test_bag_metric_spacing_is_the_measured_forward_step(converted):
     assert recorded == pytest.approx(0.1, abs=0.005)  # 0.4 m/s at 4 Hz, samples 0.2 / 0.3 s apart
     assert (
         manifest["metric_waypoint_spacing"]["mode"] == "auto"
-        and manifest["metric_waypoint_spacing"]["steps"] == 57
+        and manifest["metric_waypoint_spacing"]["steps"] == 51
     )
 
 
@@ -184,12 +244,10 @@ def test_bag_masks_follow_the_class_rule(converted, bags):
     _, manifest, frames, model = converted
     segmenter = OneFormerSegmenter(str(model), device="cpu", batch_size=8)
     source = RosBagSource(paths=[str(bags / "a_drive.bag")])
-    trajectory = source.load(source.list_items()[0])[0][
-        0
-    ]  # all 39 samples; the first forward segment is 0..15
+    trajectory = source.load(source.list_items()[0])[0][0]  # all 39 samples; the first episode is 0..14
     assert trajectory.num_frames == 39
-    decoded = [trajectory.read_frame(i) for i in range(16)]
-    semantic = [m for s in range(0, 16, 8) for m in segmenter.semantic_maps(decoded[s : s + 8])]
+    decoded = [trajectory.read_frame(i) for i in range(15)]
+    semantic = [m for s in range(0, 15, 8) for m in segmenter.semantic_maps(decoded[s : s + 8])]
     expected = np.stack([traversable_from_semantic(m) for m in semantic])
     np.testing.assert_array_equal(frames["traversable"][frames["episode_index"] == 0], expected)
 
@@ -203,28 +261,34 @@ def test_bag_problems_are_in_the_summary(converted, bags):
         "topic '/odometry' not in bag (has ['/fisheye_image/compressed'])"
     )
     short = [reason for (item, _), reason in issues.items() if item == "d_short"]
-    assert short == ["too short: 7 frames, a training sample needs 11 (context 5 + current 1 + horizon 5)"]
+    assert short == ["too short: 5 frames, a training sample needs 11 (context 5 + current 1 + horizon 5)"]
     assert [r["status"] for r in manifest["items"]] == ["converted", "converted", "skipped", "skipped"]
 
 
 def test_one_unreadable_frame_loses_only_that_frame_and_is_counted(converted, bags):
     """Item 6: the corrupt JPEG costs 1 frame (plus the 2 frames before it, too short to train on),
-    not its whole 16-frame segment, and the summary and manifest say so per input."""
+    not its whole 15-frame segment, and the summary and manifest say so per input; the frames ViNT's
+    filter_backwards leaves out at the ends of forward runs are counted apart from the backward ones."""
     _, manifest, _, _ = converted
     tallies = {r["name"]: r["frames"] for r in manifest["items"]}
-    assert tallies["a_drive"] == {"input": 39, "kept": 32, "dropped": {"backward_or_stationary": 7}}
-    assert tallies["b_corrupt"] == {
+    assert tallies["a_drive"] == {
         "input": 39,
         "kept": 29,
-        "dropped": {"backward_or_stationary": 7, "unreadable_image": 1, "too_short": 2},
+        "dropped": {"backward_or_stationary": 7, "forward_run_end": 3},
+    }
+    assert tallies["b_corrupt"] == {
+        "input": 39,
+        "kept": 26,
+        "dropped": {"backward_or_stationary": 7, "forward_run_end": 3, "unreadable_image": 1, "too_short": 2},
     }
     assert tallies["c_no_odom"] is None  # failed as a whole: its issue says why
-    assert tallies["d_short"] == {"input": 7, "kept": 0, "dropped": {"too_short": 7}}
+    assert tallies["d_short"] == {"input": 7, "kept": 0, "dropped": {"forward_run_end": 2, "too_short": 5}}
     assert manifest["totals"]["input_frames"] == 85
     assert manifest["totals"]["dropped_frames"] == {
         "backward_or_stationary": 14,
+        "forward_run_end": 8,
         "unreadable_image": 1,
-        "too_short": 9,
+        "too_short": 7,
     }
     too_short = [
         i for i in manifest["issues"] if i["item"] == "b_corrupt" and i["reason"].startswith("too short")
@@ -234,12 +298,12 @@ def test_one_unreadable_frame_loses_only_that_frame_and_is_counted(converted, ba
     ]
     summary = format_summary(manifest)
     assert (
-        "frames dropped: 24 of 85 input frames (14 backward/stationary, 1 unreadable image, 9 in pieces too short"
-        in summary
-    )
+        "frames dropped: 30 of 85 input frames (14 backward/stationary, 8 at forward-run ends (ViNT's "
+        "filter_backwards), 1 unreadable image, 7 in pieces too short"
+    ) in summary
     assert (
-        "  - b_corrupt: kept 29 of 39 frames; dropped 7 backward/stationary, 1 unreadable image, "
-        "2 in pieces too short for a training sample"
+        "  - b_corrupt: kept 26 of 39 frames; dropped 7 backward/stationary, 3 at forward-run ends (ViNT's "
+        "filter_backwards), 1 unreadable image, 2 in pieces too short for a training sample"
     ) in summary
     assert "  - c_no_odom: not read (see the issues)" in summary
 
@@ -249,7 +313,7 @@ def test_bag_time_spacing_is_recorded(converted):
     frames are 0.2 / 0.3 s apart, and the manifest says so."""
     _, manifest, _, _ = converted
     spacing = manifest["time_spacing"]
-    assert spacing["target_s"] == 0.25 and spacing["steps"] == 57
+    assert spacing["target_s"] == 0.25 and spacing["steps"] == 51
     assert spacing["min_step_s"] == pytest.approx(0.2) and spacing["max_step_s"] == pytest.approx(0.3)
     assert spacing["max_abs_deviation_s"] == pytest.approx(0.05)
     assert abs(spacing["mean_s"] - 0.25) < 0.01
@@ -259,7 +323,7 @@ def _episode_summary(manifest):
     return (
         [(ep["name"], ep["num_frames"]) for rec in manifest["items"] for ep in rec["episodes"]],
         {r["name"]: r["frames"] for r in manifest["items"]},
-        sorted((i["item"], re.sub(r" at 0x[0-9a-f]+", "", i["reason"])) for i in manifest["issues"]),
+        sorted((i["item"], i["reason"]) for i in manifest["issues"]),
     )
 
 
@@ -311,6 +375,24 @@ def test_list_topics_gives_type_count_and_rate(bags, tmp_path, capsys):
         main(["bags", "--list-topics", str(tmp_path / "none")])
     err = capsys.readouterr().err
     assert stop.value.code == 2 and err.count("\n") == 1 and "does not exist" in err
+    (tmp_path / "no_bags").mkdir()
+    with pytest.raises(SystemExit) as stop:
+        main(["bags", "--list-topics", str(tmp_path / "no_bags")])
+    err = capsys.readouterr().err
+    assert stop.value.code == 2 and err.startswith(
+        f"safernav-convert: error: no ROS 1 .bag files or ROS 2 bag folders under {tmp_path / 'no_bags'}"
+    )
+
+
+def test_list_topics_rate_is_over_each_topics_own_messages(tmp_path):
+    """Images at 15 Hz over 0..1.93 s, odometry at 30 Hz over 0.5..2.47 s: dividing by the bag's
+    2.47 s would give about 12.2 and 24.3 Hz."""
+    images = [(BASE_NS + i * 10**9 // 15, image(i)) for i in range(30)]
+    odometry = [(BASE_NS + 5 * 10**8 + i * 10**9 // 30, *pose_at(i / 30)) for i in range(60)]
+    bag = write_sacson_bag(tmp_path / "rates.bag", images, odometry)
+    rates = {t["topic"]: t["rate_hz"] for t in list_topics(bag)}
+    assert rates["/fisheye_image/compressed"] == pytest.approx(15.0, rel=1e-6)
+    assert rates["/odometry"] == pytest.approx(30.0, rel=1e-6)
 
 
 def test_a_robot_preset_bag_converts_with_its_topics_crop_and_robot_type(tmp_path_factory, capsys):

@@ -1,9 +1,9 @@
 """The same frame rules for every source: an unreadable frame is dropped alone and splits its episode,
-backward and stationary stretches are cut (ViNT's filter_backwards) unless --keep-backward, and
+backward and stationary stretches are cut (ViNT folders and LeRobotDatasets into whole forward runs;
+raw bags as ViNT's filter_backwards, see ``test_conversion_bags.py``) unless --keep-backward, and
 resampling takes the frame nearest to each grid time. Every dropped frame is counted per input.
 
-Placeholder masks (``--segmenter none``) and 32x24 frames keep it fast; the raw-bag source is
-covered by ``test_conversion_bags.py``.
+Placeholder masks (``--segmenter none``) and 85x64 frames (the smallest a policy reads) keep it fast.
 """
 
 from __future__ import annotations
@@ -46,7 +46,7 @@ def convert(source, out, **frame_options) -> dict:
             output=out,
             segmenter=SegmenterOptions(spec="none"),
             val_fraction=0.0,
-            frames=FrameOptions(image_size=(32, 24), **frame_options),
+            frames=FrameOptions(image_size=(85, 64), **frame_options),
         ),
     )
 

@@ -8,8 +8,10 @@ an episode) in a deterministic order, and loads one item into :class:`RawEpisode
 wrong with it. A problem that makes a whole item unusable (no poses, a NaN pose, a damaged bag)
 raises :class:`SourceError` naming the file at fault; the conversion records it and skips the item.
 What happens next is the same for every source (``pipeline``): the trajectory is cut wherever the
-robot does not move forward (:func:`forward_segments`, ViNT's ``filter_backwards``;
-``--keep-backward`` turns it off), and a frame that cannot be decoded is dropped alone - the
+robot does not move forward (``--keep-backward`` turns it off) - a raw bag exactly as ViNT's
+``process_bags.py`` cuts it (:func:`vint_filter_backwards`), a trajectory that is already one (ViNT
+folder, LeRobotDataset episode) into its forward runs, both ends kept (:func:`forward_segments`,
+which leaves a ViNT-processed folder whole, as ViNT trains on it) - and a frame that cannot be decoded is dropped alone - the
 trajectory is split there, as at any gap in the data - with each dropped frame counted, per input,
 in the summary and the manifest.
 
@@ -35,7 +37,9 @@ Every public name is importable from this package.
 """
 
 from dataset_conversion.sources.base import (
+    CAUSES,
     FORWARD_EPS_M,
+    MOTION_CUTS,
     VINT_SAMPLE_RATE_HZ,
     DataSource,
     Issue,
@@ -48,6 +52,8 @@ from dataset_conversion.sources.base import (
     first_non_finite,
     forward_segments,
     read_rgb_file,
+    vint_filter_backwards,
+    without_object_reprs,
 )
 from dataset_conversion.sources.lerobot_dataset import FieldSpec, LeRobotDatasetSource, fixed_grid_indices
 from dataset_conversion.sources.ros_bags import (
@@ -64,7 +70,9 @@ from dataset_conversion.sources.vint_folders import (
 )
 
 __all__ = [
+    "CAUSES",
     "FORWARD_EPS_M",
+    "MOTION_CUTS",
     "SACSON_IMAGE_TOPIC",
     "SACSON_ODOM_TOPIC",
     "TRAJ_DATA_FILE",
@@ -87,5 +95,7 @@ __all__ = [
     "quaternion_to_yaw",
     "read_rgb_file",
     "read_vint_data_splits",
+    "vint_filter_backwards",
+    "without_object_reprs",
     "zero_order_hold_samples",
 ]

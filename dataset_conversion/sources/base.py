@@ -27,6 +27,7 @@ members, so the conversion calls each member on every source and never probes wi
 from __future__ import annotations
 
 import io
+import re
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -40,13 +41,38 @@ VINT_SAMPLE_RATE_HZ = 4.0
 FORWARD_EPS_M = 1e-5
 
 
-class SourceError(Exception):
-    """An input item (or one segment of it) cannot be converted; ``file`` is the file at fault."""
+# Why an input (or a piece of one) gave no episode: Issue.cause / SourceError.cause, which the
+# "no episode was converted" error turns into the hint that fits (writer.NOTHING_CONVERTED_HINTS).
+CAUSES = (
+    "missing_topic",
+    "empty_input",
+    "unreadable_input",
+    "unreadable_image",
+    "bad_poses",
+    "no_forward_motion",
+    "too_short",
+)
 
-    def __init__(self, file: str | Path, reason: str) -> None:
+# "<_io.BytesIO object at 0x7f...>" and the like: an address differs from run to run, so a
+# reason holding one would make two conversions of the same inputs write different manifests.
+_OBJECT_REPR = re.compile(r"<[^<>]*? at 0x[0-9a-fA-F]+>")
+
+
+def without_object_reprs(text: str, replacement: str = "the data") -> str:
+    """``text`` with every ``<... at 0x...>`` object repr replaced by ``replacement``."""
+    return _OBJECT_REPR.sub(replacement, text)
+
+
+class SourceError(Exception):
+    """An input item (or one segment of it) cannot be converted; ``file`` is the file at fault and
+    ``cause`` one of :data:`CAUSES` (or "" when none fits)."""
+
+    def __init__(self, file: str | Path, reason: str, cause: str = "") -> None:
+        reason = without_object_reprs(reason)
         super().__init__(f"{file}: {reason}")
         self.file = str(file)
         self.reason = reason
+        self.cause = cause
 
 
 @dataclass
@@ -56,9 +82,14 @@ class Issue:
     item: str
     file: str
     reason: str
+    cause: str = ""  # one of CAUSES, or "" when none fits
+
+    @classmethod
+    def of(cls, item: str, err: SourceError) -> Issue:
+        return cls(item, err.file, err.reason, err.cause)
 
     def to_dict(self) -> dict[str, str]:
-        return {"item": self.item, "file": self.file, "reason": self.reason}
+        return {"item": self.item, "file": self.file, "reason": self.reason, "cause": self.cause}
 
 
 @dataclass(frozen=True)
@@ -89,6 +120,7 @@ class RawEpisode:
     numbered_segments: bool = False
     offset: int = 0  # index of frame 0 in the item's trajectory
     item_file: str | None = None  # the item's own file, which names its pieces (default: source_file)
+    motion_cut: str = "forward_runs"  # a MOTION_CUTS key: raw recordings take ViNT's filter_backwards
     extra: dict[str, Any] = field(default_factory=dict)
 
     @property
@@ -112,26 +144,31 @@ class RawEpisode:
             timestamps_s=None if self.timestamps_s is None else self.timestamps_s[start:stop],
             offset=first,
             item_file=base,
+            motion_cut=self.motion_cut,
             extra=dict(self.extra),
         )
 
 
 def decode_rgb(data: bytes, file: str) -> np.ndarray:
     """Decode JPEG/PNG bytes to an (H, W, 3) uint8 RGB array with PIL (ViNT's loader uses PIL)."""
-    from PIL import Image
+    from PIL import Image, UnidentifiedImageError
 
     try:
         with Image.open(io.BytesIO(data)) as pil:
             return np.asarray(pil.convert("RGB"))
     except Exception as err:  # PIL raises OSError, SyntaxError, ValueError... for bad data
-        raise SourceError(file, f"unreadable image ({type(err).__name__}: {err})") from err
+        # PIL's message names the BytesIO object (an address); ``file`` already names the input
+        detail = "not an image format PIL knows" if isinstance(err, UnidentifiedImageError) else str(err)
+        raise SourceError(
+            file, f"unreadable image ({type(err).__name__}: {detail})", "unreadable_image"
+        ) from err
 
 
 def read_rgb_file(path: Path) -> np.ndarray:
     try:
         data = path.read_bytes()
     except OSError as err:
-        raise SourceError(path, f"unreadable image ({err})") from err
+        raise SourceError(path, f"unreadable image ({err})", "unreadable_image") from err
     return decode_rgb(data, str(path))
 
 
@@ -147,32 +184,73 @@ def check_poses(positions: np.ndarray, yaws: np.ndarray, file: str) -> None:
         raise SourceError(
             file,
             f"non-finite pose at frame {bad}: position {positions[bad].tolist()}, yaw {float(yaws[bad])}",
+            "bad_poses",
         )
+
+
+def _forward_runs(positions: np.ndarray, yaws: np.ndarray, eps: float) -> list[tuple[int, int]]:
+    """(first, last) step indices of the maximal runs of forward steps; step j goes from frame j to
+    frame j+1 and is forward when its displacement along heading yaw[j] is >= ``eps`` (ViNT's
+    ``is_backwards`` test, negated)."""
+    if len(positions) < 2:
+        return []
+    delta = np.diff(positions, axis=0)
+    along = delta[:, 0] * np.cos(yaws[:-1]) + delta[:, 1] * np.sin(yaws[:-1])
+    runs, start = [], None
+    for j, is_forward in enumerate(along >= eps):
+        if is_forward and start is None:
+            start = j
+        elif not is_forward and start is not None:
+            runs.append((start, j - 1))
+            start = None
+    if start is not None:
+        runs.append((start, len(along) - 1))
+    return runs
 
 
 def forward_segments(
     positions: np.ndarray, yaws: np.ndarray, eps: float = FORWARD_EPS_M
 ) -> list[tuple[int, int]]:
-    """[start, stop) frame ranges of maximal forward-moving runs, as ViNT's ``filter_backwards`` cuts.
+    """[start, stop) frame ranges of the maximal forward-moving runs, both ends kept: the project's
+    cut for trajectories (ViNT folders, LeRobotDatasets).
 
-    Step i-1 -> i is forward when its displacement projected on heading yaw[i-1] is >= ``eps``;
-    a run of forward steps a..b (step indices) gives the frames a-1..b.
-    """
-    if len(positions) < 2:
-        return []
-    delta = np.diff(positions, axis=0)
-    along = delta[:, 0] * np.cos(yaws[:-1]) + delta[:, 1] * np.sin(yaws[:-1])
-    forward = along >= eps  # forward[j] is the step from frame j to frame j+1
-    segments, start = [], None
-    for j, is_forward in enumerate(forward):
-        if is_forward and start is None:
-            start = j
-        elif not is_forward and start is not None:
-            segments.append((start, j + 1))
-            start = None
-    if start is not None:
-        segments.append((start, len(positions)))
-    return segments
+    A run of forward steps a..b (step j: frame j -> j+1) gives the frames a..b+1, so a trajectory
+    that only moves forward is kept whole and cutting twice cuts nothing more; ViNT folders,
+    already cut by ViNT's ``filter_backwards``, lose no frame (ViNT trains on them whole)."""
+    return [(a, b + 2) for a, b in _forward_runs(positions, yaws, eps)]
+
+
+def vint_filter_backwards(
+    positions: np.ndarray, yaws: np.ndarray, eps: float = FORWARD_EPS_M
+) -> list[tuple[int, int]]:
+    """[start, stop) frame ranges that ViNT's ``process_data_utils.filter_backwards`` (default slacks)
+    keeps: the cut ViNT's ``process_bags.py`` applies to a raw recording, used for raw bags.
+
+    ViNT keeps, of a run of forward steps a..b, the frames a..b: the frame the run's last step
+    reaches is not kept. A run that ends with the recording's last step keeps only a..b-1 (ViNT
+    closes it at that step without adding its first frame), so the recording's last two frames are
+    dropped, and a run of only the last step yields nothing."""
+    last_step = len(positions) - 2
+    spans = []
+    for a, b in _forward_runs(positions, yaws, eps):
+        stop = b if b == last_step else b + 1
+        if stop > a:
+            spans.append((a, stop))
+    return spans
+
+
+# RawEpisode.motion_cut: how pipeline.motion_segments cuts a trajectory, and how the manifest says it.
+MOTION_CUTS = {
+    "vint_filter_backwards": (
+        vint_filter_backwards,
+        "ViNT's filter_backwards (as process_bags.py): of each run of forward steps, the frames before "
+        "its last step; the recording's last 2 frames dropped",
+    ),
+    "forward_runs": (
+        forward_segments,
+        "each run of forward steps whole, both ends kept (ViNT folders are already cut by ViNT)",
+    ),
+}
 
 
 @runtime_checkable

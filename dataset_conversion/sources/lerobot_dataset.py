@@ -171,6 +171,7 @@ class LeRobotDatasetSource(SourceDefaults):
             "yaw_field": self.yaw_field,
             "source_fps": self.source_fps,
             "resampling": "fixed time grid, nearest source frame",
+            "motion_cut": "forward_runs",
         }
 
     def _episode_table(self, ep: int):
@@ -187,10 +188,12 @@ class LeRobotDatasetSource(SourceDefaults):
         try:
             table = pq.read_table(path, columns=columns)
         except Exception as err:
-            raise SourceError(path, f"unreadable parquet ({type(err).__name__}: {err})") from err
+            raise SourceError(
+                path, f"unreadable parquet ({type(err).__name__}: {err})", "unreadable_input"
+            ) from err
         table = table.filter(pc.equal(table["episode_index"], ep))
         if table.num_rows == 0:
-            raise SourceError(path, f"episode {ep} has no rows (meta says {row['length']})")
+            raise SourceError(path, f"episode {ep} has no rows (meta says {row['length']})", "empty_input")
         order = np.argsort(np.asarray(table["frame_index"]), kind="stable")
         return path, table.take(order)
 
@@ -248,6 +251,6 @@ class LeRobotDatasetSource(SourceDefaults):
             )
         except Exception as err:
             raise SourceError(
-                video, f"cannot decode frames of {where} ({type(err).__name__}: {err})"
+                video, f"cannot decode frames of {where} ({type(err).__name__}: {err})", "unreadable_input"
             ) from err
         return [np.ascontiguousarray(f.permute(1, 2, 0).numpy()) for f in frames]

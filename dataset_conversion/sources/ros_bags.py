@@ -6,7 +6,8 @@ the image topic (``sensor_msgs/CompressedImage`` JPEG/PNG, or raw ``sensor_msgs/
 rgba8, bgra8, mono8) and the odometry topic (``nav_msgs/Odometry``), synchronised and resampled as
 ViNT's ``process_bags.py`` does (:func:`zero_order_hold_samples`: zero-order hold at 4 Hz on bag
 record times; the steps alternate as the messages fall, e.g. 0.2/0.3 s, and the manifest records
-them). One item per bag; episodes are named ``<bag name>_<k>`` (k-th forward segment; the name is a
+them), then cut as its ``filter_backwards`` cuts (:func:`~dataset_conversion.sources.base.vint_filter_backwards`).
+One item per bag; episodes are named ``<bag name>_<k>`` (k-th forward segment; the name is a
 ROS 1 bag's stem or a ROS 2 bag's folder) and frame keys are ``<bag name>_<k>/<i>``, the names
 ``process_bags.py`` gives its output folders. :func:`list_topics` says what a bag holds.
 
@@ -70,7 +71,7 @@ def _keep_image(sample: _Sample, deserialize, image_type: str) -> None:
 
 def _sample_frame(sample: _Sample, file: str) -> np.ndarray:
     if sample.image is None:
-        raise SourceError(file, sample.image_error or "unreadable image message")
+        raise SourceError(file, sample.image_error or "unreadable image message", "unreadable_image")
     if isinstance(sample.image, np.ndarray):
         return sample.image
     return decode_rgb(sample.image, file)
@@ -119,20 +120,40 @@ def open_bag(path: Path):
     return AnyReader([path], default_typestore=get_typestore(Stores.ROS2_HUMBLE))
 
 
+def _topic_rate_hz(count: int, first_ns: int | None, last_ns: int | None) -> float:
+    """Messages per second over the topic's own span: (count - 1) intervals from its first to its last
+    message (the bag's duration would also count the time before and after the topic's messages)."""
+    if count < 2 or first_ns is None or last_ns is None or last_ns <= first_ns:
+        return 0.0
+    return (count - 1) * 1e9 / (last_ns - first_ns)
+
+
 def list_topics(path: Path) -> list[dict[str, Any]]:
-    """What a bag holds, per topic: message type, count and mean rate over the bag's duration."""
+    """What a bag holds, per topic: message type, count and mean rate over the topic's own messages
+    (read once to get their record times)."""
     try:
         with open_bag(path) as reader:
-            duration_s = max(reader.duration, 1) / 1e9
-            counts: dict[str, dict[str, Any]] = {}
+            entries: dict[str, dict[str, Any]] = {}
             for conn in reader.connections:
-                entry = counts.setdefault(conn.topic, {"topic": conn.topic, "type": conn.msgtype, "count": 0})
-                entry["count"] += int(conn.msgcount)
+                entries.setdefault(
+                    conn.topic,
+                    {"topic": conn.topic, "type": conn.msgtype, "count": 0, "first": None, "last": None},
+                )
+            for conn, time_ns, _ in reader.messages():
+                entry = entries[conn.topic]
+                entry["count"] += 1
+                entry["first"] = time_ns if entry["first"] is None else min(entry["first"], time_ns)
+                entry["last"] = time_ns if entry["last"] is None else max(entry["last"], time_ns)
     except Exception as err:  # rosbags raises ReaderError, struct errors... for damaged bags
-        raise SourceError(path, f"unreadable bag ({type(err).__name__}: {err})") from err
+        raise SourceError(path, f"unreadable bag ({type(err).__name__}: {err})", "unreadable_input") from err
     return [
-        {**entry, "rate_hz": entry["count"] / duration_s if entry["count"] > 1 else 0.0}
-        for _, entry in sorted(counts.items())
+        {
+            "topic": e["topic"],
+            "type": e["type"],
+            "count": e["count"],
+            "rate_hz": _topic_rate_hz(e["count"], e["first"], e["last"]),
+        }
+        for _, e in sorted(entries.items())
     ]
 
 
@@ -198,12 +219,42 @@ class RosBagSource(SourceDefaults):
         return int(round(self.rate_hz))
 
     def bag_files(self) -> list[Path]:
-        return find_bags(list(self.paths))
+        files = find_bags(list(self.paths))
+        if not files:
+            raise FileNotFoundError(
+                f"no ROS 1 .bag files or ROS 2 bag folders under {', '.join(map(str, self.paths))}"
+            )
+        return files
+
+    def prepare(self) -> None:
+        """Check, before anything is converted, that the image and odometry topics hold messages in
+        at least one bag: a topic that is in none of them is a wrong option (ValueError naming the
+        topics the bags have). Bags that cannot be opened or hold no messages are left to the
+        conversion, which reports each."""
+        with_messages: list[tuple[Path, list[str]]] = []
+        for bag in self.bag_files():
+            try:
+                with open_bag(bag) as reader:
+                    topics = sorted({c.topic for c in reader.connections if c.msgcount})
+            except Exception:  # reported, per bag, when the bag is converted
+                continue
+            if topics:
+                with_messages.append((bag, topics))
+        if not with_messages:
+            return
+        for topic, option in ((self.image_topic, "--image-topic"), (self.odom_topic, "--odom-topic")):
+            if any(topic in topics for _, topics in with_messages):
+                continue
+            bag, topics = with_messages[0]
+            fix = f"set {option} or --robot (safernav-convert bags --list-topics shows the topics)"
+            if len(with_messages) == 1:
+                raise ValueError(f"{bag}: topic '{topic}' not in bag (has {topics}); {fix}")
+            raise ValueError(
+                f"topic '{topic}' is in none of the {len(with_messages)} bags ({bag} has {topics}); {fix}"
+            )
 
     def list_items(self) -> list[SourceItem]:
         files = self.bag_files()
-        if not files:
-            raise FileNotFoundError(f"no ROS 1 .bag files or ROS 2 bag folders under {self.paths}")
         by_name: dict[str, Path] = {}
         for path in files:
             name = bag_name(path)
@@ -224,15 +275,20 @@ class RosBagSource(SourceDefaults):
             "rate_hz": self.rate_hz,
             "ang_offset": self.ang_offset,
             "synchronisation": "zero-order hold on record time (ViNT process_bags)",
+            "motion_cut": "vint_filter_backwards",
         }
 
     def _read_samples(self, bag: Path) -> list[_Sample]:
         try:
             with open_bag(bag) as reader:
                 topics = {c.topic: c for c in reader.connections}
+                if not sum(c.msgcount for c in reader.connections):
+                    raise SourceError(bag, "empty bag: it holds no messages", "empty_input")
                 for topic in (self.image_topic, self.odom_topic):
                     if topic not in topics:
-                        raise SourceError(bag, f"topic '{topic}' not in bag (has {sorted(topics)})")
+                        raise SourceError(
+                            bag, f"topic '{topic}' not in bag (has {sorted(topics)})", "missing_topic"
+                        )
                 odom_type = topics[self.odom_topic].msgtype
                 image_type = topics[self.image_topic].msgtype
                 wanted = [c for c in reader.connections if c.topic in (self.image_topic, self.odom_topic)]
@@ -257,10 +313,14 @@ class RosBagSource(SourceDefaults):
         except SourceError:
             raise
         except Exception as err:  # rosbags raises ReaderError, struct errors... for damaged bags
-            raise SourceError(bag, f"unreadable bag ({type(err).__name__}: {err})") from err
+            raise SourceError(
+                bag, f"unreadable bag ({type(err).__name__}: {err})", "unreadable_input"
+            ) from err
         if not samples:
             raise SourceError(
-                bag, f"no synchronised {self.image_topic} + {self.odom_topic} samples at {self.rate_hz} Hz"
+                bag,
+                f"no synchronised {self.image_topic} + {self.odom_topic} samples at {self.rate_hz} Hz",
+                "empty_input",
             )
         return samples
 
@@ -283,5 +343,6 @@ class RosBagSource(SourceDefaults):
                 [(s.image_time_ns - samples[0].image_time_ns) / 1e9 for s in samples]
             ),  # the frames' times
             numbered_segments=True,
+            motion_cut="vint_filter_backwards",  # a raw recording: cut as process_bags.py cuts it
         )
         return [episode], []

@@ -66,7 +66,9 @@ def _load_traj_data(pkl: Path) -> tuple[np.ndarray, np.ndarray]:
         with pkl.open("rb") as fh:
             data = pickle.load(fh)
     except Exception as err:
-        raise SourceError(pkl, f"unreadable pickle ({type(err).__name__}: {err})") from err
+        raise SourceError(
+            pkl, f"unreadable pickle ({type(err).__name__}: {err})", "unreadable_input"
+        ) from err
     if not isinstance(data, dict) or "position" not in data or "yaw" not in data:
         keys = sorted(data) if isinstance(data, dict) else type(data).__name__
         raise SourceError(pkl, f"expected a dict with 'position' and 'yaw', got {keys}")
@@ -117,6 +119,7 @@ class VintTrajectorySource(SourceDefaults):
             "format": "ViNT trajectory folders (<traj>/<i>.jpg + traj_data.pkl)",
             "root": str(self.root),
             "data_splits": self.data_splits,
+            "motion_cut": "forward_runs",
         }
 
     def load(self, item: SourceItem) -> tuple[list[RawEpisode], list[Issue]]:
