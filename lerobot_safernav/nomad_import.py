@@ -5,8 +5,8 @@ LeRobot ``nomad`` checkpoint (folder or Hub repo id).
 nothing is unpickled). The import is strict: every model tensor is filled; the checkpoint's
 ``vision_encoder.sa_layer.*`` (the template layer ``nn.TransformerEncoder`` copies, never run) and
 the EfficientNet classifiers ``_fc.*`` are skipped by name; anything else missing, unexpected or
-mis-shaped stops it with the list of keys. diffusion_policy's U-Net names are mapped onto LeRobot's
-port of it (:func:`nomad_names_to_model`). Settings readable from tensor shapes (context length,
+mis-shaped stops it with the list of keys, named as the source names them. diffusion_policy's U-Net
+names are mapped onto LeRobot's port of it (:func:`nomad_names_to_model`). Settings readable from tensor shapes (context length,
 token size, layers, U-Net widths) are checked against the config.
 """
 
@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import logging
 import re
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 
 import torch
 
@@ -35,28 +35,52 @@ _UNET_RENAMES = (
     (re.compile(r"\.blocks\.1\."), ".conv2."),
     (re.compile(r"^(noise_pred_net\.(?:down|up)_modules\.\d+\.2)\.conv\."), r"\1."),
 )
+# ... and back, to name a tensor as the released file names it
+_UNET_RENAMES_BACK = (
+    (re.compile(r"\.conv1\."), ".blocks.0."),
+    (re.compile(r"\.conv2\."), ".blocks.1."),
+    (re.compile(r"^(noise_pred_net\.(?:down|up)_modules\.\d+\.2)\.(weight|bias)$"), r"\1.conv.\2"),
+)
+
+KeyNamer = Callable[[str], str]
+
+
+def _renamed(key: str, renames) -> str:
+    if key.startswith("noise_pred_net."):
+        for pattern, replacement in renames:
+            key = pattern.sub(replacement, key)
+    return key
+
+
+def model_name(released_key: str) -> str:
+    """A released ``nomad.pth`` tensor name -> this package's ``NoMaDModel`` name (only the U-Net's differ)."""
+    return _renamed(released_key, _UNET_RENAMES)
+
+
+def released_name(model_key: str) -> str:
+    """A ``NoMaDModel`` tensor name -> the name the released ``nomad.pth`` gives it (inverse of
+    :func:`model_name`)."""
+    return _renamed(model_key, _UNET_RENAMES_BACK)
 
 
 def nomad_names_to_model(state: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
     """The released NoMaD names -> this package's ``NoMaDModel`` names (only the U-Net differs)."""
-    renamed = {}
-    for key, tensor in state.items():
-        if key.startswith("noise_pred_net."):
-            for pattern, replacement in _UNET_RENAMES:
-                key = pattern.sub(replacement, key)
-        renamed[key] = tensor
-    return renamed
+    return {model_name(key): tensor for key, tensor in state.items()}
 
 
-def nomad_state_from_source(source: str) -> dict[str, torch.Tensor]:
-    """NoMaD-named tensors from ``nomad.pth`` / ``.safetensors``, or this package's names from a
-    ``nomad`` policy folder or Hub repo id (its EMA weights when it has them, as NoMaD deploys those)."""
+def nomad_state_from_source(source: str) -> tuple[dict[str, torch.Tensor], KeyNamer]:
+    """NoMaD tensors under this package's ``NoMaDModel`` names, from ``nomad.pth`` / ``.safetensors``
+    (released names, renamed) or a ``nomad`` policy folder or Hub repo id (its EMA weights when it has
+    them, as NoMaD deploys those); and the function that gives a model name as the source file names it."""
     path = checkpoint_file(source, "NoMaD")
     if path is not None:
-        return nomad_names_to_model(load_vint_state_dict(path, allow_pickle=False))
+        released = load_vint_state_dict(path, allow_pickle=False)
+        in_file = {model_name(key): key for key in released}
+        return nomad_names_to_model(released), lambda key: in_file.get(key) or released_name(key)
     state = policy_folder_state(source, ("nomad",), "is not nomad")
     prefix = "ema." if any(k.startswith("ema.") for k in state) else "model."
-    return {k.removeprefix(prefix): v for k, v in state.items() if k.startswith(prefix)}
+    model_state = {k.removeprefix(prefix): v for k, v in state.items() if k.startswith(prefix)}
+    return model_state, lambda key: prefix + key
 
 
 def nomad_architecture_differences(state: Mapping[str, torch.Tensor], config) -> list[str]:
@@ -87,7 +111,7 @@ def nomad_architecture_differences(state: Mapping[str, torch.Tensor], config) ->
 
 def load_nomad_weights(model: torch.nn.Module, config, source: str) -> None:
     """Strictly load NoMaD tensors from ``source`` into a ``NoMaDModel``."""
-    state = nomad_state_from_source(source)
+    state, file_name = nomad_state_from_source(source)
     differences = nomad_architecture_differences(state, config)
     target = model.state_dict()
     try:
@@ -99,8 +123,14 @@ def load_nomad_weights(model: torch.nn.Module, config, source: str) -> None:
         )
     except CheckpointMismatchError as error:
         summary = f"Architecture differences: {'; '.join(differences)}.\n" if differences else ""
+        # The keys as the user's file names them: the U-Net's renamed names are found in no file.
         raise CheckpointMismatchError(
-            error.source_name, error.missing, error.unexpected, error.mismatched, summary
+            error.source_name,
+            sorted(map(file_name, error.missing)),
+            sorted(map(file_name, error.unexpected)),
+            sorted((file_name(key), found, expected) for key, found, expected in error.mismatched),
+            summary,
+            kind="NoMaD",
         ) from None
     if differences:
         raise ValueError(f"NoMaD checkpoint {source} has another architecture: " + "; ".join(differences))

@@ -293,7 +293,8 @@ def save_state_dict_safetensors(state_dict: Mapping[str, torch.Tensor], path: st
 
 
 class CheckpointMismatchError(ValueError):
-    """The checkpoint's tensors do not cover / fit the model. Lists every offending key."""
+    """The checkpoint's tensors do not cover / fit the model. Lists every offending key; ``kind`` is
+    the kind of checkpoint that was being loaded ("ViNT", "NoMaD"), empty when not known."""
 
     def __init__(
         self,
@@ -302,11 +303,13 @@ class CheckpointMismatchError(ValueError):
         unexpected: list[str],
         mismatched: list[tuple[str, tuple[int, ...], tuple[int, ...]]],
         preamble: str = "",
+        kind: str = "",
     ) -> None:
         self.source_name = source_name
         self.missing = missing
         self.unexpected = unexpected
         self.mismatched = mismatched  # (key, checkpoint shape, model shape)
+        self.kind = kind
         super().__init__(preamble + _format_mismatch(source_name, missing, unexpected, mismatched))
 
 

@@ -138,7 +138,7 @@ def load_vint_weights(
     except CheckpointMismatchError as error:
         summary = f"Architecture differences: {'; '.join(differences)}.\n" if differences else ""
         raise CheckpointMismatchError(
-            error.source_name, error.missing, error.unexpected, error.mismatched, summary
+            error.source_name, error.missing, error.unexpected, error.mismatched, summary, kind="ViNT"
         ) from None
     if differences:
         raise ValueError(f"ViNT checkpoint {source} has another architecture: " + "; ".join(differences))
@@ -196,10 +196,11 @@ def _mismatch_line(err: CheckpointMismatchError) -> str:
     first = (err.missing or err.unexpected or [m[0] for m in err.mismatched] or ["?"])[0]
     heading = str(err).splitlines()[0]
     found = f"; {heading.rstrip('.')}" if heading.startswith("Architecture differences") else ""
+    kind = f"{err.kind} " if err.kind else ""
     return (
         f"checkpoint {err.source_name} does not fit the model: {len(err.missing)} missing, {len(err.unexpected)} "
-        f"unexpected, {len(err.mismatched)} mis-shaped tensors (first: {first}){found}; check that it is a ViNT "
-        "checkpoint of the configured architecture (--debug lists every key)"
+        f"unexpected, {len(err.mismatched)} mis-shaped tensors (first: {first}){found}; check that it is a "
+        f"{kind}checkpoint of the configured architecture (--debug lists every key)"
     )
 
 

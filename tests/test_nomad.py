@@ -80,6 +80,39 @@ def test_import_is_strict_and_names_the_keys(released, tmp_path):
         NoMaDPolicy(nomad_config(nomad_checkpoint=str(tmp_path / "context5.pth")))
 
 
+def test_a_nomad_import_that_does_not_fit_names_nomad_and_the_keys_as_the_file_has_them(
+    released, tmp_path, capsys
+):
+    """Issue 22 item 3: the CLI's line names the kind asked for (--as nomad) and the tensors by the
+    released file's names (diffusion_policy's ``blocks.1``, ``2.conv``), not by the U-Net's port."""
+    from lerobot_safernav.vint_import import main
+
+    reference, _ = released
+    state = dict(reference.state_dict())
+    gone = "noise_pred_net.down_modules.0.0.blocks.1.block.0.weight"
+    resized = "noise_pred_net.up_modules.0.2.conv.weight"
+    del state[gone]
+    state[resized] = torch.zeros(128, 128, 3)  # the transposed convolution's kernel is 4
+    path = tmp_path / "nomad_broken.pth"
+    torch.save(state, path)
+    with pytest.raises(SystemExit) as stop:
+        main([str(path), str(tmp_path / "out"), "--as", "nomad"])
+    assert stop.value.code == 2
+    assert [line for line in capsys.readouterr().err.splitlines() if "error:" in line] == [
+        f"safernav-import-vint: error: checkpoint {path} does not fit the model: 1 missing, 0 unexpected, "
+        f"1 mis-shaped tensors (first: {gone}); check that it is a NoMaD checkpoint of the configured "
+        "architecture (--debug lists every key) [--debug shows the traceback]"
+    ]
+    with pytest.raises(CheckpointMismatchError) as error:
+        main([str(path), str(tmp_path / "out"), "--as", "nomad", "--debug"])
+    assert error.value.kind == "NoMaD" and error.value.missing == [gone]
+    assert error.value.mismatched == [(resized, (128, 128, 3), (128, 128, 4))]
+    assert "conv2" not in str(error.value) and f"  {resized}: checkpoint [128, 128, 3]" in str(error.value)
+    from lerobot_safernav.nomad_import import model_name, released_name
+
+    assert all(released_name(model_name(key)) == key for key in reference.state_dict())
+
+
 def test_the_import_cli_writes_a_nomad_policy_folder(released, tmp_path):
     from lerobot_safernav.check_checkpoint import load_policy
     from lerobot_safernav.vint_import import main
