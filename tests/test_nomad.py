@@ -121,6 +121,7 @@ def test_the_import_cli_writes_a_nomad_policy_folder(released, tmp_path):
     main([str(path), str(tmp_path / "nomad"), "--as", "nomad", "--metric-waypoint-spacing", "0.05"])
     policy, pre, post = load_policy(str(tmp_path / "nomad"))
     assert policy.name == "nomad" and policy.config.metric_waypoint_spacing == 0.05
+    assert policy.config.input_features[schema.IMAGE_KEY].shape == (3, 96, 96)  # not the import's 64x85
     weight = reference.state_dict()["noise_pred_net.down_modules.0.2.conv.weight"]
     assert torch.equal(policy.model.noise_pred_net.down_modules[0][2].weight, weight)
     assert torch.equal(policy.ema.noise_pred_net.down_modules[0][2].weight, weight)
@@ -241,3 +242,24 @@ def test_a_dataset_too_small_for_96x96_is_refused():
     meta = SimpleNamespace(repo_id="local/small", features=features, fps=4)
     with pytest.raises(ValueError, match="stores 85x64 frames, smaller than NoMaD's 96x96 input"):
         NoMaDPolicy(nomad_config(), dataset_meta=meta)
+
+
+def test_the_saved_config_lists_the_96x96_input_it_reads_from_a_128x96_dataset(tmp_path):
+    """Issue 22 item 4: built by LeRobot's make_policy on a dataset stored at 128x96, the saved
+    config.json lists the 96x96 frames the observation step resizes to and the network reads."""
+    import json
+    from types import SimpleNamespace
+
+    from lerobot.policies.factory import make_policy
+
+    from lerobot_safernav.processor_navigation import make_navigation_pre_post_processors
+
+    features = schema.dataset_features(96, 128, 0.255, schema.mask_source_record("simulator"))
+    meta = SimpleNamespace(repo_id="local/stored_128x96", features=features, fps=4)
+    policy = make_policy(NoMaDConfig(device="cpu", metric_waypoint_spacing=0.255), ds_meta=meta)
+    policy.save_pretrained(tmp_path / "nomad")
+    saved = json.loads((tmp_path / "nomad" / "config.json").read_text())["input_features"]
+    assert saved == {schema.IMAGE_KEY: {"type": "VISUAL", "shape": [3, 96, 96]}}
+    pre, _ = make_navigation_pre_post_processors(policy.config)
+    read = pre({schema.IMAGE_KEY: torch.rand(3, 96, 128), schema.GOAL_IMAGE_KEY: torch.rand(3, 96, 128)})
+    assert tuple(read[schema.IMAGE_KEY].shape[1:]) == tuple(saved[schema.IMAGE_KEY]["shape"])
