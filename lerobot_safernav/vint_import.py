@@ -154,7 +154,8 @@ def load_vint_weights(
 
 def start_safernav_from_vint(model, config) -> None:
     """SAFER-Nav's start (§4.5): ViNT backbone loaded, observation encoder copied into the segmentation
-    encoder; the caller freezes the backbone."""
+    encoder; ViNT's heads are skipped, so SAFER-Nav's heads and new branches keep their fresh
+    initialization. The caller freezes the backbone."""
     load_vint_weights(model.backbone, config, config.vint_checkpoint, with_heads=False)
     model.init_seg_encoder_from_obs_encoder()
 

@@ -1,6 +1,7 @@
 """Starting ``vint`` and ``safernav`` from released-format ViNT checkpoints; the import CLI."""
 
 import math
+from pathlib import Path
 
 import pytest
 import torch
@@ -96,16 +97,64 @@ def test_vint_policy_loads_every_released_tensor_and_matches_reference_forward(r
     assert (two_heads - ref_action).abs().max() > 1e-3
 
 
-def test_safernav_starts_from_vint_backbone(released):
+README = Path(__file__).resolve().parents[1] / "README.md"
+
+
+def readme_module_origins() -> dict[str, tuple[str, bool]]:
+    """The README's table of where SAFER-Nav's modules start: module -> (origin, trained), origin one
+    of "vint", "copy", "scratch"."""
+    lines = README.read_text().splitlines()
+    start = lines.index("| module (`policy.model.`) | starts from | trained |") + 2
+    rows = {}
+    for line in lines[start:]:
+        if not line.startswith("|"):
+            break
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        origin = "scratch" if cells[1].startswith("scratch") else "copy" if "copy" in cells[1] else "vint"
+        rows[cells[0].split("`")[1]] = (origin, not cells[2].startswith("no"))
+    return rows
+
+
+def test_safernav_modules_start_from_vint_a_copy_or_scratch_as_the_readme_says(released):
+    """Issue 22 item 2: every SAFER-Nav tensor starts as the README's table says: the backbone is
+    ViNT's (frozen), the segmentation encoder a copy of ViNT's observation encoder, everything else -
+    the distance head included - a fresh initialization, not ViNT's heads."""
     path, state = released
+    torch.manual_seed(7)
     policy = SaferNavPolicy(make_safernav_config(vint_checkpoint=str(path)))
-    backbone = policy.model.backbone.state_dict()
-    backbone_keys = [k for k in state if not k.startswith(UNUSED + ("dist_predictor", "action_predictor"))]
-    assert len(backbone) == len(backbone_keys) == RELEASED_NUM_TENSORS - 16 - 4
-    assert all(torch.equal(backbone[k], state[k]) for k in backbone_keys)
-    seg = policy.model.seg_branch.encoder.state_dict()
-    assert all(torch.equal(seg[k], state[f"obs_encoder.{k}"]) for k in seg)
-    assert all(not p.requires_grad for p in policy.model.backbone.parameters())
+    torch.manual_seed(7)
+    fresh = SaferNavPolicy(make_safernav_config()).model.state_dict()  # the same draws, no checkpoint
+    rows = readme_module_origins()
+    assert set(rows) == {
+        "backbone",
+        "seg_branch.encoder",
+        "seg_branch",
+        "bridge",
+        "seg_action_branch",
+        "dist_head",
+        "action_head",
+    }
+    trainable = {name for name, p in policy.model.named_parameters() if p.requires_grad}
+    parameters = dict(policy.model.named_parameters())
+    counts = dict.fromkeys(rows, 0)
+    for key, tensor in policy.model.state_dict().items():
+        module = max((m for m in rows if key.startswith(m + ".")), key=len)
+        origin, trained = rows[module]
+        counts[module] += 1
+        if origin == "vint":
+            assert torch.equal(tensor, state[key.removeprefix("backbone.")]), key
+        elif origin == "copy":
+            assert torch.equal(tensor, state["obs_encoder." + key.removeprefix("seg_branch.encoder.")]), key
+        else:
+            assert torch.equal(tensor, fresh[key]), key
+        if key in parameters:
+            assert (key in trainable) == trained, key
+    assert all(counts.values()), counts
+    assert counts["backbone"] == RELEASED_NUM_TENSORS - 16 - 4  # ViNT's heads and unused tensors left out
+    # the distance head has ViNT's dist_predictor's shape, yet does not start from it
+    head = policy.model.dist_head.weight
+    assert head.shape == state["dist_predictor.0.weight"].shape
+    assert not torch.equal(head, state["dist_predictor.0.weight"])
 
 
 def test_two_layer_checkpoint_fails_naming_the_missing_keys(tmp_path):
