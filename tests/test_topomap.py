@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from image_match_policy import ImageMatchPolicy, calibrated_scale
 from PIL import Image
+from test_conversion_bags import BASE_NS, X0, Y0, YAW0, write_bag
 
 from dataset_conversion.synthetic import write_sacson_bag
 from lerobot_safernav import navigation
@@ -105,6 +106,33 @@ def test_replay_of_the_recording_reaches_the_last_node(ros2_bag, tmp_path):
     nodes = [c.closest_node for c in result.commands if c.stepped]
     assert nodes[-1] == len(topomap) - 1 and result.commands[-1].reached_goal
     assert all(b >= a for a, b in zip(nodes, nodes[1:]))  # never localizes backwards on a forward drive
+
+
+def test_a_corrupt_frame_is_skipped_and_a_reverse_stretch_makes_no_node(tmp_path, capsys):
+    """Issue 22 item 10, on the conversion tests' recording (forward 0-4 s, reverse 4-6 s, forward
+    again, image 7 a garbage JPEG): the topomap warns about that frame and skips it, as the conversion
+    does; no node comes from the reverse stretch or the drive back over it, and path_m is the route's."""
+    bag = write_bag(tmp_path / "rec.bag", corrupt_image_at={7})
+    out = tmp_path / "map"
+    assert main([str(out), "--bag", str(bag)]) == 0
+    captured = capsys.readouterr()
+    [warning] = captured.err.splitlines()
+    assert warning.startswith(
+        f"safernav-topomap: warning: {bag}@/fisheye_image/compressed:{BASE_NS + 700 * MS}: unreadable image"
+    ) and warning.endswith("; frame skipped")
+    # 39 samples at 4 Hz less the corrupt one (k=3); samples k=17..31 (odometry at 4.25..7.75 s) reverse
+    # or drive back to the 1.58 m of sample 16, which sample 32 reaches again
+    assert "nodes from 38 frames, 15 off the route forward left out" in captured.out
+    meta = json.loads((out / METADATA_FILE).read_text())
+    assert meta["off_route_frames"] == [[15, 29]] and len(meta["unreadable_frames_skipped"]) == 1
+    frames = [n["frame"] for n in meta["nodes"]]
+    assert not any(15 <= f <= 29 for f in frames) and frames[-1] == 37
+    along = [
+        (n["pose"][0] - X0) * math.cos(YAW0) + (n["pose"][1] - Y0) * math.sin(YAW0) for n in meta["nodes"]
+    ]
+    assert np.all(np.diff(along) > 0.05)  # every node further along the route than the one before
+    path_m = [n["path_m"] for n in meta["nodes"]]
+    np.testing.assert_allclose(path_m, np.array(along) - along[0], atol=1e-4)  # 2.2 m, not the 3.8 driven
 
 
 def test_image_folder_needs_poses_for_metres(tmp_path, capsys):

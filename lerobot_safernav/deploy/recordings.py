@@ -4,12 +4,13 @@
   ``traj_data.pkl`` poses when present);
 * :func:`read_dataset_episode`: one episode of a SAFER-Nav LeRobotDataset (masks, poses, timestamps);
 * :func:`read_bag_recording`: a ROS 1 or ROS 2 bag sampled at the policy's rate exactly as
-  ``safernav-convert bags`` samples it (ViNT's zero-order hold), with the odometry poses.
+  ``safernav-convert bags`` samples it (ViNT's zero-order hold), with the odometry poses; an
+  unreadable frame stops it, or is left out (``skip_unreadable``) as the conversion drops it.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -19,13 +20,15 @@ from lerobot_safernav import navigation, schema
 
 @dataclass
 class RecordedEpisode:
-    """Frames of a recording; masks, poses (x, y, yaw in a world frame) and timestamps when known."""
+    """Frames of a recording; masks, poses (x, y, yaw in a world frame) and timestamps when known;
+    ``skipped`` names each frame of the source that was left out as unreadable ("<file>: <reason>")."""
 
     frames: list[np.ndarray]
     timestamps: np.ndarray | None = None
     masks: list[np.ndarray] | None = None
     poses: np.ndarray | None = None
     source: str = "frames"
+    skipped: list[str] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         n = len(self.frames)
@@ -68,21 +71,39 @@ def _to_uint8_hwc(image) -> np.ndarray:
 
 
 def read_bag_recording(
-    bag: str | Path, image_topic: str, odom_topic: str, rate_hz: float = schema.DEFAULT_FPS
+    bag: str | Path,
+    image_topic: str,
+    odom_topic: str,
+    rate_hz: float = schema.DEFAULT_FPS,
+    *,
+    skip_unreadable: bool = False,
 ) -> RecordedEpisode:
     """A ROS 1 ``.bag`` or ROS 2 bag folder, sampled at ``rate_hz`` as the conversion samples it:
     frames, odometry poses and the frames' record times (s, from the first). An unreadable frame
-    stops with the frame named (a replay cannot skip frames without changing the timing)."""
-    from dataset_conversion.sources import RosBagSource
+    raises ``SourceError`` naming it (a replay cannot skip frames without changing the timing); with
+    ``skip_unreadable`` it is left out with its pose and time and named in ``skipped``."""
+    from dataset_conversion.sources import RosBagSource, SourceError
 
     source = RosBagSource(paths=[str(bag)], image_topic=image_topic, odom_topic=odom_topic, rate_hz=rate_hz)
     items = source.list_items()
     if len(items) != 1:
         raise ValueError(f"'{bag}' holds {len(items)} bags; pass one bag file or ROS 2 bag folder")
     episode = source.load(items[0])[0][0]
-    frames = [episode.read_frame(i) for i in range(episode.num_frames)]
-    poses = np.concatenate([episode.positions, episode.yaws[:, None]], axis=1)
-    return RecordedEpisode(frames, np.asarray(episode.timestamps_s), poses=poses, source=str(bag))
+    frames, kept, skipped = [], [], []
+    for i in range(episode.num_frames):
+        try:
+            frames.append(episode.read_frame(i))
+        except SourceError as err:
+            if not skip_unreadable:
+                raise
+            skipped.append(str(err))
+            continue
+        kept.append(i)
+    if skipped and not frames:
+        raise ValueError(f"'{bag}': none of its {len(skipped)} frames is readable (first: {skipped[0]})")
+    poses = np.concatenate([episode.positions, episode.yaws[:, None]], axis=1)[kept]
+    times = np.asarray(episode.timestamps_s)[kept]
+    return RecordedEpisode(frames, times, poses=poses, source=str(bag), skipped=skipped)
 
 
 def read_dataset_episode(root: str | Path, episode: int, repo_id: str | None = None) -> RecordedEpisode:
