@@ -138,7 +138,7 @@ def load_vint_weights(
     except CheckpointMismatchError as error:
         summary = f"Architecture differences: {'; '.join(differences)}.\n" if differences else ""
         raise CheckpointMismatchError(
-            error.source_name, error.missing, error.unexpected, error.mismatched, summary
+            error.source_name, error.missing, error.unexpected, error.mismatched, summary, kind="ViNT"
         ) from None
     if differences:
         raise ValueError(f"ViNT checkpoint {source} has another architecture: " + "; ".join(differences))
@@ -154,7 +154,8 @@ def load_vint_weights(
 
 def start_safernav_from_vint(model, config) -> None:
     """SAFER-Nav's start (§4.5): ViNT backbone loaded, observation encoder copied into the segmentation
-    encoder; the caller freezes the backbone."""
+    encoder; ViNT's heads are skipped, so SAFER-Nav's heads and new branches keep their fresh
+    initialization. The caller freezes the backbone."""
     load_vint_weights(model.backbone, config, config.vint_checkpoint, with_heads=False)
     model.init_seg_encoder_from_obs_encoder()
 
@@ -196,10 +197,11 @@ def _mismatch_line(err: CheckpointMismatchError) -> str:
     first = (err.missing or err.unexpected or [m[0] for m in err.mismatched] or ["?"])[0]
     heading = str(err).splitlines()[0]
     found = f"; {heading.rstrip('.')}" if heading.startswith("Architecture differences") else ""
+    kind = f"{err.kind} " if err.kind else ""
     return (
         f"checkpoint {err.source_name} does not fit the model: {len(err.missing)} missing, {len(err.unexpected)} "
-        f"unexpected, {len(err.mismatched)} mis-shaped tensors (first: {first}){found}; check that it is a ViNT "
-        "checkpoint of the configured architecture (--debug lists every key)"
+        f"unexpected, {len(err.mismatched)} mis-shaped tensors (first: {first}){found}; check that it is a "
+        f"{kind}checkpoint of the configured architecture (--debug lists every key)"
     )
 
 

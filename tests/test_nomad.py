@@ -80,6 +80,39 @@ def test_import_is_strict_and_names_the_keys(released, tmp_path):
         NoMaDPolicy(nomad_config(nomad_checkpoint=str(tmp_path / "context5.pth")))
 
 
+def test_a_nomad_import_that_does_not_fit_names_nomad_and_the_keys_as_the_file_has_them(
+    released, tmp_path, capsys
+):
+    """Issue 22 item 3: the CLI's line names the kind asked for (--as nomad) and the tensors by the
+    released file's names (diffusion_policy's ``blocks.1``, ``2.conv``), not by the U-Net's port."""
+    from lerobot_safernav.vint_import import main
+
+    reference, _ = released
+    state = dict(reference.state_dict())
+    gone = "noise_pred_net.down_modules.0.0.blocks.1.block.0.weight"
+    resized = "noise_pred_net.up_modules.0.2.conv.weight"
+    del state[gone]
+    state[resized] = torch.zeros(128, 128, 3)  # the transposed convolution's kernel is 4
+    path = tmp_path / "nomad_broken.pth"
+    torch.save(state, path)
+    with pytest.raises(SystemExit) as stop:
+        main([str(path), str(tmp_path / "out"), "--as", "nomad"])
+    assert stop.value.code == 2
+    assert [line for line in capsys.readouterr().err.splitlines() if "error:" in line] == [
+        f"safernav-import-vint: error: checkpoint {path} does not fit the model: 1 missing, 0 unexpected, "
+        f"1 mis-shaped tensors (first: {gone}); check that it is a NoMaD checkpoint of the configured "
+        "architecture (--debug lists every key) [--debug shows the traceback]"
+    ]
+    with pytest.raises(CheckpointMismatchError) as error:
+        main([str(path), str(tmp_path / "out"), "--as", "nomad", "--debug"])
+    assert error.value.kind == "NoMaD" and error.value.missing == [gone]
+    assert error.value.mismatched == [(resized, (128, 128, 3), (128, 128, 4))]
+    assert "conv2" not in str(error.value) and f"  {resized}: checkpoint [128, 128, 3]" in str(error.value)
+    from lerobot_safernav.nomad_import import model_name, released_name
+
+    assert all(released_name(model_name(key)) == key for key in reference.state_dict())
+
+
 def test_the_import_cli_writes_a_nomad_policy_folder(released, tmp_path):
     from lerobot_safernav.check_checkpoint import load_policy
     from lerobot_safernav.vint_import import main
@@ -88,6 +121,7 @@ def test_the_import_cli_writes_a_nomad_policy_folder(released, tmp_path):
     main([str(path), str(tmp_path / "nomad"), "--as", "nomad", "--metric-waypoint-spacing", "0.05"])
     policy, pre, post = load_policy(str(tmp_path / "nomad"))
     assert policy.name == "nomad" and policy.config.metric_waypoint_spacing == 0.05
+    assert policy.config.input_features[schema.IMAGE_KEY].shape == (3, 96, 96)  # not the import's 64x85
     weight = reference.state_dict()["noise_pred_net.down_modules.0.2.conv.weight"]
     assert torch.equal(policy.model.noise_pred_net.down_modules[0][2].weight, weight)
     assert torch.equal(policy.ema.noise_pred_net.down_modules[0][2].weight, weight)
@@ -208,3 +242,24 @@ def test_a_dataset_too_small_for_96x96_is_refused():
     meta = SimpleNamespace(repo_id="local/small", features=features, fps=4)
     with pytest.raises(ValueError, match="stores 85x64 frames, smaller than NoMaD's 96x96 input"):
         NoMaDPolicy(nomad_config(), dataset_meta=meta)
+
+
+def test_the_saved_config_lists_the_96x96_input_it_reads_from_a_128x96_dataset(tmp_path):
+    """Issue 22 item 4: built by LeRobot's make_policy on a dataset stored at 128x96, the saved
+    config.json lists the 96x96 frames the observation step resizes to and the network reads."""
+    import json
+    from types import SimpleNamespace
+
+    from lerobot.policies.factory import make_policy
+
+    from lerobot_safernav.processor_navigation import make_navigation_pre_post_processors
+
+    features = schema.dataset_features(96, 128, 0.255, schema.mask_source_record("simulator"))
+    meta = SimpleNamespace(repo_id="local/stored_128x96", features=features, fps=4)
+    policy = make_policy(NoMaDConfig(device="cpu", metric_waypoint_spacing=0.255), ds_meta=meta)
+    policy.save_pretrained(tmp_path / "nomad")
+    saved = json.loads((tmp_path / "nomad" / "config.json").read_text())["input_features"]
+    assert saved == {schema.IMAGE_KEY: {"type": "VISUAL", "shape": [3, 96, 96]}}
+    pre, _ = make_navigation_pre_post_processors(policy.config)
+    read = pre({schema.IMAGE_KEY: torch.rand(3, 96, 128), schema.GOAL_IMAGE_KEY: torch.rand(3, 96, 128)})
+    assert tuple(read[schema.IMAGE_KEY].shape[1:]) == tuple(saved[schema.IMAGE_KEY]["shape"])
