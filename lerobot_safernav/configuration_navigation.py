@@ -10,11 +10,13 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from lerobot.configs import NormalizationMode
+from lerobot.configs.types import PipelineFeatureType
 from lerobot.optim import AdamWConfig
 from lerobot.optim.schedulers import CosineAnnealingWithWarmupSchedulerConfig
 
 from lerobot_safernav import schema
 from lerobot_safernav.goal_sampling import action_offsets
+from lerobot_safernav.processor_navigation import NavigationObservationProcessorStep
 
 
 @dataclass
@@ -175,6 +177,13 @@ class ViNTArchitectureMixin:
                 f"{type(self).__name__} needs input feature '{schema.IMAGE_KEY}' (got {sorted(self.input_features)}); "
                 "datasets must follow lerobot_safernav.schema"
             )
+        # The saved features are the network's input, which the observation step resizes every frame
+        # to (not the dataset's stored size, nor the 64x85 default of the features an import is built on).
+        step = NavigationObservationProcessorStep(
+            image_height=self.image_height, image_width=self.image_width
+        )
+        features = step.transform_features({PipelineFeatureType.OBSERVATION: dict(self.input_features)})
+        self.input_features = features[PipelineFeatureType.OBSERVATION]
         action = self.output_features.get(schema.ACTION_KEY)
         expected = ((label_waypoints or self.len_traj_pred) * schema.WAYPOINT_DIM,)
         if action is None or tuple(action.shape) != expected:

@@ -12,11 +12,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from lerobot.configs import PreTrainedConfig
-from lerobot.configs.types import PipelineFeatureType
 
 from lerobot_safernav import schema
 from lerobot_safernav.configuration_navigation import ViNTArchitectureMixin
-from lerobot_safernav.processor_navigation import NavigationObservationProcessorStep
 
 
 @PreTrainedConfig.register_subclass("nomad")
@@ -100,10 +98,3 @@ class NoMaDConfig(ViNTArchitectureMixin, PreTrainedConfig):
         # is checked against the schema's horizon.
         self.validate_vint_features(label_waypoints=schema.HORIZON)
         self.input_features.pop(schema.MASK_KEY, None)  # NoMaD reads no masks
-        # The saved features are the network's input, which the observation step resizes every frame
-        # to (not the dataset's stored size, nor the 64x85 default of the features an import is built on).
-        step = NavigationObservationProcessorStep(
-            image_height=self.image_height, image_width=self.image_width
-        )
-        features = step.transform_features({PipelineFeatureType.OBSERVATION: dict(self.input_features)})
-        self.input_features = features[PipelineFeatureType.OBSERVATION]

@@ -88,7 +88,7 @@ def convert_args(root: Path, out: Path, *extra: str) -> list[str]:
         "--val-fraction",
         "0",
         "--image-size",
-        "32x24",
+        "85x64",
         *extra,
     ]
 
