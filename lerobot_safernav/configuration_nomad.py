@@ -38,6 +38,11 @@ class NoMaDConfig(ViNTArchitectureMixin, PreTrainedConfig):
     """The diffusion loss applies to goals 3 < offset < 20 steps ahead (action.min_dist_cat: 3)."""
     max_action_distance: int = 20
     """(action.max_dist_cat: 20)."""
+    contexts_per_window: int = 8
+    """NoMaD's batch of 256 pairs from 16 loaded windows (``lerobot-train --batch_size=16``): 8 contexts
+    per window x ``goals_per_context`` 2 (pair expansion, ``goal_sampling``)."""
+    goals_per_context: int = 2
+    """Goals drawn by ViNT's rule for each of a window's contexts."""
     optimizer_lr: float = 1e-4
     """AdamW learning rate (nomad.yaml lr: 1e-4)."""
     optimizer_weight_decay: float = 0.01

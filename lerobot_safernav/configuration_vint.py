@@ -25,6 +25,12 @@ class ViNTConfig(ViNTArchitectureMixin, PreTrainedConfig):
     vint_checkpoint: str | None = None
     """Initialize from a released vint.pth, its safetensors conversion, or a ``vint`` checkpoint
     (folder or Hub repo id); strict: every tensor must match."""
+    contexts_per_window: int = 8
+    """ViNT's batch of 256 pairs from 16 loaded windows (``lerobot-train --batch_size=16``): 8 contexts
+    per window x ``goals_per_context`` 2 (pair expansion, ``goal_sampling``), 1.8 encoder passes per pair
+    instead of 7. 1 and 1 give one pair per window."""
+    goals_per_context: int = 2
+    """Goals drawn by ViNT's rule for each of a window's contexts."""
     optimizer_lr: float = 5e-4
     """AdamW learning rate of ViNT's training (vint.yaml lr: 5e-4)."""
     optimizer_weight_decay: float = 0.01

@@ -59,18 +59,20 @@ def set_weights_by_name(policy) -> None:
             tensor.copy_(value)
 
 
-def fixed_batch(batch: int = 4) -> dict[str, torch.Tensor]:
+def fixed_batch(config, batch: int = 4) -> dict[str, torch.Tensor]:
+    """Four LeRobot windows of the policy's own length (its contexts and their goal ranges)."""
     g = torch.Generator().manual_seed(7)
-    masks = torch.ones(batch, 26, 1, H, W)
+    frames = len(config.window_delta_indices())
+    masks = torch.ones(batch, frames, 1, H, W)
     masks[:, :, :, 40:, 8:33] = 0.0
     masks[1, :, :, 50:, 50:70] = 0.0
-    pad = torch.zeros(batch, 26, dtype=torch.bool)
+    pad = torch.zeros(batch, frames, dtype=torch.bool)
     pad[3, :2] = True
     return {
-        schema.IMAGE_KEY: torch.randn(batch, 26, 3, H, W, generator=g),
+        schema.IMAGE_KEY: torch.randn(batch, frames, 3, H, W, generator=g),
         schema.MASK_KEY: masks,
         f"{schema.IMAGE_KEY}_is_pad": pad,
-        schema.ACTION_KEY: torch.randn(batch, 1, 20, generator=g) * 0.2,
+        schema.ACTION_KEY: torch.randn(batch, len(config.action_delta_indices), 20, generator=g) * 0.2,
         "episode_index": torch.tensor([0, 0, 1, 2]),
         "index": torch.tensor([10, 30, 100, 202]),
     }
@@ -94,7 +96,7 @@ def outputs_of(policy) -> dict[str, torch.Tensor]:
     out = {}
     policy.eval()
     torch.manual_seed(0)
-    _, info = policy.forward(fixed_batch())
+    _, info = policy.forward(fixed_batch(policy.config))
     for key in ("loss", "loss_dist", "loss_action", "loss_safe", "loss_dir"):
         if key in info:
             out[f"loss/{key}"] = torch.tensor(info[key], dtype=torch.float64)
