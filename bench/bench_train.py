@@ -31,15 +31,13 @@ import torch
 from timing import median_seconds  # noqa: E402  (bench/ is the script's folder)
 
 from lerobot_safernav import schema
-from lerobot_safernav.configuration_safernav import SaferNavConfig
-from lerobot_safernav.configuration_vint import ViNTConfig
 from lerobot_safernav.efficientnet import EfficientNetB0
-from lerobot_safernav.modeling_safernav import SaferNavPolicy
-from lerobot_safernav.modeling_vint import ViNTPolicy
 
 H, W = schema.DEFAULT_IMAGE_SIZE
 WINDOW = 26
 BIN = Path(sys.executable).parent
+# The first version's sampling, which the comparisons of sections 2 and 3 are about.
+ONE_PAIR = {"contexts_per_window": 1, "goals_per_context": 1}
 
 
 def encoder_rates(batch: int, repeats: int, channels_last: bool = True) -> tuple[float, float]:
@@ -73,57 +71,87 @@ def calibrate(module: torch.nn.Module, *inputs) -> None:
 class SyntheticEpisode:
     """One synthetic episode; batches are windows sliced from it, as LeRobot builds them."""
 
-    def __init__(self, frames: int = 600) -> None:
+    def __init__(self, frames: int = 600, height: int = H, width: int = W) -> None:
         g = torch.Generator().manual_seed(0)
-        self.frames = torch.randn(frames, 3, H, W, generator=g)
-        self.masks = torch.ones(frames, 1, H, W)
-        self.masks[:, :, 40:, 10:35] = 0.0
-        self.actions = torch.randn(frames, 1, 20, generator=g) * 0.05
+        self.frames = torch.randn(frames, 3, height, width, generator=g)
+        self.masks = torch.ones(frames, 1, height, width)
+        self.masks[:, :, height * 5 // 8 :, width // 8 : width * 7 // 16] = 0.0
+        self.actions = torch.randn(frames, 20, generator=g) * 0.05
 
-    def batch(self, size: int, shift: int = 0) -> dict[str, torch.Tensor]:
-        """Samples 30 frames apart; ``shift`` moves them all, so each new shift brings one unseen
-        context frame per sample (a first epoch's cache misses)."""
-        centres = torch.tensor([10 + shift + 30 * i for i in range(size)]) % (len(self.frames) - 25)
-        slots = centres[:, None] + torch.arange(-5, 21)[None]
-        slots = slots.clamp(0, len(self.frames) - 1)
+    def batch(self, size: int, shift: int = 0, config=None) -> dict[str, torch.Tensor]:
+        """Windows 40 frames apart with ``config``'s deltas (default: one context, 26 frames);
+        ``shift`` moves them all, so each new shift brings one unseen context frame per window (a
+        first epoch's cache misses)."""
+        deltas = torch.tensor(config.window_delta_indices() if config else list(range(-5, 21)))
+        action_deltas = torch.tensor(config.action_delta_indices if config else [0])
+        last = len(self.frames) - 1 - int(deltas.max())
+        centres = torch.tensor([10 + shift + 40 * i for i in range(size)]) % last
+        slots = (centres[:, None] + deltas[None]).clamp(0, len(self.frames) - 1)
+        action_slots = (centres[:, None] + action_deltas[None]).clamp(0, len(self.frames) - 1)
         return {
             schema.IMAGE_KEY: self.frames[slots],
             schema.MASK_KEY: self.masks[slots],
-            f"{schema.IMAGE_KEY}_is_pad": torch.zeros(size, WINDOW, dtype=torch.bool),
-            schema.ACTION_KEY: self.actions[centres],
+            f"{schema.IMAGE_KEY}_is_pad": torch.zeros(size, len(deltas), dtype=torch.bool),
+            schema.ACTION_KEY: self.actions[action_slots],
             "episode_index": torch.arange(size) % 3,
             "index": centres,
         }
 
 
-def features(with_mask: bool):
-    return schema.policy_features(with_mask=with_mask)
-
-
 def make_policy(kind: str, **overrides):
     """A random-init policy with calibrated BatchNorm statistics (no denormal activations in eval mode)."""
+    from lerobot.policies.factory import get_policy_class
+
     from lerobot_safernav.deploy.random_policy import calibrate_batchnorm
 
     torch.manual_seed(0)
     overrides.setdefault("cpu_threads", torch.get_num_threads())
+    size = (96, 96) if kind == "nomad" else (H, W)
+    inputs, outputs = schema.policy_features(*size, with_mask=kind == "safernav")
     if kind == "safernav":
-        inputs, outputs = features(True)
-        policy = SaferNavPolicy(
-            SaferNavConfig(
-                device="cpu",
-                input_features=inputs,
-                output_features=outputs,
-                allow_random_backbone=True,
-                **overrides,
-            )
-        )
-    else:
-        inputs, outputs = features(False)
-        policy = ViNTPolicy(
-            ViNTConfig(device="cpu", input_features=inputs, output_features=outputs, **overrides)
-        )
-    calibrate_batchnorm(policy.model)
+        overrides.setdefault("allow_random_backbone", True)
+    policy_cls = get_policy_class(kind)
+    policy = policy_cls(
+        policy_cls.config_class(device="cpu", input_features=inputs, output_features=outputs, **overrides)
+    )
+    if kind != "nomad":  # GroupNorm: nothing to calibrate
+        calibrate_batchnorm(policy.model)
     return policy
+
+
+def encoder_passes_per_pair(config, trainable_masks: bool) -> float:
+    """EfficientNet passes per (context, goal) pair of a training step: the window's context frames once
+    (twice with a segmentation encoder over their masks), one goal fusion per pair."""
+    frames = config.context_size + (config.contexts_per_window - 1) * config.context_stride + 1
+    per_window = frames * (2 if trainable_masks else 1)
+    return 1 + per_window / (config.contexts_per_window * config.goals_per_context)
+
+
+def pair_expansion_rates(windows: int, repeats: int, contexts: int, goals: int) -> None:
+    """Pairs/s of one training step with one pair per window (the first version's sampling) against
+    ``contexts`` x ``goals`` pairs per window, on the same number of windows, per policy type."""
+    print(
+        f"\npair expansion: training step on {windows} windows, 1 x 1 pair per window vs {contexts} x {goals} "
+        "(forward + backward + AdamW; safernav's frozen tokens cached, as in a later epoch):"
+    )
+    for kind in ("vint", "safernav", "nomad"):
+        rates = []
+        for c, g in ((1, 1), (contexts, goals)):
+            policy = make_policy(kind, contexts_per_window=c, goals_per_context=g)
+            size = (96, 96) if kind == "nomad" else (H, W)
+            episode = SyntheticEpisode(height=size[0], width=size[1])
+            batch = episode.batch(windows, config=policy.config)
+            seconds = step_seconds(policy, lambda _, batch=batch: batch, repeats)
+            passes = encoder_passes_per_pair(policy.config, trainable_masks=kind == "safernav")
+            rates.append(windows * c * g / seconds)
+            print(
+                f"  {kind:9s} {c} x {g}: {windows * c * g:4d} pairs per step, {seconds:6.2f} s per step, "
+                f"{rates[-1]:6.1f} pairs/s, {passes:.2f} EfficientNet passes per pair",
+                flush=True,
+            )
+        print(
+            f"  {kind:9s} pairs/s, {contexts} x {goals} against 1 x 1: {rates[1] / rates[0]:.2f}x", flush=True
+        )
 
 
 def step_seconds(policy, make_batch, repeats: int) -> float:
@@ -154,9 +182,12 @@ def frozen_share(policy, batch, repeats: int) -> float:
 
 def loss_difference(kind: str, batch) -> float:
     old = make_policy(
-        kind, channels_last=False, **({"cache_frozen_tokens": False} if kind == "safernav" else {})
+        kind,
+        channels_last=False,
+        **ONE_PAIR,
+        **({"cache_frozen_tokens": False} if kind == "safernav" else {}),
     ).eval()
-    new = make_policy(kind).eval()
+    new = make_policy(kind, **ONE_PAIR).eval()
     new.load_state_dict(old.state_dict())
     results = []
     for policy in (old, new):
@@ -194,6 +225,7 @@ def lerobot_train_rate(
     ]
     if kind == "safernav":
         cmd.append("--policy.allow_random_backbone=true")
+    cmd += [f"--policy.{key}={value}" for key, value in ONE_PAIR.items()]
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": str(threads)}
     result = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=3600)
     if result.returncode != 0:
@@ -211,11 +243,18 @@ def main() -> None:
     parser.add_argument("--batch", type=int, default=16)
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--lerobot-train-steps", type=int, default=60, help="0: skip the lerobot-train runs")
+    parser.add_argument("--pairs-only", action="store_true", help="only the pair-expansion comparison")
+    parser.add_argument("--contexts", type=int, default=8, help="contexts per window of the expanded layout")
+    parser.add_argument("--goals", type=int, default=2, help="goals per context of the expanded layout")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     print(
         f"load average before: {os.getloadavg()}; torch {torch.__version__}, {args.threads} threads, batch {args.batch}"
     )
+    pair_expansion_rates(args.batch, args.repeats, args.contexts, args.goals)
+    if args.pairs_only:
+        print(f"\nload average after: {os.getloadavg()}")
+        return
 
     fwd, fwd_bwd = encoder_rates(args.batch, args.repeats)
     fwd_nchw, fwd_bwd_nchw = encoder_rates(args.batch, args.repeats, channels_last=False)
@@ -238,13 +277,13 @@ def main() -> None:
             "channels_last": False,
             **({"cache_frozen_tokens": False} if kind == "safernav" else {}),
         }
-        old = step_seconds(make_policy(kind, **old_overrides), warm, args.repeats)
-        new_policy = make_policy(kind)
+        old = step_seconds(make_policy(kind, **old_overrides, **ONE_PAIR), warm, args.repeats)
+        new_policy = make_policy(kind, **ONE_PAIR)
         new = step_seconds(new_policy, warm, args.repeats)
         line = f"  {kind:9s} first version {b / old:6.1f}   now {b / new:6.1f} ({old / new:.2f}x, {b / new / bound[kind]:.2f} of bound)"
         if kind == "safernav":
             first_epoch = step_seconds(new_policy, cold, args.repeats)
-            share_old = frozen_share(make_policy(kind, **old_overrides), fixed, args.repeats)
+            share_old = frozen_share(make_policy(kind, **old_overrides, **ONE_PAIR), fixed, args.repeats)
             share_new = frozen_share(new_policy, fixed, args.repeats)
             line += (
                 f"; first epoch {b / first_epoch:.1f} ({b / first_epoch / bound[kind]:.2f} of bound); frozen backbone "

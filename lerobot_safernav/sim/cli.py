@@ -50,6 +50,12 @@ def main(argv=None) -> None:
         help="frames as PNG (image: exact) or lossless H.264 (video: masks exact, RGB within 2/255, "
         "loads 1.1-1.7x faster at 64x85); default %(default)s",
     )
+    gen.add_argument(
+        "--phases",
+        type=int,
+        default=None,
+        help="phases of each run kept as episodes, 1..--frame-stride (default all: frame-stride episodes per run)",
+    )
     gen.add_argument("--max-steps", type=int, default=None)
     gen.add_argument("--min-length", type=float, default=8.0, help="corridor length range [m]")
     gen.add_argument("--max-length", type=float, default=25.0)
@@ -124,6 +130,7 @@ def main(argv=None) -> None:
             max_steps=args.max_steps,
             layout_kwargs={"length_range": (args.min_length, args.max_length)},
             frame_stride=args.frame_stride,
+            phases=args.phases,
             storage=args.storage,
         )
         print(f"wrote {dataset.num_episodes} episodes, {dataset.num_frames} frames to {args.root}")

@@ -60,6 +60,7 @@ def generate_dataset(
     layout_kwargs: dict | None = None,
     steering_noise: float = 0.1,
     frame_stride: int = 1,
+    phases: int | None = None,
     progress: bool = True,
     storage: str = schema.DEFAULT_STORAGE,
 ):
@@ -68,6 +69,8 @@ def generate_dataset(
 
     ``obstacles``: corridors with 0-13 training-appearance boxes, or obstacle-free corridors.
     ``layout_kwargs`` go to :func:`random_layout` (e.g. ``length_range=(8, 10)`` for small tests).
+    ``phases``: how many of a run's ``frame_stride`` phases become episodes (default all); fewer
+    phases of more runs give more distinct corridors for the same number of frames.
     ``min_frames``: the fewest frames of one (strided) episode. ``storage``: ``image`` (PNG) or
     ``video`` (lossless H.264), :data:`lerobot_safernav.schema.STORAGE_FORMATS`. Returns the finalized dataset.
     """
@@ -76,6 +79,10 @@ def generate_dataset(
             f"frame_stride must be one of {FRAME_STRIDES} (LeRobot needs an integer fps = 4 / stride), got {frame_stride}"
         )
     from tqdm.auto import tqdm
+
+    phases = frame_stride if phases is None else phases
+    if not 1 <= phases <= frame_stride:
+        raise ValueError(f"phases must be 1..frame_stride ({frame_stride}), got {phases}")
 
     spec = get_robot(robot)
     layout_kwargs = dict(layout_kwargs or {})
@@ -128,7 +135,7 @@ def generate_dataset(
                 break
         else:
             raise RuntimeError(f"episode {episode}: no successful expert run in {max_attempts} layouts")
-        for phase in range(frame_stride):
+        for phase in range(phases):
             kept = slice(phase, None, frame_stride)
             schema.write_episode(
                 dataset,
