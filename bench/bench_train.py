@@ -119,30 +119,34 @@ def make_policy(kind: str, **overrides):
     return policy
 
 
-def encoder_passes_per_pair(config, trainable_masks: bool) -> float:
-    """EfficientNet passes per (context, goal) pair of a training step: the window's context frames once
-    (twice with a segmentation encoder over their masks), one goal fusion per pair."""
+def encoder_passes_per_pair(config) -> float:
+    """EfficientNet passes per (context, goal) pair of a training step: one goal fusion per pair and the
+    window's context frames once (``vint``, ``nomad``: the observation encoder; ``safernav``: the
+    segmentation encoder over their masks, the frozen observation tokens being cached)."""
     frames = config.context_size + (config.contexts_per_window - 1) * config.context_stride + 1
-    per_window = frames * (2 if trainable_masks else 1)
-    return 1 + per_window / (config.contexts_per_window * config.goals_per_context)
+    return 1 + frames / (config.contexts_per_window * config.goals_per_context)
 
 
-def pair_expansion_rates(windows: int, repeats: int, contexts: int, goals: int) -> None:
+def pair_expansion_rates(
+    windows: int, repeats: int, contexts: int, goals: int, image_encoder: str = "efficientnet-b0"
+) -> None:
     """Pairs/s of one training step with one pair per window (the first version's sampling) against
     ``contexts`` x ``goals`` pairs per window, on the same number of windows, per policy type."""
     print(
-        f"\npair expansion: training step on {windows} windows, 1 x 1 pair per window vs {contexts} x {goals} "
+        f"\npair expansion ({image_encoder}): training step on {windows} windows, 1 x 1 pair per window vs {contexts} x {goals} "
         "(forward + backward + AdamW; safernav's frozen tokens cached, as in a later epoch):"
     )
     for kind in ("vint", "safernav", "nomad"):
         rates = []
         for c, g in ((1, 1), (contexts, goals)):
-            policy = make_policy(kind, contexts_per_window=c, goals_per_context=g)
+            policy = make_policy(
+                kind, contexts_per_window=c, goals_per_context=g, image_encoder=image_encoder
+            )
             size = (96, 96) if kind == "nomad" else (H, W)
             episode = SyntheticEpisode(height=size[0], width=size[1])
             batch = episode.batch(windows, config=policy.config)
             seconds = step_seconds(policy, lambda _, batch=batch: batch, repeats)
-            passes = encoder_passes_per_pair(policy.config, trainable_masks=kind == "safernav")
+            passes = encoder_passes_per_pair(policy.config)
             rates.append(windows * c * g / seconds)
             print(
                 f"  {kind:9s} {c} x {g}: {windows * c * g:4d} pairs per step, {seconds:6.2f} s per step, "
@@ -246,12 +250,13 @@ def main() -> None:
     parser.add_argument("--pairs-only", action="store_true", help="only the pair-expansion comparison")
     parser.add_argument("--contexts", type=int, default=8, help="contexts per window of the expanded layout")
     parser.add_argument("--goals", type=int, default=2, help="goals per context of the expanded layout")
+    parser.add_argument("--image-encoder", default="efficientnet-b0", help="the policies' image_encoder")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     print(
         f"load average before: {os.getloadavg()}; torch {torch.__version__}, {args.threads} threads, batch {args.batch}"
     )
-    pair_expansion_rates(args.batch, args.repeats, args.contexts, args.goals)
+    pair_expansion_rates(args.batch, args.repeats, args.contexts, args.goals, args.image_encoder)
     if args.pairs_only:
         print(f"\nload average after: {os.getloadavg()}")
         return

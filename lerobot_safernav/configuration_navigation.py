@@ -16,6 +16,7 @@ from lerobot.optim.schedulers import CosineAnnealingWithWarmupSchedulerConfig
 
 from lerobot_safernav import schema
 from lerobot_safernav.goal_sampling import action_offsets
+from lerobot_safernav.image_encoders import IMAGE_ENCODERS
 from lerobot_safernav.processor_navigation import NavigationObservationProcessorStep
 
 
@@ -36,6 +37,10 @@ class ViNTArchitectureMixin:
     len_traj_pred: int = schema.HORIZON
     """H: waypoints predicted, each (dx, dy, cos theta, sin theta) (§3, eq. 2). The heading is stored
     cos-first as in ViNT's code so the released action head applies unchanged."""
+    image_encoder: str = "efficientnet-b0"
+    """The CNN of every image encoder (psi, phi; SAFER-Nav's segmentation encoder): EfficientNet-B0, ViNT's
+    and the paper's (§4.2), or ``mobilenet-v3-small`` (torchvision's, random init), a lighter option for
+    training from scratch on a CPU; the released ViNT and NoMaD weights are EfficientNet-B0 only."""
     obs_encoding_size: int = 512
     """Token size of the observation and goal-fusion encoders, psi(o_i), phi(o_t, o_s) in R^512 (§4.2)."""
     mha_num_attention_heads: int = 4
@@ -148,7 +153,10 @@ class ViNTArchitectureMixin:
         and those 5, 10, ... later when ``len_traj_pred`` > 5 (chained: ``policy_common.context_labels``)."""
         return action_offsets(self.len_traj_pred, self.contexts_per_window, self.context_stride)
 
-    def validate_pair_layout(self) -> None:
+    def validate_settings(self) -> None:
+        """Refuse an unknown image encoder or a pair layout below one."""
+        if self.image_encoder not in IMAGE_ENCODERS:
+            raise ValueError(f"image_encoder must be one of {IMAGE_ENCODERS}, got {self.image_encoder!r}")
         for name in ("contexts_per_window", "goals_per_context", "context_stride"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")

@@ -238,6 +238,8 @@ class EfficientNetB0(nn.Module):
         dropout_rate: dropout on the pooled feature (0.2 in B0, applied by ViNT).
     """
 
+    num_features = NUM_FEATURES
+
     def __init__(
         self,
         in_channels: int = 3,

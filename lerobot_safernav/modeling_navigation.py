@@ -110,7 +110,7 @@ class NavigationPolicy(ModelCardMixin, PreTrainedPolicy):
     def __init__(self, config, dataset_stats=None, dataset_meta=None, **kwargs):
         super().__init__(config)
         config.validate_features()
-        config.validate_pair_layout()
+        config.validate_settings()
         apply_cpu_threads(config)
         if dataset_meta is not None:
             check_dataset_matches_config(dataset_meta, config)

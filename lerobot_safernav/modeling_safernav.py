@@ -10,13 +10,14 @@ from __future__ import annotations
 
 import torch
 from torch import Tensor, nn
+from torch.nn import functional as F
 
 from lerobot_safernav import schema
 from lerobot_safernav.blending import hysteresis_blend_weight, instantaneous_blend_weight
 from lerobot_safernav.configuration_safernav import SaferNavConfig
-from lerobot_safernav.efficientnet import EfficientNetB0
 from lerobot_safernav.frozen_tokens import DatasetFrameTokens, window_frame_indices
 from lerobot_safernav.goal_sampling import GoalSample
+from lerobot_safernav.image_encoders import make_image_encoder
 from lerobot_safernav.modeling_navigation import NavigationOutput, NavigationPolicy, ViNTBackboneParts
 from lerobot_safernav.policy_common import TrainingInputs, masked_mean, vint_masked_mean
 from lerobot_safernav.safe_target import (
@@ -29,7 +30,6 @@ from lerobot_safernav.safe_target import (
     safe_target_actions,
 )
 from lerobot_safernav.vint_backbone import (
-    EFFICIENTNET_FEATURES,
     ViNTBackbone,
     pre_norm_encoder,
     sinusoidal_encoding,
@@ -64,17 +64,19 @@ class SegmentationBranch(nn.Module):
         super().__init__()
         dim = config.obs_encoding_size
         self.num_frames = config.context_size + 1
+        self.grid_size = config.seg_grid_size
         self.grid_tokens = config.seg_grid_size**2
+        self.pool_to_grid = config.image_encoder != "efficientnet-b0"
         self.adapter = nn.Conv2d(config.seg_mask_channels, config.seg_adapter_channels, kernel_size=1)
         nn.init.kaiming_uniform_(self.adapter.weight, nonlinearity="relu")
         nn.init.zeros_(self.adapter.bias)
-        self.encoder = EfficientNetB0(
-            in_channels=config.seg_adapter_channels, dropout_rate=config.encoder_dropout
+        self.encoder = make_image_encoder(
+            config.image_encoder, config.seg_adapter_channels, config.encoder_dropout
         )
         self.encoder.set_batch_norm_momentum(config.batch_norm_momentum).use_channels_last(
             config.channels_last
         )
-        self.projection = nn.Linear(EFFICIENTNET_FEATURES, dim)
+        self.projection = nn.Linear(self.encoder.num_features, dim)
         self.register_buffer("temporal_encoding", sinusoidal_encoding(self.num_frames, dim), persistent=False)
         self.spatial_embedding = nn.Parameter(torch.randn(self.grid_tokens, dim) * 0.02)
         self.transformer = pre_norm_encoder(
@@ -89,6 +91,10 @@ class SegmentationBranch(nn.Module):
     def encode_frames(self, traversable: Tensor) -> Tensor:
         """(N, 1, H, W) masks -> (N, 4, 512) grid tokens, row-major over the 2x2 grid."""
         features = self.encoder.extract_features(self.adapter(one_hot_masks(traversable)))
+        grid = self.grid_size
+        if self.pool_to_grid and features.shape[-2] >= grid and features.shape[-1] >= grid:
+            # encoders other than ViNT's padding-for-224 EfficientNet keep a wider map at 64x85 (2x3)
+            features = F.adaptive_avg_pool2d(features, grid)
         if features.shape[-2] * features.shape[-1] != self.grid_tokens:
             raise ValueError(
                 f"segmentation encoder gives a {tuple(features.shape[-2:])} grid on input "

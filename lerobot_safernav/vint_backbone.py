@@ -19,9 +19,7 @@ import torch
 from torch import Tensor, nn
 from torch.nn import functional as F
 
-from lerobot_safernav.efficientnet import EfficientNetB0
-
-EFFICIENTNET_FEATURES = 1280
+from lerobot_safernav.image_encoders import make_image_encoder
 
 
 def sinusoidal_encoding(length: int, dim: int) -> Tensor:
@@ -98,16 +96,16 @@ class FrameGoalEncoders(nn.Module):
     def __init__(self, config, dim: int, *, group_norm: bool = False):
         super().__init__()
         self.context_size = config.context_size
-        self.obs_encoder = EfficientNetB0(in_channels=3, dropout_rate=config.encoder_dropout)
-        self.goal_encoder = EfficientNetB0(in_channels=6, dropout_rate=config.encoder_dropout)
+        self.obs_encoder = make_image_encoder(config.image_encoder, 3, config.encoder_dropout)
+        self.goal_encoder = make_image_encoder(config.image_encoder, 6, config.encoder_dropout)
         for encoder in (self.obs_encoder, self.goal_encoder):
             if group_norm:
                 encoder.use_group_norm()
             else:
                 encoder.set_batch_norm_momentum(config.batch_norm_momentum)
             encoder.use_channels_last(config.channels_last)
-        self.compress_obs_enc = nn.Linear(EFFICIENTNET_FEATURES, dim)
-        self.compress_goal_enc = nn.Linear(EFFICIENTNET_FEATURES, dim)
+        self.compress_obs_enc = nn.Linear(self.obs_encoder.num_features, dim)
+        self.compress_goal_enc = nn.Linear(self.goal_encoder.num_features, dim)
 
     def encode_frames(self, frames: Tensor) -> Tensor:
         """psi: (N, 3, H, W) normalized frames -> (N, d) observation tokens."""

@@ -331,7 +331,7 @@ class Study:
                 self.benchmark_settings(localization=localization, **free),
                 self.out / "gates" / gate,
             )
-            results[gate] = _goal_rate(report)
+            results[gate] = goal_rate_summary(report)
         curve = []
         checkpoints = self.stage_dir("vint") / "run" / "checkpoints"
         for checkpoint in sorted(checkpoints.glob("[0-9]*")):
@@ -339,7 +339,7 @@ class Study:
             if checkpoint.resolve() == (checkpoints / "last").resolve():
                 rates = results["g1_privileged"]  # the same checkpoint and trials as G1
             else:
-                rates = _goal_rate(
+                rates = goal_rate_summary(
                     run_benchmark(
                         {"vint": str(checkpoint / "pretrained_model")},
                         ["vint"],
@@ -389,7 +389,7 @@ class Study:
         return write_report(self, [stage for stage in STAGES if stage != "report"])
 
 
-def _goal_rate(report) -> dict:
+def goal_rate_summary(report) -> dict:
     results = report.results
     return {
         "trials": len(results),

@@ -1,0 +1,182 @@
+"""Where a training run stands: held-out open-loop numbers at every checkpoint of a ``lerobot-train`` run,
+and optionally gate G1 (closed loop, privileged localization, obstacle-free TE + CY, RoboMaster).
+
+    .venv/bin/python scripts/learning_curve.py <run dir> --heldout <dataset root> [--windows 160]
+        [--g1-trials 5] --out results/sim_study/learning_curve
+
+For each ``<run>/checkpoints/NNNNNN/pretrained_model``, the same (context, goal) pairs of the held-out
+dataset (windows drawn with a fixed seed, goals by ViNT's rule through the policy's own pair layout,
+eval mode) give:
+
+* distance MSE beside a constant predictor's (the held-out labels' variance) and the correlation of
+  the prediction with the label, over every pair with a full context and horizon;
+* waypoint MSE (the 5 waypoints' x, y, cos, sin in network units, as ViNT's loss) beside the mean
+  predictor's, over the pairs the action loss applies to, and the lateral (y) MSE separately.
+
+A network at the mean predictor has MSEs equal to the baselines'. Writes ``curve.json`` and
+``curve.png`` under ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import torch
+
+import lerobot_safernav  # noqa: F401  (registers the policy types)
+from lerobot_safernav.check_checkpoint import load_policy
+from lerobot_safernav.policy_common import training_inputs
+
+
+def heldout_windows(policy, root: Path, windows: int, seed: int) -> list[dict[str, torch.Tensor]]:
+    """``windows`` LeRobot windows of the held-out dataset with the policy's delta indices, in
+    batches of 16, the rows drawn with ``seed`` (the same rows for every checkpoint of a run)."""
+    from lerobot.datasets.factory import resolve_delta_timestamps
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
+
+    meta = LeRobotDatasetMetadata(f"local/{root.name}", root=root)
+    dataset = LeRobotDataset(
+        f"local/{root.name}", root=root, delta_timestamps=resolve_delta_timestamps(policy.config, meta)
+    )
+    generator = torch.Generator().manual_seed(seed)
+    rows = torch.randperm(len(dataset), generator=generator)[:windows].tolist()
+    batches = []
+    for start in range(0, len(rows), 16):
+        items = [dataset[i] for i in rows[start : start + 16]]
+        batches.append(
+            {
+                k: torch.stack([item[k] for item in items])
+                for k, v in items[0].items()
+                if isinstance(v, torch.Tensor)
+            }
+        )
+    return batches
+
+
+@torch.no_grad()
+def open_loop(checkpoint: Path, root: Path, windows: int, seed: int) -> dict[str, float]:
+    policy, pre, _ = load_policy(str(checkpoint))
+    policy.eval()
+    distances, labels, actions, targets = [], [], [], []
+    for index, batch in enumerate(heldout_windows(policy, root, windows, seed)):
+        batch = pre(batch)
+        torch.manual_seed(seed + index)  # the same goal draws for every checkpoint
+        inputs = training_inputs(batch, policy.config)
+        out = policy.training_outputs(inputs, batch)
+        valid, acting = inputs.goals.valid, inputs.goals.action_mask
+        distances.append(out.distance[:, 0][valid])
+        labels.append(inputs.goals.distance[valid])
+        if out.action is not None and acting.any():
+            actions.append(out.action[acting])
+            targets.append(inputs.labels[acting])
+    predicted, label = torch.cat(distances), torch.cat(labels)
+    result = {
+        "pairs": int(label.numel()),
+        "distance_mse": ((predicted - label) ** 2).mean().item(),
+        "distance_mse_constant": label.var(unbiased=False).item(),
+        "distance_correlation": torch.corrcoef(torch.stack([predicted, label]))[0, 1].item(),
+    }
+    if actions:
+        action, target = torch.cat(actions), torch.cat(targets)
+        mean = target.mean(dim=0, keepdim=True)
+        result.update(
+            action_pairs=int(target.shape[0]),
+            waypoint_mse=((action - target) ** 2).mean().item(),
+            waypoint_mse_mean_predictor=((mean - target) ** 2).mean().item(),
+            lateral_mse=((action[..., 1] - target[..., 1]) ** 2).mean().item(),
+            lateral_mse_mean_predictor=((mean[..., 1] - target[..., 1]) ** 2).mean().item(),
+        )
+    return result
+
+
+def g1_goal_rate(checkpoint: Path, trials: int, out: Path) -> dict[str, float]:
+    """Gate G1 as the full-scale study runs it: ViNT with privileged localization in obstacle-free TE
+    and CY on the RoboMaster, ``trials`` per env."""
+    from lerobot_safernav.sim.benchmark import run_benchmark
+    from lerobot_safernav.sim.study import SCALES, Study, goal_rate_summary
+
+    study = Study(SCALES["full"], out=out, work=out)
+    settings = study.benchmark_settings(
+        robots=["robomaster"],
+        obstacles=False,
+        dynamic=[],
+        trials=trials,
+        localization="privileged",
+        plots=False,
+    )
+    summary = goal_rate_summary(run_benchmark({"vint": str(checkpoint)}, ["vint"], settings, out))
+    return {f"g1_{key}": value for key, value in summary.items()}
+
+
+def plot(points: list[dict], path: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    pairs = [p["pairs_seen"] / 1000 for p in points]
+    panels = [
+        ("distance MSE", "distance_mse", "distance_mse_constant", "constant"),
+        ("waypoint MSE", "waypoint_mse", "waypoint_mse_mean_predictor", "mean predictor"),
+        ("lateral MSE", "lateral_mse", "lateral_mse_mean_predictor", "mean predictor"),
+    ]
+    g1 = [p for p in points if "g1_goal_rate" in p]
+    figure, axes = plt.subplots(1, 4 if g1 else 3, figsize=(16 if g1 else 12, 3.4))
+    for axis, (name, key, baseline, label) in zip(axes, panels):
+        axis.plot(pairs, [p.get(key, float("nan")) for p in points], "o-", label="held-out")
+        axis.plot(pairs, [p.get(baseline, float("nan")) for p in points], "--", color="grey", label=label)
+        axis.set_xlabel("training pairs seen (thousands)")
+        axis.set_title(name)
+        axis.legend()
+    if g1:
+        axes[3].plot([p["pairs_seen"] / 1000 for p in g1], [100 * p["g1_goal_rate"] for p in g1], "o-")
+        axes[3].axhline(90, color="grey", linestyle="--", label="G1 needs 90 %")
+        axes[3].set_ylim(-5, 105)
+        axes[3].set_title("G1 goal rate (%)")
+        axes[3].set_xlabel("training pairs seen (thousands)")
+        axes[3].legend()
+    figure.suptitle(title)
+    figure.tight_layout()
+    figure.savefig(path, dpi=110)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("run", type=Path, help="the lerobot-train --output_dir")
+    parser.add_argument("--heldout", type=Path, required=True, help="a held-out dataset root")
+    parser.add_argument("--windows", type=int, default=160)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--g1-trials", type=int, default=0, help="G1 trials per env at each checkpoint (0: none)"
+    )
+    parser.add_argument("--g1-last-only", action="store_true", help="G1 at the last checkpoint only")
+    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--title", default="")
+    args = parser.parse_args()
+
+    args.out.mkdir(parents=True, exist_ok=True)
+    checkpoints = sorted(p for p in (args.run / "checkpoints").glob("[0-9]*") if p.is_dir())
+    if not checkpoints:
+        parser.error(f"{args.run}/checkpoints holds no numbered checkpoint")
+    points = []
+    for position, folder in enumerate(checkpoints):
+        model = folder / "pretrained_model"
+        train = json.loads((model / "train_config.json").read_text())
+        policy = train["policy"]
+        pairs_per_window = policy.get("contexts_per_window", 1) * policy.get("goals_per_context", 1)
+        step = int(folder.name)
+        point = {"step": step, "pairs_seen": step * train["batch_size"] * pairs_per_window}
+        point.update(open_loop(model, args.heldout, args.windows, args.seed))
+        if args.g1_trials and (not args.g1_last_only or position == len(checkpoints) - 1):
+            point.update(g1_goal_rate(model, args.g1_trials, args.out / f"g1_{step:06d}"))
+        points.append(point)
+        print(json.dumps(point), flush=True)
+    (args.out / "curve.json").write_text(json.dumps(points, indent=1))
+    plot(points, args.out / "curve.png", args.title or str(args.run))
+    print(f"wrote {args.out / 'curve.json'} and {args.out / 'curve.png'}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,78 @@
+"""The lighter image encoder option (``image_encoder="mobilenet-v3-small"``) builds every policy type on
+torchvision's MobileNetV3-Small with the shapes the heads expect, saves and reloads, and refuses an
+unknown name."""
+
+import pytest
+import torch
+from lerobot.policies.factory import get_policy_class
+from torch import nn
+from torchvision.models import mobilenet_v3_small
+
+from lerobot_safernav import schema
+from lerobot_safernav.image_encoders import MobileNetV3SmallEncoder
+
+H, W = schema.DEFAULT_IMAGE_SIZE
+
+
+def make(kind: str, **overrides):
+    size = (96, 96) if kind == "nomad" else (H, W)
+    inputs, outputs = schema.policy_features(*size, with_mask=kind == "safernav")
+    policy_cls = get_policy_class(kind)
+    extra = {"allow_random_backbone": True} if kind == "safernav" else {}
+    torch.manual_seed(0)
+    return policy_cls(
+        policy_cls.config_class(
+            device="cpu", input_features=inputs, output_features=outputs, **extra, **overrides
+        )
+    )
+
+
+def count(module: nn.Module) -> int:
+    return sum(p.numel() for p in module.parameters())
+
+
+def test_mobilenet_encoders_are_torchvisions_with_a_six_channel_goal_stem():
+    policy = make("vint", image_encoder="mobilenet-v3-small")
+    backbone = policy.model.backbone
+    reference = count(mobilenet_v3_small(weights=None).features)
+    assert isinstance(backbone.obs_encoder, MobileNetV3SmallEncoder)
+    assert count(backbone.obs_encoder) == reference
+    assert count(backbone.goal_encoder) == reference + 16 * 3 * 3 * 3  # 3 more input channels
+    assert backbone.compress_obs_enc.in_features == 576
+    frames = torch.randn(4, 3, H, W)
+    assert backbone.encode_frames(frames).shape == (4, 512)
+    assert backbone.encode_goals(frames, frames).shape == (4, 512)
+
+
+def test_safernav_on_mobilenet_keeps_24_tokens_and_copies_the_observation_encoder():
+    policy = make("safernav", image_encoder="mobilenet-v3-small").eval()
+    model = policy.model
+    assert model.seg_branch.encoder.features[0][0].in_channels == 3  # the adapter's 3 channels
+    copied = model.seg_branch.encoder.state_dict()
+    assert all(torch.equal(v, model.backbone.obs_encoder.state_dict()[k]) for k, v in copied.items())
+    masks = (torch.rand(2, 6, 1, H, W) > 0.5).float()
+    assert model.seg_branch(masks).shape == (2, 24, 512)  # a 2x3 map pooled to the paper's 2x2 grid
+
+
+def test_nomad_on_mobilenet_has_group_norms_only():
+    policy = make("nomad", image_encoder="mobilenet-v3-small")
+    encoder = policy.model.vision_encoder.obs_encoder
+    norms = [m for m in encoder.modules() if isinstance(m, nn.GroupNorm)]
+    assert norms and not any(isinstance(m, nn.BatchNorm2d) for m in encoder.modules())
+    assert all(m.num_channels % m.num_groups == 0 for m in norms)
+    assert {m.num_channels // m.num_groups for m in norms if m.num_channels >= 16} <= set(range(16, 33))
+
+
+def test_a_mobilenet_policy_saves_and_reloads_to_the_same_outputs(tmp_path):
+    policy = make("vint", image_encoder="mobilenet-v3-small").eval()
+    policy.save_pretrained(tmp_path)
+    reloaded = get_policy_class("vint").from_pretrained(tmp_path).eval()
+    assert reloaded.config.image_encoder == "mobilenet-v3-small"
+    context, goal = torch.randn(2, 6, 3, H, W), torch.randn(2, 3, H, W)
+    with torch.no_grad():
+        assert torch.equal(policy.model(context, goal).action, reloaded.model(context, goal).action)
+
+
+def test_an_unknown_encoder_is_refused_by_name():
+    with pytest.raises(ValueError, match="image_encoder must be one of .*'resnet-18'"):
+        make("vint", image_encoder="resnet-18")
