@@ -126,7 +126,7 @@ def plot(points: list[dict], path: Path, title: str) -> None:
     figure, axes = plt.subplots(1, 4 if g1 else 3, figsize=(16 if g1 else 12, 3.4))
     for axis, (name, key, baseline, label) in zip(axes, panels):
         axis.plot(pairs, [p.get(key, float("nan")) for p in points], "o-", label="held-out")
-        axis.plot(pairs, [p.get(baseline, float("nan")) for p in points], "--", color="grey", label=label)
+        axis.plot(pairs, [p.get(baseline, float("nan")) for p in points], "x--", color="grey", label=label)
         axis.set_xlabel("training pairs seen (thousands)")
         axis.set_title(name)
         axis.legend()

@@ -68,18 +68,18 @@ class StudyScale:
     """Sizes of one study; ``full`` is the result, ``demo`` a pipeline check."""
 
     name: str
-    free_runs: int  # expert runs (each gives frame_stride episodes)
+    free_runs: int  # expert runs (each gives ``phases`` episodes)
     box_runs: int
     corridor_length: tuple[float, float]
     vint_steps: int
     safernav_steps: int
-    # Learning rates for runs of hundreds of steps, not the papers' tens of thousands: at ViNT's 5e-4
-    # a from-scratch ViNT still predicted its mean waypoints after 650 steps (10k samples) in a pilot,
-    # and did not fit a 160-frame subset in 200 steps, which 2e-3 did within 100 steps.
-    vint_lr: float = 2e-3
+    # ViNT's AdamW 5e-4 at its 256 pairs per step (16 windows x vint's 8 x 2 pairs); the first version's
+    # 2e-3 was for one pair per sample in batches of 16.
+    vint_lr: float = 5e-4
     safernav_lr: float = 1e-3
     batch_size: int = 16
     frame_stride: int = 4
+    phases: int | None = None  # phases of each expert run kept as episodes (None: all frame_stride)
     checkpoints: int = 4  # saved per training run (the learning curve's points)
     robots: tuple[str, ...] = ("robomaster", "turtlebot4", "locobot")
     envs: tuple[str, ...] = ("te", "cy")
@@ -123,7 +123,14 @@ SCALES = {
         goal_at_m=6.0,
     ),
     "full": StudyScale(
-        "full", free_runs=60, box_runs=60, corridor_length=(8.0, 25.0), vint_steps=1000, safernav_steps=300
+        "full",
+        # 240 distinct corridors x 1 phase rather than 60 x 4 phase-shifted copies (about the same frames)
+        free_runs=240,
+        box_runs=240,
+        phases=1,
+        corridor_length=(8.0, 25.0),
+        vint_steps=450,
+        safernav_steps=300,
     ),
 }
 
@@ -198,6 +205,7 @@ class Study:
             obstacles=obstacles,
             seed=seed,
             frame_stride=self.scale.frame_stride,
+            phases=self.scale.phases,
             layout_kwargs={"length_range": self.scale.corridor_length},
             # the study trains vint and safernav: their 85x64 input, as its committed results were made
             # (nomad needs 96x96 or more: safernav-sim generate's default 128x96)
