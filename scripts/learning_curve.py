@@ -161,7 +161,12 @@ def main() -> None:
     if not checkpoints:
         parser.error(f"{args.run}/checkpoints holds no numbered checkpoint")
     points = []
+    (args.out / "points").mkdir(exist_ok=True)
     for position, folder in enumerate(checkpoints):
+        done = args.out / "points" / f"{folder.name}.json"
+        if folder.name != "last" and done.is_file():  # resumable: a checkpoint evaluated before is kept
+            points.append(json.loads(done.read_text()))
+            continue
         model = folder / "pretrained_model"
         train = json.loads((model / "train_config.json").read_text())
         policy = train["policy"]
@@ -172,6 +177,7 @@ def main() -> None:
         if args.g1_trials and (not args.g1_last_only or position == len(checkpoints) - 1):
             point.update(g1_goal_rate(model, args.g1_trials, args.out / f"g1_{step:06d}"))
         points.append(point)
+        done.write_text(json.dumps(point))
         print(json.dumps(point), flush=True)
     (args.out / "curve.json").write_text(json.dumps(points, indent=1))
     plot(points, args.out / "curve.png", args.title or str(args.run))
