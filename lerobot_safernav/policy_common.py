@@ -66,19 +66,10 @@ class TrainingInputs:
         return self.window_masks[self.goals.window[:, None], self.context_slots()]
 
 
-def pair_layout(config) -> tuple[int, int, int]:
-    """(contexts per window, goals per context, context stride) of a config (1, 1, 1 if it has none)."""
-    return (
-        getattr(config, "contexts_per_window", 1),
-        getattr(config, "goals_per_context", 1),
-        getattr(config, "context_stride", 1),
-    )
-
-
 def training_inputs(batch: dict[str, Tensor], config) -> TrainingInputs:
     """Split LeRobot's frame windows into contexts and ViNT-sampled goals (see ``goal_sampling``)."""
     images = batch[schema.IMAGE_KEY]
-    contexts, goals_each, stride = pair_layout(config)
+    contexts, stride = config.contexts_per_window, config.context_stride
     goals = sample_goals(
         batch[f"{schema.IMAGE_KEY}_is_pad"],
         batch.get("episode_index"),
@@ -89,25 +80,24 @@ def training_inputs(batch: dict[str, Tensor], config) -> TrainingInputs:
         max_action_distance=config.max_action_distance,
         padded_context_is_valid=config.train_on_episode_starts,
         contexts_per_window=contexts,
-        goals_per_context=goals_each,
+        goals_per_context=config.goals_per_context,
         context_stride=stride,
     )
     frames = config.context_size + (contexts - 1) * stride + 1
     masks = batch.get(schema.MASK_KEY)
     labels = context_labels(batch, config.len_traj_pred, contexts, stride)  # (B*C, H, 4)
-    window_masks = None if masks is None else masks[:, :frames]
-    inputs = TrainingInputs(
+    return TrainingInputs(
         frames=images[:, :frames],
-        window_masks=window_masks,
+        window_masks=None if masks is None else masks[:, :frames],
         goal=gather_goal_frames(images, goals),
-        labels=labels,
+        labels=normalized_labels(
+            labels[goals.window * contexts + goals.context], config.metric_waypoint_spacing
+        ),
         goals=goals,
         context_size=config.context_size,
         context_stride=stride,
         contexts_per_window=contexts,
     )
-    inputs.labels = normalized_labels(labels[inputs.context_index()], config.metric_waypoint_spacing)
-    return inputs
 
 
 def context_labels(batch: dict[str, Tensor], horizon: int, contexts: int = 1, stride: int = 1) -> Tensor:
