@@ -137,7 +137,9 @@ def test_chained_labels_equal_the_longer_horizon_from_the_poses():
     chained = chained_waypoints(actions, 8)
     expected = torch.from_numpy(schema.future_waypoints(positions, yaws, horizon=8))[t]
     torch.testing.assert_close(chained, expected, atol=1e-5, rtol=0)
-    assert nomad_config().action_delta_indices == [0, 5]
+    assert nomad_config(contexts_per_window=1).action_delta_indices == [0, 5]
+    # the default 8 contexts: each one's frame and the one 5 later
+    assert nomad_config().action_delta_indices == list(range(0, 13))
 
 
 def test_waypoints_are_the_cumulative_steps_with_their_heading():
@@ -188,7 +190,10 @@ def training_batch(batch_size=4, frames=24, seed=0):  # context_size 3: deltas -
 
 
 def test_loss_is_nomads_and_trains_the_whole_network():
-    policy = NoMaDPolicy(nomad_config(metric_waypoint_spacing=0.05, context_size=3))
+    # one pair per window: the hand-built batch below holds one context's window and labels
+    policy = NoMaDPolicy(
+        nomad_config(metric_waypoint_spacing=0.05, context_size=3, contexts_per_window=1, goals_per_context=1)
+    )
     policy.train()
     loss, info = policy.forward(training_batch())
     assert set(info) >= {"loss_dist", "loss_diffusion", "goal_masked_fraction", "valid_fraction"}
