@@ -397,6 +397,9 @@ def _require(state_dict: Mapping[str, torch.Tensor], key: str) -> torch.Tensor:
     return state_dict[key]
 
 
+GOAL_STEM_KEYS = ("goal_encoder._conv_stem.weight", "goal_encoder.features.0.0.weight")
+
+
 def infer_vint_architecture(state_dict: Mapping[str, torch.Tensor]) -> dict[str, Any]:
     """ViNT hyper-parameters that can be read off tensor shapes.
 
@@ -408,7 +411,7 @@ def infer_vint_architecture(state_dict: Mapping[str, torch.Tensor]) -> dict[str,
     * ``mha_ff_dim_factor``: feed-forward width / embedding width of decoder layer 0;
     * ``len_traj_pred``: rows of ``action_predictor.0.weight`` / 4 (assumes
       ``learn_angle=True``, as in the released checkpoints);
-    * ``goal_encoder_in_channels``: ``goal_encoder._conv_stem.weight.shape[1]``;
+    * ``goal_encoder_in_channels``: input channels of the goal encoder's stem (``GOAL_STEM_KEYS``);
       6 means early fusion (current frame stacked with the goal), 3 late fusion;
     * ``late_fusion``: ``goal_encoder_in_channels == 3``.
 
@@ -439,7 +442,9 @@ def infer_vint_architecture(state_dict: Mapping[str, torch.Tensor]) -> dict[str,
             f"action_predictor.0.weight has {action_rows} rows, not a multiple of "
             f"{NUM_ACTION_PARAMS} (x, y, cos, sin): was the model trained with learn_angle=False?"
         )
-    goal_in_channels = _require(state_dict, "goal_encoder._conv_stem.weight").shape[1]
+    # EfficientNet-B0's stem (ViNT's) or torchvision MobileNetV3-Small's (the lighter option)
+    stem = next((k for k in GOAL_STEM_KEYS if k in state_dict), GOAL_STEM_KEYS[0])
+    goal_in_channels = _require(state_dict, stem).shape[1]
     return {
         "mha_num_attention_layers": len(layer_ids),
         "obs_encoding_size": obs_encoding_size,

@@ -87,6 +87,28 @@ def policy_folder_state(source: str, accepted: tuple[str, ...], refusal: str) ->
     return load_file(str(weights))
 
 
+def source_image_encoder(source: str) -> str:
+    """The image encoder ``source`` was built with: a policy folder's ``image_encoder`` (folders saved
+    before the option existed are EfficientNet-B0), and EfficientNet-B0 for ViNT's own files."""
+    if checkpoint_file(source, "ViNT") is not None:
+        return "efficientnet-b0"
+    config_file = policy_folder(source) / "config.json"
+    if not config_file.is_file():
+        return "efficientnet-b0"  # policy_folder_state names the missing file
+    return json.loads(config_file.read_text()).get("image_encoder", "efficientnet-b0")
+
+
+def check_image_encoder(source: str, config) -> None:
+    """Refuse, in one line that names the fix, a source whose image encoder is not ``config``'s: the
+    tensors of one encoder cannot fill the other, and their key lists would not say why."""
+    found = source_image_encoder(source)
+    if found != config.image_encoder:
+        raise ValueError(
+            f"ViNT checkpoint {source} was built with image_encoder '{found}' but this policy has "
+            f"'{config.image_encoder}'; pass --policy.image_encoder={found}"
+        )
+
+
 def vint_state_from_source(source: str) -> dict[str, torch.Tensor]:
     """ViNT-named tensors from a checkpoint file, a LeRobot policy folder or a Hub repo id."""
     path = checkpoint_file(source, "ViNT")
@@ -126,6 +148,7 @@ def load_vint_weights(
     module: torch.nn.Module, config, source: str, *, with_heads: bool, prefix: str = ""
 ) -> None:
     """Strictly load ViNT tensors from ``source`` into ``module`` (whose names are ViNT's after ``prefix``)."""
+    check_image_encoder(source, config)
     state = vint_state_from_source(source)
     differences = architecture_differences(state, config)
     module_key = {k.removeprefix(prefix): k for k in module.state_dict()}

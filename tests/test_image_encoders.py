@@ -76,3 +76,17 @@ def test_a_mobilenet_policy_saves_and_reloads_to_the_same_outputs(tmp_path):
 def test_an_unknown_encoder_is_refused_by_name():
     with pytest.raises(ValueError, match="image_encoder must be one of .*'resnet-18'"):
         make("vint", image_encoder="resnet-18")
+
+
+def test_safernav_starts_from_a_mobilenet_vint_and_refuses_one_built_on_another_encoder(tmp_path):
+    vint = make("vint", image_encoder="mobilenet-v3-small")
+    vint.save_pretrained(tmp_path)
+    safernav = make("safernav", image_encoder="mobilenet-v3-small", vint_checkpoint=str(tmp_path))
+    for name, tensor in vint.model.backbone.state_dict().items():
+        assert torch.equal(safernav.model.backbone.state_dict()[name], tensor), name
+    with pytest.raises(
+        ValueError,
+        match="built with image_encoder 'mobilenet-v3-small' but this policy has 'efficientnet-b0'; "
+        "pass --policy.image_encoder=mobilenet-v3-small",
+    ):
+        make("safernav", vint_checkpoint=str(tmp_path))

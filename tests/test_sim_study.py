@@ -157,3 +157,35 @@ def test_report_of_a_partial_study_names_the_stages_not_run(tmp_path):
     assert "Not run (no done-marker): gates, benchmark;" in tables
     assert info["minutes"] == 2.0
     assert json.loads((study.out / "results.json").read_text())["stages"]["gates"] is None
+
+
+def test_training_stages_count_pairs_per_window_from_the_policy_type_or_its_overrides():
+    from lerobot_safernav.sim.study import pairs_per_window
+
+    assert pairs_per_window({"type": "vint"}) == 16  # ViNT's 8 contexts x 2 goals
+    assert pairs_per_window({"type": "nomad"}) == 16
+    assert pairs_per_window({"type": "safernav"}) == 1
+    assert pairs_per_window({"type": "vint", "contexts_per_window": 4, "goals_per_context": 3}) == 12
+
+
+def test_every_table_heading_of_the_report_names_the_learned_methods_encoder(tmp_path):
+    from dataclasses import replace
+
+    from lerobot_safernav.sim.study_report import write_report
+
+    study = Study(
+        replace(SCALES["demo"], image_encoder="mobilenet-v3-small"), tmp_path / "out", tmp_path / "w"
+    )
+    for name in ("benchmark", "ablation", "random"):
+        (study.out / name).mkdir(parents=True)
+        (study.out / name / "tables.md").write_text(f"| {name} table |\n")
+    gates = {
+        key: {"goal_rate": 1.0, "successes": 5, "trials": 5, "end_reasons": {}}
+        for key in ("g1_privileged", "g2_topomap")
+    }
+    (study.out / "gates").mkdir()
+    (study.out / "gates" / "gates.json").write_text(json.dumps(gates))
+    write_report(study, ["gates", "benchmark"])
+    headings = [line for line in (study.out / "tables.md").read_text().splitlines() if line.startswith("## ")]
+    named = [h for h in headings if h != "## Where the time went"]
+    assert len(named) == 4 and all(h.endswith("encoders: mobilenet-v3-small)") for h in named), headings

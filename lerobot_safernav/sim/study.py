@@ -9,8 +9,8 @@ the first unfinished one; a training stage interrupted midway resumes from its l
    0.2 m (``frame_stride`` 4: 1 Hz at 0.2 m/s), close to HuRoN's 0.255 m per step.
 2. ``vint``: ``lerobot-train --policy.type=vint`` from scratch on ``data_free``.
 3. ``gates``: ViNT in the obstacle-free TE and CY, with privileged localization (gate G1) and with
-   its own topomap localization (G2), and G1 at the intermediate checkpoints (goal rate vs training
-   samples).
+   its own topomap localization (G2), and G1 at the intermediate checkpoints (goal rate vs the
+   training pairs seen).
 4. ``safernav``: ``lerobot-train --policy.type=safernav`` from the ViNT checkpoint with the backbone
    frozen (paper §4.5) on ``data_boxes``.
 5. ``benchmark``: ``safernav-sim benchmark`` of SAFER-Nav, ViNT and ViNT + CARE (on the same ViNT):
@@ -92,6 +92,9 @@ class StudyScale:
         "privileged"  # 100 corridors x 5 methods: 2 encoder passes per step instead of ~11
     )
     gate_trials: int = 5
+    # The CNN of every learned method's encoders alike (``image_encoder`` of every policy type): the
+    # paper's EfficientNet-B0, or the lighter MobileNetV3-Small for training from scratch on a CPU.
+    image_encoder: str = "efficientnet-b0"
     goal_at_m: float | None = None
     topomap_every: int = 20  # 4 Hz frames between topomap nodes: 1 m at 0.2 m/s, 5 steps of the data
 
@@ -245,6 +248,9 @@ class Study:
                 # context has for its first 5 s in closed loop (see the configs' docstrings)
                 "batch_norm_momentum": 0.1,
                 "train_on_episode_starts": True,
+                "image_encoder": self.scale.image_encoder,
+                # the study's threads, whatever else runs beside it (the default follows the load)
+                "cpu_threads": self.threads,
                 **policy,
             },
             # one loader process beside the training's threads: the data decoding overlaps the step
@@ -281,16 +287,19 @@ class Study:
             result = subprocess.run(command, stdout=handle, stderr=subprocess.STDOUT, env=self.environment())
         if result.returncode != 0:
             raise RuntimeError(f"{stage}: lerobot-train failed (exit {result.returncode}); see {log}")
+        windows = steps * self.scale.batch_size
         return {
             "checkpoint": str(self.checkpoint(stage)),
             "steps": steps,
-            "samples": steps * self.scale.batch_size,
+            "windows": windows,
+            "pairs": windows * pairs_per_window(config["policy"]),
         }
 
+    def vint_policy(self) -> dict:
+        return {"type": "vint", "optimizer_lr": self.scale.vint_lr}
+
     def stage_vint(self) -> dict:
-        return self._train(
-            "vint", {"type": "vint", "optimizer_lr": self.scale.vint_lr}, "data_free", self.scale.vint_steps
-        )
+        return self._train("vint", self.vint_policy(), "data_free", self.scale.vint_steps)
 
     def _safernav(self, stage: str) -> dict:
         policy = {
@@ -355,7 +364,8 @@ class Study:
                         self.stage_dir("gates") / f"curve_{step}",
                     )
                 )
-            curve.append({"step": step, "samples": step * self.scale.batch_size, **rates})
+            pairs = step * self.scale.batch_size * pairs_per_window(self.vint_policy())
+            curve.append({"step": step, "pairs": pairs, **rates})
         results["learning_curve"] = curve
         (self.out / "gates" / "gates.json").write_text(json.dumps(results, indent=1))
         return results
@@ -395,6 +405,19 @@ class Study:
 
     def stage_report(self) -> dict:
         return write_report(self, [stage for stage in STAGES if stage != "report"])
+
+
+def pairs_per_window(policy: dict) -> int:
+    """(context, goal) pairs per loaded window of a training config's ``policy`` section: its
+    ``contexts_per_window`` x ``goals_per_context``, or the policy type's defaults."""
+    from dataclasses import fields
+
+    from lerobot.configs.policies import PreTrainedConfig
+
+    defaults = {f.name: f.default for f in fields(PreTrainedConfig.get_choice_class(policy["type"]))}
+    return int(policy.get("contexts_per_window", defaults["contexts_per_window"])) * int(
+        policy.get("goals_per_context", defaults["goals_per_context"])
+    )
 
 
 def goal_rate_summary(report) -> dict:

@@ -134,14 +134,15 @@ def gate_lines(
     if gates and gates.get("learning_curve"):
         lines += [
             "",
-            "ViNT's goal rate in the obstacle-free TE/CY (privileged localization) against its training samples:",
+            "ViNT's goal rate in the obstacle-free TE/CY (privileged localization) against the (context, goal) "
+            "pairs it trained on:",
             "",
-            "| step | samples | goals | goal rate | collisions/run |",
+            "| step | pairs | goals | goal rate | collisions/run |",
             "|---|---|---|---|---|",
         ]
         for point in gates["learning_curve"]:
             lines.append(
-                f"| {point['step']} | {point['samples']} | {point['successes']}/{point['trials']} | "
+                f"| {point['step']} | {point.get('pairs', point.get('samples'))} | {point['successes']}/{point['trials']} | "
                 f"{100 * point['goal_rate']:.0f} % | {point['collisions_per_run']:.2f} |"
             )
     return lines, verdicts
@@ -225,15 +226,17 @@ def write_report(study, stages: list[str]) -> dict:
     if not_run:
         header += [f"Not run (no done-marker): {', '.join(not_run)}; their tables are absent below.", ""]
     lines, verdicts = gate_lines(gates, benchmark, ablation)
+    # every table says which CNN the learned methods' encoders are (all alike within one study)
+    encoders = f"encoders: {study.scale.image_encoder}"
+    lines[0] = f"## Gates ({encoders})"
     parts = ["\n".join(header), "\n".join(lines)]
-    if (out / "benchmark" / "tables.md").is_file():
-        parts.append("## Benchmark (TE, CY, dynamic)\n\n" + (out / "benchmark" / "tables.md").read_text())
-    if (out / "ablation" / "tables.md").is_file():
-        parts.append("## Ablation (RoboMaster, TE and CY)\n\n" + (out / "ablation" / "tables.md").read_text())
-    if (out / "random" / "tables.md").is_file():
-        parts.append(
-            "## Randomized held-out corridors with OOD boxes\n\n" + (out / "random" / "tables.md").read_text()
-        )
+    for name, title, where in (
+        ("benchmark", "Benchmark", "TE, CY, dynamic; "),
+        ("ablation", "Ablation", "RoboMaster, TE and CY; "),
+        ("random", "Randomized held-out corridors with OOD boxes", ""),
+    ):
+        if (out / name / "tables.md").is_file():
+            parts.append(f"## {title} ({where}{encoders})\n\n" + (out / name / "tables.md").read_text())
     parts.append(
         "Plots: `benchmark/scatter.png` (goal rate vs collisions per run), `benchmark/trajectories/` (per-trial paths), "
         "`training_curves.png` (loss terms vs step), `gates/` (the gates' tables)."
