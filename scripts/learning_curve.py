@@ -1,8 +1,8 @@
 """Where a training run stands: held-out open-loop numbers at every checkpoint of a ``lerobot-train`` run,
 and optionally gate G1 (closed loop, privileged localization, obstacle-free TE + CY, RoboMaster).
 
-    .venv/bin/python scripts/learning_curve.py <run dir> --heldout <dataset root> [--windows 160]
-        [--g1-trials 5] --out results/sim_study/learning_curve
+    .venv/bin/python scripts/learning_curve.py <run dir> --heldout <dataset root> [--tecy <dataset root>]
+        [--windows 160] [--g1-trials 5] --out results/sim_study/learning_curve
 
 For each ``<run>/checkpoints/NNNNNN/pretrained_model``, the same (context, goal) pairs of the held-out
 dataset (windows drawn with a fixed seed, goals by ViNT's rule through the policy's own pair layout,
@@ -13,8 +13,10 @@ eval mode) give:
 * waypoint MSE (the 5 waypoints' x, y, cos, sin in network units, as ViNT's loss) beside the mean
   predictor's, over the pairs the action loss applies to, and the lateral (y) MSE separately.
 
-A network at the mean predictor has MSEs equal to the baselines'. Writes ``curve.json`` and
-``curve.png`` under ``--out``.
+A network at the mean predictor has MSEs equal to the baselines'. ``--tecy`` adds the same numbers
+(keys prefixed ``tecy_``) on expert data in the obstacle-free TE and CY where G1 runs
+(``safernav-sim generate --layouts te,cy --no-obstacles``). Writes ``curve.json`` and ``curve.png``
+under ``--out``.
 """
 
 from __future__ import annotations
@@ -91,6 +93,11 @@ def open_loop(checkpoint: Path, root: Path, windows: int, seed: int) -> dict[str
     return result
 
 
+def tecy_numbers(checkpoint: Path, root: Path, windows: int, seed: int) -> dict[str, float]:
+    """``open_loop`` on the TE/CY expert data, its keys prefixed ``tecy_``."""
+    return {f"tecy_{key}": value for key, value in open_loop(checkpoint, root, windows, seed).items()}
+
+
 def g1_goal_rate(checkpoint: Path, trials: int, out: Path) -> dict[str, float]:
     """Gate G1 as the full-scale study runs it: ViNT with privileged localization in obstacle-free TE
     and CY on the RoboMaster, ``trials`` per env."""
@@ -124,9 +131,20 @@ def plot(points: list[dict], path: Path, title: str) -> None:
     ]
     g1 = [p for p in points if "g1_goal_rate" in p]
     figure, axes = plt.subplots(1, 4 if g1 else 3, figsize=(16 if g1 else 12, 3.4))
+    tecy = any("tecy_pairs" in p for p in points)
     for axis, (name, key, baseline, label) in zip(axes, panels):
-        axis.plot(pairs, [p.get(key, float("nan")) for p in points], "o-", label="held-out")
-        axis.plot(pairs, [p.get(baseline, float("nan")) for p in points], "x--", color="grey", label=label)
+        axis.plot(pairs, [p.get(key, float("nan")) for p in points], "o-", color="C0", label="unseen random")
+        axis.plot(
+            pairs, [p.get(baseline, float("nan")) for p in points], "x--", color="C0", alpha=0.5, label=label
+        )
+        if tecy:
+            axis.plot(
+                pairs, [p.get(f"tecy_{key}", float("nan")) for p in points], "s-", color="C1", label="TE/CY"
+            )
+            axis.plot(
+                pairs, [p.get(f"tecy_{baseline}", float("nan")) for p in points], "x--", color="C1", alpha=0.5,
+                label=f"TE/CY {label}",
+            )  # fmt: skip
         axis.set_xlabel("training pairs seen (thousands)")
         axis.set_title(name)
         axis.legend()
@@ -146,6 +164,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("run", type=Path, help="the lerobot-train --output_dir")
     parser.add_argument("--heldout", type=Path, required=True, help="a held-out dataset root")
+    parser.add_argument("--tecy", type=Path, default=None, help="expert data in the obstacle-free TE / CY")
     parser.add_argument("--windows", type=int, default=160)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument(
@@ -164,16 +183,22 @@ def main() -> None:
     (args.out / "points").mkdir(exist_ok=True)
     for position, folder in enumerate(checkpoints):
         done = args.out / "points" / f"{folder.name}.json"
-        if folder.name != "last" and done.is_file():  # resumable: a checkpoint evaluated before is kept
-            points.append(json.loads(done.read_text()))
-            continue
         model = folder / "pretrained_model"
+        if folder.name != "last" and done.is_file():  # resumable: a checkpoint evaluated before is kept
+            point = json.loads(done.read_text())
+            if args.tecy is not None and "tecy_pairs" not in point:
+                point.update(tecy_numbers(model, args.tecy, args.windows, args.seed))
+                done.write_text(json.dumps(point))
+            points.append(point)
+            continue
         train = json.loads((model / "train_config.json").read_text())
         policy = train["policy"]
         pairs_per_window = policy.get("contexts_per_window", 1) * policy.get("goals_per_context", 1)
         step = int(folder.name)
         point = {"step": step, "pairs_seen": step * train["batch_size"] * pairs_per_window}
         point.update(open_loop(model, args.heldout, args.windows, args.seed))
+        if args.tecy is not None:
+            point.update(tecy_numbers(model, args.tecy, args.windows, args.seed))
         if args.g1_trials and (not args.g1_last_only or position == len(checkpoints) - 1):
             point.update(g1_goal_rate(model, args.g1_trials, args.out / f"g1_{step:06d}"))
         points.append(point)

@@ -185,3 +185,33 @@ def test_obstacle_free_dataset_has_no_boxes(tmp_path):
         and entry["robot"] == "locobot"
         and dataset.num_frames == entry["num_frames"] >= 30
     )
+
+
+def test_te_cy_episodes_are_the_benchmarks_obstacle_free_envs_and_re_render(tmp_path):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from lerobot_safernav.sim.datagen import episode_layout, generate_dataset, load_sidecar
+    from lerobot_safernav.sim.layouts import make_layout
+
+    root = tmp_path / "tecy"
+    generate_dataset(
+        root, "local/tecy", num_episodes=2, obstacles=False, seed=3, height=24, width=32,
+        frame_stride=4, phases=1, layouts=("te", "cy"), progress=False,
+    )  # fmt: skip
+    entries = load_sidecar(root)["episodes"]
+    assert [e["layout"] for e in entries] == ["te", "cy"] and all(e["layout_kwargs"] == {} for e in entries)
+    dataset = LeRobotDataset("local/tecy", root=root)
+    start = 0
+    for entry in entries:
+        layout = episode_layout(entry)
+        reference = make_layout(entry["layout"], rng=entry["layout_seed"], obstacles=False)
+        assert layout.route_length == reference.route_length == entry["route_length"]
+        assert entry["num_boxes"] == 0
+        last = dataset[start + entry["num_frames"] - 1]
+        frame = Renderer(ROBOTS["robomaster"].camera, 24, 32).render(
+            layout.world, last[schema.POSE_KEY].numpy().astype(np.float64)
+        )
+        assert np.array_equal(schema.image_to_mask(last[schema.MASK_KEY].numpy()), frame.traversable)
+        start += entry["num_frames"]
+    with pytest.raises(ValueError, match=r"layouts must be some of \('random', 'te', 'cy'\), got \['maze'\]"):
+        generate_dataset(tmp_path / "bad", "local/bad", num_episodes=1, obstacles=False, layouts=("maze",))

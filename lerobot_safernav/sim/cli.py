@@ -56,6 +56,12 @@ def main(argv=None) -> None:
         default=None,
         help="phases of each run kept as episodes, 1..--frame-stride (default all: frame-stride episodes per run)",
     )
+    gen.add_argument(
+        "--layouts",
+        default="random",
+        help="comma-separated layouts the runs cycle through: random (default), te, cy "
+        "(the benchmark's envs, e.g. te,cy --no-obstacles for held-out data where the gates run)",
+    )
     gen.add_argument("--max-steps", type=int, default=None)
     gen.add_argument("--min-length", type=float, default=8.0, help="corridor length range [m]")
     gen.add_argument("--max-length", type=float, default=25.0)
@@ -132,6 +138,7 @@ def main(argv=None) -> None:
             frame_stride=args.frame_stride,
             phases=args.phases,
             storage=args.storage,
+            layouts=tuple(_names(args.layouts)),
         )
         print(f"wrote {dataset.num_episodes} episodes, {dataset.num_frames} frames to {args.root}")
     else:

@@ -25,7 +25,7 @@ import numpy as np
 from .. import schema
 from .camera import get_robot
 from .expert import run_expert
-from .layouts import Layout, random_layout
+from .layouts import Layout, make_layout, random_layout
 from .planning import NoPathError
 
 FPS = 4  # the expert's control rate
@@ -39,8 +39,14 @@ def layout_seed(seed: int, episode: int, attempt: int) -> int:
     return int(np.random.SeedSequence([seed, episode, attempt]).generate_state(1)[0])
 
 
+DATA_LAYOUTS = ("random", "te", "cy")  # obstacle-free TE / CY give held-out data in the gates' envs
+
+
 def episode_layout(entry: dict) -> Layout:
     """Rebuild an episode's layout from its ``sim_episodes.json`` entry."""
+    name = entry.get("layout", "random")
+    if name != "random":
+        return make_layout(name, rng=entry["layout_seed"], obstacles=entry["obstacles"])
     return random_layout(entry["layout_seed"], obstacles=entry["obstacles"], **entry.get("layout_kwargs", {}))
 
 
@@ -63,6 +69,7 @@ def generate_dataset(
     phases: int | None = None,
     progress: bool = True,
     storage: str = schema.DEFAULT_STORAGE,
+    layouts: tuple[str, ...] = ("random",),
 ):
     """Write ``num_episodes`` expert runs to a new LeRobotDataset at ``root`` (must not exist), each
     as ``frame_stride`` episodes (see the module docstring).
@@ -71,6 +78,8 @@ def generate_dataset(
     ``layout_kwargs`` go to :func:`random_layout` (e.g. ``length_range=(8, 10)`` for small tests).
     ``phases``: how many of a run's ``frame_stride`` phases become episodes (default all); fewer
     phases of more runs give more distinct corridors for the same number of frames.
+    ``layouts``: the layout of run i is ``layouts[i % len(layouts)]`` of :data:`DATA_LAYOUTS`
+    (``random``, or the benchmark's TE / CY with their own seeds, whose ``layout_kwargs`` do not apply).
     ``min_frames``: the fewest frames of one (strided) episode. ``storage``: ``image`` (PNG) or
     ``video`` (lossless H.264), :data:`lerobot_safernav.schema.STORAGE_FORMATS`. Returns the finalized dataset.
     """
@@ -84,6 +93,9 @@ def generate_dataset(
     if not 1 <= phases <= frame_stride:
         raise ValueError(f"phases must be 1..frame_stride ({frame_stride}), got {phases}")
 
+    unknown = [name for name in layouts if name not in DATA_LAYOUTS]
+    if unknown or not layouts:
+        raise ValueError(f"layouts must be some of {DATA_LAYOUTS}, got {list(layouts)}")
     spec = get_robot(robot)
     layout_kwargs = dict(layout_kwargs or {})
     dataset = schema.create_dataset(
@@ -108,8 +120,9 @@ def generate_dataset(
             entry = {
                 "episode_index": episode,
                 "layout_seed": layout_seed(seed, episode, attempt),
+                "layout": layouts[episode % len(layouts)],
                 "obstacles": bool(obstacles),
-                "layout_kwargs": layout_kwargs,
+                "layout_kwargs": layout_kwargs if layouts[episode % len(layouts)] == "random" else {},
                 "robot": spec.name,
                 "height": height,
                 "width": width,
