@@ -6,7 +6,9 @@ for the schema's storage formats, measured side by side on the same simulated ep
 * ``png``: RGB and masks as PNG images in parquet (``--storage image``);
 * ``video``: both keys as lossless H.264 (``--storage video``: yuv444p, CRF 0, GOP 2, x264 fastdecode);
   the masks come back bit-exact after the 0.5 threshold and RGB within 2/255, checked here;
-* ``video-slow``: the same without the fastdecode tuning, to show what it buys.
+* ``video-slow``: the same without the fastdecode tuning, to show what it buys. When the schema's video
+  settings were chosen (2026-12-15, on the 2-core development VM), fastdecode was recorded as
+  decoding 64x85 frames about 2.5x faster for a few percent more bytes.
 
 What a window costs: LeRobot gives every ``observation.*`` key the same delta indices and reads
 each key's 26 frames with one query; for image columns ``datasets`` decodes every image column of

@@ -10,6 +10,11 @@ front-approach robot and in CY with boxes. Gym env step: ``SaferNavCorridorEnv.s
 render of image + mask, goal image copy), straight-ahead actions in TE. Each figure is the best of
 ``--repeats`` runs, in wall time and in process CPU time: on a shared machine the CPU figure is the
 steadier one.
+
+What the renderer was sized against (this script when the renderer was written, 2026-12-14, on the
+2-core development VM): about 2-3 ms of CPU per 85x64 frame for the pinhole cameras and
+~5 ms for LoCoBot's 170 degree fisheye, while a ViNT forward pass on the same CPU takes tens of
+milliseconds, so rendering does not limit a closed-loop trial.
 """
 
 from __future__ import annotations

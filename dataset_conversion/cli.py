@@ -103,7 +103,8 @@ def _add_common(parser: argparse.ArgumentParser, default_spacing: str, output_re
         choices=schema.STORAGE_FORMATS,
         default=schema.DEFAULT_STORAGE,
         help="frames as PNG in parquet (image: exact) or lossless H.264 (video: masks exact, RGB within "
-        "2/255; loads 1.1-1.7x faster at 64x85, 2-3x at 120x160); default %(default)s",
+        "2/255; faster to load, the more so for larger frames: bench/bench_loader.py compares them); "
+        "default %(default)s",
     )
     out.add_argument("--license", default="mit", help="licence id for the dataset card (HuRoN/SACSoN: mit)")
     out.add_argument("--overwrite", action="store_true", help="replace an existing output folder")
@@ -148,7 +149,8 @@ def _add_common(parser: argparse.ArgumentParser, default_spacing: str, output_re
         "--torch-threads",
         type=int,
         default=None,
-        help="torch intra-op threads in this process (workers use 1 each); 1 is often fastest on a busy CPU",
+        help="torch intra-op threads in this process (workers use 1 each); on a busy CPU, 1 keeps the "
+        "process from waiting for threads on cores other processes hold",
     )
     run.add_argument(
         "--staging-dir",

@@ -1,8 +1,8 @@
 """Settings every navigation policy of the package shares: ViNT's RGB-goal branch, the data path
 (goal windows, spacing, rate), the inference context, and the optimizer/scheduler presets.
 
-``safernav`` and ``vint`` (and later ones) are ``ViNTArchitectureMixin`` + ``PreTrainedConfig`` +
-their own fields; nothing here is specific to one of them.
+Every policy's config (``safernav``, ``vint``, ``nomad``) is ``ViNTArchitectureMixin`` +
+``PreTrainedConfig`` + its own fields; nothing here is specific to one of them.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from lerobot_safernav.processor_navigation import NavigationObservationProcessor
 
 @dataclass
 class ViNTArchitectureMixin:
-    """Settings of the ViNT RGB-goal branch, shared by the ``safernav`` and ``vint`` policies.
+    """Settings of the ViNT RGB-goal branch, shared by every policy (``nomad`` reuses its encoders).
 
     They must equal the released checkpoint's (`train/config/vint.yaml`) for its weights to compute
     what they computed in ViNT; the importer checks those it can read from tensor shapes.
@@ -98,8 +98,8 @@ class ViNTArchitectureMixin:
 
     cpu_threads: int | None = None
     """Torch CPU threads when the policy runs on the CPU. None: the usable CPUs minus the 1-minute load
-    average (others' busy cores), unless OMP_NUM_THREADS is set; on 2 vCPUs two threads next to one
-    busy process measured 4x slower per step than one (``policy_common.cpu_threads_for``)."""
+    average (others' busy cores), unless OMP_NUM_THREADS is set (``policy_common.cpu_threads_for``):
+    torch's threads meet at every parallel op, so one on a core another process holds stalls the step."""
     channels_last: bool = True
     """Run the EfficientNet-B0 encoders channels-last (NHWC), which oneDNN (CPU) and cuDNN (GPU) run
     faster (``bench/bench_train.py``); outputs equal the NCHW ones to float rounding (~1e-6). Saved

@@ -1,8 +1,9 @@
 """Configuration of the SAFER-Nav policy.
 
-Every number of the paper (``../shared/paper/safer-nav.tex``) is a default here, under the name the
-paper gives it; the section of the paper is cited in each docstring. Values the paper does not give
-say "not given in the paper" and explain the choice.
+Every number of the paper (G. Ko, G. Lee, C. Nam, *SAFER-Nav: Enhancing Safety for Visual Robot
+Navigation via Segmentation-Aware Fine-Tuning*) is a default here, under the name the paper gives
+it; the section of the paper is cited in each docstring. Values the paper does not give say "not
+given in the paper" and explain the choice.
 """
 
 from __future__ import annotations

@@ -281,11 +281,11 @@ class EfficientNetB0(nn.Module):
         return self
 
     def use_channels_last(self, enabled: bool = True) -> EfficientNetB0:
-        """Feed the convolutions channels-last (NHWC) inputs, so every activation is NHWC: oneDNN (CPU)
-        and cuDNN (GPU) run them faster (``bench/bench_train.py``: forward+backward 1.5x here), and the
-        outputs equal the NCHW ones to float rounding. The weights keep their default layout: turning
-        them channels-last as well measured slower for training here, and LeRobot saves optimizer
-        states with safetensors, which refuses non-contiguous tensors."""
+        """Feed the convolutions channels-last (NHWC) inputs, so every activation is NHWC, which oneDNN
+        (CPU) and cuDNN (GPU) convolutions run faster than NCHW (``bench/bench_train.py`` compares the
+        two); the outputs equal the NCHW ones to float rounding. The weights keep their default layout:
+        checkpoints stay as they are, and LeRobot saves optimizer states with safetensors, which refuses
+        non-contiguous tensors."""
         self.channels_last = enabled
         return self
 

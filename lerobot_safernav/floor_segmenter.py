@@ -1,7 +1,8 @@
-"""A small floor segmenter distilled from a dataset's own masks, fast enough for a CPU robot (issue 12).
+"""A small floor segmenter distilled from a dataset's own masks, fast enough for a CPU robot.
 
-The paper labels floor with OneFormer on a laptop GPU; on a 2-core CPU an architecture-sized OneFormer
-takes seconds per frame and SegFormer-B0 about half a second. SAFER-Nav needs only the binary
+The paper labels floor with OneFormer on a laptop GPU; on a small CPU an architecture-sized OneFormer,
+and even SegFormer-B0, is too slow for the 4 Hz control loop (``bench/bench_deploy.py
+--full-size-segmenters`` times them; ``results/deploy/``). SAFER-Nav needs only the binary
 traversability mask at the policy's 64x85 input, so a small network trained on the (RGB, teacher mask)
 pairs a converted dataset already holds (``safernav-distill-segmenter``, :mod:`distillation`) can
 stand in for the teacher.

@@ -154,7 +154,7 @@ class SegOnlyActionBranch(nn.Module):
         return waypoints_from_head(self.head(pooled[:, 0]), self.horizon)
 
 
-SaferNavOutput = NavigationOutput  # (the name of the first version)
+SaferNavOutput = NavigationOutput  # SAFER-Nav's outputs are the shared type, under the policy's name
 
 
 class SaferNavModel(ViNTBackboneParts, nn.Module):

@@ -228,9 +228,9 @@ def safe_target_actions(
 
     Why per step: the paper's waypoints are (dx, dy, sin, cos) per step with positions recovered by
     cumulative summation (§3, eq. 2), so "a_GT,y + dy_avoid, clamped to [-0.8, 0.8]" bounds the
-    lateral step, in units of the data's step length. Clamping cumulative positions instead (as a
-    first version did) flattens a turn: on a left turn (y = 0.3, 0.8, 1.5, 2.3, 3.2) with a
-    leftward offset it put waypoints 3-5 up to 2.4 units to the *right* of the ground truth. Here
+    lateral step, in units of the data's step length. Clamping cumulative positions instead would
+    flatten a turn: on a left turn (y = 0.3, 0.8, 1.5, 2.3, 3.2) with a leftward offset it puts
+    waypoints 3-5 up to 2.4 units to the *right* of the ground truth. Here
     the clamp only limits how much of the offset a step receives: a step already beyond the bound
     in the avoidance direction keeps its ground-truth value, so no waypoint ever moves against the
     avoidance direction, and each waypoint moves by between 0 and h * |dy_avoid| towards it.

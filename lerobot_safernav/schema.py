@@ -33,9 +33,9 @@ as images they are compact and visible in ``lerobot-dataset-viz``.
 Storage (:data:`STORAGE_FORMATS`, chosen when a dataset is created): ``image`` stores PNG in the
 parquet files (exact, the default); ``video`` stores both keys as lossless H.264 (:func:`video_encoder`):
 masks come back bit-exact, RGB within 2/255 (the RGB -> YUV 4:4:4 rounding). Video loads the policies'
-26-frame windows faster (``bench/bench_loader.py``: 1.1-1.7x per worker at 64x85, 1.9-2.9x at 120x160)
-because ``datasets`` decodes every image column of every queried row for each ``observation.*`` key
-(106 PNG decodes per window) while video keys are decoded by timestamp (52 frames).
+26-frame windows faster, the more so for larger frames (``bench/bench_loader.py`` compares the formats
+per worker), because ``datasets`` decodes every image column of every queried row for each
+``observation.*`` key (106 PNG decodes per window) while video keys are decoded by timestamp (52 frames).
 
 Stored size: one dataset serves every policy, so writers store 4:3 frames of
 :data:`DEFAULT_STORED_SIZE` = 128x96 (W x H; the 4:3 crop of the source, as ViNT's loader crops),
@@ -63,7 +63,7 @@ DEFAULT_TASK = "Navigate to the goal."
 IMAGE_KEY = "observation.image"
 MASK_KEY = "observation.mask"
 # Not an `observation.*` key on purpose: LeRobot gives every `observation.*` key the policy's
-# 26-frame window, and each (key, frame) query costs a full row decode (~3 ms here); the policies
+# 26-frame window, and each (key, frame) query decodes every image of that row; the policies
 # do not need poses, which serve the labels (`action`) and provenance.
 POSE_KEY = "pose"
 ACTION_KEY = "action"
@@ -138,7 +138,8 @@ def video_encoder():
     Not LeRobot's default (AV1, 4:2:0, CRF 30): chroma subsampling and lossy coding smear the masks'
     floor/obstacle edges, which the obstacle analysis (safe target, rho, gamma) reads pixel by pixel.
     GOP 2 keeps a random 26-frame window cheap to seek; ``fast_decode`` (x264's fastdecode tuning:
-    no CABAC, no deblocking) decodes 2.5x faster at 64x85 for a few percent more bytes."""
+    no CABAC, no deblocking) trades a little size for cheaper decoding (``bench/bench_loader.py``'s
+    ``video-slow`` variant is the same storage without it)."""
     from lerobot.configs.video import RGBEncoderConfig
 
     return RGBEncoderConfig(vcodec="h264", pix_fmt="yuv444p", crf=0, g=2, fast_decode=1)

@@ -7,8 +7,9 @@
   class-info JSON either: inference needs nothing beyond the model folder. When the folder does hold a
   tokenizer, the ids are checked against it (:func:`check_task_token_ids`), since a checkpoint trained
   with another vocabulary would silently get a wrong task prompt.
-* :class:`SegFormerSegmenter` - ``SegformerForSemanticSegmentation``: the same id space, roughly 10x
-  faster on a CPU (SegFormer weights are under NVIDIA's non-commercial licence).
+* :class:`SegFormerSegmenter` - ``SegformerForSemanticSegmentation``: the same id space from a much
+  smaller network, so far cheaper on a CPU (``bench/bench_deploy.py`` times both; SegFormer weights
+  are under NVIDIA's non-commercial licence).
 
 Both implement :class:`~lerobot_safernav.segmentation.Segmenter`; ``make_segmenter`` builds them.
 """
@@ -240,7 +241,7 @@ class OneFormerSegmenter(_HFSemanticSegmenter):
 
 
 class SegFormerSegmenter(_HFSemanticSegmenter):
-    """SegFormer (ADE20K) semantic segmentation through ``transformers``: same ids, much faster."""
+    """SegFormer (ADE20K) semantic segmentation through ``transformers``: same ids, a smaller network."""
 
     backend = "segformer"
 

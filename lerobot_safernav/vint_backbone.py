@@ -1,4 +1,5 @@
-"""ViNT's RGB-goal branch, shared by the ``vint`` and ``safernav`` policies.
+"""ViNT's RGB-goal branch, shared by the ``vint`` and ``safernav`` policies; its frame and goal
+encoders (:class:`FrameGoalEncoders`) are also the base of NoMaD's vision encoder.
 
 Module and parameter names follow ViNT's ``vint_train.models.vint.ViNT`` so the released
 checkpoint's tensors load 1:1 (``obs_encoder.*``, ``goal_encoder.*``, ``compress_obs_enc.*``,

@@ -3,7 +3,7 @@
 An adapter sees the robot's :class:`~.env.SimObservation` each 4 Hz step and returns a
 :class:`Decision` (velocity command, localization, whether it claims the goal node).
 
-* :class:`PolicyAdapter`: a ``vint`` or ``safernav`` checkpoint driven by the deployment runtime
+* :class:`PolicyAdapter`: a ``safernav``, ``vint`` or ``nomad`` checkpoint driven by the deployment runtime
   (``lerobot_safernav.deploy.Navigator``), so the simulator runs exactly what a robot runs: a
   decision every 4 Hz step on a context of frames 1/fps apart (the policy's training spacing),
   per-frame encoder caching and one batch over the candidate nodes (and over concurrent trials,
@@ -77,7 +77,7 @@ class LocalizationSettings:
 
 
 class PolicyAdapter(Adapter):
-    """A ``vint`` / ``safernav`` policy through ``deploy.Navigator`` over the trial's topomap.
+    """A ``safernav``, ``vint`` or ``nomad`` policy through ``deploy.Navigator`` over the trial's topomap.
 
     ``privileged``: the subgoal comes from the true route position (ViNT's rule on the true
     distances, :func:`~.env.privileged_subgoal`: the env's protocol under ``lerobot-eval``) and the
@@ -316,7 +316,7 @@ class OracleAdapter(_PrivilegedAdapter):
 
 
 def load_policy(path: str, device: str = "cpu"):
-    """A ``vint`` / ``safernav`` checkpoint (folder or Hub id) in eval mode on ``device``, and its
+    """A checkpoint of any of the package's policies (folder or Hub id) in eval mode on ``device``, and its
     preprocessor (on ``device`` too)."""
     from lerobot_safernav.check_checkpoint import load_policy as load_checkpoint
 

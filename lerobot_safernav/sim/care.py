@@ -1,5 +1,5 @@
 """CARE-style correction (Kim et al.: *collision avoidance via repulsive estimation*), re-implemented
-from the algorithm described in ``shared/reference/vint-vnt-care.md`` §3.
+from the algorithm as the CARE paper describes it (its §3).
 
 CARE puts an artificial potential field (APF) behind a navigation policy:
 

@@ -5,7 +5,8 @@
     safernav-sim preview --strip /tmp/sim_strip.png --maps /tmp/sim_maps.png
     safernav-sim benchmark --out outputs/bench --vint <vint ckpt> --safernav <safernav ckpt> --trials 10
 
-Small benchmark (a few minutes on 2 CPU cores):
+Small benchmark (one robot, TE and CY with the goal 8 m along the route, two trials each, no dynamic
+scenarios):
     safernav-sim benchmark --out outputs/bench --vint V --safernav S --robots robomaster --envs te,cy \
         --trials 2 --goal-at-m 8 --dynamic none --stuck-seconds 10 --timeout-factor 2
 """
@@ -48,7 +49,7 @@ def main(argv=None) -> None:
         choices=schema.STORAGE_FORMATS,
         default=schema.DEFAULT_STORAGE,
         help="frames as PNG (image: exact) or lossless H.264 (video: masks exact, RGB within 2/255, "
-        "loads 1.1-1.7x faster at 64x85); default %(default)s",
+        "faster to load: bench/bench_loader.py compares them); default %(default)s",
     )
     gen.add_argument(
         "--phases",
@@ -231,8 +232,8 @@ def add_benchmark_parser(commands) -> None:
         "--threads",
         type=int,
         default=1,
-        help="torch CPU threads; the per-step batches are small, and "
-        "with 2 threads on a busy 2-core machine a step measured 10x slower than with 1 (0: torch's default)",
+        help="torch CPU threads (0: torch's default); the per-step batches are small, so extra threads "
+        "gain little, and on a loaded machine each step then waits for threads on busy cores",
     )
     bench.add_argument("--no-plots", action="store_true", help="tables and JSON only")
 

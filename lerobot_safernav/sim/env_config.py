@@ -1,6 +1,6 @@
 """``--env.type=safernav_corridor``: the corridor env as a LeRobot ``EnvConfig``.
 
-    lerobot-eval --policy.path=<safernav or vint checkpoint> --env.type=safernav_corridor \
+    lerobot-eval --policy.path=<policy checkpoint> --env.type=safernav_corridor \
         --env.layout=te --env.robot=robomaster --eval.n_episodes=10 --eval.batch_size=1 --policy.device=cpu
 
 Kept free of numpy-heavy imports (``lerobot_safernav/__init__.py`` imports it to register the
@@ -30,8 +30,8 @@ collisions and path length, which the env puts in every step's ``info``, are the
 LeRobot's ``preprocess_observation`` turns the env's ``pixels`` dict into
 ``observation.images.{image,mask,goal_image}`` and ``agent_pos`` into ``observation.state``;
 :meth:`SaferNavCorridorEnvConfig.get_env_processors` renames the three images to the keys the
-``safernav`` and ``vint`` policies read (``observation.image``, ``observation.mask``,
-``observation.goal_image``). The subgoal image comes from the env's privileged localization (see
+policies read (``observation.image``, ``observation.mask``, ``observation.goal_image``; ``nomad``
+reads no mask). The subgoal image comes from the env's privileged localization (see
 ``sim/env.py``); ``safernav-sim benchmark`` runs ViNT's full protocol instead.
 """
 

@@ -1,6 +1,6 @@
 """Headless numpy raycaster: RGB, traversability mask, depth and object ids from a :class:`World`.
 
-Why our own raycaster and not an OpenGL renderer (see ``shared/reference/simulator-options.md``):
+Why our own raycaster and not an OpenGL renderer:
 
 * **Exact masks by construction.** Each pixel's ray is intersected analytically with the floor
   plane and every box; the mask is True exactly where the floor is the first hit. Nothing is
@@ -9,11 +9,10 @@ Why our own raycaster and not an OpenGL renderer (see ``shared/reference/simulat
 * **Deterministic on any CPU, no GL/EGL/X.** Pure numpy: the same scene gives the same bytes on a
   laptop, in CI and on a cluster node, and there is no driver to install.
 * **Fast enough.** One ray per pixel; each box is slab-tested (vectorized) only against the image
-  rectangle that can see it (:func:`cast_boxes_windowed`, a z-buffer over boxes), about 2-3 ms of
-  CPU per 85 x 64 corridor frame for the pinhole cameras and ~5 ms for the 170 degree fisheye
-  (``bench/bench_sim.py`` measures it); a ViNT forward pass on a CPU costs tens of milliseconds,
-  so rendering is not the bottleneck. :func:`cast_boxes` is the brute-force (boxes x pixels)
-  reference the tests compare it with.
+  rectangle that can see it (:func:`cast_boxes_windowed`, a z-buffer over boxes), so a frame at the
+  policies' small input costs far less than the policy's forward pass on the same CPU and rendering
+  does not limit a closed-loop trial (``bench/bench_sim.py`` prints frames/s per camera).
+  :func:`cast_boxes` is the brute-force (boxes x pixels) reference the tests compare it with.
 
 Outputs, per frame (:class:`Frame`):
 

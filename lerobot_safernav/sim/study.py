@@ -73,8 +73,8 @@ class StudyScale:
     corridor_length: tuple[float, float]
     vint_steps: int
     safernav_steps: int
-    # ViNT's AdamW 5e-4 at its 256 pairs per step (16 windows x vint's 8 x 2 pairs); the first version's
-    # 2e-3 was for one pair per sample in batches of 16.
+    # ViNT's AdamW 5e-4 at its 256 pairs per step (16 windows x vint's 8 x 2 pairs); a study's
+    # results.json records the scale, rates included, that it ran with.
     vint_lr: float = 5e-4
     safernav_lr: float = 1e-3
     batch_size: int = 16
