@@ -3,7 +3,7 @@ PYTHON ?= $(shell command -v python3.12 || (command -v pyenv >/dev/null && PYENV
 VENV := .venv
 STAMP := $(VENV)/.installed
 
-.PHONY: venv demo study test bench clean
+.PHONY: venv demo study test test-quick bench clean
 
 venv: $(STAMP)
 
@@ -27,6 +27,13 @@ test: venv
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
 	HF_HUB_OFFLINE=1 $(VENV)/bin/python -m pytest -q
+
+# The development loop: ruff and every test not marked slow (no lerobot-train / lerobot-eval launches,
+# no long training or export); `make test` (CI) runs all of them.
+test-quick: venv
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
+	HF_HUB_OFFLINE=1 $(VENV)/bin/python -m pytest -q -m "not slow"
 
 bench: venv
 	$(VENV)/bin/python bench/bench_policy.py

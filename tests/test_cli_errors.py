@@ -153,6 +153,7 @@ def test_sim_and_replay_errors_are_one_line(tmp_path, capsys):
     assert str(missing) in line and "check the path" in line
 
 
+@pytest.mark.slow  # two fresh safernav-convert processes
 def test_console_script_exit_status_and_debug_traceback(tmp_path):
     """The installed script, as a user runs it: one line and status 2; --debug: the traceback."""
     missing = tmp_path / "no_such_root"

@@ -19,6 +19,7 @@ from dataset_conversion.tiny_models import corridor_frames
 POLICY_MISSING = importlib.util.find_spec("lerobot_safernav.modeling_safernav") is None
 
 
+@pytest.mark.slow  # launches lerobot-train
 @pytest.mark.skipif(
     POLICY_MISSING, reason="lerobot_safernav.modeling_safernav (the policy) does not exist yet"
 )

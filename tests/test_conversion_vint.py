@@ -314,6 +314,7 @@ def mask_folder(tree, tmp_path_factory):
     return folder
 
 
+@pytest.mark.slow  # four conversions, two of them with worker processes
 def test_parallel_workers_and_merged_shards_equal_a_single_run(tree, mask_folder, tmp_path):
     """Serial, 2 worker processes, and shards 0/2 + 1/2 merged with LeRobot's aggregation: one dataset."""
     root, _ = tree

@@ -30,6 +30,7 @@ def load_recording(path):
         return loader(str(path))
 
 
+@pytest.mark.slow  # launches lerobot-dataset-viz
 def test_lerobot_dataset_viz_records_rgb_and_mask(tmp_path):
     from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
 

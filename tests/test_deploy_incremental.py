@@ -100,6 +100,7 @@ def test_incremental_equals_full_recompute_in_float64(kind, safernav, vint):
     assert_outputs_equal(incremental, naive, EXACT)
 
 
+@pytest.mark.slow  # exports and runs every encoder backend, ONNX included
 def test_float32_outputs_equal_naive_to_1e5_for_every_encoder_backend(safernav, tmp_path, monkeypatch):
     monkeypatch.setenv("SAFERNAV_ONNX_CACHE", str(tmp_path / "onnx"))
     g = torch.Generator().manual_seed(5)
@@ -147,6 +148,7 @@ def test_float32_outputs_equal_naive_to_1e5_for_every_encoder_backend(safernav, 
     assert {p: p.stat().st_mtime_ns for p in folder.iterdir()} == stamps
 
 
+@pytest.mark.slow  # exports the encoders to ONNX twice
 def test_onnxruntime_navigator_follows_the_torch_one(vint, tmp_path, monkeypatch):
     """vint (no masks) through the Navigator: the same commands as torch's to 1e-5; a changed
     weight gets a new export, never the stale one."""

@@ -1,5 +1,6 @@
 """ViNT goal sampling from LeRobot windows."""
 
+import pytest
 import torch
 
 from lerobot_safernav.goal_sampling import gather_goal_frames, negative_partners, sample_goals
@@ -28,6 +29,7 @@ def draw(is_pad, episodes, seed=0):
     )
 
 
+@pytest.mark.slow  # 21,000 draws for the statistics
 def test_offsets_uniform_over_zero_to_twenty_with_negatives_about_one_in_21():
     batch = 21_000
     goals = draw(pads(batch), torch.arange(batch) % 7)

@@ -51,6 +51,7 @@ def test_unpickling_the_env_config_in_a_fresh_interpreter_registers_the_gym_id(t
     assert result.stdout.split()[-4:] == ["3", "(64,", "85,", "3)"]
 
 
+@pytest.mark.slow  # launches lerobot-eval
 def test_lerobot_eval_runs_two_async_envs(tmp_path):
     checkpoint = tmp_path / "policy"
     save_random_checkpoint(checkpoint)
@@ -168,6 +169,7 @@ def episode_alone(seed: int) -> dict:
     return {"sum_reward": float(np.sum(rewards)), "max_reward": max(rewards), "steps": len(rewards), **info}
 
 
+@pytest.mark.slow  # lerobot-eval's rollouts, sync and async, several batch sizes
 def test_lerobot_eval_per_episode_metrics_do_not_depend_on_the_batch_size():
     """Every per-episode field of eval_info.json is the same for batch sizes 1, 2 and 5, sync and async;
     a finished sub-env no longer adds the first reward of its auto-reset episode. The fields are the

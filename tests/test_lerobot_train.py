@@ -19,6 +19,8 @@ BIN = Path(sys.executable).parent
 ENV = {**os.environ, "HF_HUB_OFFLINE": "1", "PYTHONWARNINGS": "ignore"}
 SPACING = "--policy.metric_waypoint_spacing=0.05"
 
+pytestmark = pytest.mark.slow  # every test launches lerobot-train (or reuses a checkpoint it trained)
+
 
 def run(args, cwd, timeout=2400, env=None):
     result = subprocess.run(args, cwd=cwd, env=env or ENV, capture_output=True, text=True, timeout=timeout)

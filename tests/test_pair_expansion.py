@@ -85,6 +85,7 @@ def one_pair_at_a_time(policy, batch):
     return policy.loss_terms(out, inputs)["loss"], inputs
 
 
+@pytest.mark.slow  # float64 forward and backward of every pair, one at a time
 @pytest.mark.parametrize(
     ("kind", "extra"),
     [("vint", {}), ("safernav", {"freeze_backbone": False}), ("safernav", {}), ("nomad", {})],

@@ -230,6 +230,7 @@ def save_random_checkpoint(path: Path) -> None:
         saved.write_text(json.dumps(steps, indent=2))
 
 
+@pytest.mark.slow  # launches lerobot-eval
 def test_lerobot_eval_runs_an_episode_of_the_env(tmp_path):
     checkpoint = tmp_path / "policy"
     save_random_checkpoint(checkpoint)
