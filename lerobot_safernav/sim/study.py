@@ -127,13 +127,16 @@ SCALES = {
     ),
     "full": StudyScale(
         "full",
-        # 240 distinct corridors x 1 phase rather than 60 x 4 phase-shifted copies (about the same frames)
-        free_runs=240,
+        # distinct corridors x 1 phase rather than phase-shifted copies of fewer runs; rendering is cheap
+        free_runs=600,
         box_runs=240,
         phases=1,
         corridor_length=(8.0, 25.0),
-        vint_steps=450,
+        vint_steps=1000,
         safernav_steps=300,
+        # learns as fast per pair as EfficientNet-B0 from scratch and trains 3.6x more pairs per second
+        # here (results/training/README.md); the paper's B0 stays every policy's default
+        image_encoder="mobilenet-v3-small",
     ),
 }
 
