@@ -30,6 +30,7 @@ import torch
 import lerobot_safernav  # noqa: F401  (registers the policy types)
 from lerobot_safernav.check_checkpoint import load_policy
 from lerobot_safernav.policy_common import training_inputs
+from lerobot_safernav.sim.study import pairs_per_window
 
 
 def heldout_windows(policy, root: Path, windows: int, seed: int) -> list[dict[str, torch.Tensor]]:
@@ -192,10 +193,8 @@ def main() -> None:
             points.append(point)
             continue
         train = json.loads((model / "train_config.json").read_text())
-        policy = train["policy"]
-        pairs_per_window = policy.get("contexts_per_window", 1) * policy.get("goals_per_context", 1)
         step = int(folder.name)
-        point = {"step": step, "pairs_seen": step * train["batch_size"] * pairs_per_window}
+        point = {"step": step, "pairs_seen": step * train["batch_size"] * pairs_per_window(train["policy"])}
         point.update(open_loop(model, args.heldout, args.windows, args.seed))
         if args.tecy is not None:
             point.update(tecy_numbers(model, args.tecy, args.windows, args.seed))

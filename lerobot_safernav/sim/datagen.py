@@ -116,13 +116,14 @@ def generate_dataset(
         total=num_episodes, desc=f"sim episodes ({spec.name}, obstacles={obstacles})", disable=not progress
     )
     for episode in range(num_episodes):
+        name = layouts[episode % len(layouts)]
         for attempt in range(max_attempts):
             entry = {
                 "episode_index": episode,
                 "layout_seed": layout_seed(seed, episode, attempt),
-                "layout": layouts[episode % len(layouts)],
+                "layout": name,
                 "obstacles": bool(obstacles),
-                "layout_kwargs": layout_kwargs if layouts[episode % len(layouts)] == "random" else {},
+                "layout_kwargs": layout_kwargs if name == "random" else {},
                 "robot": spec.name,
                 "height": height,
                 "width": width,

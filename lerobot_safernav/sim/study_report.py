@@ -94,9 +94,10 @@ def g4_verdict(safer: dict, vint: dict) -> tuple[str, str]:
 
 
 def gate_lines(
-    gates: dict | None, benchmark: dict | None, ablation: dict | None = None
+    gates: dict | None, benchmark: dict | None, ablation: dict | None = None, encoders: str | None = None
 ) -> tuple[list[str], dict]:
-    lines, verdicts = ["## Gates", ""], {}
+    """The gates section; ``encoders`` (e.g. "encoders: efficientnet-b0") goes into its heading."""
+    lines, verdicts = [f"## Gates ({encoders})" if encoders else "## Gates", ""], {}
     if gates:
         for key, threshold, name in (
             ("g1_privileged", G1_MIN, "G1 (privileged localization, obstacle-free TE/CY)"),
@@ -225,10 +226,9 @@ def write_report(study, stages: list[str]) -> dict:
     not_run = [stage for stage, marker in markers.items() if not marker]
     if not_run:
         header += [f"Not run (no done-marker): {', '.join(not_run)}; their tables are absent below.", ""]
-    lines, verdicts = gate_lines(gates, benchmark, ablation)
     # every table says which CNN the learned methods' encoders are (all alike within one study)
     encoders = f"encoders: {study.scale.image_encoder}"
-    lines[0] = f"## Gates ({encoders})"
+    lines, verdicts = gate_lines(gates, benchmark, ablation, encoders)
     parts = ["\n".join(header), "\n".join(lines)]
     for name, title, where in (
         ("benchmark", "Benchmark", "TE, CY, dynamic; "),
