@@ -134,8 +134,8 @@ SCALES = {
         corridor_length=(8.0, 25.0),
         vint_steps=1000,
         safernav_steps=300,
-        # learns as fast per pair as EfficientNet-B0 from scratch and trains 3.6x more pairs per second
-        # here (results/training/README.md); the paper's B0 stays every policy's default
+        # the lighter encoder for training from scratch on a CPU (its comparison with B0:
+        # results/training/README.md); the paper's B0 stays every policy's default
         image_encoder="mobilenet-v3-small",
     ),
 }
