@@ -125,7 +125,7 @@ def time_calls(fn, repeats: int, warmup: int = 1) -> float:
 
 
 def output_difference(policy, navigator: Navigator) -> float:
-    window = list(navigator.window)
+    window = list(navigator.history)
     goals = navigator.goals.images[:10]
     context, masks = torch.stack([f.rgb for f in window]), torch.stack([f.mask for f in window])
     naive = full_recompute(policy.model, context, goals, masks)

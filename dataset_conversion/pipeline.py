@@ -38,7 +38,7 @@ from dataset_conversion.sources import (
     forward_segments,
 )
 from lerobot_safernav import schema
-from lerobot_safernav.image_ops import center_crop_to_aspect, resize_mask_nearest, resize_rgb
+from lerobot_safernav.image_ops import center_crop_to_aspect, stored_mask, stored_rgb
 from lerobot_safernav.segmentation import SegmentationError
 
 DEFAULT_CONTEXT_SIZE = 5  # ViNT's context_size: 5 past frames + the current one
@@ -254,8 +254,9 @@ def process_episode(raw: RawEpisode, segmenter, options: FrameOptions) -> Proces
                 raise SegmentationError(
                     f"{raw.frame_files[start + j]}: mask {mask.shape} does not match frame {frame.shape[:2]}"
                 )
-            rgb[start + j] = resize_rgb(frame, out_size)
-            traversable[start + j] = resize_mask_nearest(mask.astype(bool), out_size)
+            # the functions deployment makes camera frames into stored frames with
+            rgb[start + j] = stored_rgb(frame, out_size)
+            traversable[start + j] = stored_mask(mask, out_size)
     return ProcessedEpisode(
         name=raw.name,
         rgb=rgb,

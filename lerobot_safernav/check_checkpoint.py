@@ -85,7 +85,7 @@ def offline_waypoint_error(
                     streams = [batch[schema.IMAGE_KEY]] + (
                         [batch[schema.MASK_KEY]] if policy.config.uses_masks else []
                     )
-                    policy.history.push(*streams)
+                    policy.history.push(tuple(streams))
             chunk = policy.predict_action_chunk(batch)
             truth = dataset[t][schema.ACTION_KEY].reshape(schema.HORIZON, 4)
             errors.append((chunk[0, :, :2] - truth[:, :2]).norm(dim=-1).mean().item())

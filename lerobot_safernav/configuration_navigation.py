@@ -92,9 +92,13 @@ class ViNTArchitectureMixin:
     """Frame rate of the training data (4 Hz, ViNT's processing). At inference the context buffer keeps
     frames 1/fps apart."""
     inference_rate_hz: float | None = None
-    """Rate at which ``select_action`` is called. When higher than ``fps``, only every
-    round(inference_rate_hz / fps)-th call adds a frame to the context, so the history is spaced as in
-    training. None: same as ``fps``."""
+    """Rate at which ``select_action`` is called, a whole multiple r of ``fps``: the context takes every
+    r-th call's frame, so the history is spaced as in training. None: same as ``fps``."""
+    stored_image_size: list[int] | None = None
+    """(H, W) of the training dataset's stored frames, recorded when the policy is built on a dataset.
+    A camera frame at deployment is made into such a frame as dataset conversion makes them (4:3 crop,
+    PIL resize), then goes through the processor's resize to the input size, as training frames did.
+    None (a policy not built on a dataset): the writers' default, ``schema.DEFAULT_STORED_SIZE``."""
 
     cpu_threads: int | None = None
     """Torch CPU threads when the policy runs on the CPU. None: the usable CPUs minus the 1-minute load
@@ -125,6 +129,12 @@ class ViNTArchitectureMixin:
         branches on its image and state features), the one switch the runtime, the simulator and the
         tools ask."""
         return schema.MASK_KEY in self.input_features
+
+    @property
+    def stored_frame_size(self) -> tuple[int, int]:
+        """(H, W) that deployment makes camera frames into before the processor: ``stored_image_size``."""
+        size = self.stored_image_size or schema.DEFAULT_STORED_SIZE
+        return int(size[0]), int(size[1])
 
     @property
     def drop_n_last_frames(self) -> int:

@@ -2,8 +2,9 @@
 
 ViNT's training loader (``vint_train/data/data_utils.py::resize_and_aspect_crop``) centre-crops a
 frame that is wider than tall to a 4:3 aspect ratio, then resizes it with PIL's ``Image.resize`` at
-its default resampling filter. Conversion and the deployment runtime both go through these
-functions, so a policy sees the same pixels at training and at run time.
+its default resampling filter. Dataset conversion stores frames so (:func:`stored_rgb`,
+:func:`stored_mask`), and deployment makes each camera frame into a stored frame with the same
+functions before the policy processor's resize, so a policy sees the pixels it was trained on.
 
 Conventions: images are numpy arrays in HWC (RGB) or HW (masks) layout; sizes are given as
 ``(width, height)`` as PIL and ViNT's configs (``image_size: [85, 64]``) write them.
@@ -92,6 +93,18 @@ def resize_mask_nearest(mask: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     rows = nearest_indices(mask.shape[0], height)
     cols = nearest_indices(mask.shape[1], width)
     return mask[rows[:, None], cols[None, :]]
+
+
+def stored_rgb(frame: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """A camera frame as dataset conversion stores it: ViNT's 4:3 centre crop, then PIL's resize to
+    ``size`` = (width, height). An already cropped frame is left uncropped (the crop is idempotent)."""
+    return np.ascontiguousarray(resize_rgb(center_crop_to_aspect(frame), size))
+
+
+def stored_mask(mask: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """An (H, W) traversability mask (nonzero = traversable) of a camera frame or of its 4:3 crop, as
+    conversion stores it: cropped like the frame, then nearest-resized to ``size``; bool."""
+    return resize_mask_nearest(center_crop_to_aspect(np.asarray(mask)) != 0, size)
 
 
 # ROS image messages (duck-typed: the ROS 2 node's rclpy messages and rosbags' deserialized ones).

@@ -5,11 +5,13 @@ to the policy and to the deployment runtime's incremental encoder.
 A policy type adds its network (``make_model``), its loss (``loss_terms``) and, if it blends a
 second action path, its blend weight (``blend_weight``); the constructor, the LeRobot plumbing, the
 training step's data path (ViNT's goal sampling from LeRobot windows, batch-seeded randomness), the
-inference context history and ``select_action`` are written once here.
+inference state (context history, blending hysteresis) and ``select_action`` are written once here;
+the deployment ``Navigator`` runs the same state and blending over its incremental encoder.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
@@ -26,6 +28,7 @@ from lerobot_safernav.policy_common import (
     TrainingInputs,
     apply_cpu_threads,
     batch_seeded_randomness,
+    calls_per_context_frame,
     check_dataset_matches_config,
     training_inputs,
     update_training_metrics,
@@ -43,6 +46,36 @@ class NavigationOutput:
     z: Tensor | None = None  # (B, d_z) the latent the heads read
     seg_tokens: Tensor | None = None  # (B, T*G, d) refined segmentation tokens (SAFER-Nav)
     samples: Tensor | None = None  # (B, S, H, 4) sampled trajectories, ``action`` the first (NoMaD)
+
+    def rows(self, index: Tensor) -> NavigationOutput:
+        """The outputs of rows ``index``; ``seg_tokens``, which a context's rows may share, are left out."""
+        return NavigationOutput(
+            *(None if t is None else t[index] for t in (self.distance, self.action, self.seg_action, self.z)),
+            samples=None if self.samples is None else self.samples[index],
+        )
+
+    @staticmethod
+    def cat(parts: Sequence[NavigationOutput]) -> NavigationOutput:
+        """Row-wise concatenation of ``parts`` (``seg_tokens`` left out)."""
+
+        def joined(name):
+            tensors = [getattr(p, name) for p in parts]
+            return None if tensors[0] is None else torch.cat(tensors)
+
+        return NavigationOutput(
+            joined("distance"), joined("action"), joined("seg_action"), joined("z"), samples=joined("samples")
+        )
+
+
+@dataclass
+class InferenceState:
+    """What inference keeps between calls: the context history and the blending hysteresis.
+
+    A policy's ``select_action`` keeps one (``NavigationPolicy.inference``); each deployment
+    ``Navigator`` keeps its own, made by the same policy, so one policy can drive several robots."""
+
+    history: ContextHistory
+    gamma_prev: Tensor | None = None  # the last blend weight (None after a reset)
 
 
 @runtime_checkable
@@ -115,6 +148,8 @@ class NavigationPolicy(ModelCardMixin, PreTrainedPolicy):
         if dataset_meta is not None:
             check_dataset_matches_config(dataset_meta, config)
             self.check_dataset(dataset_meta)
+            # deployment makes camera frames into frames of this size before the processor's resize
+            config.stored_image_size = [int(n) for n in dataset_meta.features[schema.IMAGE_KEY]["shape"][:2]]
         self.check_config(config)
         self.config = config
         self.model = self.make_model(config)
@@ -183,6 +218,13 @@ class NavigationPolicy(ModelCardMixin, PreTrainedPolicy):
         (None after a reset); pure, the caller keeps the state. None: no blending."""
         return None
 
+    def new_inference_state(self, calls_per_frame: int | None = None) -> InferenceState:
+        """An empty :class:`InferenceState`; ``calls_per_frame`` inference calls per context frame (None:
+        from ``config.inference_rate_hz``)."""
+        if calls_per_frame is None:
+            calls_per_frame = calls_per_context_frame(self.config.inference_rate_hz, self.config.fps)
+        return InferenceState(ContextHistory(self.config.context_size, calls_per_frame))
+
     def inference_model(self) -> nn.Module:
         """The network deployment runs (``deploy.Navigator``): the trained one, unless a policy keeps
         another copy for inference (``nomad``: its EMA)."""
@@ -193,10 +235,19 @@ class NavigationPolicy(ModelCardMixin, PreTrainedPolicy):
         return [p for p in self.parameters() if p.requires_grad]
 
     def reset(self) -> None:
-        self.history = ContextHistory(self.config)
-        self._gamma_prev: Tensor | None = None
-        self.last_gamma: Tensor | None = None
+        self.inference = self.new_inference_state()
         self.last_distance: Tensor | None = None
+        self.last_samples: Tensor | None = None
+
+    @property
+    def history(self) -> ContextHistory:
+        """``select_action``'s context history."""
+        return self.inference.history
+
+    @property
+    def last_gamma(self) -> Tensor | None:
+        """``select_action``'s last blend weight."""
+        return self.inference.gamma_prev
 
     # ----- training -----
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
@@ -214,23 +265,28 @@ class NavigationPolicy(ModelCardMixin, PreTrainedPolicy):
     @torch.no_grad()
     def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
         """(B, H, 4) metric waypoints (blended, when the policy blends) for the current history and
-        ``observation.goal_image``."""
+        ``observation.goal_image``; sampled trajectories, for a policy that samples, in ``last_samples``."""
         uses_masks = self.config.uses_masks
-        self.history.push(batch[schema.IMAGE_KEY], *([batch[schema.MASK_KEY]] if uses_masks else []))
+        self.history.push((batch[schema.IMAGE_KEY], *([batch[schema.MASK_KEY]] if uses_masks else [])))
         stacked = self.history.stacked()
         masks = stacked[1] if uses_masks else None
-        out = self.model(stacked[0], batch[schema.GOAL_IMAGE_KEY], masks)
+        out = self.inference_model()(stacked[0], batch[schema.GOAL_IMAGE_KEY], masks)
         self.last_distance = out.distance[:, 0]
-        return metric_waypoints(self.blend(out, masks), self.config.metric_waypoint_spacing)
+        spacing = self.config.metric_waypoint_spacing
+        self.last_samples = None if out.samples is None else metric_waypoints(out.samples, spacing)
+        return metric_waypoints(self.blend(out, masks), spacing)
 
-    def blend(self, out: NavigationOutput, masks: Tensor | None) -> Tensor:
-        """The main action, blended with ``seg_action`` by ``blend_weight`` with this policy's
-        hysteresis state (§4.6); updates that state."""
+    def blend(
+        self, out: NavigationOutput, masks: Tensor | None, state: InferenceState | None = None
+    ) -> Tensor:
+        """The main action, blended with ``seg_action`` by ``blend_weight`` with the hysteresis of
+        ``state`` (default: ``select_action``'s) (§4.6); updates that state. (B, T, 1, H, W) ``masks``
+        with B = 1 give one weight for every row of ``out`` (a robot's candidate goals)."""
         if out.seg_action is None:
             return out.action
-        gamma = self.blend_weight(masks, self._gamma_prev)
-        self._gamma_prev = self.last_gamma = gamma
-        return blend_actions(out.action, out.seg_action, gamma)
+        state = self.inference if state is None else state
+        state.gamma_prev = self.blend_weight(masks, state.gamma_prev)
+        return blend_actions(out.action, out.seg_action, state.gamma_prev)
 
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:

@@ -31,7 +31,6 @@ from lerobot_safernav.policy_common import TrainingInputs, masked_mean, vint_mas
 from lerobot_safernav.vint_backbone import (
     FrameGoalEncoders,
     PositionalEncoding,
-    metric_waypoints,
     pre_norm_encoder,
 )
 
@@ -314,20 +313,9 @@ class NoMaDPolicy(NavigationPolicy):
         }
 
     @torch.no_grad()
-    def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
-        """(B, 8, 4) metric waypoints: ``num_samples`` trajectories sampled per decision, the first
-        followed (navigate.py); the rest are in ``last_samples`` (B, num_samples, 8, 4)."""
-        model = self.inference_model()
-        self.history.push(batch[schema.IMAGE_KEY])
-        context = self.history.stacked()[0]
-        out = model(context, batch[schema.GOAL_IMAGE_KEY])
-        self.last_distance = out.distance[:, 0]
-        self.last_samples = metric_waypoints(out.samples, self.config.metric_waypoint_spacing)
-        return self.last_samples[:, 0]
-
-    @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
         """(B, 20): the first 5 of the 8 waypoints in the dataset's ``action`` layout, which the output
         feature, the simulator env and ``lerobot-eval`` expect (the controller follows waypoint 2);
-        ``predict_action_chunk`` gives all 8."""
+        ``predict_action_chunk`` gives all 8, and ``last_samples`` the ``num_samples`` trajectories
+        (B, num_samples, 8, 4) it sampled, the first followed (navigate.py)."""
         return self.predict_action_chunk(batch)[:, : schema.HORIZON].flatten(1)

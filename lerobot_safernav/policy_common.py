@@ -1,5 +1,5 @@
-"""Pieces the ``safernav`` and ``vint`` policies share: training inputs from LeRobot windows, the
-inference context history, masked losses and the dataset check."""
+"""Pieces the navigation policies share: training inputs from LeRobot windows, the inference context
+history (which the deployment ``Navigator`` keeps too), masked losses and the dataset check."""
 
 from __future__ import annotations
 
@@ -222,38 +222,58 @@ def vint_masked_mean(values: Tensor, mask: Tensor) -> Tensor:
     return (values * mask).mean() / (mask.mean() + 1e-2)
 
 
-def calls_per_frame(config) -> int:
-    """How many ``select_action`` calls separate two context frames."""
-    if config.inference_rate_hz is None:
+def calls_per_context_frame(call_rate_hz: float | None, context_fps: float) -> int:
+    """r = call rate / context rate: how many inference calls separate two context frames. None: one
+    call per context frame. The rate must be a whole multiple (>= 1) of the context rate, or the
+    context frames could not be 1/fps apart."""
+    if call_rate_hz is None:
         return 1
-    return max(1, round(config.inference_rate_hz / config.fps))
+    ratio = float(call_rate_hz) / float(context_fps)
+    if ratio < 1 - 1e-6 or abs(ratio - round(ratio)) > 1e-6:
+        raise ValueError(
+            f"an inference rate of {call_rate_hz} Hz must be a whole multiple (>= 1) of the context rate "
+            f"{context_fps} Hz"
+        )
+    return int(round(ratio))
 
 
 class ContextHistory:
-    """The last P+1 frames, 1/fps apart and ending at the live one, whatever the call rate.
+    """The last P+1 context entries, 1/fps apart and ending at the live one, whatever the call rate.
 
-    Every call's frame is kept for P * calls_per_frame calls and the context picks every
-    calls_per_frame-th, so the spacing equals the training data's. The first frame fills the
-    history, as LeRobot's observation queues do.
+    Every call's entry is kept for P * ``every`` calls and the context picks every ``every``-th, so
+    the spacing equals the training data's. The first entry fills the history, as LeRobot's
+    observation queues do. An entry is whatever the caller keeps per frame: ``select_action`` a tuple
+    of preprocessed tensors, the deployment ``Navigator`` an encoded frame.
     """
 
-    def __init__(self, config):
-        self.every = calls_per_frame(config)
-        self.frames: deque[tuple[Tensor, ...]] = deque(maxlen=config.context_size * self.every + 1)
+    def __init__(self, context_size: int, every: int = 1):
+        self.every = int(every)
+        self.entries: deque = deque(maxlen=int(context_size) * self.every + 1)
 
-    def push(self, *tensors: Tensor) -> None:
-        if not self.frames:
-            self.frames.extend([tensors] * self.frames.maxlen)
+    def push(self, entry) -> None:
+        if not self.entries:
+            self.entries.extend([entry] * self.entries.maxlen)
         else:
-            self.frames.append(tensors)
+            self.entries.append(entry)
 
     def __len__(self) -> int:
-        return len(self.frames)
+        return len(self.entries)
+
+    def __iter__(self):
+        return iter(self.entries)
+
+    @property
+    def latest(self):
+        """The live entry (the last pushed)."""
+        return self.entries[-1]
+
+    def context(self) -> list:
+        """The P+1 context entries, oldest first: the live one and those every, 2 every, ... calls before it."""
+        return list(self.entries)[:: self.every]
 
     def stacked(self) -> tuple[Tensor, ...]:
-        """Each pushed stream as (B, P+1, ...), oldest first."""
-        picked = [self.frames[i] for i in range(0, len(self.frames), self.every)]
-        return tuple(torch.stack(stream, dim=1) for stream in zip(*picked))
+        """For tuple entries: each stream of the context as (B, P+1, ...), oldest first."""
+        return tuple(torch.stack(stream, dim=1) for stream in zip(*self.context()))
 
 
 def check_dataset_matches_config(dataset_meta, config) -> None:

@@ -6,7 +6,8 @@ from types import SimpleNamespace
 import torch
 from torch import nn
 
-from lerobot_safernav.modeling_navigation import NavigationOutput
+from lerobot_safernav import schema
+from lerobot_safernav.modeling_navigation import NavigationOutput, NavigationPolicy
 
 
 class ImageMatchModel(nn.Module):
@@ -58,7 +59,14 @@ class ImageMatchPolicy(nn.Module):
             image_width=85,
             device="cpu",
             uses_masks=False,
+            inference_rate_hz=None,
+            stored_frame_size=schema.DEFAULT_STORED_SIZE,
         )
+
+    # the Navigator drives a policy's inference state and blending: the base's, which need only the config
+    new_inference_state = NavigationPolicy.new_inference_state
+    blend = NavigationPolicy.blend
+    blend_weight = NavigationPolicy.blend_weight
 
     def reset(self):
         pass
@@ -68,6 +76,6 @@ def calibrated_scale(topomap, frames_between_nodes: float = 6.0) -> float:
     """Image difference -> frames: consecutive nodes count as ``frames_between_nodes``."""
     from lerobot_safernav.deploy.preprocess import FramePreprocessor
 
-    goals = FramePreprocessor().goal_tensors(topomap.images)
+    goals = FramePreprocessor(ImageMatchPolicy(1.0).config).goal_tensors(topomap.images)
     steps = ((goals[1:] - goals[:-1]) ** 2).mean(dim=(1, 2, 3))
     return float(frames_between_nodes / steps.median())

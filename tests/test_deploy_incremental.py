@@ -72,7 +72,7 @@ def assert_outputs_equal(a, b, atol):
 
 
 def window_inputs(navigator):
-    window = list(navigator.window)
+    window = list(navigator.history)
     context = torch.stack([f.rgb for f in window])
     masks = torch.stack([f.mask for f in window]) if navigator.with_masks else None
     return window, context, masks
@@ -181,10 +181,10 @@ def test_navigator_decision_equals_naive_step(safernav):
     assert cmd.stepped and cmd.candidate_start == max(start_node - 1, 0)
     nodes = range(cmd.candidate_start, cmd.candidate_start + len(cmd.distances))
     naive = full_recompute(safernav.model, context, navigator.goals.images[nodes.start : nodes.stop], masks)
-    np.testing.assert_allclose(cmd.distances, naive.distance.numpy(), atol=TOL)
+    np.testing.assert_allclose(cmd.distances, naive.distance[:, 0].numpy(), atol=TOL)
     blended = blend_actions(naive.action, naive.seg_action, torch.tensor([cmd.gamma]))
     expected = metric_waypoints(blended, safernav.config.metric_waypoint_spacing).numpy()
-    followed, _ = chosen_candidate(naive.distance.numpy(), navigator.config.close_threshold)
+    followed, _ = chosen_candidate(naive.distance[:, 0].numpy(), navigator.config.close_threshold)
     # positions in metres to 1e-5; the unit headings (renormalized after blending) to 1e-4
     np.testing.assert_allclose(cmd.chunk[:, :2], expected[followed, :, :2], atol=TOL)
     np.testing.assert_allclose(cmd.chunk[:, 2:], expected[followed, :, 2:], atol=10 * TOL)
@@ -221,7 +221,7 @@ def test_each_context_frame_is_encoded_once(safernav, monkeypatch):
     assert calls["obs"] == [1] * 8  # one new frame per step, never the 6-frame window
     assert calls["seg"] == [1] * 4  # only new masks; held masks reuse their tokens
     assert calls["goal"] == expected_candidates  # one goal-fusion batch per step over the window's nodes
-    assert len(navigator.encoder.cache) == 6 and sorted(f.frame_id for f in navigator.window) == [
+    assert len(navigator.encoder.cache) == 6 and sorted(f.frame_id for f in navigator.history) == [
         2,
         3,
         4,

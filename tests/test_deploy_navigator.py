@@ -56,7 +56,7 @@ def test_context_frames_are_one_training_interval_apart_by_timestamp(vint, topom
     # A fixed 0.25 s grid: each slot takes the first frame at or after it.
     assert times == pytest.approx([0.0, 0.3, 0.5, 0.8, 1.0, 1.3, 1.5, 1.8])
     assert navigator.steps == 8
-    assert [f.frame_id for f in navigator.window] == [2, 3, 4, 5, 6, 7]
+    assert [f.frame_id for f in navigator.history] == [2, 3, 4, 5, 6, 7]
     # after a gap longer than one interval the grid restarts at the next frame
     assert navigator.step(camera[0], 3.0).stepped
     assert not navigator.step(camera[1], 3.2).stepped
@@ -149,7 +149,7 @@ def test_missing_mask_is_held_then_stops(safernav, topomap):
     assert all(c.stepped for c in cmds[:3] + cmds[5:]) and not any(c.stepped for c in cmds[3:5])
     assert navigator.command_at(1.3).stopped_reason is None  # after the fresh mask: moving again
     # held frames reused the last mask's tokens
-    window = list(navigator.window)
+    window = list(navigator.history)
     assert window[-2].seg_tokens is window[-3].seg_tokens is window[0].seg_tokens
 
 
@@ -167,7 +167,7 @@ def test_first_frame_without_any_mask_stops(safernav, topomap):
     navigator = Navigator(safernav, topomap)
     cmd = navigator.step(frames(1, seed=7)[0], 0.0)
     assert (cmd.v, cmd.w, cmd.stopped_reason, cmd.stepped) == (0.0, 0.0, SEGMENTATION_MISSING, False)
-    assert len(navigator.window) == 0  # the frame could not enter a SAFER-Nav context
+    assert len(navigator.history) == 0  # the frame could not enter a SAFER-Nav context
     assert navigator.command_at(0.1).stopped_reason == SEGMENTATION_MISSING
 
 
@@ -203,7 +203,7 @@ def test_mask_at_camera_size_is_cropped_like_the_frame(safernav, topomap):
     mask[:, :20] = False  # outside the 4:3 centre crop (columns 20..179)
     mask[:, 180:] = False
     navigator.step(frames(1, seed=9, height=120, width=200)[0], 0.0, mask=mask)
-    assert torch.equal(navigator.window[-1].mask, torch.ones(1, H, W))
+    assert torch.equal(navigator.history.latest.mask, torch.ones(1, H, W))
     with pytest.raises(ValueError, match="mask must be"):
         navigator.step(frames(1)[0], 0.25, mask=np.ones((2, 3, 4, 5)))
 
@@ -215,7 +215,7 @@ def test_gamma_follows_the_blending_rule_with_hysteresis(safernav, topomap):
     gamma_prev, gammas, expected = None, [], []
     for i, (img, obstacle) in enumerate(zip(frames(len(script), seed=10), script)):
         cmd = navigator.step(img, 0.25 * i, mask=floor_mask(obstacle))
-        masks = torch.stack([f.mask for f in navigator.window])[None, :, 0]
+        masks = torch.stack([f.mask for f in navigator.history])[None, :, 0]
         analysis = analyze_obstacles(masks, params)
         gamma_prev = hysteresis_blend_weight(
             instantaneous_blend_weight(analysis.rho, analysis.detected, 2.0, 0.3), gamma_prev, 0.7
@@ -245,7 +245,7 @@ def test_goal_reached_stops_and_latches_until_reset(vint):
     assert (later.v, later.w, later.stopped_reason, later.stepped) == (0.0, 0.0, GOAL_REACHED, False)
     assert navigator.command_at(0.6).stopped_reason == GOAL_REACHED
     navigator.reset()
-    assert navigator.closest_node == 0 and not navigator.reached_goal and len(navigator.window) == 0
+    assert navigator.closest_node == 0 and not navigator.reached_goal and len(navigator.history) == 0
 
 
 def test_inputs_that_cannot_be_right_are_refused(vint, topomap):

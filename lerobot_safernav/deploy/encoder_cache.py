@@ -41,15 +41,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
-
-@dataclass
-class CandidateOutputs:
-    """The network's outputs for K candidate goals, in network units (positions / spacing)."""
-
-    distance: Tensor  # (K,) temporal distance, in frames
-    action: Tensor  # (K, H, 4) main action
-    seg_action: Tensor | None  # (K, H, 4) segmentation-only action (safernav with that branch)
-    samples: Tensor | None = None  # (K, S, H, 4) sampled trajectories (nomad), ``action`` the first
+from lerobot_safernav.modeling_navigation import NavigationOutput
 
 
 @dataclass
@@ -236,7 +228,7 @@ class IncrementalEncoder:
         )
 
     @torch.no_grad()
-    def candidates(self, window: Sequence[EncodedFrame], goal_images: Tensor) -> CandidateOutputs:
+    def candidates(self, window: Sequence[EncodedFrame], goal_images: Tensor) -> NavigationOutput:
         """Outputs for the context ``window`` (oldest first, current last) against K goal images."""
         self.cache.retain(f.frame_id for f in window)
         return self.candidates_batch([window], [goal_images])[0]
@@ -244,9 +236,9 @@ class IncrementalEncoder:
     @torch.no_grad()
     def candidates_batch(
         self, windows: Sequence[Sequence[EncodedFrame]], goal_images: Sequence[Tensor]
-    ) -> list[CandidateOutputs]:
+    ) -> list[NavigationOutput]:
         """:meth:`candidates` of several contexts (one per robot or trial), each against its own K_i
-        goal images, as one network batch of sum(K_i) candidates."""
+        goal images, as one network batch of sum(K_i) candidates: one output row per candidate."""
         counts = [g.shape[0] for g in goal_images]
         owner = torch.repeat_interleave(torch.arange(len(windows)), torch.tensor(counts)).to(
             goal_images[0].device
@@ -267,17 +259,7 @@ class IncrementalEncoder:
             # one context: its tokens serve all candidates as they are; several: one copy per candidate
             seg_tokens = seg_tokens if len(windows) == 1 else seg_tokens[owner]
         out = self.model.heads(z, seg_tokens)
-        parts = []
-        for rows in torch.split(torch.arange(owner.numel()), counts):
-            parts.append(
-                CandidateOutputs(
-                    out.distance[rows, 0],
-                    out.action[rows],
-                    None if out.seg_action is None else out.seg_action[rows],
-                    None if out.samples is None else out.samples[rows],
-                )
-            )
-        return parts
+        return [out.rows(rows) for rows in torch.split(torch.arange(owner.numel()), counts)]
 
     def reset(self) -> None:
         self.cache.clear()
@@ -291,7 +273,7 @@ def full_recompute(
     masks: Tensor | None = None,
     *,
     batched: bool = True,
-) -> CandidateOutputs:
+) -> NavigationOutput:
     """The naive path: the full network on (context, goal, masks) for every candidate goal.
 
     ``context`` (T, 3, H, W) and ``masks`` (T, 1, H, W) are the window oldest first; ``goal_images``
@@ -301,17 +283,11 @@ def full_recompute(
     if model.uses_masks and masks is None:
         raise ValueError("a SAFER-Nav model needs the context's masks")
 
-    def forward(goals: Tensor) -> CandidateOutputs:
+    def forward(goals: Tensor) -> NavigationOutput:
         k = goals.shape[0]
         ctx = context[None].expand(k, *context.shape)
-        out = model(ctx, goals, masks[None].expand(k, *masks.shape) if model.uses_masks else None)
-        return CandidateOutputs(out.distance[:, 0], out.action, out.seg_action)
+        return model(ctx, goals, masks[None].expand(k, *masks.shape) if model.uses_masks else None)
 
     if batched:
         return forward(goal_images)
-    parts = [forward(goal_images[i : i + 1]) for i in range(goal_images.shape[0])]
-    return CandidateOutputs(
-        torch.cat([p.distance for p in parts]),
-        torch.cat([p.action for p in parts]),
-        None if parts[0].seg_action is None else torch.cat([p.seg_action for p in parts]),
-    )
+    return NavigationOutput.cat([forward(goal_images[i : i + 1]) for i in range(goal_images.shape[0])])

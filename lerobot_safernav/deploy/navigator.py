@@ -23,16 +23,20 @@ fixes and additions SAFER-Nav needs (paper §4.7):
    (e.g. OneFormer on a GPU in another thread) passes ``mask=None`` while its result is late, or
    the newest result with ``mask_age=`` the number of context frames it is behind, which counts
    against the same limit. ViNT policies need no masks.
-3. **Incremental encoding** (``encoder_cache``): one new frame is encoded per context step; the
-   goal fusion for all candidate nodes runs as one batch.
-4. **Blending** with the policy's own ``blend`` (gamma with hysteresis, §4.6), once per step,
+3. **The policy's inference path.** Frames and goal images are made into stored frames and run
+   through the policy's processor step (``deploy.preprocess``), as training frames were; the context
+   is the policy's ``ContextHistory`` and the blending hysteresis the policy's ``InferenceState``
+   (one per navigator), and the network's outputs are its ``NavigationOutput``.
+4. **Incremental encoding** (``encoder_cache``): the network runs as a backend of that path, one new
+   frame encoded per context step and the goal fusion for all candidate nodes as one batch.
+5. **Blending** with the policy's own ``blend`` (gamma with hysteresis, §4.6), once per step,
    then metric waypoints, topomap localization (``navigation.localize_and_choose``) and ViNT's PD
    controller with the velocity limits.
-5. **Stops.** Goal reached (latched until ``reset``), no waypoint for ``waypoint_timeout_s``
+6. **Stops.** Goal reached (latched until ``reset``), no waypoint for ``waypoint_timeout_s``
    (``command_at(now)`` checks it without a frame, e.g. from a control timer), segmentation
    missing, non-finite policy outputs (``policy_nan``: a broken checkpoint must not move the robot).
    A stop command is (0, 0).
-6. **Keeping up** (``deploy.realtime``): each ``step`` is timed (``Command.compute_s``); with
+7. **Keeping up** (``deploy.realtime``): each ``step`` is timed (``Command.compute_s``); with
    ``camera_fps`` the frames missing between timestamps are counted (``Command.dropped_frames``) and
    logged; a step over ``max_step_s`` is counted (``late_steps``) and, with ``overrun="stop"``,
    stops the robot (``fell_behind``) instead of acting on ever older frames.
@@ -43,7 +47,6 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections import deque
 from collections.abc import Sequence
 from dataclasses import replace
 
@@ -52,7 +55,6 @@ import torch
 from torch import Tensor
 
 from lerobot_safernav import navigation
-from lerobot_safernav.blending import blend_actions
 from lerobot_safernav.deploy.commands import (
     GOAL_REACHED,
     NO_WAYPOINT_YET,
@@ -64,14 +66,11 @@ from lerobot_safernav.deploy.commands import (
     FrameRequest,
     NavigatorConfig,
 )
-from lerobot_safernav.deploy.encoder_cache import (
-    CandidateOutputs,
-    EncodedFrame,
-    GoalImageCache,
-    IncrementalEncoder,
-)
+from lerobot_safernav.deploy.encoder_cache import EncodedFrame, GoalImageCache, IncrementalEncoder
 from lerobot_safernav.deploy.preprocess import FramePreprocessor
 from lerobot_safernav.deploy.realtime import FELL_BEHIND, StepTiming
+from lerobot_safernav.modeling_navigation import NavigationOutput
+from lerobot_safernav.policy_common import ContextHistory, calls_per_context_frame
 from lerobot_safernav.segmentation import SegmentationError
 from lerobot_safernav.vint_backbone import metric_waypoints
 
@@ -134,16 +133,6 @@ def step_navigators(
     return commands
 
 
-def decisions_per_context_frame(decision_rate_hz: float, context_fps: float) -> int:
-    """r = decision rate / context rate, which must be a whole number >= 1."""
-    ratio = decision_rate_hz / context_fps
-    if ratio < 1 - 1e-6 or abs(ratio - round(ratio)) > 1e-6:
-        raise ValueError(
-            f"decision_rate_hz={decision_rate_hz} must be a whole multiple (>= 1) of context_fps={context_fps}"
-        )
-    return int(round(ratio))
-
-
 def policy_model(policy) -> torch.nn.Module:
     from lerobot_safernav.modeling_navigation import NavigationModel
 
@@ -180,7 +169,7 @@ class Navigator:
         self.context_len = pcfg.context_size + 1
         context_fps = float(self.config.context_fps or pcfg.fps)
         decision_rate = float(self.config.decision_rate_hz or context_fps)
-        self.decisions_per_context = decisions_per_context_frame(decision_rate, context_fps)
+        self.decisions_per_context = calls_per_context_frame(decision_rate, context_fps)
         self.decision_period = 1.0 / decision_rate  # each decision encodes its frame
         self.dt = float(self.config.controller_dt or self.decision_period)
         self.spacing = float(pcfg.metric_waypoint_spacing)
@@ -191,9 +180,7 @@ class Navigator:
                 f"start node {self.config.start_node} must be within 0..goal node {self.goal_node}"
             )
         weight = next(self.model.parameters())  # inputs follow the model's device and dtype
-        self.preprocess = FramePreprocessor(
-            pcfg.image_height, pcfg.image_width, device=weight.device, dtype=weight.dtype
-        )
+        self.preprocess = FramePreprocessor(pcfg, device=weight.device, dtype=weight.dtype)
         with torch.no_grad():
             self.goals = GoalImageCache(self.preprocess.goal_tensors(topomap.images))
         self.reset()
@@ -201,12 +188,10 @@ class Navigator:
     # ----- state -----
     def reset(self) -> None:
         """Forget the context, the held mask, the waypoint and the localization; reset gamma."""
-        self.policy.reset()
         self.encoder.reset()
-        # every decision frame of the last P context periods; the context takes every r-th
-        self.window: deque[EncodedFrame] = deque(
-            maxlen=(self.context_len - 1) * self.decisions_per_context + 1
-        )
+        # the policy's own inference state (context history of encoded frames, blending hysteresis),
+        # one per navigator, so one policy can drive several navigators
+        self.state = self.policy.new_inference_state(self.decisions_per_context)
         self.next_frame_id = 0
         self.next_decision_time: float | None = None
         self.last_timestamp: float | None = None
@@ -216,10 +201,14 @@ class Navigator:
         self.reached_goal = False
         self.last_waypoint_time: float | None = None
         self.last_command: Command | None = None
-        self.gamma_prev: Tensor | None = None  # blending hysteresis (§4.6)
         self.steps = 0
         self.timing = StepTiming()
         self.fell_behind = False
+
+    @property
+    def history(self) -> ContextHistory:
+        """The encoded frames of every decision of the last P context periods, oldest first."""
+        return self.state.history
 
     # ----- public API -----
     def step(
@@ -325,14 +314,14 @@ class Navigator:
             **fields,
         )
 
-    def _frame_mask(self, cropped: np.ndarray, mask: np.ndarray | None) -> np.ndarray | None:
+    def _frame_mask(self, frame_id: int, cropped: np.ndarray, mask: np.ndarray | None) -> np.ndarray | None:
         """This frame's mask: the caller's, else the segmenter's; None when late or failed."""
         if mask is not None or self.segmenter is None:
             return mask
         try:
-            masks = self.segmenter.traversable_masks([cropped], keys=[str(self.next_frame_id)])
+            masks = self.segmenter.traversable_masks([cropped], keys=[str(frame_id)])
         except SegmentationError as err:
-            logger.warning("segmentation failed on frame %d: %s", self.next_frame_id, err)
+            logger.warning("segmentation failed on frame %d: %s", frame_id, err)
             return None
         return None if not masks or masks[0] is None else masks[0]
 
@@ -347,14 +336,14 @@ class Navigator:
         if not self._due_for_decision(timestamp):
             return self.command_at(timestamp)
         self._advance_decision_clock(timestamp)
-        cropped = self.preprocess.crop(rgb)
+        cropped = self.preprocess.crop(rgb)  # the segmenter's input
         request = FrameRequest(self.next_frame_id, self.preprocess.rgb_tensor(cropped), timestamp)
         self.next_frame_id += 1
         if not self.with_masks:
             return request
-        mask_np = self._frame_mask(cropped, mask)
+        mask_np = self._frame_mask(request.frame_id, cropped, mask)
         if mask_np is not None:
-            request.mask = self.preprocess.mask_tensor(mask_np, cropped.shape[:2])
+            request.mask = self.preprocess.mask_tensor(mask_np)
             request.mask_age = mask_age if mask is not None else 0
         elif self.held_mask is None:
             # Nothing to hold yet: the frame cannot enter a SAFER-Nav context.
@@ -373,8 +362,8 @@ class Navigator:
         )
         if self.with_masks and request.seg_tokens is None:  # a new mask: it is the one to hold
             self.held_mask, self.held_mask_age = (request.mask, seg_tokens), request.mask_age
-        self._push(frame)
-        self.encoder.cache.retain(f.frame_id for f in self.window)
+        self.history.push(frame)
+        self.encoder.cache.retain(f.frame_id for f in self.history)
         if self.with_masks and frame.mask_age > self.config.max_mask_age_frames:
             return self._remember(
                 self._stop(request.timestamp, SEGMENTATION_MISSING, mask_age=frame.mask_age)
@@ -387,38 +376,30 @@ class Navigator:
             request.timestamp, frame, nodes, self.context(), self.goals.window(nodes), request.subgoal
         )
 
-    def _push(self, frame: EncodedFrame) -> None:
-        if not self.window:
-            self.window.extend([frame] * self.window.maxlen)  # the first frame fills the history
-        else:
-            self.window.append(frame)
-
     def context(self) -> list[EncodedFrame]:
         """The P+1 context frames, oldest first: the live one and those r, 2r, ... decisions before it."""
-        return list(self.window)[:: self.decisions_per_context]
+        return self.history.context()
 
     def _remember(self, command: Command) -> Command:
         self.last_command = command
         return command
 
-    def _blend(self, out: CandidateOutputs, context: list[EncodedFrame]) -> tuple[Tensor, float | None]:
-        """(K, H, 4) blended actions in network units and this step's gamma, with this navigator's own
-        hysteresis state (so one policy can drive several navigators)."""
+    def _blend(self, out: NavigationOutput, context: list[EncodedFrame]) -> tuple[Tensor, float | None]:
+        """(K, H, 4) actions in network units, blended by the policy with this navigator's state, and
+        this step's gamma."""
         if out.seg_action is None:
             return out.action, None
-        masks = torch.stack([f.mask for f in context])[None]  # (1, T, 1, H, W): shared by all candidates
-        # One gamma per step from the masks; it broadcasts over the K candidates, whose actions
-        # differ only through the goal.
-        self.gamma_prev = self.policy.blend_weight(masks, self.gamma_prev)
-        return blend_actions(out.action, out.seg_action, self.gamma_prev), float(
-            self.gamma_prev.reshape(-1)[0]
-        )
+        # (1, T, 1, H, W): one gamma per step, shared by the K candidates, whose actions differ only
+        # through the goal
+        masks = torch.stack([f.mask for f in context])[None]
+        blended = self.policy.blend(out, masks, self.state)
+        return blended, float(self.state.gamma_prev.reshape(-1)[0])
 
-    def _complete(self, decision: DecisionRequest, out: CandidateOutputs) -> Command:
+    def _complete(self, decision: DecisionRequest, out: NavigationOutput) -> Command:
         timestamp, frame, nodes = decision.timestamp, decision.frame, decision.nodes
         blended, gamma = self._blend(out, decision.context)
         chunks = metric_waypoints(blended, self.spacing).cpu().numpy()
-        distances = out.distance.cpu().numpy()
+        distances = out.distance[:, 0].cpu().numpy()
         if not (np.isfinite(chunks).all() and np.isfinite(distances).all()):
             logger.error("the policy's outputs are not finite (NaN/inf) at t=%.2f s: stopping", timestamp)
             self.last_waypoint_time = None

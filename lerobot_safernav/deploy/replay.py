@@ -183,8 +183,8 @@ def displayed_mask(navigator: Navigator, given: np.ndarray | None, cropped_shape
         from lerobot_safernav.image_ops import center_crop_to_aspect
 
         return given if given.shape == tuple(cropped_shape) else center_crop_to_aspect(given)
-    if navigator.with_masks and navigator.window:
-        return navigator.window[-1].mask[0].cpu().numpy() > 0.5
+    if navigator.with_masks and len(navigator.history):
+        return navigator.history.latest.mask[0].cpu().numpy() > 0.5
     return None
 
 

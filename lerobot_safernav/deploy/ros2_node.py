@@ -149,6 +149,12 @@ class NodeParameters:
         return dataclasses.replace(base, **values)
 
 
+def on_camera_message(navigator, msg, now: float):
+    """What the node does with a camera message received at ``now`` seconds: the frame through
+    ``Navigator.step``; returns its :class:`Command`."""
+    return navigator.step(image_msg_to_rgb(msg), now)
+
+
 def build_navigator(params: NodeParameters):
     """Load the policy, topomap and segmenter named by ``params``."""
     from lerobot_safernav.deploy.navigator import Navigator
@@ -222,7 +228,7 @@ def create_node(params: NodeParameters | None = None, navigator=None):
             return self.get_clock().now().nanoseconds * 1e-9
 
         def on_image(self, msg) -> None:
-            cmd = self.navigator.step(image_msg_to_rgb(msg), self.now())
+            cmd = on_camera_message(self.navigator, msg, self.now())
             if cmd.stepped:
                 self.get_logger().debug(
                     f"node {cmd.closest_node} v={cmd.v:.2f} w={cmd.w:.2f} gamma={cmd.gamma} stop={cmd.stopped_reason}"
