@@ -26,9 +26,9 @@ import torch
 from dataset_conversion.convert import RunOptions, SegmenterOptions, run_conversion
 from dataset_conversion.pipeline import FrameOptions
 from dataset_conversion.sources import VintTrajectorySource
-from dataset_conversion.synthetic import demo_vint_tree
-from dataset_conversion.tiny_models import build_tiny_oneformer
 from lerobot_safernav import schema
+from lerobot_safernav.testing.synthetic import demo_vint_tree
+from lerobot_safernav.testing.tiny_models import build_tiny_oneformer
 
 
 def timed_conversion(tree: Path, out: Path, segmenter: str, batch_size: int) -> tuple[float, float, dict]:

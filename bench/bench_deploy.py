@@ -53,14 +53,15 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
 from timing import median_seconds  # noqa: E402  (bench/ is the script's folder)
 
-from lerobot_safernav.deploy import Navigator, NavigatorConfig  # noqa: E402
+from lerobot_safernav.deploy.commands import NavigatorConfig  # noqa: E402
 from lerobot_safernav.deploy.encoder_cache import (  # noqa: E402
     ENCODER_BACKENDS,
     IncrementalEncoder,
     full_recompute,
 )
-from lerobot_safernav.deploy.random_policy import random_policy  # noqa: E402
-from lerobot_safernav.navigation import Topomap  # noqa: E402
+from lerobot_safernav.deploy.navigation import Topomap  # noqa: E402
+from lerobot_safernav.deploy.navigator import Navigator  # noqa: E402
+from lerobot_safernav.testing.random_policy import random_policy  # noqa: E402
 
 CAMERA_HW = (120, 160)  # set by --camera
 TOPOMAP_NODES = 30
@@ -142,8 +143,8 @@ def output_difference(policy, navigator: Navigator) -> float:
 
 def build_segmenters(folder: Path, full_size: bool):
     """{name: (segmenter, {size label: processor size})}."""
-    from dataset_conversion.tiny_models import build_tiny_oneformer, build_tiny_segformer
-    from lerobot_safernav.segmentation_hf import OneFormerSegmenter, SegFormerSegmenter
+    from lerobot_safernav.segmentation.hf import OneFormerSegmenter, SegFormerSegmenter
+    from lerobot_safernav.testing.tiny_models import build_tiny_oneformer, build_tiny_segformer
 
     oneformer_sizes = {
         "512 (ADE ckpt)": {"shortest_edge": 512, "longest_edge": 2048},
@@ -200,7 +201,7 @@ def build_segmenters(folder: Path, full_size: bool):
 def distilled_segmenter(folder: str | None, height: int, width: int):
     """The distilled floor segmenter of ``folder`` (safernav-distill-segmenter), else a random-init one at
     the policy's input size: the same network, so the same cost."""
-    from lerobot_safernav.floor_segmenter import DistilledSegmenter, FloorSegmenterNet
+    from lerobot_safernav.segmentation.floor_segmenter import DistilledSegmenter, FloorSegmenterNet
 
     if folder:
         return DistilledSegmenter(folder, device="cpu", batch_size=1)

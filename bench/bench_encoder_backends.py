@@ -33,7 +33,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from lerobot_safernav.deploy.onnx_encoders import OnnxEncoders  # noqa: E402
-from lerobot_safernav.deploy.random_policy import random_policy  # noqa: E402
+from lerobot_safernav.testing.random_policy import random_policy  # noqa: E402
 
 
 def main() -> None:

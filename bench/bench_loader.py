@@ -37,8 +37,8 @@ def write(
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     from lerobot_safernav import schema
-    from lerobot_safernav.sim.expert import run_expert
-    from lerobot_safernav.sim.layouts import random_layout
+    from lerobot_safernav.sim.world.expert import run_expert
+    from lerobot_safernav.sim.world.layouts import random_layout
 
     video = storage == "video"
     kwargs = {}

@@ -23,12 +23,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from timing import median_seconds  # noqa: E402  (bench/ is the script's folder)
 
 from lerobot_safernav import schema  # noqa: E402
-from lerobot_safernav.configuration_nomad import NoMaDConfig  # noqa: E402
-from lerobot_safernav.configuration_safernav import SaferNavConfig  # noqa: E402
-from lerobot_safernav.configuration_vint import ViNTConfig  # noqa: E402
-from lerobot_safernav.modeling_nomad import NoMaDPolicy  # noqa: E402
-from lerobot_safernav.modeling_safernav import SaferNavPolicy  # noqa: E402
-from lerobot_safernav.modeling_vint import ViNTPolicy  # noqa: E402
+from lerobot_safernav.policies.nomad.configuration_nomad import NoMaDConfig  # noqa: E402
+from lerobot_safernav.policies.nomad.modeling_nomad import NoMaDPolicy  # noqa: E402
+from lerobot_safernav.policies.safernav.configuration_safernav import SaferNavConfig  # noqa: E402
+from lerobot_safernav.policies.safernav.modeling_safernav import SaferNavPolicy  # noqa: E402
+from lerobot_safernav.policies.vint.configuration_vint import ViNTConfig  # noqa: E402
+from lerobot_safernav.policies.vint.modeling_vint import ViNTPolicy  # noqa: E402
 
 H, W = schema.DEFAULT_IMAGE_SIZE
 

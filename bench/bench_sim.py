@@ -21,13 +21,13 @@ import time
 
 import numpy as np
 
-from lerobot_safernav.sim.camera import ROBOTS
-from lerobot_safernav.sim.expert import PurePursuit
-from lerobot_safernav.sim.geometry import point_at_arclength
-from lerobot_safernav.sim.layouts import cy_layout
-from lerobot_safernav.sim.planning import plan_path
-from lerobot_safernav.sim.render import Renderer
-from lerobot_safernav.sim.robot import DiffDriveRobot
+from lerobot_safernav.sim.world.camera import ROBOTS
+from lerobot_safernav.sim.world.expert import PurePursuit
+from lerobot_safernav.sim.world.geometry import point_at_arclength
+from lerobot_safernav.sim.world.layouts import cy_layout
+from lerobot_safernav.sim.world.planning import plan_path
+from lerobot_safernav.sim.world.render import Renderer
+from lerobot_safernav.sim.world.robot import DiffDriveRobot
 
 SIZES = [(64, 85), (120, 160)]
 

@@ -31,7 +31,7 @@ import torch
 from timing import median_seconds  # noqa: E402  (bench/ is the script's folder)
 
 from lerobot_safernav import schema
-from lerobot_safernav.efficientnet import EfficientNetB0
+from lerobot_safernav.networks.efficientnet import EfficientNetB0
 
 H, W = schema.DEFAULT_IMAGE_SIZE
 WINDOW = 26
@@ -102,7 +102,7 @@ def make_policy(kind: str, **overrides):
     """A random-init policy with calibrated BatchNorm statistics (no denormal activations in eval mode)."""
     from lerobot.policies.factory import get_policy_class
 
-    from lerobot_safernav.deploy.random_policy import calibrate_batchnorm
+    from lerobot_safernav.testing.random_policy import calibrate_batchnorm
 
     torch.manual_seed(0)
     overrides.setdefault("cpu_threads", torch.get_num_threads())
@@ -176,7 +176,7 @@ def step_seconds(policy, make_batch, repeats: int) -> float:
 
 def frozen_share(policy, batch, repeats: int) -> float:
     """Seconds of the frozen backbone's part of a forward, as a share of a whole training step."""
-    from lerobot_safernav.policy_common import training_inputs
+    from lerobot_safernav.policies.policy_common import training_inputs
 
     policy.train()
     inputs = training_inputs(batch, policy.config)

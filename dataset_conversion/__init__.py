@@ -7,7 +7,7 @@ Inputs (``sources``): ViNT trajectory folders (``<traj>/<i>.jpg`` + ``traj_data.
 Pipeline: split (``splits``) -> per-item conversion (``pipeline``: the same frame rules for every
 source - cut where the robot does not move forward (raw bags exactly as ViNT's ``filter_backwards``,
 trajectories into their whole forward runs) unless ``--keep-backward``; an unreadable frame dropped alone, splitting its episode; every dropped frame
-counted per input - then segmentation with ``lerobot_safernav.segmentation``) -> resumable staging
+counted per input - then segmentation with ``lerobot_safernav.segmentation.base``) -> resumable staging
 (``staging``, removed once the dataset is written unless ``--keep-staging``) -> LeRobotDataset
 written through ``lerobot_safernav.schema`` with splits, mask source, manifest and dataset card (``writer``);
 ``merge`` combines shards with LeRobot's ``aggregate_datasets``. ``convert.run_conversion`` is the

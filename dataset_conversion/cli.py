@@ -53,8 +53,8 @@ from lerobot_safernav import schema
 from lerobot_safernav.cli_errors import add_debug_flag, cli_main
 from lerobot_safernav.image_ops import parse_size
 from lerobot_safernav.robots import ROBOT_PRESETS, robot_preset
-from lerobot_safernav.segmentation import DEFAULT_ONEFORMER_ID, SegmentationError, parse_class_ids
-from lerobot_safernav.segmenters import SEGMENTER_SPEC_HELP
+from lerobot_safernav.segmentation.base import DEFAULT_ONEFORMER_ID, SegmentationError, parse_class_ids
+from lerobot_safernav.segmentation.segmenters import SEGMENTER_SPEC_HELP
 
 INTERRUPTED_EXIT_CODE = 130  # 128 + SIGINT, what a shell reports for a command stopped by Ctrl-C
 
@@ -322,14 +322,14 @@ def main(argv: list[str] | None = None) -> int:
         level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s"
     )
     if args.command == "tiny-model":
-        from dataset_conversion.tiny_models import build_tiny_oneformer
+        from lerobot_safernav.testing.tiny_models import build_tiny_oneformer
 
         print(
             f"tiny OneFormer written to {build_tiny_oneformer(args.folder)}; use --segmenter oneformer:{args.folder}"
         )
         return 0
     if args.command == "sim-bag":
-        from dataset_conversion.synthetic import write_simulated_drive
+        from lerobot_safernav.testing.synthetic import write_simulated_drive
 
         if args.path.exists():
             raise FileExistsError(f"{args.path} exists; choose a new path")

@@ -42,8 +42,8 @@ from dataset_conversion.sources import DataSource, Issue, SourceError, SourceIte
 from dataset_conversion.splits import VAL, assign_splits, episode_order, shard_slice
 from dataset_conversion.staging import Staging, input_fingerprint
 from dataset_conversion.writer import MANIFEST_FORMAT, NothingToWriteError, write_dataset
-from lerobot_safernav.segmentation import ADE20K_TRAVERSABLE_IDS, DEFAULT_ONEFORMER_ID
-from lerobot_safernav.segmenters import make_segmenter, mask_source_of_provenance
+from lerobot_safernav.segmentation.base import ADE20K_TRAVERSABLE_IDS, DEFAULT_ONEFORMER_ID
+from lerobot_safernav.segmentation.segmenters import make_segmenter, mask_source_of_provenance
 
 logger = logging.getLogger(__name__)
 

@@ -39,7 +39,7 @@ from dataset_conversion.sources import (
 )
 from lerobot_safernav import schema
 from lerobot_safernav.image_ops import center_crop_to_aspect, resize_mask_nearest, resize_rgb
-from lerobot_safernav.segmentation import SegmentationError
+from lerobot_safernav.segmentation.base import SegmentationError
 
 DEFAULT_CONTEXT_SIZE = 5  # ViNT's context_size: 5 past frames + the current one
 # (W, H) of the smallest policy input, ViNT's and SAFER-Nav's 85x64 (the size at which SAFER-Nav's

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from lerobot_safernav import navigation
+from lerobot_safernav.deploy import navigation
 from lerobot_safernav.image_ops import center_crop_box
 
 

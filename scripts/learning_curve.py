@@ -28,8 +28,8 @@ from pathlib import Path
 import torch
 
 import lerobot_safernav  # noqa: F401  (registers the policy types)
-from lerobot_safernav.check_checkpoint import load_policy
-from lerobot_safernav.policy_common import training_inputs
+from lerobot_safernav.checkpoints.check_checkpoint import load_policy
+from lerobot_safernav.policies.policy_common import training_inputs
 
 
 def heldout_windows(policy, root: Path, windows: int, seed: int) -> list[dict[str, torch.Tensor]]:
@@ -101,8 +101,8 @@ def tecy_numbers(checkpoint: Path, root: Path, windows: int, seed: int) -> dict[
 def g1_goal_rate(checkpoint: Path, trials: int, out: Path) -> dict[str, float]:
     """Gate G1 as the full-scale study runs it: ViNT with privileged localization in obstacle-free TE
     and CY on the RoboMaster, ``trials`` per env."""
-    from lerobot_safernav.sim.benchmark import run_benchmark
-    from lerobot_safernav.sim.study import SCALES, Study, goal_rate_summary
+    from lerobot_safernav.sim.evaluation.benchmark import run_benchmark
+    from lerobot_safernav.sim.evaluation.study import SCALES, Study, goal_rate_summary
 
     study = Study(SCALES["full"], out=out, work=out)
     settings = study.benchmark_settings(

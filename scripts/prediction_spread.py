@@ -17,8 +17,8 @@ import argparse
 import torch
 
 import lerobot_safernav  # noqa: F401  (registers the policy types)
-from lerobot_safernav.check_checkpoint import load_policy
-from lerobot_safernav.policy_common import training_inputs
+from lerobot_safernav.checkpoints.check_checkpoint import load_policy
+from lerobot_safernav.policies.policy_common import training_inputs
 
 
 def main() -> None:

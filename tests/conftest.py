@@ -8,7 +8,7 @@ torch.set_num_threads(max(1, min(2, os.cpu_count() or 1)))
 
 
 def make_safernav_config(**overrides):
-    from lerobot_safernav.configuration_safernav import SaferNavConfig
+    from lerobot_safernav.policies.safernav.configuration_safernav import SaferNavConfig
     from lerobot_safernav.schema import policy_features
 
     inputs, outputs = policy_features()
@@ -18,7 +18,7 @@ def make_safernav_config(**overrides):
 
 @pytest.fixture(scope="session")
 def safernav_policy():
-    from lerobot_safernav.modeling_safernav import SaferNavPolicy
+    from lerobot_safernav.policies.safernav.modeling_safernav import SaferNavPolicy
 
     torch.manual_seed(0)
     return SaferNavPolicy(make_safernav_config())

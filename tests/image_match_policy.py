@@ -6,7 +6,7 @@ from types import SimpleNamespace
 import torch
 from torch import nn
 
-from lerobot_safernav.modeling_navigation import NavigationOutput
+from lerobot_safernav.policies.modeling_navigation import NavigationOutput
 
 
 class ImageMatchModel(nn.Module):

@@ -12,9 +12,9 @@ from pathlib import Path
 import pytest
 
 from dataset_conversion import cli
-from dataset_conversion.synthetic import straight_poses, write_vint_trajectory
-from dataset_conversion.tiny_models import corridor_frames
 from lerobot_safernav.cli_errors import run_cli
+from lerobot_safernav.testing.synthetic import straight_poses, write_vint_trajectory
+from lerobot_safernav.testing.tiny_models import corridor_frames
 
 BIN = Path(sys.executable).parent
 

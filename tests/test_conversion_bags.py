@@ -29,11 +29,11 @@ from dataset_conversion.sources import (
     zero_order_hold_samples,
 )
 from dataset_conversion.sources.ros_bags import list_topics
-from dataset_conversion.synthetic import write_sacson_bag
-from dataset_conversion.tiny_models import corridor_frames
 from lerobot_safernav import schema
-from lerobot_safernav.segmentation import traversable_from_semantic
-from lerobot_safernav.segmentation_hf import OneFormerSegmenter
+from lerobot_safernav.segmentation.base import traversable_from_semantic
+from lerobot_safernav.segmentation.hf import OneFormerSegmenter
+from lerobot_safernav.testing.synthetic import write_sacson_bag
+from lerobot_safernav.testing.tiny_models import corridor_frames
 
 BASE_NS = 1_700_000_000 * 10**9
 SPEED, YAW0, YAW_RATE, X0, Y0 = 0.4, 0.5, 0.02, 2.0, -1.0

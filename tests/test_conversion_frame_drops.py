@@ -19,8 +19,8 @@ from dataset_conversion.convert import RunOptions, SegmenterOptions, format_summ
 from dataset_conversion.pipeline import FrameOptions
 from dataset_conversion.readback import read_frames
 from dataset_conversion.sources import LeRobotDatasetSource, VintTrajectorySource
-from dataset_conversion.synthetic import write_lerobot_source, write_vint_trajectory
-from dataset_conversion.tiny_models import corridor_frames
+from lerobot_safernav.testing.synthetic import write_lerobot_source, write_vint_trajectory
+from lerobot_safernav.testing.tiny_models import corridor_frames
 
 SPEED, HEADING, START = 0.4, 0.3, np.array([1.0, -2.0])
 

@@ -16,12 +16,12 @@ from dataset_conversion.convert import RunOptions, SegmenterOptions, run_convers
 from dataset_conversion.pipeline import FrameOptions
 from dataset_conversion.readback import read_frames
 from dataset_conversion.sources import FieldSpec, LeRobotDatasetSource, fixed_grid_indices
-from dataset_conversion.synthetic import straight_poses, write_lerobot_source
-from dataset_conversion.tiny_models import corridor_frames
 from lerobot_safernav import schema
 from lerobot_safernav.image_ops import resize_mask_nearest, resize_rgb
-from lerobot_safernav.segmentation import traversable_from_semantic
-from lerobot_safernav.segmentation_hf import OneFormerSegmenter
+from lerobot_safernav.segmentation.base import traversable_from_semantic
+from lerobot_safernav.segmentation.hf import OneFormerSegmenter
+from lerobot_safernav.testing.synthetic import straight_poses, write_lerobot_source
+from lerobot_safernav.testing.tiny_models import corridor_frames
 
 SOURCE_FPS = 8
 LENGTHS = [22, 26, 24, 12]  # episode 2 gets a NaN pose, episode 3 is too short after resampling

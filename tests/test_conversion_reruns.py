@@ -17,8 +17,8 @@ from dataset_conversion import cli
 from dataset_conversion.convert import RunOptions, SegmenterOptions, run_conversion
 from dataset_conversion.pipeline import FrameOptions
 from dataset_conversion.sources import RosBagSource
-from dataset_conversion.synthetic import write_sacson_bag
 from dataset_conversion.writer import MANIFEST_FILE, NothingToWriteError, converted_inputs
+from lerobot_safernav.testing.synthetic import write_sacson_bag
 
 
 def options(out, **overrides) -> RunOptions:

@@ -13,14 +13,15 @@ from tiny_segmenters import one_torch_thread, tiny_oneformer_dir  # noqa: F401 (
 
 from dataset_conversion.convert import RunOptions, SegmenterOptions, run_conversion
 from dataset_conversion.sources import VintTrajectorySource
-from dataset_conversion.synthetic import straight_poses, write_vint_trajectory
-from dataset_conversion.tiny_models import corridor_frames
+from lerobot_safernav.testing.synthetic import straight_poses, write_vint_trajectory
+from lerobot_safernav.testing.tiny_models import corridor_frames
 
-POLICY_MISSING = importlib.util.find_spec("lerobot_safernav.modeling_safernav") is None
+POLICY_MISSING = importlib.util.find_spec("lerobot_safernav.policies.safernav.modeling_safernav") is None
 
 
 @pytest.mark.skipif(
-    POLICY_MISSING, reason="lerobot_safernav.modeling_safernav (the policy) does not exist yet"
+    POLICY_MISSING,
+    reason="lerobot_safernav.policies.safernav.modeling_safernav (the policy) does not exist yet",
 )
 def test_converted_dataset_trains_with_lerobot_train(tmp_path, tmp_path_factory):
     tree = tmp_path / "tree"

@@ -30,13 +30,13 @@ from dataset_conversion.pipeline import FrameOptions
 from dataset_conversion.readback import frames_equal, read_frames
 from dataset_conversion.sources import VintTrajectorySource, read_rgb_file
 from dataset_conversion.staging import Staging, StagingMismatchError
-from dataset_conversion.synthetic import straight_poses, write_vint_data_splits, write_vint_trajectory
-from dataset_conversion.tiny_models import corridor_frames
 from dataset_conversion.writer import MANIFEST_FILE
 from lerobot_safernav import schema
 from lerobot_safernav.image_ops import center_crop_to_aspect, resize_mask_nearest, resize_rgb
-from lerobot_safernav.segmentation import traversable_from_semantic
-from lerobot_safernav.segmentation_hf import OneFormerSegmenter
+from lerobot_safernav.segmentation.base import traversable_from_semantic
+from lerobot_safernav.segmentation.hf import OneFormerSegmenter
+from lerobot_safernav.testing.synthetic import straight_poses, write_vint_data_splits, write_vint_trajectory
+from lerobot_safernav.testing.tiny_models import corridor_frames
 
 # what the conversion stores by default (4:3, covering every policy's input)
 STORED_HW = schema.DEFAULT_STORED_SIZE
@@ -610,7 +610,7 @@ def test_a_distilled_segmenter_makes_the_masks_and_is_recorded(tree, tmp_path):
     resized as every segmenter's; the dataset records the backend and the teacher it came from."""
     import torch
 
-    from lerobot_safernav.floor_segmenter import DistilledSegmenter, FloorSegmenterNet
+    from lerobot_safernav.segmentation.floor_segmenter import DistilledSegmenter, FloorSegmenterNet
 
     root, _ = tree
     torch.manual_seed(3)

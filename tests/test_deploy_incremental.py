@@ -19,11 +19,12 @@ import numpy as np
 import pytest
 import torch
 
-from lerobot_safernav.deploy import Navigator, NavigatorConfig, full_recompute
-from lerobot_safernav.deploy.encoder_cache import IncrementalEncoder
-from lerobot_safernav.deploy.random_policy import random_policy
-from lerobot_safernav.navigation import Topomap, candidate_window, chosen_candidate
-from lerobot_safernav.vint_backbone import metric_waypoints
+from lerobot_safernav.deploy.commands import NavigatorConfig
+from lerobot_safernav.deploy.encoder_cache import IncrementalEncoder, full_recompute
+from lerobot_safernav.deploy.navigation import Topomap, candidate_window, chosen_candidate
+from lerobot_safernav.deploy.navigator import Navigator
+from lerobot_safernav.networks.vint_backbone import metric_waypoints
+from lerobot_safernav.testing.random_policy import random_policy
 
 TOL = 1e-5
 EXACT = 1e-10
@@ -170,7 +171,7 @@ def test_onnxruntime_navigator_follows_the_torch_one(vint, tmp_path, monkeypatch
 
 def test_navigator_decision_equals_naive_step(safernav):
     """The command of a step is what the naive path's outputs give after blending and localization."""
-    from lerobot_safernav.blending import blend_actions
+    from lerobot_safernav.safety.blending import blend_actions
 
     config = NavigatorConfig(radius=1, start_node=2, close_threshold=-np.inf)
     navigator = Navigator(safernav, far_goal_topomap(), config=config)

@@ -4,18 +4,19 @@ import numpy as np
 import pytest
 import torch
 
-from lerobot_safernav.blending import hysteresis_blend_weight, instantaneous_blend_weight
-from lerobot_safernav.deploy import Navigator, NavigatorConfig
 from lerobot_safernav.deploy.commands import (
     GOAL_REACHED,
     NO_WAYPOINT_YET,
     SEGMENTATION_MISSING,
     WAYPOINT_TIMEOUT,
+    NavigatorConfig,
 )
-from lerobot_safernav.deploy.random_policy import random_policy
-from lerobot_safernav.navigation import Topomap, pd_controller
-from lerobot_safernav.safe_target import SafeTargetParams, analyze_obstacles
-from lerobot_safernav.segmentation import SegmentationError
+from lerobot_safernav.deploy.navigation import Topomap, pd_controller
+from lerobot_safernav.deploy.navigator import Navigator
+from lerobot_safernav.safety.blending import hysteresis_blend_weight, instantaneous_blend_weight
+from lerobot_safernav.safety.safe_target import SafeTargetParams, analyze_obstacles
+from lerobot_safernav.segmentation.base import SegmentationError
+from lerobot_safernav.testing.random_policy import random_policy
 
 H, W = 64, 85
 FAR_GOAL = dict(radius=1, close_threshold=-np.inf)  # 20 nodes: never reaches the goal within a test

@@ -3,10 +3,11 @@
 import numpy as np
 import pytest
 
-from lerobot_safernav.deploy import Navigator, NavigatorConfig
-from lerobot_safernav.deploy.random_policy import random_policy
+from lerobot_safernav.deploy.commands import NavigatorConfig
+from lerobot_safernav.deploy.navigation import Topomap
+from lerobot_safernav.deploy.navigator import Navigator
 from lerobot_safernav.deploy.realtime import FELL_BEHIND, missed_frames, replay_at_camera_rate
-from lerobot_safernav.navigation import Topomap
+from lerobot_safernav.testing.random_policy import random_policy
 
 FAR_GOAL = dict(radius=1, close_threshold=-np.inf)
 

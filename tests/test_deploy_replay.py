@@ -7,9 +7,8 @@ import pytest
 from PIL import Image
 
 from lerobot_safernav import schema
-from lerobot_safernav.deploy import NavigatorConfig
-from lerobot_safernav.deploy.commands import Command
-from lerobot_safernav.deploy.random_policy import random_policy
+from lerobot_safernav.deploy.commands import Command, NavigatorConfig
+from lerobot_safernav.deploy.navigation import Topomap
 from lerobot_safernav.deploy.replay import (
     FRAME_FILE,
     read_dataset_episode,
@@ -18,7 +17,7 @@ from lerobot_safernav.deploy.replay import (
     topomap_from_dataset_episode,
 )
 from lerobot_safernav.deploy.replay_drawing import integrate_commands
-from lerobot_safernav.navigation import Topomap
+from lerobot_safernav.testing.random_policy import random_policy
 
 H, W = 64, 85
 

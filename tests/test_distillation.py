@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from lerobot_safernav.distillation import (
+from lerobot_safernav.safety.safe_target import SafeTargetParams, analyze_obstacles
+from lerobot_safernav.segmentation.distillation import (
     DistillConfig,
     context_windows,
     held_out_episodes,
@@ -18,8 +19,7 @@ from lerobot_safernav.distillation import (
     train_floor_segmenter,
     write_folder,
 )
-from lerobot_safernav.floor_segmenter import DistilledSegmenter, FloorSegmenterNet
-from lerobot_safernav.safe_target import SafeTargetParams, analyze_obstacles
+from lerobot_safernav.segmentation.floor_segmenter import DistilledSegmenter, FloorSegmenterNet
 
 
 def test_held_out_episodes_follow_the_recorded_split_else_lerobots_rule():
@@ -55,7 +55,7 @@ def test_mask_iou_and_agreement_by_hand():
     assert mask_iou(a, b) == pytest.approx(4 / 12)
     assert mask_iou(torch.zeros(2, 2, 2), torch.zeros(2, 2, 2)) == 1.0
 
-    from lerobot_safernav.configuration_safernav import SaferNavConfig
+    from lerobot_safernav.policies.safernav.configuration_safernav import SaferNavConfig
 
     config = SaferNavConfig()
     params = SafeTargetParams.from_config(config)
@@ -105,7 +105,7 @@ def test_distillation_loss_falls_and_the_report_is_recomputable(pairs, distilled
 
 
 def test_saved_folder_reloads_to_identical_outputs_and_serves_as_a_segmenter(tmp_path, pairs, distilled):
-    from lerobot_safernav.segmenters import make_segmenter, mask_source_of_provenance
+    from lerobot_safernav.segmentation.segmenters import make_segmenter, mask_source_of_provenance
 
     model, history, _, val, config = distilled
     report = {
@@ -147,7 +147,7 @@ def test_saved_folder_reloads_to_identical_outputs_and_serves_as_a_segmenter(tmp
 def test_cli_trains_writes_curves_and_refuses_bad_input(tmp_path, sim_dataset, capsys):
     from PIL import Image
 
-    from lerobot_safernav.distillation import main
+    from lerobot_safernav.segmentation.distillation import main
 
     out = tmp_path / "seg"
     main(["--dataset", str(sim_dataset), "--out", str(out), "--steps", "4", "--eval-every", "2"])
@@ -168,8 +168,8 @@ def test_cli_trains_writes_curves_and_refuses_bad_input(tmp_path, sim_dataset, c
 
 
 def test_a_folder_that_is_not_a_segmenter_is_one_clear_error(tmp_path):
-    from lerobot_safernav.segmentation import ModelNotAvailableError
-    from lerobot_safernav.segmenters import make_segmenter
+    from lerobot_safernav.segmentation.base import ModelNotAvailableError
+    from lerobot_safernav.segmentation.segmenters import make_segmenter
 
     with pytest.raises(ModelNotAvailableError, match="no model.safetensors"):
         make_segmenter(f"distilled:{tmp_path}")

@@ -6,7 +6,7 @@ import pytest
 import torch
 from torch import nn
 
-from lerobot_safernav.efficientnet import EfficientNetB0, drop_connect
+from lerobot_safernav.networks.efficientnet import EfficientNetB0, drop_connect
 
 efficientnet_pytorch = pytest.importorskip("efficientnet_pytorch")
 

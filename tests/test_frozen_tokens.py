@@ -4,8 +4,8 @@ import pytest
 import torch
 from conftest import make_safernav_config
 
-from lerobot_safernav.frozen_tokens import window_frame_indices
-from lerobot_safernav.modeling_safernav import SaferNavPolicy
+from lerobot_safernav.policies.safernav.frozen_tokens import window_frame_indices
+from lerobot_safernav.policies.safernav.modeling_safernav import SaferNavPolicy
 
 H, W, WINDOW = 64, 85, 26
 

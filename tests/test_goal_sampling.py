@@ -2,7 +2,7 @@
 
 import torch
 
-from lerobot_safernav.goal_sampling import gather_goal_frames, negative_partners, sample_goals
+from lerobot_safernav.policies.goal_sampling import gather_goal_frames, negative_partners, sample_goals
 
 P, MAX_GOAL, HORIZON = 5, 20, 5
 WINDOW = P + 1 + MAX_GOAL

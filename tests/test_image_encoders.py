@@ -9,7 +9,7 @@ from torch import nn
 from torchvision.models import mobilenet_v3_small
 
 from lerobot_safernav import schema
-from lerobot_safernav.image_encoders import MobileNetV3SmallEncoder
+from lerobot_safernav.networks.image_encoders import MobileNetV3SmallEncoder
 
 H, W = schema.DEFAULT_IMAGE_SIZE
 

@@ -18,7 +18,7 @@ import torch
 from lerobot.policies.pretrained import PreTrainedPolicy
 from test_sim_env import save_random_checkpoint
 
-from lerobot_safernav.configuration_safernav import SaferNavConfig
+from lerobot_safernav.policies.safernav.configuration_safernav import SaferNavConfig
 
 ENV = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1", "PYTHONWARNINGS": "ignore"}
 
@@ -173,7 +173,7 @@ def test_lerobot_eval_per_episode_metrics_do_not_depend_on_the_batch_size():
     a finished sub-env no longer adds the first reward of its auto-reset episode. The fields are the
     paper's goal reached (success) and the route progress [m] (sum_reward) of each episode alone."""
     # The async workers fork from a forkserver that has imported the simulator and LeRobot once.
-    multiprocessing.set_forkserver_preload(["lerobot_safernav.sim.env_config", "lerobot_safernav.sim.env"])
+    multiprocessing.set_forkserver_preload(["lerobot_safernav.envs.configs", "lerobot_safernav.sim.env"])
     results = {batch: evaluate(*batch) for batch in BATCHES}
     per_episode = {
         batch: {k: info["per_task"][0]["metrics"][k] for k in ("sum_rewards", "max_rewards", "successes")}

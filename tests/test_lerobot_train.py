@@ -89,7 +89,7 @@ def actions_of_two_fresh_processes(tmp_path, checkpoint, observation: str, steps
     seeding = "" if noise_seed is None else f"torch.manual_seed({noise_seed})"
     script = textwrap.dedent(f"""
         import sys, torch
-        from lerobot_safernav.check_checkpoint import load_policy
+        from lerobot_safernav.checkpoints.check_checkpoint import load_policy
         policy, pre, post = load_policy({str(checkpoint)!r})
         g = torch.Generator().manual_seed(0)
         {seeding}
@@ -381,7 +381,7 @@ def test_from_pretrained_by_repo_id_from_a_prefilled_offline_cache(tmp_path, saf
     (hub / "models--user--safernav-demo" / "refs" / "main").write_text("a" * 40)
     script = textwrap.dedent(f"""
         import torch
-        from lerobot_safernav.check_checkpoint import load_policy
+        from lerobot_safernav.checkpoints.check_checkpoint import load_policy
         by_id, pre, post = load_policy("user/safernav-demo")
         by_path, pre_path, _ = load_policy({str(checkpoint)!r})
         a, b = by_id.state_dict(), by_path.state_dict()

@@ -18,9 +18,13 @@ import pytest
 import torch
 from conftest import make_safernav_config
 
-from lerobot_safernav.goal_sampling import GoalSample
-from lerobot_safernav.modeling_safernav import SaferNavOutput, SaferNavPolicy, safernav_loss_terms
-from lerobot_safernav.safe_target import SafeTargetParams
+from lerobot_safernav.policies.goal_sampling import GoalSample
+from lerobot_safernav.policies.safernav.modeling_safernav import (
+    SaferNavOutput,
+    SaferNavPolicy,
+    safernav_loss_terms,
+)
+from lerobot_safernav.safety.safe_target import SafeTargetParams
 
 H, W, T, R = 64, 85, 6, 32  # R: rows of the floor region (floor_region_start 0.5)
 SPACING, FPS = 0.255, 4.0

@@ -6,9 +6,13 @@ import pytest
 import torch
 from conftest import make_safernav_config
 
-from lerobot_safernav.blending import blend_actions, hysteresis_blend_weight, instantaneous_blend_weight
-from lerobot_safernav.modeling_safernav import SaferNavPolicy
-from lerobot_safernav.safe_target import SafeTargetParams, analyze_obstacles
+from lerobot_safernav.policies.safernav.modeling_safernav import SaferNavPolicy
+from lerobot_safernav.safety.blending import (
+    blend_actions,
+    hysteresis_blend_weight,
+    instantaneous_blend_weight,
+)
+from lerobot_safernav.safety.safe_target import SafeTargetParams, analyze_obstacles
 
 B, H, W = 2, 64, 85
 EFFICIENTNET_B0_PARAMS = 4_007_548  # efficientnet-b0 without its classifier, 3 input channels
@@ -222,7 +226,7 @@ def test_predict_action_chunk_is_metric():
 
 
 def test_cpu_threads_leave_busy_cores_to_others():
-    from lerobot_safernav.policy_common import cpu_threads_for
+    from lerobot_safernav.policies.policy_common import cpu_threads_for
 
     assert cpu_threads_for(None, usable=2, load=0.1, environment={}) == 2
     assert cpu_threads_for(None, usable=2, load=1.2, environment={}) == 1  # another process keeps a core busy

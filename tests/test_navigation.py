@@ -1,4 +1,4 @@
-"""ViNT's PD controller, topomap localization and topomap loading (lerobot_safernav.navigation)."""
+"""ViNT's PD controller, topomap localization and topomap loading (lerobot_safernav.deploy.navigation)."""
 
 import math
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from lerobot_safernav.navigation import (
+from lerobot_safernav.deploy.navigation import (
     Topomap,
     candidate_window,
     chosen_candidate,

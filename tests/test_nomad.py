@@ -7,10 +7,10 @@ import torch
 from nomad_reference import ReferenceNoMaD
 
 from lerobot_safernav import schema
-from lerobot_safernav.configuration_nomad import NoMaDConfig
-from lerobot_safernav.modeling_nomad import NoMaDPolicy, ema_decay, waypoints_from_steps
-from lerobot_safernav.policy_common import chained_waypoints
-from lerobot_safernav.vint_checkpoint import CheckpointMismatchError
+from lerobot_safernav.checkpoints.vint_checkpoint import CheckpointMismatchError
+from lerobot_safernav.policies.nomad.configuration_nomad import NoMaDConfig
+from lerobot_safernav.policies.nomad.modeling_nomad import NoMaDPolicy, ema_decay, waypoints_from_steps
+from lerobot_safernav.policies.policy_common import chained_waypoints
 
 
 def nomad_config(**overrides) -> NoMaDConfig:
@@ -85,7 +85,7 @@ def test_a_nomad_import_that_does_not_fit_names_nomad_and_the_keys_as_the_file_h
 ):
     """Issue 22 item 3: the CLI's line names the kind asked for (--as nomad) and the tensors by the
     released file's names (diffusion_policy's ``blocks.1``, ``2.conv``), not by the U-Net's port."""
-    from lerobot_safernav.vint_import import main
+    from lerobot_safernav.checkpoints.vint_import import main
 
     reference, _ = released
     state = dict(reference.state_dict())
@@ -108,14 +108,14 @@ def test_a_nomad_import_that_does_not_fit_names_nomad_and_the_keys_as_the_file_h
     assert error.value.kind == "NoMaD" and error.value.missing == [gone]
     assert error.value.mismatched == [(resized, (128, 128, 3), (128, 128, 4))]
     assert "conv2" not in str(error.value) and f"  {resized}: checkpoint [128, 128, 3]" in str(error.value)
-    from lerobot_safernav.nomad_import import model_name, released_name
+    from lerobot_safernav.checkpoints.nomad_import import model_name, released_name
 
     assert all(released_name(model_name(key)) == key for key in reference.state_dict())
 
 
 def test_the_import_cli_writes_a_nomad_policy_folder(released, tmp_path):
-    from lerobot_safernav.check_checkpoint import load_policy
-    from lerobot_safernav.vint_import import main
+    from lerobot_safernav.checkpoints.check_checkpoint import load_policy
+    from lerobot_safernav.checkpoints.vint_import import main
 
     reference, path = released
     main([str(path), str(tmp_path / "nomad"), "--as", "nomad", "--metric-waypoint-spacing", "0.05"])
@@ -257,7 +257,7 @@ def test_the_saved_config_lists_the_96x96_input_it_reads_from_a_128x96_dataset(t
 
     from lerobot.policies.factory import make_policy
 
-    from lerobot_safernav.processor_navigation import make_navigation_pre_post_processors
+    from lerobot_safernav.policies.processor_navigation import make_navigation_pre_post_processors
 
     features = schema.dataset_features(96, 128, 0.255, schema.mask_source_record("simulator"))
     meta = SimpleNamespace(repo_id="local/stored_128x96", features=features, fps=4)

@@ -7,8 +7,8 @@ import torch
 from lerobot.policies.factory import get_policy_class
 
 from lerobot_safernav import schema
-from lerobot_safernav.goal_sampling import sample_goals, window_length
-from lerobot_safernav.policy_common import batch_seeded_randomness, context_labels, training_inputs
+from lerobot_safernav.policies.goal_sampling import sample_goals, window_length
+from lerobot_safernav.policies.policy_common import batch_seeded_randomness, context_labels, training_inputs
 
 LAYOUT = {"contexts_per_window": 3, "goals_per_context": 2, "context_stride": 2}
 
@@ -180,7 +180,7 @@ def test_each_context_draws_its_goals_from_its_own_frames_ahead():
 
 
 def test_labels_of_each_context_come_from_its_own_action_frame_and_chain_for_longer_horizons():
-    from lerobot_safernav.goal_sampling import action_offsets
+    from lerobot_safernav.policies.goal_sampling import action_offsets
 
     assert action_offsets(5, 3, 2) == [0, 2, 4]
     assert action_offsets(8, 3, 2) == [0, 2, 4, 5, 7, 9]  # NoMaD's 8 waypoints: frames t and t+5

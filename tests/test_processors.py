@@ -7,7 +7,7 @@ from PIL import Image
 
 from lerobot_safernav import schema
 from lerobot_safernav.image_ops import RGB_RESAMPLE
-from lerobot_safernav.processor_navigation import (
+from lerobot_safernav.policies.processor_navigation import (
     IMAGENET_MEAN,
     IMAGENET_STD,
     NavigationObservationProcessorStep,
@@ -60,8 +60,8 @@ def test_one_stored_dataset_serves_every_policy_input():
 
 def test_writers_store_the_size_that_covers_every_policy():
     from dataset_conversion.pipeline import FrameOptions
-    from lerobot_safernav.configuration_navigation import ViNTArchitectureMixin
-    from lerobot_safernav.configuration_nomad import NoMaDConfig
+    from lerobot_safernav.policies.configuration_navigation import ViNTArchitectureMixin
+    from lerobot_safernav.policies.nomad.configuration_nomad import NoMaDConfig
     from lerobot_safernav.sim.datagen import generate_dataset
 
     height, width = schema.DEFAULT_STORED_SIZE

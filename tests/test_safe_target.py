@@ -5,8 +5,8 @@ import math
 import pytest
 import torch
 
-from lerobot_safernav.configuration_safernav import SaferNavConfig
-from lerobot_safernav.safe_target import (
+from lerobot_safernav.policies.safernav.configuration_safernav import SaferNavConfig
+from lerobot_safernav.safety.safe_target import (
     SafeTargetParams,
     analyze_obstacles,
     avoidance_offset,

@@ -1,4 +1,4 @@
-"""Segmentation backends (lerobot_safernav.segmentation) on tiny offline models and PNG folders."""
+"""Segmentation backends (lerobot_safernav.segmentation.base) on tiny offline models and PNG folders."""
 
 from __future__ import annotations
 
@@ -7,9 +7,8 @@ import pytest
 from PIL import Image
 from tiny_segmenters import one_torch_thread, tiny_oneformer_dir, tiny_segformer_dir  # noqa: F401 (fixture)
 
-from dataset_conversion.tiny_models import corridor_frames
 from lerobot_safernav import schema
-from lerobot_safernav.segmentation import (
+from lerobot_safernav.segmentation.base import (
     ADE20K_TRAVERSABLE_IDS,
     EmptyMaskSegmenter,
     ModelNotAvailableError,
@@ -19,14 +18,19 @@ from lerobot_safernav.segmentation import (
     parse_class_ids,
     traversable_from_semantic,
 )
-from lerobot_safernav.segmentation_hf import (
+from lerobot_safernav.segmentation.hf import (
     ONEFORMER_SEMANTIC_TASK_TOKEN_IDS,
     OneFormerSegmenter,
     SegFormerSegmenter,
     TaskTokenMismatchError,
     semantic_task_inputs,
 )
-from lerobot_safernav.segmenters import SEGMENTER_SPEC_HELP, make_segmenter, mask_source_of_provenance
+from lerobot_safernav.segmentation.segmenters import (
+    SEGMENTER_SPEC_HELP,
+    make_segmenter,
+    mask_source_of_provenance,
+)
+from lerobot_safernav.testing.tiny_models import corridor_frames
 
 
 def test_traversable_from_semantic_default_floor_classes():

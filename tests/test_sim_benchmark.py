@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 import torch
 
-from lerobot_safernav.sim.benchmark import aggregate, check_checkpoint_role, trial_seed
-from lerobot_safernav.sim.benchmark_report import dynamic_table, static_table
-from lerobot_safernav.sim.methods import METHODS
-from lerobot_safernav.sim.runner import EpisodeResult
+from lerobot_safernav.sim.evaluation.benchmark import aggregate, check_checkpoint_role, trial_seed
+from lerobot_safernav.sim.evaluation.benchmark_report import dynamic_table, static_table
+from lerobot_safernav.sim.evaluation.methods import METHODS
+from lerobot_safernav.sim.evaluation.runner import EpisodeResult
 
 
 def episode(method="vint", success=True, collisions=0, path=10.0, time=50.0, reason=None, env="TE"):
@@ -195,8 +195,8 @@ def one_short_trial(out, *checkpoints: str) -> list[str]:
 
 def test_cli_benchmark_has_the_nomad_rows(tmp_path, capsys):
     """``--nomad CKPT`` adds NoMaD and NoMaD + CARE to every table (a random network: rows, not results)."""
-    from lerobot_safernav.deploy.random_policy import random_policy
     from lerobot_safernav.sim.cli import main
+    from lerobot_safernav.testing.random_policy import random_policy
 
     random_policy("nomad", seed=0, metric_waypoint_spacing=0.05).save_pretrained(tmp_path / "nomad")
     out = tmp_path / "bench"
@@ -212,9 +212,9 @@ def test_cli_benchmark_has_the_nomad_rows(tmp_path, capsys):
 def test_cli_benchmark_has_the_segmenter_row(tmp_path, capsys):
     """``--safernav CKPT --segmenter distilled:DIR`` adds SAFER-Nav on the segmenter's masks beside SAFER-Nav
     on the exact masks, on the same trials (random networks: rows, not results)."""
-    from lerobot_safernav.deploy.random_policy import random_policy
-    from lerobot_safernav.floor_segmenter import FloorSegmenterNet
+    from lerobot_safernav.segmentation.floor_segmenter import FloorSegmenterNet
     from lerobot_safernav.sim.cli import main
+    from lerobot_safernav.testing.random_policy import random_policy
 
     random_policy("safernav", seed=0, metric_waypoint_spacing=0.05).save_pretrained(tmp_path / "safernav")
     torch.manual_seed(0)
@@ -237,8 +237,8 @@ def test_cli_benchmark_has_the_segmenter_row(tmp_path, capsys):
 
 
 def test_a_segmented_adapter_leaves_the_masks_to_its_navigator():
-    from lerobot_safernav.deploy.random_policy import random_policy
-    from lerobot_safernav.sim.adapters import PolicyAdapter
+    from lerobot_safernav.sim.evaluation.adapters import PolicyAdapter
+    from lerobot_safernav.testing.random_policy import random_policy
 
     class Floor:
         def traversable_masks(self, images, keys=None):

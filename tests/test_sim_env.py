@@ -24,7 +24,7 @@ from lerobot_safernav.sim.env import (
     trial_layouts,
     waypoint_command,
 )
-from lerobot_safernav.sim.world import KIND_BOX, KIND_ROBOT, KIND_WALL
+from lerobot_safernav.sim.world.scene import KIND_BOX, KIND_ROBOT, KIND_WALL
 
 SHORT = dict(layout="te", goal_at_m=3.0)  # TE's first 3 m: 10 topomap nodes
 
@@ -194,7 +194,7 @@ def test_saved_policy_processors_accept_lerobot_evals_overrides(tmp_path):
     from conftest import make_safernav_config
     from lerobot.processor import PolicyProcessorPipeline
 
-    from lerobot_safernav.processor_navigation import make_navigation_pre_post_processors
+    from lerobot_safernav.policies.processor_navigation import make_navigation_pre_post_processors
 
     pre, _ = make_navigation_pre_post_processors(make_safernav_config())
     pre.save_pretrained(tmp_path)
@@ -211,8 +211,8 @@ def test_saved_policy_processors_accept_lerobot_evals_overrides(tmp_path):
 def save_random_checkpoint(path: Path) -> None:
     """A random-init safernav policy (BatchNorm calibrated) saved with its processors, as
     lerobot-train saves them."""
-    from lerobot_safernav.deploy.random_policy import random_policy
-    from lerobot_safernav.processor_navigation import make_navigation_pre_post_processors
+    from lerobot_safernav.policies.processor_navigation import make_navigation_pre_post_processors
+    from lerobot_safernav.testing.random_policy import random_policy
 
     policy = random_policy("safernav", metric_waypoint_spacing=0.05)
     policy.save_pretrained(path)

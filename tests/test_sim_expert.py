@@ -4,12 +4,13 @@ import numpy as np
 import pytest
 
 from lerobot_safernav import schema
-from lerobot_safernav.sim.camera import ROBOTS
-from lerobot_safernav.sim.expert import run_expert
-from lerobot_safernav.sim.planning import clearance_map, inflation_radius, plan_path
-from lerobot_safernav.sim.render import Renderer
-from lerobot_safernav.sim.robot import DiffDriveRobot
-from lerobot_safernav.sim.world import KIND_BOX, Appearance, World, cy_layout, random_layout, te_layout
+from lerobot_safernav.sim.world.camera import ROBOTS
+from lerobot_safernav.sim.world.expert import run_expert
+from lerobot_safernav.sim.world.layouts import cy_layout, random_layout, te_layout
+from lerobot_safernav.sim.world.planning import clearance_map, inflation_radius, plan_path
+from lerobot_safernav.sim.world.render import Renderer
+from lerobot_safernav.sim.world.robot import DiffDriveRobot
+from lerobot_safernav.sim.world.scene import KIND_BOX, Appearance, World
 
 
 def assert_clean_run(layout, rollout, robot):
@@ -44,7 +45,7 @@ def test_expert_reaches_the_goal_without_collisions(make, robot):
 
 @pytest.mark.parametrize("scenario", ["cy-corner_appear", "cy-front_approach"])
 def test_expert_replans_around_the_moving_robot(scenario):
-    from lerobot_safernav.sim.world import make_layout
+    from lerobot_safernav.sim.world.layouts import make_layout
 
     layout = make_layout(scenario, 0)
     rollout = run_expert(layout, "robomaster", rng=0, render=False)
@@ -191,7 +192,7 @@ def test_te_cy_episodes_are_the_benchmarks_obstacle_free_envs_and_re_render(tmp_
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     from lerobot_safernav.sim.datagen import episode_layout, generate_dataset, load_sidecar
-    from lerobot_safernav.sim.layouts import make_layout
+    from lerobot_safernav.sim.world.layouts import make_layout
 
     root = tmp_path / "tecy"
     generate_dataset(

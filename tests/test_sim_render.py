@@ -3,9 +3,10 @@
 import numpy as np
 import pytest
 
-from lerobot_safernav.sim.camera import ROBOTS, CameraModel
-from lerobot_safernav.sim.geometry import point_at_arclength
-from lerobot_safernav.sim.render import (
+from lerobot_safernav.sim.world.camera import ROBOTS, CameraModel
+from lerobot_safernav.sim.world.geometry import point_at_arclength
+from lerobot_safernav.sim.world.layouts import cy_layout, te_layout
+from lerobot_safernav.sim.world.render import (
     Renderer,
     box_azimuth_intervals,
     cast_boxes,
@@ -13,16 +14,7 @@ from lerobot_safernav.sim.render import (
     render_frame,
     rotate_rays_to_world,
 )
-from lerobot_safernav.sim.world import (
-    FLOOR_ID,
-    KIND_BOX,
-    KIND_WALL,
-    SKY_ID,
-    Appearance,
-    World,
-    cy_layout,
-    te_layout,
-)
+from lerobot_safernav.sim.world.scene import FLOOR_ID, KIND_BOX, KIND_WALL, SKY_ID, Appearance, World
 
 
 def empty_world(ceiling=None) -> World:

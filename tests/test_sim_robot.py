@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from lerobot_safernav.sim.camera import ROBOTS
-from lerobot_safernav.sim.robot import CollisionCounter, DiffDriveRobot, integrate_unicycle
-from lerobot_safernav.sim.world import KIND_BOX, KIND_WALL, Appearance, World
+from lerobot_safernav.sim.world.camera import ROBOTS
+from lerobot_safernav.sim.world.robot import CollisionCounter, DiffDriveRobot, integrate_unicycle
+from lerobot_safernav.sim.world.scene import KIND_BOX, KIND_WALL, Appearance, World
 
 GREY = Appearance((0.5, 0.5, 0.5))
 

@@ -6,8 +6,9 @@ import pytest
 import torch
 from image_match_policy import ImageMatchPolicy, calibrated_scale
 
-from lerobot_safernav.modeling_navigation import NavigationOutput
-from lerobot_safernav.sim.adapters import (
+from lerobot_safernav.policies.modeling_navigation import NavigationOutput
+from lerobot_safernav.sim.env import CorridorTask, ScenarioSpec, TaskSettings
+from lerobot_safernav.sim.evaluation.adapters import (
     Adapter,
     CareAdapter,
     Decision,
@@ -16,19 +17,19 @@ from lerobot_safernav.sim.adapters import (
     PolicyAdapter,
     RouteFollowerAdapter,
 )
-from lerobot_safernav.sim.camera import get_robot
-from lerobot_safernav.sim.care import (
+from lerobot_safernav.sim.evaluation.care import (
     CARE_PARAMS,
     care_correct,
     correction_angle,
     obstacle_points,
     rotate_waypoints,
 )
-from lerobot_safernav.sim.env import CorridorTask, ScenarioSpec, TaskSettings
-from lerobot_safernav.sim.geometry import project_to_polyline
-from lerobot_safernav.sim.render import Renderer
-from lerobot_safernav.sim.runner import run_episode
-from lerobot_safernav.sim.world import KIND_BOX, Appearance, make_layout
+from lerobot_safernav.sim.evaluation.runner import run_episode
+from lerobot_safernav.sim.world.camera import get_robot
+from lerobot_safernav.sim.world.geometry import project_to_polyline
+from lerobot_safernav.sim.world.layouts import make_layout
+from lerobot_safernav.sim.world.render import Renderer
+from lerobot_safernav.sim.world.scene import KIND_BOX, Appearance
 
 STRAIGHT = ScenarioSpec(
     "random", obstacles=False, layout_kwargs=(("length_range", (6.0, 6.0)), ("max_turns", 0))
@@ -167,7 +168,7 @@ def test_care_uses_each_robots_published_parameters():
 
 
 def test_safernav_blends_and_care_corrects_in_closed_loop(one_thread):
-    from lerobot_safernav.deploy.random_policy import random_policy
+    from lerobot_safernav.testing.random_policy import random_policy
 
     settings = TaskSettings(goal_at_m=3.0, timeout_factor=0.05)  # 3 steps
     safernav = random_policy("safernav", metric_waypoint_spacing=0.05)
@@ -197,10 +198,10 @@ def test_privileged_runner_mode_drives_exactly_like_lerobot_eval_in_the_env(one_
     forward) and the runner (the Navigator's incremental encoding, following the privileged subgoal)."""
     from lerobot.envs.utils import preprocess_observation
 
-    from lerobot_safernav.deploy.random_policy import random_policy
-    from lerobot_safernav.processor_navigation import make_navigation_pre_post_processors
+    from lerobot_safernav.envs.configs import SaferNavCorridorEnvConfig
+    from lerobot_safernav.policies.processor_navigation import make_navigation_pre_post_processors
     from lerobot_safernav.sim.env import SaferNavCorridorEnv
-    from lerobot_safernav.sim.env_config import SaferNavCorridorEnvConfig
+    from lerobot_safernav.testing.random_policy import random_policy
 
     policy = random_policy("vint", metric_waypoint_spacing=0.05)
     pre, _ = make_navigation_pre_post_processors(policy.config)
@@ -227,8 +228,8 @@ def test_privileged_runner_mode_drives_exactly_like_lerobot_eval_in_the_env(one_
 def test_batched_trials_equal_separate_runs(one_thread):
     """run_episodes steps several trials in lockstep with one network batch per step; each trial's
     path equals its separate run's."""
-    from lerobot_safernav.deploy.random_policy import random_policy
-    from lerobot_safernav.sim.runner import run_episodes
+    from lerobot_safernav.sim.evaluation.runner import run_episodes
+    from lerobot_safernav.testing.random_policy import random_policy
 
     policy = random_policy("safernav", metric_waypoint_spacing=0.05)
     settings = TaskSettings(goal_at_m=3.0, timeout_factor=0.3)
@@ -267,7 +268,7 @@ def nan_heads(z, seg_tokens=None):
 
 
 def test_a_policy_giving_nan_ends_the_trial_as_policy_nan(one_thread):
-    from lerobot_safernav.deploy.random_policy import random_policy
+    from lerobot_safernav.testing.random_policy import random_policy
 
     policy = random_policy("vint", metric_waypoint_spacing=0.05)
     policy.model.heads = nan_heads  # a broken checkpoint
@@ -291,8 +292,8 @@ def test_nomad_care_rotates_every_sample_and_follows_the_least_turning_one():
     from types import SimpleNamespace
 
     from lerobot_safernav.deploy.commands import Command
-    from lerobot_safernav.deploy.random_policy import random_policy
-    from lerobot_safernav.sim.adapters import closest_in_bearing
+    from lerobot_safernav.sim.evaluation.adapters import closest_in_bearing
+    from lerobot_safernav.testing.random_policy import random_policy
 
     assert closest_in_bearing(np.array([[1.0, 0.0], [1.0, 1.0]]), None) == 0
     assert closest_in_bearing(np.array([[1.0, 0.0], [1.0, 1.0], [-1.0, 0.1]]), np.array([1.0, 0.9])) == 1
@@ -322,7 +323,7 @@ def test_nomad_care_rotates_every_sample_and_follows_the_least_turning_one():
 
 
 def test_nomad_drives_a_closed_loop_trial_with_and_without_care(one_thread):
-    from lerobot_safernav.deploy.random_policy import random_policy
+    from lerobot_safernav.testing.random_policy import random_policy
 
     settings = TaskSettings(goal_at_m=3.0, timeout_factor=0.05)  # 3 steps
     nomad = random_policy("nomad", metric_waypoint_spacing=0.05)

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from lerobot_safernav.sim.stats import bootstrap_mean_interval, spl, wilson_interval
+from lerobot_safernav.sim.evaluation.stats import bootstrap_mean_interval, spl, wilson_interval
 
 
 def test_wilson_interval_matches_the_formula_and_stays_in_the_unit_interval():

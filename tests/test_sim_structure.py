@@ -6,10 +6,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from lerobot_safernav.sim.camera import get_robot
-from lerobot_safernav.sim.expert import ReplanningTracker
-from lerobot_safernav.sim.planning import NoPathError, clearance_map, inflation_radius, plan_path
-from lerobot_safernav.sim.scene import KIND_BOX, KIND_WALL, Appearance, World
+from lerobot_safernav.sim.world.camera import get_robot
+from lerobot_safernav.sim.world.expert import ReplanningTracker
+from lerobot_safernav.sim.world.planning import NoPathError, clearance_map, inflation_radius, plan_path
+from lerobot_safernav.sim.world.scene import KIND_BOX, KIND_WALL, Appearance, World
 
 PACKAGE_ROOT = Path(__file__).resolve().parents[1] / "lerobot_safernav"
 
@@ -60,7 +60,7 @@ def imported_modules(module: str, modules: dict[str, Path]) -> set[str]:
 
 def test_no_two_modules_import_each_other():
     modules = module_names()
-    assert "lerobot_safernav.sim.planning" in modules and "lerobot_safernav.sim.world" in modules
+    assert "lerobot_safernav.sim.world.planning" in modules and "lerobot_safernav.sim.world" in modules
     graph = {name: imported_modules(name, modules) for name in modules}
     mutual = sorted(
         {tuple(sorted((a, b))) for a, targets in graph.items() for b in targets if a in graph.get(b, ())}

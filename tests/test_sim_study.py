@@ -4,9 +4,9 @@ import json
 
 import pytest
 
-from lerobot_safernav.sim import study as study_module
-from lerobot_safernav.sim.study import SCALES, STAGES, Study, run_study
-from lerobot_safernav.sim.study_report import gate_lines, pooled, read_training_log
+from lerobot_safernav.sim.evaluation import study as study_module
+from lerobot_safernav.sim.evaluation.study import SCALES, STAGES, Study, run_study
+from lerobot_safernav.sim.evaluation.study_report import gate_lines, pooled, read_training_log
 
 
 def test_training_log_steps_are_counted_across_a_resume(tmp_path):
@@ -145,7 +145,7 @@ def test_gates_g1_g2_verdicts_name_the_outcome():
 
 
 def test_report_of_a_partial_study_names_the_stages_not_run(tmp_path):
-    from lerobot_safernav.sim.study_report import write_report
+    from lerobot_safernav.sim.evaluation.study_report import write_report
 
     study = Study(SCALES["demo"], tmp_path / "out", tmp_path / "work")
     study.out.mkdir(parents=True)
@@ -160,7 +160,7 @@ def test_report_of_a_partial_study_names_the_stages_not_run(tmp_path):
 
 
 def test_training_stages_count_pairs_per_window_from_the_policy_type_or_its_overrides():
-    from lerobot_safernav.sim.study import pairs_per_window
+    from lerobot_safernav.sim.evaluation.study import pairs_per_window
 
     assert pairs_per_window({"type": "vint"}) == 16  # ViNT's 8 contexts x 2 goals
     assert pairs_per_window({"type": "nomad"}) == 16
@@ -171,7 +171,7 @@ def test_training_stages_count_pairs_per_window_from_the_policy_type_or_its_over
 def test_every_table_heading_of_the_report_names_the_learned_methods_encoder(tmp_path):
     from dataclasses import replace
 
-    from lerobot_safernav.sim.study_report import write_report
+    from lerobot_safernav.sim.evaluation.study_report import write_report
 
     study = Study(
         replace(SCALES["demo"], image_encoder="mobilenet-v3-small"), tmp_path / "out", tmp_path / "w"

@@ -3,28 +3,29 @@
 import numpy as np
 import pytest
 
-from lerobot_safernav.sim.geometry import (
+from lerobot_safernav.sim.world.appearance import saturation_of
+from lerobot_safernav.sim.world.corridor import MIN_BOX_SPACING, MIN_GAP
+from lerobot_safernav.sim.world.geometry import (
     point_at_arclength,
     points_to_rect_distance,
     polyline_arclengths,
     project_to_polyline,
 )
-from lerobot_safernav.sim.world import (
-    KIND_BOX,
-    KIND_ROBOT,
-    KIND_WALL,
-    MIN_BOX_SPACING,
-    MIN_GAP,
-    OOD_BOX_PATTERNS,
-    OOD_MIN_SATURATION,
-    TRAIN_BOX_PATTERNS,
-    TRAIN_MAX_SATURATION,
+from lerobot_safernav.sim.world.layouts import (
     cy_layout,
     make_layout,
     min_lateral_gap,
     random_layout,
-    saturation_of,
     te_layout,
+)
+from lerobot_safernav.sim.world.scene import (
+    KIND_BOX,
+    KIND_ROBOT,
+    KIND_WALL,
+    OOD_BOX_PATTERNS,
+    OOD_MIN_SATURATION,
+    TRAIN_BOX_PATTERNS,
+    TRAIN_MAX_SATURATION,
 )
 
 

@@ -7,7 +7,7 @@ import torch
 
 from dataset_conversion.readback import read_frames
 from lerobot_safernav import schema
-from lerobot_safernav.configuration_vint import ViNTConfig
+from lerobot_safernav.policies.vint.configuration_vint import ViNTConfig
 
 
 def test_unknown_storage_is_refused_with_the_choices():

@@ -11,14 +11,14 @@ from image_match_policy import ImageMatchPolicy, calibrated_scale
 from PIL import Image
 from test_conversion_bags import BASE_NS, X0, Y0, YAW0, write_bag
 
-from dataset_conversion.synthetic import write_sacson_bag
-from lerobot_safernav import navigation
+from lerobot_safernav.deploy import navigation
 from lerobot_safernav.deploy.commands import NavigatorConfig
 from lerobot_safernav.deploy.recordings import read_bag_recording
 from lerobot_safernav.deploy.replay import replay
 from lerobot_safernav.deploy.topomap import CONTACT_SHEET_FILE, METADATA_FILE, main
 from lerobot_safernav.image_ops import center_crop_to_aspect
 from lerobot_safernav.robots import ROBOT_PRESETS
+from lerobot_safernav.testing.synthetic import write_sacson_bag
 
 NS, MS = 1_700_000_000 * 10**9, 1_000_000
 SPEED = 0.4  # m/s along x

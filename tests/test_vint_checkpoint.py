@@ -20,7 +20,7 @@ from vint_standin import (
     write_released_format_checkpoint,
 )
 
-from lerobot_safernav.vint_checkpoint import (
+from lerobot_safernav.checkpoints.vint_checkpoint import (
     KNOWN_UNUSED_VINT_KEYS,
     CheckpointMismatchError,
     StubModule,
@@ -239,7 +239,7 @@ def test_match_accounts_for_every_tensor(
     expected = shapes_without(source, KNOWN_UNUSED_VINT_KEYS)
     sa_layer = sum(k.startswith("decoder.sa_layer.") for k in source)
 
-    with caplog.at_level(logging.INFO, logger="lerobot_safernav.vint_checkpoint"):
+    with caplog.at_level(logging.INFO, logger="lerobot_safernav.checkpoints.vint_checkpoint"):
         selected = match_state_dict(source, expected, source_name="vint.pth")
 
     skipped = len(source) - len(selected)

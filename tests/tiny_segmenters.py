@@ -1,6 +1,6 @@
 """Tiny random-init segmentation models for the tests, built once per test session, offline.
 
-The builders live in ``dataset_conversion.tiny_models`` (the CLI's ``tiny-model`` command and the
+The builders live in ``lerobot_safernav.testing.tiny_models`` (the CLI's ``tiny-model`` command and the
 benchmark use them too); this module only caches their output folders across test modules.
 """
 
@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from dataset_conversion.tiny_models import build_tiny_oneformer, build_tiny_segformer
+from lerobot_safernav.testing.tiny_models import build_tiny_oneformer, build_tiny_segformer
 
 _CACHE: dict[str, Path] = {}
 

@@ -30,7 +30,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from lerobot_safernav import efficientnet as ours
+from lerobot_safernav.networks import efficientnet as ours
 
 STANDIN_MODULE_NAMES: tuple[str, ...] = (
     "vint_train",

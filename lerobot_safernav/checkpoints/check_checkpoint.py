@@ -2,7 +2,7 @@
 waypoint error on a SAFER-Nav dataset: goals k steps ahead, the 5 predicted waypoints against the
 recorded ones, in metres.
 
-    python -m lerobot_safernav.check_checkpoint outputs/demo/train/checkpoints/last/pretrained_model --dataset outputs/demo/data
+    python -m lerobot_safernav.checkpoints.check_checkpoint outputs/demo/train/checkpoints/last/pretrained_model --dataset outputs/demo/data
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ def load_policy(path_or_repo: str, device: str = "cpu"):
     from lerobot.policies.factory import get_policy_class, make_pre_post_processors
     from lerobot.processor.pipeline import ProcessorMigrationError
 
-    from lerobot_safernav.modeling_navigation import NavigationPolicy
+    from lerobot_safernav.policies.modeling_navigation import NavigationPolicy
 
     config = PreTrainedConfig.from_pretrained(path_or_repo)
     config.device = "cpu"

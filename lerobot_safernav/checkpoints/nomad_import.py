@@ -18,8 +18,12 @@ from collections.abc import Callable, Mapping
 
 import torch
 
-from lerobot_safernav.vint_checkpoint import CheckpointMismatchError, load_vint_state_dict, match_state_dict
-from lerobot_safernav.vint_import import checkpoint_file, policy_folder_state
+from lerobot_safernav.checkpoints.vint_checkpoint import (
+    CheckpointMismatchError,
+    load_vint_state_dict,
+    match_state_dict,
+)
+from lerobot_safernav.checkpoints.vint_import import checkpoint_file, policy_folder_state
 
 logger = logging.getLogger(__name__)
 

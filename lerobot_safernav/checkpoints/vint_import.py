@@ -22,8 +22,7 @@ from pathlib import Path
 import torch
 from safetensors.torch import load_file
 
-from lerobot_safernav.cli_errors import add_debug_flag, cli_main
-from lerobot_safernav.vint_checkpoint import (
+from lerobot_safernav.checkpoints.vint_checkpoint import (
     KNOWN_UNUSED_VINT_KEYS,
     CheckpointMismatchError,
     infer_vint_architecture,
@@ -31,6 +30,7 @@ from lerobot_safernav.vint_checkpoint import (
     match_state_dict,
     save_state_dict_safetensors,
 )
+from lerobot_safernav.cli_errors import add_debug_flag, cli_main
 
 logger = logging.getLogger(__name__)
 
@@ -207,7 +207,7 @@ def write_policy_folder(source: str, out_dir: Path, policy_type: str, **config_o
     )
     policy = get_policy_class(policy_type)(config)
     policy.save_pretrained(out_dir)
-    from lerobot_safernav.processor_navigation import make_navigation_pre_post_processors
+    from lerobot_safernav.policies.processor_navigation import make_navigation_pre_post_processors
 
     pre, post = make_navigation_pre_post_processors(config)
     pre.save_pretrained(out_dir)

@@ -8,25 +8,10 @@
 * ``realtime.py``: dropped-frame and late-step accounting, and a replay at the camera's rate
   against the wall clock (``safernav-replay --realtime``).
 * ``replay.py`` (drawing in ``replay_drawing.py``): a recorded image folder or LeRobotDataset episode -> annotated PNGs and a path plot.
+* ``navigation.py``: topomap localization and ViNT's PD controller, pure functions (the simulator
+  drives policies with them too); ``topomap.py``: ``safernav-topomap``.
 * ``ros2_node.py``: a thin ``rclpy`` adapter; importing this package never imports ``rclpy``.
+
+The package ``__init__`` imports nothing: import each module by its path
+(``from lerobot_safernav.deploy.navigator import Navigator``).
 """
-
-from lerobot_safernav.deploy.commands import Command, NavigatorConfig
-from lerobot_safernav.deploy.encoder_cache import CandidateOutputs, IncrementalEncoder, full_recompute
-from lerobot_safernav.deploy.navigator import Navigator
-from lerobot_safernav.deploy.preprocess import FramePreprocessor
-from lerobot_safernav.deploy.replay import RecordedEpisode, read_dataset_episode, read_image_folder, replay
-
-__all__ = [
-    "CandidateOutputs",
-    "Command",
-    "FramePreprocessor",
-    "IncrementalEncoder",
-    "Navigator",
-    "NavigatorConfig",
-    "full_recompute",
-    "read_dataset_episode",
-    "read_image_folder",
-    "RecordedEpisode",
-    "replay",
-]

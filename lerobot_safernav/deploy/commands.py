@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 from torch import Tensor
 
-from lerobot_safernav import navigation
+from lerobot_safernav.deploy import navigation
 from lerobot_safernav.deploy.encoder_cache import EncodedFrame
 from lerobot_safernav.deploy.realtime import OVERRUN_MODES
 

@@ -14,7 +14,7 @@ fixes and additions SAFER-Nav needs (paper §4.7):
    LeRobot's observation queues do.
 2. **Segmentation.** For SAFER-Nav, each context frame needs a traversability mask: the one passed
    to ``step`` (``mask=``), else the segmenter's (OneFormer / SegFormer / mask folder, see
-   ``lerobot_safernav.segmentation``) run on the 4:3-cropped full-resolution frame, as in dataset
+   ``lerobot_safernav.segmentation.base``) run on the 4:3-cropped full-resolution frame, as in dataset
    conversion. Late or missing masks (``mask=None`` without a segmenter, a segmenter returning
    ``None`` or raising ``SegmentationError``): the last mask is held for at most
    ``max_mask_age_frames`` context frames (its tokens are reused, not recomputed); beyond that, or
@@ -51,8 +51,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from lerobot_safernav import navigation
-from lerobot_safernav.blending import blend_actions
+from lerobot_safernav.deploy import navigation
 from lerobot_safernav.deploy.commands import (
     GOAL_REACHED,
     NO_WAYPOINT_YET,
@@ -72,8 +71,9 @@ from lerobot_safernav.deploy.encoder_cache import (
 )
 from lerobot_safernav.deploy.preprocess import FramePreprocessor
 from lerobot_safernav.deploy.realtime import FELL_BEHIND, StepTiming
-from lerobot_safernav.segmentation import SegmentationError
-from lerobot_safernav.vint_backbone import metric_waypoints
+from lerobot_safernav.networks.vint_backbone import metric_waypoints
+from lerobot_safernav.safety.blending import blend_actions
+from lerobot_safernav.segmentation.base import SegmentationError
 
 logger = logging.getLogger(__name__)
 
@@ -145,7 +145,7 @@ def decisions_per_context_frame(decision_rate_hz: float, context_fps: float) -> 
 
 
 def policy_model(policy) -> torch.nn.Module:
-    from lerobot_safernav.modeling_navigation import NavigationModel
+    from lerobot_safernav.policies.modeling_navigation import NavigationModel
 
     # a policy may run another copy than the one it trains (nomad: the EMA weights)
     inference_model = getattr(policy, "inference_model", None)

@@ -16,7 +16,7 @@ from torch import Tensor
 
 from lerobot_safernav import schema
 from lerobot_safernav.image_ops import center_crop_to_aspect, resize_mask_nearest, resize_rgb
-from lerobot_safernav.processor_navigation import NavigationObservationProcessorStep
+from lerobot_safernav.policies.processor_navigation import NavigationObservationProcessorStep
 
 
 def check_rgb_frame(rgb: np.ndarray, what: str = "frame") -> np.ndarray:

@@ -15,7 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from lerobot_safernav import navigation, schema
+from lerobot_safernav import schema
+from lerobot_safernav.deploy import navigation
 
 
 @dataclass

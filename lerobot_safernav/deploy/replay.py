@@ -31,8 +31,8 @@ from pathlib import Path
 
 import numpy as np
 
-from lerobot_safernav import navigation
 from lerobot_safernav.cli_errors import add_debug_flag, cli_main
+from lerobot_safernav.deploy import navigation
 from lerobot_safernav.deploy.commands import Command, NavigatorConfig
 from lerobot_safernav.deploy.encoder_cache import ENCODER_BACKENDS
 from lerobot_safernav.deploy.navigator import Navigator
@@ -215,7 +215,7 @@ def summarize(commands: Sequence[Command]) -> list[dict]:
 
 def load_policy(path: str):
     """A ``safernav`` or ``vint`` checkpoint folder or Hub id (``check_checkpoint.load_policy``)."""
-    from lerobot_safernav.check_checkpoint import load_policy as load_checkpoint
+    from lerobot_safernav.checkpoints.check_checkpoint import load_policy as load_checkpoint
 
     return load_checkpoint(path)[0]
 
@@ -243,7 +243,7 @@ def main(argv=None) -> None:
     parser.add_argument(
         "--segmenter",
         default=None,
-        help="segmenter spec (lerobot_safernav.segmenters.make_segmenter); default: the dataset's masks",
+        help="segmenter spec (lerobot_safernav.segmentation.segmenters.make_segmenter); default: the dataset's masks",
     )
     parser.add_argument("--ignore-recorded-masks", action="store_true")
     parser.add_argument("--out", required=True)
@@ -298,7 +298,7 @@ def main(argv=None) -> None:
     )
     segmenter = None
     if args.segmenter:
-        from lerobot_safernav.segmenters import make_segmenter
+        from lerobot_safernav.segmentation.segmenters import make_segmenter
 
         segmenter = make_segmenter(args.segmenter)
     config = NavigatorConfig(

@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from lerobot_safernav import navigation
+from lerobot_safernav.deploy import navigation
 from lerobot_safernav.image_ops import message_bytes, raw_image_to_rgb  # noqa: F401 (re-exported)
 
 
@@ -162,7 +162,7 @@ def build_navigator(params: NodeParameters):
         policy.to(params.device)
     segmenter = None
     if params.segmenter:
-        from lerobot_safernav.segmenters import make_segmenter
+        from lerobot_safernav.segmentation.segmenters import make_segmenter
 
         segmenter = make_segmenter(params.segmenter, device=params.device or None, batch_size=1)
     elif policy.config.uses_masks:

@@ -11,7 +11,7 @@ reverse and the drive back over it are left out of the node choice and of the pa
 (:func:`route_frames`): the map runs forward along the route only. Bags are sampled at the policy's
 4 Hz as ``safernav-convert bags`` samples them; an unreadable frame is left out with a warning, as
 the conversion drops it. ``OUT`` gets ``0.png, 1.png, ...`` (ViNT's topomap layout, read by
-:class:`~lerobot_safernav.navigation.Topomap`, the Navigator, ``safernav-replay --topomap`` and the
+:class:`~lerobot_safernav.deploy.navigation.Topomap`, the Navigator, ``safernav-replay --topomap`` and the
 ROS 2 node), ``topomap.json`` (source, rule, the frames left out, each node's frame, time, pose and
 path length) and ``contact_sheet.png``, the nodes side by side for a person to check before driving
 on the map.
@@ -28,8 +28,9 @@ from pathlib import Path
 import numpy as np
 
 from dataset_conversion.pipeline import _true_runs
-from lerobot_safernav import navigation, schema
+from lerobot_safernav import schema
 from lerobot_safernav.cli_errors import add_debug_flag, cli_main
+from lerobot_safernav.deploy import navigation
 from lerobot_safernav.deploy.recordings import (
     RecordedEpisode,
     read_bag_recording,

@@ -15,7 +15,7 @@ import torch
 from torch import nn
 from torchvision.models import mobilenet_v3_small
 
-from lerobot_safernav.efficientnet import EfficientNetB0
+from lerobot_safernav.networks.efficientnet import EfficientNetB0
 
 IMAGE_ENCODERS = ("efficientnet-b0", "mobilenet-v3-small")
 

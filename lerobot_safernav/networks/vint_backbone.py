@@ -19,7 +19,7 @@ import torch
 from torch import Tensor, nn
 from torch.nn import functional as F
 
-from lerobot_safernav.image_encoders import make_image_encoder
+from lerobot_safernav.networks.image_encoders import make_image_encoder
 
 
 def sinusoidal_encoding(length: int, dim: int) -> Tensor:

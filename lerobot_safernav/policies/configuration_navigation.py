@@ -15,9 +15,9 @@ from lerobot.optim import AdamWConfig
 from lerobot.optim.schedulers import CosineAnnealingWithWarmupSchedulerConfig
 
 from lerobot_safernav import schema
-from lerobot_safernav.goal_sampling import action_offsets
-from lerobot_safernav.image_encoders import IMAGE_ENCODERS
-from lerobot_safernav.processor_navigation import NavigationObservationProcessorStep
+from lerobot_safernav.networks.image_encoders import IMAGE_ENCODERS
+from lerobot_safernav.policies.goal_sampling import action_offsets
+from lerobot_safernav.policies.processor_navigation import NavigationObservationProcessorStep
 
 
 @dataclass
@@ -62,7 +62,7 @@ class ViNTArchitectureMixin:
     from scratch evaluates with statistics of weights it has left behind (outputs that barely depend on
     the input); short runs can use PyTorch's 0.1. Not stored in checkpoints (no tensor)."""
 
-    # Data path (ViNT_Dataset, train/config/vint.yaml): see lerobot_safernav/goal_sampling.py.
+    # Data path (ViNT_Dataset, train/config/vint.yaml): see lerobot_safernav/policies/goal_sampling.py.
     max_goal_distance: int = 20
     """Goals are drawn 0..20 steps ahead (ViNT distance.max_dist_cat); offset 0 means a negative goal
     from another trajectory, labelled with this maximum distance."""

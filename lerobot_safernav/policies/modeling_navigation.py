@@ -19,8 +19,8 @@ from lerobot.policies.pretrained import PreTrainedPolicy
 from torch import Tensor, nn
 
 from lerobot_safernav import schema
-from lerobot_safernav.blending import blend_actions
-from lerobot_safernav.policy_common import (
+from lerobot_safernav.networks.vint_backbone import metric_waypoints
+from lerobot_safernav.policies.policy_common import (
     ContextHistory,
     ModelCardMixin,
     TrainingInputs,
@@ -30,7 +30,7 @@ from lerobot_safernav.policy_common import (
     training_inputs,
     update_training_metrics,
 )
-from lerobot_safernav.vint_backbone import metric_waypoints
+from lerobot_safernav.safety.blending import blend_actions
 
 
 @dataclass

@@ -14,8 +14,13 @@ import torch
 from torch import Tensor
 
 from lerobot_safernav import schema
-from lerobot_safernav.goal_sampling import GoalSample, action_offsets, gather_goal_frames, sample_goals
-from lerobot_safernav.vint_backbone import normalized_labels
+from lerobot_safernav.networks.vint_backbone import normalized_labels
+from lerobot_safernav.policies.goal_sampling import (
+    GoalSample,
+    action_offsets,
+    gather_goal_frames,
+    sample_goals,
+)
 
 
 @dataclass

@@ -1,4 +1,4 @@
-"""``safernav-distill-segmenter``: train a :class:`~lerobot_safernav.floor_segmenter.FloorSegmenterNet`
+"""``safernav-distill-segmenter``: train a :class:`~lerobot_safernav.segmentation.floor_segmenter.FloorSegmenterNet`
 on a SAFER-Nav dataset's own (RGB, mask) pairs and report how well it stands in for the teacher.
 
 The teacher is whatever made the dataset's masks (OneFormer for converted HuRoN, the simulator's exact
@@ -29,10 +29,10 @@ from torch import Tensor
 from torch.nn import functional as F
 
 from lerobot_safernav import schema
-from lerobot_safernav.blending import instantaneous_blend_weight
 from lerobot_safernav.cli_errors import add_debug_flag, cli_main
-from lerobot_safernav.floor_segmenter import METRICS_FILE, FloorSegmenterNet, frames_to_tensor
-from lerobot_safernav.safe_target import SafeTargetParams, analyze_obstacles
+from lerobot_safernav.safety.blending import instantaneous_blend_weight
+from lerobot_safernav.safety.safe_target import SafeTargetParams, analyze_obstacles
+from lerobot_safernav.segmentation.floor_segmenter import METRICS_FILE, FloorSegmenterNet, frames_to_tensor
 
 
 @dataclass
@@ -146,7 +146,7 @@ def held_out_report(
     model: FloorSegmenterNet, data: dict, val_rows: np.ndarray, config: DistillConfig
 ) -> dict[str, float]:
     """IoU, pixel accuracy and the obstacle-analysis agreement on the held-out frames."""
-    from lerobot_safernav.configuration_safernav import SaferNavConfig
+    from lerobot_safernav.policies.safernav.configuration_safernav import SaferNavConfig
 
     pred = predict_masks(model, data["rgb"][val_rows])
     teacher = torch.from_numpy(data["masks"][val_rows])

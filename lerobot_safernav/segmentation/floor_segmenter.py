@@ -10,7 +10,7 @@ stand in for the teacher.
   output channel: the traversable logit) at a fixed input size, with ``huggingface_hub``'s
   ``PyTorchModelHubMixin``, so a trained one is a Hub-compatible folder (``config.json`` +
   ``model.safetensors``) that ``from_pretrained`` loads by path or Hub id and ``push_to_hub`` uploads.
-* :class:`DistilledSegmenter`: the :class:`~lerobot_safernav.segmentation.Segmenter` backend
+* :class:`DistilledSegmenter`: the :class:`~lerobot_safernav.segmentation.base.Segmenter` backend
   (``--segmenter distilled:PATH_OR_HUB_ID``) the conversion, the ``Navigator``, the replay, the ROS 2
   node and the simulator benchmark use. It resizes each frame to the network's input size, as the
   network was trained, and the logit map back to the frame's size.
@@ -29,8 +29,8 @@ from huggingface_hub import PyTorchModelHubMixin
 from torch import Tensor, nn
 from torch.nn import functional as F
 
-from lerobot_safernav.processor_navigation import IMAGENET_MEAN, IMAGENET_STD, resize_frames
-from lerobot_safernav.segmentation import (
+from lerobot_safernav.policies.processor_navigation import IMAGENET_MEAN, IMAGENET_STD, resize_frames
+from lerobot_safernav.segmentation.base import (
     ModelNotAvailableError,
     SegmentationError,
     _check_images,

@@ -10,7 +10,7 @@
 * :class:`SegFormerSegmenter` - ``SegformerForSemanticSegmentation``: the same id space, roughly 10x
   faster on a CPU (SegFormer weights are under NVIDIA's non-commercial licence).
 
-Both implement :class:`~lerobot_safernav.segmentation.Segmenter`; ``make_segmenter`` builds them.
+Both implement :class:`~lerobot_safernav.segmentation.base.Segmenter`; ``make_segmenter`` builds them.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from lerobot_safernav.segmentation import (
+from lerobot_safernav.segmentation.base import (
     ADE20K_TRAVERSABLE_IDS,
     DEFAULT_ONEFORMER_ID,
     DEFAULT_SEGFORMER_ID,

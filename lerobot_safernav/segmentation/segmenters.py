@@ -11,8 +11,7 @@ from collections.abc import Iterable
 from typing import Any
 
 from lerobot_safernav import schema
-from lerobot_safernav.floor_segmenter import DistilledSegmenter
-from lerobot_safernav.segmentation import (
+from lerobot_safernav.segmentation.base import (
     ADE20K_TRAVERSABLE_IDS,
     DEFAULT_ONEFORMER_ID,
     DEFAULT_SEGFORMER_ID,
@@ -21,7 +20,8 @@ from lerobot_safernav.segmentation import (
     Segmenter,
     parse_class_ids,
 )
-from lerobot_safernav.segmentation_hf import OneFormerSegmenter, SegFormerSegmenter
+from lerobot_safernav.segmentation.floor_segmenter import DistilledSegmenter
+from lerobot_safernav.segmentation.hf import OneFormerSegmenter, SegFormerSegmenter
 
 SEGMENTER_SPEC_HELP = (
     "'oneformer[:MODEL_ID_OR_DIR]' (default model shi-labs/oneformer_ade20k_swin_large), "

@@ -1,44 +1,15 @@
 """A small headless corridor simulator for SAFER-Nav (numpy only).
 
-* :mod:`.world`: boxes (walls, obstacles, a moving robot) and the corridor layouts of the paper
-  (TE, CY, its dynamic scenarios) plus randomized training corridors;
-* :mod:`.camera`: pinhole / equidistant-fisheye cameras and the three robots of the paper;
-* :mod:`.render`: the raycaster (RGB, exact traversability mask, depth, object ids);
-* :mod:`.robot`: differential-drive kinematics, footprint collisions, collision-onset counting;
-* :mod:`.expert`: A* + pure-pursuit expert on the known map;
-* :mod:`.datagen`: expert episodes written as a SAFER-Nav LeRobotDataset;
-* :mod:`.preview` (matplotlib), :mod:`.cli` (``safernav-sim``).
+* :mod:`.world`: the simulated world: boxes and corridor layouts (``scene``, ``appearance``,
+  ``corridor``, ``layouts``, ``dynamic``, ``geometry``), cameras and the paper's robots (``camera``),
+  the raycaster (``render``), differential-drive kinematics and collisions (``robot``), A* (``planning``)
+  and the pure-pursuit expert (``expert``);
+* :mod:`.env`: a corridor trial as a task and a gym env (``--env.type=safernav_corridor``, whose config
+  is :mod:`lerobot_safernav.envs.configs`); :mod:`.datagen`: expert episodes written as a SAFER-Nav
+  LeRobotDataset; :mod:`.preview` (matplotlib);
+* :mod:`.evaluation`: the closed loop (``adapters``, ``care``, ``runner``), the benchmark
+  (``methods``, ``benchmark``, ``benchmark_report``, ``stats``) and the study (``study``, ``study_report``);
+* :mod:`.cli` (``safernav-sim``).
+
+Package ``__init__`` files import nothing: import each module by its path.
 """
-
-from .camera import ROBOTS, CameraModel, RobotSpec, get_robot
-from .dynamic import DynamicObstacle
-from .expert import ExpertRollout, PurePursuit, run_expert
-from .layouts import Layout, cy_layout, make_layout, random_layout, te_layout
-from .planning import plan_path
-from .render import Frame, Renderer, render_frame
-from .robot import CollisionCounter, DiffDriveRobot, StepResult
-from .scene import World
-
-__all__ = [
-    "ROBOTS",
-    "CameraModel",
-    "CollisionCounter",
-    "DiffDriveRobot",
-    "DynamicObstacle",
-    "ExpertRollout",
-    "Frame",
-    "Layout",
-    "PurePursuit",
-    "Renderer",
-    "RobotSpec",
-    "StepResult",
-    "World",
-    "cy_layout",
-    "get_robot",
-    "make_layout",
-    "plan_path",
-    "random_layout",
-    "render_frame",
-    "run_expert",
-    "te_layout",
-]

@@ -14,9 +14,10 @@ from __future__ import annotations
 
 import argparse
 
+from lerobot_safernav.sim.world.camera import ROBOTS
+
 from .. import schema
 from ..cli_errors import add_debug_flag, cli_main
-from .camera import ROBOTS
 
 
 @cli_main("safernav-sim")
@@ -107,7 +108,7 @@ def main(argv=None) -> None:
     if args.command == "study":
         import torch
 
-        from .study import run_study
+        from lerobot_safernav.sim.evaluation.study import run_study
 
         torch.set_num_threads(args.threads)
         study = run_study(
@@ -245,8 +246,8 @@ def add_benchmark_parser(commands) -> None:
 
 
 def run_benchmark_command(args) -> None:
-    from .benchmark import BenchmarkSettings, run_benchmark
-    from .methods import METHODS
+    from lerobot_safernav.sim.evaluation.benchmark import BenchmarkSettings, run_benchmark
+    from lerobot_safernav.sim.evaluation.methods import METHODS
 
     checkpoints = {
         role: getattr(args, role)

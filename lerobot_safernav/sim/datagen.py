@@ -2,7 +2,7 @@
 LeRobotDataset through :mod:`lerobot_safernav.schema`.
 
 Each expert run is one :func:`~lerobot_safernav.sim.world.random_layout` (its own seed) driven by
-:func:`~lerobot_safernav.sim.expert.run_expert` at 4 Hz and 0.2 m/s, so consecutive frames are
+:func:`~lerobot_safernav.sim.world.expert.run_expert` at 4 Hz and 0.2 m/s, so consecutive frames are
 0.05 m apart. With ``frame_stride`` k (1, 2 or 4) every k-th frame is kept, so the dataset's frames are
 k x 0.05 m and 1/k x 0.25 s apart (fps 4 / k), and the k phases of one run become k episodes (no
 rendered frame is wasted). k = 4 gives 0.2 m per step, close to HuRoN's 0.255 m, so a policy's 6
@@ -22,11 +22,12 @@ from pathlib import Path
 
 import numpy as np
 
+from lerobot_safernav.sim.world.camera import get_robot
+from lerobot_safernav.sim.world.expert import run_expert
+from lerobot_safernav.sim.world.layouts import Layout, make_layout, random_layout
+from lerobot_safernav.sim.world.planning import NoPathError
+
 from .. import schema
-from .camera import get_robot
-from .expert import run_expert
-from .layouts import Layout, make_layout, random_layout
-from .planning import NoPathError
 
 FPS = 4  # the expert's control rate
 METRIC_WAYPOINT_SPACING = 0.05  # m per control step: 0.2 m/s x 0.25 s

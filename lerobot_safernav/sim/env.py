@@ -50,17 +50,18 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from lerobot_safernav import navigation, schema
+from lerobot_safernav import schema
+from lerobot_safernav.deploy import navigation
+from lerobot_safernav.sim.world.camera import RobotSpec, get_robot
+from lerobot_safernav.sim.world.expert import randomized_start, run_expert
+from lerobot_safernav.sim.world.geometry import project_to_polyline
+from lerobot_safernav.sim.world.layouts import Layout, make_layout
+from lerobot_safernav.sim.world.planning import plan_path
+from lerobot_safernav.sim.world.render import Frame, Renderer
+from lerobot_safernav.sim.world.robot import CollisionCounter, DiffDriveRobot
+from lerobot_safernav.sim.world.scene import KIND_BOX, KIND_ROBOT
 
-from .camera import RobotSpec, get_robot
 from .datagen import METRIC_WAYPOINT_SPACING
-from .expert import randomized_start, run_expert
-from .geometry import project_to_polyline
-from .layouts import Layout, make_layout
-from .planning import plan_path
-from .render import Frame, Renderer
-from .robot import CollisionCounter, DiffDriveRobot
-from .scene import KIND_BOX, KIND_ROBOT
 
 GYM_ID = "lerobot_safernav/SaferNavCorridor-v0"
 DT = navigation.DEFAULT_DT  # s per step: the policies' 4 Hz
@@ -639,8 +640,8 @@ def register_env() -> None:
     """Register :data:`GYM_ID` once (importing this module does it). The registration itself is
     ``env_config.register_gym_env``: that light module is what LeRobot's vector-env worker processes
     import (they unpickle the env config), so the id must not depend on importing this one."""
-    from .env_config import ENTRY_POINT, register_gym_env
-    from .env_config import GYM_ID as REGISTERED_ID
+    from lerobot_safernav.envs.configs import ENTRY_POINT, register_gym_env
+    from lerobot_safernav.envs.configs import GYM_ID as REGISTERED_ID
 
     assert REGISTERED_ID == GYM_ID and f"{__name__}:SaferNavCorridorEnv" == ENTRY_POINT, (
         REGISTERED_ID,

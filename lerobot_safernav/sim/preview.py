@@ -10,11 +10,11 @@ import argparse
 
 import numpy as np
 
-from .camera import get_robot
-from .geometry import point_at_arclength, rect_corners
-from .layouts import Layout, cy_layout, te_layout
-from .render import Frame, Renderer
-from .scene import KIND_BOX, KIND_ROBOT, KIND_WALL
+from lerobot_safernav.sim.world.camera import get_robot
+from lerobot_safernav.sim.world.geometry import point_at_arclength, rect_corners
+from lerobot_safernav.sim.world.layouts import Layout, cy_layout, te_layout
+from lerobot_safernav.sim.world.render import Frame, Renderer
+from lerobot_safernav.sim.world.scene import KIND_BOX, KIND_ROBOT, KIND_WALL
 
 
 def depth_to_image(depth: np.ndarray, max_range: float = 8.0) -> np.ndarray:
@@ -103,7 +103,7 @@ def save_maps(path: str, seed: int = 0, with_expert: bool = True) -> None:
     for ax, layout in zip(axes, layouts):
         trajectory = None
         if with_expert:
-            from .expert import run_expert
+            from lerobot_safernav.sim.world.expert import run_expert
 
             trajectory = run_expert(
                 layout, "robomaster", rng=np.random.default_rng(seed), render=False

@@ -24,7 +24,7 @@ import numpy as np
 from PIL import Image
 
 from dataset_conversion.sources import SACSON_IMAGE_TOPIC, SACSON_ODOM_TOPIC, TRAJ_DATA_FILE
-from dataset_conversion.tiny_models import corridor_frames
+from lerobot_safernav.testing.tiny_models import corridor_frames
 
 
 def jpeg_bytes(img: np.ndarray, quality: int = 95) -> bytes:
@@ -216,8 +216,8 @@ def write_simulated_drive(
     ``nav_msgs/Odometry`` 10 ms after each frame. For trying the own-robot workflow offline; returns
     (the bag's path, its number of frames)."""
     from lerobot_safernav.robots import robot_preset
-    from lerobot_safernav.sim.expert import run_expert
-    from lerobot_safernav.sim.layouts import random_layout
+    from lerobot_safernav.sim.world.expert import run_expert
+    from lerobot_safernav.sim.world.layouts import random_layout
 
     preset = robot_preset(robot)
     width, height = preset.published_resolution

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lerobot_safernav.segmentation import ADE20K_TRAVERSABLE_IDS, traversable_from_semantic
+from lerobot_safernav.segmentation.base import ADE20K_TRAVERSABLE_IDS, traversable_from_semantic
 
 ADE20K_NUM_LABELS = 150
 TINY_PALETTE = (0, 3)  # wall (not traversable) and floor (traversable)
@@ -84,7 +84,7 @@ def tiny_oneformer_config():
 
 
 def _encode(processor, frames: list[np.ndarray]) -> dict:
-    from lerobot_safernav.segmentation_hf import semantic_task_inputs
+    from lerobot_safernav.segmentation.hf import semantic_task_inputs
 
     enc = processor(images=frames, task_inputs=["semantic"] * len(frames), return_tensors="pt")
     return {
@@ -140,7 +140,7 @@ def _mixed_frame_fraction(model, processor, frames: list[np.ndarray]) -> float:
 def build_tiny_oneformer(save_dir: str | Path, *, palette: tuple[int, ...] = TINY_PALETTE) -> Path:
     """Write a tiny random-init OneFormer (+ image processor) to ``save_dir``; returns the folder.
 
-    Loadable by :class:`lerobot_safernav.segmentation.OneFormerSegmenter` like a Hub checkpoint.
+    Loadable by :class:`lerobot_safernav.segmentation.base.OneFormerSegmenter` like a Hub checkpoint.
     """
     import torch
     from transformers import OneFormerForUniversalSegmentation, OneFormerImageProcessor

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 from lerobot.configs import PreTrainedConfig
 
 from lerobot_safernav import schema
-from lerobot_safernav.configuration_navigation import ViNTArchitectureMixin
+from lerobot_safernav.policies.configuration_navigation import ViNTArchitectureMixin
 
 
 @PreTrainedConfig.register_subclass("nomad")

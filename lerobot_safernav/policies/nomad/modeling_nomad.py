@@ -25,15 +25,15 @@ from torch import Tensor, nn
 from torch.nn import functional as F
 
 from lerobot_safernav import schema
-from lerobot_safernav.configuration_nomad import NoMaDConfig
-from lerobot_safernav.modeling_navigation import NavigationOutput, NavigationPolicy
-from lerobot_safernav.policy_common import TrainingInputs, masked_mean, vint_masked_mean
-from lerobot_safernav.vint_backbone import (
+from lerobot_safernav.networks.vint_backbone import (
     FrameGoalEncoders,
     PositionalEncoding,
     metric_waypoints,
     pre_norm_encoder,
 )
+from lerobot_safernav.policies.modeling_navigation import NavigationOutput, NavigationPolicy
+from lerobot_safernav.policies.nomad.configuration_nomad import NoMaDConfig
+from lerobot_safernav.policies.policy_common import TrainingInputs, masked_mean, vint_masked_mean
 
 
 class NoMaDVisionEncoder(FrameGoalEncoders):
@@ -258,7 +258,7 @@ class NoMaDPolicy(NavigationPolicy):
         return NoMaDModel(config)
 
     def load_vint_checkpoint(self) -> None:
-        from lerobot_safernav.nomad_import import load_nomad_weights
+        from lerobot_safernav.checkpoints.nomad_import import load_nomad_weights
 
         load_nomad_weights(self.model, self.config, self.config.nomad_checkpoint)
 

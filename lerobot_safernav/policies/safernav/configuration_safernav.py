@@ -13,7 +13,7 @@ from lerobot.configs import PreTrainedConfig
 from lerobot.configs.types import FeatureType
 
 from lerobot_safernav import schema
-from lerobot_safernav.configuration_navigation import ViNTArchitectureMixin
+from lerobot_safernav.policies.configuration_navigation import ViNTArchitectureMixin
 
 # Paper §4.5: 30 epochs over ~145k HuRoN samples at batch 64, with a 3-epoch warm-up.
 HURON_TRAIN_SAMPLES = 145_000

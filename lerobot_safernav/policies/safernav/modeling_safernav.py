@@ -13,14 +13,24 @@ from torch import Tensor, nn
 from torch.nn import functional as F
 
 from lerobot_safernav import schema
-from lerobot_safernav.blending import hysteresis_blend_weight, instantaneous_blend_weight
-from lerobot_safernav.configuration_safernav import SaferNavConfig
-from lerobot_safernav.frozen_tokens import DatasetFrameTokens, window_frame_indices
-from lerobot_safernav.goal_sampling import GoalSample
-from lerobot_safernav.image_encoders import make_image_encoder
-from lerobot_safernav.modeling_navigation import NavigationOutput, NavigationPolicy, ViNTBackboneParts
-from lerobot_safernav.policy_common import TrainingInputs, masked_mean, vint_masked_mean
-from lerobot_safernav.safe_target import (
+from lerobot_safernav.networks.image_encoders import make_image_encoder
+from lerobot_safernav.networks.vint_backbone import (
+    ViNTBackbone,
+    pre_norm_encoder,
+    sinusoidal_encoding,
+    waypoints_from_head,
+)
+from lerobot_safernav.policies.goal_sampling import GoalSample
+from lerobot_safernav.policies.modeling_navigation import (
+    NavigationOutput,
+    NavigationPolicy,
+    ViNTBackboneParts,
+)
+from lerobot_safernav.policies.policy_common import TrainingInputs, masked_mean, vint_masked_mean
+from lerobot_safernav.policies.safernav.configuration_safernav import SaferNavConfig
+from lerobot_safernav.policies.safernav.frozen_tokens import DatasetFrameTokens, window_frame_indices
+from lerobot_safernav.safety.blending import hysteresis_blend_weight, instantaneous_blend_weight
+from lerobot_safernav.safety.safe_target import (
     SafeTargetParams,
     analyze_obstacles,
     avoidance_offset,
@@ -28,12 +38,6 @@ from lerobot_safernav.safe_target import (
     ground_truth_speed,
     obstacle_loss_weight,
     safe_target_actions,
-)
-from lerobot_safernav.vint_backbone import (
-    ViNTBackbone,
-    pre_norm_encoder,
-    sinusoidal_encoding,
-    waypoints_from_head,
 )
 
 
@@ -319,7 +323,7 @@ class SaferNavPolicy(NavigationPolicy):
         return model
 
     def load_vint_checkpoint(self) -> None:
-        from lerobot_safernav.vint_import import start_safernav_from_vint
+        from lerobot_safernav.checkpoints.vint_import import start_safernav_from_vint
 
         start_safernav_from_vint(self.model, self.config)
 

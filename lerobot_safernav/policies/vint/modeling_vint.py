@@ -9,10 +9,14 @@ from __future__ import annotations
 
 from torch import Tensor, nn
 
-from lerobot_safernav.configuration_vint import ViNTConfig
-from lerobot_safernav.modeling_navigation import NavigationOutput, NavigationPolicy, ViNTBackboneParts
-from lerobot_safernav.policy_common import TrainingInputs, masked_mean, vint_masked_mean
-from lerobot_safernav.vint_backbone import ViNTBackbone, waypoints_from_head
+from lerobot_safernav.networks.vint_backbone import ViNTBackbone, waypoints_from_head
+from lerobot_safernav.policies.modeling_navigation import (
+    NavigationOutput,
+    NavigationPolicy,
+    ViNTBackboneParts,
+)
+from lerobot_safernav.policies.policy_common import TrainingInputs, masked_mean, vint_masked_mean
+from lerobot_safernav.policies.vint.configuration_vint import ViNTConfig
 
 
 class ViNTModel(ViNTBackboneParts, nn.Module):
@@ -56,7 +60,7 @@ class ViNTPolicy(NavigationPolicy):
         return ViNTModel(config)
 
     def load_vint_checkpoint(self) -> None:
-        from lerobot_safernav.vint_import import start_vint_from_checkpoint
+        from lerobot_safernav.checkpoints.vint_import import start_vint_from_checkpoint
 
         start_vint_from_checkpoint(self.model, self.config)
 

@@ -1,6 +1,6 @@
 """Processors of the ``vint`` policy: the navigation pipelines (``processor_navigation``)."""
 
-from lerobot_safernav.processor_navigation import make_navigation_pre_post_processors
+from lerobot_safernav.policies.processor_navigation import make_navigation_pre_post_processors
 
 
 def make_vint_pre_post_processors(config, dataset_stats=None, dataset_meta=None):

@@ -32,11 +32,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from lerobot_safernav import navigation
+from lerobot_safernav.deploy import navigation
+from lerobot_safernav.sim.env import DT, CorridorTask, SimObservation, privileged_subgoal
+from lerobot_safernav.sim.world.expert import PurePursuit, ReplanningTracker
 
 from .care import CARE_PARAMS, CareParams, care_correct
-from .env import DT, CorridorTask, SimObservation, privileged_subgoal
-from .expert import PurePursuit, ReplanningTracker
 
 
 @dataclass
@@ -93,7 +93,7 @@ class PolicyAdapter(Adapter):
         privileged: bool = False,
         segmenter=None,
     ):
-        from lerobot_safernav.deploy import NavigatorConfig
+        from lerobot_safernav.deploy.commands import NavigatorConfig
 
         self.policy = policy.eval()
         self.name = name
@@ -117,7 +117,7 @@ class PolicyAdapter(Adapter):
         self.subgoal: int | None = None
 
     def reset(self, task: CorridorTask) -> None:
-        from lerobot_safernav.deploy import Navigator
+        from lerobot_safernav.deploy.navigator import Navigator
 
         super().reset(task)
         topomap = task.recorded.topomap
@@ -318,7 +318,7 @@ class OracleAdapter(_PrivilegedAdapter):
 def load_policy(path: str, device: str = "cpu"):
     """A ``vint`` / ``safernav`` checkpoint (folder or Hub id) in eval mode on ``device``, and its
     preprocessor (on ``device`` too)."""
-    from lerobot_safernav.check_checkpoint import load_policy as load_checkpoint
+    from lerobot_safernav.checkpoints.check_checkpoint import load_policy as load_checkpoint
 
     policy, preprocessor, _ = load_checkpoint(path, device=device)
     return policy, preprocessor

@@ -34,7 +34,8 @@ from pathlib import Path
 
 import numpy as np
 
-from lerobot_safernav import navigation
+from lerobot_safernav.deploy import navigation
+from lerobot_safernav.sim.env import TOPOMAP_EVERY, CorridorTask, ScenarioSpec, TaskSettings
 
 from .adapters import (
     Adapter,
@@ -53,7 +54,6 @@ from .benchmark_report import (
     save_trajectories,
     static_table,
 )
-from .env import TOPOMAP_EVERY, CorridorTask, ScenarioSpec, TaskSettings
 from .methods import (
     ABLATION_SWITCHES,
     CHECKPOINT_TYPES,
@@ -311,7 +311,7 @@ def run_benchmark(
     if any(METHODS[m].segmented for m in methods):
         if not settings.segmenter:
             raise ValueError(f"methods {methods} need --segmenter (e.g. distilled:DIR) for their masks")
-        from lerobot_safernav.segmenters import make_segmenter
+        from lerobot_safernav.segmentation.segmenters import make_segmenter
 
         segmenter = make_segmenter(settings.segmenter, device=settings.device, batch_size=1)
         checkpoint_info["segmenter"] = {"spec": settings.segmenter, **segmenter.provenance()}

@@ -191,8 +191,8 @@ def draw_map(ax, layout, nodes: np.ndarray | None = None) -> None:
     colours stand out."""
     from matplotlib.patches import Polygon
 
-    from .geometry import rect_corners
-    from .scene import KIND_BOX, KIND_ROBOT
+    from lerobot_safernav.sim.world.geometry import rect_corners
+    from lerobot_safernav.sim.world.scene import KIND_BOX, KIND_ROBOT
 
     for box in layout.world.boxes:
         corners = rect_corners(box.center, box.half_size, np.array([box.yaw]))[0]

@@ -35,7 +35,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .camera import CameraModel
+from lerobot_safernav.sim.world.camera import CameraModel
 
 TOP_VIEW_PX = 400
 SAMPLING_STEP_PX = 5

@@ -17,8 +17,9 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from lerobot_safernav.sim.env import CorridorTask
+
 from .adapters import Adapter, Decision, act_batched
-from .env import CorridorTask
 
 
 @dataclass

@@ -41,7 +41,7 @@ from pathlib import Path
 
 from lerobot_safernav import schema
 from lerobot_safernav.sim.datagen import FPS, METRIC_WAYPOINT_SPACING
-from lerobot_safernav.sim.study_report import write_report
+from lerobot_safernav.sim.evaluation.study_report import write_report
 
 STAGES = (
     "data_free",
@@ -320,7 +320,7 @@ class Study:
         return self._safernav("safernav_seg")
 
     def benchmark_settings(self, **overrides):
-        from lerobot_safernav.sim.benchmark import BenchmarkSettings
+        from lerobot_safernav.sim.evaluation.benchmark import BenchmarkSettings
 
         s = self.scale
         base = dict(
@@ -336,7 +336,7 @@ class Study:
         return BenchmarkSettings(**{**base, **overrides})
 
     def stage_gates(self) -> dict:
-        from lerobot_safernav.sim.benchmark import run_benchmark
+        from lerobot_safernav.sim.evaluation.benchmark import run_benchmark
 
         vint = {"vint": str(self.checkpoint("vint"))}
         results = {}
@@ -372,7 +372,7 @@ class Study:
 
     def _benchmark(self, name: str, methods: list[str], settings) -> dict:
         """``run_benchmark`` into ``<out>/<name>`` (its tables, results and plots)."""
-        from lerobot_safernav.sim.benchmark import run_benchmark
+        from lerobot_safernav.sim.evaluation.benchmark import run_benchmark
 
         trained = ("vint", "safernav", "safernav_direct", "safernav_seg")
         checkpoints = {stage: str(self.checkpoint(stage)) for stage in trained}

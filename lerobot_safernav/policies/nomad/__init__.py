@@ -1,0 +1,1 @@
+"""The ``nomad`` policy: its configuration, modeling and processor modules."""

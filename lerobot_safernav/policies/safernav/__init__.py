@@ -1,0 +1,1 @@
+"""The ``safernav`` policy: its configuration, modeling and processor modules."""

@@ -1,0 +1,1 @@
+"""The ``vint`` policy: its configuration, modeling and processor modules."""
