@@ -4,7 +4,7 @@
         [--distilled DIR]
 
 Prints, at the policy's 64x85 input with a random-init SAFER-Nav policy (BatchNorm calibrated on random
-inputs, so activations are O(1) as with trained weights, see ``deploy.random_policy``):
+inputs, so activations are O(1) as with trained weights, see ``testing.random_policy``):
 
 1. ms per control step (masks given, so no segmentation), median over ``--steps`` steps after a
    warm-up, with 2r+2 = 10 candidate topomap nodes: the naive step (ViNT's navigate.py: the whole

@@ -6,7 +6,7 @@ A SAFER-Nav control step with incremental encoding runs three EfficientNet-B0 ca
 observation encoder (batch 1), its mask encoder (batch 1) and the goal-fusion encoder over the K
 candidate nodes (batch K), then the context transformer over the K candidates and the segmentation
 tokens' transformer (almost all of its time; the heads are small). This times those calls, at the
-policy's 64x85 input with a random-init policy (BatchNorm calibrated, see ``deploy.random_policy``), for
+policy's 64x85 input with a random-init policy (BatchNorm calibrated, see ``testing.random_policy``), for
 
 * torch float32, channels-last inputs (the Navigator's default);
 * torch with bf16 autocast (``NavigatorConfig.encoder_dtype="bfloat16"``);

@@ -57,7 +57,7 @@ def encoder_rates(batch: int, repeats: int, channels_last: bool = True) -> tuple
 
 @torch.no_grad()
 def calibrate(module: torch.nn.Module, *inputs) -> None:
-    """BatchNorm statistics of one batch (see ``deploy.random_policy.calibrate_batchnorm``)."""
+    """BatchNorm statistics of one batch (see ``testing.random_policy.calibrate_batchnorm``)."""
     norms = [m for m in module.modules() if isinstance(m, torch.nn.BatchNorm2d)]
     for m in norms:
         m.reset_running_stats()

@@ -178,9 +178,17 @@ def test_console_script_exit_status_and_debug_traceback(tmp_path):
 
 
 def test_every_console_script_is_wrapped():
-    from importlib.metadata import entry_points
+    """Every script of pyproject.toml resolves to a function wrapped by ``cli_main`` (read from the
+    file, not from the installed metadata, which an editable install keeps from its install time)."""
+    import tomllib
+    from importlib.metadata import EntryPoint
 
-    scripts = {e.name: e for e in entry_points(group="console_scripts") if e.name.startswith("safernav-")}
+    declared = tomllib.loads((Path(__file__).resolve().parents[1] / "pyproject.toml").read_text())
+    scripts = {
+        name: EntryPoint(name, value, "console_scripts")
+        for name, value in declared["project"]["scripts"].items()
+        if name.startswith("safernav-")
+    }
     assert sorted(scripts) == [
         "safernav-convert",
         "safernav-distill-segmenter",

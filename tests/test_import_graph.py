@@ -68,7 +68,9 @@ def import_edges(module: str, modules: dict[str, Path], top_level_only: bool = F
         elif isinstance(node, ast.ImportFrom):
             if node.level:
                 parts = package.split(".")
-                base = ".".join(parts[: len(parts) - (node.level - 1)] + ([node.module] if node.module else []))
+                base = ".".join(
+                    parts[: len(parts) - (node.level - 1)] + ([node.module] if node.module else [])
+                )
             else:
                 base = node.module
             if _module_of(base, modules) is None:
@@ -153,7 +155,9 @@ def test_no_module_of_the_package_imports_the_testing_fixtures():
     }
     assert importers == {"dataset_conversion.cli"}
     top_level = {
-        t for t in import_edges("dataset_conversion.cli", modules, top_level_only=True) if t.startswith(testing)
+        t
+        for t in import_edges("dataset_conversion.cli", modules, top_level_only=True)
+        if t.startswith(testing)
     }
     assert not top_level
 

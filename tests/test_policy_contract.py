@@ -10,6 +10,7 @@ for an intended change of the outputs:
     SAFERNAV_UPDATE_GOLDEN=1 .venv/bin/python -m pytest tests/test_policy_contract.py
 """
 
+import dataclasses
 import os
 import zlib
 from pathlib import Path
@@ -19,19 +20,21 @@ import torch
 from safetensors.torch import load_file, save_file
 
 from lerobot_safernav import schema
+from lerobot_safernav.policies.registry import POLICIES
 
 GOLDEN = Path(__file__).parent / "golden" / "policy_contract.safetensors"
 UPDATE = os.environ.get("SAFERNAV_UPDATE_GOLDEN") == "1"
-POLICY_TYPES = ("safernav", "vint")
-H, W = schema.DEFAULT_IMAGE_SIZE
+POLICY_TYPES = tuple(POLICIES)  # every registered type (policies/registry.py)
 
 
 def make_policy(kind: str):
     from lerobot.policies.factory import get_policy_class
 
-    inputs, outputs = schema.policy_features(with_mask=kind == "safernav")
+    inputs, outputs = schema.policy_features()  # a policy that reads no masks drops them (validate_features)
     policy_cls = get_policy_class(kind)
-    extra = {"allow_random_backbone": True} if kind == "safernav" else {}
+    assert policy_cls.config_class is POLICIES[kind].config_class
+    fields = {f.name for f in dataclasses.fields(policy_cls.config_class)}
+    extra = {"allow_random_backbone": True} if "allow_random_backbone" in fields else {}  # random on purpose
     return policy_cls(
         policy_cls.config_class(device="cpu", input_features=inputs, output_features=outputs, **extra)
     )
@@ -60,16 +63,17 @@ def set_weights_by_name(policy) -> None:
 
 
 def fixed_batch(config, batch: int = 4) -> dict[str, torch.Tensor]:
-    """Four LeRobot windows of the policy's own length (its contexts and their goal ranges)."""
+    """Four LeRobot windows of the policy's own length (its contexts and their goal ranges) and input size."""
+    h, w = config.image_height, config.image_width
     g = torch.Generator().manual_seed(7)
     frames = len(config.window_delta_indices())
-    masks = torch.ones(batch, frames, 1, H, W)
+    masks = torch.ones(batch, frames, 1, h, w)
     masks[:, :, :, 40:, 8:33] = 0.0
     masks[1, :, :, 50:, 50:70] = 0.0
     pad = torch.zeros(batch, frames, dtype=torch.bool)
     pad[3, :2] = True
     return {
-        schema.IMAGE_KEY: torch.randn(batch, frames, 3, H, W, generator=g),
+        schema.IMAGE_KEY: torch.randn(batch, frames, 3, h, w, generator=g),
         schema.MASK_KEY: masks,
         f"{schema.IMAGE_KEY}_is_pad": pad,
         schema.ACTION_KEY: torch.randn(batch, len(config.action_delta_indices), 20, generator=g) * 0.2,
@@ -78,15 +82,16 @@ def fixed_batch(config, batch: int = 4) -> dict[str, torch.Tensor]:
     }
 
 
-def observations(steps: int = 3):
+def observations(config, steps: int = 3):
+    h, w = config.image_height, config.image_width
     g = torch.Generator().manual_seed(11)
-    goal = torch.randn(1, 3, H, W, generator=g)
+    goal = torch.randn(1, 3, h, w, generator=g)
     for step in range(steps):
-        mask = torch.ones(1, 1, H, W)
+        mask = torch.ones(1, 1, h, w)
         if step > 0:
             mask[..., 48:, 10:45] = 0.0  # an obstacle appears: gamma rises
         yield {
-            schema.IMAGE_KEY: torch.randn(1, 3, H, W, generator=g),
+            schema.IMAGE_KEY: torch.randn(1, 3, h, w, generator=g),
             schema.MASK_KEY: mask,
             schema.GOAL_IMAGE_KEY: goal,
         }
@@ -97,15 +102,15 @@ def outputs_of(policy) -> dict[str, torch.Tensor]:
     policy.eval()
     torch.manual_seed(0)
     _, info = policy.forward(fixed_batch(policy.config))
-    for key in ("loss", "loss_dist", "loss_action", "loss_safe", "loss_dir"):
+    for key in ("loss", "loss_dist", "loss_action", "loss_safe", "loss_dir", "loss_diffusion"):
         if key in info:
             out[f"loss/{key}"] = torch.tensor(info[key], dtype=torch.float64)
     policy.reset()
     actions, distances, gammas = [], [], []
-    for obs in observations():
+    for obs in observations(policy.config):
         actions.append(
             policy.select_action(
-                {k: v for k, v in obs.items() if k != schema.MASK_KEY or policy.name == "safernav"}
+                {k: v for k, v in obs.items() if k != schema.MASK_KEY or policy.config.uses_masks}
             )
         )
         distances.append(policy.last_distance)
@@ -136,26 +141,34 @@ def collected():
         save_file({k: v.contiguous() for k, v in store.items()}, str(GOLDEN))
 
 
-@pytest.mark.parametrize("kind", POLICY_TYPES)
-def test_policy_builds_saves_reloads_and_gives_the_golden_outputs(kind, golden, collected, tmp_path):
+def contract_outputs(kind: str, folder: Path) -> dict[str, torch.Tensor]:
+    """Build ``kind`` from defaults, set its weights by name, save it to ``folder``, reload it, and
+    return the reloaded policy's outputs on the fixed batch and observations."""
     from lerobot.policies.factory import get_policy_class
 
     torch.manual_seed(0)
     policy = make_policy(kind)
     set_weights_by_name(policy)
-    policy.save_pretrained(tmp_path / kind)
-    reloaded = get_policy_class(kind).from_pretrained(tmp_path / kind)
+    policy.save_pretrained(folder)
+    reloaded = get_policy_class(kind).from_pretrained(folder)
     before, after = policy.state_dict(), reloaded.state_dict()
     assert before.keys() == after.keys()
     assert all(torch.equal(before[k], after[k]) for k in before)
     outputs = outputs_of(reloaded)
     assert outputs["select_action"].shape == (3, 20) and torch.isfinite(outputs["select_action"]).all()
-    if kind == "safernav":
-        assert outputs["gamma"][0].item() == 0.0 and outputs["gamma"][-1].item() > 0.0  # the obstacle shows
+    if "gamma" in outputs:  # a blending policy: the obstacle shows
+        assert outputs["gamma"][0].item() == 0.0 and outputs["gamma"][-1].item() > 0.0
+    return outputs
+
+
+@pytest.mark.parametrize("kind", POLICY_TYPES)
+def test_policy_builds_saves_reloads_and_gives_the_golden_outputs(kind, golden, collected, tmp_path):
+    outputs = contract_outputs(kind, tmp_path / kind)
     if UPDATE:
         collected.update({f"{kind}/{k}": v for k, v in outputs.items()})
         return
     stored = {k.split("/", 1)[1]: v for k, v in golden.items() if k.startswith(f"{kind}/")}
+    assert stored, f"no golden outputs of '{kind}': run with SAFERNAV_UPDATE_GOLDEN=1 once"
     assert stored.keys() == outputs.keys()
     for key, value in outputs.items():
         assert torch.allclose(value.double(), stored[key].double(), atol=1e-5, rtol=1e-5), (

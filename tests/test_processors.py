@@ -60,7 +60,7 @@ def test_one_stored_dataset_serves_every_policy_input():
 
 def test_writers_store_the_size_that_covers_every_policy():
     from dataset_conversion.pipeline import FrameOptions
-    from lerobot_safernav.policies.configuration_navigation import ViNTArchitectureMixin
+    from lerobot_safernav.policies.configuration_navigation import NavigationConfigMixin
     from lerobot_safernav.policies.nomad.configuration_nomad import NoMaDConfig
     from lerobot_safernav.sim.datagen import generate_dataset
 
@@ -70,7 +70,7 @@ def test_writers_store_the_size_that_covers_every_policy():
     assert generate_dataset.__kwdefaults__["height"] == height
     assert generate_dataset.__kwdefaults__["width"] == width
     for config_height, config_width in [
-        (ViNTArchitectureMixin.image_height, ViNTArchitectureMixin.image_width),
+        (NavigationConfigMixin.image_height, NavigationConfigMixin.image_width),
         (NoMaDConfig.image_height, NoMaDConfig.image_width),
     ]:
         assert config_height <= height and config_width <= width

@@ -31,11 +31,16 @@ from lerobot_safernav.checkpoints.vint_checkpoint import (
     save_state_dict_safetensors,
 )
 from lerobot_safernav.cli_errors import add_debug_flag, cli_main
+from lerobot_safernav.policies.registry import POLICIES, policy_spec
 
 logger = logging.getLogger(__name__)
 
 VINT_HEAD_PATTERNS = ("dist_predictor.*", "action_predictor.*")
-POLICY_TYPES_WITH_VINT_BACKBONE = ("vint", "safernav")
+
+
+def policy_types_with_vint_backbone() -> tuple[str, ...]:
+    """The registered policy types whose saved weights hold ViNT's backbone (``policies.registry``)."""
+    return tuple(t for t, spec in POLICIES.items() if spec.vint_backbone)
 
 
 def vint_names_from_policy_state(state: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
@@ -114,7 +119,7 @@ def vint_state_from_source(source: str) -> dict[str, torch.Tensor]:
     path = checkpoint_file(source, "ViNT")
     if path is not None:
         return load_vint_state_dict(path)
-    state = policy_folder_state(source, POLICY_TYPES_WITH_VINT_BACKBONE, "has no ViNT backbone")
+    state = policy_folder_state(source, policy_types_with_vint_backbone(), "has no ViNT backbone")
     return vint_names_from_policy_state(state)
 
 
@@ -175,29 +180,30 @@ def load_vint_weights(
     logger.info("initialized from %s", config.initialized_from)
 
 
-def start_safernav_from_vint(model, config) -> None:
+def start_safernav_from_vint(model, config, source: str) -> None:
     """SAFER-Nav's start (§4.5): ViNT backbone loaded, observation encoder copied into the segmentation
     encoder; ViNT's heads are skipped, so SAFER-Nav's heads and new branches keep their fresh
     initialization. The caller freezes the backbone."""
-    load_vint_weights(model.backbone, config, config.vint_checkpoint, with_heads=False)
+    load_vint_weights(model.backbone, config, source, with_heads=False)
     model.init_seg_encoder_from_obs_encoder()
 
 
-def start_vint_from_checkpoint(model, config) -> None:
+def start_vint_from_checkpoint(model, config, source: str) -> None:
     """ViNT backbone and heads from a ViNT checkpoint."""
-    load_vint_weights(model, config, config.vint_checkpoint, with_heads=True, prefix="backbone.")
+    load_vint_weights(model, config, source, with_heads=True, prefix="backbone.")
 
 
 def write_policy_folder(source: str, out_dir: Path, policy_type: str, **config_overrides) -> Path:
-    """Build a ``vint``, ``safernav`` or ``nomad`` policy from ``source`` and save it (weights, config,
-    processors) as a LeRobot ``pretrained_model`` folder."""
+    """Build a policy of a registered type (``vint``, ``safernav``, ``nomad``, ...) from ``source``, given
+    in its initial-checkpoint field, and save it (weights, config, processors) as a LeRobot
+    ``pretrained_model`` folder."""
     from lerobot.policies.factory import get_policy_class
 
     from lerobot_safernav.schema import policy_features
 
     inputs, outputs = policy_features()  # a policy that reads no masks drops them (validate_features)
-    config_class = get_policy_class(policy_type).config_class
-    checkpoint_field = "nomad_checkpoint" if policy_type == "nomad" else "vint_checkpoint"
+    spec = policy_spec(policy_type)
+    config_class, checkpoint_field = spec.config_class, spec.initial_checkpoint_field
     config = config_class(
         input_features=inputs,
         output_features=outputs,
@@ -238,9 +244,7 @@ def main(argv: list[str] | None = None) -> None:
     )
     parser.add_argument("source", help="vint.pth, a .safetensors file, a vint policy folder or Hub repo id")
     parser.add_argument("out", type=Path, help="output folder (or .safetensors file with --as safetensors)")
-    parser.add_argument(
-        "--as", dest="kind", choices=["vint", "safernav", "nomad", "safetensors"], default="vint"
-    )
+    parser.add_argument("--as", dest="kind", choices=[*POLICIES, "safetensors"], default="vint")
     parser.add_argument(
         "--mha-num-attention-heads",
         type=int,

@@ -1,8 +1,9 @@
 """Settings every navigation policy of the package shares: ViNT's RGB-goal branch, the data path
 (goal windows, spacing, rate), the inference context, and the optimizer/scheduler presets.
 
-``safernav`` and ``vint`` (and later ones) are ``ViNTArchitectureMixin`` + ``PreTrainedConfig`` +
-their own fields; nothing here is specific to one of them.
+Every policy type (``safernav``, ``vint``, ``nomad``, later ones) is ``NavigationConfigMixin`` +
+``PreTrainedConfig`` + its own fields, among them the one field that names its initial checkpoint
+(``policies/registry.py``); nothing here is specific to one of them.
 """
 
 from __future__ import annotations
@@ -21,11 +22,12 @@ from lerobot_safernav.policies.processor_navigation import NavigationObservation
 
 
 @dataclass
-class ViNTArchitectureMixin:
-    """Settings of the ViNT RGB-goal branch, shared by the ``safernav`` and ``vint`` policies.
+class NavigationConfigMixin:
+    """The settings every navigation policy shares: ViNT's RGB-goal encoders and transformer (each
+    type overrides the defaults it changes), the data path, the inference context and the presets.
 
-    They must equal the released checkpoint's (`train/config/vint.yaml`) for its weights to compute
-    what they computed in ViNT; the importer checks those it can read from tensor shapes.
+    To start from released weights they must equal the checkpoint's (ViNT's `train/config/vint.yaml`,
+    NoMaD's `nomad.yaml`); the importers check those they can read from tensor shapes.
     """
 
     context_size: int = 5

@@ -11,7 +11,7 @@ inference context history and ``select_action`` are written once here.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import torch
 from lerobot.configs.policies import PreTrainedConfig
@@ -30,6 +30,7 @@ from lerobot_safernav.policies.policy_common import (
     training_inputs,
     update_training_metrics,
 )
+from lerobot_safernav.policies.registry import policy_spec
 from lerobot_safernav.safety.blending import blend_actions
 
 
@@ -118,8 +119,9 @@ class NavigationPolicy(ModelCardMixin, PreTrainedPolicy):
         self.check_config(config)
         self.config = config
         self.model = self.make_model(config)
-        if config.vint_checkpoint:
-            self.load_vint_checkpoint()
+        initial_checkpoint = getattr(config, policy_spec(self.name).initial_checkpoint_field)
+        if initial_checkpoint:
+            self.load_initial_checkpoint(initial_checkpoint)
         self.training_metrics: dict[str, float] = {}
         self.reset()
 
@@ -127,8 +129,9 @@ class NavigationPolicy(ModelCardMixin, PreTrainedPolicy):
     def make_model(self, config) -> nn.Module:
         raise NotImplementedError
 
-    def load_vint_checkpoint(self) -> None:
-        """Initialize from ``config.vint_checkpoint`` (strictly; see ``vint_import``)."""
+    def load_initial_checkpoint(self, source: str) -> None:
+        """Initialize from ``source``, the value of the type's initial-checkpoint field
+        (``policies/registry.py``; strictly, see ``checkpoints/vint_import.py``)."""
         raise NotImplementedError
 
     def check_dataset(self, dataset_meta) -> None:
@@ -137,8 +140,10 @@ class NavigationPolicy(ModelCardMixin, PreTrainedPolicy):
     def check_config(self, config) -> None:
         """Refuse a configuration this policy cannot train sensibly."""
 
-    def training_outputs(self, inputs: TrainingInputs, batch: dict[str, Tensor]) -> NavigationOutput:
-        """The network on a training batch's (context, goal) pairs."""
+    def training_outputs(self, inputs: TrainingInputs, batch: dict[str, Tensor]) -> Any:
+        """The network on a training batch's (context, goal) pairs: what ``loss_terms`` reads (a
+        :class:`NavigationOutput` by default; a policy whose loss needs other outputs, such as NoMaD's
+        noise prediction, returns its own type)."""
         z = self.training_latent(
             inputs, batch
         )  # before the masks: the random draws' order of the first version
@@ -171,7 +176,7 @@ class NavigationPolicy(ModelCardMixin, PreTrainedPolicy):
         contexts = per_frame[:, inputs.per_context_slots()].flatten(0, 1)  # (B*C, T, G, d)
         return self.model.refine_masks(contexts)[inputs.context_index()]
 
-    def loss_terms(self, out: NavigationOutput, inputs: TrainingInputs) -> dict[str, Tensor]:
+    def loss_terms(self, out: Any, inputs: TrainingInputs) -> dict[str, Tensor]:
         """The loss (key ``loss``) and its parts, as 0-d tensors."""
         raise NotImplementedError
 
@@ -197,6 +202,7 @@ class NavigationPolicy(ModelCardMixin, PreTrainedPolicy):
         self._gamma_prev: Tensor | None = None
         self.last_gamma: Tensor | None = None
         self.last_distance: Tensor | None = None
+        self.last_samples: Tensor | None = None
 
     # ----- training -----
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
@@ -214,14 +220,17 @@ class NavigationPolicy(ModelCardMixin, PreTrainedPolicy):
     @torch.no_grad()
     def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
         """(B, H, 4) metric waypoints (blended, when the policy blends) for the current history and
-        ``observation.goal_image``."""
+        ``observation.goal_image``, from ``inference_model``; a policy that samples trajectories
+        leaves them in ``last_samples`` (B, S, H, 4)."""
         uses_masks = self.config.uses_masks
         self.history.push(batch[schema.IMAGE_KEY], *([batch[schema.MASK_KEY]] if uses_masks else []))
         stacked = self.history.stacked()
         masks = stacked[1] if uses_masks else None
-        out = self.model(stacked[0], batch[schema.GOAL_IMAGE_KEY], masks)
+        out = self.inference_model()(stacked[0], batch[schema.GOAL_IMAGE_KEY], masks)
         self.last_distance = out.distance[:, 0]
-        return metric_waypoints(self.blend(out, masks), self.config.metric_waypoint_spacing)
+        spacing = self.config.metric_waypoint_spacing
+        self.last_samples = None if out.samples is None else metric_waypoints(out.samples, spacing)
+        return metric_waypoints(self.blend(out, masks), spacing)
 
     def blend(self, out: NavigationOutput, masks: Tensor | None) -> Tensor:
         """The main action, blended with ``seg_action`` by ``blend_weight`` with this policy's
@@ -232,6 +241,14 @@ class NavigationPolicy(ModelCardMixin, PreTrainedPolicy):
         self._gamma_prev = self.last_gamma = gamma
         return blend_actions(out.action, out.seg_action, gamma)
 
+    @property
+    def action_waypoints(self) -> int:
+        """Waypoints of the ``action`` output feature (the dataset's layout, which ``lerobot-eval`` and
+        the simulator env read): ``len_traj_pred`` or fewer (NoMaD predicts 8, the dataset holds 5)."""
+        return self.config.output_features[schema.ACTION_KEY].shape[0] // schema.WAYPOINT_DIM
+
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
-        return self.predict_action_chunk(batch).flatten(1)
+        """(B, action_waypoints * 4): the first ``action_waypoints`` waypoints of
+        ``predict_action_chunk``, flattened as the dataset's ``action``."""
+        return self.predict_action_chunk(batch)[:, : self.action_waypoints].flatten(1)

@@ -9,7 +9,7 @@ not traversable. All backends here implement one small interface, :class:`Segmen
 
 Backends:
 
-* ``OneFormerSegmenter`` and ``SegFormerSegmenter`` (``segmentation_hf``): the ``transformers`` models in
+* ``OneFormerSegmenter`` and ``SegFormerSegmenter`` (``hf``): the ``transformers`` models in
   ADE20K-150's id space (OneFormer by default, as the paper);
 * ``DistilledSegmenter`` (``floor_segmenter``): a small network distilled from a dataset's own masks
   (``safernav-distill-segmenter``), for CPU robots;

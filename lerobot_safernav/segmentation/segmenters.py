@@ -1,7 +1,7 @@
 """Every segmenter by a one-string spec (the ``--segmenter`` of the console scripts and the ROS 2 node),
 and the mask-source record a dataset keeps of the one that made its masks.
 
-The backends live in ``segmentation`` (interface, PNG folders, placeholders), ``segmentation_hf``
+The backends live in ``base`` (interface, PNG folders, placeholders), ``hf``
 (OneFormer, SegFormer) and ``floor_segmenter`` (the distilled one); this module only picks one.
 """
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 
+from lerobot_safernav.sim.evaluation.methods import METHODS, ROLES
 from lerobot_safernav.sim.world.camera import ROBOTS
 
 from .. import schema
@@ -163,26 +164,12 @@ def add_benchmark_parser(commands) -> None:
     bench.add_argument(
         "--out", required=True, help="output folder (tables.md, results.json, scatter.png, trajectories/)"
     )
-    bench.add_argument(
-        "--vint", help="vint checkpoint (pretrained_model folder or Hub id): rows ViNT and ViNT + CARE"
-    )
-    bench.add_argument("--safernav", help="safernav checkpoint: row SAFER-Nav")
-    bench.add_argument("--nomad", help="nomad checkpoint: rows NoMaD and NoMaD + CARE")
-    bench.add_argument(
-        "--safernav-direct-only",
-        dest="safernav_direct",
-        help="ablation checkpoint trained with use_seg_only_branch=false",
-    )
-    bench.add_argument(
-        "--safernav-seg-only",
-        dest="safernav_seg",
-        help="ablation checkpoint trained with use_direct_path=false",
-    )
+    for role in ROLES.values():  # every registered policy's checkpoint roles (policies/registry.py)
+        bench.add_argument(role.flag, dest=role.name, help=role.help)
     bench.add_argument(
         "--methods",
         default=None,
-        help="comma-separated subset of: safernav, vint, vint+care, safernav-direct, "
-        "safernav-seg, oracle, route (default: every method whose checkpoint is given)",
+        help=f"comma-separated subset of: {', '.join(METHODS)} (default: every method whose checkpoint is given)",
     )
     bench.add_argument("--robots", default="robomaster,turtlebot4,locobot")
     bench.add_argument("--envs", default="te,cy")
@@ -247,13 +234,8 @@ def add_benchmark_parser(commands) -> None:
 
 def run_benchmark_command(args) -> None:
     from lerobot_safernav.sim.evaluation.benchmark import BenchmarkSettings, run_benchmark
-    from lerobot_safernav.sim.evaluation.methods import METHODS
 
-    checkpoints = {
-        role: getattr(args, role)
-        for role in ("vint", "safernav", "safernav_direct", "safernav_seg", "nomad")
-        if getattr(args, role)
-    }
+    checkpoints = {role: getattr(args, role) for role in ROLES if getattr(args, role)}
     if args.methods is not None:
         methods = _names(args.methods)
     else:

@@ -1,7 +1,7 @@
 """Configuration of the ``nomad`` baseline policy: NoMaD as released (Sridhar et al., ICRA 2024).
 
 NoMaD shares ViNT's two EfficientNet-B0 encoders (with GroupNorm instead of BatchNorm), its goal
-sampling and data path (``ViNTArchitectureMixin``), and replaces ViNT's MLP and linear heads by a
+sampling and data path (``NavigationConfigMixin``), and replaces ViNT's MLP and linear heads by a
 goal-masking transformer with a mean pool, a distance MLP and a 1-D conditional U-Net that predicts
 the noise of a DDPM over normalized waypoint steps. Every default is ``train/config/nomad.yaml``'s
 (or ``data_config.yaml``'s for the action statistics).
@@ -14,12 +14,12 @@ from dataclasses import dataclass, field
 from lerobot.configs import PreTrainedConfig
 
 from lerobot_safernav import schema
-from lerobot_safernav.policies.configuration_navigation import ViNTArchitectureMixin
+from lerobot_safernav.policies.configuration_navigation import NavigationConfigMixin
 
 
 @PreTrainedConfig.register_subclass("nomad")
 @dataclass
-class NoMaDConfig(ViNTArchitectureMixin, PreTrainedConfig):
+class NoMaDConfig(NavigationConfigMixin, PreTrainedConfig):
     """NoMaD: context 3, 256-d tokens, 4 layers x 4 heads, 8 waypoints of (x, y), 10 DDPM steps."""
 
     # Overrides of the shared ViNT settings (nomad.yaml).
@@ -92,11 +92,6 @@ class NoMaDConfig(ViNTArchitectureMixin, PreTrainedConfig):
     ``nomad`` checkpoint folder / Hub repo id; strict: every tensor mapped or skipped by name."""
     push_to_hub: bool = False
     """Upload the final checkpoint (needs ``--policy.repo_id``)."""
-
-    @property
-    def vint_checkpoint(self) -> str | None:
-        """NoMaD starts from ``nomad_checkpoint``; the shared constructor asks this name."""
-        return self.nomad_checkpoint
 
     def validate_features(self) -> None:
         # The dataset's labels are 5-waypoint actions (chained to 8 in the policy), so the output size

@@ -28,7 +28,6 @@ from lerobot_safernav import schema
 from lerobot_safernav.networks.vint_backbone import (
     FrameGoalEncoders,
     PositionalEncoding,
-    metric_waypoints,
     pre_norm_encoder,
 )
 from lerobot_safernav.policies.modeling_navigation import NavigationOutput, NavigationPolicy
@@ -257,10 +256,10 @@ class NoMaDPolicy(NavigationPolicy):
     def make_model(self, config: NoMaDConfig) -> NoMaDModel:
         return NoMaDModel(config)
 
-    def load_vint_checkpoint(self) -> None:
+    def load_initial_checkpoint(self, source: str) -> None:
         from lerobot_safernav.checkpoints.nomad_import import load_nomad_weights
 
-        load_nomad_weights(self.model, self.config, self.config.nomad_checkpoint)
+        load_nomad_weights(self.model, self.config, source)
 
     def check_dataset(self, dataset_meta) -> None:
         height, width = tuple(dataset_meta.features[schema.IMAGE_KEY]["shape"])[:2]
@@ -312,22 +311,3 @@ class NoMaDPolicy(NavigationPolicy):
             "goal_masked_fraction": out.goal_mask.float().mean(),
             "valid_fraction": valid.mean(),
         }
-
-    @torch.no_grad()
-    def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
-        """(B, 8, 4) metric waypoints: ``num_samples`` trajectories sampled per decision, the first
-        followed (navigate.py); the rest are in ``last_samples`` (B, num_samples, 8, 4)."""
-        model = self.inference_model()
-        self.history.push(batch[schema.IMAGE_KEY])
-        context = self.history.stacked()[0]
-        out = model(context, batch[schema.GOAL_IMAGE_KEY])
-        self.last_distance = out.distance[:, 0]
-        self.last_samples = metric_waypoints(out.samples, self.config.metric_waypoint_spacing)
-        return self.last_samples[:, 0]
-
-    @torch.no_grad()
-    def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
-        """(B, 20): the first 5 of the 8 waypoints in the dataset's ``action`` layout, which the output
-        feature, the simulator env and ``lerobot-eval`` expect (the controller follows waypoint 2);
-        ``predict_action_chunk`` gives all 8."""
-        return self.predict_action_chunk(batch)[:, : schema.HORIZON].flatten(1)

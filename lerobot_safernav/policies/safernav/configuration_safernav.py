@@ -13,7 +13,7 @@ from lerobot.configs import PreTrainedConfig
 from lerobot.configs.types import FeatureType
 
 from lerobot_safernav import schema
-from lerobot_safernav.policies.configuration_navigation import ViNTArchitectureMixin
+from lerobot_safernav.policies.configuration_navigation import NavigationConfigMixin
 
 # Paper §4.5: 30 epochs over ~145k HuRoN samples at batch 64, with a 3-epoch warm-up.
 HURON_TRAIN_SAMPLES = 145_000
@@ -27,7 +27,7 @@ PAPER_WARMUP_STEPS = PAPER_WARMUP_EPOCHS * STEPS_PER_EPOCH  # 6,798
 
 @PreTrainedConfig.register_subclass("safernav")
 @dataclass
-class SaferNavConfig(ViNTArchitectureMixin, PreTrainedConfig):
+class SaferNavConfig(NavigationConfigMixin, PreTrainedConfig):
     """SAFER-Nav: segmentation-aware fine-tuning of ViNT (paper §4).
 
     Inputs: 6 RGB frames, a goal image and the 6 aligned binary traversability masks.

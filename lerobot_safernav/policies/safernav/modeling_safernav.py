@@ -322,10 +322,10 @@ class SaferNavPolicy(NavigationPolicy):
             model.backbone.requires_grad_(False)
         return model
 
-    def load_vint_checkpoint(self) -> None:
+    def load_initial_checkpoint(self, source: str) -> None:
         from lerobot_safernav.checkpoints.vint_import import start_safernav_from_vint
 
-        start_safernav_from_vint(self.model, self.config)
+        start_safernav_from_vint(self.model, self.config, source)
 
     def train(self, mode: bool = True):
         super().train(mode)

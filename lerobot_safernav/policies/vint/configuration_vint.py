@@ -1,6 +1,6 @@
 """Configuration of the ``vint`` baseline policy: ViNT as published (Shah et al., CoRL 2023).
 
-It shares the RGB-goal branch and its settings (``ViNTArchitectureMixin``) with SAFER-Nav, and the
+It shares the RGB-goal branch and its settings (``NavigationConfigMixin``) with SAFER-Nav, and the
 data path (goals sampled as ViNT_Dataset does from LeRobot windows).
 """
 
@@ -11,12 +11,12 @@ from dataclasses import dataclass, field
 from lerobot.configs import PreTrainedConfig
 
 from lerobot_safernav import schema
-from lerobot_safernav.policies.configuration_navigation import ViNTArchitectureMixin
+from lerobot_safernav.policies.configuration_navigation import NavigationConfigMixin
 
 
 @PreTrainedConfig.register_subclass("vint")
 @dataclass
-class ViNTConfig(ViNTArchitectureMixin, PreTrainedConfig):
+class ViNTConfig(NavigationConfigMixin, PreTrainedConfig):
     """ViNT: EfficientNet-B0 observation and goal-fusion encoders, a 4-layer 4-head transformer, an MLP
     to a 32-d latent, a linear distance head and a linear action head (released vint.yaml)."""
 

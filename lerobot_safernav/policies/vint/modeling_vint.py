@@ -59,10 +59,10 @@ class ViNTPolicy(NavigationPolicy):
     def make_model(self, config: ViNTConfig) -> ViNTModel:
         return ViNTModel(config)
 
-    def load_vint_checkpoint(self) -> None:
+    def load_initial_checkpoint(self, source: str) -> None:
         from lerobot_safernav.checkpoints.vint_import import start_vint_from_checkpoint
 
-        start_vint_from_checkpoint(self.model, self.config)
+        start_vint_from_checkpoint(self.model, self.config, source)
 
     def loss_terms(self, out: NavigationOutput, inputs: TrainingInputs) -> dict[str, Tensor]:
         """ViNT's loss: alpha * 1e-2 * MSE(distance) + (1 - alpha) * masked MSE(actions)."""

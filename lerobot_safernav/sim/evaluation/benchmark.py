@@ -59,6 +59,7 @@ from .methods import (
     CHECKPOINT_TYPES,
     METHODS,
     ROBOT_LABELS,
+    ROLES,
 )
 from .runner import EpisodeResult, run_episodes
 from .stats import bootstrap_mean_interval, spl, wilson_interval
@@ -110,12 +111,12 @@ def check_checkpoint_role(path: str | Path, role: str) -> dict:
     config = PreTrainedConfig.from_pretrained(str(path))
     if config.type != CHECKPOINT_TYPES[role]:
         raise ValueError(
-            f"--{role.replace('_', '-')} {path}: a '{config.type}' checkpoint, expected '{CHECKPOINT_TYPES[role]}'"
+            f"{ROLES[role].flag} {path}: a '{config.type}' checkpoint, expected '{CHECKPOINT_TYPES[role]}'"
         )
     for name, expected in ABLATION_SWITCHES.get(role, {}).items():
         if getattr(config, name) != expected:
             raise ValueError(
-                f"--{role.replace('_', '-')} {path}: {name}={getattr(config, name)}, expected {expected}"
+                f"{ROLES[role].flag} {path}: {name}={getattr(config, name)}, expected {expected}"
             )
     return {"type": config.type, **{k: getattr(config, k) for k in ABLATION_SWITCHES.get(role, {})}}
 
@@ -299,9 +300,7 @@ def run_benchmark(
     needed = {METHODS[m].checkpoint for m in methods} - {None}
     missing = sorted(r for r in needed if not checkpoints.get(r))
     if missing:
-        raise ValueError(
-            f"methods {methods} need the checkpoints {['--' + r.replace('_', '-') for r in missing]}"
-        )
+        raise ValueError(f"methods {methods} need the checkpoints {[ROLES[r].flag for r in missing]}")
     checkpoint_info = {
         role: {"path": str(checkpoints[role]), **check_checkpoint_role(checkpoints[role], role)}
         for role in sorted(needed)
