@@ -204,6 +204,7 @@ def test_register_policy_refuses_an_inconsistent_entry():
     assert POLICIES["vint"] is vint
 
 
+@pytest.mark.slow  # a fresh interpreter importing LeRobot, the simulator and the toy
 def test_a_toy_policy_in_a_temporary_module_appears_everywhere(tmp_path):
     package = tmp_path / "toynav_plugin"
     package.mkdir()

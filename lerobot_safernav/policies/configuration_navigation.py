@@ -100,8 +100,8 @@ class NavigationConfigMixin:
 
     cpu_threads: int | None = None
     """Torch CPU threads when the policy runs on the CPU. None: the usable CPUs minus the 1-minute load
-    average (others' busy cores), unless OMP_NUM_THREADS is set; on 2 vCPUs two threads next to one
-    busy process measured 4x slower per step than one (``policy_common.cpu_threads_for``)."""
+    average (others' busy cores), unless OMP_NUM_THREADS is set (``policy_common.cpu_threads_for``):
+    torch's threads meet at every parallel op, so one on a core another process holds stalls the step."""
     channels_last: bool = True
     """Run the EfficientNet-B0 encoders channels-last (NHWC), which oneDNN (CPU) and cuDNN (GPU) run
     faster (``bench/bench_train.py``); outputs equal the NCHW ones to float rounding (~1e-6). Saved

@@ -140,7 +140,7 @@ def _mixed_frame_fraction(model, processor, frames: list[np.ndarray]) -> float:
 def build_tiny_oneformer(save_dir: str | Path, *, palette: tuple[int, ...] = TINY_PALETTE) -> Path:
     """Write a tiny random-init OneFormer (+ image processor) to ``save_dir``; returns the folder.
 
-    Loadable by :class:`lerobot_safernav.segmentation.base.OneFormerSegmenter` like a Hub checkpoint.
+    Loadable by :class:`lerobot_safernav.segmentation.hf.OneFormerSegmenter` like a Hub checkpoint.
     """
     import torch
     from transformers import OneFormerForUniversalSegmentation, OneFormerImageProcessor
