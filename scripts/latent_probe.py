@@ -21,8 +21,8 @@ sys.path.insert(0, str(Path(__file__).parent))
 from learning_curve import heldout_windows  # noqa: E402  (this folder's script)
 
 import lerobot_safernav  # noqa: E402, F401  (registers the policy types)
-from lerobot_safernav.check_checkpoint import load_policy  # noqa: E402
-from lerobot_safernav.policy_common import training_inputs  # noqa: E402
+from lerobot_safernav.checkpoints.check_checkpoint import load_policy  # noqa: E402
+from lerobot_safernav.policies.policy_common import training_inputs  # noqa: E402
 
 
 @torch.no_grad()

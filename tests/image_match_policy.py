@@ -7,7 +7,7 @@ import torch
 from torch import nn
 
 from lerobot_safernav import schema
-from lerobot_safernav.modeling_navigation import NavigationOutput, NavigationPolicy
+from lerobot_safernav.policies.modeling_navigation import NavigationOutput, NavigationPolicy
 
 
 class ImageMatchModel(nn.Module):

@@ -3,7 +3,6 @@ preprocessing (dataset conversion, LeRobot's loading, the policy's preprocessor,
 ``select_action`` on the live frame, ``Navigator.step``, ``safernav-replay`` and the ROS 2 node's
 camera callback."""
 
-import importlib
 from types import SimpleNamespace
 
 import numpy as np
@@ -15,15 +14,13 @@ from torchvision.transforms import ToTensor
 
 from dataset_conversion.pipeline import FrameOptions, process_episode
 from lerobot_safernav import schema
-from lerobot_safernav.deploy import Navigator, stored_observation
-from lerobot_safernav.deploy.navigator import policy_model
-from lerobot_safernav.deploy.random_policy import random_policy
+from lerobot_safernav.deploy import replay as replay_cli
+from lerobot_safernav.deploy.navigation import Topomap
+from lerobot_safernav.deploy.navigator import Navigator, policy_model
+from lerobot_safernav.deploy.preprocess import stored_observation
 from lerobot_safernav.deploy.ros2_node import NodeParameters, build_navigator, on_camera_message
 from lerobot_safernav.image_ops import center_crop_to_aspect
-from lerobot_safernav.navigation import Topomap
-
-# the module: ``lerobot_safernav.deploy.replay`` is also the name of the package's replay function
-replay_cli = importlib.import_module("lerobot_safernav.deploy.replay")
+from lerobot_safernav.testing.random_policy import random_policy
 
 CAMERA_HW = (120, 200)  # 16:10: cropped to 160x120, then resized to the stored 128x96
 
@@ -176,7 +173,7 @@ def test_a_policy_records_its_datasets_stored_size_and_deployment_resizes_to_it(
     """Built on a dataset, a policy records the dataset's stored frame size; deployment makes camera
     frames into frames of that size (a policy trained on 85x64-stored frames: the processor's resize
     is then a no-op), else into the writers' default 128x96."""
-    from lerobot_safernav.modeling_vint import ViNTPolicy
+    from lerobot_safernav.policies.vint.modeling_vint import ViNTPolicy
 
     inputs, outputs = schema.policy_features()
     config = ViNTPolicy.config_class(input_features=inputs, output_features=outputs, device="cpu")

@@ -41,7 +41,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
-from lerobot_safernav.modeling_navigation import NavigationOutput
+from lerobot_safernav.policies.modeling_navigation import NavigationOutput
 
 
 @dataclass

@@ -1,0 +1,275 @@
+"""Start ``safernav`` or ``vint`` from ViNT weights, and the ``safernav-import-vint`` CLI, which writes a
+policy folder of any of the three types (``--as nomad`` takes NoMaD's weights, read by ``nomad_import``).
+
+Sources: the released ``vint.pth`` (a pickled training checkpoint: it must come from a trusted source,
+since unpickling runs code), its one-time safetensors conversion (recommended:
+``safernav-import-vint vint.pth vint.safetensors --as safetensors``), or a LeRobot ``vint``
+checkpoint (a ``pretrained_model`` folder or a Hub repo id).
+
+The import is strict: every backbone tensor is filled, ViNT's known unused tensors are skipped by
+name, and anything else missing, unexpected or mis-shaped stops it with the list of keys. Settings
+readable from tensor shapes (layers, token size, context length, waypoints) are checked against the
+config; the attention head count cannot be read, so the one assumed is written into the config.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+from collections.abc import Mapping
+from pathlib import Path
+
+import torch
+from safetensors.torch import load_file
+
+from lerobot_safernav.checkpoints.vint_checkpoint import (
+    KNOWN_UNUSED_VINT_KEYS,
+    CheckpointMismatchError,
+    infer_vint_architecture,
+    load_vint_state_dict,
+    match_state_dict,
+    save_state_dict_safetensors,
+)
+from lerobot_safernav.cli_errors import add_debug_flag, cli_main
+from lerobot_safernav.policies.registry import POLICIES, policy_spec
+
+logger = logging.getLogger(__name__)
+
+VINT_HEAD_PATTERNS = ("dist_predictor.*", "action_predictor.*")
+
+
+def policy_types_with_vint_backbone() -> tuple[str, ...]:
+    """The registered policy types whose saved weights hold ViNT's backbone (``policies.registry``)."""
+    return tuple(t for t, spec in POLICIES.items() if spec.vint_backbone)
+
+
+def vint_names_from_policy_state(state: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """A ``vint``/``safernav`` policy state_dict -> ViNT's names (``model.backbone.X`` -> ``X``,
+    ``model.dist_predictor.*`` -> ``dist_predictor.*``); SAFER-Nav's own modules are left out."""
+    renamed = {}
+    for key, tensor in state.items():
+        for prefix in ("model.backbone.", "model.dist_predictor.", "model.action_predictor."):
+            if key.startswith(prefix):
+                renamed[key.removeprefix("model.").removeprefix("backbone.")] = tensor
+    return renamed
+
+
+def policy_folder(source: str) -> Path:
+    """A local ``pretrained_model`` folder, or the Hub snapshot of a repo id (cached copies work offline)."""
+    path = Path(source)
+    if path.is_dir():
+        return path
+    from huggingface_hub import snapshot_download
+
+    return Path(snapshot_download(repo_id=source, allow_patterns=["config.json", "model.safetensors"]))
+
+
+def checkpoint_file(source: str, what: str) -> Path | None:
+    """``source`` as a checkpoint file, or None when it names a policy folder or Hub repo id; a source
+    that looks like a file path (``.pth``, ``.pt``, ``.safetensors``, ``./``, ``/``) but does not exist
+    raises, naming the ``what`` checkpoint."""
+    path = Path(source)
+    if path.is_file():
+        return path
+    if not path.exists() and (
+        source.endswith((".pth", ".pt", ".safetensors")) or source.startswith((".", "/"))
+    ):
+        raise FileNotFoundError(f"{what} checkpoint '{source}' does not exist")
+    return None
+
+
+def policy_folder_state(source: str, accepted: tuple[str, ...], refusal: str) -> dict[str, torch.Tensor]:
+    """The saved tensors of a LeRobot policy folder or Hub repo id whose type is one of ``accepted``
+    (else ``ValueError`` "<config>: policy type '<type>' <refusal>")."""
+    folder = policy_folder(source)
+    config_file, weights = folder / "config.json", folder / "model.safetensors"
+    for required in (config_file, weights):
+        if not required.is_file():
+            raise FileNotFoundError(f"{folder} is not a LeRobot policy folder: {required.name} is missing")
+    policy_type = json.loads(config_file.read_text()).get("type")
+    if policy_type not in accepted:
+        raise ValueError(f"{config_file}: policy type '{policy_type}' {refusal}")
+    return load_file(str(weights))
+
+
+def source_image_encoder(source: str) -> str:
+    """The image encoder ``source`` was built with: a policy folder's ``image_encoder`` (folders saved
+    before the option existed are EfficientNet-B0), and EfficientNet-B0 for ViNT's own files."""
+    if checkpoint_file(source, "ViNT") is not None:
+        return "efficientnet-b0"
+    config_file = policy_folder(source) / "config.json"
+    if not config_file.is_file():
+        return "efficientnet-b0"  # policy_folder_state names the missing file
+    return json.loads(config_file.read_text()).get("image_encoder", "efficientnet-b0")
+
+
+def check_image_encoder(source: str, config) -> None:
+    """Refuse, in one line that names the fix, a source whose image encoder is not ``config``'s: the
+    tensors of one encoder cannot fill the other, and their key lists would not say why."""
+    found = source_image_encoder(source)
+    if found != config.image_encoder:
+        raise ValueError(
+            f"ViNT checkpoint {source} was built with image_encoder '{found}' but this policy has "
+            f"'{config.image_encoder}'; pass --policy.image_encoder={found}"
+        )
+
+
+def vint_state_from_source(source: str) -> dict[str, torch.Tensor]:
+    """ViNT-named tensors from a checkpoint file, a LeRobot policy folder or a Hub repo id."""
+    path = checkpoint_file(source, "ViNT")
+    if path is not None:
+        return load_vint_state_dict(path)
+    state = policy_folder_state(source, policy_types_with_vint_backbone(), "has no ViNT backbone")
+    return vint_names_from_policy_state(state)
+
+
+def architecture_differences(state: Mapping[str, torch.Tensor], config) -> list[str]:
+    """The settings readable from tensor shapes that differ from ``config``, as readable lines."""
+    if "action_predictor.0.weight" not in state:  # a safernav checkpoint has no ViNT action head
+        state = {**state, "action_predictor.0.weight": torch.empty(config.len_traj_pred * 4, 1)}
+    try:
+        found = infer_vint_architecture(state)
+    except ValueError as error:
+        return [str(error)]
+    differences = [
+        f"{name}: checkpoint {found[name]} vs config {getattr(config, name)}"
+        for name in (
+            "mha_num_attention_layers",
+            "obs_encoding_size",
+            "context_size",
+            "mha_ff_dim_factor",
+            "len_traj_pred",
+        )
+        if found[name] != getattr(config, name)
+    ]
+    if found.get("late_fusion"):
+        differences.append(
+            "the checkpoint's goal encoder takes 3 channels (late fusion); only early fusion is supported"
+        )
+    return differences
+
+
+def load_vint_weights(
+    module: torch.nn.Module, config, source: str, *, with_heads: bool, prefix: str = ""
+) -> None:
+    """Strictly load ViNT tensors from ``source`` into ``module`` (whose names are ViNT's after ``prefix``)."""
+    check_image_encoder(source, config)
+    state = vint_state_from_source(source)
+    differences = architecture_differences(state, config)
+    module_key = {k.removeprefix(prefix): k for k in module.state_dict()}
+    target = {name: module.state_dict()[key] for name, key in module_key.items()}
+    skip = KNOWN_UNUSED_VINT_KEYS + (() if with_heads else VINT_HEAD_PATTERNS)
+    try:
+        selected = match_state_dict(
+            state, {k: v.shape for k, v in target.items()}, skip_patterns=skip, source_name=source
+        )
+    except CheckpointMismatchError as error:
+        summary = f"Architecture differences: {'; '.join(differences)}.\n" if differences else ""
+        raise CheckpointMismatchError(
+            error.source_name, error.missing, error.unexpected, error.mismatched, summary, kind="ViNT"
+        ) from None
+    if differences:
+        raise ValueError(f"ViNT checkpoint {source} has another architecture: " + "; ".join(differences))
+    module.load_state_dict({module_key[k]: v for k, v in selected.items()}, strict=True)
+    config.initialized_from = (
+        f"{source} (ViNT {'backbone and heads' if with_heads else 'backbone'}, {len(selected)} tensors; "
+        f"assumed mha_num_attention_heads={config.mha_num_attention_heads}, which no tensor shape shows)"
+    )
+    # Loaded once: a saved policy carries the weights, so from_pretrained must not need the source again.
+    config.vint_checkpoint = None
+    logger.info("initialized from %s", config.initialized_from)
+
+
+def start_safernav_from_vint(model, config, source: str) -> None:
+    """SAFER-Nav's start (§4.5): ViNT backbone loaded, observation encoder copied into the segmentation
+    encoder; ViNT's heads are skipped, so SAFER-Nav's heads and new branches keep their fresh
+    initialization. The caller freezes the backbone."""
+    load_vint_weights(model.backbone, config, source, with_heads=False)
+    model.init_seg_encoder_from_obs_encoder()
+
+
+def start_vint_from_checkpoint(model, config, source: str) -> None:
+    """ViNT backbone and heads from a ViNT checkpoint."""
+    load_vint_weights(model, config, source, with_heads=True, prefix="backbone.")
+
+
+def write_policy_folder(source: str, out_dir: Path, policy_type: str, **config_overrides) -> Path:
+    """Build a policy of a registered type (``vint``, ``safernav``, ``nomad``, ...) from ``source``, given
+    in its initial-checkpoint field, and save it (weights, config, processors) as a LeRobot
+    ``pretrained_model`` folder."""
+    from lerobot.policies.factory import get_policy_class
+
+    from lerobot_safernav.schema import policy_features
+
+    inputs, outputs = policy_features()  # a policy that reads no masks drops them (validate_features)
+    spec = policy_spec(policy_type)
+    config_class, checkpoint_field = spec.config_class, spec.initial_checkpoint_field
+    config = config_class(
+        input_features=inputs,
+        output_features=outputs,
+        device="cpu",
+        **{checkpoint_field: source},
+        **config_overrides,
+    )
+    policy = get_policy_class(policy_type)(config)
+    policy.save_pretrained(out_dir)
+    from lerobot_safernav.policies.processor_navigation import make_navigation_pre_post_processors
+
+    pre, post = make_navigation_pre_post_processors(config)
+    pre.save_pretrained(out_dir)
+    post.save_pretrained(out_dir)
+    return out_dir
+
+
+def _mismatch_line(err: CheckpointMismatchError) -> str:
+    """CheckpointMismatchError lists every key over many lines; the CLI's error is one line."""
+    first = (err.missing or err.unexpected or [m[0] for m in err.mismatched] or ["?"])[0]
+    heading = str(err).splitlines()[0]
+    found = f"; {heading.rstrip('.')}" if heading.startswith("Architecture differences") else ""
+    kind = f"{err.kind} " if err.kind else ""
+    return (
+        f"checkpoint {err.source_name} does not fit the model: {len(err.missing)} missing, {len(err.unexpected)} "
+        f"unexpected, {len(err.mismatched)} mis-shaped tensors (first: {first}){found}; check that it is a "
+        f"{kind}checkpoint of the configured architecture (--debug lists every key)"
+    )
+
+
+@cli_main("safernav-import-vint", summaries={CheckpointMismatchError: _mismatch_line})
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(
+        prog="safernav-import-vint",
+        description="Import ViNT weights (vint.pth from a TRUSTED source, its .safetensors, or a vint "
+        "checkpoint) into a LeRobot-loadable policy folder, or convert vint.pth to safetensors once; "
+        "--as nomad imports NoMaD's nomad.pth (a plain state_dict) the same way.",
+    )
+    parser.add_argument("source", help="vint.pth, a .safetensors file, a vint policy folder or Hub repo id")
+    parser.add_argument("out", type=Path, help="output folder (or .safetensors file with --as safetensors)")
+    parser.add_argument("--as", dest="kind", choices=[*POLICIES, "safetensors"], default="vint")
+    parser.add_argument(
+        "--mha-num-attention-heads",
+        type=int,
+        default=4,
+        help="cannot be read from the tensors (vint.yaml and nomad.yaml: 4)",
+    )
+    parser.add_argument(
+        "--metric-waypoint-spacing", type=float, default=None, help="metres per step of your data"
+    )
+    add_debug_flag(parser)
+    args = parser.parse_args(argv)
+    # force: importing lerobot already installed a root handler, which made a plain basicConfig a no-op
+    logging.basicConfig(level=logging.INFO, format="%(message)s", force=True)
+    if args.kind == "safetensors":
+        state = vint_state_from_source(args.source)
+        save_state_dict_safetensors(state, args.out)
+        print(f"wrote {len(state)} tensors to {args.out}")
+        return
+    overrides = {"mha_num_attention_heads": args.mha_num_attention_heads}
+    if args.metric_waypoint_spacing is not None:
+        overrides["metric_waypoint_spacing"] = args.metric_waypoint_spacing
+    write_policy_folder(args.source, args.out, args.kind, **overrides)
+    print(f"wrote a '{args.kind}' policy to {args.out}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,226 @@
+"""Settings every navigation policy of the package shares: ViNT's RGB-goal branch, the data path
+(goal windows, spacing, rate), the inference context, and the optimizer/scheduler presets.
+
+Every policy type (``safernav``, ``vint``, ``nomad``, later ones) is ``NavigationConfigMixin`` +
+``PreTrainedConfig`` + its own fields, among them the one field that names its initial checkpoint
+(``policies/registry.py``); nothing here is specific to one of them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from lerobot.configs import NormalizationMode
+from lerobot.configs.types import PipelineFeatureType
+from lerobot.optim import AdamWConfig
+from lerobot.optim.schedulers import CosineAnnealingWithWarmupSchedulerConfig
+
+from lerobot_safernav import schema
+from lerobot_safernav.networks.image_encoders import IMAGE_ENCODERS
+from lerobot_safernav.policies.goal_sampling import action_offsets
+from lerobot_safernav.policies.processor_navigation import NavigationObservationProcessorStep
+
+
+@dataclass
+class NavigationConfigMixin:
+    """The settings every navigation policy shares: ViNT's RGB-goal encoders and transformer (each
+    type overrides the defaults it changes), the data path, the inference context and the presets.
+
+    To start from released weights they must equal the checkpoint's (ViNT's `train/config/vint.yaml`,
+    NoMaD's `nomad.yaml`); the importers check those they can read from tensor shapes.
+    """
+
+    context_size: int = 5
+    """P: past frames besides the current one; 6 RGB frames o_{t-P:t} (§4.1 Input Representation)."""
+    image_width: int = schema.DEFAULT_IMAGE_SIZE[1]
+    """Input width W: frames are 85x64 (W x H) (§4.1)."""
+    image_height: int = schema.DEFAULT_IMAGE_SIZE[0]
+    """Input height H (§4.1)."""
+    len_traj_pred: int = schema.HORIZON
+    """H: waypoints predicted, each (dx, dy, cos theta, sin theta) (§3, eq. 2). The heading is stored
+    cos-first as in ViNT's code so the released action head applies unchanged."""
+    image_encoder: str = "efficientnet-b0"
+    """The CNN of every image encoder (psi, phi; SAFER-Nav's segmentation encoder): EfficientNet-B0, ViNT's
+    and the paper's (§4.2), or ``mobilenet-v3-small`` (torchvision's, random init), a lighter option for
+    training from scratch on a CPU; the released ViNT and NoMaD weights are EfficientNet-B0 only."""
+    obs_encoding_size: int = 512
+    """Token size of the observation and goal-fusion encoders, psi(o_i), phi(o_t, o_s) in R^512 (§4.2)."""
+    mha_num_attention_heads: int = 4
+    """Attention heads of the RGB transformer f: 4 (§4.2 Decoder; released vint.yaml). Changes no tensor
+    shape, so a wrong value loads silently: the ViNT importer records the value it assumes."""
+    mha_num_attention_layers: int = 4
+    """Layers of the RGB transformer f: 4 (§4.2; released vint.yaml)."""
+    mha_ff_dim_factor: int = 4
+    """Feed-forward width of f as a multiple of the token size (released vint.yaml)."""
+    mha_dropout: float = 0.1
+    """Dropout inside f: PyTorch's default, which ViNT's MultiLayerDecoder leaves in place."""
+    decoder_output_layers: list[int] = field(default_factory=lambda: [256, 128, 64, 32])
+    """MLP after f: 3584 -> 512 -> 256 -> 128 -> 64 -> 32 with ReLU, giving z in R^32 (§4.2)."""
+    encoder_dropout: float = 0.2
+    """Dropout on the pooled EfficientNet feature, as ViNT's encoders apply it (efficientnet-b0 default)."""
+    batch_norm_momentum: float = 0.01
+    """PyTorch momentum of the EfficientNet BatchNorms: 0.01, efficientnet_pytorch's (TF's 0.99), as
+    ViNT trained. The running statistics then average over ~100 steps, so a run of a few hundred steps
+    from scratch evaluates with statistics of weights it has left behind (outputs that barely depend on
+    the input); short runs can use PyTorch's 0.1. Not stored in checkpoints (no tensor)."""
+
+    # Data path (ViNT_Dataset, train/config/vint.yaml): see lerobot_safernav/policies/goal_sampling.py.
+    max_goal_distance: int = 20
+    """Goals are drawn 0..20 steps ahead (ViNT distance.max_dist_cat); offset 0 means a negative goal
+    from another trajectory, labelled with this maximum distance."""
+    min_action_distance: int = 0
+    """The action loss applies to positive goals with min < distance < max (ViNT action.min_dist_cat)."""
+    max_action_distance: int = 10
+    """Upper bound of that range (ViNT action.max_dist_cat)."""
+    metric_waypoint_spacing: float = 0.255
+    """Metres per step of the training data: waypoint labels are divided by it, as ViNT's
+    ``normalize: True`` does, and outputs are multiplied back, so actions are metric outside the
+    network. 0.255 m is HuRoN/SACSoN's (ViNT data_config.yaml); datasets record theirs and training
+    refuses a dataset whose value differs."""
+    contexts_per_window: int = 1
+    """Contexts drawn from each loaded window (pair expansion, ``goal_sampling``): C current frames
+    ``context_stride`` apart, which share their observation frames, so the encoder passes per pair fall
+    from P + 2 to 1 + (P + (C - 1) s + 1) / (C G). 1 is ViNT's sampling (one context per sample)."""
+    goals_per_context: int = 1
+    """Goals drawn by ViNT's rule for each context (G); each is a (context, goal) pair of the loss."""
+    context_stride: int = 1
+    """Frames between the current frames of a window's contexts (s)."""
+    train_on_episode_starts: bool = False
+    """Also train on each episode's first P frames, whose context LeRobot pads by repeating the
+    episode's first frame, which is what a deployed context holds at start-up (the first frame fills
+    it). ViNT's dataset skips them (False, the default); a policy whose context spans seconds (1 Hz
+    data) otherwise starts every run on contexts it never saw."""
+    fps: float = schema.DEFAULT_FPS
+    """Frame rate of the training data (4 Hz, ViNT's processing). At inference the context buffer keeps
+    frames 1/fps apart."""
+    inference_rate_hz: float | None = None
+    """Rate at which ``select_action`` is called, a whole multiple r of ``fps``: the context takes every
+    r-th call's frame, so the history is spaced as in training. None: same as ``fps``."""
+    stored_image_size: list[int] | None = None
+    """(H, W) of the training dataset's stored frames, recorded when the policy is built on a dataset.
+    A camera frame at deployment is made into such a frame as dataset conversion makes them (4:3 crop,
+    PIL resize), then goes through the processor's resize to the input size, as training frames did.
+    None (a policy not built on a dataset): the writers' default, ``schema.DEFAULT_STORED_SIZE``."""
+
+    cpu_threads: int | None = None
+    """Torch CPU threads when the policy runs on the CPU. None: the usable CPUs minus the 1-minute load
+    average (others' busy cores), unless OMP_NUM_THREADS is set (``policy_common.cpu_threads_for``):
+    torch's threads meet at every parallel op, so one on a core another process holds stalls the step."""
+    channels_last: bool = True
+    """Run the EfficientNet-B0 encoders channels-last (NHWC), which oneDNN (CPU) and cuDNN (GPU) run
+    faster (``bench/bench_train.py``); outputs equal the NCHW ones to float rounding (~1e-6). Saved
+    weights are the same either way."""
+
+    normalization_mapping: dict[str, NormalizationMode] = field(
+        default_factory=lambda: {
+            "VISUAL": NormalizationMode.IDENTITY,
+            "STATE": NormalizationMode.IDENTITY,
+            "ACTION": NormalizationMode.IDENTITY,
+        }
+    )
+    """LeRobot's normalizer is not used: RGB gets ViNT's fixed ImageNet mean/std and masks stay binary
+    (``processor_navigation``); waypoints are scaled by ``metric_waypoint_spacing`` inside the policy."""
+
+    initialized_from: str | None = None
+    """Written by the ViNT importer: the checkpoint the backbone came from and the settings it assumed
+    (the head count cannot be read from tensors). Provenance only; nothing is loaded from it."""
+
+    @property
+    def uses_masks(self) -> bool:
+        """Whether this policy reads traversability masks: derived from its input features (as ACT
+        branches on its image and state features), the one switch the runtime, the simulator and the
+        tools ask."""
+        return schema.MASK_KEY in self.input_features
+
+    @property
+    def stored_frame_size(self) -> tuple[int, int]:
+        """(H, W) that deployment makes camera frames into before the processor: ``stored_image_size``."""
+        size = self.stored_image_size or schema.DEFAULT_STORED_SIZE
+        return int(size[0]), int(size[1])
+
+    @property
+    def drop_n_last_frames(self) -> int:
+        """LeRobot's sampler skips the last H frames of each episode: they have no full 5-step horizon,
+        and ViNT never samples them either."""
+        return self.len_traj_pred
+
+    @property
+    def pairs_per_window(self) -> int:
+        """(context, goal) pairs of the loss per loaded window: C * G."""
+        return self.contexts_per_window * self.goals_per_context
+
+    def window_delta_indices(self) -> list[int]:
+        """Frames LeRobot loads per window: the first context (-P..0), the later contexts' current
+        frames, then every context's goal candidates, up to (C - 1) s + 20."""
+        last = (self.contexts_per_window - 1) * self.context_stride + self.max_goal_distance
+        return list(range(-self.context_size, last + 1))
+
+    @property
+    def observation_delta_indices(self) -> list[int]:
+        return self.window_delta_indices()
+
+    @property
+    def action_delta_indices(self) -> list[int]:
+        """The ``action`` frames of each context's current frame (each holds its next 5 waypoints),
+        and those 5, 10, ... later when ``len_traj_pred`` > 5 (chained: ``policy_common.context_labels``)."""
+        return action_offsets(self.len_traj_pred, self.contexts_per_window, self.context_stride)
+
+    def validate_settings(self) -> None:
+        """Refuse an unknown image encoder or a pair layout below one."""
+        if self.image_encoder not in IMAGE_ENCODERS:
+            raise ValueError(f"image_encoder must be one of {IMAGE_ENCODERS}, got {self.image_encoder!r}")
+        for name in ("contexts_per_window", "goals_per_context", "context_stride"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
+
+    @property
+    def reward_delta_indices(self) -> None:
+        return None
+
+    def get_optimizer_preset(self) -> AdamWConfig:
+        return AdamWConfig(
+            lr=self.optimizer_lr,
+            betas=tuple(self.optimizer_betas),
+            weight_decay=self.optimizer_weight_decay,
+            grad_clip_norm=self.optimizer_grad_clip_norm,
+        )
+
+    def get_scheduler_preset(self) -> CosineAnnealingWithWarmupSchedulerConfig:
+        return CosineAnnealingWithWarmupSchedulerConfig(num_warmup_steps=self.scheduler_warmup_steps)
+
+    def validate_vint_features(self, label_waypoints: int | None = None) -> None:
+        """Identity normalization, the RGB input, and an ``action`` output of ``label_waypoints``
+        waypoints (default ``len_traj_pred``; a policy that chains longer labels passes the schema's)."""
+        self.validate_normalization()
+        if schema.IMAGE_KEY not in self.input_features:
+            raise ValueError(
+                f"{type(self).__name__} needs input feature '{schema.IMAGE_KEY}' (got {sorted(self.input_features)}); "
+                "datasets must follow lerobot_safernav.schema"
+            )
+        # The saved features are the network's input, which the observation step resizes every frame
+        # to (not the dataset's stored size, nor the 64x85 default of the features an import is built on).
+        step = NavigationObservationProcessorStep(
+            image_height=self.image_height, image_width=self.image_width
+        )
+        features = step.transform_features({PipelineFeatureType.OBSERVATION: dict(self.input_features)})
+        self.input_features = features[PipelineFeatureType.OBSERVATION]
+        action = self.output_features.get(schema.ACTION_KEY)
+        expected = ((label_waypoints or self.len_traj_pred) * schema.WAYPOINT_DIM,)
+        if action is None or tuple(action.shape) != expected:
+            raise ValueError(
+                f"{type(self).__name__} needs output feature '{schema.ACTION_KEY}' of shape {expected}, "
+                f"got {None if action is None else tuple(action.shape)}"
+            )
+
+    def validate_normalization(self) -> None:
+        not_identity = {
+            k: str(v)
+            for k, v in self.normalization_mapping.items()
+            if NormalizationMode(v) is not NormalizationMode.IDENTITY
+        }
+        if not_identity:
+            raise ValueError(
+                f"normalization_mapping {not_identity} is not supported: RGB gets ImageNet's mean/std in the observation "
+                "step, masks must stay binary and waypoints are scaled by metric_waypoint_spacing inside the policy; "
+                "leave every entry IDENTITY"
+            )

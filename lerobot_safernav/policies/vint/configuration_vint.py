@@ -1,0 +1,52 @@
+"""Configuration of the ``vint`` baseline policy: ViNT as published (Shah et al., CoRL 2023).
+
+It shares the RGB-goal branch and its settings (``NavigationConfigMixin``) with SAFER-Nav, and the
+data path (goals sampled as ViNT_Dataset does from LeRobot windows).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from lerobot.configs import PreTrainedConfig
+
+from lerobot_safernav import schema
+from lerobot_safernav.policies.configuration_navigation import NavigationConfigMixin
+
+
+@PreTrainedConfig.register_subclass("vint")
+@dataclass
+class ViNTConfig(NavigationConfigMixin, PreTrainedConfig):
+    """ViNT: EfficientNet-B0 observation and goal-fusion encoders, a 4-layer 4-head transformer, an MLP
+    to a 32-d latent, a linear distance head and a linear action head (released vint.yaml)."""
+
+    alpha: float = 0.5
+    """Loss alpha * 1e-2 * MSE(distance) + (1 - alpha) * masked MSE(actions) (ViNT train_utils, vint.yaml)."""
+    vint_checkpoint: str | None = None
+    """Initialize from a released vint.pth, its safetensors conversion, or a ``vint`` checkpoint
+    (folder or Hub repo id); strict: every tensor must match."""
+    contexts_per_window: int = 8
+    """ViNT's batch of 256 pairs from 16 loaded windows (``lerobot-train --batch_size=16``): 8 contexts
+    per window x ``goals_per_context`` 2 (pair expansion, ``goal_sampling``), 1.8 encoder passes per pair
+    instead of 7. 1 and 1 give one pair per window."""
+    goals_per_context: int = 2
+    """Goals drawn by ViNT's rule for each of a window's contexts."""
+    optimizer_lr: float = 5e-4
+    """AdamW learning rate of ViNT's training (vint.yaml lr: 5e-4)."""
+    optimizer_weight_decay: float = 0.01
+    """ViNT's AdamW uses PyTorch's default weight decay."""
+    optimizer_betas: list[float] = field(default_factory=lambda: [0.9, 0.999])
+    """PyTorch's AdamW defaults, as ViNT's train.py."""
+    optimizer_grad_clip_norm: float = 10.0
+    """ViNT trains unclipped (clipping: False); a loose bound against spikes."""
+    scheduler_warmup_steps: int = 500
+    """Linear warm-up then cosine decay. ViNT warms up for 4 of 100 epochs; in steps that depends on
+    the data, so set it to 4 percent of ``--steps`` to mirror it."""
+    push_to_hub: bool = False
+    """Upload the final checkpoint (needs ``--policy.repo_id``)."""
+
+    def validate_features(self) -> None:
+        self.validate_vint_features()
+        # LeRobot gives a policy every observation feature of its dataset; ViNT reads no masks, and
+        # ``uses_masks`` (what the runtime and the tools ask) is derived from the input features.
+        self.input_features.pop(schema.MASK_KEY, None)

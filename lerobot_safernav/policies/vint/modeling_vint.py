@@ -1,0 +1,78 @@
+"""ViNT as a LeRobot policy: the baseline every comparison of the paper needs.
+
+The network is the shared ``ViNTBackbone`` plus ViNT's linear heads, with the checkpoint's names
+(``dist_predictor.0``, ``action_predictor.0``), so the released weights load 1:1. The policy is the
+shared ``NavigationPolicy`` with ViNT's loss; it reads no masks and does not blend.
+"""
+
+from __future__ import annotations
+
+from torch import Tensor, nn
+
+from lerobot_safernav.networks.vint_backbone import ViNTBackbone, waypoints_from_head
+from lerobot_safernav.policies.modeling_navigation import (
+    NavigationOutput,
+    NavigationPolicy,
+    ViNTBackboneParts,
+)
+from lerobot_safernav.policies.policy_common import TrainingInputs, masked_mean, vint_masked_mean
+from lerobot_safernav.policies.vint.configuration_vint import ViNTConfig
+
+
+class ViNTModel(ViNTBackboneParts, nn.Module):
+    """ViNT's network on normalized inputs: z -> distance (B, 1) and waypoints (B, H, 4); a
+    ``NavigationModel`` without masks."""
+
+    uses_masks = False
+
+    def __init__(self, config: ViNTConfig):
+        super().__init__()
+        self.horizon = config.len_traj_pred
+        self.backbone = ViNTBackbone(config)
+        latent = self.backbone.latent_dim
+        self.dist_predictor = nn.Sequential(nn.Linear(latent, 1))
+        self.action_predictor = nn.Sequential(nn.Linear(latent, self.horizon * 4))
+
+    def encode_masks(self, masks: Tensor) -> Tensor:
+        raise TypeError("ViNT reads no traversability masks")
+
+    refine_masks = encode_masks
+
+    def heads(self, z: Tensor, seg_tokens: Tensor | None = None) -> NavigationOutput:
+        return NavigationOutput(
+            distance=self.dist_predictor(z),
+            action=waypoints_from_head(self.action_predictor(z), self.horizon),
+            z=z,
+        )
+
+    def forward(self, context: Tensor, goal: Tensor, masks: Tensor | None = None) -> NavigationOutput:
+        return self.heads(self.backbone(context, goal))
+
+
+class ViNTPolicy(NavigationPolicy):
+    """ViNT trained with its own loss on the package's datasets (masks are ignored)."""
+
+    config_class = ViNTConfig
+    name = "vint"
+    method_summary = "ViNT as published"
+
+    def make_model(self, config: ViNTConfig) -> ViNTModel:
+        return ViNTModel(config)
+
+    def load_initial_checkpoint(self, source: str) -> None:
+        from lerobot_safernav.checkpoints.vint_import import start_vint_from_checkpoint
+
+        start_vint_from_checkpoint(self.model, self.config, source)
+
+    def loss_terms(self, out: NavigationOutput, inputs: TrainingInputs) -> dict[str, Tensor]:
+        """ViNT's loss: alpha * 1e-2 * MSE(distance) + (1 - alpha) * masked MSE(actions)."""
+        goals, cfg = inputs.goals, self.config
+        loss_dist = masked_mean((out.distance[:, 0] - goals.distance) ** 2, goals.valid.float())
+        action_error = ((out.action - inputs.labels) ** 2).mean(dim=(1, 2))
+        loss_action = vint_masked_mean(action_error, goals.action_mask.float())
+        return {
+            "loss": cfg.alpha * 1e-2 * loss_dist + (1 - cfg.alpha) * loss_action,
+            "loss_dist": loss_dist,
+            "loss_action": loss_action,
+            "valid_fraction": goals.valid.float().mean(),
+        }

@@ -1,0 +1,449 @@
+"""``safernav-sim benchmark``: the paper's closed-loop tables, in the corridor simulator.
+
+For every robot x environment (TE, CY) it runs N trials of every method (same obstacle layouts and
+start poses for every method: paired trials), and for the dynamic scenarios (CY with a moving
+robot, RoboMaster by default as in the paper) N more. It writes to ``<out>/``:
+
+* ``tables.md`` (also printed): Table 1 (static: goal %, collisions per run, distance and time as
+  mean +- std, as the paper over the successful runs, ``N/A`` without one), Table 2 (dynamic: trials
+  with a collision out of N), the ablation table (full model vs direct path only vs seg-only branch
+  only, when those checkpoints are given) and a run-details table (collisions over all runs, how
+  the runs ended);
+* ``results.json``: settings, every episode's metrics and per-step arrays, the aggregates;
+* ``scatter.png``: goal rate vs collisions per run, one panel per robot x environment (the paper's
+  Fig. 4);
+* ``trajectories/<robot>_<env>_trial<k>.png``: every method's path of that trial over the corridor
+  map, with collisions marked.
+
+Methods: ``safernav``, ``vint``, ``vint+care`` (ViNT + CARE's APF on simulated depth), ``nomad``,
+``nomad+care`` (CARE rotates each of NoMaD's 8 samples and follows the one turning least),
+``safernav-direct`` / ``safernav-seg`` (the ablations, their own checkpoints), and the privileged
+references ``oracle`` (A* on the true map) and ``route`` (blind pure pursuit on the topomap route);
+they are defined in ``methods``, and ``benchmark_report`` writes the tables and plots.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+import zlib
+from collections import Counter, defaultdict
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from lerobot_safernav.deploy import navigation
+from lerobot_safernav.sim.env import TOPOMAP_EVERY, CorridorTask, ScenarioSpec, TaskSettings
+
+from .adapters import (
+    Adapter,
+    CareAdapter,
+    LocalizationSettings,
+    OracleAdapter,
+    PolicyAdapter,
+    RouteFollowerAdapter,
+    load_policy,
+)
+from .benchmark_report import (
+    ablation_table,
+    details_table,
+    dynamic_table,
+    save_scatter,
+    save_trajectories,
+    static_table,
+)
+from .methods import (
+    ABLATION_SWITCHES,
+    CHECKPOINT_TYPES,
+    METHODS,
+    ROBOT_LABELS,
+    ROLES,
+)
+from .runner import EpisodeResult, run_episodes
+from .stats import bootstrap_mean_interval, spl, wilson_interval
+
+LOCALIZATIONS = ("policy", "privileged")
+
+
+@dataclass
+class BenchmarkSettings:
+    robots: list[str] = field(default_factory=lambda: ["robomaster", "turtlebot4", "locobot"])
+    envs: list[str] = field(default_factory=lambda: ["te", "cy"])
+    trials: int = 10
+    obstacles: bool = True  # False: the obstacle-free corridors (the gates' check that a policy navigates)
+    random_length_range: tuple[float, float] | None = None  # route lengths of the "random" env (None: 8-25 m)
+    dynamic: list[str] = field(default_factory=lambda: ["corner_appear", "front_approach"])
+    dynamic_robots: list[str] = field(default_factory=lambda: ["robomaster"])
+    dynamic_trials: int | None = None  # None: ``trials``
+    seed: int = 0
+    radius: int = navigation.DEFAULT_RADIUS
+    close_threshold: float = navigation.DEFAULT_CLOSE_THRESHOLD
+    waypoint_index: int = navigation.DEFAULT_WAYPOINT_INDEX
+    topomap_every: int = TOPOMAP_EVERY
+    goal_at_m: float | None = None
+    timeout_factor: float = 3.0
+    stuck_seconds: float = 20.0
+    localization: str = "policy"  # "policy": ViNT's protocol; "privileged": the env's / lerobot-eval's
+    encoder_dtype: str = (
+        "float32"  # "bfloat16": every policy's encoders under bf16 autocast (faster on AMX CPUs)
+    )
+    segmenter: str | None = None
+    """``make_segmenter`` spec of the masks of method ``safernav-segmenter`` (e.g. ``distilled:DIR``)."""
+    device: str = "cpu"
+    plots: bool = True
+
+    def __post_init__(self) -> None:
+        if self.localization not in LOCALIZATIONS:
+            raise ValueError(f"localization must be one of {LOCALIZATIONS}, got {self.localization!r}")
+
+
+# --------------------------------------------------------------------------------------------
+# Checkpoints and adapters
+
+
+def check_checkpoint_role(path: str | Path, role: str) -> dict:
+    """The checkpoint's ``config.json`` if its type (and, for SAFER-Nav, its ablation switches)
+    fit ``role``; raises ``ValueError`` naming the mismatch."""
+    from lerobot.configs.policies import PreTrainedConfig
+
+    config = PreTrainedConfig.from_pretrained(str(path))
+    if config.type != CHECKPOINT_TYPES[role]:
+        raise ValueError(
+            f"{ROLES[role].flag} {path}: a '{config.type}' checkpoint, expected '{CHECKPOINT_TYPES[role]}'"
+        )
+    for name, expected in ABLATION_SWITCHES.get(role, {}).items():
+        if getattr(config, name) != expected:
+            raise ValueError(
+                f"{ROLES[role].flag} {path}: {name}={getattr(config, name)}, expected {expected}"
+            )
+    return {"type": config.type, **{k: getattr(config, k) for k in ABLATION_SWITCHES.get(role, {})}}
+
+
+def make_adapter(
+    method: str,
+    robot: str,
+    policies: dict,
+    localization: LocalizationSettings,
+    mode: str = "policy",
+    segmenter=None,
+) -> Adapter:
+    """The adapter of ``method`` for ``robot``; ``policies``: role -> (policy, preprocessor);
+    ``mode``: localization by the policy's distances (ViNT) or privileged (the env's); ``segmenter``:
+    the masks of a ``segmented`` method."""
+    spec = METHODS[method]
+    if method == "oracle":
+        return OracleAdapter()
+    if method == "route":
+        return RouteFollowerAdapter()
+    policy, _ = policies[spec.checkpoint]
+    privileged = mode == "privileged"
+    if spec.care:
+        return CareAdapter(policy, method, robot, localization, privileged=privileged)
+    if spec.segmented and segmenter is None:
+        raise ValueError(f"method {method} needs a segmenter (--segmenter, e.g. distilled:DIR)")
+    return PolicyAdapter(
+        policy, method, localization, privileged=privileged, segmenter=segmenter if spec.segmented else None
+    )
+
+
+def trial_seed(seed: int, env: str, trial: int, stream: int) -> int:
+    """Independent seeds per (benchmark seed, env, trial, stream) that every method shares."""
+    key = zlib.crc32(env.encode())
+    return int(np.random.SeedSequence([seed, key, trial, stream]).generate_state(1)[0] & 0x7FFFFFFF)
+
+
+# --------------------------------------------------------------------------------------------
+# Aggregates and tables
+
+
+def _mean_std(values: list[float]) -> tuple[float | None, float | None]:
+    if not values:
+        return None, None
+    return float(np.mean(values)), float(np.std(values)) if len(values) > 1 else None
+
+
+def aggregate(results: list[EpisodeResult]) -> dict:
+    """Paper metrics of one method in one setting. Collisions, distance and time over the
+    successful runs (the paper's Table 1, N/A without one); collisions over all runs too; and what
+    the paper leaves out: 95 % intervals (Wilson for rates, bootstrap for collisions per run) and SPL."""
+    successes = [r for r in results if r.success]
+    dist_mean, dist_std = _mean_std([r.path_length for r in successes])
+    time_mean, time_std = _mean_std([r.time for r in successes])
+    with_collision = sum(r.collisions > 0 for r in results)
+    return {
+        "trials": len(results),
+        "successes": len(successes),
+        "goal_rate": len(successes) / len(results) if results else 0.0,
+        "goal_rate_ci95": wilson_interval(len(successes), len(results)),
+        "collisions_per_run_ci95": bootstrap_mean_interval([r.collisions for r in results]),
+        "trials_with_collision_ci95": wilson_interval(with_collision, len(results)),
+        "spl": spl(
+            [r.success for r in results],
+            [r.reference_length for r in results],
+            [r.path_length for r in results],
+        ),
+        "collisions_per_success": float(np.mean([r.collisions for r in successes])) if successes else None,
+        "collisions_per_run": float(np.mean([r.collisions for r in results])) if results else None,
+        "trials_with_collision": with_collision,
+        "distance_mean": dist_mean,
+        "distance_std": dist_std,
+        "time_mean": time_mean,
+        "time_std": time_std,
+        "end_reasons": dict(Counter(r.end_reason for r in results)),
+    }
+
+
+# --------------------------------------------------------------------------------------------
+# The run
+
+
+@dataclass
+class BenchmarkReport:
+    results: list[EpisodeResult]
+    static: dict  # robot -> ENV -> method -> aggregate
+    dynamic: dict  # robot -> scenario -> method -> aggregate
+    tables: str
+    wall_time: float
+
+
+def _task_settings(s: BenchmarkSettings, height: int, width: int) -> TaskSettings:
+    return TaskSettings(
+        height=height,
+        width=width,
+        topomap_every=s.topomap_every,
+        goal_at_m=s.goal_at_m,
+        timeout_factor=s.timeout_factor,
+        stuck_seconds=s.stuck_seconds,
+    )
+
+
+def _input_size(policies: dict) -> tuple[int, int]:
+    sizes = {(p.config.image_height, p.config.image_width) for p, _ in policies.values()}
+    if len(sizes) > 1:
+        raise ValueError(f"the checkpoints have different input sizes {sorted(sizes)}")
+    return sizes.pop() if sizes else (64, 85)
+
+
+def _log(message: str) -> None:
+    print(message, flush=True)
+
+
+def run_settings(
+    label: str,
+    spec: ScenarioSpec,
+    robot: str,
+    trials: int,
+    methods: list[str],
+    policies: dict,
+    settings: BenchmarkSettings,
+    size: tuple[int, int],
+    out: Path,
+    counter: list[int],
+    total: int,
+    segmenter=None,
+) -> list[EpisodeResult]:
+    """All trials of all methods in one robot x scenario: per method, its trials run as one batch
+    (``runner.run_episodes``); one trajectory plot per trial."""
+    seeds = [
+        (trial_seed(settings.seed, label, t, 0), trial_seed(settings.seed, label, t, 1), t)
+        for t in range(trials)
+    ]
+    localization = LocalizationSettings(
+        settings.radius,
+        settings.close_threshold,
+        settings.waypoint_index,
+        encoder_dtype=settings.encoder_dtype,
+    )
+    by_trial: dict[int, list[EpisodeResult]] = defaultdict(list)
+    tasks = []
+    for method in methods:
+        tasks = [CorridorTask(spec, robot, _task_settings(settings, *size)) for _ in seeds]
+        adapters = [
+            make_adapter(method, robot, policies, localization, settings.localization, segmenter)
+            for _ in seeds
+        ]
+        for result in run_episodes(tasks, adapters, seeds, env_name=label):
+            counter[0] += 1
+            _log(
+                f"[{counter[0]}/{total}] {robot} {label} trial {result.trial} {method}: "
+                f"{'goal' if result.success else result.end_reason}, {result.collisions} coll., {result.path_length:.1f} m, "
+                f"{result.time:.0f} s sim, {result.wall_time:.1f} s wall per trial"
+            )
+            by_trial[result.trial].append(result)
+    if settings.plots and tasks:
+        for trial, (obstacle_seed, start_seed, _) in enumerate(seeds):
+            task = tasks[trial]
+            task.reset(obstacle_seed, np.random.default_rng(start_seed))  # the trial's layout, for the map
+            title = f"{ROBOT_LABELS.get(robot, robot)} {label}, trial {trial} (obstacle seed {obstacle_seed})"
+            save_trajectories(
+                out / "trajectories" / f"{robot}_{label}_trial{trial}.png",
+                task.layout,
+                by_trial[trial],
+                title,
+                nodes=task.recorded.node_poses,
+            )
+    return [r for t in sorted(by_trial) for r in by_trial[t]]
+
+
+def run_benchmark(
+    checkpoints: dict[str, str], methods: list[str], settings: BenchmarkSettings, out_dir: str | Path
+) -> BenchmarkReport:
+    """Run every method in every setting, write tables / JSON / plots to ``out_dir``."""
+    started = time.perf_counter()
+    out = Path(out_dir)
+    (out / "trajectories").mkdir(parents=True, exist_ok=True)
+    unknown = [m for m in methods if m not in METHODS]
+    if unknown:
+        raise ValueError(f"unknown methods {unknown}; expected some of {list(METHODS)}")
+    needed = {METHODS[m].checkpoint for m in methods} - {None}
+    missing = sorted(r for r in needed if not checkpoints.get(r))
+    if missing:
+        raise ValueError(f"methods {methods} need the checkpoints {[ROLES[r].flag for r in missing]}")
+    checkpoint_info = {
+        role: {"path": str(checkpoints[role]), **check_checkpoint_role(checkpoints[role], role)}
+        for role in sorted(needed)
+    }
+    policies = {role: load_policy(checkpoints[role], settings.device) for role in sorted(needed)}
+    segmenter = None
+    if any(METHODS[m].segmented for m in methods):
+        if not settings.segmenter:
+            raise ValueError(f"methods {methods} need --segmenter (e.g. distilled:DIR) for their masks")
+        from lerobot_safernav.segmentation.segmenters import make_segmenter
+
+        segmenter = make_segmenter(settings.segmenter, device=settings.device, batch_size=1)
+        checkpoint_info["segmenter"] = {"spec": settings.segmenter, **segmenter.provenance()}
+    size = _input_size(policies)
+    dynamic_trials = settings.trials if settings.dynamic_trials is None else settings.dynamic_trials
+    total = len(methods) * (
+        len(settings.robots) * len(settings.envs) * settings.trials
+        + len(settings.dynamic_robots) * len(settings.dynamic) * dynamic_trials
+    )
+    counter = [0]
+    results: list[EpisodeResult] = []
+    for robot in settings.robots:
+        for env in settings.envs:
+            # randomized corridors are held out: a new corridor per trial, with out-of-distribution boxes as TE/CY's
+            kwargs = (("ood", True),) if env == "random" else ()
+            if env == "random" and settings.random_length_range is not None:
+                kwargs += (("length_range", tuple(settings.random_length_range)),)
+            spec = ScenarioSpec(env, obstacles=settings.obstacles, layout_kwargs=kwargs)
+            results += run_settings(
+                env.upper(),
+                spec,
+                robot,
+                settings.trials,
+                methods,
+                policies,
+                settings,
+                size,
+                out,
+                counter,
+                total,
+                segmenter,
+            )
+    if dynamic_trials > 0:
+        for robot in settings.dynamic_robots:
+            for scenario in settings.dynamic:
+                spec = ScenarioSpec("cy", obstacles=False, dynamic=scenario)
+                results += run_settings(
+                    spec.name,
+                    spec,
+                    robot,
+                    dynamic_trials,
+                    methods,
+                    policies,
+                    settings,
+                    size,
+                    out,
+                    counter,
+                    total,
+                    segmenter,
+                )
+    report = summarize(results, methods, settings, time.perf_counter() - started)
+    write_outputs(out, report, methods, settings, checkpoint_info)
+    return report
+
+
+def summarize(
+    results: list[EpisodeResult], methods: list[str], settings: BenchmarkSettings, wall_time: float
+) -> BenchmarkReport:
+    groups: dict[tuple[str, str, str], list[EpisodeResult]] = defaultdict(list)
+    for r in results:
+        groups[(r.robot, r.env, r.method)].append(r)
+    aggregates = {key: aggregate(group) for key, group in groups.items()}
+    static = {
+        robot: {
+            env.upper(): {m: aggregates[(robot, env.upper(), m)] for m in methods} for env in settings.envs
+        }
+        for robot in settings.robots
+        if settings.envs
+        and all((robot, env.upper(), m) in aggregates for env in settings.envs for m in methods)
+    }
+    dynamic = {
+        robot: {s: {m: aggregates[(robot, f"CY-{s}", m)] for m in methods} for s in settings.dynamic}
+        for robot in settings.dynamic_robots
+        if settings.dynamic
+        and all((robot, f"CY-{s}", m) in aggregates for s in settings.dynamic for m in methods)
+    }
+    route = (
+        "full routes"
+        if settings.goal_at_m is None
+        else f"routes cut at the first topomap node {settings.goal_at_m:g} m along"
+    )
+    localization = (
+        "ViNT's topomap localization by the policies' distances"
+        if settings.localization == "policy"
+        else "privileged localization (subgoal from the true route position, as the env gives lerobot-eval)"
+    )
+    parts = [
+        f"Closed loop in the corridor simulator: {localization}; radius {settings.radius}, close threshold "
+        f"{settings.close_threshold:g}, waypoint {settings.waypoint_index}; {route}; timeout {settings.timeout_factor:g} x the "
+        f"expert's time, stuck after {settings.stuck_seconds:g} s without 0.2 m of progress; seed {settings.seed}."
+    ]
+    if static:
+        parts.append(static_table(static, methods, list(static), settings.envs))
+    for robot in dynamic:
+        parts.append(dynamic_table(dynamic, methods, robot, settings.dynamic))
+    if static and sum(m in methods for m in ("safernav", "safernav-direct", "safernav-seg")) >= 2:
+        parts.append(ablation_table(static, methods, list(static), settings.envs))
+    parts.append(details_table(aggregates))
+    minutes = wall_time / 60
+    parts.append(
+        f"{len(results)} episodes in {minutes:.1f} min wall time "
+        f"({sum(r.steps for r in results)} steps, {sum(r.steps for r in results) / max(wall_time, 1e-9):.1f} steps/s)."
+    )
+    return BenchmarkReport(results, static, dynamic, "\n\n".join(parts) + "\n", wall_time)
+
+
+def _settings_json(settings: BenchmarkSettings) -> dict:
+    return asdict(settings)
+
+
+def write_outputs(
+    out: Path, report: BenchmarkReport, methods: list[str], settings: BenchmarkSettings, checkpoint_info: dict
+) -> None:
+    (out / "tables.md").write_text(report.tables)
+    payload = {
+        "settings": _settings_json(settings),
+        "methods": {m: METHODS[m].label for m in methods},
+        "checkpoints": checkpoint_info,
+        "static": report.static,
+        "dynamic": report.dynamic,
+        "wall_time_s": report.wall_time,
+        "episodes": [{**r.summary(), **r.arrays()} for r in report.results],
+    }
+    (out / "results.json").write_text(json.dumps(payload, indent=1, default=_json_default))
+    if settings.plots and report.static:
+        save_scatter(out / "scatter.png", report.static, methods, list(report.static), settings.envs)
+
+
+def _json_default(value):
+    if isinstance(value, (np.integer, np.floating)):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, float) and math.isnan(value):
+        return None
+    raise TypeError(f"not JSON serializable: {type(value).__name__}")

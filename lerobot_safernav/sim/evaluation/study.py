@@ -1,0 +1,459 @@
+"""``safernav-sim study``: the paper's comparison reproduced in the simulator by one resumable command.
+
+Stages, in order (each writes ``<work>/<stage>/done.json`` when it has finished, so a rerun starts at
+the first unfinished one; a training stage interrupted midway resumes from its last checkpoint with
+``lerobot-train --resume``):
+
+1. ``data_free`` / ``data_boxes``: expert episodes in randomized corridors (``datagen``), obstacle-free
+   for ViNT's pre-training, with training-appearance boxes for SAFER-Nav's fine-tune; frames every
+   0.2 m (``frame_stride`` 4: 1 Hz at 0.2 m/s), close to HuRoN's 0.255 m per step.
+2. ``vint``: ``lerobot-train --policy.type=vint`` from scratch on ``data_free``.
+3. ``gates``: ViNT in the obstacle-free TE and CY, with privileged localization (gate G1) and with
+   its own topomap localization (G2), and G1 at the intermediate checkpoints (goal rate vs the
+   training pairs seen).
+4. ``safernav``: ``lerobot-train --policy.type=safernav`` from the ViNT checkpoint with the backbone
+   frozen (paper §4.5) on ``data_boxes``.
+5. ``benchmark``: ``safernav-sim benchmark`` of SAFER-Nav, ViNT and ViNT + CARE (on the same ViNT):
+   TE and CY with out-of-distribution boxes per robot, and the dynamic scenarios.
+6. ``random``: randomized held-out corridors with OOD boxes (one row per method).
+7. ``safernav_direct``, ``safernav_seg``, ``ablation``: the two ablations (§5.4:
+   ``use_seg_only_branch=false``, ``use_direct_path=false``) trained like ``safernav`` and compared
+   with it on the RoboMaster in TE and CY. The comparison comes first so that a CPU budget that
+   runs out leaves the paper's main result, not the ablations.
+8. ``report``: ``<out>/tables.md``, ``results.json``, the scatter and trajectory plots, the training
+   curves from LeRobot's logs, the gates, the command, the commit and where the time went.
+
+``--scale demo`` runs everything at toy size (a pipeline check, its numbers are not results);
+``--scale full`` is the study. Large files (datasets, checkpoints) go to ``--work``; the small
+results to ``--out``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from lerobot_safernav import schema
+from lerobot_safernav.sim.datagen import FPS, METRIC_WAYPOINT_SPACING
+from lerobot_safernav.sim.evaluation.study_report import write_report
+
+STAGES = (
+    "data_free",
+    "data_boxes",
+    "vint",
+    "gates",
+    "safernav",
+    "benchmark",
+    "random",
+    "safernav_direct",
+    "safernav_seg",
+    "ablation",
+    "report",
+)
+ABLATIONS = {
+    "safernav": {},
+    "safernav_direct": {"use_seg_only_branch": False},  # direct path only
+    "safernav_seg": {"use_direct_path": False},  # seg-only branch only
+}
+
+
+@dataclass(frozen=True)
+class StudyScale:
+    """Sizes of one study; ``full`` is the result, ``demo`` a pipeline check."""
+
+    name: str
+    free_runs: int  # expert runs (each gives ``phases`` episodes)
+    box_runs: int
+    corridor_length: tuple[float, float]
+    vint_steps: int
+    safernav_steps: int
+    # ViNT's AdamW 5e-4 at its 256 pairs per step (16 windows x vint's 8 x 2 pairs); a study's
+    # results.json records the scale, rates included, that it ran with.
+    vint_lr: float = 5e-4
+    safernav_lr: float = 1e-3
+    batch_size: int = 16
+    frame_stride: int = 4
+    phases: int | None = None  # phases of each expert run kept as episodes (None: all frame_stride)
+    checkpoints: int = 4  # saved per training run (the learning curve's points)
+    robots: tuple[str, ...] = ("robomaster", "turtlebot4", "locobot")
+    envs: tuple[str, ...] = ("te", "cy")
+    trials: int = 5  # per robot x env and per dynamic scenario (the paper: 10; 5 fit the CPU budget)
+    dynamic: tuple[str, ...] = ("corner_appear", "front_approach")
+    random_trials: int = 100
+    random_methods: tuple[str, ...] = ("safernav", "vint")
+    random_length: tuple[float, float] = (8.0, 16.0)
+    random_localization: str = (
+        "privileged"  # 100 corridors x 5 methods: 2 encoder passes per step instead of ~11
+    )
+    gate_trials: int = 5
+    # The CNN of every learned method's encoders alike (``image_encoder`` of every policy type): the
+    # paper's EfficientNet-B0, or the lighter MobileNetV3-Small for training from scratch on a CPU.
+    image_encoder: str = "efficientnet-b0"
+    goal_at_m: float | None = None
+    topomap_every: int = 20  # 4 Hz frames between topomap nodes: 1 m at 0.2 m/s, 5 steps of the data
+
+    @property
+    def spacing(self) -> float:
+        return METRIC_WAYPOINT_SPACING * self.frame_stride
+
+    @property
+    def fps(self) -> int:
+        return FPS // self.frame_stride
+
+
+SCALES = {
+    "demo": StudyScale(
+        "demo",
+        free_runs=3,
+        box_runs=3,
+        corridor_length=(6.0, 9.0),
+        vint_steps=40,
+        safernav_steps=30,
+        batch_size=8,
+        checkpoints=2,
+        robots=("robomaster",),
+        trials=1,
+        dynamic=(),
+        random_trials=2,
+        random_length=(6.0, 8.0),
+        gate_trials=1,
+        goal_at_m=6.0,
+    ),
+    "full": StudyScale(
+        "full",
+        # distinct corridors x 1 phase rather than phase-shifted copies of fewer runs; rendering is cheap
+        free_runs=600,
+        box_runs=240,
+        phases=1,
+        corridor_length=(8.0, 25.0),
+        vint_steps=1000,
+        safernav_steps=300,
+        # the lighter encoder for training from scratch on a CPU (its comparison with B0:
+        # results/training/README.md); the paper's B0 stays every policy's default
+        image_encoder="mobilenet-v3-small",
+    ),
+}
+
+
+@dataclass
+class Study:
+    scale: StudyScale
+    out: Path
+    work: Path
+    threads: int = 2
+    seed: int = 0
+    log: list[str] = field(default_factory=list)
+
+    # ----- bookkeeping -----
+    def stage_dir(self, stage: str) -> Path:
+        return self.work / stage
+
+    def marker(self, stage: str) -> Path:
+        return self.stage_dir(stage) / "done.json"
+
+    def is_done(self, stage: str) -> bool:
+        return self.marker(stage).is_file()
+
+    def mark_done(self, stage: str, seconds: float, **info) -> None:
+        self.marker(stage).parent.mkdir(parents=True, exist_ok=True)
+        self.marker(stage).write_text(
+            json.dumps({"stage": stage, "seconds": round(seconds, 1), **info}, indent=1)
+        )
+
+    def say(self, message: str) -> None:
+        line = f"[study {time.strftime('%H:%M:%S')}] {message}"
+        print(line, flush=True)
+
+    def environment(self) -> dict:
+        env = {
+            **os.environ,
+            "HF_HUB_OFFLINE": "1",
+            "OMP_NUM_THREADS": str(self.threads),
+            "WANDB_MODE": "disabled",
+        }
+        env.setdefault("PYTHONWARNINGS", "ignore")
+        return env
+
+    # ----- stages -----
+    def run(self, stages: list[str] | None = None) -> None:
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.work.mkdir(parents=True, exist_ok=True)
+        for stage in stages or STAGES:
+            if self.is_done(stage):
+                self.say(f"{stage}: done earlier, skipped ({self.marker(stage)})")
+                continue
+            self.say(f"{stage}: starting")
+            started = time.perf_counter()
+            info = getattr(self, f"stage_{stage}")() or {}
+            self.mark_done(stage, time.perf_counter() - started, **info)
+            self.say(f"{stage}: finished in {time.perf_counter() - started:.0f} s")
+
+    def dataset(self, stage: str) -> Path:
+        return self.stage_dir(stage) / "dataset"
+
+    def _generate(self, stage: str, obstacles: bool, runs: int, seed: int) -> dict:
+        from lerobot_safernav.sim.datagen import generate_dataset
+
+        root = self.dataset(stage)
+        if root.exists():  # an interrupted generation: LeRobot cannot append, so start it again
+            shutil.rmtree(root)
+        root.parent.mkdir(parents=True, exist_ok=True)
+        dataset = generate_dataset(
+            root,
+            f"local/study_{stage}",
+            num_episodes=runs,
+            obstacles=obstacles,
+            seed=seed,
+            frame_stride=self.scale.frame_stride,
+            phases=self.scale.phases,
+            layout_kwargs={"length_range": self.scale.corridor_length},
+            # the study trains vint and safernav: their 85x64 input, as its committed results were made
+            # (nomad needs 96x96 or more: safernav-sim generate's default 128x96)
+            height=schema.DEFAULT_IMAGE_SIZE[0],
+            width=schema.DEFAULT_IMAGE_SIZE[1],
+        )
+        return {"episodes": dataset.num_episodes, "frames": dataset.num_frames, "root": str(root)}
+
+    def stage_data_free(self) -> dict:
+        return self._generate("data_free", obstacles=False, runs=self.scale.free_runs, seed=1000 + self.seed)
+
+    def stage_data_boxes(self) -> dict:
+        return self._generate("data_boxes", obstacles=True, runs=self.scale.box_runs, seed=2000 + self.seed)
+
+    def checkpoint(self, stage: str) -> Path:
+        return self.stage_dir(stage) / "run" / "checkpoints" / "last" / "pretrained_model"
+
+    def _train(self, stage: str, policy: dict, dataset_stage: str, steps: int) -> dict:
+        """lerobot-train with a config file written here; resumes an interrupted run."""
+        import yaml
+
+        directory = self.stage_dir(stage)
+        directory.mkdir(parents=True, exist_ok=True)
+        run_dir = directory / "run"
+        log = directory / "train.log"
+        save_freq = max(steps // self.scale.checkpoints, 1)
+        config = {
+            "dataset": {"repo_id": f"local/study_{dataset_stage}", "root": str(self.dataset(dataset_stage))},
+            "policy": {
+                "device": "cpu",
+                "push_to_hub": False,
+                "metric_waypoint_spacing": self.scale.spacing,
+                "fps": self.scale.fps,
+                "scheduler_warmup_steps": max(steps // 10, 1),
+                # runs of hundreds of steps: BatchNorm statistics that keep up with the weights
+                # (ViNT's 0.01 averages over ~100 steps), and the start-up contexts a 1 Hz
+                # context has for its first 5 s in closed loop (see the configs' docstrings)
+                "batch_norm_momentum": 0.1,
+                "train_on_episode_starts": True,
+                "image_encoder": self.scale.image_encoder,
+                # the study's threads, whatever else runs beside it (the default follows the load)
+                "cpu_threads": self.threads,
+                **policy,
+            },
+            # one loader process beside the training's threads: the data decoding overlaps the step
+            "steps": steps,
+            "batch_size": self.scale.batch_size,
+            "num_workers": 1,
+            "log_freq": max(steps // 40, 1),
+            "save_freq": save_freq,
+            "seed": 1000 + self.seed,
+            "output_dir": str(run_dir),
+        }
+        (directory / "train_config.yaml").write_text(yaml.safe_dump(config, sort_keys=False))
+        last = run_dir / "checkpoints" / "last"
+        if (last / "pretrained_model" / "train_config.json").is_file():
+            start = json.loads((last / "training_state" / "training_step.json").read_text())["step"]
+            command = [
+                str(Path(sys.executable).parent / "lerobot-train"),
+                f"--config_path={last / 'pretrained_model' / 'train_config.json'}",
+                "--resume=true",
+            ]
+            self.say(f"{stage}: resuming {run_dir} at step {start}")
+        else:
+            start = 0
+            if run_dir.exists():
+                shutil.rmtree(run_dir)  # started but never checkpointed
+            command = [
+                str(Path(sys.executable).parent / "lerobot-train"),
+                f"--config_path={directory / 'train_config.yaml'}",
+            ]
+        with log.open("a") as handle:
+            # read_training_log counts steps from these two lines (LeRobot logs 1,250 as "1K")
+            handle.write(f"\n# start step {start}\n# log_freq {config['log_freq']}\n$ {' '.join(command)}\n")
+            handle.flush()
+            result = subprocess.run(command, stdout=handle, stderr=subprocess.STDOUT, env=self.environment())
+        if result.returncode != 0:
+            raise RuntimeError(f"{stage}: lerobot-train failed (exit {result.returncode}); see {log}")
+        windows = steps * self.scale.batch_size
+        return {
+            "checkpoint": str(self.checkpoint(stage)),
+            "steps": steps,
+            "windows": windows,
+            "pairs": windows * pairs_per_window(config["policy"]),
+        }
+
+    def vint_policy(self) -> dict:
+        return {"type": "vint", "optimizer_lr": self.scale.vint_lr}
+
+    def stage_vint(self) -> dict:
+        return self._train("vint", self.vint_policy(), "data_free", self.scale.vint_steps)
+
+    def _safernav(self, stage: str) -> dict:
+        policy = {
+            "type": "safernav",
+            "vint_checkpoint": str(self.checkpoint("vint")),
+            "optimizer_lr": self.scale.safernav_lr,
+            **ABLATIONS[stage],
+        }
+        return self._train(stage, policy, "data_boxes", self.scale.safernav_steps)
+
+    def stage_safernav(self) -> dict:
+        return self._safernav("safernav")
+
+    def stage_safernav_direct(self) -> dict:
+        return self._safernav("safernav_direct")
+
+    def stage_safernav_seg(self) -> dict:
+        return self._safernav("safernav_seg")
+
+    def benchmark_settings(self, **overrides):
+        from lerobot_safernav.sim.evaluation.benchmark import BenchmarkSettings
+
+        s = self.scale
+        base = dict(
+            robots=list(s.robots),
+            envs=list(s.envs),
+            trials=s.trials,
+            dynamic=list(s.dynamic),
+            dynamic_robots=["robomaster"],
+            seed=self.seed,
+            topomap_every=s.topomap_every,
+            goal_at_m=s.goal_at_m,
+        )
+        return BenchmarkSettings(**{**base, **overrides})
+
+    def stage_gates(self) -> dict:
+        from lerobot_safernav.sim.evaluation.benchmark import run_benchmark
+
+        vint = {"vint": str(self.checkpoint("vint"))}
+        results = {}
+        free = dict(robots=["robomaster"], obstacles=False, dynamic=[], trials=self.scale.gate_trials)
+        for gate, localization in (("g1_privileged", "privileged"), ("g2_topomap", "policy")):
+            report = run_benchmark(
+                vint,
+                ["vint"],
+                self.benchmark_settings(localization=localization, **free),
+                self.out / "gates" / gate,
+            )
+            results[gate] = goal_rate_summary(report)
+        curve = []
+        checkpoints = self.stage_dir("vint") / "run" / "checkpoints"
+        for checkpoint in sorted(checkpoints.glob("[0-9]*")):
+            step = int(checkpoint.name)
+            if checkpoint.resolve() == (checkpoints / "last").resolve():
+                rates = results["g1_privileged"]  # the same checkpoint and trials as G1
+            else:
+                rates = goal_rate_summary(
+                    run_benchmark(
+                        {"vint": str(checkpoint / "pretrained_model")},
+                        ["vint"],
+                        self.benchmark_settings(localization="privileged", plots=False, **free),
+                        self.stage_dir("gates") / f"curve_{step}",
+                    )
+                )
+            pairs = step * self.scale.batch_size * pairs_per_window(self.vint_policy())
+            curve.append({"step": step, "pairs": pairs, **rates})
+        results["learning_curve"] = curve
+        (self.out / "gates" / "gates.json").write_text(json.dumps(results, indent=1))
+        return results
+
+    def _benchmark(self, name: str, methods: list[str], settings) -> dict:
+        """``run_benchmark`` into ``<out>/<name>`` (its tables, results and plots)."""
+        from lerobot_safernav.sim.evaluation.benchmark import run_benchmark
+
+        trained = ("vint", "safernav", "safernav_direct", "safernav_seg")
+        checkpoints = {stage: str(self.checkpoint(stage)) for stage in trained}
+        report = run_benchmark(checkpoints, methods, settings, self.out / name)
+        return {"trials": len(report.results), "env_steps": sum(r.steps for r in report.results)}
+
+    def stage_benchmark(self) -> dict:
+        """SAFER-Nav, ViNT and ViNT + CARE on every robot in TE and CY, and the dynamic scenarios."""
+        return self._benchmark("benchmark", ["safernav", "vint", "vint+care"], self.benchmark_settings())
+
+    def stage_random(self) -> dict:
+        """Randomized held-out corridors with OOD boxes, one row per method."""
+        s = self.scale
+        settings = self.benchmark_settings(
+            robots=["robomaster"],
+            envs=["random"],
+            dynamic=[],
+            trials=s.random_trials,
+            localization=s.random_localization,
+            random_length_range=s.random_length,
+            goal_at_m=None,
+            plots=False,
+        )
+        return self._benchmark("random", list(s.random_methods), settings)
+
+    def stage_ablation(self) -> dict:
+        """Paper §5.4 on the RoboMaster in TE and CY: the full model and both ablations, same trials."""
+        settings = self.benchmark_settings(robots=["robomaster"], dynamic=[])
+        return self._benchmark("ablation", ["safernav", "safernav-direct", "safernav-seg"], settings)
+
+    def stage_report(self) -> dict:
+        return write_report(self, [stage for stage in STAGES if stage != "report"])
+
+
+def pairs_per_window(policy: dict) -> int:
+    """(context, goal) pairs per loaded window of a training config's ``policy`` section: its
+    ``contexts_per_window`` x ``goals_per_context``, or the policy type's defaults."""
+    from dataclasses import fields
+
+    from lerobot.configs.policies import PreTrainedConfig
+
+    defaults = {f.name: f.default for f in fields(PreTrainedConfig.get_choice_class(policy["type"]))}
+    return int(policy.get("contexts_per_window", defaults["contexts_per_window"])) * int(
+        policy.get("goals_per_context", defaults["goals_per_context"])
+    )
+
+
+def goal_rate_summary(report) -> dict:
+    results = report.results
+    return {
+        "trials": len(results),
+        "successes": sum(r.success for r in results),
+        "goal_rate": sum(r.success for r in results) / max(len(results), 1),
+        "collisions_per_run": sum(r.collisions for r in results) / max(len(results), 1),
+        "end_reasons": {
+            k: sum(r.end_reason == k for r in results) for k in sorted({r.end_reason for r in results})
+        },
+    }
+
+
+def run_study(
+    scale: str,
+    out: str | Path,
+    work: str | Path,
+    *,
+    stages: list[str] | None = None,
+    redo: list[str] | None = None,
+    threads: int = 2,
+    seed: int = 0,
+) -> Study:
+    """Run (or resume) the study; ``redo`` forgets those stages' markers first."""
+    if scale not in SCALES:
+        raise ValueError(f"unknown scale '{scale}'; expected one of {sorted(SCALES)}")
+    unknown = [s for s in (stages or []) + (redo or []) if s not in STAGES]
+    if unknown:
+        raise ValueError(f"unknown stages {unknown}; expected some of {list(STAGES)}")
+    study = Study(SCALES[scale], Path(out), Path(work), threads=threads, seed=seed)
+    for stage in redo or []:
+        study.marker(stage).unlink(missing_ok=True)
+    study.run(stages)
+    return study
