@@ -1,7 +1,7 @@
 """Offline replay: run the deployment loop on recorded frames and draw what it decided.
 
 A recorded image folder (``0.jpg, 1.jpg, ...`` as ViNT trajectories are stored) or one episode of
-a SAFER-Nav LeRobotDataset goes through the same :class:`~lerobot_safernav.deploy.Navigator` as a
+a SAFER-Nav LeRobotDataset goes through the same :class:`~lerobot_safernav.deploy.navigator.Navigator` as a
 robot's camera, frame by frame, open loop (the recording does not react to the commands). For each
 frame one PNG is written with:
 

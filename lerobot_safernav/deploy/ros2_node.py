@@ -1,4 +1,4 @@
-"""A thin ROS 2 (``rclpy``) adapter around :class:`~lerobot_safernav.deploy.Navigator`.
+"""A thin ROS 2 (``rclpy``) adapter around :class:`~lerobot_safernav.deploy.navigator.Navigator`.
 
 Camera topic in (``sensor_msgs/Image`` or ``sensor_msgs/CompressedImage``), ``geometry_msgs/Twist``
 on ``cmd_vel`` out, ``std_msgs/Bool`` on the reached-goal topic. Each camera message goes to

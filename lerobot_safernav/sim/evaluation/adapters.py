@@ -4,7 +4,7 @@ An adapter sees the robot's :class:`~.env.SimObservation` each 4 Hz step and ret
 :class:`Decision` (velocity command, localization, whether it claims the goal node).
 
 * :class:`PolicyAdapter`: a ``safernav``, ``vint`` or ``nomad`` checkpoint driven by the deployment runtime
-  (``lerobot_safernav.deploy.Navigator``), so the simulator runs exactly what a robot runs: a
+  (``lerobot_safernav.deploy.navigator.Navigator``), so the simulator runs exactly what a robot runs: a
   decision every 4 Hz step on a context of frames 1/fps apart (the policy's training spacing),
   per-frame encoder caching and one batch over the candidate nodes (and over concurrent trials,
   :func:`act_batched`),
