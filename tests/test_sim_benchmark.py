@@ -249,3 +249,19 @@ def test_a_segmented_adapter_leaves_the_masks_to_its_navigator():
     exact, segmented = PolicyAdapter(policy, "safernav"), PolicyAdapter(policy, "s", segmenter=segmenter)
     obs = type("Obs", (), {"traversable": np.zeros((64, 85), dtype=bool)})()
     assert exact.mask_of(obs) is obs.traversable and segmented.mask_of(obs) is None
+
+
+def test_the_simulator_renders_at_the_size_the_checkpoints_training_frames_were_stored_at():
+    from types import SimpleNamespace
+
+    from lerobot_safernav.sim.evaluation.benchmark import render_size
+
+    def policy(stored, height=64, width=85):
+        config = SimpleNamespace(stored_image_size=stored, image_height=height, image_width=width)
+        return SimpleNamespace(config=config), None
+
+    assert render_size({"vint": policy([96, 128]), "safernav": policy([96, 128])}) == (96, 128)
+    assert render_size({"vint": policy(None)}) == (64, 85)  # recorded before stored_image_size existed
+    assert render_size({}) == (64, 85)
+    with pytest.raises(ValueError, match=r"different sizes \[\(64, 85\), \(96, 128\)\]"):
+        render_size({"vint": policy([96, 128]), "nomad": policy([64, 85], 96, 96)})

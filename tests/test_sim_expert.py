@@ -216,3 +216,36 @@ def test_te_cy_episodes_are_the_benchmarks_obstacle_free_envs_and_re_render(tmp_
         start += entry["num_frames"]
     with pytest.raises(ValueError, match=r"layouts must be some of \('random', 'te', 'cy'\), got \['maze'\]"):
         generate_dataset(tmp_path / "bad", "local/bad", num_episodes=1, obstacles=False, layouts=("maze",))
+
+
+def test_generate_passes_max_turns_to_the_random_corridors_and_more_turns_give_more_turning_frames(
+    monkeypatch, tmp_path
+):
+    from lerobot_safernav.sim import cli, datagen
+    from lerobot_safernav.sim.world.layouts import random_layout
+
+    seen = {}
+
+    def fake_generate(root, repo_id, **kwargs):
+        seen.update(kwargs)
+        return type("Written", (), {"num_episodes": 0, "num_frames": 0})()
+
+    monkeypatch.setattr(datagen, "generate_dataset", fake_generate)
+    cli.main(
+        [
+            "generate",
+            "--root",
+            str(tmp_path / "d"),
+            "--repo-id",
+            "local/d",
+            "--episodes",
+            "1",
+            "--max-turns",
+            "4",
+        ]
+    )
+    assert seen["layout_kwargs"] == {"length_range": (8.0, 25.0), "max_turns": 4}
+    turns = {
+        n: sum(random_layout(s, obstacles=False, max_turns=n).num_turns for s in range(40)) for n in (2, 4)
+    }
+    assert turns[4] > 1.3 * turns[2]

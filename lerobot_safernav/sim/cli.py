@@ -69,6 +69,12 @@ def main(argv=None) -> None:
     gen.add_argument("--min-length", type=float, default=8.0, help="corridor length range [m]")
     gen.add_argument("--max-length", type=float, default=25.0)
     gen.add_argument(
+        "--max-turns",
+        type=int,
+        default=2,
+        help="turns of +-90 degrees per random corridor, drawn from 0..N (segments stay >= 3 m)",
+    )
+    gen.add_argument(
         "--frame-stride",
         type=int,
         default=1,
@@ -137,7 +143,7 @@ def main(argv=None) -> None:
             height=args.height,
             width=args.width,
             max_steps=args.max_steps,
-            layout_kwargs={"length_range": (args.min_length, args.max_length)},
+            layout_kwargs={"length_range": (args.min_length, args.max_length), "max_turns": args.max_turns},
             frame_stride=args.frame_stride,
             phases=args.phases,
             storage=args.storage,

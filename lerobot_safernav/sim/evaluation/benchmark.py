@@ -219,10 +219,19 @@ def _task_settings(s: BenchmarkSettings, height: int, width: int) -> TaskSetting
     )
 
 
-def _input_size(policies: dict) -> tuple[int, int]:
-    sizes = {(p.config.image_height, p.config.image_width) for p, _ in policies.values()}
+def render_size(policies: dict) -> tuple[int, int]:
+    """(H, W) the simulator renders camera frames at for these checkpoints: the size their training
+    frames were stored at (``stored_image_size``), so that the navigator's resize and the processor
+    turn a rendered frame into the pixels training saw; a checkpoint that did not record it falls back
+    to its network input size. Without checkpoints (scripted methods only): ViNT's 85x64."""
+    sizes = {
+        tuple(int(n) for n in p.config.stored_image_size)
+        if p.config.stored_image_size
+        else (p.config.image_height, p.config.image_width)
+        for p, _ in policies.values()
+    }
     if len(sizes) > 1:
-        raise ValueError(f"the checkpoints have different input sizes {sorted(sizes)}")
+        raise ValueError(f"the checkpoints were trained on frames of different sizes {sorted(sizes)} (H, W)")
     return sizes.pop() if sizes else (64, 85)
 
 
@@ -314,7 +323,7 @@ def run_benchmark(
 
         segmenter = make_segmenter(settings.segmenter, device=settings.device, batch_size=1)
         checkpoint_info["segmenter"] = {"spec": settings.segmenter, **segmenter.provenance()}
-    size = _input_size(policies)
+    size = render_size(policies)
     dynamic_trials = settings.trials if settings.dynamic_trials is None else settings.dynamic_trials
     total = len(methods) * (
         len(settings.robots) * len(settings.envs) * settings.trials
