@@ -24,10 +24,10 @@ What the encoder needs from a policy's network is the ``NavigationModel`` interf
 
 Encoder backends (``IncrementalEncoder(model, backend=...)``): ``"eager"`` runs the model as
 configured; ``"channels_last"`` feeds its EfficientNet encoders channels-last inputs (the policies'
-default since ``channels_last`` became a config field), which measured faster on a 2-core CPU
-(``bench/bench_deploy.py``) and gives the same outputs to 1e-5; ``"onnxruntime"`` runs the encoder
-calls and the transformers in ONNX Runtime (``onnx_encoders``: a step 1.4-1.5x faster than torch's on
-this CPU, the same outputs to 1e-5; its export is cached on disk), with the heads in torch. TorchScript (trace + freeze, BatchNorm folded into the convolutions) was tried
+default since ``channels_last`` became a config field), faster on CPUs (``bench/bench_deploy.py``)
+with the same outputs to 1e-5; ``"onnxruntime"`` runs the encoder calls and the transformers in ONNX
+Runtime (``onnx_encoders``: faster again on CPUs, the same outputs to 1e-5; its export is cached on
+disk), with the heads in torch. TorchScript (trace + freeze, BatchNorm folded into the convolutions) was tried
 and dropped: it was no faster than channels-last, its outputs differed from the model's by more
 than 1e-5 after the heads, and ``torch.jit`` is deprecated in torch 2.11.
 """
@@ -113,7 +113,7 @@ class IncrementalEncoder:
 
     Backends: ``"eager"`` runs the model as configured; ``"channels_last"`` also makes its EfficientNet
     encoders take channels-last inputs (``EfficientNetB0.use_channels_last``: the policies' default,
-    measured faster on CPUs; same outputs to float rounding).
+    faster on CPUs in ``bench/bench_deploy.py``; same outputs to float rounding).
 
     ``encoder_dtype`` ``"bfloat16"`` runs the per-frame and per-goal encoders (the EfficientNets, almost
     all of a step's work) under bf16 autocast and the decoder and heads in float32; CPUs with AMX-BF16

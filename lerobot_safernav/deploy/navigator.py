@@ -222,7 +222,7 @@ class Navigator:
 
         The step is timed and missed camera frames are counted (``NavigatorConfig.camera_fps``,
         ``overrun``, ``max_step_s``; see ``deploy.realtime``); the first decision after ``reset`` is
-        not held to the budget (it initializes the backends: 1.0 s under load here, 55-75 ms after).
+        not held to the budget (it initializes the backends, many times a normal step).
         """
         if self.fell_behind:
             return self._stop(timestamp, FELL_BEHIND, **self._timing_fields())

@@ -1,14 +1,12 @@
 """ONNX Runtime for the network calls of a control step (``NavigatorConfig.encoder_backend="onnxruntime"``).
 
 The EfficientNet-B0 calls of a step (the new frame's observation and mask encoders, the goal fusion
-over the candidate nodes) and the two transformers are almost all of its time. On the 2-core AMX CPU
-here (``bench/bench_encoder_backends.py``, torch and ONNX Runtime with 2 threads each, 10 candidates)
-ONNX Runtime ran them in 40.6 ms against torch's 57.3 (goal fusion 14.9 vs 24.5 ms, each frame encoder
-4.6 vs 7.6-8.1 ms, the transformers about equal), tokens within 1.4e-5 of torch's; bf16 autocast was
-slower (62.1 ms). So this backend exports those methods of the policy's network with
-``torch.onnx.export`` (dynamo, a dynamic batch dimension) and runs them in ``onnxruntime`` sessions; the
-heads stay in torch. ORT's threads do not spin between calls: with torch running in between, spinning
-made a step 3x slower here (126.6 vs 40.6 ms).
+over the candidate nodes) and the two transformers are almost all of its time, and ONNX Runtime runs
+them faster than torch on CPUs, with tokens equal to float rounding (``bench/bench_encoder_backends.py``
+compares the two and bf16 autocast; results/deploy/README.md). So this backend exports those methods of
+the policy's network with ``torch.onnx.export`` (dynamo, a dynamic batch dimension) and runs them in
+``onnxruntime`` sessions; the heads stay in torch. ORT's threads do not spin between calls: with torch
+running in between, spinning threads compete with torch's for the cores.
 
 Exporting takes seconds per call, so the ONNX files are cached on disk under a fingerprint of the
 network's weights (``$SAFERNAV_ONNX_CACHE``, default ``~/.cache/lerobot_safernav/onnx``): a changed

@@ -92,7 +92,7 @@ class NodeParameters:
     max_mask_age_frames: int = 2
     control_rate_hz: float = 9.0  # ViNT pd_controller.py RATE
     encoder_backend: str = "channels_last"
-    """'onnxruntime' on a CPU robot: the step measured 1.4x faster (bench/bench_deploy.py)."""
+    """'onnxruntime' on a CPU robot: the faster step there (bench/bench_deploy.py)."""
     camera_fps: float = 0.0
     """The camera's rate; > 0: frames the node had no time for are counted and logged."""
     overrun: str = "drop"

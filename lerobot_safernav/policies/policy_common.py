@@ -136,7 +136,7 @@ def cpu_threads_for(
     average, rounded), at least 1. None: leave torch's setting alone.
 
     Why: torch starts one thread per core, and on a small machine where another process is busy
-    (a data worker, a second job) two threads on two cores measured 4x slower per step than one."""
+    (a data worker, a second job) two threads on two cores run slower per step than one."""
     if requested is not None:
         return max(1, int(requested))
     if "OMP_NUM_THREADS" in (os.environ if environment is None else environment):
