@@ -1,0 +1,23 @@
+dataset:
+  repo_id: local/turns400
+  root: work/turns400
+policy:
+  type: vint
+  device: cpu
+  push_to_hub: false
+  metric_waypoint_spacing: 0.2
+  fps: 1
+  scheduler_warmup_steps: 48
+  batch_norm_momentum: 0.1
+  train_on_episode_starts: true
+  image_encoder: mobilenet-v3-small
+  cpu_threads: 2
+steps: 1200
+batch_size: 16
+num_workers: 1
+log_freq: 10
+save_freq: 100
+seed: 1000
+output_dir: work/vint_turns
+wandb:
+  enable: false
