@@ -100,8 +100,12 @@ def tecy_numbers(checkpoint: Path, root: Path, windows: int, seed: int) -> dict[
 
 
 def g1_goal_rate(checkpoint: Path, trials: int, out: Path) -> dict[str, float]:
-    """Gate G1 as the full-scale study runs it: ViNT with privileged localization in obstacle-free TE
-    and CY on the RoboMaster, ``trials`` per env."""
+    """Gate G1 as the full-scale study runs it: the checkpoint's policy (its type's first benchmark row:
+    ViNT for ``vint``, GNM for ``gnm``) with privileged localization in obstacle-free TE and CY on the
+    RoboMaster, ``trials`` per env."""
+    from lerobot.configs.policies import PreTrainedConfig
+
+    from lerobot_safernav.policies.registry import policy_spec
     from lerobot_safernav.sim.evaluation.benchmark import run_benchmark
     from lerobot_safernav.sim.evaluation.study import SCALES, Study, goal_rate_summary
 
@@ -114,7 +118,9 @@ def g1_goal_rate(checkpoint: Path, trials: int, out: Path) -> dict[str, float]:
         localization="privileged",
         plots=False,
     )
-    summary = goal_rate_summary(run_benchmark({"vint": str(checkpoint)}, ["vint"], settings, out))
+    role = policy_spec(PreTrainedConfig.from_pretrained(str(checkpoint)).type).roles[0]
+    report = run_benchmark({role.name: str(checkpoint)}, [role.methods[0].key], settings, out)
+    summary = goal_rate_summary(report)
     return {f"g1_{key}": value for key, value in summary.items()}
 
 

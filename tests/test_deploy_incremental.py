@@ -79,9 +79,11 @@ def window_inputs(navigator):
     return window, context, masks
 
 
-@pytest.mark.parametrize("kind", ["safernav", "vint"])
+@pytest.mark.parametrize("kind", ["safernav", "vint", "gnm"])
 def test_incremental_equals_full_recompute_in_float64(kind, safernav, vint):
-    policy = copy.deepcopy(safernav if kind == "safernav" else vint).double()
+    fixtures = {"safernav": safernav, "vint": vint}
+    policy = copy.deepcopy(fixtures[kind] if kind in fixtures else random_policy(kind, seed=1)).double()
+    assert policy.name == kind
     g = torch.Generator().manual_seed(3)
     rgb = torch.randn(7, 3, 64, 85, generator=g, dtype=torch.float64)
     masks = (torch.rand(7, 1, 64, 85, generator=g) > 0.3).double() if kind == "safernav" else None
@@ -96,7 +98,7 @@ def test_incremental_equals_full_recompute_in_float64(kind, safernav, vint):
         and 0 not in encoder.cache
         and len(encoder.cache) == 6
     )
-    assert (incremental.seg_action is None) == (kind == "vint")
+    assert (incremental.seg_action is None) == (kind != "safernav")
     naive = full_recompute(policy.model, rgb[1:], goals, None if masks is None else masks[1:], batched=False)
     assert_outputs_equal(incremental, naive, EXACT)
 

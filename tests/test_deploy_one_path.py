@@ -46,13 +46,14 @@ class EncoderInputs:
     row 0 of the goal batch the first candidate."""
 
     def __init__(self, model: torch.nn.Module):
-        self.stems = {
-            name.rsplit(".", 1)[0]: module
-            for name, module in model.named_modules()
-            if name.endswith(
-                ("obs_encoder._conv_stem", "goal_encoder._conv_stem", "seg_branch.encoder._conv_stem")
-            )
-        }
+        self.stems = {}
+        for name, module in model.named_modules():
+            for stem in ("._conv_stem", ".features.0.0"):  # EfficientNet-B0's, torchvision MobileNets'
+                encoder = name.removesuffix(stem)
+                if encoder != name and encoder.endswith(
+                    ("obs_encoder", "goal_encoder", "seg_branch.encoder")
+                ):
+                    self.stems[encoder] = module
         assert self.stems, "no image encoder found"
 
     def record(self, run) -> dict[str, torch.Tensor]:
@@ -110,7 +111,7 @@ def write_png(path, image):
     Image.fromarray(image).save(path)
 
 
-@pytest.mark.parametrize("kind", ["vint", "safernav", "nomad"])
+@pytest.mark.parametrize("kind", ["vint", "safernav", "nomad", "gnm"])
 def test_a_camera_frame_reaches_the_network_bit_identically_by_every_entry_point(kind, tmp_path, monkeypatch):
     from lerobot.policies.factory import make_pre_post_processors
 

@@ -90,3 +90,34 @@ def test_safernav_starts_from_a_mobilenet_vint_and_refuses_one_built_on_another_
         "pass --policy.image_encoder=mobilenet-v3-small",
     ):
         make("safernav", vint_checkpoint=str(tmp_path))
+
+
+def test_conv4_keeps_the_4x6_map_of_a_64x85_frame_and_flattens_it():
+    policy = make("vint", image_encoder="conv4")
+    encoder = policy.model.backbone.obs_encoder
+    frames = torch.randn(3, 3, H, W)
+    assert encoder.extract_features(frames).shape == (3, 128, 4, 6)
+    assert (
+        encoder._fc.in_features == 128 * 4 * 6 and policy.model.backbone.compress_obs_enc.in_features == 256
+    )
+    assert policy.model.backbone.goal_encoder.features[0].in_channels == 6
+    # Flattened, not averaged: moving the map's content changes the feature an average pool would keep.
+    encoder.eval()
+    with torch.no_grad():
+        feature_map = encoder.extract_features(frames)
+        flat = torch.relu(encoder._fc(feature_map.flatten(1)))
+        rolled = torch.relu(encoder._fc(feature_map.roll(2, dims=-1).flatten(1)))
+        assert torch.allclose(encoder.pooled_features(frames), flat)
+        assert torch.allclose(feature_map.mean((2, 3)), feature_map.roll(2, dims=-1).mean((2, 3)))
+        assert not torch.allclose(flat, rolled)
+
+
+def test_safernav_and_nomad_build_on_conv4_with_their_token_shapes():
+    safernav = make("safernav", image_encoder="conv4").eval()
+    masks = (torch.rand(2, 6, 1, H, W) > 0.5).float()
+    assert safernav.model.seg_branch.projection.in_features == 128
+    assert safernav.model.seg_branch(masks).shape == (2, 24, 512)  # the 4x6 map pooled to the 2x2 grid
+    nomad = make("nomad", image_encoder="conv4")
+    encoder = nomad.model.vision_encoder.obs_encoder
+    assert encoder.extract_features(torch.randn(2, 3, 96, 96)).shape == (2, 128, 6, 6)
+    assert encoder.pooled_features(torch.randn(2, 3, 96, 96)).shape == (2, 256)  # resized to 4x6 first

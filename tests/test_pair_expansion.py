@@ -117,7 +117,7 @@ def test_expanded_loss_and_gradients_equal_the_pairs_one_at_a_time(kind, extra):
             assert param.grad is None or param.grad.abs().max() == 0, name
 
 
-@pytest.mark.parametrize("kind", ["vint", "safernav", "nomad"])
+@pytest.mark.parametrize("kind", ["vint", "safernav", "nomad", "gnm"])
 def test_one_context_one_goal_is_one_pair_per_window_exactly(kind):
     """C = G = 1 (the default but for vint's): the same goals and loss as the single-pair path, in
     training mode (dropout and BatchNorm statistics drawn alike)."""

@@ -14,6 +14,7 @@ import pytest
 import torch
 
 from lerobot_safernav import schema
+from lerobot_safernav.deploy import navigation
 from lerobot_safernav.sim.env import (
     GYM_ID,
     CorridorTask,
@@ -139,6 +140,35 @@ def test_privileged_subgoal_follows_vints_rule_on_true_distances():
     assert privileged_subgoal(task, 0) == (1, 1)
     task.robot.pose[:2] = task.recorded.node_poses[4, :2] + [0.2, 0.0]  # 4 steps past node 4, 2 before node 5
     assert privileged_subgoal(task, 1) == (6, 6)
+
+
+def test_privileged_localization_claims_the_goal_only_within_the_close_threshold_of_it():
+    """At 0.2 m per step ViNT's rule would localize at the goal node 1 m + 3 steps before it; the
+    privileged rule claims the goal only once the goal node itself is within 3 steps."""
+    task = CorridorTask(
+        ScenarioSpec("te", obstacles=False),
+        "robomaster",
+        TaskSettings(goal_at_m=6.0, topomap_every=20, randomize_start=False),
+    )
+    task.reset(0, np.random.default_rng(0))
+    goal = task.recorded.goal_node
+    arcs = task.recorded.node_arcs
+    assert arcs[goal] - arcs[goal - 1] > 0.6  # nodes farther apart than the close threshold (0.6 m)
+    route = task.layout.route
+
+    def at_arc(arc):  # the robot on the route centreline at arc length ``arc``
+        lengths = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(route, axis=0), axis=1))]
+        i = min(np.searchsorted(lengths, arc, side="right") - 1, len(route) - 2)
+        t = (arc - lengths[i]) / (lengths[i + 1] - lengths[i])
+        task.robot.pose[:2] = route[i] + t * (route[i + 1] - route[i])
+
+    at_arc(arcs[goal - 1] + 0.1)  # ViNT's rule: node goal-1 within 3 steps -> localized at the goal
+    assert (
+        navigation.chosen_candidate(np.abs(arcs[goal - 4 : goal + 1] - task.route_arc()) / 0.2, 3.0)[1] == 4
+    )
+    assert privileged_subgoal(task, goal - 2, metric_waypoint_spacing=0.2) == (goal, goal - 1)
+    at_arc(arcs[goal] - 0.5)  # the goal node within 2.5 steps: claimed
+    assert privileged_subgoal(task, goal - 1, metric_waypoint_spacing=0.2) == (goal, goal)
 
 
 def test_env_follows_the_expert_to_the_goal_without_collisions():

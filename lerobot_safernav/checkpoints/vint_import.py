@@ -194,6 +194,24 @@ def start_vint_from_checkpoint(model, config, source: str) -> None:
     load_vint_weights(model, config, source, with_heads=True, prefix="backbone.")
 
 
+def start_from_policy_checkpoint(model, config, source: str, policy_type: str) -> None:
+    """Every tensor of ``model`` from a saved ``policy_type`` policy (folder or Hub repo id), strictly:
+    a mismatch names its keys. For the types trained only in this package (``gnm``)."""
+    if config.image_encoder != (found := source_image_encoder(source)):
+        raise ValueError(
+            f"{policy_type} checkpoint {source} was built with image_encoder '{found}' but this policy has "
+            f"'{config.image_encoder}'; pass --policy.image_encoder={found}"
+        )
+    state = policy_folder_state(source, (policy_type,), f"is not a {policy_type} checkpoint")
+    state = {k.removeprefix("model."): v for k, v in state.items()}
+    target = model.state_dict()
+    selected = match_state_dict(state, {k: v.shape for k, v in target.items()}, source_name=source)
+    model.load_state_dict(selected, strict=True)
+    config.initialized_from = f"{source} ({policy_type}, {len(selected)} tensors)"
+    # Loaded once: a saved policy carries the weights, so from_pretrained must not need the source again.
+    setattr(config, policy_spec(policy_type).initial_checkpoint_field, None)
+
+
 def write_policy_folder(source: str, out_dir: Path, policy_type: str, **config_overrides) -> Path:
     """Build a policy of a registered type (``vint``, ``safernav``, ``nomad``, ...) from ``source``, given
     in its initial-checkpoint field, and save it (weights, config, processors) as a LeRobot

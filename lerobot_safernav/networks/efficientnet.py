@@ -239,6 +239,7 @@ class EfficientNetB0(nn.Module):
     """
 
     num_features = NUM_FEATURES
+    map_channels = NUM_FEATURES
 
     def __init__(
         self,

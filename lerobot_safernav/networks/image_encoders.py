@@ -2,54 +2,40 @@
 
 ``efficientnet-b0`` (the default) is ViNT's and the paper's encoder, with the released checkpoints'
 tensor names (``efficientnet.py``). ``mobilenet-v3-small`` is torchvision's MobileNetV3-Small, randomly
-initialized, for training from scratch where EfficientNet-B0 is too slow (a 2-core CPU); no released
-ViNT or NoMaD weights exist for it, so it serves networks trained in this package only.
+initialized, for training from scratch where EfficientNet-B0 is too slow (a 2-core CPU).
+``mobilenet-v2`` is torchvision's MobileNetV2, GNM's encoder (``policies/gnm``). ``conv4`` is a
+four-layer strided CNN whose 4x6 feature map is flattened, not averaged: the encoder that learns the
+waypoints on a 2-core CPU within the training budget (``results/training/README.md``). No released
+ViNT or NoMaD weights exist for the last two, so they serve networks trained in this package only.
 
-Both give ``extract_features`` (B, C, h, w), ``pooled_features`` (B, C) after ViNT's dropout, and
-``num_features`` C, and take the same BatchNorm / GroupNorm / channels-last settings.
+All give ``extract_features`` (B, C, h, w) with ``map_channels`` C, ``pooled_features`` (B, F) after
+ViNT's dropout with ``num_features`` F, and take the same BatchNorm / GroupNorm / channels-last settings.
 """
 
 from __future__ import annotations
 
 import torch
 from torch import nn
-from torchvision.models import mobilenet_v3_small
+from torchvision.models import mobilenet_v2, mobilenet_v3_small
 
 from lerobot_safernav.networks.efficientnet import EfficientNetB0
 
-IMAGE_ENCODERS = ("efficientnet-b0", "mobilenet-v3-small")
+IMAGE_ENCODERS = ("efficientnet-b0", "mobilenet-v3-small", "mobilenet-v2", "conv4")
 
 
-class MobileNetV3SmallEncoder(nn.Module):
-    """torchvision's MobileNetV3-Small feature layers (576 channels, stride 32) with a stem for
-    ``in_channels`` inputs, a global average pool and dropout."""
+class _NormSettings:
+    """BatchNorm momentum, BatchNorm -> GroupNorm and channels-last, shared by the torchvision-style
+    encoders (EfficientNet-B0 keeps the released checkpoint's own implementation)."""
 
-    num_features = 576
+    channels_last = False
 
-    def __init__(self, in_channels: int = 3, dropout_rate: float = 0.2) -> None:
-        super().__init__()
-        self.features = mobilenet_v3_small(weights=None).features
-        if in_channels != 3:
-            stem = self.features[0][0]
-            self.features[0][0] = nn.Conv2d(
-                in_channels,
-                stem.out_channels,
-                stem.kernel_size,
-                stride=stem.stride,
-                padding=stem.padding,
-                bias=False,
-            )
-        self._avg_pooling = nn.AdaptiveAvgPool2d(1)
-        self._dropout = nn.Dropout(dropout_rate)
-        self.channels_last = False
-
-    def set_batch_norm_momentum(self, momentum: float) -> MobileNetV3SmallEncoder:
+    def set_batch_norm_momentum(self, momentum: float):
         for module in self.modules():
             if isinstance(module, nn.BatchNorm2d):
                 module.momentum = momentum
         return self
 
-    def use_group_norm(self, features_per_group: int = 16) -> MobileNetV3SmallEncoder:
+    def use_group_norm(self, features_per_group: int = 16):
         """Every BatchNorm becomes a GroupNorm of about ``features_per_group`` channels per group (the
         largest group count at most channels / features_per_group that divides the channels, as
         MobileNet's widths are not all multiples of 16)."""
@@ -63,7 +49,7 @@ class MobileNetV3SmallEncoder(nn.Module):
                     setattr(parent, name, nn.GroupNorm(groups, channels))
         return self
 
-    def use_channels_last(self, enabled: bool = True) -> MobileNetV3SmallEncoder:
+    def use_channels_last(self, enabled: bool = True):
         self.channels_last = enabled
         return self
 
@@ -72,11 +58,101 @@ class MobileNetV3SmallEncoder(nn.Module):
             x = x.contiguous(memory_format=torch.channels_last)
         return self.features(x)
 
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.extract_features(x)
+
+
+def with_stem_for(features: nn.Sequential, in_channels: int) -> nn.Sequential:
+    """torchvision MobileNet ``features`` whose first convolution takes ``in_channels`` channels."""
+    if in_channels != 3:
+        stem = features[0][0]
+        features[0][0] = nn.Conv2d(
+            in_channels,
+            stem.out_channels,
+            stem.kernel_size,
+            stride=stem.stride,
+            padding=stem.padding,
+            bias=False,
+        )
+    return features
+
+
+class _TorchvisionMobileNet(_NormSettings, nn.Module):
+    """A torchvision MobileNet's feature layers with a stem for ``in_channels`` inputs, a global
+    average pool and dropout; subclasses name the network and its output channels."""
+
+    num_features = 0
+    map_channels = 0
+
+    @staticmethod
+    def build_features() -> nn.Sequential:
+        raise NotImplementedError
+
+    def __init__(self, in_channels: int = 3, dropout_rate: float = 0.2) -> None:
+        super().__init__()
+        self.features = with_stem_for(self.build_features(), in_channels)
+        self._avg_pooling = nn.AdaptiveAvgPool2d(1)
+        self._dropout = nn.Dropout(dropout_rate)
+        self.channels_last = False
+
     def pooled_features(self, x: torch.Tensor) -> torch.Tensor:
         return self._dropout(self._avg_pooling(self.extract_features(x)).flatten(start_dim=1))
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.extract_features(x)
+
+class MobileNetV3SmallEncoder(_TorchvisionMobileNet):
+    """torchvision's MobileNetV3-Small (576 channels, stride 32), random init."""
+
+    num_features = map_channels = 576
+
+    @staticmethod
+    def build_features() -> nn.Sequential:
+        return mobilenet_v3_small(weights=None).features
+
+
+class MobileNetV2Encoder(_TorchvisionMobileNet):
+    """torchvision's MobileNetV2 (1280 channels, stride 32), random init: GNM's encoder, whose stem
+    takes the frames GNM stacks on channels."""
+
+    num_features = map_channels = 1280
+
+    @staticmethod
+    def build_features() -> nn.Sequential:
+        return mobilenet_v2(weights=None).features
+
+
+class Conv4Encoder(_NormSettings, nn.Module):
+    """Four 5x5/3x3 stride-2 convolutions with ReLU (32, 64, 96, 128 channels, no normalization, as
+    measured), the map resized to 4x6 (the map of a 64x85 frame, so a no-op at ViNT's input size) and
+    flattened into a linear layer to ``num_features``.
+
+    Written here because no maintained library defines a CNN this small: on 2 cores the per-frame
+    encoder is most of ViNT's cost, and a flattened map keeps where the corridor's walls and openings
+    are, which the waypoints depend on (an average pool keeps only what is there).
+    """
+
+    num_features = 256
+    map_channels = 128
+    map_size = (4, 6)
+
+    def __init__(self, in_channels: int = 3, dropout_rate: float = 0.2) -> None:
+        super().__init__()
+        widths = (32, 64, 96, 128)
+        layers, channels = [], in_channels
+        for i, width in enumerate(widths):
+            kernel = 5 if i == 0 else 3
+            layers += [
+                nn.Conv2d(channels, width, kernel, stride=2, padding=kernel // 2),
+                nn.ReLU(inplace=True),
+            ]
+            channels = width
+        self.features = nn.Sequential(*layers)
+        self._map_pooling = nn.AdaptiveAvgPool2d(self.map_size)
+        self._fc = nn.Linear(self.map_channels * self.map_size[0] * self.map_size[1], self.num_features)
+        self._dropout = nn.Dropout(dropout_rate)
+
+    def pooled_features(self, x: torch.Tensor) -> torch.Tensor:
+        flat = self._map_pooling(self.extract_features(x)).flatten(start_dim=1)
+        return self._dropout(torch.relu(self._fc(flat)))
 
 
 def make_image_encoder(name: str, in_channels: int, dropout_rate: float) -> nn.Module:
@@ -85,4 +161,8 @@ def make_image_encoder(name: str, in_channels: int, dropout_rate: float) -> nn.M
         return EfficientNetB0(in_channels=in_channels, dropout_rate=dropout_rate)
     if name == "mobilenet-v3-small":
         return MobileNetV3SmallEncoder(in_channels=in_channels, dropout_rate=dropout_rate)
+    if name == "mobilenet-v2":
+        return MobileNetV2Encoder(in_channels=in_channels, dropout_rate=dropout_rate)
+    if name == "conv4":
+        return Conv4Encoder(in_channels=in_channels, dropout_rate=dropout_rate)
     raise ValueError(f"image_encoder must be one of {IMAGE_ENCODERS}, got {name!r}")

@@ -16,6 +16,7 @@ from typing import Any
 
 from lerobot.configs.policies import PreTrainedConfig
 
+from lerobot_safernav.policies.gnm.configuration_gnm import GNMConfig
 from lerobot_safernav.policies.nomad.configuration_nomad import NoMaDConfig
 from lerobot_safernav.policies.safernav.configuration_safernav import SaferNavConfig
 from lerobot_safernav.policies.vint.configuration_vint import ViNTConfig
@@ -169,6 +170,24 @@ register_policy(
                 (
                     BenchmarkMethod("nomad", "NoMaD", "tab:green", "o"),
                     BenchmarkMethod("nomad+care", "NoMaD + CARE", "olive", "h", care=True),
+                ),
+            ),
+        ),
+    )
+)
+register_policy(
+    PolicySpec(
+        "gnm",
+        GNMConfig,
+        "gnm_checkpoint",
+        roles=(
+            BenchmarkRole(
+                "gnm",
+                "--gnm",
+                "gnm checkpoint: rows GNM and GNM + CARE",
+                (
+                    BenchmarkMethod("gnm", "GNM", "tab:gray", "d"),
+                    BenchmarkMethod("gnm+care", "GNM + CARE", "tab:pink", "8", care=True),
                 ),
             ),
         ),

@@ -18,10 +18,12 @@ onsets (the paper's collisions per run), path length, time, route progress and t
 
 * ``goal_node``: the localization claims the goal node (:meth:`CorridorTask.claim_goal`);
   success iff the robot is then within ``success_radius`` (0.75 m) of the goal node's pose. ViNT's
-  rule localizes at the goal node once the node *before* it is within the close threshold, so even
-  a perfect localization claims up to one node spacing + 3 steps (0.3 + 0.15 m) early; 0.75 m
-  leaves room for a learned distance's error and still needs TE's doorway (1 m before the goal)
-  passed; a claim farther away is a ``false_arrival``;
+  rule (the policy's localization) localizes at the goal node once the node *before* it is within the
+  close threshold, so even a perfect localization claims up to one node spacing + 3 steps early
+  (0.3 + 0.15 m at 0.05 m per step; 1 + 0.6 m with 1 m nodes at 0.2 m per step); the privileged
+  localization claims only once the goal node itself is within the threshold
+  (:func:`privileged_subgoal`). 0.75 m leaves room for a learned distance's error and still needs
+  TE's doorway (1 m before the goal) passed; a claim farther away is a ``false_arrival``;
 * ``stuck``: route progress has not grown by ``stuck_progress_m`` (0.2 m) for ``stuck_seconds``;
 * ``timeout``: ``timeout_factor`` (3) x the expert's traversal time.
 
@@ -477,12 +479,23 @@ def privileged_subgoal(
 ) -> tuple[int, int]:
     """(subgoal node, new localization) by ViNT's rule on the *true* temporal distances (route arc
     gaps in the policy's steps of ``metric_waypoint_spacing`` metres) of the candidate window, instead
-    of the policy's predicted ones."""
-    nodes = navigation.candidate_window(closest_node, radius, task.recorded.goal_node)
+    of the policy's predicted ones.
+
+    One change to the rule, at the goal: ViNT localizes at the goal node (which claims it) once the
+    node *before* it is within the close threshold, up to one node spacing + ``close_threshold`` steps
+    early. At 0.05 m per step and nodes 0.3 m apart that is 0.45 m, inside the 0.75 m success radius;
+    at 0.2 m per step (1 Hz data) and nodes 1 m apart it is 1.6 m, so a policy that drives the route
+    perfectly would end in a ``false_arrival``. With the true distances known, the goal is claimed once
+    the goal node itself is within the close threshold; until then it stays the followed subgoal."""
+    goal = task.recorded.goal_node
+    nodes = navigation.candidate_window(closest_node, radius, goal)
     arcs = task.recorded.node_arcs[nodes.start : nodes.stop]
     distances = np.abs(arcs - task.route_arc()) / metric_waypoint_spacing
     followed, localized = navigation.chosen_candidate(distances, close_threshold)
-    return nodes.start + followed, min(nodes.start + localized, task.recorded.goal_node)
+    followed, localized = nodes.start + followed, min(nodes.start + localized, goal)
+    if localized == goal and distances[goal - nodes.start] > close_threshold:
+        localized = goal - 1
+    return followed, localized
 
 
 # --------------------------------------------------------------------------------------------

@@ -21,8 +21,9 @@ from lerobot_safernav import schema
 
 @torch.no_grad()
 def calibrate_batchnorm(model: nn.Module, batch: int = 4, seed: int = 0) -> nn.Module:
-    """Set the BatchNorm running statistics of a ``SaferNavModel`` / ``ViNTModel`` from one forward
-    pass on random inputs (normalized-image-like RGB, random binary masks); returns it in eval mode."""
+    """Set the BatchNorm running statistics of a ``SaferNavModel`` / ``ViNTModel`` / ``GNMModel`` from one
+    forward pass on random inputs (normalized-image-like RGB, random binary masks); returns it in eval
+    mode."""
     norms = [m for m in model.modules() if isinstance(m, nn.modules.batchnorm._BatchNorm)]
     if not norms:  # e.g. nomad (GroupNorm): nothing to calibrate
         return model.eval()
@@ -31,7 +32,7 @@ def calibrate_batchnorm(model: nn.Module, batch: int = 4, seed: int = 0) -> nn.M
         m.reset_running_stats()
         m.momentum = None  # cumulative average: one pass sets the statistics to the batch's
     generator = torch.Generator().manual_seed(seed)
-    backbone = model.backbone
+    backbone = getattr(model, "backbone", model)  # GNM has no ViNT backbone: the whole network
     frames = backbone.context_size + 1
     height, width = schema.DEFAULT_IMAGE_SIZE
     if hasattr(model, "config"):

@@ -80,7 +80,7 @@ class SegmentationBranch(nn.Module):
         self.encoder.set_batch_norm_momentum(config.batch_norm_momentum).use_channels_last(
             config.channels_last
         )
-        self.projection = nn.Linear(self.encoder.num_features, dim)
+        self.projection = nn.Linear(self.encoder.map_channels, dim)
         self.register_buffer("temporal_encoding", sinusoidal_encoding(self.num_frames, dim), persistent=False)
         self.spatial_embedding = nn.Parameter(torch.randn(self.grid_tokens, dim) * 0.02)
         self.transformer = pre_norm_encoder(

@@ -14,23 +14,13 @@ from lerobot_safernav import schema
 from lerobot_safernav.policies.configuration_navigation import NavigationConfigMixin
 
 
-@PreTrainedConfig.register_subclass("vint")
 @dataclass
-class ViNTConfig(NavigationConfigMixin, PreTrainedConfig):
-    """ViNT: EfficientNet-B0 observation and goal-fusion encoders, a 4-layer 4-head transformer, an MLP
-    to a 32-d latent, a linear distance head and a linear action head (released vint.yaml)."""
+class ViNTTrainingMixin:
+    """ViNT's loss weight and optimization (released vint.yaml), shared by the policies trained with
+    ViNT's loss (``vint``, ``gnm``)."""
 
     alpha: float = 0.5
     """Loss alpha * 1e-2 * MSE(distance) + (1 - alpha) * masked MSE(actions) (ViNT train_utils, vint.yaml)."""
-    vint_checkpoint: str | None = None
-    """Initialize from a released vint.pth, its safetensors conversion, or a ``vint`` checkpoint
-    (folder or Hub repo id); strict: every tensor must match."""
-    contexts_per_window: int = 8
-    """ViNT's batch of 256 pairs from 16 loaded windows (``lerobot-train --batch_size=16``): 8 contexts
-    per window x ``goals_per_context`` 2 (pair expansion, ``goal_sampling``), 1.8 encoder passes per pair
-    instead of 7. 1 and 1 give one pair per window."""
-    goals_per_context: int = 2
-    """Goals drawn by ViNT's rule for each of a window's contexts."""
     optimizer_lr: float = 5e-4
     """AdamW learning rate of ViNT's training (vint.yaml lr: 5e-4)."""
     optimizer_weight_decay: float = 0.01
@@ -44,6 +34,23 @@ class ViNTConfig(NavigationConfigMixin, PreTrainedConfig):
     the data, so set it to 4 percent of ``--steps`` to mirror it."""
     push_to_hub: bool = False
     """Upload the final checkpoint (needs ``--policy.repo_id``)."""
+
+
+@PreTrainedConfig.register_subclass("vint")
+@dataclass
+class ViNTConfig(ViNTTrainingMixin, NavigationConfigMixin, PreTrainedConfig):
+    """ViNT: EfficientNet-B0 observation and goal-fusion encoders, a 4-layer 4-head transformer, an MLP
+    to a 32-d latent, a linear distance head and a linear action head (released vint.yaml)."""
+
+    vint_checkpoint: str | None = None
+    """Initialize from a released vint.pth, its safetensors conversion, or a ``vint`` checkpoint
+    (folder or Hub repo id); strict: every tensor must match."""
+    contexts_per_window: int = 8
+    """ViNT's batch of 256 pairs from 16 loaded windows (``lerobot-train --batch_size=16``): 8 contexts
+    per window x ``goals_per_context`` 2 (pair expansion, ``goal_sampling``), 1.8 encoder passes per pair
+    instead of 7. 1 and 1 give one pair per window."""
+    goals_per_context: int = 2
+    """Goals drawn by ViNT's rule for each of a window's contexts."""
 
     def validate_features(self) -> None:
         self.validate_vint_features()

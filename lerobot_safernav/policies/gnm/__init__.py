@@ -1,0 +1,1 @@
+"""The ``gnm`` policy: its configuration, modeling and processor modules."""
