@@ -104,13 +104,14 @@ def source_image_encoder(source: str) -> str:
     return json.loads(config_file.read_text()).get("image_encoder", "efficientnet-b0")
 
 
-def check_image_encoder(source: str, config) -> None:
+def check_image_encoder(source: str, config, what: str = "ViNT") -> None:
     """Refuse, in one line that names the fix, a source whose image encoder is not ``config``'s: the
-    tensors of one encoder cannot fill the other, and their key lists would not say why."""
+    tensors of one encoder cannot fill the other, and their key lists would not say why. ``what``
+    names the checkpoint's kind in the message."""
     found = source_image_encoder(source)
     if found != config.image_encoder:
         raise ValueError(
-            f"ViNT checkpoint {source} was built with image_encoder '{found}' but this policy has "
+            f"{what} checkpoint {source} was built with image_encoder '{found}' but this policy has "
             f"'{config.image_encoder}'; pass --policy.image_encoder={found}"
         )
 
@@ -197,11 +198,7 @@ def start_vint_from_checkpoint(model, config, source: str) -> None:
 def start_from_policy_checkpoint(model, config, source: str, policy_type: str) -> None:
     """Every tensor of ``model`` from a saved ``policy_type`` policy (folder or Hub repo id), strictly:
     a mismatch names its keys. For the types trained only in this package (``gnm``)."""
-    if config.image_encoder != (found := source_image_encoder(source)):
-        raise ValueError(
-            f"{policy_type} checkpoint {source} was built with image_encoder '{found}' but this policy has "
-            f"'{config.image_encoder}'; pass --policy.image_encoder={found}"
-        )
+    check_image_encoder(source, config, what=policy_type)
     state = policy_folder_state(source, (policy_type,), f"is not a {policy_type} checkpoint")
     state = {k.removeprefix("model."): v for k, v in state.items()}
     target = model.state_dict()

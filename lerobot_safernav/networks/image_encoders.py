@@ -93,7 +93,6 @@ class _TorchvisionMobileNet(_NormSettings, nn.Module):
         self.features = with_stem_for(self.build_features(), in_channels)
         self._avg_pooling = nn.AdaptiveAvgPool2d(1)
         self._dropout = nn.Dropout(dropout_rate)
-        self.channels_last = False
 
     def pooled_features(self, x: torch.Tensor) -> torch.Tensor:
         return self._dropout(self._avg_pooling(self.extract_features(x)).flatten(start_dim=1))

@@ -13,10 +13,9 @@ import torch
 from torch import Tensor, nn
 
 from lerobot_safernav.networks.image_encoders import make_image_encoder
-from lerobot_safernav.networks.vint_backbone import waypoints_from_head
 from lerobot_safernav.policies.gnm.configuration_gnm import GNMConfig
 from lerobot_safernav.policies.modeling_navigation import NavigationOutput
-from lerobot_safernav.policies.vint.modeling_vint import ViNTPolicy
+from lerobot_safernav.policies.vint.modeling_vint import ViNTHeads, ViNTPolicy
 
 
 def relu_mlp(sizes: list[int]) -> nn.Sequential:
@@ -27,15 +26,14 @@ def relu_mlp(sizes: list[int]) -> nn.Sequential:
     return nn.Sequential(*layers)
 
 
-class GNMModel(nn.Module):
+class GNMModel(ViNTHeads, nn.Module):
     """GNM on normalized inputs: (B, P+1, 3, H, W) context and (B, 3, H, W) goal -> distance (B, 1),
     waypoints (B, H, 4) and z (B, 32)."""
 
-    uses_masks = False
+    network_name = "GNM"
 
     def __init__(self, config: GNMConfig):
         super().__init__()
-        self.horizon = config.len_traj_pred
         self.context_size = config.context_size
         self.frame_shape = (3, config.image_height, config.image_width)
         frames = config.context_size + 1
@@ -50,9 +48,7 @@ class GNMModel(nn.Module):
         self.linear_layers = relu_mlp(
             [config.obs_encoding_size + config.goal_encoding_size, *config.latent_layers]
         )
-        latent = config.latent_layers[-1]
-        self.dist_predictor = nn.Sequential(nn.Linear(latent, 1))
-        self.action_predictor = nn.Sequential(nn.Linear(latent, self.horizon * 4))
+        self.build_heads(config.latent_layers[-1], config.len_traj_pred)
 
     # ----- NavigationModel: pixels are the per-frame "tokens" (see the module docstring) -----
     def encode_observations(self, frames: Tensor) -> Tensor:
@@ -60,11 +56,6 @@ class GNMModel(nn.Module):
 
     def encode_goals(self, current: Tensor, goals: Tensor) -> Tensor:
         return goals.flatten(start_dim=1)
-
-    def encode_masks(self, masks: Tensor) -> Tensor:
-        raise TypeError("GNM reads no traversability masks")
-
-    refine_masks = encode_masks
 
     def decode(self, obs_tokens: Tensor, goal_tokens: Tensor) -> Tensor:
         """(B, P+1, 3HW) context pixels (oldest first) and (B, 3HW) goal pixels -> z (B, 32)."""
@@ -74,13 +65,6 @@ class GNMModel(nn.Module):
         obs = self.compress_observation(self.obs_encoder.pooled_features(context))
         fused = self.compress_goal(self.goal_encoder.pooled_features(torch.cat([context, goal], dim=1)))
         return self.linear_layers(torch.cat([obs, fused], dim=1))
-
-    def heads(self, z: Tensor, seg_tokens: Tensor | None = None) -> NavigationOutput:
-        return NavigationOutput(
-            distance=self.dist_predictor(z),
-            action=waypoints_from_head(self.action_predictor(z), self.horizon),
-            z=z,
-        )
 
     def forward(self, context: Tensor, goal: Tensor, masks: Tensor | None = None) -> NavigationOutput:
         tokens = self.encode_observations(context.flatten(0, 1)).reshape(

@@ -19,24 +19,23 @@ from lerobot_safernav.policies.policy_common import TrainingInputs, masked_mean,
 from lerobot_safernav.policies.vint.configuration_vint import ViNTConfig
 
 
-class ViNTModel(ViNTBackboneParts, nn.Module):
-    """ViNT's network on normalized inputs: z -> distance (B, 1) and waypoints (B, H, 4); a
-    ``NavigationModel`` without masks."""
+class ViNTHeads:
+    """ViNT's linear heads on z with the checkpoint's names (``dist_predictor.0``,
+    ``action_predictor.0``), for the networks that read no masks (``vint``, ``gnm``)."""
 
     uses_masks = False
+    network_name = "ViNT"
 
-    def __init__(self, config: ViNTConfig):
-        super().__init__()
-        self.horizon = config.len_traj_pred
-        self.backbone = ViNTBackbone(config)
-        latent = self.backbone.latent_dim
+    def build_heads(self, latent: int, horizon: int) -> None:
+        self.horizon = horizon
         self.dist_predictor = nn.Sequential(nn.Linear(latent, 1))
-        self.action_predictor = nn.Sequential(nn.Linear(latent, self.horizon * 4))
+        self.action_predictor = nn.Sequential(nn.Linear(latent, horizon * 4))
 
     def encode_masks(self, masks: Tensor) -> Tensor:
-        raise TypeError("ViNT reads no traversability masks")
+        raise TypeError(f"{self.network_name} reads no traversability masks")
 
-    refine_masks = encode_masks
+    def refine_masks(self, frame_tokens: Tensor) -> Tensor:
+        raise TypeError(f"{self.network_name} reads no traversability masks")
 
     def heads(self, z: Tensor, seg_tokens: Tensor | None = None) -> NavigationOutput:
         return NavigationOutput(
@@ -44,6 +43,16 @@ class ViNTModel(ViNTBackboneParts, nn.Module):
             action=waypoints_from_head(self.action_predictor(z), self.horizon),
             z=z,
         )
+
+
+class ViNTModel(ViNTHeads, ViNTBackboneParts, nn.Module):
+    """ViNT's network on normalized inputs: z -> distance (B, 1) and waypoints (B, H, 4); a
+    ``NavigationModel`` without masks."""
+
+    def __init__(self, config: ViNTConfig):
+        super().__init__()
+        self.backbone = ViNTBackbone(config)
+        self.build_heads(self.backbone.latent_dim, config.len_traj_pred)
 
     def forward(self, context: Tensor, goal: Tensor, masks: Tensor | None = None) -> NavigationOutput:
         return self.heads(self.backbone(context, goal))
