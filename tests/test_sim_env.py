@@ -15,6 +15,7 @@ import torch
 
 from lerobot_safernav import schema
 from lerobot_safernav.deploy import navigation
+from lerobot_safernav.sim.datagen import METRIC_WAYPOINT_SPACING
 from lerobot_safernav.sim.env import (
     GYM_ID,
     CorridorTask,
@@ -25,6 +26,7 @@ from lerobot_safernav.sim.env import (
     trial_layouts,
     waypoint_command,
 )
+from lerobot_safernav.sim.world.geometry import point_at_arclength
 from lerobot_safernav.sim.world.scene import KIND_BOX, KIND_ROBOT, KIND_WALL
 
 SHORT = dict(layout="te", goal_at_m=3.0)  # TE's first 3 m: 10 topomap nodes
@@ -169,6 +171,26 @@ def test_privileged_localization_claims_the_goal_only_within_the_close_threshold
     assert privileged_subgoal(task, goal - 2, metric_waypoint_spacing=0.2) == (goal, goal - 1)
     at_arc(arcs[goal] - 0.5)  # the goal node within 2.5 steps: claimed
     assert privileged_subgoal(task, goal - 1, metric_waypoint_spacing=0.2) == (goal, goal)
+
+
+@pytest.mark.parametrize("spacing, claimed", [(0.2, True), (0.05, False)])
+def test_env_localization_counts_distances_in_the_policys_steps(spacing, claimed):
+    """0.5 m before the goal node is 2.5 steps of a 1 Hz (0.2 m) policy, inside the close threshold
+    (3 steps): claimed; for a 0.05 m policy it is 10 steps: not yet."""
+    from lerobot_safernav.envs.configs import SaferNavCorridorEnvConfig
+
+    assert SaferNavCorridorEnvConfig().metric_waypoint_spacing == METRIC_WAYPOINT_SPACING  # the sim's default
+    env = SaferNavCorridorEnv(
+        layout="te", obstacles=False, goal_at_m=6.0, topomap_every=20, metric_waypoint_spacing=spacing
+    )
+    env.reset(seed=0)
+    goal, arcs = env.sim.recorded.goal_node, env.sim.recorded.node_arcs
+    env._closest = goal - 1
+    point, heading = point_at_arclength(env.sim.layout.route, arcs[goal] - 0.5)
+    env.sim.robot.pose[:] = [point[0], point[1], heading]
+    _, _, terminated, _, info = env.step(forward_action(0.0, 0.0))
+    assert terminated == claimed and info["is_success"] == claimed
+    assert info["closest_node"] == (goal if claimed else goal - 1)
 
 
 def test_env_follows_the_expert_to_the_goal_without_collisions():

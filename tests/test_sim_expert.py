@@ -242,10 +242,124 @@ def test_generate_passes_max_turns_to_the_random_corridors_and_more_turns_give_m
             "1",
             "--max-turns",
             "4",
+            "--recovery-runs",
+            "7",
         ]
     )
     assert seen["layout_kwargs"] == {"length_range": (8.0, 25.0), "max_turns": 4}
+    assert (seen["recovery_runs"], seen["recovery_context"], seen["recovery_frames"]) == (7, 5, 30)
     turns = {
         n: sum(random_layout(s, obstacles=False, max_turns=n).num_turns for s in range(40)) for n in (2, 4)
     }
     assert turns[4] > 1.3 * turns[2]
+
+
+def test_recovery_run_veers_towards_the_inner_wall_within_the_context_then_the_expert_recovers():
+    from lerobot_safernav.sim.world.expert import recovery_start, turn_arcs_and_signs
+    from lerobot_safernav.sim.world.geometry import polyline_arclengths, project_to_polyline
+
+    layout = te_layout(0, obstacles=False)
+    arcs, signs = turn_arcs_and_signs(layout)
+    assert np.allclose(arcs, polyline_arclengths(layout.route)[1:-1])
+    assert list(signs) == [-1.0, -1.0]  # TE turns right twice
+    for seed in range(4):
+        start, veer = recovery_start(
+            layout, np.random.default_rng(seed), lead_in_steps=20, corner_fraction=1.0
+        )
+        assert veer.start_step + veer.num_steps == 20 and 6 <= veer.num_steps <= 16
+        assert veer.angular_speed < 0, "towards a right turn's inner (right) wall"
+        assert 0.25 <= -veer.angular_speed * veer.num_steps * 0.25 <= 0.8
+        arc, lateral = project_to_polyline(layout.route, start[:2])
+        ahead = arcs - (arc + 1.0)  # the veer ends 20 steps x 0.05 m after the start
+        assert abs(lateral) < 1e-9 and np.any((ahead >= 0.3 - 1e-9) & (ahead <= 2.5 + 1e-9))
+        rollout = run_expert(
+            layout,
+            "robomaster",
+            rng=seed,
+            render=False,
+            steering_noise=0.0,
+            start_pose=start,
+            veer=veer,
+            max_steps=140,
+        )
+        end = veer.start_step + veer.num_steps
+        turned = rollout.yaws[end] - rollout.yaws[veer.start_step]
+        assert turned == pytest.approx(veer.angular_speed * veer.num_steps * 0.25, abs=1e-6)  # float32 poses
+        off_route = project_to_polyline(layout.route, rollout.positions[end])[1]
+        assert off_route < -0.01, "the veer ends right of the route"
+        assert rollout.collisions == 0
+        assert abs(project_to_polyline(layout.route, rollout.positions[-1])[1]) < 0.3, "back near the route"
+
+
+def test_generated_recovery_episodes_follow_the_expert_runs_on_their_corridors(tmp_path):
+    import torch
+    from lerobot.datasets.factory import resolve_delta_timestamps
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from lerobot_safernav.policies.gnm.configuration_gnm import GNMConfig
+    from lerobot_safernav.policies.goal_sampling import sample_goals
+    from lerobot_safernav.sim.datagen import episode_layout, generate_dataset, load_sidecar
+    from lerobot_safernav.sim.world.geometry import project_to_polyline
+
+    root = tmp_path / "rec"
+    generate_dataset(
+        root, "local/rec", num_episodes=2, obstacles=False, seed=4, height=24, width=32, frame_stride=4, phases=1,
+        layout_kwargs={"length_range": (8.0, 9.0)}, recovery_runs=3, recovery_frames=12, progress=False,
+    )  # fmt: skip
+    entries = load_sidecar(root)["episodes"]
+    dataset = LeRobotDataset("local/rec", root=root)
+    assert dataset.num_episodes == len(entries) == 5
+    runs, recoveries = entries[:2], entries[2:]
+    assert all("recovery" not in e for e in runs) and [e["recovery"]["run"] for e in recoveries] == [0, 1, 2]
+    seeds = [e["layout_seed"] for e in runs]
+    assert [e["layout_seed"] for e in recoveries] == [seeds[0], seeds[1], seeds[0]]
+    start = sum(e["num_frames"] for e in runs)
+    for entry in recoveries:
+        veer = entry["recovery"]["veer"]
+        assert veer["start_step"] + veer["num_steps"] == 5 * 4, "the veer ends at the first labelled frame"
+        assert 6 < entry["num_frames"] <= 5 + 12 + 1
+        layout = episode_layout(entry)
+        first_labelled = dataset[start + 5]
+        pose = first_labelled[schema.POSE_KEY].numpy().astype(np.float64)
+        assert abs(project_to_polyline(layout.route, pose[:2])[1]) > 0.005, "the veer left the route"
+        frame = Renderer(ROBOTS["robomaster"].camera, 24, 32).render(layout.world, pose)
+        stored = schema.image_to_mask(first_labelled[schema.MASK_KEY].numpy())
+        assert np.array_equal(stored, frame.traversable)
+        start += entry["num_frames"]
+    # Training never takes a veer frame as a pair's current frame: their windows reach before the
+    # episode start (train_on_episode_starts=False), so only frame 5 on carries a label.
+    config = GNMConfig(contexts_per_window=1, goals_per_context=1, metric_waypoint_spacing=0.2, fps=1)
+    windows = LeRobotDataset(
+        "local/rec", root=root, delta_timestamps=resolve_delta_timestamps(config, dataset.meta)
+    )
+    first = sum(e["num_frames"] for e in runs)
+    is_pad = torch.stack([windows[first + t][f"{schema.IMAGE_KEY}_is_pad"] for t in range(7)])
+    goals = sample_goals(
+        is_pad, None, context_size=config.context_size, horizon=config.len_traj_pred, max_goal_distance=config.max_goal_distance,
+        min_action_distance=config.min_action_distance, max_action_distance=config.max_action_distance,
+    )  # fmt: skip
+    assert goals.valid.tolist() == [False] * 5 + [True] * 2
+
+
+def test_a_recovery_run_without_a_clean_draw_is_reported_and_skipped(tmp_path, monkeypatch, capsys):
+    from lerobot_safernav.sim import datagen
+    from lerobot_safernav.sim.world.planning import NoPathError
+
+    expert = datagen.run_expert
+
+    def no_path_from_recovery_starts(layout, robot, **kwargs):
+        if kwargs.get("start_pose") is not None:
+            raise NoPathError("no path from here")
+        return expert(layout, robot, **kwargs)
+
+    monkeypatch.setattr(datagen, "run_expert", no_path_from_recovery_starts)
+    dataset = datagen.generate_dataset(
+        tmp_path / "rec", "local/rec", num_episodes=1, obstacles=False, seed=4, height=24, width=32,
+        frame_stride=4, phases=1, layout_kwargs={"length_range": (8.0, 9.0)}, recovery_runs=2, progress=False,
+    )  # fmt: skip
+    sidecar = datagen.load_sidecar(tmp_path / "rec")
+    assert dataset.num_episodes == len(sidecar["episodes"]) == 1 and sidecar["skipped_recovery_runs"] == [
+        0,
+        1,
+    ]
+    assert "recovery run 1 (corridor of run 0): no clean draw in 20 tries, skipped" in capsys.readouterr().out

@@ -100,6 +100,10 @@ class SaferNavCorridorEnvConfig(EnvConfig):
     goal_at_m: float | None = None
     """End the topomap at the first node this far along the route (short evaluations)."""
     stuck_seconds: float = 20.0
+    metric_waypoint_spacing: float = 0.05
+    """Metres per step of the evaluated policy's data (its config's ``metric_waypoint_spacing``: 0.2
+    for ``safernav-sim generate --frame-stride 4``): the privileged localization counts route distances
+    in these steps against the close threshold."""
     render_mode: str = "rgb_array"
     features: dict[str, PolicyFeature] = field(default_factory=dict)
     features_map: dict[str, str] = field(default_factory=dict)
@@ -145,6 +149,7 @@ class SaferNavCorridorEnvConfig(EnvConfig):
             "topomap_every": self.topomap_every,
             "goal_at_m": self.goal_at_m,
             "stuck_seconds": self.stuck_seconds,
+            "metric_waypoint_spacing": self.metric_waypoint_spacing,
             "render_mode": self.render_mode,
             "max_episode_steps": self.episode_length,
         }

@@ -66,6 +66,22 @@ def main(argv=None) -> None:
         "(the benchmark's envs, e.g. te,cy --no-obstacles for held-out data where the gates run)",
     )
     gen.add_argument("--max-steps", type=int, default=None)
+    gen.add_argument(
+        "--recovery-runs",
+        type=int,
+        default=0,
+        help="recovery episodes after the expert's: the robot veers off (towards the inner wall before a "
+        "turn, mostly) within the first --recovery-context frames, then the expert recovers (default 0)",
+    )
+    gen.add_argument(
+        "--recovery-context",
+        type=int,
+        default=5,
+        help="frames the veer fits in: the policies' context size (default %(default)s), never a labelled frame",
+    )
+    gen.add_argument(
+        "--recovery-frames", type=int, default=30, help="frames after the veer (default %(default)s)"
+    )
     gen.add_argument("--min-length", type=float, default=8.0, help="corridor length range [m]")
     gen.add_argument("--max-length", type=float, default=25.0)
     gen.add_argument(
@@ -148,6 +164,9 @@ def main(argv=None) -> None:
             phases=args.phases,
             storage=args.storage,
             layouts=tuple(_names(args.layouts)),
+            recovery_runs=args.recovery_runs,
+            recovery_context=args.recovery_context,
+            recovery_frames=args.recovery_frames,
         )
         print(f"wrote {dataset.num_episodes} episodes, {dataset.num_frames} frames to {args.root}")
     else:

@@ -10,6 +10,10 @@ context frames span 1 m and its 20 goal steps 4 m, as ViNT's do on HuRoN; at 0.0
 would span 0.25 m and 1 m. The spacing and rate are recorded in the dataset
 (``metric_waypoint_spacing``, fps). Runs where the expert collides or misses the goal, or whose
 episodes would be shorter than ``min_frames``, are replaced by a fresh layout.
+``recovery_runs`` adds recovery episodes on the same corridors: the robot starts on the route, veers
+off within the first ``recovery_context`` (strided) frames, which training only uses as context,
+and the expert brings it back (:func:`~lerobot_safernav.sim.world.expert.recovery_start`); the data a
+learned policy needs once it has drifted towards a wall, which the expert alone never shows.
 ``<root>/sim_episodes.json`` records the layout seed (and run, phase) of every episode, so any frame can be
 re-rendered (:func:`episode_layout`) and checked against the stored one; poses are rendered at
 their float32 values, exactly as the dataset stores them.
@@ -23,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from lerobot_safernav.sim.world.camera import get_robot
-from lerobot_safernav.sim.world.expert import run_expert
+from lerobot_safernav.sim.world.expert import recovery_start, run_expert
 from lerobot_safernav.sim.world.layouts import Layout, make_layout, random_layout
 from lerobot_safernav.sim.world.planning import NoPathError
 
@@ -71,6 +75,9 @@ def generate_dataset(
     progress: bool = True,
     storage: str = schema.DEFAULT_STORAGE,
     layouts: tuple[str, ...] = ("random",),
+    recovery_runs: int = 0,
+    recovery_context: int = 5,
+    recovery_frames: int = 30,
 ):
     """Write ``num_episodes`` expert runs to a new LeRobotDataset at ``root`` (must not exist), each
     as ``frame_stride`` episodes (see the module docstring).
@@ -82,7 +89,11 @@ def generate_dataset(
     ``layouts``: the layout of run i is ``layouts[i % len(layouts)]`` of :data:`DATA_LAYOUTS`
     (``random``, or the benchmark's TE / CY with their own seeds, whose ``layout_kwargs`` do not apply).
     ``min_frames``: the fewest frames of one (strided) episode. ``storage``: ``image`` (PNG) or
-    ``video`` (lossless H.264), :data:`lerobot_safernav.schema.STORAGE_FORMATS`. Returns the finalized dataset.
+    ``video`` (lossless H.264), :data:`lerobot_safernav.schema.STORAGE_FORMATS`.
+    ``recovery_runs``: recovery episodes (one phase each) after the expert's, run r on the corridor of
+    run r mod ``num_episodes``; the veer ends at frame ``recovery_context`` (a policy's context size,
+    5 for vint / safernav / gnm), after which the expert drives up to ``recovery_frames`` frames.
+    Returns the finalized dataset.
     """
     if frame_stride not in FRAME_STRIDES:
         raise ValueError(
@@ -152,13 +163,11 @@ def generate_dataset(
             raise RuntimeError(f"episode {episode}: no successful expert run in {max_attempts} layouts")
         for phase in range(phases):
             kept = slice(phase, None, frame_stride)
-            schema.write_episode(
+            _write_rollout(
                 dataset,
-                rollout.rgb[kept],
-                rollout.traversable[kept],
-                rollout.positions[kept],
-                rollout.yaws[kept],
-                source=f"sim run {episode} phase {phase} (layout seed {entry['layout_seed']})",
+                rollout,
+                kept,
+                f"sim run {episode} phase {phase} (layout seed {entry['layout_seed']})",
             )
             entries.append(
                 {
@@ -178,14 +187,103 @@ def generate_dataset(
         bar.update(1)
         bar.set_postfix(frames=sum(e["num_frames"] for e in entries))
     bar.close()
-    dataset.finalize()
-    (Path(root) / SIDECAR).write_text(
-        json.dumps(
-            {"seed": seed, "fps": FPS // frame_stride, "frame_stride": frame_stride, "episodes": entries},
-            indent=1,
+    runs = [entry for entry in entries if entry["phase"] == 0]
+    skipped = []
+    for run in tqdm(
+        range(recovery_runs), desc="recovery episodes", disable=not progress or not recovery_runs
+    ):
+        base = runs[run % len(runs)]
+        entry = _recovery_episode(
+            dataset,
+            base,
+            seed=seed,
+            run=run,
+            spec=spec,
+            frame_stride=frame_stride,
+            context=recovery_context,
+            frames=recovery_frames,
+            steering_noise=steering_noise,
+            max_attempts=max_attempts,
         )
-    )
+        if entry is None:  # reported, recorded in the sidecar, and the dataset still written
+            skipped.append(run)
+            tqdm.write(
+                f"recovery run {run} (corridor of run {base['run']}): no clean draw in {max_attempts} tries, skipped"
+            )
+            continue
+        entries.append({**entry, "episode_index": len(entries)})
+    dataset.finalize()
+    sidecar = {"seed": seed, "fps": FPS // frame_stride, "frame_stride": frame_stride, "episodes": entries}
+    if recovery_runs:
+        sidecar["skipped_recovery_runs"] = skipped
+    (Path(root) / SIDECAR).write_text(json.dumps(sidecar, indent=1))
     return dataset
+
+
+def _write_rollout(dataset, rollout, kept: slice, source: str) -> None:
+    """The frames ``kept`` of an expert rollout as one episode."""
+    schema.write_episode(
+        dataset,
+        rollout.rgb[kept],
+        rollout.traversable[kept],
+        rollout.positions[kept],
+        rollout.yaws[kept],
+        source=source,
+    )
+
+
+def _recovery_episode(
+    dataset, base: dict, *, seed, run, spec, frame_stride, context, frames, steering_noise, max_attempts
+) -> dict | None:
+    """Write one recovery episode on ``base``'s corridor; returns its sidecar entry, or None if none
+    of ``max_attempts`` draws is clean. Draws whose run collides (the veer hit a wall), has no planned
+    path or ends before the veer's first labelled frame are redrawn."""
+    layout = episode_layout(base)
+    lead_in = context * frame_stride
+    for attempt in range(max_attempts):
+        rng = np.random.default_rng(np.random.SeedSequence([seed, 1_000_003, run, attempt]))
+        start, veer = recovery_start(layout, rng, lead_in_steps=lead_in, speed=spec.max_linear_speed)
+        try:
+            rollout = run_expert(
+                layout,
+                spec,
+                rng=rng,
+                height=base["height"],
+                width=base["width"],
+                max_steps=lead_in + frames * frame_stride,
+                steering_noise=steering_noise,
+                start_pose=start,
+                veer=veer,
+            )
+        except NoPathError:  # no path clears the footprint's inflation from this start: redraw
+            continue
+        kept = slice(0, None, frame_stride)
+        if rollout.collisions == 0 and len(rollout.positions[kept]) > context + 1:
+            break
+    else:
+        return None
+    _write_rollout(
+        dataset,
+        rollout,
+        kept,
+        f"sim recovery run {run} on run {base['run']} (layout seed {base['layout_seed']})",
+    )
+    return {
+        **base,
+        "phase": 0,
+        "num_frames": len(rollout.positions[kept]),
+        "path_length": rollout.path_length,
+        "recovery": {
+            "run": run,
+            "attempt": attempt,
+            "start_pose": [float(v) for v in start],
+            "veer": {
+                "start_step": veer.start_step,
+                "num_steps": veer.num_steps,
+                "angular_speed": veer.angular_speed,
+            },
+        },
+    }
 
 
 def load_sidecar(root: str | Path) -> dict:

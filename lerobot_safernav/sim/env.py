@@ -554,7 +554,10 @@ class SaferNavCorridorEnv(gym.Env):
         stuck_seconds: float = 20.0,
         success_radius: float = 0.75,
         render_mode: str | None = None,
+        metric_waypoint_spacing: float = METRIC_WAYPOINT_SPACING,
     ) -> None:
+        if metric_waypoint_spacing <= 0:
+            raise ValueError(f"metric_waypoint_spacing must be > 0 m, got {metric_waypoint_spacing}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
                 f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}"
@@ -579,6 +582,9 @@ class SaferNavCorridorEnv(gym.Env):
             float(close_threshold),
             int(waypoint_index),
         )
+        # The privileged localization counts route distances in the policy's steps (its training data's
+        # spacing), as the benchmark's adapter does; the env cannot read it from the policy.
+        self.metric_waypoint_spacing = float(metric_waypoint_spacing)
         # lerobot-eval passes these to the policy as the language task (ours ignore it)
         self.task = self.task_description = schema.DEFAULT_TASK
         image = spaces.Box(0, 255, (image_height, image_width, 3), np.uint8)
@@ -604,14 +610,16 @@ class SaferNavCorridorEnv(gym.Env):
             obstacle_seed = int(self.np_random.integers(0, 2**31 - 1))
         self.sim.reset(int(obstacle_seed), self.np_random)
         self._closest = 0
-        self._subgoal, self._closest = privileged_subgoal(self.sim, 0, self.radius, self.close_threshold)
+        self._subgoal, self._closest = privileged_subgoal(
+            self.sim, 0, self.radius, self.close_threshold, self.metric_waypoint_spacing
+        )
         return self._observation(), self._info()
 
     def step(self, action):
         v, w = waypoint_command(action, self.waypoint_index, self.sim.robot_spec)
         reward = self.sim.step(v, w)
         self._subgoal, self._closest = privileged_subgoal(
-            self.sim, self._closest, self.radius, self.close_threshold
+            self.sim, self._closest, self.radius, self.close_threshold, self.metric_waypoint_spacing
         )
         if self._closest == self.sim.recorded.goal_node:
             self.sim.claim_goal()

@@ -11,6 +11,11 @@
    on the angular speed) from an optionally randomized start, steps the :class:`DiffDriveRobot`
    (so the expert obeys the same kinematics and collisions as any policy), renders a frame at every
    recorded pose and returns the trajectory.
+5. :func:`recovery_start`: recovery data. A run starts on the route (by preference a little before a
+   turn), veers off open loop for a few steps (:class:`Veer`, towards the turn's inner wall: the
+   drift a learned policy shows) and then the expert brings it back. The veer fits in the first
+   ``context_size`` frames, which training uses only as context, never as the current frame of a
+   pair (``train_on_episode_starts=False``), so no label shows the veer, only the recovery.
 
 A layout's moving obstacle is left out of the static map; by default the expert acts as an oracle
 that sees it: it re-plans around the obstacle's current pose (added to the map with
@@ -25,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .camera import RobotSpec, get_robot
-from .geometry import polyline_arclengths, wrap_angle
+from .geometry import point_at_arclength, polyline_arclengths, wrap_angle
 from .layouts import Layout
 from .planning import (
     DEFAULT_MARGIN,
@@ -217,6 +222,64 @@ def randomized_start(
     return layout.start_pose.copy()
 
 
+@dataclass(frozen=True)
+class Veer:
+    """An open-loop perturbation: from control step ``start_step``, for ``num_steps`` steps, the robot
+    drives at full speed with angular speed ``angular_speed`` [rad/s] instead of the expert's command."""
+
+    start_step: int
+    num_steps: int
+    angular_speed: float
+
+    def active(self, step: int) -> bool:
+        return self.start_step <= step < self.start_step + self.num_steps
+
+
+def turn_arcs_and_signs(layout: Layout) -> tuple[np.ndarray, np.ndarray]:
+    """Route arc length of each turn (the route's inner vertices) and its sign (+1 left, -1 right)."""
+    route = np.asarray(layout.route, dtype=np.float64)
+    arcs = polyline_arclengths(route)[1:-1]
+    before, after = np.diff(route, axis=0)[:-1], np.diff(route, axis=0)[1:]
+    cross = before[:, 0] * after[:, 1] - before[:, 1] * after[:, 0]
+    return arcs, np.sign(cross)
+
+
+def recovery_start(
+    layout: Layout,
+    rng: np.random.Generator,
+    *,
+    lead_in_steps: int = 20,
+    dt: float = 0.25,
+    speed: float = 0.2,
+    corner_fraction: float = 0.7,
+    before_turn: tuple[float, float] = (0.3, 2.5),
+    veer_steps: tuple[int, int] = (6, 16),
+    heading_change: tuple[float, float] = (0.25, 0.8),
+) -> tuple[np.ndarray, Veer]:
+    """Start pose (on the route centreline, along it) and :class:`Veer` of one recovery run.
+
+    The veer ends at control step ``lead_in_steps`` (where the recovery's first labelled frame is).
+    With probability ``corner_fraction`` (if the route turns) that point lies ``before_turn`` metres
+    before a random turn and the veer heads towards the turn's inner wall (turning early into the
+    corner); otherwise it lies anywhere on the route and veers either way. The veer lasts
+    ``veer_steps`` steps and turns the robot by ``heading_change`` radians (drawn uniformly)."""
+    arcs, signs = turn_arcs_and_signs(layout)
+    lead_in = lead_in_steps * dt * speed
+    length = layout.route_length
+    if len(arcs) and rng.uniform() < corner_fraction:
+        turn = int(rng.integers(len(arcs)))
+        veer_at, sign = arcs[turn] - rng.uniform(*before_turn), float(signs[turn])
+    else:
+        veer_at, sign = rng.uniform(lead_in, max(length - 1.0, lead_in)), float(rng.choice([-1.0, 1.0]))
+    start_arc = float(np.clip(veer_at - lead_in, 0.0, length))
+    point, heading = point_at_arclength(layout.route, start_arc)
+    steps = int(rng.integers(veer_steps[0], veer_steps[1] + 1))
+    steps = min(steps, lead_in_steps)
+    turn_rate = sign * rng.uniform(*heading_change) / (steps * dt)
+    start = np.array([point[0], point[1], float(heading)])
+    return start, Veer(start_step=lead_in_steps - steps, num_steps=steps, angular_speed=float(turn_rate))
+
+
 def _as_recorded(pose: np.ndarray) -> np.ndarray:
     """The pose as the dataset stores it (float32), so re-rendering a stored state reproduces the
     recorded frame bit for bit."""
@@ -238,6 +301,8 @@ def run_expert(
     goal_tolerance: float = 0.15,
     margin: float = DEFAULT_MARGIN,
     replan_radius: float | None = REPLAN_RADIUS,
+    start_pose: np.ndarray | None = None,
+    veer: Veer | None = None,
 ) -> ExpertRollout:
     """Plan on the layout's static map and drive the robot to the goal; record every step.
 
@@ -249,10 +314,16 @@ def run_expert(
     With a moving obstacle the expert re-plans around its current pose whenever it is within
     ``replan_radius`` metres and has moved more than 10 cm since the last plan (an oracle that sees
     it, :class:`ReplanningTracker`; ``None``: ignore it), and waits while no path exists.
+
+    ``start_pose`` replaces the layout's (randomized) start; ``veer`` overrides the expert's command
+    for a few steps (recovery data, :func:`recovery_start`).
     """
     rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
     spec = get_robot(robot)
-    start = randomized_start(layout, spec, rng) if randomize_start else layout.start_pose.copy()
+    if start_pose is not None:
+        start = np.asarray(start_pose, dtype=np.float64).copy()
+    else:
+        start = randomized_start(layout, spec, rng) if randomize_start else layout.start_pose.copy()
     dynamic = layout.dynamic
     planner = ReplanningTracker.on_layout(layout, spec, start[:2], margin=margin, replan_radius=replan_radius)
     bot = DiffDriveRobot(spec, start)
@@ -282,6 +353,8 @@ def run_expert(
         if step == max_steps:
             break
         v, w = planner.command(bot.pose)
+        if veer is not None and veer.active(step):
+            v, w = spec.max_linear_speed, veer.angular_speed
         noise = rho * noise + steering_noise * np.sqrt(1 - rho**2) * rng.standard_normal()
         result = bot.step(layout.world, v, w + (noise if v > 0 else 0.0), dt)
         counter.update(result.in_contact)
