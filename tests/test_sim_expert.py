@@ -358,8 +358,6 @@ def test_a_recovery_run_without_a_clean_draw_is_reported_and_skipped(tmp_path, m
         frame_stride=4, phases=1, layout_kwargs={"length_range": (8.0, 9.0)}, recovery_runs=2, progress=False,
     )  # fmt: skip
     sidecar = datagen.load_sidecar(tmp_path / "rec")
-    assert dataset.num_episodes == len(sidecar["episodes"]) == 1 and sidecar["skipped_recovery_runs"] == [
-        0,
-        1,
-    ]
+    assert dataset.num_episodes == len(sidecar["episodes"]) == 1
+    assert sidecar["skipped_recovery_runs"] == [0, 1]
     assert "recovery run 1 (corridor of run 0): no clean draw in 20 tries, skipped" in capsys.readouterr().out

@@ -239,7 +239,8 @@ def turn_arcs_and_signs(layout: Layout) -> tuple[np.ndarray, np.ndarray]:
     """Route arc length of each turn (the route's inner vertices) and its sign (+1 left, -1 right)."""
     route = np.asarray(layout.route, dtype=np.float64)
     arcs = polyline_arclengths(route)[1:-1]
-    before, after = np.diff(route, axis=0)[:-1], np.diff(route, axis=0)[1:]
+    segments = np.diff(route, axis=0)
+    before, after = segments[:-1], segments[1:]
     cross = before[:, 0] * after[:, 1] - before[:, 1] * after[:, 0]
     return arcs, np.sign(cross)
 
