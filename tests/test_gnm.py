@@ -85,3 +85,65 @@ def test_gnm_starts_strictly_from_a_saved_gnm_and_refuses_other_checkpoints(tmp_
     vint.save_pretrained(tmp_path / "vint")
     with pytest.raises(ValueError, match="policy type 'vint' is not a gnm checkpoint"):
         make(image_encoder="conv4", gnm_checkpoint=str(tmp_path / "vint"))
+
+
+def make_safernav(**overrides):
+    inputs, outputs = schema.policy_features()
+    policy_cls = get_policy_class("safernav")
+    torch.manual_seed(1)
+    return policy_cls(
+        policy_cls.config_class(device="cpu", input_features=inputs, output_features=outputs, **overrides)
+    )
+
+
+def test_safernav_on_the_gnm_backbone_starts_from_a_saved_gnm_and_is_the_gnm_up_to_z(tmp_path):
+    gnm = make(image_encoder="conv4")
+    gnm.save_pretrained(tmp_path / "gnm")
+    safer = make_safernav(backbone="gnm", image_encoder="conv4", vint_checkpoint=str(tmp_path / "gnm"))
+    backbone = safer.model.backbone
+    # every backbone tensor is the gnm's, under the gnm's names; the gnm's heads are not taken
+    assert set(backbone.state_dict()) == {
+        k for k in gnm.model.state_dict() if not k.startswith(("dist_predictor", "action_predictor"))
+    }
+    for name, tensor in backbone.state_dict().items():
+        assert torch.equal(tensor, gnm.model.state_dict()[name]), name
+    assert safer.config.vint_checkpoint is None and "GNM backbone" in safer.config.initialized_from
+    assert all(not p.requires_grad for p in backbone.parameters())  # frozen (§4.5)
+    assert safer.frame_tokens is None  # nothing per frame to cache: GNM's tokens are pixels
+
+    g = torch.Generator().manual_seed(4)
+    context, goal = torch.randn(2, 6, 3, H, W, generator=g), torch.randn(2, 3, H, W, generator=g)
+    masks = (torch.rand(2, 6, 1, H, W, generator=g) > 0.5).float()
+    safer.eval(), gnm.eval()
+    with torch.no_grad():
+        out = safer.model(context, goal, masks)
+        z_gnm = gnm.model(context, goal).z
+        # the incremental path (per-frame tokens, then decode) gives the same z and outputs
+        tokens = safer.model.encode_observations(context.flatten(0, 1)).reshape(2, 6, -1)
+        z_tokens = safer.model.decode(tokens, safer.model.encode_goals(context[:, -1], goal))
+        seg = safer.model.refine_masks(safer.model.encode_masks(masks.flatten(0, 1)).reshape(2, 6, 4, -1))
+        via_tokens = safer.model.heads(z_tokens, seg)
+    assert torch.equal(z_tokens, z_gnm)
+    assert out.seg_tokens.shape == (2, 24, 512) and out.seg_action.shape == (2, 5, 4)
+    assert torch.allclose(via_tokens.action, out.action, atol=1e-6)
+    # the bridge adds the masks to z: other masks, another latent
+    with torch.no_grad():
+        other = safer.model(context, goal, 1.0 - masks)
+    assert not torch.allclose(other.z, out.z)
+
+
+def test_safernav_on_the_gnm_backbone_refuses_a_vint_source_and_a_missing_one_in_one_line(tmp_path):
+    inputs, outputs = schema.policy_features()
+    vint_cls = get_policy_class("vint")
+    vint = vint_cls(
+        vint_cls.config_class(
+            device="cpu", input_features=inputs, output_features=outputs, image_encoder="conv4"
+        )
+    )
+    vint.save_pretrained(tmp_path / "vint")
+    with pytest.raises(ValueError, match="policy type 'vint' is not a gnm checkpoint"):
+        make_safernav(backbone="gnm", image_encoder="conv4", vint_checkpoint=str(tmp_path / "vint"))
+    with pytest.raises(ValueError, match="freezes the GNM backbone .* --policy.vint_checkpoint=<gnm policy folder"):
+        make_safernav(backbone="gnm", image_encoder="conv4")
+    with pytest.raises(ValueError, match=r"backbone='resnet' is not one of \['vint', 'gnm'\]"):
+        make_safernav(backbone="resnet")

@@ -88,8 +88,22 @@ def one_pair_at_a_time(policy, batch):
 @pytest.mark.slow  # float64 forward and backward of every pair, one at a time
 @pytest.mark.parametrize(
     ("kind", "extra"),
-    [("vint", {}), ("safernav", {"freeze_backbone": False}), ("safernav", {}), ("nomad", {})],
-    ids=["vint", "safernav-trainable-backbone", "safernav-frozen-cached-tokens", "nomad"],
+    [
+        ("vint", {}),
+        ("safernav", {"freeze_backbone": False}),
+        ("safernav", {}),
+        ("nomad", {}),
+        ("gnm", {"image_encoder": "conv4"}),
+        ("safernav", {"backbone": "gnm", "image_encoder": "conv4"}),
+    ],
+    ids=[
+        "vint",
+        "safernav-trainable-backbone",
+        "safernav-frozen-cached-tokens",
+        "nomad",
+        "gnm",
+        "safernav-frozen-gnm-backbone",
+    ],
 )
 def test_expanded_loss_and_gradients_equal_the_pairs_one_at_a_time(kind, extra):
     policy = make_policy(kind, **LAYOUT, **extra).double()
@@ -107,7 +121,7 @@ def test_expanded_loss_and_gradients_equal_the_pairs_one_at_a_time(kind, extra):
     assert inputs.goals.valid.any() and not inputs.goals.valid.all()  # both kinds of context occur
     torch.testing.assert_close(expanded, reference, rtol=1e-6, atol=1e-9)
     assert len(grads) > 10
-    if policy.name == "safernav" and policy.config.freeze_backbone:
+    if policy.name == "safernav" and policy.config.freeze_backbone and policy.config.backbone == "vint":
         # 2 windows x 10 context frames, 2 of them the episode's first frame again: 18 dataset frames
         assert len(policy.frame_tokens) == 18
     for name, param in policy.named_parameters():

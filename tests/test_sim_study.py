@@ -41,8 +41,8 @@ def test_stages_run_in_order_write_markers_and_are_skipped_once_done(tmp_path, m
         )
     run_study("demo", tmp_path / "out", tmp_path / "work")
     assert calls == list(STAGES)
-    marker = json.loads((tmp_path / "work" / "vint" / "done.json").read_text())
-    assert marker["stage"] == "vint" and marker["ran"] == "vint" and marker["seconds"] >= 0
+    marker = json.loads((tmp_path / "work" / "backbone" / "done.json").read_text())
+    assert marker["stage"] == "backbone" and marker["ran"] == "backbone" and marker["seconds"] >= 0
     (tmp_path / "work" / "gates" / "done.json").unlink()  # as if interrupted during the gates
     calls.clear()
     run_study("demo", tmp_path / "out", tmp_path / "work")
@@ -63,18 +63,18 @@ def test_an_interrupted_training_stage_resumes_from_its_last_checkpoint(tmp_path
 
     monkeypatch.setattr(study_module.subprocess, "run", fake_run)
     study = Study(SCALES["demo"], tmp_path / "out", tmp_path / "work")
-    study._train("vint", {"type": "vint"}, "data_free", 40)
+    study._train("backbone", {"type": "vint"}, "data_free", 40)
     assert any(c.startswith("--config_path=") and c.endswith("train_config.yaml") for c in commands[0])
-    last = tmp_path / "work" / "vint" / "run" / "checkpoints" / "last"
+    last = tmp_path / "work" / "backbone" / "run" / "checkpoints" / "last"
     (last / "pretrained_model").mkdir(parents=True)
     (last / "pretrained_model" / "train_config.json").write_text("{}")
     (last / "training_state").mkdir()
     (last / "training_state" / "training_step.json").write_text('{"step": 20}')
-    study._train("vint", {"type": "vint"}, "data_free", 40)
+    study._train("backbone", {"type": "vint"}, "data_free", 40)
     assert "--resume=true" in commands[1] and any(
         "checkpoints/last/pretrained_model/train_config.json" in c for c in commands[1]
     )
-    log = (tmp_path / "work" / "vint" / "train.log").read_text()
+    log = (tmp_path / "work" / "backbone" / "train.log").read_text()
     assert "# start step 20" in log and log.count("# log_freq 1") == 2
 
 
@@ -150,8 +150,8 @@ def test_report_of_a_partial_study_names_the_stages_not_run(tmp_path):
     study = Study(SCALES["demo"], tmp_path / "out", tmp_path / "work")
     study.out.mkdir(parents=True)
     study.mark_done("data_free", 90.0, episodes=3)
-    study.mark_done("vint", 30.0, steps=40)
-    info = write_report(study, ["data_free", "vint", "gates", "benchmark"])
+    study.mark_done("backbone", 30.0, steps=40)
+    info = write_report(study, ["data_free", "backbone", "gates", "benchmark"])
     tables = (study.out / "tables.md").read_text()
     assert "| data_free | 1.5 | episodes=3 |" in tables and "| total | 2.0 | |" in tables
     assert "Not run (no done-marker): gates, benchmark;" in tables
@@ -188,4 +188,113 @@ def test_every_table_heading_of_the_report_names_the_learned_methods_encoder(tmp
     write_report(study, ["gates", "benchmark"])
     headings = [line for line in (study.out / "tables.md").read_text().splitlines() if line.startswith("## ")]
     named = [h for h in headings if h != "## Where the time went"]
-    assert len(named) == 4 and all(h.endswith("encoders: mobilenet-v3-small)") for h in named), headings
+    assert len(named) == 4 and all(
+        h.endswith("encoders: mobilenet-v3-small; baseline and SAFER-Nav's frozen backbone: ViNT)")
+        for h in named
+    ), headings
+
+
+def test_the_full_scale_sits_safernav_on_a_given_gnm_and_compares_it_with_gnm_and_gnm_care(
+    tmp_path, monkeypatch
+):
+    """With --backbone-checkpoint: no data_free, no backbone training, the given checkpoint is
+    checked (type and encoder, one line), SAFER-Nav trains on it with backbone='gnm', and the
+    benchmark's baseline rows are GNM and GNM + CARE on that same checkpoint."""
+    from lerobot_safernav.testing.random_policy import random_policy
+
+    gnm, vint = tmp_path / "gnm", tmp_path / "vint"
+    random_policy("gnm", image_encoder="conv4").save_pretrained(gnm)
+    random_policy("vint", image_encoder="conv4").save_pretrained(vint)
+    with pytest.raises(FileNotFoundError, match="--backbone-checkpoint .*nowhere: no config.json there"):
+        run_study("full", tmp_path / "o", tmp_path / "w", backbone_checkpoint=tmp_path / "nowhere")
+    study = Study(SCALES["full"], tmp_path / "out", tmp_path / "work", backbone_checkpoint=gnm)
+    assert study.stage_data_free() == {"skipped": "backbone given"}
+    assert study.stage_backbone()["given"] == str(gnm) and study.checkpoint("backbone") == gnm
+    wrong = Study(SCALES["full"], tmp_path / "out", tmp_path / "work", backbone_checkpoint=vint)
+    with pytest.raises(
+        ValueError,
+        match="is a {'type': 'vint', 'image_encoder': 'conv4'} policy; the 'full' "
+        "scale's backbone is {'type': 'gnm', 'image_encoder': 'conv4'}",
+    ):
+        wrong.stage_backbone()
+
+    trained = {}
+    monkeypatch.setattr(
+        Study,
+        "_train",
+        lambda self, stage, policy, data, steps, warmup=None: (
+            trained.update({stage: (policy, data, steps)}) or {}
+        ),
+    )
+    study.stage_safernav()
+    policy, data, steps = trained["safernav"]
+    assert policy["type"] == "safernav" and policy["backbone"] == "gnm" and data == "data_boxes"
+    assert policy["vint_checkpoint"] == str(gnm)
+    assert (policy["contexts_per_window"], policy["goals_per_context"]) == (4, 2)
+    benchmarked = {}
+    monkeypatch.setattr(
+        study_module.Study,
+        "_benchmark",
+        lambda self, name, methods, settings: benchmarked.update({name: (methods, settings)}) or {},
+    )
+    study.stage_benchmark()
+    methods, settings = benchmarked["benchmark"]
+    assert methods == ["safernav", "gnm", "gnm+care"] and settings.topomap_every == 6
+    study.stage_random()
+    assert benchmarked["random"][0] == ["safernav", "gnm"]
+
+
+def test_the_full_scale_trains_the_gnm_recovery_recipe_from_scratch_without_a_given_backbone(
+    tmp_path, monkeypatch
+):
+    trained = {}
+    monkeypatch.setattr(
+        Study,
+        "_train",
+        lambda self, stage, policy, data, steps, warmup=None: (
+            trained.update({stage: (policy, data, steps, warmup)}) or {}
+        ),
+    )
+    study = Study(SCALES["full"], tmp_path / "out", tmp_path / "work")
+    study.stage_backbone()
+    policy, data, steps, warmup = trained["backbone"]
+    assert policy == {
+        "type": "gnm",
+        "optimizer_lr": 1e-3,
+        "contexts_per_window": 4,
+        "goals_per_context": 2,
+        "train_on_episode_starts": False,
+        "batch_norm_momentum": 0.01,
+    }
+    assert (data, steps, warmup) == ("data_free", 5500, 100)
+    generated = {}
+    import lerobot_safernav.sim.datagen as datagen
+
+    monkeypatch.setattr(
+        datagen,
+        "generate_dataset",
+        lambda root, repo, **kw: (
+            generated.update(kw) or type("D", (), {"num_episodes": 1, "num_frames": 2})()
+        ),
+    )
+    study.stage_data_free()
+    assert generated["recovery_runs"] == 400 and generated["num_episodes"] == 400
+    assert generated["layout_kwargs"] == {"length_range": (8.0, 25.0), "max_turns": 4}
+
+
+def test_the_report_names_the_backbone_policy_in_the_gates(tmp_path):
+    gates = {
+        "g1_privileged": {"goal_rate": 1.0, "successes": 20, "trials": 20, "end_reasons": {}},
+        "g2_topomap": {"goal_rate": 0.5, "successes": 10, "trials": 20, "end_reasons": {}},
+    }
+    benchmark = {
+        "episodes": [
+            {"method": "gnm", "env": "TE", "success": True, "collisions": 3, "progress": 12.0},
+            {"method": "safernav", "env": "TE", "success": True, "collisions": 1, "progress": 12.0},
+        ]
+    }
+    lines, verdicts = gate_lines(gates, benchmark, baseline=("gnm", "GNM"))
+    text = "\n".join(lines)
+    assert "- G1 (privileged localization, obstacle-free TE/CY): GNM reached 20/20 goals" in text
+    assert "G2 (GNM's topomap localization" in text and "GNM goal rate 100 %, 3.00 collisions per run" in text
+    assert verdicts["g4"] == "passed" and "collisions <= 1/3 of GNM's: yes" in text

@@ -190,6 +190,27 @@ def start_safernav_from_vint(model, config, source: str) -> None:
     model.init_seg_encoder_from_obs_encoder()
 
 
+def start_safernav_from_gnm(model, config, source: str) -> None:
+    """SAFER-Nav on GNM's backbone (``backbone='gnm'``): the ``gnm`` checkpoint's encoders and MLP to z
+    fill ``model.backbone`` strictly; its heads are skipped, so SAFER-Nav's heads and new branches keep
+    their fresh initialization (as from ViNT, §4.5). The caller freezes the backbone."""
+    check_image_encoder(source, config, what="gnm")
+    state = policy_folder_state(source, ("gnm",), "is not a gnm checkpoint (backbone='gnm' takes one)")
+    state = {k.removeprefix("model."): v for k, v in state.items()}
+    target = model.backbone.state_dict()
+    selected = match_state_dict(
+        state,
+        {k: v.shape for k, v in target.items()},
+        skip_patterns=VINT_HEAD_PATTERNS,
+        source_name=source,
+    )
+    model.backbone.load_state_dict(selected, strict=True)
+    config.initialized_from = f"{source} (GNM backbone, {len(selected)} tensors)"
+    # Loaded once: a saved policy carries the weights, so from_pretrained must not need the source again.
+    config.vint_checkpoint = None
+    logger.info("initialized from %s", config.initialized_from)
+
+
 def start_vint_from_checkpoint(model, config, source: str) -> None:
     """ViNT backbone and heads from a ViNT checkpoint."""
     load_vint_weights(model, config, source, with_heads=True, prefix="backbone.")

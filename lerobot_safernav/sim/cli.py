@@ -124,6 +124,12 @@ def main(argv=None) -> None:
     study.add_argument("--redo", default="", help="comma-separated stages to run again although marked done")
     study.add_argument("--threads", type=int, default=2, help="torch threads of training and evaluation")
     study.add_argument("--seed", type=int, default=0)
+    study.add_argument(
+        "--backbone-checkpoint",
+        default=None,
+        help="a trained policy folder of the scale's backbone type (full: gnm on conv4) used instead of "
+        "training one in stage 'backbone' (then data_free is not made)",
+    )
 
     args = parser.parse_args(argv)
     if args.command == "benchmark":
@@ -143,6 +149,7 @@ def main(argv=None) -> None:
             redo=_names(args.redo),
             threads=args.threads,
             seed=args.seed,
+            backbone_checkpoint=args.backbone_checkpoint,
         )
         print(f"study ({args.scale}) done: {study.out}/tables.md")
         return

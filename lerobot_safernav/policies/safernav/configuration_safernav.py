@@ -24,6 +24,7 @@ PAPER_WARMUP_EPOCHS = 3
 STEPS_PER_EPOCH = -(-HURON_TRAIN_SAMPLES // PAPER_BATCH_SIZE)  # ceil: 2266
 PAPER_TRAINING_STEPS = PAPER_EPOCHS * STEPS_PER_EPOCH  # 67,980
 PAPER_WARMUP_STEPS = PAPER_WARMUP_EPOCHS * STEPS_PER_EPOCH  # 6,798
+BACKBONES = ("vint", "gnm")
 
 
 @PreTrainedConfig.register_subclass("safernav")
@@ -35,6 +36,20 @@ class SaferNavConfig(NavigationConfigMixin, PreTrainedConfig):
     Outputs: temporal distance to the goal and 5 waypoints, blended at inference with a
     segmentation-only avoidance branch.
     """
+
+    # --- The frozen RGB-goal backbone (§4.2) ---
+    backbone: str = "vint"
+    """The network SAFER-Nav's branches sit on: ``vint``, the paper's ViNT (``networks/vint_backbone``),
+    or ``gnm``, GNM's early-fusion encoders and MLP to z (``networks/gnm_backbone``). GNM is not in the
+    paper; it is the backbone that learns to drive when trained from scratch on a 2-core CPU, where
+    ViNT's late fusion does not (``results/training/README.md``), so the simulator study can compare
+    SAFER-Nav with a baseline that reaches its goals. Everything after z is the paper's either way."""
+    gnm_obs_encoding_size: int = 1024
+    """With ``backbone='gnm'``: GNM's observation encoding width (the ``gnm`` policy's ``obs_encoding_size``)."""
+    gnm_goal_encoding_size: int = 1024
+    """With ``backbone='gnm'``: GNM's goal encoding width (the ``gnm`` policy's ``goal_encoding_size``)."""
+    gnm_latent_layers: list[int] = field(default_factory=lambda: [256, 32])
+    """With ``backbone='gnm'``: GNM's MLP to z (the ``gnm`` policy's ``latent_layers``)."""
 
     # --- Segmentation branch (§4.2 Segmentation branch) ---
     seg_mask_channels: int = 2
@@ -53,7 +68,9 @@ class SaferNavConfig(NavigationConfigMixin, PreTrainedConfig):
     seg_transformer_dropout: float = 0.1
     """Dropout in the segmentation transformer: not given in the paper; PyTorch's default, as ViNT's f."""
     init_seg_encoder_from_obs_encoder: bool = True
-    """The segmentation encoder starts from the observation encoder's weights (§4.2, §4.5)."""
+    """The segmentation encoder starts from the observation encoder's weights (§4.2, §4.5). ViNT's
+    backbone only: GNM's observation encoder reads the stacked context (3 (P + 1) channels), not one
+    frame, so with ``backbone='gnm'`` the segmentation encoder keeps its own initialization."""
 
     # --- Segmentation-to-action mechanisms (§4.3) ---
     bridge_num_heads: int = 4
@@ -149,14 +166,16 @@ class SaferNavConfig(NavigationConfigMixin, PreTrainedConfig):
     """Observation encoder, goal-fusion encoder and RGB transformer (with its MLP to z) stay frozen:
     no gradient, eval mode (BatchNorm statistics, dropout), run under no_grad (§4.5)."""
     vint_checkpoint: str | None = None
-    """Start from ViNT: a released vint.pth, its safetensors conversion, or a ``vint`` policy
-    checkpoint (folder or Hub repo id). Loads the backbone strictly and copies the observation encoder
-    into the segmentation encoder (§4.5)."""
+    """The backbone's weights. ``backbone='vint'``: a released vint.pth, its safetensors conversion, or a
+    ``vint`` policy checkpoint (folder or Hub repo id); the backbone loads strictly and the observation
+    encoder is copied into the segmentation encoder (§4.5). ``backbone='gnm'``: a ``gnm`` policy
+    checkpoint (folder or Hub repo id), its encoders and MLP to z loaded strictly, its heads skipped."""
     cache_frozen_tokens: bool = True
     """With ``freeze_backbone``, keep each dataset frame's observation token psi(o) after its first
     encoding and reuse it (``frozen_tokens``): exact, since the frozen backbone is deterministic, and
     about 6x fewer frozen encoder passes; hits are verified by pixel checksums and the cache is
-    cleared when the backbone's weights change."""
+    cleared when the backbone's weights change. ViNT's backbone only: GNM encodes no frame on its own
+    (its tokens are the pixels), so there is nothing to cache."""
     allow_random_backbone: bool = False
     """With ``freeze_backbone`` and no ``vint_checkpoint`` the new branches would train on a frozen,
     randomly initialized ViNT, which cannot navigate; the policy refuses that unless this is set
@@ -182,6 +201,8 @@ class SaferNavConfig(NavigationConfigMixin, PreTrainedConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        if self.backbone not in BACKBONES:
+            raise ValueError(f"backbone='{self.backbone}' is not one of {list(BACKBONES)}")
         if len(self.safe_band_thresholds) != self.safe_num_bands:
             raise ValueError(
                 f"safe_band_thresholds has {len(self.safe_band_thresholds)} values for "

@@ -13,6 +13,7 @@ from torch import Tensor, nn
 from torch.nn import functional as F
 
 from lerobot_safernav import schema
+from lerobot_safernav.networks.gnm_backbone import GNMBackbone
 from lerobot_safernav.networks.image_encoders import make_image_encoder
 from lerobot_safernav.networks.vint_backbone import (
     ViNTBackbone,
@@ -158,6 +159,19 @@ class SegOnlyActionBranch(nn.Module):
         return waypoints_from_head(self.head(pooled[:, 0]), self.horizon)
 
 
+def make_backbone(config: SaferNavConfig) -> ViNTBackbone | GNMBackbone:
+    """The RGB-goal network of ``config.backbone``: ViNT's (the paper's) or GNM's (its widths from the
+    ``gnm_*`` fields), each with the module names of its own policy's checkpoints."""
+    if config.backbone == "gnm":
+        return GNMBackbone(
+            config,
+            config.gnm_obs_encoding_size,
+            config.gnm_goal_encoding_size,
+            list(config.gnm_latent_layers),
+        )
+    return ViNTBackbone(config)
+
+
 SaferNavOutput = NavigationOutput  # SAFER-Nav's outputs are the shared type, under the policy's name
 
 
@@ -169,10 +183,10 @@ class SaferNavModel(ViNTBackboneParts, nn.Module):
     def __init__(self, config: SaferNavConfig):
         super().__init__()
         self.config = config
-        self.backbone = ViNTBackbone(config)
+        self.backbone = make_backbone(config)
         latent = self.backbone.latent_dim
         self.seg_branch = SegmentationBranch(config)
-        if config.init_seg_encoder_from_obs_encoder:
+        if config.init_seg_encoder_from_obs_encoder and config.backbone == "vint":
             self.init_seg_encoder_from_obs_encoder()
         self.bridge = (
             DirectPathBridge(latent, config.obs_encoding_size, config.bridge_num_heads)
@@ -226,17 +240,22 @@ class SaferNavModel(ViNTBackboneParts, nn.Module):
 
 
 def check_backbone_source(config: SaferNavConfig) -> None:
-    """Refuse to train the new branches on a frozen ViNT that was never loaded from a checkpoint (§4.5)."""
+    """Refuse to train the new branches on a frozen backbone that was never loaded from a checkpoint (§4.5)."""
     if (
         config.freeze_backbone
         and not config.vint_checkpoint
         and not config.initialized_from
         and not config.allow_random_backbone
     ):
+        sources = {
+            "vint": "<vint.safetensors | vint.pth | vint policy folder or Hub id>",
+            "gnm": "<gnm policy folder or Hub id>",
+        }
+        name = "ViNT" if config.backbone == "vint" else "GNM"
         raise ValueError(
-            "safernav freezes the ViNT backbone (freeze_backbone=true, paper §4.5) but no ViNT weights were given, so it "
-            "would train on a random frozen backbone; pass --policy.vint_checkpoint=<vint.safetensors | vint.pth | vint "
-            "policy folder or Hub id>, or --policy.freeze_backbone=false to train everything, or "
+            f"safernav freezes the {name} backbone (freeze_backbone=true, paper §4.5) but no {name} weights were "
+            f"given, so it would train on a random frozen backbone; pass --policy.vint_checkpoint="
+            f"{sources[config.backbone]}, or --policy.freeze_backbone=false to train everything, or "
             "--policy.allow_random_backbone=true if a random backbone is really meant (tests, benchmarks)"
         )
 
@@ -316,16 +335,19 @@ class SaferNavPolicy(NavigationPolicy):
     def make_model(self, config: SaferNavConfig) -> SaferNavModel:
         self.safe_params = SafeTargetParams.from_config(config)
         model = SaferNavModel(config)
-        use_cache = config.freeze_backbone and config.cache_frozen_tokens
+        use_cache = config.freeze_backbone and config.cache_frozen_tokens and config.backbone == "vint"
         self.frame_tokens = DatasetFrameTokens(config.obs_encoding_size) if use_cache else None
         if config.freeze_backbone:
             model.backbone.requires_grad_(False)
         return model
 
     def load_initial_checkpoint(self, source: str) -> None:
-        from lerobot_safernav.checkpoints.vint_import import start_safernav_from_vint
+        from lerobot_safernav.checkpoints.vint_import import start_safernav_from_gnm, start_safernav_from_vint
 
-        start_safernav_from_vint(self.model, self.config, source)
+        if self.config.backbone == "gnm":
+            start_safernav_from_gnm(self.model, self.config, source)
+        else:
+            start_safernav_from_vint(self.model, self.config, source)
 
     def train(self, mode: bool = True):
         super().train(mode)

@@ -5,16 +5,20 @@ the first unfinished one; a training stage interrupted midway resumes from its l
 ``lerobot-train --resume``):
 
 1. ``data_free`` / ``data_boxes``: expert episodes in randomized corridors (``datagen``), obstacle-free
-   for ViNT's pre-training, with training-appearance boxes for SAFER-Nav's fine-tune; frames every
-   0.2 m (``frame_stride`` 4: 1 Hz at 0.2 m/s), close to HuRoN's 0.255 m per step.
-2. ``vint``: ``lerobot-train --policy.type=vint`` from scratch on ``data_free``.
-3. ``gates``: ViNT in the obstacle-free TE and CY, with privileged localization (gate G1) and with
-   its own topomap localization (G2), and G1 at the intermediate checkpoints (goal rate vs the
-   training pairs seen).
-4. ``safernav``: ``lerobot-train --policy.type=safernav`` from the ViNT checkpoint with the backbone
-   frozen (paper §4.5) on ``data_boxes``.
-5. ``benchmark``: ``safernav-sim benchmark`` of SAFER-Nav, ViNT and ViNT + CARE (on the same ViNT):
-   TE and CY with out-of-distribution boxes per robot, and the dynamic scenarios.
+   (with the scale's recovery episodes) for the backbone's pre-training, with training-appearance
+   boxes for SAFER-Nav's fine-tune; frames every 0.2 m (``frame_stride`` 4: 1 Hz at 0.2 m/s), close
+   to HuRoN's 0.255 m per step.
+2. ``backbone``: ``lerobot-train --policy.type=<the scale's backbone>`` from scratch on ``data_free``:
+   ``vint`` (the paper's) or ``gnm`` (the full scale's: the early fusion that learns to drive within a
+   2-core CPU's budget, ``results/training/README.md``). ``--backbone-checkpoint`` gives one trained
+   elsewhere instead (as the paper starts from the released ViNT); then ``data_free`` is not made.
+3. ``gates``: the backbone policy in the obstacle-free TE and CY, with privileged localization (gate
+   G1) and with its own topomap localization (G2), and G1 at the intermediate checkpoints (goal rate
+   vs the training pairs seen).
+4. ``safernav``: ``lerobot-train --policy.type=safernav`` on that backbone, frozen (paper §4.5), on
+   ``data_boxes``.
+5. ``benchmark``: ``safernav-sim benchmark`` of SAFER-Nav, the backbone policy and it + CARE: TE and
+   CY with out-of-distribution boxes per robot, and the dynamic scenarios.
 6. ``random``: randomized held-out corridors with OOD boxes (one row per method).
 7. ``safernav_direct``, ``safernav_seg``, ``ablation``: the two ablations (§5.4:
    ``use_seg_only_branch=false``, ``use_direct_path=false``) trained like ``safernav`` and compared
@@ -41,12 +45,13 @@ from pathlib import Path
 
 from lerobot_safernav import schema
 from lerobot_safernav.sim.datagen import FPS, METRIC_WAYPOINT_SPACING
+from lerobot_safernav.sim.env import TOPOMAP_EVERY
 from lerobot_safernav.sim.evaluation.study_report import write_report
 
 STAGES = (
     "data_free",
     "data_boxes",
-    "vint",
+    "backbone",
     "gates",
     "safernav",
     "benchmark",
@@ -71,11 +76,23 @@ class StudyScale:
     free_runs: int  # expert runs (each gives ``phases`` episodes)
     box_runs: int
     corridor_length: tuple[float, float]
-    vint_steps: int
+    backbone_steps: int
     safernav_steps: int
+    # The policy type trained from scratch in stage ``backbone``, the one SAFER-Nav sits on and the
+    # baseline of every comparison (with CARE on it): ``vint`` (the paper's) or ``gnm``.
+    backbone: str = "vint"
     # ViNT's AdamW 5e-4 at its 256 pairs per step (16 windows x vint's 8 x 2 pairs); a study's
     # results.json records the scale, rates included, that it ran with.
-    vint_lr: float = 5e-4
+    backbone_lr: float = 5e-4
+    backbone_warmup_steps: int | None = None  # None: a tenth of the steps
+    # pairs per loaded window (None: the policy type's defaults)
+    contexts_per_window: int | None = None
+    goals_per_context: int | None = None
+    recovery_runs: int = 0  # recovery episodes added to data_free (``datagen``'s recovery_runs)
+    # the backbone's own settings over the study's run-of-hundreds-of-steps defaults (see _train):
+    # a recovery episode's first frames are the veer, context only (train_on_episode_starts False)
+    backbone_settings: tuple[tuple[str, object], ...] = ()
+    max_turns: int = 2  # turns per randomized training corridor (``random_layout``)
     safernav_lr: float = 1e-3
     batch_size: int = 16
     frame_stride: int = 4
@@ -86,7 +103,7 @@ class StudyScale:
     trials: int = 5  # per robot x env and per dynamic scenario (the paper: 10; 5 fit the CPU budget)
     dynamic: tuple[str, ...] = ("corner_appear", "front_approach")
     random_trials: int = 100
-    random_methods: tuple[str, ...] = ("safernav", "vint")
+    random_methods: tuple[str, ...] | None = None  # None: SAFER-Nav and the backbone policy
     random_length: tuple[float, float] = (8.0, 16.0)
     random_localization: str = (
         "privileged"  # 100 corridors x 5 methods: 2 encoder passes per step instead of ~11
@@ -96,7 +113,14 @@ class StudyScale:
     # paper's EfficientNet-B0, or the lighter MobileNetV3-Small for training from scratch on a CPU.
     image_encoder: str = "efficientnet-b0"
     goal_at_m: float | None = None
-    topomap_every: int = 20  # 4 Hz frames between topomap nodes: 1 m at 0.2 m/s, 5 steps of the data
+    # 4 Hz frames between topomap nodes: ViNT's 1.5 s (create_topomap.py --dt 1 at rosbag play -r 1.5),
+    # the env's TOPOMAP_EVERY, 0.3 m at 0.2 m/s; 1 m nodes (20) fail G1 where these pass it
+    # (results/training/README.md, "The subgoal spacing")
+    topomap_every: int = TOPOMAP_EVERY
+
+    @property
+    def methods_random(self) -> tuple[str, ...]:
+        return self.random_methods or ("safernav", self.backbone)
 
     @property
     def spacing(self) -> float:
@@ -110,10 +134,17 @@ class StudyScale:
 SCALES = {
     "demo": StudyScale(
         "demo",
+        # the full scale's path at toy size: GNM on conv4 with recovery episodes
         free_runs=3,
+        recovery_runs=2,
+        backbone="gnm",
+        image_encoder="conv4",
+        contexts_per_window=4,
+        goals_per_context=2,
+        backbone_lr=1e-3,
         box_runs=3,
         corridor_length=(6.0, 9.0),
-        vint_steps=40,
+        backbone_steps=40,
         safernav_steps=30,
         batch_size=8,
         checkpoints=2,
@@ -127,16 +158,29 @@ SCALES = {
     ),
     "full": StudyScale(
         "full",
-        # distinct corridors x 1 phase rather than phase-shifted copies of fewer runs; rendering is cheap
-        free_runs=600,
+        # The gnm_recovery recipe of results/training/README.md, the first trained here to pass G1:
+        # distinct corridors x 1 phase (rendering is cheap) plus one recovery episode per run, GNM's
+        # early fusion on the conv4 encoder, 16 windows x 4 contexts x 2 goals = 128 pairs per step,
+        # AdamW 1e-3, 90 minutes (5,500 steps at 0.98 s/step on 2 cores). Its run decayed its cosine
+        # over 20,000 planned steps and stopped at 5,500; here the decay ends at the last step.
+        free_runs=400,
+        recovery_runs=400,
+        max_turns=4,
         box_runs=240,
         phases=1,
         corridor_length=(8.0, 25.0),
-        vint_steps=1000,
+        backbone="gnm",
+        backbone_steps=5500,
+        backbone_lr=1e-3,
+        backbone_warmup_steps=100,
+        contexts_per_window=4,
+        goals_per_context=2,
+        backbone_settings=(("train_on_episode_starts", False), ("batch_norm_momentum", 0.01)),
+        checkpoints=11,
         safernav_steps=300,
-        # the lighter encoder for training from scratch on a CPU (its comparison with B0:
-        # results/training/README.md); the paper's B0 stays every policy's default
-        image_encoder="mobilenet-v3-small",
+        # the lighter encoder for training from scratch on a CPU (results/training/README.md); the
+        # paper's B0 stays every policy's default
+        image_encoder="conv4",
     ),
 }
 
@@ -148,6 +192,7 @@ class Study:
     work: Path
     threads: int = 2
     seed: int = 0
+    backbone_checkpoint: Path | None = None  # a trained backbone policy given instead of stage "backbone"
     log: list[str] = field(default_factory=list)
 
     # ----- bookkeeping -----
@@ -197,7 +242,7 @@ class Study:
     def dataset(self, stage: str) -> Path:
         return self.stage_dir(stage) / "dataset"
 
-    def _generate(self, stage: str, obstacles: bool, runs: int, seed: int) -> dict:
+    def _generate(self, stage: str, obstacles: bool, runs: int, seed: int, recovery_runs: int = 0) -> dict:
         from lerobot_safernav.sim.datagen import generate_dataset
 
         root = self.dataset(stage)
@@ -212,7 +257,8 @@ class Study:
             seed=seed,
             frame_stride=self.scale.frame_stride,
             phases=self.scale.phases,
-            layout_kwargs={"length_range": self.scale.corridor_length},
+            layout_kwargs={"length_range": self.scale.corridor_length, "max_turns": self.scale.max_turns},
+            recovery_runs=recovery_runs,
             # the study trains vint and safernav: their 85x64 input, as its committed results were made
             # (nomad needs 96x96 or more: safernav-sim generate's default 128x96)
             height=schema.DEFAULT_IMAGE_SIZE[0],
@@ -221,15 +267,28 @@ class Study:
         return {"episodes": dataset.num_episodes, "frames": dataset.num_frames, "root": str(root)}
 
     def stage_data_free(self) -> dict:
-        return self._generate("data_free", obstacles=False, runs=self.scale.free_runs, seed=1000 + self.seed)
+        if self.backbone_checkpoint is not None:
+            self.say(f"data_free: not needed, the backbone is given ({self.backbone_checkpoint})")
+            return {"skipped": "backbone given"}
+        return self._generate(
+            "data_free",
+            obstacles=False,
+            runs=self.scale.free_runs,
+            seed=1000 + self.seed,
+            recovery_runs=self.scale.recovery_runs,
+        )
 
     def stage_data_boxes(self) -> dict:
         return self._generate("data_boxes", obstacles=True, runs=self.scale.box_runs, seed=2000 + self.seed)
 
     def checkpoint(self, stage: str) -> Path:
+        if stage == "backbone" and self.backbone_checkpoint is not None:
+            return self.backbone_checkpoint
         return self.stage_dir(stage) / "run" / "checkpoints" / "last" / "pretrained_model"
 
-    def _train(self, stage: str, policy: dict, dataset_stage: str, steps: int) -> dict:
+    def _train(
+        self, stage: str, policy: dict, dataset_stage: str, steps: int, warmup: int | None = None
+    ) -> dict:
         """lerobot-train with a config file written here; resumes an interrupted run."""
         import yaml
 
@@ -245,7 +304,7 @@ class Study:
                 "push_to_hub": False,
                 "metric_waypoint_spacing": self.scale.spacing,
                 "fps": self.scale.fps,
-                "scheduler_warmup_steps": max(steps // 10, 1),
+                "scheduler_warmup_steps": warmup if warmup is not None else max(steps // 10, 1),
                 # runs of hundreds of steps: BatchNorm statistics that keep up with the weights
                 # (ViNT's 0.01 averages over ~100 steps), and the start-up contexts a 1 Hz
                 # context has for its first 5 s in closed loop (see the configs' docstrings)
@@ -298,17 +357,45 @@ class Study:
             "pairs": windows * pairs_per_window(config["policy"]),
         }
 
-    def vint_policy(self) -> dict:
-        return {"type": "vint", "optimizer_lr": self.scale.vint_lr}
+    def pair_layout(self) -> dict:
+        s = self.scale
+        layout = {"contexts_per_window": s.contexts_per_window, "goals_per_context": s.goals_per_context}
+        return {k: v for k, v in layout.items() if v is not None}
 
-    def stage_vint(self) -> dict:
-        return self._train("vint", self.vint_policy(), "data_free", self.scale.vint_steps)
+    def backbone_policy(self) -> dict:
+        s = self.scale
+        return {
+            "type": s.backbone,
+            "optimizer_lr": s.backbone_lr,
+            **self.pair_layout(),
+            **dict(s.backbone_settings),
+        }
+
+    def stage_backbone(self) -> dict:
+        if self.backbone_checkpoint is not None:
+            from lerobot.configs.policies import PreTrainedConfig
+
+            found = PreTrainedConfig.from_pretrained(str(self.backbone_checkpoint))
+            expected = {"type": self.scale.backbone, "image_encoder": self.scale.image_encoder}
+            got = {"type": found.type, "image_encoder": found.image_encoder}
+            if got != expected:
+                raise ValueError(
+                    f"--backbone-checkpoint {self.backbone_checkpoint} is a {got} policy; the '{self.scale.name}' "
+                    f"scale's backbone is {expected}"
+                )
+            return {"given": str(self.backbone_checkpoint), "checkpoint": str(self.backbone_checkpoint)}
+        s = self.scale
+        return self._train(
+            "backbone", self.backbone_policy(), "data_free", s.backbone_steps, warmup=s.backbone_warmup_steps
+        )
 
     def _safernav(self, stage: str) -> dict:
         policy = {
             "type": "safernav",
-            "vint_checkpoint": str(self.checkpoint("vint")),
+            "backbone": self.scale.backbone,
+            "vint_checkpoint": str(self.checkpoint("backbone")),
             "optimizer_lr": self.scale.safernav_lr,
+            **self.pair_layout(),
             **ABLATIONS[stage],
         }
         return self._train(stage, policy, "data_boxes", self.scale.safernav_steps)
@@ -341,33 +428,33 @@ class Study:
     def stage_gates(self) -> dict:
         from lerobot_safernav.sim.evaluation.benchmark import run_benchmark
 
-        vint = {"vint": str(self.checkpoint("vint"))}
+        baseline = self.scale.backbone
         results = {}
         free = dict(robots=["robomaster"], obstacles=False, dynamic=[], trials=self.scale.gate_trials)
         for gate, localization in (("g1_privileged", "privileged"), ("g2_topomap", "policy")):
             report = run_benchmark(
-                vint,
-                ["vint"],
+                {baseline: str(self.checkpoint("backbone"))},
+                [baseline],
                 self.benchmark_settings(localization=localization, **free),
                 self.out / "gates" / gate,
             )
             results[gate] = goal_rate_summary(report)
         curve = []
-        checkpoints = self.stage_dir("vint") / "run" / "checkpoints"
-        for checkpoint in sorted(checkpoints.glob("[0-9]*")):
+        checkpoints = self.stage_dir("backbone") / "run" / "checkpoints"
+        for checkpoint in sorted(checkpoints.glob("[0-9]*")) if self.backbone_checkpoint is None else []:
             step = int(checkpoint.name)
             if checkpoint.resolve() == (checkpoints / "last").resolve():
                 rates = results["g1_privileged"]  # the same checkpoint and trials as G1
             else:
                 rates = goal_rate_summary(
                     run_benchmark(
-                        {"vint": str(checkpoint / "pretrained_model")},
-                        ["vint"],
+                        {baseline: str(checkpoint / "pretrained_model")},
+                        [baseline],
                         self.benchmark_settings(localization="privileged", plots=False, **free),
                         self.stage_dir("gates") / f"curve_{step}",
                     )
                 )
-            pairs = step * self.scale.batch_size * pairs_per_window(self.vint_policy())
+            pairs = step * self.scale.batch_size * pairs_per_window(self.backbone_policy())
             curve.append({"step": step, "pairs": pairs, **rates})
         results["learning_curve"] = curve
         (self.out / "gates" / "gates.json").write_text(json.dumps(results, indent=1))
@@ -377,14 +464,18 @@ class Study:
         """``run_benchmark`` into ``<out>/<name>`` (its tables, results and plots)."""
         from lerobot_safernav.sim.evaluation.benchmark import run_benchmark
 
-        trained = ("vint", "safernav", "safernav_direct", "safernav_seg")
-        checkpoints = {stage: str(self.checkpoint(stage)) for stage in trained}
+        # the benchmark's roles are named as the stages, but for the backbone: its policy type
+        checkpoints = {self.scale.backbone: str(self.checkpoint("backbone"))} | {
+            stage: str(self.checkpoint(stage)) for stage in ("safernav", "safernav_direct", "safernav_seg")
+        }
         report = run_benchmark(checkpoints, methods, settings, self.out / name)
         return {"trials": len(report.results), "env_steps": sum(r.steps for r in report.results)}
 
     def stage_benchmark(self) -> dict:
-        """SAFER-Nav, ViNT and ViNT + CARE on every robot in TE and CY, and the dynamic scenarios."""
-        return self._benchmark("benchmark", ["safernav", "vint", "vint+care"], self.benchmark_settings())
+        """SAFER-Nav, the backbone policy and it + CARE on every robot in TE and CY, and the dynamic scenarios."""
+        baseline = self.scale.backbone
+        methods = ["safernav", baseline, f"{baseline}+care"]
+        return self._benchmark("benchmark", methods, self.benchmark_settings())
 
     def stage_random(self) -> dict:
         """Randomized held-out corridors with OOD boxes, one row per method."""
@@ -399,7 +490,7 @@ class Study:
             goal_at_m=None,
             plots=False,
         )
-        return self._benchmark("random", list(s.random_methods), settings)
+        return self._benchmark("random", list(s.methods_random), settings)
 
     def stage_ablation(self) -> dict:
         """Paper §5.4 on the RoboMaster in TE and CY: the full model and both ablations, same trials."""
@@ -445,14 +536,19 @@ def run_study(
     redo: list[str] | None = None,
     threads: int = 2,
     seed: int = 0,
+    backbone_checkpoint: str | Path | None = None,
 ) -> Study:
-    """Run (or resume) the study; ``redo`` forgets those stages' markers first."""
+    """Run (or resume) the study; ``redo`` forgets those stages' markers first; ``backbone_checkpoint``
+    (a trained policy folder of the scale's backbone type) stands in for stage ``backbone``."""
     if scale not in SCALES:
         raise ValueError(f"unknown scale '{scale}'; expected one of {sorted(SCALES)}")
     unknown = [s for s in (stages or []) + (redo or []) if s not in STAGES]
     if unknown:
         raise ValueError(f"unknown stages {unknown}; expected some of {list(STAGES)}")
-    study = Study(SCALES[scale], Path(out), Path(work), threads=threads, seed=seed)
+    given = Path(backbone_checkpoint) if backbone_checkpoint else None
+    if given is not None and not (given / "config.json").is_file():
+        raise FileNotFoundError(f"--backbone-checkpoint {given}: no config.json there (not a policy folder)")
+    study = Study(SCALES[scale], Path(out), Path(work), threads=threads, seed=seed, backbone_checkpoint=given)
     for stage in redo or []:
         study.marker(stage).unlink(missing_ok=True)
     study.run(stages)

@@ -3,12 +3,15 @@
 Every number comes from the files the earlier stages wrote (benchmark ``results.json``, the gates,
 LeRobot's training logs, the stage markers); nothing is typed in by hand. The gates of the study:
 
-* G1: trained ViNT reaches >= 90 % of goals in obstacle-free TE and CY with privileged localization;
+The baseline is the study's backbone policy (ViNT in the paper; GNM at the full scale, the one that
+learns to drive when trained on a 2-core CPU), named in every line. The gates:
+
+* G1: the trained baseline reaches >= 90 % of goals in obstacle-free TE and CY with privileged localization;
 * G2: >= 80 % with its own topomap localization;
-* G3: with out-of-distribution boxes, ViNT's goal rate and collisions per run (the baseline regime);
-* G4: SAFER-Nav reaches the goal at least as often as ViNT with <= 1/3 of its collisions per run,
-  reported with both methods' route progress. It is "not meaningful" while ViNT reaches no goal: against
-  a baseline that never arrives, fewer collisions can just mean that the robot did not move.
+* G3: with out-of-distribution boxes, the baseline's goal rate and collisions per run;
+* G4: SAFER-Nav reaches the goal at least as often as the baseline with <= 1/3 of its collisions per
+  run, reported with both methods' route progress. It is "not meaningful" while the baseline reaches
+  no goal: against one that never arrives, fewer collisions can just mean that the robot did not move.
 
 Each gate's verdict is ``"passed"``, ``"not reached"`` or ``"not meaningful"``.
 """
@@ -68,57 +71,63 @@ def pooled(episodes: list[dict], method: str, **where) -> dict:
     }
 
 
-def g4_verdict(safer: dict, vint: dict) -> tuple[str, str]:
-    """(verdict, sentence) of G4 from the pooled SAFER-Nav and ViNT runs (:func:`pooled`)."""
+def g4_verdict(safer: dict, base: dict, label: str = "ViNT") -> tuple[str, str]:
+    """(verdict, sentence) of G4 from the pooled SAFER-Nav and baseline (``label``) runs (:func:`pooled`)."""
     measured = (
         f"SAFER-Nav goal rate {100 * safer['goal_rate']:.0f} %, {safer['collisions_per_run']:.2f} collisions and "
-        f"{safer['progress_m']:.1f} m route progress per run; ViNT {100 * vint['goal_rate']:.0f} %, "
-        f"{vint['collisions_per_run']:.2f} and {vint['progress_m']:.1f} m"
+        f"{safer['progress_m']:.1f} m route progress per run; {label} {100 * base['goal_rate']:.0f} %, "
+        f"{base['collisions_per_run']:.2f} and {base['progress_m']:.1f} m"
     )
-    if vint["goal_rate"] == 0:
+    if base["goal_rate"] == 0:
         return NOT_MEANINGFUL, (
-            f"{measured}: **{NOT_MEANINGFUL}**, ViNT reached no goal in {vint['trials']} runs, and against a "
+            f"{measured}: **{NOT_MEANINGFUL}**, {label} reached no goal in {base['trials']} runs, and against a "
             "baseline that never arrives fewer collisions can just mean that the robot did not move."
         )
-    goal_ok = safer["goal_rate"] >= vint["goal_rate"]
+    goal_ok = safer["goal_rate"] >= base["goal_rate"]
     collision_ok = (
-        safer["collisions_per_run"] <= G4_COLLISION_RATIO * vint["collisions_per_run"]
-        if vint["collisions_per_run"]
+        safer["collisions_per_run"] <= G4_COLLISION_RATIO * base["collisions_per_run"]
+        if base["collisions_per_run"]
         else safer["collisions_per_run"] == 0
     )
     verdict = PASSED if goal_ok and collision_ok else NOT_REACHED
     return verdict, (
-        f"{measured} (goals {'at least as often' if goal_ok else 'less often'}; collisions <= 1/3 of ViNT's: "
+        f"{measured} (goals {'at least as often' if goal_ok else 'less often'}; collisions <= 1/3 of {label}'s: "
         f"{'yes' if collision_ok else 'no'}): **{verdict}**."
     )
 
 
 def gate_lines(
-    gates: dict | None, benchmark: dict | None, ablation: dict | None = None, encoders: str | None = None
+    gates: dict | None,
+    benchmark: dict | None,
+    ablation: dict | None = None,
+    encoders: str | None = None,
+    baseline: tuple[str, str] = ("vint", "ViNT"),
 ) -> tuple[list[str], dict]:
-    """The gates section; ``encoders`` (e.g. "encoders: efficientnet-b0") goes into its heading."""
+    """The gates section; ``encoders`` (e.g. "encoders: efficientnet-b0") goes into its heading,
+    ``baseline`` is the backbone policy's (method key, label)."""
+    key_of_base, label = baseline
     lines, verdicts = [f"## Gates ({encoders})" if encoders else "## Gates", ""], {}
     if gates:
         for key, threshold, name in (
             ("g1_privileged", G1_MIN, "G1 (privileged localization, obstacle-free TE/CY)"),
-            ("g2_topomap", G2_MIN, "G2 (ViNT's topomap localization, obstacle-free TE/CY)"),
+            ("g2_topomap", G2_MIN, f"G2 ({label}'s topomap localization, obstacle-free TE/CY)"),
         ):
             g = gates[key]
             verdicts[key] = PASSED if g["goal_rate"] >= threshold else NOT_REACHED
             lines.append(
-                f"- {name}: ViNT reached {g['successes']}/{g['trials']} goals ({100 * g['goal_rate']:.0f} %; "
+                f"- {name}: {label} reached {g['successes']}/{g['trials']} goals ({100 * g['goal_rate']:.0f} %; "
                 f"needs {100 * threshold:.0f} %): **{verdicts[key]}**. End reasons: {g['end_reasons']}."
             )
     if benchmark:
         static = [e for e in benchmark["episodes"] if "-" not in e["env"]]
-        vint, safer = pooled(static, "vint"), pooled(static, "safernav")
-        if vint["trials"]:
+        base, safer = pooled(static, key_of_base), pooled(static, "safernav")
+        if base["trials"]:
             lines.append(
-                f"- G3 (OOD boxes, all static TE/CY trials pooled): ViNT goal rate {100 * vint['goal_rate']:.0f} %, "
-                f"{vint['collisions_per_run']:.2f} collisions per run over {vint['trials']} runs."
+                f"- G3 (OOD boxes, all static TE/CY trials pooled): {label} goal rate {100 * base['goal_rate']:.0f} %, "
+                f"{base['collisions_per_run']:.2f} collisions per run over {base['trials']} runs."
             )
-        if vint["trials"] and safer["trials"]:
-            verdicts["g4"], sentence = g4_verdict(safer, vint)
+        if base["trials"] and safer["trials"]:
+            verdicts["g4"], sentence = g4_verdict(safer, base, label)
             lines.append(f"- G4: {sentence}")
             ablations = [e for e in (ablation or {}).get("episodes", []) if "-" not in e["env"]]
             for method, label in (
@@ -135,7 +144,7 @@ def gate_lines(
     if gates and gates.get("learning_curve"):
         lines += [
             "",
-            "ViNT's goal rate in the obstacle-free TE/CY (privileged localization) against the (context, goal) "
+            f"{label}'s goal rate in the obstacle-free TE/CY (privileged localization) against the (context, goal) "
             "pairs it trained on:",
             "",
             "| step | pairs | goals | goal rate | collisions/run |",
@@ -195,12 +204,13 @@ def write_report(study, stages: list[str]) -> dict:
     held_out = _load(out / "random" / "results.json")
     logs = {
         stage: read_training_log(study.stage_dir(stage) / "train.log")
-        for stage in ("vint", "safernav", "safernav_direct", "safernav_seg")
+        for stage in ("backbone", "safernav", "safernav_direct", "safernav_seg")
         if (study.stage_dir(stage) / "train.log").is_file()
     }
     save_training_curves(out / "training_curves.png", logs)
     command = " ".join(
         ["safernav-sim", "study", "--scale", study.scale.name, "--out", str(out), "--work", str(work)]
+        + (["--backbone-checkpoint", str(study.backbone_checkpoint)] if study.backbone_checkpoint else [])
     )
     header = [
         f"# Simulator study ({'pipeline check at toy scale: these numbers are not results' if study.scale.name == 'demo' else 'full scale'})",
@@ -228,7 +238,11 @@ def write_report(study, stages: list[str]) -> dict:
         header += [f"Not run (no done-marker): {', '.join(not_run)}; their tables are absent below.", ""]
     # every table says which CNN the learned methods' encoders are (all alike within one study)
     encoders = f"encoders: {study.scale.image_encoder}"
-    lines, verdicts = gate_lines(gates, benchmark, ablation, encoders)
+    from lerobot_safernav.policies.registry import policy_spec
+
+    baseline = policy_spec(study.scale.backbone).roles[0].methods[0]
+    encoders = f"{encoders}; baseline and SAFER-Nav's frozen backbone: {baseline.label}"
+    lines, verdicts = gate_lines(gates, benchmark, ablation, encoders, (baseline.key, baseline.label))
     parts = ["\n".join(header), "\n".join(lines)]
     for name, title, where in (
         ("benchmark", "Benchmark", "TE, CY, dynamic; "),
