@@ -120,11 +120,28 @@ def make_policy(kind: str, **overrides):
 
 
 def encoder_passes_per_pair(config) -> float:
-    """EfficientNet passes per (context, goal) pair of a training step: one goal fusion per pair and the
-    window's context frames once (``vint``, ``nomad``: the observation encoder; ``safernav``: the
-    segmentation encoder over their masks, the frozen observation tokens being cached)."""
+    """Image-encoder passes per (context, goal) pair of a training step: one goal fusion per pair and
+    the window's context frames once (``vint``, ``nomad``: the observation encoder; ``safernav``: the
+    segmentation encoder over their masks, the frozen observation tokens being cached). GNM's two
+    encoders read the stacked frames of each pair (its early fusion shares nothing between pairs):
+    2 passes per pair, plus the segmentation encoder's window frames for SAFER-Nav on GNM."""
     frames = config.context_size + (config.contexts_per_window - 1) * config.context_stride + 1
-    return 1 + frames / (config.contexts_per_window * config.goals_per_context)
+    per_window = frames / (config.contexts_per_window * config.goals_per_context)
+    if config.type == "gnm":
+        return 2.0
+    if getattr(config, "backbone", "vint") == "gnm":
+        return 2 + per_window
+    return 1 + per_window
+
+
+# the policy types of the pair-expansion comparison: (label, type, config overrides)
+PAIR_VARIANTS = (
+    ("vint", "vint", {}),
+    ("safernav", "safernav", {}),
+    ("nomad", "nomad", {}),
+    ("gnm", "gnm", {}),
+    ("safernav on gnm", "safernav", {"backbone": "gnm"}),
+)
 
 
 def pair_expansion_rates(
@@ -136,11 +153,11 @@ def pair_expansion_rates(
         f"\npair expansion ({image_encoder}): training step on {windows} windows, 1 x 1 pair per window vs {contexts} x {goals} "
         "(forward + backward + AdamW; safernav's frozen tokens cached, as in a later epoch):"
     )
-    for kind in ("vint", "safernav", "nomad"):
+    for label, kind, overrides in PAIR_VARIANTS:
         rates = []
         for c, g in ((1, 1), (contexts, goals)):
             policy = make_policy(
-                kind, contexts_per_window=c, goals_per_context=g, image_encoder=image_encoder
+                kind, contexts_per_window=c, goals_per_context=g, image_encoder=image_encoder, **overrides
             )
             size = (96, 96) if kind == "nomad" else (H, W)
             episode = SyntheticEpisode(height=size[0], width=size[1])
@@ -149,12 +166,12 @@ def pair_expansion_rates(
             passes = encoder_passes_per_pair(policy.config)
             rates.append(windows * c * g / seconds)
             print(
-                f"  {kind:9s} {c} x {g}: {windows * c * g:4d} pairs per step, {seconds:6.2f} s per step, "
-                f"{rates[-1]:6.1f} pairs/s, {passes:.2f} EfficientNet passes per pair",
+                f"  {label:15s} {c} x {g}: {windows * c * g:4d} pairs per step, {seconds:6.2f} s per step, "
+                f"{rates[-1]:6.1f} pairs/s, {passes:.2f} encoder passes per pair",
                 flush=True,
             )
         print(
-            f"  {kind:9s} pairs/s, {contexts} x {goals} against 1 x 1: {rates[1] / rates[0]:.2f}x", flush=True
+            f"  {label:15s} pairs/s, {contexts} x {goals} against 1 x 1: {rates[1] / rates[0]:.2f}x", flush=True
         )
 
 

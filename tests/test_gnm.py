@@ -143,7 +143,9 @@ def test_safernav_on_the_gnm_backbone_refuses_a_vint_source_and_a_missing_one_in
     vint.save_pretrained(tmp_path / "vint")
     with pytest.raises(ValueError, match="policy type 'vint' is not a gnm checkpoint"):
         make_safernav(backbone="gnm", image_encoder="conv4", vint_checkpoint=str(tmp_path / "vint"))
-    with pytest.raises(ValueError, match="freezes the GNM backbone .* --policy.vint_checkpoint=<gnm policy folder"):
+    with pytest.raises(
+        ValueError, match="freezes the GNM backbone .* --policy.vint_checkpoint=<gnm policy folder"
+    ):
         make_safernav(backbone="gnm", image_encoder="conv4")
     with pytest.raises(ValueError, match=r"backbone='resnet' is not one of \['vint', 'gnm'\]"):
         make_safernav(backbone="resnet")

@@ -189,7 +189,7 @@ def test_every_table_heading_of_the_report_names_the_learned_methods_encoder(tmp
     headings = [line for line in (study.out / "tables.md").read_text().splitlines() if line.startswith("## ")]
     named = [h for h in headings if h != "## Where the time went"]
     assert len(named) == 4 and all(
-        h.endswith("encoders: mobilenet-v3-small; baseline and SAFER-Nav's frozen backbone: ViNT)")
+        h.endswith("encoders: mobilenet-v3-small; baseline and SAFER-Nav's frozen backbone: GNM)")
         for h in named
     ), headings
 
@@ -240,6 +240,7 @@ def test_the_full_scale_sits_safernav_on_a_given_gnm_and_compares_it_with_gnm_an
     study.stage_benchmark()
     methods, settings = benchmarked["benchmark"]
     assert methods == ["safernav", "gnm", "gnm+care"] and settings.topomap_every == 6
+    assert settings.localization == "privileged"
     study.stage_random()
     assert benchmarked["random"][0] == ["safernav", "gnm"]
 

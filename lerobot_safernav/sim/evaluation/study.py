@@ -105,6 +105,9 @@ class StudyScale:
     random_trials: int = 100
     random_methods: tuple[str, ...] | None = None  # None: SAFER-Nav and the backbone policy
     random_length: tuple[float, float] = (8.0, 16.0)
+    # TE/CY benchmark and ablation: "policy" (ViNT's topomap localization by the policies' own distances)
+    # or "privileged" (the subgoal from the true route position, as G1 and lerobot-eval)
+    benchmark_localization: str = "policy"
     random_localization: str = (
         "privileged"  # 100 corridors x 5 methods: 2 encoder passes per step instead of ~11
     )
@@ -181,6 +184,9 @@ SCALES = {
         # the lighter encoder for training from scratch on a CPU (results/training/README.md); the
         # paper's B0 stays every policy's default
         image_encoder="conv4",
+        # G2 is not met by this backbone (its distance head localizes CY's first corner 1-3 nodes early,
+        # results/sim_study/README.md): privileged localization keeps the comparison about avoidance
+        benchmark_localization="privileged",
     ),
 }
 
@@ -420,6 +426,7 @@ class Study:
             dynamic=list(s.dynamic),
             dynamic_robots=["robomaster"],
             seed=self.seed,
+            localization=s.benchmark_localization,
             topomap_every=s.topomap_every,
             goal_at_m=s.goal_at_m,
         )
