@@ -180,7 +180,9 @@ SCALES = {
         goals_per_context=2,
         backbone_settings=(("train_on_episode_starts", False), ("batch_norm_momentum", 0.01)),
         checkpoints=11,
-        safernav_steps=300,
+        # 300 steps (38k pairs) left SAFER-Nav's fresh heads at 6x GNM's action loss (0.126 vs 0.022) and
+        # stuck at the first box, as GNM is (results/sim_study/README.md)
+        safernav_steps=1200,
         # the lighter encoder for training from scratch on a CPU (results/training/README.md); the
         # paper's B0 stays every policy's default
         image_encoder="conv4",
