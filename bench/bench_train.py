@@ -171,7 +171,8 @@ def pair_expansion_rates(
                 flush=True,
             )
         print(
-            f"  {label:15s} pairs/s, {contexts} x {goals} against 1 x 1: {rates[1] / rates[0]:.2f}x", flush=True
+            f"  {label:15s} pairs/s, {contexts} x {goals} against 1 x 1: {rates[1] / rates[0]:.2f}x",
+            flush=True,
         )
 
 
