@@ -110,6 +110,7 @@ def test_safernav_on_the_gnm_backbone_starts_from_a_saved_gnm_and_is_the_gnm_up_
     assert safer.config.vint_checkpoint is None and "GNM backbone" in safer.config.initialized_from
     assert all(not p.requires_grad for p in backbone.parameters())  # frozen (§4.5)
     assert safer.frame_tokens is None  # nothing per frame to cache: GNM's tokens are pixels
+    assert "a frozen GNM (not the paper's ViNT) backbone" in safer.method_summary  # the model card says so
 
     g = torch.Generator().manual_seed(4)
     context, goal = torch.randn(2, 6, 3, H, W, generator=g), torch.randn(2, 3, H, W, generator=g)

@@ -316,11 +316,15 @@ class SaferNavPolicy(NavigationPolicy):
 
     config_class = SaferNavConfig
     name = "safernav"
-    method_summary = (
-        "a frozen ViNT backbone with a trainable segmentation branch over binary traversability masks, a direct "
-        "attention path into the latent, a segmentation-only avoidance branch trained on an online safe target, and "
-        "inference-time blending with hysteresis"
-    )
+
+    @property
+    def method_summary(self) -> str:
+        backbone = "ViNT" if self.config.backbone == "vint" else "GNM (not the paper's ViNT)"
+        return (
+            f"a frozen {backbone} backbone with a trainable segmentation branch over binary traversability masks, "
+            "a direct attention path into the latent, a segmentation-only avoidance branch trained on an online "
+            "safe target, and inference-time blending with hysteresis"
+        )
 
     def check_dataset(self, dataset_meta) -> None:
         schema.require_real_masks(
