@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The README's main job on the embedded default, on 2 CPU cores: the simulator study at toy scale
-# (`safernav-sim study --scale demo`): simulated data -> lerobot-train vint -> lerobot-train safernav
+# (`safernav-sim study --scale demo`): simulated data (with recovery runs) -> lerobot-train gnm -> lerobot-train safernav on it
 # and its two ablations from it -> gates -> closed-loop benchmark -> tables. A pipeline check: its
 # numbers are not results (those are `make study`'s, committed under results/sim_study/).
 set -euo pipefail

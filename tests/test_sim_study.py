@@ -210,6 +210,9 @@ def test_the_full_scale_sits_safernav_on_a_given_gnm_and_compares_it_with_gnm_an
     study = Study(SCALES["full"], tmp_path / "out", tmp_path / "work", backbone_checkpoint=gnm)
     assert study.stage_data_free() == {"skipped": "backbone given"}
     assert study.stage_backbone()["given"] == str(gnm) and study.checkpoint("backbone") == gnm
+    with pytest.raises(ValueError, match="is a {'type': 'vint'"):  # at once, before any stage runs
+        run_study("full", tmp_path / "o", tmp_path / "w", backbone_checkpoint=vint)
+    assert not (tmp_path / "w" / "data_boxes").exists()
     wrong = Study(SCALES["full"], tmp_path / "out", tmp_path / "work", backbone_checkpoint=vint)
     with pytest.raises(
         ValueError,

@@ -379,18 +379,22 @@ class Study:
             **dict(s.backbone_settings),
         }
 
+    def check_given_backbone(self) -> None:
+        """Refuse, in one line, a given backbone of another type or encoder than the scale's."""
+        from lerobot.configs.policies import PreTrainedConfig
+
+        found = PreTrainedConfig.from_pretrained(str(self.backbone_checkpoint))
+        expected = {"type": self.scale.backbone, "image_encoder": self.scale.image_encoder}
+        got = {"type": found.type, "image_encoder": found.image_encoder}
+        if got != expected:
+            raise ValueError(
+                f"--backbone-checkpoint {self.backbone_checkpoint} is a {got} policy; the '{self.scale.name}' "
+                f"scale's backbone is {expected}"
+            )
+
     def stage_backbone(self) -> dict:
         if self.backbone_checkpoint is not None:
-            from lerobot.configs.policies import PreTrainedConfig
-
-            found = PreTrainedConfig.from_pretrained(str(self.backbone_checkpoint))
-            expected = {"type": self.scale.backbone, "image_encoder": self.scale.image_encoder}
-            got = {"type": found.type, "image_encoder": found.image_encoder}
-            if got != expected:
-                raise ValueError(
-                    f"--backbone-checkpoint {self.backbone_checkpoint} is a {got} policy; the '{self.scale.name}' "
-                    f"scale's backbone is {expected}"
-                )
+            self.check_given_backbone()
             return {"given": str(self.backbone_checkpoint), "checkpoint": str(self.backbone_checkpoint)}
         s = self.scale
         return self._train(
@@ -558,6 +562,8 @@ def run_study(
     if given is not None and not (given / "config.json").is_file():
         raise FileNotFoundError(f"--backbone-checkpoint {given}: no config.json there (not a policy folder)")
     study = Study(SCALES[scale], Path(out), Path(work), threads=threads, seed=seed, backbone_checkpoint=given)
+    if given is not None:
+        study.check_given_backbone()  # before hours of stages, not at stage "backbone"
     for stage in redo or []:
         study.marker(stage).unlink(missing_ok=True)
     study.run(stages)
