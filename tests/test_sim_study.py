@@ -213,21 +213,18 @@ def test_the_full_scale_sits_safernav_on_a_given_gnm_and_compares_it_with_gnm_an
     with pytest.raises(ValueError, match="is a {'type': 'vint'"):  # at once, before any stage runs
         run_study("full", tmp_path / "o", tmp_path / "w", backbone_checkpoint=vint)
     assert not (tmp_path / "w" / "data_boxes").exists()
-    wrong = Study(SCALES["full"], tmp_path / "out", tmp_path / "work", backbone_checkpoint=vint)
     with pytest.raises(
         ValueError,
         match="is a {'type': 'vint', 'image_encoder': 'conv4'} policy; the 'full' "
         "scale's backbone is {'type': 'gnm', 'image_encoder': 'conv4'}",
     ):
-        wrong.stage_backbone()
+        Study(SCALES["full"], tmp_path / "out", tmp_path / "work", backbone_checkpoint=vint)
 
     trained = {}
     monkeypatch.setattr(
         Study,
         "_train",
-        lambda self, stage, policy, data, steps, warmup=None: (
-            trained.update({stage: (policy, data, steps)}) or {}
-        ),
+        lambda self, stage, policy, data, steps: trained.update({stage: (policy, data, steps)}) or {},
     )
     study.stage_safernav()
     policy, data, steps = trained["safernav"]
@@ -255,22 +252,21 @@ def test_the_full_scale_trains_the_gnm_recovery_recipe_from_scratch_without_a_gi
     monkeypatch.setattr(
         Study,
         "_train",
-        lambda self, stage, policy, data, steps, warmup=None: (
-            trained.update({stage: (policy, data, steps, warmup)}) or {}
-        ),
+        lambda self, stage, policy, data, steps: trained.update({stage: (policy, data, steps)}) or {},
     )
     study = Study(SCALES["full"], tmp_path / "out", tmp_path / "work")
     study.stage_backbone()
-    policy, data, steps, warmup = trained["backbone"]
+    policy, data, steps = trained["backbone"]
     assert policy == {
         "type": "gnm",
         "optimizer_lr": 1e-3,
         "contexts_per_window": 4,
         "goals_per_context": 2,
+        "scheduler_warmup_steps": 100,
         "train_on_episode_starts": False,
         "batch_norm_momentum": 0.01,
     }
-    assert (data, steps, warmup) == ("data_free", 5500, 100)
+    assert (data, steps) == ("data_free", 5500)
     generated = {}
     import lerobot_safernav.sim.datagen as datagen
 

@@ -84,7 +84,6 @@ class StudyScale:
     # ViNT's AdamW 5e-4 at its 256 pairs per step (16 windows x vint's 8 x 2 pairs); a study's
     # results.json records the scale, rates included, that it ran with.
     backbone_lr: float = 5e-4
-    backbone_warmup_steps: int | None = None  # None: a tenth of the steps
     # pairs per loaded window (None: the policy type's defaults)
     contexts_per_window: int | None = None
     goals_per_context: int | None = None
@@ -175,10 +174,13 @@ SCALES = {
         backbone="gnm",
         backbone_steps=5500,
         backbone_lr=1e-3,
-        backbone_warmup_steps=100,
         contexts_per_window=4,
         goals_per_context=2,
-        backbone_settings=(("train_on_episode_starts", False), ("batch_norm_momentum", 0.01)),
+        backbone_settings=(
+            ("scheduler_warmup_steps", 100),
+            ("train_on_episode_starts", False),
+            ("batch_norm_momentum", 0.01),
+        ),
         checkpoints=11,
         # 300 steps (38k pairs) left SAFER-Nav's fresh heads at 6x GNM's action loss (0.126 vs 0.022) and
         # stuck at the first box, as GNM is (results/sim_study/README.md)
@@ -294,9 +296,7 @@ class Study:
             return self.backbone_checkpoint
         return self.stage_dir(stage) / "run" / "checkpoints" / "last" / "pretrained_model"
 
-    def _train(
-        self, stage: str, policy: dict, dataset_stage: str, steps: int, warmup: int | None = None
-    ) -> dict:
+    def _train(self, stage: str, policy: dict, dataset_stage: str, steps: int) -> dict:
         """lerobot-train with a config file written here; resumes an interrupted run."""
         import yaml
 
@@ -312,7 +312,7 @@ class Study:
                 "push_to_hub": False,
                 "metric_waypoint_spacing": self.scale.spacing,
                 "fps": self.scale.fps,
-                "scheduler_warmup_steps": warmup if warmup is not None else max(steps // 10, 1),
+                "scheduler_warmup_steps": max(steps // 10, 1),
                 # runs of hundreds of steps: BatchNorm statistics that keep up with the weights
                 # (ViNT's 0.01 averages over ~100 steps), and the start-up contexts a 1 Hz
                 # context has for its first 5 s in closed loop (see the configs' docstrings)
@@ -379,10 +379,20 @@ class Study:
             **dict(s.backbone_settings),
         }
 
+    def __post_init__(self) -> None:
+        if self.backbone_checkpoint is not None:
+            self.check_given_backbone()  # at once, not after hours of stages
+
     def check_given_backbone(self) -> None:
-        """Refuse, in one line, a given backbone of another type or encoder than the scale's."""
+        """Refuse, in one line, a given backbone that is no policy folder or of another type or encoder
+        than the scale's."""
         from lerobot.configs.policies import PreTrainedConfig
 
+        given = self.backbone_checkpoint
+        if not (given / "config.json").is_file():
+            raise FileNotFoundError(
+                f"--backbone-checkpoint {given}: no config.json there (not a policy folder)"
+            )
         found = PreTrainedConfig.from_pretrained(str(self.backbone_checkpoint))
         expected = {"type": self.scale.backbone, "image_encoder": self.scale.image_encoder}
         got = {"type": found.type, "image_encoder": found.image_encoder}
@@ -394,12 +404,8 @@ class Study:
 
     def stage_backbone(self) -> dict:
         if self.backbone_checkpoint is not None:
-            self.check_given_backbone()
             return {"given": str(self.backbone_checkpoint), "checkpoint": str(self.backbone_checkpoint)}
-        s = self.scale
-        return self._train(
-            "backbone", self.backbone_policy(), "data_free", s.backbone_steps, warmup=s.backbone_warmup_steps
-        )
+        return self._train("backbone", self.backbone_policy(), "data_free", self.scale.backbone_steps)
 
     def _safernav(self, stage: str) -> dict:
         policy = {
@@ -454,7 +460,9 @@ class Study:
             results[gate] = goal_rate_summary(report)
         curve = []
         checkpoints = self.stage_dir("backbone") / "run" / "checkpoints"
-        for checkpoint in sorted(checkpoints.glob("[0-9]*")) if self.backbone_checkpoint is None else []:
+        # a given backbone has no checkpoints of a run here: its learning curve is its own run's
+        trained = sorted(checkpoints.glob("[0-9]*")) if self.backbone_checkpoint is None else []
+        for checkpoint in trained:
             step = int(checkpoint.name)
             if checkpoint.resolve() == (checkpoints / "last").resolve():
                 rates = results["g1_privileged"]  # the same checkpoint and trials as G1
@@ -559,11 +567,7 @@ def run_study(
     if unknown:
         raise ValueError(f"unknown stages {unknown}; expected some of {list(STAGES)}")
     given = Path(backbone_checkpoint) if backbone_checkpoint else None
-    if given is not None and not (given / "config.json").is_file():
-        raise FileNotFoundError(f"--backbone-checkpoint {given}: no config.json there (not a policy folder)")
     study = Study(SCALES[scale], Path(out), Path(work), threads=threads, seed=seed, backbone_checkpoint=given)
-    if given is not None:
-        study.check_given_backbone()  # before hours of stages, not at stage "backbone"
     for stage in redo or []:
         study.marker(stage).unlink(missing_ok=True)
     study.run(stages)
