@@ -194,18 +194,15 @@ def start_safernav_from_gnm(model, config, source: str) -> None:
     """SAFER-Nav on GNM's backbone (``backbone='gnm'``): the ``gnm`` checkpoint's encoders and MLP to z
     fill ``model.backbone`` strictly; its heads are skipped, so SAFER-Nav's heads and new branches keep
     their fresh initialization (as from ViNT, §4.5). The caller freezes the backbone."""
-    check_image_encoder(source, config, what="gnm")
-    state = policy_folder_state(source, ("gnm",), "is not a gnm checkpoint (backbone='gnm' takes one)")
-    state = {k.removeprefix("model."): v for k, v in state.items()}
-    target = model.backbone.state_dict()
-    selected = match_state_dict(
-        state,
-        {k: v.shape for k, v in target.items()},
+    count = load_policy_tensors(
+        model.backbone,
+        config,
+        source,
+        "gnm",
         skip_patterns=VINT_HEAD_PATTERNS,
-        source_name=source,
+        refusal="is not a gnm checkpoint (backbone='gnm' takes one)",
     )
-    model.backbone.load_state_dict(selected, strict=True)
-    config.initialized_from = f"{source} (GNM backbone, {len(selected)} tensors)"
+    config.initialized_from = f"{source} (GNM backbone, {count} tensors)"
     # Loaded once: a saved policy carries the weights, so from_pretrained must not need the source again.
     config.vint_checkpoint = None
     logger.info("initialized from %s", config.initialized_from)
@@ -216,16 +213,34 @@ def start_vint_from_checkpoint(model, config, source: str) -> None:
     load_vint_weights(model, config, source, with_heads=True, prefix="backbone.")
 
 
+def load_policy_tensors(
+    module: torch.nn.Module,
+    config,
+    source: str,
+    policy_type: str,
+    skip_patterns: tuple[str, ...] = KNOWN_UNUSED_VINT_KEYS,
+    refusal: str | None = None,
+) -> int:
+    """Fill every tensor of ``module`` strictly from a saved ``policy_type`` policy (folder or Hub repo
+    id) whose ``model.`` names match ``module``'s; keys matching ``skip_patterns`` may be left out, any
+    other mismatch names its keys; another policy type is refused with ``refusal``. Returns the number
+    of tensors loaded."""
+    check_image_encoder(source, config, what=policy_type)
+    state = policy_folder_state(source, (policy_type,), refusal or f"is not a {policy_type} checkpoint")
+    state = {k.removeprefix("model."): v for k, v in state.items()}
+    target = module.state_dict()
+    selected = match_state_dict(
+        state, {k: v.shape for k, v in target.items()}, skip_patterns=skip_patterns, source_name=source
+    )
+    module.load_state_dict(selected, strict=True)
+    return len(selected)
+
+
 def start_from_policy_checkpoint(model, config, source: str, policy_type: str) -> None:
     """Every tensor of ``model`` from a saved ``policy_type`` policy (folder or Hub repo id), strictly:
     a mismatch names its keys. For the types trained only in this package (``gnm``)."""
-    check_image_encoder(source, config, what=policy_type)
-    state = policy_folder_state(source, (policy_type,), f"is not a {policy_type} checkpoint")
-    state = {k.removeprefix("model."): v for k, v in state.items()}
-    target = model.state_dict()
-    selected = match_state_dict(state, {k: v.shape for k, v in target.items()}, source_name=source)
-    model.load_state_dict(selected, strict=True)
-    config.initialized_from = f"{source} ({policy_type}, {len(selected)} tensors)"
+    count = load_policy_tensors(model, config, source, policy_type)
+    config.initialized_from = f"{source} ({policy_type}, {count} tensors)"
     # Loaded once: a saved policy carries the weights, so from_pretrained must not need the source again.
     setattr(config, policy_spec(policy_type).initial_checkpoint_field, None)
 
