@@ -13,10 +13,10 @@ from lerobot_safernav.policies.vint.modeling_vint import ViNTPolicy
 H, W = schema.DEFAULT_IMAGE_SIZE
 
 
-def make(**overrides):
-    inputs, outputs = schema.policy_features()
-    policy_cls = get_policy_class("gnm")
-    torch.manual_seed(0)
+def make(kind: str = "gnm", seed: int = 0, **overrides):
+    inputs, outputs = schema.policy_features()  # a type that reads no masks drops them
+    policy_cls = get_policy_class(kind)
+    torch.manual_seed(seed)
     return policy_cls(
         policy_cls.config_class(device="cpu", input_features=inputs, output_features=outputs, **overrides)
     )
@@ -75,31 +75,17 @@ def test_gnm_starts_strictly_from_a_saved_gnm_and_refuses_other_checkpoints(tmp_
         "pass --policy.image_encoder=conv4",
     ):
         make(gnm_checkpoint=str(tmp_path / "gnm"))
-    vint_cls = get_policy_class("vint")
-    inputs, outputs = schema.policy_features()
-    vint = vint_cls(
-        vint_cls.config_class(
-            device="cpu", input_features=inputs, output_features=outputs, image_encoder="conv4"
-        )
-    )
-    vint.save_pretrained(tmp_path / "vint")
+    make("vint", image_encoder="conv4").save_pretrained(tmp_path / "vint")
     with pytest.raises(ValueError, match="policy type 'vint' is not a gnm checkpoint"):
         make(image_encoder="conv4", gnm_checkpoint=str(tmp_path / "vint"))
-
-
-def make_safernav(**overrides):
-    inputs, outputs = schema.policy_features()
-    policy_cls = get_policy_class("safernav")
-    torch.manual_seed(1)
-    return policy_cls(
-        policy_cls.config_class(device="cpu", input_features=inputs, output_features=outputs, **overrides)
-    )
 
 
 def test_safernav_on_the_gnm_backbone_starts_from_a_saved_gnm_and_is_the_gnm_up_to_z(tmp_path):
     gnm = make(image_encoder="conv4")
     gnm.save_pretrained(tmp_path / "gnm")
-    safer = make_safernav(backbone="gnm", image_encoder="conv4", vint_checkpoint=str(tmp_path / "gnm"))
+    safer = make(
+        "safernav", seed=1, backbone="gnm", image_encoder="conv4", vint_checkpoint=str(tmp_path / "gnm")
+    )
     backbone = safer.model.backbone
     # every backbone tensor is the gnm's, under the gnm's names; the gnm's heads are not taken
     assert set(backbone.state_dict()) == {
@@ -134,19 +120,14 @@ def test_safernav_on_the_gnm_backbone_starts_from_a_saved_gnm_and_is_the_gnm_up_
 
 
 def test_safernav_on_the_gnm_backbone_refuses_a_vint_source_and_a_missing_one_in_one_line(tmp_path):
-    inputs, outputs = schema.policy_features()
-    vint_cls = get_policy_class("vint")
-    vint = vint_cls(
-        vint_cls.config_class(
-            device="cpu", input_features=inputs, output_features=outputs, image_encoder="conv4"
-        )
-    )
-    vint.save_pretrained(tmp_path / "vint")
+    make("vint", image_encoder="conv4").save_pretrained(tmp_path / "vint")
     with pytest.raises(ValueError, match="policy type 'vint' is not a gnm checkpoint"):
-        make_safernav(backbone="gnm", image_encoder="conv4", vint_checkpoint=str(tmp_path / "vint"))
+        make(
+            "safernav", seed=1, backbone="gnm", image_encoder="conv4", vint_checkpoint=str(tmp_path / "vint")
+        )
     with pytest.raises(
         ValueError, match="freezes the GNM backbone .* --policy.vint_checkpoint=<gnm policy folder"
     ):
-        make_safernav(backbone="gnm", image_encoder="conv4")
+        make("safernav", seed=1, backbone="gnm", image_encoder="conv4")
     with pytest.raises(ValueError, match=r"backbone='resnet' is not one of \['vint', 'gnm'\]"):
-        make_safernav(backbone="resnet")
+        make("safernav", seed=1, backbone="resnet")
