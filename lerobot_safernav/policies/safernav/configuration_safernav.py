@@ -24,7 +24,7 @@ PAPER_WARMUP_EPOCHS = 3
 STEPS_PER_EPOCH = -(-HURON_TRAIN_SAMPLES // PAPER_BATCH_SIZE)  # ceil: 2266
 PAPER_TRAINING_STEPS = PAPER_EPOCHS * STEPS_PER_EPOCH  # 67,980
 PAPER_WARMUP_STEPS = PAPER_WARMUP_EPOCHS * STEPS_PER_EPOCH  # 6,798
-BACKBONES = ("vint", "gnm")
+BACKBONES = {"vint": "ViNT", "gnm": "GNM"}  # ``backbone`` values and the names messages give them
 
 
 @PreTrainedConfig.register_subclass("safernav")

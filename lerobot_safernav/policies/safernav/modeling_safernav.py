@@ -28,7 +28,7 @@ from lerobot_safernav.policies.modeling_navigation import (
     ViNTBackboneParts,
 )
 from lerobot_safernav.policies.policy_common import TrainingInputs, masked_mean, vint_masked_mean
-from lerobot_safernav.policies.safernav.configuration_safernav import SaferNavConfig
+from lerobot_safernav.policies.safernav.configuration_safernav import BACKBONES, SaferNavConfig
 from lerobot_safernav.policies.safernav.frozen_tokens import DatasetFrameTokens, window_frame_indices
 from lerobot_safernav.safety.blending import hysteresis_blend_weight, instantaneous_blend_weight
 from lerobot_safernav.safety.safe_target import (
@@ -251,7 +251,7 @@ def check_backbone_source(config: SaferNavConfig) -> None:
             "vint": "<vint.safetensors | vint.pth | vint policy folder or Hub id>",
             "gnm": "<gnm policy folder or Hub id>",
         }
-        name = "ViNT" if config.backbone == "vint" else "GNM"
+        name = BACKBONES[config.backbone]
         raise ValueError(
             f"safernav freezes the {name} backbone (freeze_backbone=true, paper §4.5) but no {name} weights were "
             f"given, so it would train on a random frozen backbone; pass --policy.vint_checkpoint="
@@ -319,7 +319,9 @@ class SaferNavPolicy(NavigationPolicy):
 
     @property
     def method_summary(self) -> str:
-        backbone = "ViNT" if self.config.backbone == "vint" else "GNM (not the paper's ViNT)"
+        backbone = BACKBONES[self.config.backbone] + (
+            "" if self.config.backbone == "vint" else " (not the paper's ViNT)"
+        )
         return (
             f"a frozen {backbone} backbone with a trainable segmentation branch over binary traversability masks, "
             "a direct attention path into the latent, a segmentation-only avoidance branch trained on an online "
