@@ -176,6 +176,44 @@ def pair_expansion_rates(
         )
 
 
+def token_sharing_rates(
+    windows: int, repeats: int, contexts: int, goals: int, image_encoder: str = "efficientnet-b0"
+) -> None:
+    """SAFER-Nav's pairs/s with each context's segmentation tokens shared by its goals (the bridge's
+    keys/values and the segmentation-only branch once per context) against one copy of them per pair
+    (the layout before), same weights and batch, and the largest loss difference between the two."""
+    print(
+        f"\nsafernav, segmentation tokens per context vs copied per pair ({image_encoder}, {windows} windows x "
+        f"{contexts} x {goals} pairs):"
+    )
+    for label, overrides in (("on vint", {}), ("on gnm", {"backbone": "gnm"})):
+        policy = make_policy(
+            "safernav",
+            contexts_per_window=contexts,
+            goals_per_context=goals,
+            image_encoder=image_encoder,
+            **overrides,
+        )
+        batch = SyntheticEpisode().batch(windows, config=policy.config)
+        shared = step_seconds(policy, lambda _, batch=batch: batch, repeats)
+        per_context = policy.training_seg_tokens
+        policy.training_seg_tokens = lambda inputs, tokens=per_context: tokens(inputs).repeat_interleave(
+            goals, dim=0
+        )
+        copied = step_seconds(policy, lambda _, batch=batch: batch, repeats)
+        policy.eval()
+        with torch.no_grad():
+            loss_copied = policy.forward(batch)[0]
+            policy.training_seg_tokens = per_context
+            loss_shared = policy.forward(batch)[0]
+        pairs = windows * contexts * goals
+        print(
+            f"  safernav {label}: shared {pairs / shared:6.1f} pairs/s, copied {pairs / copied:6.1f} pairs/s "
+            f"({copied / shared:.2f}x); eval loss |diff| = {abs(loss_shared - loss_copied).item():.1e}",
+            flush=True,
+        )
+
+
 def step_seconds(policy, make_batch, repeats: int) -> float:
     """Median seconds of a training step on ``make_batch(step)``."""
     optimizer = torch.optim.AdamW(policy.get_optim_params(), lr=1e-4)
@@ -266,6 +304,9 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--lerobot-train-steps", type=int, default=60, help="0: skip the lerobot-train runs")
     parser.add_argument("--pairs-only", action="store_true", help="only the pair-expansion comparison")
+    parser.add_argument(
+        "--token-sharing", action="store_true", help="only safernav's tokens-per-context comparison"
+    )
     parser.add_argument("--contexts", type=int, default=8, help="contexts per window of the expanded layout")
     parser.add_argument("--goals", type=int, default=2, help="goals per context of the expanded layout")
     parser.add_argument("--image-encoder", default="efficientnet-b0", help="the policies' image_encoder")
@@ -274,6 +315,10 @@ def main() -> None:
     print(
         f"load average before: {os.getloadavg()}; torch {torch.__version__}, {args.threads} threads, batch {args.batch}"
     )
+    if args.token_sharing:
+        token_sharing_rates(args.batch, args.repeats, args.contexts, args.goals, args.image_encoder)
+        print(f"\nload average after: {os.getloadavg()}")
+        return
     pair_expansion_rates(args.batch, args.repeats, args.contexts, args.goals, args.image_encoder)
     if args.pairs_only:
         print(f"\nload average after: {os.getloadavg()}")

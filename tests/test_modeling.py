@@ -87,6 +87,27 @@ def test_output_shapes(safernav_policy):
     assert frame_tokens.shape == (3, 4, 512)
 
 
+def test_heads_share_a_contexts_tokens_across_its_consecutive_latents(safernav_policy):
+    """(C, 24, d) tokens serving k consecutive rows of z each: the same outputs as one copy of the
+    tokens per row (what training and deployment did before sharing), to float tolerance."""
+    model = safernav_policy.model.eval()
+    contexts, per_context = 3, 4
+    g = torch.Generator().manual_seed(5)
+    tokens = torch.randn(contexts, 24, 512, generator=g)
+    z = torch.randn(contexts * per_context, 32, generator=g)
+    with torch.no_grad():
+        shared = model.heads(z, tokens)
+        copied = model.heads(z, tokens.repeat_interleave(per_context, dim=0))
+    assert shared.seg_action.shape == copied.seg_action.shape == (contexts * per_context, 5, 4)
+    for name in ("distance", "action", "seg_action", "z"):
+        assert torch.allclose(getattr(shared, name), getattr(copied, name), atol=1e-6), name
+    # the rows of one context share its seg-only action; other contexts differ
+    assert torch.equal(shared.seg_action[0], shared.seg_action[per_context - 1])
+    assert not torch.allclose(shared.seg_action[0], shared.seg_action[per_context])
+    with pytest.raises(ValueError, match="10 latents cannot share 3 token sequences"):
+        model.heads(z[:10], tokens)
+
+
 def test_segmentation_encoder_starts_equal_to_observation_encoder():
     torch.manual_seed(1)
     model = SaferNavPolicy(make_safernav_config()).model

@@ -256,8 +256,9 @@ class IncrementalEncoder:
                 [torch.stack([f.seg_tokens for f in w]) for w in windows]
             )  # (N, T, G, d)
             seg_tokens = self.encoders.refine_masks(frame_tokens)
-            # one context: its tokens serve all candidates as they are; several: one copy per candidate
-            seg_tokens = seg_tokens if len(windows) == 1 else seg_tokens[owner]
+            # the same number of candidates per context: its tokens serve them as they are (heads);
+            # otherwise one copy per candidate
+            seg_tokens = seg_tokens if len(set(counts)) == 1 else seg_tokens[owner]
         out = self.model.heads(z, seg_tokens)
         return [out.rows(rows) for rows in torch.split(torch.arange(owner.numel()), counts)]
 

@@ -45,7 +45,7 @@ class NavigationOutput:
     action: Tensor  # (B, H, 4) main waypoints (x, y, cos, sin)
     seg_action: Tensor | None = None  # (B, H, 4) a second, blended action path (SAFER-Nav's seg-only branch)
     z: Tensor | None = None  # (B, d_z) the latent the heads read
-    seg_tokens: Tensor | None = None  # (B, T*G, d) refined segmentation tokens (SAFER-Nav)
+    seg_tokens: Tensor | None = None  # (C, T*G, d) refined segmentation tokens of the C contexts (SAFER-Nav)
     samples: Tensor | None = None  # (B, S, H, 4) sampled trajectories, ``action`` the first (NoMaD)
 
     def rows(self, index: Tensor) -> NavigationOutput:
@@ -203,13 +203,15 @@ class NavigationPolicy(ModelCardMixin, PreTrainedPolicy):
         return self.model.encode_observations(inputs.frames.flatten(0, 1)).reshape(windows, frames, -1)
 
     def training_seg_tokens(self, inputs: TrainingInputs) -> Tensor:
-        """(N, T*G, d) refined segmentation tokens of every pair: each window mask encoded once, each
-        context refined once and shared by its goals."""
+        """(B*C, T*G, d) refined segmentation tokens of every context, window-major: each window mask
+        encoded once, each context refined once. The pairs are laid out context by context
+        (``goal_sampling.sample_goals``), so a context's tokens serve its ``goals_per_context``
+        consecutive pairs as they are (``heads``)."""
         windows, frames = inputs.window_masks.shape[:2]
         per_frame = self.model.encode_masks(inputs.window_masks.flatten(0, 1))
         per_frame = per_frame.reshape(windows, frames, *per_frame.shape[1:])
         contexts = per_frame[:, inputs.per_context_slots()].flatten(0, 1)  # (B*C, T, G, d)
-        return self.model.refine_masks(contexts)[inputs.context_index()]
+        return self.model.refine_masks(contexts)
 
     def loss_terms(self, out: Any, inputs: TrainingInputs) -> dict[str, Tensor]:
         """The loss (key ``loss``) and its parts, as 0-d tensors."""

@@ -44,10 +44,6 @@ class TrainingInputs:
         start = self.goals.context * self.context_stride
         return start[:, None] + torch.arange(self.context_size + 1, device=start.device)
 
-    def context_index(self) -> Tensor:
-        """(N,) each pair's context among all B*C contexts of the batch (window-major)."""
-        return self.goals.window * self.contexts_per_window + self.goals.context
-
     def per_context_slots(self) -> Tensor:
         """(C, P+1) indices into ``frames`` of the C contexts of a window."""
         starts = torch.arange(self.contexts_per_window, device=self.frames.device) * self.context_stride

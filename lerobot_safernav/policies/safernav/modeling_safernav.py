@@ -131,13 +131,22 @@ class DirectPathBridge(nn.Module):
         self.norm = nn.LayerNorm(latent_dim)
 
     def forward(self, z: Tensor, tokens: Tensor) -> Tensor:
-        """(B, 32) latents, (B, 24, 512) tokens; or (1, 24, 512) tokens shared by all B latents, which
-        attend as B queries of one sequence (the same attention, without B copies of its keys)."""
-        if tokens.shape[0] == 1 and z.shape[0] > 1:
-            attended, _ = self.attention(self.query(z)[None], tokens, tokens, need_weights=False)
-            return self.norm(z + self.out(attended[0]))
-        attended, _ = self.attention(self.query(z)[:, None], tokens, tokens, need_weights=False)
-        return self.norm(z + self.out(attended[:, 0]))
+        """(N, 32) latents and (C, 24, 512) tokens, N = C * k: each context's token sequence serves k
+        consecutive rows of z (its goals; k = 1: one sequence per latent). The k rows attend as k queries
+        of one sequence: the same attention as k copies of it, with its keys and values projected once."""
+        queries = self.query(z).reshape(tokens.shape[0], rows_per_context(z, tokens), -1)
+        attended, _ = self.attention(queries, tokens, tokens, need_weights=False)
+        return self.norm(z + self.out(attended.reshape(z.shape[0], -1)))
+
+
+def rows_per_context(z: Tensor, tokens: Tensor) -> int:
+    """k of N = C * k rows of ``z`` per token sequence (the layout ``SaferNavModel.heads`` reads)."""
+    if z.shape[0] % tokens.shape[0]:
+        raise ValueError(
+            f"{z.shape[0]} latents cannot share {tokens.shape[0]} token sequences: each sequence serves "
+            "the same number of consecutive latents"
+        )
+    return z.shape[0] // tokens.shape[0]
 
 
 class SegOnlyActionBranch(nn.Module):
@@ -217,13 +226,17 @@ class SaferNavModel(ViNTBackboneParts, nn.Module):
         return self.seg_branch.refine(frame_tokens)
 
     def heads(self, z: Tensor, seg_tokens: Tensor | None = None) -> NavigationOutput:
-        """Everything after z and the 24 tokens; shared by the full forward and incremental inference.
-        (1, 24, d) ``seg_tokens`` serve every row of z (a robot's candidate goals share one context)."""
+        """Everything after z and the 24 tokens; shared by the full forward, training and incremental
+        inference. (N, d_z) ``z`` and (C, 24, d) ``seg_tokens`` with N = C * k: a context's tokens serve
+        its k consecutive rows of z (its goals in training, a robot's candidate goals in deployment), so
+        the work on the tokens alone (the bridge's keys and values, the segmentation-only branch) runs
+        once per context."""
+        per_context = rows_per_context(z, seg_tokens)
         if self.bridge is not None:
             z = self.bridge(z, seg_tokens)
         seg_action = self.seg_action_branch(seg_tokens) if self.seg_action_branch is not None else None
-        if seg_action is not None and seg_action.shape[0] != z.shape[0]:
-            seg_action = seg_action.expand(z.shape[0], *seg_action.shape[1:])
+        if seg_action is not None and per_context > 1:
+            seg_action = seg_action.repeat_interleave(per_context, dim=0)
         return NavigationOutput(
             distance=self.dist_head(z),
             action=waypoints_from_head(self.action_head(z), self.config.len_traj_pred),
