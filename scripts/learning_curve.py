@@ -17,6 +17,11 @@ A network at the mean predictor has MSEs equal to the baselines'. ``--tecy`` add
 (keys prefixed ``tecy_``) on expert data in the obstacle-free TE and CY where G1 runs
 (``safernav-sim generate --layouts te,cy --no-obstacles``). Writes ``curve.json`` and ``curve.png``
 under ``--out``.
+
+For a ``safernav`` run, ``--boxes <dataset root> --baseline <backbone policy>`` adds where its avoidance
+stands (keys prefixed ``boxes_``; :func:`avoidance_numbers`): on held-out expert runs among boxes, the
+same pairs through SAFER-Nav and through the backbone policy it was fine-tuned on, split by whether the
+context's masks call for avoidance (the safe target's rule, paper §4.4).
 """
 
 from __future__ import annotations
@@ -94,6 +99,96 @@ def open_loop(checkpoint: Path, root: Path, windows: int, seed: int) -> dict[str
     return result
 
 
+def lateral_mse(action: torch.Tensor, target: torch.Tensor) -> float:
+    return ((action[..., 1] - target[..., 1]) ** 2).mean().item()
+
+
+@torch.no_grad()
+def avoidance_numbers(
+    checkpoint: Path, baseline: Path, root: Path, windows: int, seed: int
+) -> dict[str, float]:
+    """Does SAFER-Nav's path bend round the boxes where the expert's does, and more than its backbone's?
+
+    On the pairs of held-out box data that the action loss applies to, split into those whose context
+    masks call for avoidance (``avoidance_offset``'s ``required``, the rule of the safe target) and the
+    rest: the lateral MSE against the expert's waypoints of SAFER-Nav's main action, its
+    segmentation-only action, their blend at inference (``blend_weight`` from a reset) and the backbone
+    policy's action; the segmentation-only action's MSE against its own training target (the safe
+    target); and, on the avoiding pairs where the expert's last waypoint lies off the backbone's by more
+    than 0.5 (0.1 m at 0.2 m per unit), the share where SAFER-Nav's moves from the backbone's towards
+    the expert's side (0.5: no better than chance).
+    """
+    from lerobot_safernav.safety.blending import blend_actions
+    from lerobot_safernav.safety.safe_target import (
+        analyze_obstacles,
+        avoidance_offset,
+        ground_truth_speed,
+        safe_target_actions,
+    )
+
+    policy, pre, _ = load_policy(str(checkpoint))
+    base, base_pre, _ = load_policy(str(baseline))
+    if not policy.config.uses_masks:
+        raise ValueError(
+            f"{checkpoint} is a {policy.config.type} policy; the avoidance numbers need safernav"
+        )
+    cfg, params = policy.config, policy.safe_params
+    rows: dict[str, list[torch.Tensor]] = {
+        k: [] for k in ("main", "seg", "blend", "base", "label", "safe", "req")
+    }
+    for index, raw in enumerate(heldout_windows(policy, root, windows, seed)):
+        batch, base_batch = pre(dict(raw)), base_pre(dict(raw))
+        torch.manual_seed(seed + index)
+        inputs = training_inputs(batch, cfg)
+        out = policy.training_outputs(inputs, batch)
+        torch.manual_seed(seed + index)
+        base_inputs = training_inputs(base_batch, base.config)
+        if not torch.equal(base_inputs.goals.source_frame, inputs.goals.source_frame):
+            raise ValueError(
+                f"{baseline} draws other pairs than {checkpoint}: give both the same pair layout"
+            )
+        base_out = base.training_outputs(base_inputs, base_batch)
+        masks = inputs.masks
+        analysis = analyze_obstacles(masks[:, :, 0], params)
+        speed = ground_truth_speed(inputs.labels, cfg.metric_waypoint_spacing, cfg.fps)
+        offset, required = avoidance_offset(analysis, speed, params)
+        acting = inputs.goals.action_mask
+        gamma = policy.blend_weight(masks, None)
+        for key, value in (
+            ("main", out.action),
+            ("seg", out.seg_action),
+            ("blend", blend_actions(out.action, out.seg_action, gamma)),
+            ("base", base_out.action),
+            ("label", inputs.labels),
+            ("safe", safe_target_actions(inputs.labels, offset, required, cfg.safe_lateral_clamp)),
+            ("req", required),
+        ):
+            rows[key].append(value[acting])
+    got = {k: torch.cat(v) for k, v in rows.items()}
+    required = got["req"].bool()
+    result: dict[str, float] = {
+        "boxes_action_pairs": int(required.numel()),
+        "boxes_avoid_pairs": int(required.sum()),
+    }
+    for subset, keep in (("avoid", required), ("other", ~required)):
+        if not keep.any():
+            continue
+        label = got["label"][keep]
+        for key in ("main", "seg", "blend", "base"):
+            result[f"boxes_{subset}_lateral_mse_{key}"] = lateral_mse(got[key][keep], label)
+        result[f"boxes_{subset}_lateral_mse_mean_predictor"] = lateral_mse(label.mean(0, keepdim=True), label)
+        result[f"boxes_{subset}_seg_safe_mse"] = ((got["seg"][keep] - got["safe"][keep]) ** 2).mean().item()
+    apart = got["label"][:, -1, 1] - got["base"][:, -1, 1]
+    judged = required & (apart.abs() > 0.5)
+    if judged.any():
+        for key in ("main", "blend"):
+            moved = got[key][:, -1, 1] - got["base"][:, -1, 1]
+            toward = (torch.sign(moved[judged]) == torch.sign(apart[judged])).float().mean().item()
+            result[f"boxes_toward_expert_{key}"] = toward
+        result["boxes_toward_expert_pairs"] = int(judged.sum())
+    return result
+
+
 def tecy_numbers(checkpoint: Path, root: Path, windows: int, seed: int) -> dict[str, float]:
     """``open_loop`` on the TE/CY expert data, its keys prefixed ``tecy_``."""
     return {f"tecy_{key}": value for key, value in open_loop(checkpoint, root, windows, seed).items()}
@@ -137,7 +232,9 @@ def plot(points: list[dict], path: Path, title: str) -> None:
         ("lateral MSE", "lateral_mse", "lateral_mse_mean_predictor", "mean predictor"),
     ]
     g1 = [p for p in points if "g1_goal_rate" in p]
-    figure, axes = plt.subplots(1, 4 if g1 else 3, figsize=(16 if g1 else 12, 3.4))
+    boxes = [p for p in points if "boxes_avoid_lateral_mse_main" in p]
+    count = 3 + bool(g1) + bool(boxes)
+    figure, axes = plt.subplots(1, count, figsize=(4 * count, 3.4))
     tecy = any("tecy_pairs" in p for p in points)
     for axis, (name, key, baseline, label) in zip(axes, panels):
         axis.plot(pairs, [p.get(key, float("nan")) for p in points], "o-", color="C0", label="unseen random")
@@ -162,6 +259,20 @@ def plot(points: list[dict], path: Path, title: str) -> None:
         axes[3].set_title("G1 goal rate (%)")
         axes[3].set_xlabel("training pairs seen (thousands)")
         axes[3].legend()
+    if boxes:
+        axis = axes[-1]
+        seen = [p["pairs_seen"] / 1000 for p in boxes]
+        for key, label, style in (
+            ("main", "SAFER-Nav main", "o-"),
+            ("seg", "seg-only", "^-"),
+            ("blend", "blended", "s-"),
+            ("base", "backbone", "x--"),
+            ("mean_predictor", "mean predictor", ":"),
+        ):
+            axis.plot(seen, [p[f"boxes_avoid_lateral_mse_{key}"] for p in boxes], style, label=label)
+        axis.set_title(f"boxes, avoiding pairs ({boxes[-1]['boxes_avoid_pairs']}): lateral MSE")
+        axis.set_xlabel("training pairs seen (thousands)")
+        axis.legend(fontsize=7)
     figure.suptitle(title)
     figure.tight_layout()
     figure.savefig(path, dpi=110)
@@ -178,10 +289,16 @@ def main() -> None:
         "--g1-trials", type=int, default=0, help="G1 trials per env at each checkpoint (0: none)"
     )
     parser.add_argument("--g1-last-only", action="store_true", help="G1 at the last checkpoint only")
+    parser.add_argument(
+        "--boxes", type=Path, default=None, help="held-out expert data among boxes (safernav runs)"
+    )
+    parser.add_argument("--baseline", type=Path, default=None, help="the backbone policy, with --boxes")
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--title", default="")
     args = parser.parse_args()
 
+    if (args.boxes is None) != (args.baseline is None):
+        parser.error("--boxes and --baseline go together")
     args.out.mkdir(parents=True, exist_ok=True)
     checkpoints = sorted(p for p in (args.run / "checkpoints").glob("[0-9]*") if p.is_dir())
     if not checkpoints:
@@ -196,6 +313,9 @@ def main() -> None:
             if args.tecy is not None and "tecy_pairs" not in point:
                 point.update(tecy_numbers(model, args.tecy, args.windows, args.seed))
                 done.write_text(json.dumps(point))
+            if args.boxes is not None and "boxes_action_pairs" not in point:
+                point.update(avoidance_numbers(model, args.baseline, args.boxes, args.windows, args.seed))
+                done.write_text(json.dumps(point))
             points.append(point)
             continue
         train = json.loads((model / "train_config.json").read_text())
@@ -204,6 +324,8 @@ def main() -> None:
         point.update(open_loop(model, args.heldout, args.windows, args.seed))
         if args.tecy is not None:
             point.update(tecy_numbers(model, args.tecy, args.windows, args.seed))
+        if args.boxes is not None:
+            point.update(avoidance_numbers(model, args.baseline, args.boxes, args.windows, args.seed))
         if args.g1_trials and (not args.g1_last_only or position == len(checkpoints) - 1):
             point.update(g1_goal_rate(model, args.g1_trials, args.out / f"g1_{step:06d}"))
         points.append(point)
