@@ -202,7 +202,8 @@ def g1_goal_rate(checkpoint: Path, trials: int, out: Path) -> dict[str, float]:
 
     from lerobot_safernav.policies.registry import policy_spec
     from lerobot_safernav.sim.evaluation.benchmark import run_benchmark
-    from lerobot_safernav.sim.evaluation.study import SCALES, Study, goal_rate_summary
+    from lerobot_safernav.sim.evaluation.study import Study, goal_rate_summary
+    from lerobot_safernav.sim.evaluation.study_scales import SCALES
 
     study = Study(SCALES["full"], out=out, work=out)
     settings = study.benchmark_settings(

@@ -5,8 +5,9 @@ import json
 import pytest
 
 from lerobot_safernav.sim.evaluation import study as study_module
-from lerobot_safernav.sim.evaluation.study import SCALES, STAGES, Study, run_study
+from lerobot_safernav.sim.evaluation.study import STAGES, Study, run_study
 from lerobot_safernav.sim.evaluation.study_report import gate_lines, pooled, read_training_log
+from lerobot_safernav.sim.evaluation.study_scales import SCALES
 
 
 def test_training_log_steps_are_counted_across_a_resume(tmp_path):

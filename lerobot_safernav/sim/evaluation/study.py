@@ -44,9 +44,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from lerobot_safernav import schema
-from lerobot_safernav.sim.datagen import FPS, METRIC_WAYPOINT_SPACING
-from lerobot_safernav.sim.env import TOPOMAP_EVERY
 from lerobot_safernav.sim.evaluation.study_report import write_report
+from lerobot_safernav.sim.evaluation.study_scales import SCALES, StudyScale
 
 STAGES = (
     "data_free",
@@ -65,133 +64,6 @@ ABLATIONS = {
     "safernav": {},
     "safernav_direct": {"use_seg_only_branch": False},  # direct path only
     "safernav_seg": {"use_direct_path": False},  # seg-only branch only
-}
-
-
-@dataclass(frozen=True)
-class StudyScale:
-    """Sizes of one study; ``full`` is the result, ``demo`` a pipeline check."""
-
-    name: str
-    free_runs: int  # expert runs (each gives ``phases`` episodes)
-    box_runs: int
-    corridor_length: tuple[float, float]
-    backbone_steps: int
-    safernav_steps: int
-    # The policy type trained from scratch in stage ``backbone``, the one SAFER-Nav sits on and the
-    # baseline of every comparison (with CARE on it): ``vint`` (the paper's) or ``gnm``.
-    backbone: str = "vint"
-    # ViNT's AdamW 5e-4 at its 256 pairs per step (16 windows x vint's 8 x 2 pairs); a study's
-    # results.json records the scale, rates included, that it ran with.
-    backbone_lr: float = 5e-4
-    # pairs per loaded window (None: the policy type's defaults)
-    contexts_per_window: int | None = None
-    goals_per_context: int | None = None
-    recovery_runs: int = 0  # recovery episodes added to data_free (``datagen``'s recovery_runs)
-    # the backbone's own settings over the study's run-of-hundreds-of-steps defaults (see _train):
-    # a recovery episode's first frames are the veer, context only (train_on_episode_starts False)
-    backbone_settings: tuple[tuple[str, object], ...] = ()
-    max_turns: int = 2  # turns per randomized training corridor (``random_layout``)
-    safernav_lr: float = 1e-3
-    batch_size: int = 16
-    frame_stride: int = 4
-    phases: int | None = None  # phases of each expert run kept as episodes (None: all frame_stride)
-    checkpoints: int = 4  # saved per training run (the learning curve's points)
-    robots: tuple[str, ...] = ("robomaster", "turtlebot4", "locobot")
-    envs: tuple[str, ...] = ("te", "cy")
-    trials: int = 5  # per robot x env and per dynamic scenario (the paper: 10; 5 fit the CPU budget)
-    dynamic: tuple[str, ...] = ("corner_appear", "front_approach")
-    random_trials: int = 100
-    random_methods: tuple[str, ...] | None = None  # None: SAFER-Nav and the backbone policy
-    random_length: tuple[float, float] = (8.0, 16.0)
-    # TE/CY benchmark and ablation: "policy" (ViNT's topomap localization by the policies' own distances)
-    # or "privileged" (the subgoal from the true route position, as G1 and lerobot-eval)
-    benchmark_localization: str = "policy"
-    random_localization: str = (
-        "privileged"  # 100 corridors x 5 methods: 2 encoder passes per step instead of ~11
-    )
-    gate_trials: int = 5
-    # The CNN of every learned method's encoders alike (``image_encoder`` of every policy type): the
-    # paper's EfficientNet-B0, or the lighter MobileNetV3-Small for training from scratch on a CPU.
-    image_encoder: str = "efficientnet-b0"
-    goal_at_m: float | None = None
-    # 4 Hz frames between topomap nodes: ViNT's 1.5 s (create_topomap.py --dt 1 at rosbag play -r 1.5),
-    # the env's TOPOMAP_EVERY, 0.3 m at 0.2 m/s; 1 m nodes (20) fail G1 where these pass it
-    # (results/training/README.md, "The subgoal spacing")
-    topomap_every: int = TOPOMAP_EVERY
-
-    @property
-    def methods_random(self) -> tuple[str, ...]:
-        return self.random_methods or ("safernav", self.backbone)
-
-    @property
-    def spacing(self) -> float:
-        return METRIC_WAYPOINT_SPACING * self.frame_stride
-
-    @property
-    def fps(self) -> int:
-        return FPS // self.frame_stride
-
-
-SCALES = {
-    "demo": StudyScale(
-        "demo",
-        # the full scale's path at toy size: GNM on conv4 with recovery episodes
-        free_runs=3,
-        recovery_runs=2,
-        backbone="gnm",
-        image_encoder="conv4",
-        contexts_per_window=4,
-        goals_per_context=2,
-        backbone_lr=1e-3,
-        box_runs=3,
-        corridor_length=(6.0, 9.0),
-        backbone_steps=40,
-        safernav_steps=30,
-        batch_size=8,
-        checkpoints=2,
-        robots=("robomaster",),
-        trials=1,
-        dynamic=(),
-        random_trials=2,
-        random_length=(6.0, 8.0),
-        gate_trials=1,
-        goal_at_m=6.0,
-    ),
-    "full": StudyScale(
-        "full",
-        # The gnm_recovery recipe of results/training/README.md, the first trained here to pass G1:
-        # distinct corridors x 1 phase (rendering is cheap) plus one recovery episode per run, GNM's
-        # early fusion on the conv4 encoder, 16 windows x 4 contexts x 2 goals = 128 pairs per step,
-        # AdamW 1e-3, 90 minutes (5,500 steps at 0.98 s/step on 2 cores). Its run decayed its cosine
-        # over 20,000 planned steps and stopped at 5,500; here the decay ends at the last step.
-        free_runs=400,
-        recovery_runs=400,
-        max_turns=4,
-        box_runs=240,
-        phases=1,
-        corridor_length=(8.0, 25.0),
-        backbone="gnm",
-        backbone_steps=5500,
-        backbone_lr=1e-3,
-        contexts_per_window=4,
-        goals_per_context=2,
-        backbone_settings=(
-            ("scheduler_warmup_steps", 100),
-            ("train_on_episode_starts", False),
-            ("batch_norm_momentum", 0.01),
-        ),
-        checkpoints=11,
-        # 300 steps (38k pairs) left SAFER-Nav's fresh heads at 6x GNM's action loss (0.126 vs 0.022) and
-        # stuck at the first box, as GNM is (results/sim_study/README.md)
-        safernav_steps=1200,
-        # the lighter encoder for training from scratch on a CPU (results/training/README.md); the
-        # paper's B0 stays every policy's default
-        image_encoder="conv4",
-        # G2 is not met by this backbone (its distance head localizes CY's first corner 1-3 nodes early,
-        # results/sim_study/README.md): privileged localization keeps the comparison about avoidance
-        benchmark_localization="privileged",
-    ),
 }
 
 

@@ -16,7 +16,8 @@ from lerobot.configs.policies import PreTrainedConfig
 
 from lerobot_safernav.policies.registry import policy_spec
 from lerobot_safernav.sim.evaluation.benchmark import run_benchmark
-from lerobot_safernav.sim.evaluation.study import SCALES, Study, goal_rate_summary
+from lerobot_safernav.sim.evaluation.study import Study, goal_rate_summary
+from lerobot_safernav.sim.evaluation.study_scales import SCALES
 
 checkpoint, out, trials, every = Path(sys.argv[1]), Path(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4])
 localization = sys.argv[5] if len(sys.argv) > 5 else "privileged"

@@ -5,7 +5,8 @@ from pathlib import Path
 from lerobot_safernav.policies import policy_common
 policy_common.ContextHistory.context = lambda self: [self.entries[-1]] * (len(self.entries) // self.every + 1 if self.every else 1)
 from lerobot_safernav.sim.evaluation.benchmark import run_benchmark
-from lerobot_safernav.sim.evaluation.study import SCALES, Study, goal_rate_summary
+from lerobot_safernav.sim.evaluation.study import Study, goal_rate_summary
+from lerobot_safernav.sim.evaluation.study_scales import SCALES
 ckpt, out = sys.argv[1], Path(sys.argv[2])
 study = Study(SCALES["full"], out=out, work=out)
 s = study.benchmark_settings(robots=["robomaster"], obstacles=False, dynamic=[], trials=5, localization="privileged", plots=False)

@@ -6,7 +6,8 @@ localization, nodes every 6 frames, CLOSE_THRESHOLD.
 import json, sys
 from pathlib import Path
 from lerobot_safernav.sim.evaluation.benchmark import run_benchmark
-from lerobot_safernav.sim.evaluation.study import SCALES, Study, goal_rate_summary
+from lerobot_safernav.sim.evaluation.study import Study, goal_rate_summary
+from lerobot_safernav.sim.evaluation.study_scales import SCALES
 ckpt, out, trials, close = sys.argv[1], Path(sys.argv[2]), int(sys.argv[3]), float(sys.argv[4])
 study = Study(SCALES["full"], out=out, work=out)
 s = study.benchmark_settings(robots=["robomaster"], envs=["random"], obstacles=False, dynamic=[], trials=trials,

@@ -8,7 +8,8 @@ from pathlib import Path
 import numpy as np
 from lerobot_safernav.sim.evaluation import adapters as A
 from lerobot_safernav.sim.evaluation.benchmark import run_benchmark
-from lerobot_safernav.sim.evaluation.study import SCALES, Study
+from lerobot_safernav.sim.evaluation.study import Study
+from lerobot_safernav.sim.evaluation.study_scales import SCALES
 ckpt, out = sys.argv[1], Path(sys.argv[2])
 rows = []
 orig = A.PolicyAdapter.decision_from

@@ -6,7 +6,8 @@ EVERY 4 Hz frames, the policy's own topomap localization with RADIUS and CLOSE_T
 import json, sys
 from pathlib import Path
 from lerobot_safernav.sim.evaluation.benchmark import run_benchmark
-from lerobot_safernav.sim.evaluation.study import SCALES, Study, goal_rate_summary
+from lerobot_safernav.sim.evaluation.study import Study, goal_rate_summary
+from lerobot_safernav.sim.evaluation.study_scales import SCALES
 ckpt, out, trials, every, radius, close, envs = sys.argv[1], Path(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4]), int(sys.argv[5]), float(sys.argv[6]), sys.argv[7].split(",")
 study = Study(SCALES["full"], out=out, work=out)
 s = study.benchmark_settings(robots=["robomaster"], envs=envs, obstacles=False, dynamic=[], trials=trials,
