@@ -105,7 +105,9 @@ SCALES = {
         # distinct corridors x 1 phase (rendering is cheap) plus one recovery episode per run, GNM's
         # early fusion on the conv4 encoder, 16 windows x 4 contexts x 2 goals = 128 pairs per step,
         # AdamW 1e-3, 90 minutes (5,500 steps at 0.98 s/step on 2 cores). Its run decayed its cosine
-        # over 20,000 planned steps and stopped at 5,500; here the decay ends at the last step.
+        # over 20,000 planned steps and stopped at 5,500; here the decay ends at the last step, and
+        # from scratch that gave G1 5/10 (CY's first corner cut) instead of its 10/10
+        # (results/sim_study/README.md, "The backbone stage from scratch").
         free_runs=400,
         recovery_runs=400,
         max_turns=4,
