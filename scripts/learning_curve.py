@@ -119,12 +119,7 @@ def avoidance_numbers(
     the expert's side (0.5: no better than chance).
     """
     from lerobot_safernav.safety.blending import blend_actions
-    from lerobot_safernav.safety.safe_target import (
-        analyze_obstacles,
-        avoidance_offset,
-        ground_truth_speed,
-        safe_target_actions,
-    )
+    from lerobot_safernav.safety.safe_target import analyze_obstacles, safe_target
 
     policy, pre, _ = load_policy(str(checkpoint))
     base, base_pre, _ = load_policy(str(baseline))
@@ -149,9 +144,14 @@ def avoidance_numbers(
             )
         base_out = base.training_outputs(base_inputs, base_batch)
         masks = inputs.masks
-        analysis = analyze_obstacles(masks[:, :, 0], params)
-        speed = ground_truth_speed(inputs.labels, cfg.metric_waypoint_spacing, cfg.fps)
-        offset, required = avoidance_offset(analysis, speed, params)
+        target = safe_target(
+            inputs.labels,
+            analyze_obstacles(masks[:, :, 0], params),
+            params,
+            cfg.metric_waypoint_spacing,
+            cfg.fps,
+            cfg.safe_lateral_clamp,
+        )
         acting = inputs.goals.action_mask
         gamma = policy.blend_weight(masks, None)
         for key, value in (
@@ -160,8 +160,8 @@ def avoidance_numbers(
             ("blend", blend_actions(out.action, out.seg_action, gamma)),
             ("base", base_out.action),
             ("label", inputs.labels),
-            ("safe", safe_target_actions(inputs.labels, offset, required, cfg.safe_lateral_clamp)),
-            ("req", required),
+            ("safe", target.actions),
+            ("req", target.required),
         ):
             rows[key].append(value[acting])
     got = {k: torch.cat(v) for k, v in rows.items()}

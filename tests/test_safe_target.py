@@ -20,6 +20,7 @@ from lerobot_safernav.safety.safe_target import (
     obstacle_loss_weight,
     perspective_obstacle_ratio,
     perspective_row_weights,
+    safe_target,
     safe_target_actions,
 )
 
@@ -214,6 +215,23 @@ def test_safe_target_is_ground_truth_without_avoidance():
     gt[..., 2:] = torch.tensor([0.6, 0.8])  # heading not along the path: must stay untouched
     target = safe_target_actions(gt, torch.tensor([0.0]), torch.tensor([False]), 0.8)
     assert torch.equal(target, gt)
+
+
+def test_safe_target_of_a_mixed_batch_shifts_only_the_sample_that_needs_it():
+    # sample 0: obstacle on the left, 1 unit/step at 0.2 m and 5 Hz (v_GT 1.0 m/s, s_speed = clamp(2.0)
+    # = 1.5); sample 1: free floor
+    masks = torch.cat([left_obstacle_masks(), free_frames()])
+    labels = straight_actions(2)
+    analysis = analyze_obstacles(masks, PARAMS)
+    got = safe_target(labels, analysis, PARAMS, 0.2, 5.0, 0.8)
+    assert got.required.tolist() == [True, False]
+    d_free = free_space_difference(masks[:1, -1], 3.0, 0.5).item()
+    expected_offset = -0.5 * 1.5 * min(max(d_free / 0.3, 0.3), 1.0)
+    assert got.offset[0].item() == pytest.approx(expected_offset, rel=1e-5)
+    assert got.offset[1].item() == 0.0
+    steps = torch.arange(1, 6, dtype=torch.float32)
+    assert torch.allclose(got.actions[0, :, 1], expected_offset * steps, atol=1e-6)  # right, per step
+    assert torch.equal(got.actions[1], labels[1])
 
 
 def test_hinge_acts_on_each_predicted_lateral_step():

@@ -13,6 +13,7 @@ Small batched functions on tensors, no loops over samples and no state. Conventi
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import torch
 from torch import Tensor
@@ -243,6 +244,30 @@ def safe_target_actions(
     shifted = torch.stack([positions[..., 0], torch.cumsum(shifted_steps_y, dim=1)], dim=-1)
     target = torch.cat([shifted, headings_along_path(shifted)], dim=-1)
     return torch.where(required[:, None, None], target, gt_actions)
+
+
+class SafeTarget(NamedTuple):
+    """The safe target of a batch (§4.4): ``actions`` (B, H, 4), the avoidance ``offset`` dy_avoid (B,)
+    and whether avoidance is ``required`` (B,) bool."""
+
+    actions: Tensor
+    offset: Tensor
+    required: Tensor
+
+
+def safe_target(
+    gt_actions: Tensor,
+    analysis: ObstacleAnalysis,
+    params: SafeTargetParams,
+    metric_waypoint_spacing: float,
+    fps: float,
+    lateral_clamp: float,
+) -> SafeTarget:
+    """a_safe from the ground-truth waypoints and the context's obstacle analysis: v_GT, then dy_avoid
+    (eq. 6), then the shifted waypoints. The one chain that the loss and the open-loop diagnostics share."""
+    speed = ground_truth_speed(gt_actions, metric_waypoint_spacing, fps)
+    offset, required = avoidance_offset(analysis, speed, params)
+    return SafeTarget(safe_target_actions(gt_actions, offset, required, lateral_clamp), offset, required)
 
 
 def lateral_steps(actions: Tensor) -> Tensor:

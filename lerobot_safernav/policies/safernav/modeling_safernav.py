@@ -34,11 +34,9 @@ from lerobot_safernav.safety.blending import hysteresis_blend_weight, instantane
 from lerobot_safernav.safety.safe_target import (
     SafeTargetParams,
     analyze_obstacles,
-    avoidance_offset,
     directional_hinge,
-    ground_truth_speed,
     obstacle_loss_weight,
-    safe_target_actions,
+    safe_target,
 )
 
 
@@ -303,9 +301,9 @@ def safernav_loss_terms(
     }
     total = config.lambda_d * loss_dist + config.lambda_a * loss_action
     if out.seg_action is not None:
-        speed = ground_truth_speed(labels, config.metric_waypoint_spacing, config.fps)
-        offset, required = avoidance_offset(analysis, speed, params)
-        target = safe_target_actions(labels, offset, required, config.safe_lateral_clamp)
+        target, offset, required = safe_target(
+            labels, analysis, params, config.metric_waypoint_spacing, config.fps, config.safe_lateral_clamp
+        )
         safe_mse = masked_mean(((out.seg_action - target) ** 2).mean(dim=(1, 2)), valid)
         hinge = masked_mean(
             directional_hinge(out.seg_action, offset, config.hinge_margin) * required.float(), valid
