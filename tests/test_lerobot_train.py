@@ -190,6 +190,7 @@ def test_resumed_run_equals_an_uninterrupted_one(tmp_path, sim_dataset):
         sim_dataset,
         "--save_freq=2",
         "--policy.scheduler_warmup_steps=1",
+        "--policy.scheduler_decay_steps=40",  # the schedule lerobot-train does not know, resumed too
         steps=4,
     )
     full = tmp_path / "full" / "checkpoints"
@@ -208,6 +209,12 @@ def test_resumed_run_equals_an_uninterrupted_one(tmp_path, sim_dataset):
         cwd=tmp_path,
     )
     assert "Resuming data order" in log or "resum" in log.lower()
+    saved = json.loads((full / "000002" / "pretrained_model" / "train_config.json").read_text())
+    assert saved["scheduler"] == {
+        "type": "cosine_annealing_over_horizon",
+        "num_warmup_steps": 1,
+        "num_decay_steps": 40,
+    }
     resumed, uninterrupted = (
         weights_of(stopped / "checkpoints" / "000004" / "pretrained_model"),
         weights_of(full / "000004" / "pretrained_model"),

@@ -176,3 +176,35 @@ def test_policy_builds_saves_reloads_and_gives_the_golden_outputs(kind, golden, 
             value,
             stored[key],
         )
+
+
+@pytest.mark.parametrize("kind", POLICY_TYPES)
+def test_a_decay_horizon_beyond_the_run_keeps_the_longer_schedules_learning_rate(kind):
+    import math
+
+    import draccus
+    from lerobot.optim.schedulers import CosineAnnealingWithWarmupSchedulerConfig, LRSchedulerConfig
+
+    config_class = POLICIES[kind].config_class
+    assert isinstance(config_class().get_scheduler_preset(), CosineAnnealingWithWarmupSchedulerConfig)
+    preset = config_class(scheduler_warmup_steps=4, scheduler_decay_steps=40).get_scheduler_preset()
+    # as lerobot-train saves TrainPipelineConfig.scheduler in train_config.json and reads it on --resume
+    holder = dataclasses.make_dataclass("Holder", [("scheduler", LRSchedulerConfig)])
+    encoded = draccus.encode(holder(preset))
+    assert encoded["scheduler"]["type"] == "cosine_annealing_over_horizon"
+    assert draccus.decode(holder, encoded).scheduler == preset
+    optimizer = torch.optim.SGD([torch.zeros(1, requires_grad=True)], lr=2.0)
+    scheduler = preset.build(optimizer, num_training_steps=10)  # a run of 10 steps
+    rates = []
+    for _ in range(50):
+        rates.append(optimizer.param_groups[0]["lr"])
+        optimizer.step()
+        scheduler.step()
+    assert rates[:5] == pytest.approx([0.0, 0.5, 1.0, 1.5, 2.0])
+    assert rates[10] == pytest.approx(2.0 * 0.5 * (1 + math.cos(math.pi * 6 / 36)))  # 1.93, not 0
+    assert rates[22] == pytest.approx(1.0)  # half-way through the 36 decay steps
+    assert rates[40:] == [0.0] * 10
+    with pytest.raises(
+        ValueError, match=r"scheduler_decay_steps \(4\) must exceed scheduler_warmup_steps \(4\)"
+    ):
+        config_class(scheduler_warmup_steps=4, scheduler_decay_steps=4).validate_settings()

@@ -264,10 +264,11 @@ def test_the_full_scale_trains_the_gnm_recovery_recipe_from_scratch_without_a_gi
         "contexts_per_window": 4,
         "goals_per_context": 2,
         "scheduler_warmup_steps": 100,
+        "scheduler_decay_steps": 5500,
         "train_on_episode_starts": False,
         "batch_norm_momentum": 0.01,
     }
-    assert (data, steps) == ("data_free", 5500)
+    assert (data, steps) == ("data_free", 3500)
     generated = {}
     import lerobot_safernav.sim.datagen as datagen
 

@@ -8,17 +8,44 @@ Every policy type (``safernav``, ``vint``, ``nomad``, later ones) is ``Navigatio
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 from lerobot.configs import NormalizationMode
 from lerobot.configs.types import PipelineFeatureType
 from lerobot.optim import AdamWConfig
-from lerobot.optim.schedulers import CosineAnnealingWithWarmupSchedulerConfig
+from lerobot.optim.schedulers import CosineAnnealingWithWarmupSchedulerConfig, LRSchedulerConfig
 
 from lerobot_safernav import schema
 from lerobot_safernav.networks.image_encoders import IMAGE_ENCODERS
 from lerobot_safernav.policies.goal_sampling import action_offsets
 from lerobot_safernav.policies.processor_navigation import NavigationObservationProcessorStep
+
+
+@LRSchedulerConfig.register_subclass("cosine_annealing_over_horizon")
+@dataclass
+class CosineAnnealingOverHorizonSchedulerConfig(LRSchedulerConfig):
+    """Linear warm-up, then cosine annealing from the peak to zero over ``num_decay_steps``, whatever
+    ``--steps`` is: a run stopped before its horizon keeps the learning rate it had there.
+
+    Written here because LeRobot's two cosines cannot express it: ``cosine_annealing_with_warmup``
+    always anneals over ``--steps``, and ``cosine_decay_with_warmup`` rescales its decay to ``--steps``
+    when the run is shorter.
+    """
+
+    num_warmup_steps: int
+    num_decay_steps: int
+
+    def build(self, optimizer, num_training_steps: int):
+        from torch.optim.lr_scheduler import LambdaLR
+
+        def lr_lambda(step: int) -> float:
+            if step < self.num_warmup_steps:
+                return step / max(1, self.num_warmup_steps)
+            progress = (step - self.num_warmup_steps) / max(1, self.num_decay_steps - self.num_warmup_steps)
+            return max(0.0, 0.5 * (1.0 + math.cos(math.pi * min(progress, 1.0))))
+
+        return LambdaLR(optimizer, lr_lambda, -1)
 
 
 @dataclass
@@ -30,6 +57,10 @@ class NavigationConfigMixin:
     NoMaD's `nomad.yaml`); the importers check those they can read from tensor shapes.
     """
 
+    scheduler_decay_steps: int | None = None
+    """Steps the cosine anneals over after the warm-up; None: the run's ``--steps`` (LeRobot's
+    ``cosine_annealing_with_warmup``). Larger than ``--steps``, the run stops at the learning rate the
+    longer schedule has there (``CosineAnnealingOverHorizonSchedulerConfig``)."""
     context_size: int = 5
     """P: past frames besides the current one; 6 RGB frames o_{t-P:t} (§4.1 Input Representation)."""
     image_width: int = schema.DEFAULT_IMAGE_SIZE[1]
@@ -166,12 +197,17 @@ class NavigationConfigMixin:
         return action_offsets(self.len_traj_pred, self.contexts_per_window, self.context_stride)
 
     def validate_settings(self) -> None:
-        """Refuse an unknown image encoder or a pair layout below one."""
+        """Refuse an unknown image encoder, a pair layout below one, or a decay that ends in the warm-up."""
         if self.image_encoder not in IMAGE_ENCODERS:
             raise ValueError(f"image_encoder must be one of {IMAGE_ENCODERS}, got {self.image_encoder!r}")
         for name in ("contexts_per_window", "goals_per_context", "context_stride"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
+        decay = self.scheduler_decay_steps
+        if decay is not None and decay <= self.scheduler_warmup_steps:
+            raise ValueError(
+                f"scheduler_decay_steps ({decay}) must exceed scheduler_warmup_steps ({self.scheduler_warmup_steps})"
+            )
 
     @property
     def reward_delta_indices(self) -> None:
@@ -185,8 +221,12 @@ class NavigationConfigMixin:
             grad_clip_norm=self.optimizer_grad_clip_norm,
         )
 
-    def get_scheduler_preset(self) -> CosineAnnealingWithWarmupSchedulerConfig:
-        return CosineAnnealingWithWarmupSchedulerConfig(num_warmup_steps=self.scheduler_warmup_steps)
+    def get_scheduler_preset(self) -> LRSchedulerConfig:
+        if self.scheduler_decay_steps is None:
+            return CosineAnnealingWithWarmupSchedulerConfig(num_warmup_steps=self.scheduler_warmup_steps)
+        return CosineAnnealingOverHorizonSchedulerConfig(
+            num_warmup_steps=self.scheduler_warmup_steps, num_decay_steps=self.scheduler_decay_steps
+        )
 
     def validate_vint_features(self, label_waypoints: int | None = None) -> None:
         """Identity normalization, the RGB input, and an ``action`` output of ``label_waypoints``

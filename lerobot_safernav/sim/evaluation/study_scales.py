@@ -104,10 +104,11 @@ SCALES = {
         # The gnm_recovery recipe of results/training/README.md, the first trained here to pass G1:
         # distinct corridors x 1 phase (rendering is cheap) plus one recovery episode per run, GNM's
         # early fusion on the conv4 encoder, 16 windows x 4 contexts x 2 goals = 128 pairs per step,
-        # AdamW 1e-3, 90 minutes (5,500 steps at 0.98 s/step on 2 cores). Its run decayed its cosine
-        # over 20,000 planned steps and stopped at 5,500; here the decay ends at the last step, and
-        # from scratch that gave G1 5/10 (CY's first corner cut) instead of its 10/10
-        # (results/sim_study/README.md, "The backbone stage from scratch").
+        # AdamW 1e-3. Its run decayed its cosine over 20,000 planned steps and stopped at 5,500 (G1 10/10).
+        # From scratch with the decay ending at step 5,500, G1 read 5, 8, 10, 5, 5, 5 /10 at steps
+        # 2,500..5,000: CY's first corner is cut unless the run stops early. So the stage is the run
+        # that gave step 3,500 (10/10, committed as results/sim_study/backbone_from_scratch/
+        # pretrained_model_003500): 3,500 steps of a cosine planned over 5,500 (76 min at 1.3 s/step).
         free_runs=400,
         recovery_runs=400,
         max_turns=4,
@@ -115,12 +116,13 @@ SCALES = {
         phases=1,
         corridor_length=(8.0, 25.0),
         backbone="gnm",
-        backbone_steps=5500,
+        backbone_steps=3500,
         backbone_lr=1e-3,
         contexts_per_window=4,
         goals_per_context=2,
         backbone_settings=(
             ("scheduler_warmup_steps", 100),
+            ("scheduler_decay_steps", 5500),
             ("train_on_episode_starts", False),
             ("batch_norm_momentum", 0.01),
         ),
