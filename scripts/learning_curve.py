@@ -220,7 +220,7 @@ def g1_goal_rate(checkpoint: Path, trials: int, out: Path) -> dict[str, float]:
     return {f"g1_{key}": value for key, value in summary.items()}
 
 
-def plot(points: list[dict], path: Path, title: str) -> None:
+def plot(points: list[dict], path: Path, title: str, heldout_label: str = "unseen random") -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -238,7 +238,7 @@ def plot(points: list[dict], path: Path, title: str) -> None:
     figure, axes = plt.subplots(1, count, figsize=(4 * count, 3.4))
     tecy = any("tecy_pairs" in p for p in points)
     for axis, (name, key, baseline, label) in zip(axes, panels):
-        axis.plot(pairs, [p.get(key, float("nan")) for p in points], "o-", color="C0", label="unseen random")
+        axis.plot(pairs, [p.get(key, float("nan")) for p in points], "o-", color="C0", label=heldout_label)
         axis.plot(
             pairs, [p.get(baseline, float("nan")) for p in points], "x--", color="C0", alpha=0.5, label=label
         )
@@ -296,6 +296,9 @@ def main() -> None:
     parser.add_argument("--baseline", type=Path, default=None, help="the backbone policy, with --boxes")
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--title", default="")
+    parser.add_argument(
+        "--heldout-label", default="unseen random", help="what the --heldout data is, for the plot's legend"
+    )
     args = parser.parse_args()
 
     if (args.boxes is None) != (args.baseline is None):
@@ -333,7 +336,7 @@ def main() -> None:
         done.write_text(json.dumps(point))
         print(json.dumps(point), flush=True)
     (args.out / "curve.json").write_text(json.dumps(points, indent=1))
-    plot(points, args.out / "curve.png", args.title or str(args.run))
+    plot(points, args.out / "curve.png", args.title or str(args.run), args.heldout_label)
     print(f"wrote {args.out / 'curve.json'} and {args.out / 'curve.png'}")
 
 
