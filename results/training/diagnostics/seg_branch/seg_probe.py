@@ -1,4 +1,4 @@
-"""usage: [FIX=ln|bn|noxf|flat] [THREADS=2] seg_probe.py <safernav checkpoint> <lrs, comma-separated> <steps> <windows>
+"""usage: [FIX=ln|bn|bnconv|noxf|flat] [THREADS=2] seg_probe.py <safernav checkpoint> <lrs, comma-separated> <steps> <windows>
     <training data> <held-out data>
 
 Can SAFER-Nav's segmentation branch learn the safe target from the masks alone? Fresh seg branch +
@@ -56,6 +56,13 @@ def evaluate(branch, head):
 for lr in lrs:
     torch.manual_seed(0)
     branch, head = SegmentationBranch(cfg), SegOnlyActionBranch(cfg)
+    if __import__("os").environ.get("FIX") == "bnconv":  # conv4 with a BatchNorm after every convolution
+        layers = []
+        for layer in branch.encoder.features:
+            layers.append(layer)
+            if isinstance(layer, torch.nn.Conv2d):
+                layers.append(torch.nn.BatchNorm2d(layer.out_channels))
+        branch.encoder.features = torch.nn.Sequential(*layers)
     if __import__("os").environ.get("FIX") == "flat":
         branch.flat = torch.nn.Linear(24 * cfg.obs_encoding_size, cfg.obs_encoding_size)
     if __import__("os").environ.get("FIX") == "ln":  # unit-scale frame tokens before the positional encodings
