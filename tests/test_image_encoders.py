@@ -121,3 +121,42 @@ def test_safernav_and_nomad_build_on_conv4_with_their_token_shapes():
     encoder = nomad.model.vision_encoder.obs_encoder
     assert encoder.extract_features(torch.randn(2, 3, 96, 96)).shape == (2, 128, 6, 6)
     assert encoder.pooled_features(torch.randn(2, 3, 96, 96)).shape == (2, 256)  # resized to 4x6 first
+
+
+def test_seg_cell_batch_norm_standardizes_each_cells_channels_before_the_projection():
+    """``seg_cell_batch_norm``: in training each (grid cell, channel) of the encoder's 2x2 map enters the
+    projection standardized over the batch's frames (zero mean, unit variance up to BatchNorm's eps); in
+    eval the running statistics replace the batch's, so a frame's tokens do not depend on other frames."""
+    policy = make("safernav", image_encoder="conv4", seg_cell_batch_norm=True, batch_norm_momentum=0.5)
+    branch = policy.model.seg_branch
+    masks = (torch.rand(8, 1, H, W) > 0.5).float()
+    seen = {}
+    branch.projection.register_forward_hook(lambda module, args, out: seen.update(cells=args[0]))
+    branch.train()
+    branch.encode_frames(masks)
+    cells = seen["cells"].reshape(8, -1)
+    assert seen["cells"].shape == (8, 4, 128)
+    assert torch.allclose(cells.mean(0), torch.zeros(4 * 128), atol=1e-5)
+    # the reference: the pooled map standardized per cell and channel by hand (BatchNorm's eps kept)
+    from lerobot_safernav.policies.safernav.modeling_safernav import one_hot_masks
+
+    with torch.no_grad():
+        grid = torch.nn.functional.adaptive_avg_pool2d(
+            branch.encoder.extract_features(branch.adapter(one_hot_masks(masks))), 2
+        )
+        flat = grid.flatten(2).transpose(1, 2).reshape(8, -1)
+        reference = (flat - flat.mean(0)) / torch.sqrt(flat.var(0, unbiased=False) + branch.cell_norm.eps)
+    assert torch.allclose(cells, reference, atol=1e-4)
+    variance = flat.var(0, unbiased=False)
+    assert torch.allclose(
+        cells.var(0, unbiased=False), variance / (variance + branch.cell_norm.eps), atol=1e-3
+    )
+    assert branch.cell_norm.momentum == 0.5  # the config's batch_norm_momentum, as the encoder's
+    branch.eval()
+    with torch.no_grad():
+        together = branch.encode_frames(masks)
+        alone = branch.encode_frames(masks[:1])
+    assert torch.allclose(together[:1], alone, atol=1e-5)
+    off = make("safernav", image_encoder="conv4")
+    assert off.model.seg_branch.cell_norm is None
+    assert not any("cell_norm" in key for key in off.state_dict())  # the paper's branch: no extra keys

@@ -145,6 +145,29 @@ def test_frozen_backbone_gets_no_gradient_and_keeps_batchnorm_statistics():
     assert info["loss"] == pytest.approx(expected, rel=1e-5)
 
 
+def test_frozen_seg_encoder_keeps_its_weights_and_follows_the_batches_statistics():
+    """``freeze_seg_encoder``: the adapter and encoder get no gradient and are left out of the optimizer
+    while their BatchNorm statistics update; the rest of the branch and the heads still train."""
+    torch.manual_seed(2)
+    policy = SaferNavPolicy(make_safernav_config(freeze_seg_encoder=True, seg_cell_batch_norm=True))
+    policy.train()
+    branch = policy.model.seg_branch
+    frozen = {id(p) for p in [*branch.adapter.parameters(), *branch.encoder.parameters()]}
+    optimized = policy.get_optim_params()
+    assert not frozen & {id(p) for p in optimized}
+    before = copy.deepcopy(branch.state_dict())
+    optimizer = torch.optim.AdamW(optimized, lr=1e-3)
+    loss, _ = policy.forward(training_batch())
+    loss.backward()
+    optimizer.step()
+    after = branch.state_dict()
+    changed = {k for k in before if not torch.equal(before[k], after[k])}
+    weights = {k for k in before if k.startswith(("adapter.", "encoder.")) and "running_" not in k}
+    assert weights and not changed & {k for k in weights if not k.endswith("num_batches_tracked")}
+    assert {"encoder._bn0.running_mean", "cell_norm.running_mean", "projection.weight"} <= changed
+    assert all(p.grad is None for p in branch.encoder.parameters())
+
+
 def test_invalid_samples_do_not_contribute():
     torch.manual_seed(3)
     policy = SaferNavPolicy(make_safernav_config()).eval()

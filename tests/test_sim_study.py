@@ -232,6 +232,10 @@ def test_the_full_scale_sits_safernav_on_a_given_gnm_and_compares_it_with_gnm_an
     assert policy["type"] == "safernav" and policy["backbone"] == "gnm" and data == "data_boxes"
     assert policy["vint_checkpoint"] == str(gnm)
     assert (policy["contexts_per_window"], policy["goals_per_context"]) == (4, 2)
+    assert policy["seg_cell_batch_norm"] and policy["freeze_seg_encoder"]  # the random-init encoder's fix
+    study.stage_safernav_seg()
+    ablated = trained["safernav_seg"][0]
+    assert ablated["freeze_seg_encoder"] and ablated["use_direct_path"] is False
     benchmarked = {}
     monkeypatch.setattr(
         study_module.Study,

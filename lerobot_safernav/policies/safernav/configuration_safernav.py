@@ -59,6 +59,14 @@ class SaferNavConfig(NavigationConfigMixin, PreTrainedConfig):
     seg_grid_size: int = 2
     """The segmentation encoder keeps the 2x2 grid of its final feature map: 4 tokens per frame,
     6 x 4 = 24 tokens (§4.2). On a 64x85 input ViNT's EfficientNet-B0 gives exactly 2x2."""
+    seg_cell_batch_norm: bool = False
+    """Not in the paper: standardize each grid cell's encoder channels over the batch (a BatchNorm over
+    the 4 cells x channels of a frame) before the projection to 512. A randomly initialized encoder on
+    masks gives cell features whose input-dependent part is ~1 % of their constant part; gradient
+    descent then fits only the mean (the branch stays at the mean predictor of the safe target even on
+    its training data), while a ridge regression on the same features, standardized, fits it. Off by
+    default (the paper's branch starts from a pretrained encoder); the simulator study turns it on
+    (results/training/diagnostics/seg_branch)."""
     seg_transformer_layers: int = 2
     """2-layer pre-norm transformer encoder with GELU and a final LayerNorm over the 24 tokens (§4.2)."""
     seg_transformer_heads: int = 4
@@ -165,6 +173,14 @@ class SaferNavConfig(NavigationConfigMixin, PreTrainedConfig):
     freeze_backbone: bool = True
     """Observation encoder, goal-fusion encoder and RGB transformer (with its MLP to z) stay frozen:
     no gradient, eval mode (BatchNorm statistics, dropout), run under no_grad (§4.5)."""
+    freeze_seg_encoder: bool = False
+    """Not in the paper (§4.5 trains the whole segmentation branch): the 1x1 adapter's and the
+    segmentation encoder's weights stay at their initialization; their BatchNorm statistics still follow
+    the batches, and the projection, transformer and heads train. With ``seg_cell_batch_norm`` on a
+    randomly initialized encoder, an encoder that trains (even at a tenth of the learning rate) shifts
+    the standardized cells between batches and evaluation and the held-out safe-target error leaves the
+    mean predictor's only to come back above it; a frozen one keeps falling
+    (results/training/diagnostics/seg_branch). Also skips the encoder's backward pass."""
     vint_checkpoint: str | None = None
     """The backbone's weights. ``backbone='vint'``: a released vint.pth, its safetensors conversion, or a
     ``vint`` policy checkpoint (folder or Hub repo id); the backbone loads strictly and the observation

@@ -58,8 +58,8 @@ def one_hot_masks(traversable: Tensor) -> Tensor:
 class SegmentationBranch(nn.Module):
     """Masks -> 24 spatio-temporal tokens (§4.2 Segmentation branch).
 
-    1x1 adapter (2 -> 3 channels), EfficientNet-B0 keeping its 2x2 grid (4 tokens per frame),
-    1280 -> 512 projection, a sinusoidal temporal encoding shared by a frame's 4 tokens plus a learnable
+    1x1 adapter (2 -> 3 channels), EfficientNet-B0 keeping its 2x2 grid (4 tokens per frame), optionally
+    each cell's channels standardized over the batch (``seg_cell_batch_norm``), 1280 -> 512 projection, a sinusoidal temporal encoding shared by a frame's 4 tokens plus a learnable
     spatial embedding shared by all frames, a 2-layer pre-norm GELU transformer and a final LayerNorm.
     """
 
@@ -78,6 +78,12 @@ class SegmentationBranch(nn.Module):
         )
         self.encoder.set_batch_norm_momentum(config.batch_norm_momentum).use_channels_last(
             config.channels_last
+        )
+        # momentum as the encoder's BatchNorms (set_batch_norm_momentum), so eval statistics keep up alike
+        self.cell_norm = (
+            nn.BatchNorm1d(self.grid_tokens * self.encoder.map_channels, momentum=config.batch_norm_momentum)
+            if config.seg_cell_batch_norm
+            else None
         )
         self.projection = nn.Linear(self.encoder.map_channels, dim)
         self.register_buffer("temporal_encoding", sinusoidal_encoding(self.num_frames, dim), persistent=False)
@@ -103,7 +109,10 @@ class SegmentationBranch(nn.Module):
                 f"segmentation encoder gives a {tuple(features.shape[-2:])} grid on input "
                 f"{tuple(traversable.shape[-2:])}; seg_grid_size expects {self.grid_tokens} tokens per frame"
             )
-        return self.projection(features.flatten(2).transpose(1, 2))
+        cells = features.flatten(2).transpose(1, 2)
+        if self.cell_norm is not None:
+            cells = self.cell_norm(cells.flatten(1)).reshape(cells.shape)
+        return self.projection(cells)
 
     def refine(self, frame_tokens: Tensor) -> Tensor:
         """(B, T, 4, 512) per-frame tokens (oldest first) -> (B, T*4, 512) refined tokens."""
@@ -356,6 +365,9 @@ class SaferNavPolicy(NavigationPolicy):
         self.frame_tokens = DatasetFrameTokens(config.obs_encoding_size) if use_cache else None
         if config.freeze_backbone:
             model.backbone.requires_grad_(False)
+        if config.freeze_seg_encoder:
+            model.seg_branch.adapter.requires_grad_(False)
+            model.seg_branch.encoder.requires_grad_(False)
         return model
 
     def load_initial_checkpoint(self, source: str) -> None:

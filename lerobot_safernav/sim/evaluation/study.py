@@ -286,6 +286,7 @@ class Study:
             "vint_checkpoint": str(self.checkpoint("backbone")),
             "optimizer_lr": self.scale.safernav_lr,
             **self.pair_layout(),
+            **dict(self.scale.safernav_settings),
             **ABLATIONS[stage],
         }
         return self._train(stage, policy, "data_boxes", self.scale.safernav_steps)

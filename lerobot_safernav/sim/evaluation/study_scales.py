@@ -32,6 +32,14 @@ class StudyScale:
     # the backbone's own settings over the study's run-of-hundreds-of-steps defaults (see _train):
     # a recovery episode's first frames are the veer, context only (train_on_episode_starts False)
     backbone_settings: tuple[tuple[str, object], ...] = ()
+    # SAFER-Nav's settings over the paper's in every safernav stage (ablations included): its
+    # segmentation encoder starts at random (a GNM backbone has no encoder to copy), and such an
+    # encoder's cells need standardizing, and a frozen encoder, for the branch to leave the mean
+    # predictor (results/training/diagnostics/seg_branch)
+    safernav_settings: tuple[tuple[str, object], ...] = (
+        ("seg_cell_batch_norm", True),
+        ("freeze_seg_encoder", True),
+    )
     max_turns: int = 2  # turns per randomized training corridor (``random_layout``)
     safernav_lr: float = 1e-3
     batch_size: int = 16

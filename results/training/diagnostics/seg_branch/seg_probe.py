@@ -1,5 +1,5 @@
-"""usage: [FIX=ln|bn|bnconv|noxf|flat] [THREADS=2] seg_probe.py <safernav checkpoint> <lrs, comma-separated> <steps> <windows>
-    <training data> <held-out data>
+"""usage: [FIX=ln|bn|bnconv|noxf|flat|cellbn|cellbn_noxf] [THREADS=2] seg_probe.py <safernav checkpoint> <lrs, comma-separated> <steps> <windows>
+    <training data> <held-out data>   [ENC_LR=<multiple of lr for the adapter and encoder; 0 frozen>]
 
 Can SAFER-Nav's segmentation branch learn the safe target from the masks alone? Fresh seg branch +
 seg-only head trained on data_boxes windows (a fixed pool), held-out on the held-out box runs."""
@@ -26,7 +26,17 @@ print(f"data {time.time()-t0:.0f}s; train contexts {sum(int(b['keep'].sum()) for
 
 def run(branch, head, b):
     w = b["window_masks"]; windows, frames = w.shape[:2]
-    per_frame = branch.encode_frames(w.flatten(0, 1)).reshape(windows, frames, branch.grid_tokens, -1)
+    if __import__("os").environ.get("FIX", "").startswith("cellbn"):  # each grid cell's channels standardized over the batch, as the ridge does
+        from lerobot_safernav.policies.safernav.modeling_safernav import one_hot_masks
+        f = branch.encoder.extract_features(branch.adapter(one_hot_masks(w.flatten(0, 1))))
+        f = torch.nn.functional.adaptive_avg_pool2d(f, branch.grid_size).flatten(2).transpose(1, 2)
+        f = branch.cell_norm(f.flatten(1)).reshape(f.shape)
+        per_frame = branch.projection(f).reshape(windows, frames, branch.grid_tokens, -1)
+    else:
+        per_frame = branch.encode_frames(w.flatten(0, 1)).reshape(windows, frames, branch.grid_tokens, -1)
+    if __import__("os").environ.get("FIX") == "cellbn_noxf":
+        from lerobot_safernav.policies.safernav.modeling_safernav import waypoints_from_head
+        return waypoints_from_head(head.head(per_frame[:, b["slots"]].flatten(0, 1).flatten(1, 2).mean(1)), head.horizon)
     if __import__("os").environ.get("FIX") == "noxf":  # no transformer, no attention pool: the head on the tokens' mean
         from lerobot_safernav.policies.safernav.modeling_safernav import waypoints_from_head
         return waypoints_from_head(head.head(per_frame[:, b["slots"]].flatten(0, 1).flatten(1, 2).mean(1)), head.horizon)
@@ -63,6 +73,8 @@ for lr in lrs:
             if isinstance(layer, torch.nn.Conv2d):
                 layers.append(torch.nn.BatchNorm2d(layer.out_channels))
         branch.encoder.features = torch.nn.Sequential(*layers)
+    if __import__("os").environ.get("FIX", "").startswith("cellbn"):
+        branch.cell_norm = torch.nn.BatchNorm1d(branch.grid_tokens * branch.encoder.map_channels)
     if __import__("os").environ.get("FIX") == "flat":
         branch.flat = torch.nn.Linear(24 * cfg.obs_encoding_size, cfg.obs_encoding_size)
     if __import__("os").environ.get("FIX") == "ln":  # unit-scale frame tokens before the positional encodings
@@ -72,7 +84,15 @@ for lr in lrs:
             def forward(self, x):
                 return super().forward(x.transpose(1, 2)).transpose(1, 2)
         branch.projection = torch.nn.Sequential(branch.projection, TokenBatchNorm(cfg.obs_encoding_size))
-    opt = torch.optim.AdamW(list(branch.parameters()) + list(head.parameters()), lr=lr, weight_decay=1e-2)
+    # ENC_LR: the adapter's and the encoder's learning rate as a multiple of lr (0: frozen at init, as the ridge's features)
+    enc_scale = float(__import__("os").environ.get("ENC_LR", "1"))
+    enc = list(branch.adapter.parameters()) + list(branch.encoder.parameters())
+    rest = [p for p in list(branch.parameters()) + list(head.parameters()) if all(p is not q for q in enc)]
+    groups = [{"params": rest}] + ([{"params": enc, "lr": lr * enc_scale}] if enc_scale > 0 else [])
+    if enc_scale == 0:
+        for p in enc:
+            p.requires_grad_(False)
+    opt = torch.optim.AdamW(groups, lr=lr, weight_decay=1e-2)
     t0 = time.time(); losses = []
     for step in range(1, steps + 1):
         b = train[(step - 1) % len(train)]
@@ -80,7 +100,7 @@ for lr in lrs:
         mse = (((seg - b["target"]) ** 2).mean(dim=(1, 2)) * keep).sum() / keep.sum()
         hinge = ((directional_hinge(seg, b["offset"], cfg.hinge_margin) * b["required"].float()) * keep).sum() / keep.sum()
         loss = mse + cfg.hinge_weight * hinge
-        opt.zero_grad(); loss.backward(); torch.nn.utils.clip_grad_norm_(list(branch.parameters()) + list(head.parameters()), 10.0); opt.step()
+        opt.zero_grad(); loss.backward(); torch.nn.utils.clip_grad_norm_([p for p in list(branch.parameters()) + list(head.parameters()) if p.requires_grad], 10.0); opt.step()
         losses.append(mse.item())
         if step % (steps // 4) == 0:
             print(json.dumps({"lr": lr, "step": step, "train_mse": round(sum(losses[-20:]) / 20, 4), "s_per_step": round((time.time() - t0) / step, 2), **evaluate(branch, head)}), flush=True)
