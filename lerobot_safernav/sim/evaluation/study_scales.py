@@ -41,7 +41,9 @@ class StudyScale:
         ("freeze_seg_encoder", True),
     )
     max_turns: int = 2  # turns per randomized training corridor (``random_layout``)
-    safernav_lr: float = 1e-3
+    # a fresh segmentation branch's transformer path leaves the mean predictor of the safe target after
+    # ~200 steps at 3e-4 and not in 400 at 1e-3 (diagnostics/seg_branch/seg_probe_cellbn_enc0_lr*.log)
+    safernav_lr: float = 3e-4
     batch_size: int = 16
     frame_stride: int = 4
     phases: int | None = None  # phases of each expert run kept as episodes (None: all frame_stride)
