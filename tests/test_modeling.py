@@ -100,7 +100,8 @@ def test_heads_share_a_contexts_tokens_across_its_consecutive_latents(safernav_p
         copied = model.heads(z, tokens.repeat_interleave(per_context, dim=0))
     assert shared.seg_action.shape == copied.seg_action.shape == (contexts * per_context, 5, 4)
     for name in ("distance", "action", "seg_action", "z"):
-        assert torch.allclose(getattr(shared, name), getattr(copied, name), atol=1e-6), name
+        # 1e-5: with one thread the batch-3 and batch-12 attention kernels differ by ~2e-6
+        assert torch.allclose(getattr(shared, name), getattr(copied, name), atol=1e-5), name
     # the rows of one context share its seg-only action; other contexts differ
     assert torch.equal(shared.seg_action[0], shared.seg_action[per_context - 1])
     assert not torch.allclose(shared.seg_action[0], shared.seg_action[per_context])
