@@ -62,9 +62,9 @@ class SaferNavConfig(NavigationConfigMixin, PreTrainedConfig):
     seg_cell_batch_norm: bool = False
     """Not in the paper: standardize each grid cell's encoder channels over the batch (a BatchNorm over
     the 4 cells x channels of a frame) before the projection to 512. A randomly initialized encoder on
-    masks gives cell features whose input-dependent part is ~1 % of their constant part; gradient
-    descent then fits only the mean (the branch stays at the mean predictor of the safe target even on
-    its training data), while a ridge regression on the same features, standardized, fits it. Off by
+    masks gives cell features whose input-dependent part is about a hundredth of their constant part;
+    gradient descent then fits only the mean (the branch stays at the mean predictor of the safe target
+    even on its training data), while a ridge regression on the same features, standardized, fits it. Off by
     default (the paper's branch starts from a pretrained encoder); the simulator study turns it on
     (results/training/diagnostics/seg_branch)."""
     seg_transformer_layers: int = 2
