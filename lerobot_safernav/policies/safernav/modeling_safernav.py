@@ -59,8 +59,9 @@ class SegmentationBranch(nn.Module):
     """Masks -> 24 spatio-temporal tokens (§4.2 Segmentation branch).
 
     1x1 adapter (2 -> 3 channels), EfficientNet-B0 keeping its 2x2 grid (4 tokens per frame), optionally
-    each cell's channels standardized over the batch (``seg_cell_batch_norm``), 1280 -> 512 projection, a sinusoidal temporal encoding shared by a frame's 4 tokens plus a learnable
-    spatial embedding shared by all frames, a 2-layer pre-norm GELU transformer and a final LayerNorm.
+    each cell's channels standardized over the batch (``seg_cell_batch_norm``), 1280 -> 512 projection,
+    a sinusoidal temporal encoding shared by a frame's 4 tokens plus a learnable spatial embedding shared
+    by all frames, a 2-layer pre-norm GELU transformer and a final LayerNorm.
     """
 
     def __init__(self, config: SaferNavConfig):
