@@ -1,6 +1,7 @@
 """The study's small pieces: stage markers and resume, training-log parsing, the report's gates."""
 
 import json
+from dataclasses import replace
 
 import pytest
 
@@ -208,8 +209,11 @@ def test_the_full_scale_sits_safernav_on_a_given_gnm_and_compares_it_with_gnm_an
     random_policy("vint", image_encoder="conv4").save_pretrained(vint)
     with pytest.raises(FileNotFoundError, match="--backbone-checkpoint .*nowhere: no config.json there"):
         run_study("full", tmp_path / "o", tmp_path / "w", backbone_checkpoint=tmp_path / "nowhere")
+    without_nomad = replace(SCALES["full"], nomad_steps=0)
+    assert Study(
+        without_nomad, tmp_path / "o", tmp_path / "w", backbone_checkpoint=gnm
+    ).stage_data_free() == {"skipped": "backbone given"}
     study = Study(SCALES["full"], tmp_path / "out", tmp_path / "work", backbone_checkpoint=gnm)
-    assert study.stage_data_free() == {"skipped": "backbone given"}
     assert study.stage_backbone()["given"] == str(gnm) and study.checkpoint("backbone") == gnm
     with pytest.raises(ValueError, match="is a {'type': 'vint'"):  # at once, before any stage runs
         run_study("full", tmp_path / "o", tmp_path / "w", backbone_checkpoint=vint)
@@ -244,7 +248,7 @@ def test_the_full_scale_sits_safernav_on_a_given_gnm_and_compares_it_with_gnm_an
     )
     study.stage_benchmark()
     methods, settings = benchmarked["benchmark"]
-    assert methods == ["safernav", "gnm", "gnm+care"] and settings.topomap_every == 6
+    assert methods == ["safernav", "gnm", "gnm+care", "nomad", "nomad+care"] and settings.topomap_every == 6
     assert settings.localization == "privileged"
     study.stage_random()
     assert benchmarked["random"][0] == ["safernav", "gnm"]
@@ -304,3 +308,53 @@ def test_the_report_names_the_backbone_policy_in_the_gates(tmp_path):
     assert "- G1 (privileged localization, obstacle-free TE/CY): GNM reached 20/20 goals" in text
     assert "G2 (GNM's topomap localization" in text and "GNM goal rate 100 %, 3.00 collisions per run" in text
     assert verdicts["g4"] == "passed" and "collisions <= 1/3 of GNM's: yes" in text
+
+
+def test_the_nomad_stage_trains_nomad_as_the_backbone_on_its_data_then_runs_g1s_trials(tmp_path, monkeypatch):
+    """NoMaD's rows come from a NoMaD trained like the backbone (data_free, encoder, pairs, rate, schedule)
+    at the study's 85x64 frames; its G1 trials are recorded in the stage's marker; a scale without
+    nomad_steps skips it (and its benchmark rows)."""
+    trained, benchmarked = {}, {}
+    monkeypatch.setattr(
+        Study,
+        "_train",
+        lambda self, stage, policy, data, steps: (
+            trained.update({stage: (policy, data, steps)}) or {"steps": steps}
+        ),
+    )
+    import lerobot_safernav.sim.evaluation.benchmark as benchmark_module
+
+    episode = type("R", (), {"success": True, "collisions": 0, "end_reason": "goal_node"})
+    monkeypatch.setattr(
+        benchmark_module,
+        "run_benchmark",
+        lambda checkpoints, methods, settings, out: (
+            benchmarked.update(checkpoints=checkpoints, methods=methods, settings=settings, out=out)
+            or type("Report", (), {"results": [episode()] * 3})()
+        ),
+    )
+    study = Study(SCALES["full"], tmp_path / "out", tmp_path / "work")
+    info = study.stage_nomad()
+    policy, data, steps = trained["nomad"]
+    backbone = study.backbone_policy()
+    assert policy["type"] == "nomad" and (data, steps) == ("data_free", 3500)
+    assert {k: v for k, v in policy.items() if k in backbone and k != "type"} == {
+        k: v for k, v in backbone.items() if k != "type"
+    }
+    assert (policy["image_height"], policy["image_width"]) == (64, 85)
+    assert benchmarked["methods"] == ["nomad"] and benchmarked["checkpoints"] == {
+        "nomad": str(tmp_path / "work" / "nomad" / "run" / "checkpoints" / "last" / "pretrained_model")
+    }
+    settings = benchmarked["settings"]
+    assert (settings.localization, settings.obstacles, settings.robots) == (
+        "privileged",
+        False,
+        ["robomaster"],
+    )
+    assert info["g1_privileged"]["successes"] == 3 and info["steps"] == 3500
+    lines, _ = gate_lines(None, None, nomad_g1=info["g1_privileged"], baseline=("gnm", "GNM"))
+    assert "- NoMaD (stage nomad, trained as GNM is) in G1's trials: 3/3 goals (100 %)." in lines[-1]
+
+    trained.clear()
+    skipped = Study(replace(SCALES["full"], nomad_steps=0), tmp_path / "o", tmp_path / "w").stage_nomad()
+    assert skipped == {"skipped": "the 'full' scale trains no NoMaD"} and not trained

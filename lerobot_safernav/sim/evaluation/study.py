@@ -11,13 +11,17 @@ the first unfinished one; a training stage interrupted midway resumes from its l
 2. ``backbone``: ``lerobot-train --policy.type=<the scale's backbone>`` from scratch on ``data_free``:
    ``vint`` (the paper's) or ``gnm`` (the full scale's: the early fusion that learns to drive within a
    2-core CPU's budget, ``results/training/README.md``). ``--backbone-checkpoint`` gives one trained
-   elsewhere instead (as the paper starts from the released ViNT); then ``data_free`` is not made.
+   elsewhere instead (as the paper starts from the released ViNT); then ``data_free`` is made only
+   for NoMaD.
 3. ``gates``: the backbone policy in the obstacle-free TE and CY, with privileged localization (gate
    G1) and with its own topomap localization (G2), and G1 at the intermediate checkpoints (goal rate
    vs the training pairs seen).
+   ``nomad``: ``lerobot-train --policy.type=nomad`` from scratch on ``data_free`` as the backbone is
+   trained (the scale's ``nomad_steps``; none at 0), then G1's trials on it.
 4. ``safernav``: ``lerobot-train --policy.type=safernav`` on that backbone, frozen (paper §4.5), on
    ``data_boxes``.
-5. ``benchmark``: ``safernav-sim benchmark`` of SAFER-Nav, the backbone policy and it + CARE: TE and
+5. ``benchmark``: ``safernav-sim benchmark`` of SAFER-Nav, the backbone policy and it + CARE (and
+   NoMaD and NoMaD + CARE): TE and
    CY with out-of-distribution boxes per robot, and the dynamic scenarios.
 6. ``random``: randomized held-out corridors with OOD boxes (one row per method).
 7. ``safernav_direct``, ``safernav_seg``, ``ablation``: the two ablations (§5.4:
@@ -52,6 +56,7 @@ STAGES = (
     "data_boxes",
     "backbone",
     "gates",
+    "nomad",
     "safernav",
     "benchmark",
     "random",
@@ -149,7 +154,7 @@ class Study:
         return {"episodes": dataset.num_episodes, "frames": dataset.num_frames, "root": str(root)}
 
     def stage_data_free(self) -> dict:
-        if self.backbone_checkpoint is not None:
+        if self.backbone_checkpoint is not None and not self.scale.nomad_steps:
             self.say(f"data_free: not needed, the backbone is given ({self.backbone_checkpoint})")
             return {"skipped": "backbone given"}
         return self._generate(
@@ -279,6 +284,40 @@ class Study:
             return {"given": str(self.backbone_checkpoint), "checkpoint": str(self.backbone_checkpoint)}
         return self._train("backbone", self.backbone_policy(), "data_free", self.scale.backbone_steps)
 
+    def nomad_policy(self) -> dict:
+        """NoMaD's network trained as the backbone is: the backbone's encoder (``_train``), pairs, rate,
+        schedule and its own settings, at the study's stored 85x64 (every learned method's input)."""
+        s = self.scale
+        height, width = schema.DEFAULT_IMAGE_SIZE
+        return {
+            "type": "nomad",
+            "optimizer_lr": s.backbone_lr,
+            "image_height": height,
+            "image_width": width,
+            **self.pair_layout(),
+            **dict(s.backbone_settings),
+            **dict(s.nomad_settings),
+        }
+
+    def stage_nomad(self) -> dict:
+        """lerobot-train nomad on the backbone's data, then G1's trials on its last checkpoint."""
+        from lerobot_safernav.sim.evaluation.benchmark import run_benchmark
+
+        if not self.scale.nomad_steps:
+            return {"skipped": f"the '{self.scale.name}' scale trains no NoMaD"}
+        info = self._train("nomad", self.nomad_policy(), "data_free", self.scale.nomad_steps)
+        g1 = run_benchmark(
+            {"nomad": str(self.checkpoint("nomad"))},
+            ["nomad"],
+            self.benchmark_settings(localization="privileged", **self.gate_episodes()),
+            self.out / "gates" / "nomad_g1_privileged",
+        )
+        return {**info, "g1_privileged": goal_rate_summary(g1)}
+
+    def gate_episodes(self) -> dict:
+        """The gates' episodes: the RoboMaster in obstacle-free TE and CY."""
+        return dict(robots=["robomaster"], obstacles=False, dynamic=[], trials=self.scale.gate_trials)
+
     def _safernav(self, stage: str) -> dict:
         policy = {
             "type": "safernav",
@@ -322,7 +361,7 @@ class Study:
 
         baseline = self.scale.backbone
         results = {}
-        free = dict(robots=["robomaster"], obstacles=False, dynamic=[], trials=self.scale.gate_trials)
+        free = self.gate_episodes()
         for gate, localization in (("g1_privileged", "privileged"), ("g2_topomap", "policy")):
             report = run_benchmark(
                 {baseline: str(self.checkpoint("backbone"))},
@@ -360,15 +399,19 @@ class Study:
 
         # the benchmark's roles are named as the stages, but for the backbone: its policy type
         checkpoints = {self.scale.backbone: str(self.checkpoint("backbone"))} | {
-            stage: str(self.checkpoint(stage)) for stage in ("safernav", "safernav_direct", "safernav_seg")
+            stage: str(self.checkpoint(stage))
+            for stage in ("safernav", "safernav_direct", "safernav_seg", "nomad")
         }
         report = run_benchmark(checkpoints, methods, settings, self.out / name)
         return {"trials": len(report.results), "env_steps": sum(r.steps for r in report.results)}
 
     def stage_benchmark(self) -> dict:
-        """SAFER-Nav, the backbone policy and it + CARE on every robot in TE and CY, and the dynamic scenarios."""
+        """SAFER-Nav, the backbone policy and it + CARE (and NoMaD and NoMaD + CARE where the scale trains
+        NoMaD) on every robot in TE and CY, and the dynamic scenarios."""
         baseline = self.scale.backbone
         methods = ["safernav", baseline, f"{baseline}+care"]
+        if self.scale.nomad_steps:
+            methods += ["nomad", "nomad+care"]
         return self._benchmark("benchmark", methods, self.benchmark_settings())
 
     def stage_random(self) -> dict:

@@ -102,9 +102,11 @@ def gate_lines(
     ablation: dict | None = None,
     encoders: str | None = None,
     baseline: tuple[str, str] = ("vint", "ViNT"),
+    nomad_g1: dict | None = None,
 ) -> tuple[list[str], dict]:
     """The gates section; ``encoders`` (e.g. "encoders: efficientnet-b0") goes into its heading,
-    ``baseline`` is the backbone policy's (method key, label)."""
+    ``baseline`` is the backbone policy's (method key, label), ``nomad_g1`` the goal-rate summary of
+    stage ``nomad``'s NoMaD in G1's trials (not a gate: G1 and G2 are the baseline's)."""
     key_of_base, label = baseline
     lines, verdicts = [f"## Gates ({encoders})" if encoders else "## Gates", ""], {}
     if gates:
@@ -118,6 +120,11 @@ def gate_lines(
                 f"- {name}: {label} reached {g['successes']}/{g['trials']} goals ({100 * g['goal_rate']:.0f} %; "
                 f"needs {100 * threshold:.0f} %): **{verdicts[key]}**. End reasons: {g['end_reasons']}."
             )
+    if nomad_g1:
+        lines.append(
+            f"- NoMaD (stage nomad, trained as {label} is) in G1's trials: {nomad_g1['successes']}/"
+            f"{nomad_g1['trials']} goals ({100 * nomad_g1['goal_rate']:.0f} %). End reasons: {nomad_g1['end_reasons']}."
+        )
     if benchmark:
         static = [e for e in benchmark["episodes"] if "-" not in e["env"]]
         base, safer = pooled(static, key_of_base), pooled(static, "safernav")
@@ -204,7 +211,7 @@ def write_report(study, stages: list[str]) -> dict:
     held_out = _load(out / "random" / "results.json")
     logs = {
         stage: read_training_log(study.stage_dir(stage) / "train.log")
-        for stage in ("backbone", "safernav", "safernav_direct", "safernav_seg")
+        for stage in ("backbone", "nomad", "safernav", "safernav_direct", "safernav_seg")
         if (study.stage_dir(stage) / "train.log").is_file()
     }
     save_training_curves(out / "training_curves.png", logs)
@@ -242,7 +249,10 @@ def write_report(study, stages: list[str]) -> dict:
 
     baseline = policy_spec(study.scale.backbone).roles[0].methods[0]
     encoders = f"{encoders}; baseline and SAFER-Nav's frozen backbone: {baseline.label}"
-    lines, verdicts = gate_lines(gates, benchmark, ablation, encoders, (baseline.key, baseline.label))
+    nomad_g1 = (markers.get("nomad") or {}).get("g1_privileged")
+    lines, verdicts = gate_lines(
+        gates, benchmark, ablation, encoders, (baseline.key, baseline.label), nomad_g1=nomad_g1
+    )
     parts = ["\n".join(header), "\n".join(lines)]
     for name, title, where in (
         ("benchmark", "Benchmark", "TE, CY, dynamic; "),

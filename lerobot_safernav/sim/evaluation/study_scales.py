@@ -19,6 +19,10 @@ class StudyScale:
     corridor_length: tuple[float, float]
     backbone_steps: int
     safernav_steps: int
+    # NoMaD trained in stage ``nomad`` as the backbone is (its data, encoder, pairs, optimizer and
+    # schedule; NoMaD's own network, goal masking and EMA); 0: no NoMaD rows in the study
+    nomad_steps: int = 0
+    nomad_settings: tuple[tuple[str, object], ...] = ()
     # The policy type trained from scratch in stage ``backbone``, the one SAFER-Nav sits on and the
     # baseline of every comparison (with CARE on it): ``vint`` (the paper's) or ``gnm``.
     backbone: str = "vint"
@@ -99,6 +103,7 @@ SCALES = {
         corridor_length=(6.0, 9.0),
         backbone_steps=40,
         safernav_steps=30,
+        nomad_steps=20,
         batch_size=8,
         checkpoints=2,
         robots=("robomaster",),
@@ -127,6 +132,9 @@ SCALES = {
         corridor_length=(8.0, 25.0),
         backbone="gnm",
         backbone_steps=3500,
+        # NoMaD on GNM's run of steps (in-process 0.59 s per step of 128 pairs against GNM's 0.35 s,
+        # results/training/bench_pairs_conv4.log); no released weights can be loaded here
+        nomad_steps=3500,
         backbone_lr=1e-3,
         contexts_per_window=4,
         goals_per_context=2,
