@@ -265,3 +265,34 @@ def test_the_simulator_renders_at_the_size_the_checkpoints_training_frames_were_
     assert render_size({}) == (64, 85)
     with pytest.raises(ValueError, match=r"different sizes \[\(64, 85\), \(96, 128\)\]"):
         render_size({"vint": policy([96, 128]), "nomad": policy([64, 85], 96, 96)})
+
+
+def test_the_scatter_draws_every_method_inside_its_axes(tmp_path, monkeypatch):
+    """A run that succeeded after 3 collisions, where every mean over all runs is at most 1.6: its
+    filled marker sits at 3 (the table's #Coll.) and the axis reaches it."""
+    import matplotlib.figure
+
+    from lerobot_safernav.sim.evaluation.benchmark_report import save_scatter, scatter_collisions
+
+    few = aggregate(
+        [episode("safernav", collisions=1)] * 4 + [episode("safernav", success=False, collisions=1)]
+    )
+    one_lucky = aggregate(
+        [episode("vint", collisions=3)] + [episode("vint", success=False, collisions=1)] * 4
+    )
+    none = aggregate([episode("gnm", success=False, collisions=2)])
+    assert (one_lucky["collisions_per_run"], scatter_collisions(one_lucky)) == (pytest.approx(1.4), 3.0)
+    assert scatter_collisions(none) == 2.0 and scatter_collisions(few) == 1.0
+    drawn = {}
+
+    def record(fig, path, **_):
+        ax = fig.axes[0]
+        drawn["xlim"] = ax.get_xlim()
+        drawn["x"] = [float(c.get_offsets()[0][0]) for c in ax.collections]
+
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", record)
+    static = {"robomaster": {"TE": {"safernav": few, "vint": one_lucky, "gnm": none}}}
+    save_scatter(tmp_path / "s.png", static, ["safernav", "vint", "gnm"], ["robomaster"], ["te"])
+    low, high = drawn["xlim"]
+    assert len(drawn["x"]) == 3 and all(low < x < high for x in drawn["x"])
+    assert max(drawn["x"]) == pytest.approx(3.0, abs=0.1)  # dodged sideways by 2.5 % of the axis

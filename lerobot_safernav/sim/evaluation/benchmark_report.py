@@ -131,6 +131,14 @@ def _pyplot():
     return plt
 
 
+def scatter_collisions(aggregate: dict) -> float:
+    """The scatter's x of one method in one setting: collisions per successful run (the table's
+    #Coll.), or per run where no run succeeded (a hollow marker)."""
+    if aggregate["collisions_per_success"] is None:
+        return aggregate["collisions_per_run"] or 0.0
+    return aggregate["collisions_per_success"]
+
+
 def save_scatter(path: Path, static: dict, methods: list[str], robots: list[str], envs: list[str]) -> None:
     """Goal rate vs collisions per run, one panel per robot x env (paper Fig. 4). Filled markers:
     collisions over successful runs (the table's #Coll.); hollow: no successful run, collisions
@@ -138,15 +146,14 @@ def save_scatter(path: Path, static: dict, methods: list[str], robots: list[str]
     plt = _pyplot()
     panels = [(robot, env.upper()) for env in envs for robot in robots]
     fig, axes = plt.subplots(1, len(panels), figsize=(3.0 * len(panels) + 1.0, 3.4), squeeze=False)
-    x_max = max([1.0] + [static[r][e][m]["collisions_per_run"] or 0.0 for r, e in panels for m in methods])
+    # the axis spans what is drawn: the successful runs' collisions can exceed every mean over all runs
+    x_max = max([1.0] + [scatter_collisions(static[r][e][m]) for r, e in panels for m in methods])
     dodge = 0.025 * x_max  # methods at the same point stay visible side by side
     for ax, (robot, env) in zip(axes[0], panels):
         for i, method in enumerate(methods):
             a, spec = static[robot][env][method], METHODS[method]
             hollow = a["collisions_per_success"] is None
-            x = (a["collisions_per_run"] if hollow else a["collisions_per_success"]) + (
-                i - (len(methods) - 1) / 2
-            ) * dodge
+            x = scatter_collisions(a) + (i - (len(methods) - 1) / 2) * dodge
             ax.scatter(
                 [x],
                 [100 * a["goal_rate"]],
