@@ -178,7 +178,7 @@ def save_training_curves(path: Path, logs: dict[str, list[dict]]) -> None:
     fig, axes = plt.subplots(1, len(runs), figsize=(4.2 * len(runs), 3.4), squeeze=False)
     for ax, (name, rows) in zip(axes[0], runs):
         steps = [r["step"] for r in rows]
-        for key in ("loss", "loss_dist", "loss_action", "loss_safe", "loss_dir"):
+        for key in ("loss", "loss_dist", "loss_action", "loss_diffusion", "loss_safe", "loss_dir"):
             if all(key in r for r in rows):
                 values = [r[key] for r in rows]
                 ax.plot(
