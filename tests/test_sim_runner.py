@@ -341,3 +341,36 @@ def test_nomad_drives_a_closed_loop_trial_with_and_without_care(one_thread):
     assert len(result.corrections) >= 1 and np.all(
         np.abs(result.corrections[~np.isnan(result.corrections)]) <= np.pi / 4 + 1e-9
     )
+
+
+def test_nomad_trials_repeat_whatever_the_processs_generator_held_before(one_thread):
+    """NoMaD samples its trajectories from torch's global generator; run_episodes seeds it from the
+    trials, so a batch of trials repeats after any other draws, and the caller's state is restored."""
+    from lerobot_safernav.sim.evaluation import runner
+    from lerobot_safernav.testing.random_policy import random_policy
+
+    nomad = random_policy("nomad", metric_waypoint_spacing=0.05)
+    settings = TaskSettings(goal_at_m=3.0, timeout_factor=0.1)
+    trials = [(0, 0, 0), (7, 3, 1)]
+
+    def run(global_seed: int, run_episodes=runner.run_episodes):
+        torch.manual_seed(global_seed)
+        results = run_episodes(
+            [CorridorTask(ScenarioSpec("te"), "robomaster", settings) for _ in trials],
+            [PolicyAdapter(nomad, "nomad", privileged=True) for _ in trials],
+            trials,
+        )
+        return [r.trajectory for r in results], torch.rand(3)
+
+    first, after_first = run(1)
+    second, after_second = run(2)
+    assert all(len(path) >= 5 for path in first)
+    for a, b in zip(first, second):
+        np.testing.assert_array_equal(a, b)
+    torch.manual_seed(1)
+    assert torch.equal(after_first, torch.rand(3))  # the caller's generator, as if nothing drew from it
+    assert not torch.equal(after_first, after_second)
+    # the unseeded lockstep loop follows the caller's generator: without the seeding the runs differ
+    unseeded = [run(seed, lambda *args: runner._run_in_lockstep(*args, None))[0] for seed in (1, 2)]
+    assert any(not np.allclose(a, b) for a, b in zip(*unseeded))
+    assert runner.batch_seed(trials) == runner.batch_seed(list(trials)) != runner.batch_seed(trials[:1])

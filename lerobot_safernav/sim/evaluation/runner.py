@@ -102,7 +102,31 @@ def run_episodes(
     ``act_batched`` runs the policies with one network batch per policy for all of them; a trial
     that ends drops out. The same code runs a single trial (:func:`run_episode`), so batched and
     separate runs differ only by the network's batching (float rounding). ``wall_time`` of each
-    result is the batch's wall time divided by the number of trials."""
+    result is the batch's wall time divided by the number of trials.
+
+    Torch's global generator runs from :func:`batch_seed` of the trials (the caller's state is
+    restored after). NoMaD's DDPM noise comes from it, so the same batch of trials gives the same
+    results whatever ran before it in the process (other methods, other batches), as the
+    deterministic policies do; a NoMaD trial run alone draws other noise than in a batch."""
+    import torch  # lazily, as the adapters do: the scripted references and the CLI's parsing need none
+
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(batch_seed(trials))
+        return _run_in_lockstep(tasks, adapters, trials, env_name)
+
+
+def batch_seed(trials: list[tuple[int, int, int]]) -> int:
+    """One seed for a batch of trials, from their (obstacle seed, start seed, trial) triples."""
+    entropy = [int(value) & 0xFFFFFFFF for trial in trials for value in trial]
+    return int(np.random.SeedSequence(entropy).generate_state(1)[0])
+
+
+def _run_in_lockstep(
+    tasks: list[CorridorTask],
+    adapters: list[Adapter],
+    trials: list[tuple[int, int, int]],
+    env_name: str | None,
+) -> list[EpisodeResult]:
     started = time.perf_counter()
     for task, adapter, (obstacle_seed, start_seed, _) in zip(tasks, adapters, trials):
         task.reset(obstacle_seed, np.random.default_rng(start_seed))
