@@ -1,7 +1,7 @@
 """CPU cost of the deployment loop, measured side by side in one run.
 
     .venv/bin/python bench/bench_deploy.py [--threads 2] [--steps 15] [--radius 4] [--full-size-segmenters]
-        [--distilled DIR]
+        [--distilled DIR] [--nomad-steps 5]
 
 Prints, at the policy's 64x85 input with a random-init SAFER-Nav policy (BatchNorm calibrated on random
 inputs, so activations are O(1) as with trained weights, see ``testing.random_policy``):
@@ -12,6 +12,8 @@ inputs, so activations are O(1) as with trained weights, see ``testing.random_po
    the incremental step with each encoder backend (eager, channels_last, onnxruntime) in float32 and channels-last
    with bf16-autocast encoders, the naive / incremental ratio, and the largest output difference to
    the naive float32 path;
+1b. ms per NoMaD control step (random-init, the study's 64x85, same candidates): its 8 trajectories
+   sampled for the followed candidate only (navigate.py, the navigator) against for every candidate;
 2. ms per segmentation call (``traversable_masks`` on one camera frame, 120x160 by default as ViNT's
    camera and HuRoN's frames, including pre- and post-processing: the label map is computed at the
    camera frame's size, as dataset conversion does) for the distilled floor segmenter
@@ -77,13 +79,49 @@ class NaiveEncoder(IncrementalEncoder):
     def encode_batch(self, rgb, masks=None):
         return torch.zeros(rgb.shape[0], 1), None if masks is None else torch.zeros(masks.shape[0], 1, 1)
 
-    def candidates_batch(self, windows, goal_images):
+    def candidates_batch(self, windows, goal_images, followed=None):
         out = []
         for window, goals in zip(windows, goal_images):
             context = torch.stack([f.rgb for f in window])
             masks = torch.stack([f.mask for f in window]) if self.with_masks else None
             out.append(full_recompute(self.model, context, goals, masks, batched=True))
         return out
+
+
+class EverySampledEncoder(IncrementalEncoder):
+    """The incremental encoder that samples NoMaD's trajectories for every candidate node, as the
+    navigator did before it sampled for the followed node only (navigate.py's way)."""
+
+    def candidates_batch(self, windows, goal_images, followed=None):
+        return super().candidates_batch(windows, goal_images)
+
+
+def nomad_step_ms(topomap, frames, config: dict, steps: int, warmup: int, threads: int) -> None:
+    """Part 1b: NoMaD's control step, sampling for the followed candidate against every candidate."""
+    nomad = random_policy("nomad", seed=0)
+    torch.set_num_threads(threads)  # the policy sets its own by the load average (cpu_threads)
+    navigators = {
+        name: Navigator(nomad, topomap, config=NavigatorConfig(**config)) for name in ("every", "followed")
+    }
+    every = navigators["every"]
+    every.encoder = EverySampledEncoder(
+        every.model,
+        every.config.encoder_backend,
+        image_size=(nomad.config.image_height, nomad.config.image_width),
+        context_len=nomad.config.context_size + 1,
+    )
+    candidates = 2 * config["radius"] + 2
+    samples = f"{nomad.config.num_samples} samples x {nomad.config.num_diffusion_iters} DDPM steps"
+    print(
+        f"\n1b. NoMaD control step, {nomad.config.image_height}x{nomad.config.image_width} input, "
+        f"{candidates} candidate nodes, {samples} (ms, median of {steps})"
+    )
+    ms = time_navigators(navigators, frames, steps, warmup, {})
+    print(f"   trajectories for every candidate:           {ms['every']:8.1f} ms")
+    print(
+        f"   for the followed candidate (navigate.py):   {ms['followed']:8.1f} ms   "
+        f"every/followed = {ms['every'] / ms['followed']:5.2f}x"
+    )
 
 
 def camera_frames(n: int, seed: int = 0) -> list[np.ndarray]:
@@ -218,11 +256,12 @@ def main() -> None:
     parser.add_argument("--warmup", type=int, default=3)
     parser.add_argument("--radius", type=int, default=4)
     parser.add_argument("--seg-repeats", type=int, default=7)
+    parser.add_argument("--nomad-steps", type=int, default=5, help="part 1b's steps (each ~2 s sampling all)")
     parser.add_argument("--full-size-segmenters", action="store_true")
     parser.add_argument(
         "--camera", default="120x160", help="camera frame HxW (ViNT's camera_front.yaml and HuRoN: 120x160)"
     )
-    parser.add_argument("--skip-segmentation", action="store_true", help="only part 1")
+    parser.add_argument("--skip-segmentation", action="store_true", help="only parts 1 and 1b")
     parser.add_argument(
         "--distilled",
         default=None,
@@ -268,6 +307,8 @@ def main() -> None:
             f"   incremental, {name:22s}:               {ms:8.1f} ms   "
             f"naive/incremental = {naive_ms / ms:5.2f}x   max |diff| vs naive fp32 {diff:.1e} (network units)"
         )
+
+    nomad_step_ms(topomap, frames, config, args.nomad_steps, 1, args.threads)
 
     if args.skip_segmentation:
         return

@@ -265,8 +265,8 @@ def test_inputs_that_cannot_be_right_are_refused(vint, topomap):
 
 
 def test_nomad_runs_in_the_navigator_on_its_ema_copy(topomap):
-    """NoMaD in the deployment loop: its EMA weights, the diffusion head sampled once per step for all
-    candidate nodes in one batch, the PD command from the followed candidate's first trajectory."""
+    """NoMaD in the deployment loop: its EMA weights, the diffusion head sampled once per step (for
+    the followed candidate, see below), the PD command from that candidate's first trajectory."""
     from lerobot_safernav.deploy.navigator import policy_model
 
     nomad = random_policy("nomad", seed=2)
@@ -283,3 +283,51 @@ def test_nomad_runs_in_the_navigator_on_its_ema_copy(topomap):
         assert first.chunk.shape == (8, 4) and np.isfinite(first.chunk).all()
         assert (first.v, first.w) == pd_controller(first.waypoint, dt=0.25, max_v=0.2, max_w=0.8)
         np.testing.assert_array_equal(first.chunk, second.chunk)  # the same noise seed, the same samples
+
+
+def test_nomad_samples_trajectories_for_the_followed_candidate_only(topomap, monkeypatch):
+    """NoMaD's navigate.py scores every candidate node's distance but samples its 8 trajectories for
+    the followed node only; so does the navigator (with radius 4, 6 candidates at the start), for one
+    navigator and for several stepped together, and each command follows those samples."""
+    from lerobot_safernav.deploy.navigator import policy_model, step_navigators
+    from lerobot_safernav.networks.vint_backbone import metric_waypoints
+
+    nomad = random_policy("nomad", seed=2)
+    model = policy_model(nomad)
+    scored, sampled, unet_rows = [], [], []
+    distance, heads, predict_noise = model.distance, model.heads, model.predict_noise
+
+    def record_distance(z):
+        scored.append(z)
+        return distance(z)
+
+    def record_heads(z, seg_tokens=None):
+        out = heads(z, seg_tokens)
+        sampled.append((z, out))
+        return out
+
+    def record_unet(noisy, timesteps, cond):
+        unet_rows.append(noisy.shape[0])
+        return predict_noise(noisy, timesteps, cond)
+
+    monkeypatch.setattr(model, "distance", record_distance)
+    monkeypatch.setattr(model, "heads", record_heads)
+    monkeypatch.setattr(model, "predict_noise", record_unet)
+    config = NavigatorConfig(radius=4, close_threshold=-np.inf)  # follow the nearest candidate
+    navigators = [Navigator(nomad, topomap, config=config) for _ in range(2)]
+    commands = step_navigators(navigators, frames(2, seed=6), [0.0, 0.0])
+    samples, iters = nomad.config.num_samples, nomad.config.num_diffusion_iters
+    assert unet_rows == [2 * samples] * iters  # not 2 x 6 candidates x 8 samples
+    ((z_sampled, out),) = sampled
+    z_all = scored[0]  # the heads score their own rows' distances after it
+    assert z_all.shape[0] == 12 and z_sampled.shape[0] == 2
+    spacing = nomad.config.metric_waypoint_spacing
+    for k, cmd in enumerate(commands):
+        assert len(cmd.distances) == 6
+        followed = int(np.argmin(cmd.distances))
+        torch.testing.assert_close(z_sampled[k], z_all[6 * k + followed], rtol=0, atol=0)
+        np.testing.assert_allclose(cmd.chunk, metric_waypoints(out.action[k], spacing).numpy(), atol=1e-6)
+        assert cmd.samples.shape == (samples, 8, 4)
+    unet_rows.clear()
+    navigators[0].step(frames(1, seed=7)[0], 0.25)
+    assert unet_rows == [samples] * iters

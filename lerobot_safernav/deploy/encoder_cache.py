@@ -35,7 +35,7 @@ than 1e-5 after the heads, and ``torch.jit`` is deprecated in torch 2.11.
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 
 import torch
@@ -235,10 +235,19 @@ class IncrementalEncoder:
 
     @torch.no_grad()
     def candidates_batch(
-        self, windows: Sequence[Sequence[EncodedFrame]], goal_images: Sequence[Tensor]
+        self,
+        windows: Sequence[Sequence[EncodedFrame]],
+        goal_images: Sequence[Tensor],
+        followed: Sequence[Callable[[Tensor], int]] | None = None,
     ) -> list[NavigationOutput]:
         """:meth:`candidates` of several contexts (one per robot or trial), each against its own K_i
-        goal images, as one network batch of sum(K_i) candidates: one output row per candidate."""
+        goal images, as one network batch of sum(K_i) candidates: one output row per candidate.
+
+        ``followed`` (one per context: its (K_i,) distances -> the candidate it follows) matters for
+        a network whose action head samples (``samples_actions``, NoMaD: 8 trajectories x 10 U-Net
+        passes per row): its heads then sample for the followed candidate only, as NoMaD's
+        navigate.py does, and each context's K_i rows repeat that candidate's actions. Otherwise
+        every row gets its own actions (the heads are one linear layer or an MLP)."""
         counts = [g.shape[0] for g in goal_images]
         owner = torch.repeat_interleave(torch.arange(len(windows)), torch.tensor(counts)).to(
             goal_images[0].device
@@ -259,8 +268,15 @@ class IncrementalEncoder:
             # the same number of candidates per context: its tokens serve them as they are (heads);
             # otherwise one copy per candidate
             seg_tokens = seg_tokens if len(set(counts)) == 1 else seg_tokens[owner]
-        out = self.model.heads(z, seg_tokens)
-        return [out.rows(rows) for rows in torch.split(torch.arange(owner.numel()), counts)]
+        per_context = torch.split(torch.arange(owner.numel()), counts)
+        if followed is not None and getattr(self.model, "samples_actions", False):
+            distance = self.model.distance(z)
+            chosen = torch.stack([rows[pick(distance[rows, 0])] for rows, pick in zip(per_context, followed)])
+            sampled = self.model.heads(z[chosen])
+            out = NavigationOutput(distance, sampled.action[owner], z=z, samples=sampled.samples[owner])
+        else:
+            out = self.model.heads(z, seg_tokens)
+        return [out.rows(rows) for rows in per_context]
 
     def reset(self) -> None:
         self.cache.clear()

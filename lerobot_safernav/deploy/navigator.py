@@ -47,7 +47,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import replace
 
 import numpy as np
@@ -126,7 +126,9 @@ def step_navigators(
                 decisions[i] = result
         if decisions:
             outputs = encoder.candidates_batch(
-                [d.context for d in decisions.values()], [d.goal_images for d in decisions.values()]
+                [d.context for d in decisions.values()],
+                [d.goal_images for d in decisions.values()],
+                [navigators[i].followed_candidate(d) for i, d in decisions.items()],
             )
             for (i, decision), out in zip(decisions.items(), outputs):
                 commands[i] = navigators[i]._complete(decision, out)
@@ -395,6 +397,15 @@ class Navigator:
         blended = self.policy.blend(out, masks, self.state)
         return blended, float(self.state.gamma_prev.reshape(-1)[0])
 
+    def followed_candidate(self, decision: DecisionRequest) -> Callable[[Tensor], int]:
+        """The rule that picks the candidate this decision follows from its (K,) distances: the
+        caller's subgoal (the only candidate), else ViNT's (``navigation.chosen_candidate``)."""
+        if decision.subgoal is not None:
+            return lambda distances: 0
+        return lambda distances: navigation.chosen_candidate(
+            distances.detach().cpu().numpy(), self.config.close_threshold
+        )[0]
+
     def _complete(self, decision: DecisionRequest, out: NavigationOutput) -> Command:
         timestamp, frame, nodes = decision.timestamp, decision.frame, decision.nodes
         blended, gamma = self._blend(out, decision.context)
@@ -408,13 +419,12 @@ class Navigator:
                     timestamp, POLICY_NAN, distances=distances, stepped=True, candidate_start=nodes.start
                 )
             )
+        followed = self.followed_candidate(decision)(out.distance[:, 0])
         if decision.subgoal is not None:  # the caller localizes: follow its node
-            followed = 0
             loc = navigation.Localization(
                 np.array(chunks[0, self.config.waypoint_index]), self.closest_node, False
             )
         else:
-            followed, _ = navigation.chosen_candidate(distances, self.config.close_threshold)
             loc = navigation.localize_and_choose(
                 distances,
                 chunks,

@@ -146,6 +146,9 @@ class NoMaDModel(nn.Module):
     samples (``heads`` draws one trajectory per sample from the global RNG)."""
 
     uses_masks = False
+    # Its action head is a DDPM sampling loop: deployment samples for the followed topomap node only
+    # (``deploy.encoder_cache.IncrementalEncoder.candidates_batch``), as navigate.py does.
+    samples_actions = True
 
     def __init__(self, config: NoMaDConfig):
         super().__init__()
@@ -194,6 +197,10 @@ class NoMaDModel(nn.Module):
             sample = scheduler.step(noise, t, sample, generator=generator).prev_sample
         return unnormalize_steps(sample, self.action_min, self.action_max)
 
+    def distance(self, z: Tensor) -> Tensor:
+        """(B, 1) temporal distances from (B, d) conditions, without sampling trajectories."""
+        return self.dist_pred_net(z)
+
     def heads(self, z: Tensor, seg_tokens: Tensor | None = None) -> NavigationOutput:
         """Distance and ``num_samples`` trajectories per condition, in one denoising batch; the action
         is the first sample (navigate.py follows ``naction[0]``; NoMaD + CARE chooses among them)."""
@@ -201,7 +208,7 @@ class NoMaDModel(nn.Module):
         steps = self.sample_steps(z.repeat_interleave(samples, dim=0))
         trajectories = waypoints_from_steps(steps).reshape(z.shape[0], samples, self.horizon, 4)
         return NavigationOutput(
-            distance=self.dist_pred_net(z), action=trajectories[:, 0], z=z, samples=trajectories
+            distance=self.distance(z), action=trajectories[:, 0], z=z, samples=trajectories
         )
 
     def forward(self, context: Tensor, goal: Tensor, masks: Tensor | None = None) -> NavigationOutput:
