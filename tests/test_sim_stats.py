@@ -5,7 +5,12 @@ import math
 import numpy as np
 import pytest
 
-from lerobot_safernav.sim.evaluation.stats import bootstrap_mean_interval, spl, wilson_interval
+from lerobot_safernav.sim.evaluation.stats import (
+    bootstrap_mean_interval,
+    paired_ratio_interval,
+    spl,
+    wilson_interval,
+)
 
 
 def test_wilson_interval_matches_the_formula_and_stays_in_the_unit_interval():
@@ -44,3 +49,20 @@ def test_spl_by_hand():
     assert spl([True], [4.0], [3.5]) == pytest.approx(1.0)  # shorter than the reference: capped at 1
     with pytest.raises(ValueError, match="one entry per trial"):
         spl([True], [1.0, 2.0], [1.0])
+
+
+def test_paired_ratio_interval_keeps_the_pairing():
+    rng = np.random.default_rng(0)
+    baseline = rng.poisson(2.0, size=80).astype(float) + 1.0  # per-trial difficulty varies widely
+    # the same trials at a third of the baseline's collisions: paired, every resample's ratio is 1/3
+    low, high = paired_ratio_interval(baseline / 3.0, baseline)
+    assert low == pytest.approx(1 / 3) and high == pytest.approx(1 / 3)
+    # shuffled, the pairing is gone and the interval opens around the same point ratio
+    low, high = paired_ratio_interval(rng.permutation(baseline) / 3.0, baseline)
+    assert low < 1 / 3 - 0.02 and high > 1 / 3 + 0.02
+    assert paired_ratio_interval([1.0, 2.0], [2.0, 1.0], seed=4) == paired_ratio_interval(
+        [1.0, 2.0], [2.0, 1.0], seed=4
+    )
+    with pytest.raises(ValueError, match="paired trials needed: 2 and 3"):
+        paired_ratio_interval([1.0, 2.0], [1.0, 2.0, 3.0])
+    assert all(math.isnan(v) for v in paired_ratio_interval([], []))

@@ -5,6 +5,8 @@
   which 10-trial rows often are.
 * :func:`bootstrap_mean_interval`: 95 % percentile-bootstrap interval of a mean (collisions per run),
   resampling trials with a fixed seed so the tables are reproducible.
+* :func:`paired_ratio_interval`: the same for a ratio of two methods' means on the same trials (G4's
+  collisions per run against the baseline's), resampling trials jointly so the pairing is kept.
 * :func:`spl`: Success weighted by Path Length (Anderson et al. 2018, "On Evaluation of Embodied
   Navigation Agents"): mean over trials of S_i * L_i / max(L_i, P_i), L_i the shortest path, P_i
   the path driven.
@@ -45,6 +47,32 @@ def bootstrap_mean_interval(
     means = data[rng.integers(0, data.size, size=(resamples, data.size))].mean(axis=1)
     tail = (1 - level) / 2 * 100
     low, high = np.percentile(means, [tail, 100 - tail])
+    return float(low), float(high)
+
+
+def paired_ratio_interval(
+    numerator: Sequence[float],
+    denominator: Sequence[float],
+    *,
+    resamples: int = 5000,
+    level: float = 0.95,
+    seed: int = 0,
+) -> tuple[float, float]:
+    """Percentile-bootstrap interval of mean(numerator) / mean(denominator), where element i of both is
+    the same trial (the same corridor and boxes for both methods): each resample draws trials, not
+    values, so a trial's layout difficulty, shared by both methods, cancels in the ratio."""
+    top = np.asarray(numerator, dtype=np.float64)
+    bottom = np.asarray(denominator, dtype=np.float64)
+    if top.shape != bottom.shape:
+        raise ValueError(f"paired trials needed: {top.shape[0]} and {bottom.shape[0]} values")
+    if top.size == 0:
+        return math.nan, math.nan
+    rng = np.random.default_rng(seed)
+    picks = rng.integers(0, top.size, size=(resamples, top.size))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratios = top[picks].sum(axis=1) / bottom[picks].sum(axis=1)
+    tail = (1 - level) / 2 * 100
+    low, high = np.percentile(ratios, [tail, 100 - tail])
     return float(low), float(high)
 
 
