@@ -201,7 +201,8 @@ def plot_sweep(path: Path, rows: list[dict], baseline: dict | None, subtitle: st
         ax.text(i, values[i] + 0.03, f"{100 * r['goals'] / r['trials']:.0f} %", ha="center", fontsize=8)
     if baseline:
         level = baseline["collisions_per_run"]
-        ax.axhline(level, color="tab:blue", label=f"{baseline['method']}: {level:.2f}")
+        rate = 100 * baseline["goals"] / baseline["trials"]
+        ax.axhline(level, color="tab:blue", label=f"{baseline['method']}: {level:.2f} ({rate:.0f} % goals)")
         ax.axhline(level / 3, color="tab:blue", ls="--", label=f"G4: a third of {baseline['method']}'s")
         ax.legend(fontsize=8, loc="upper right")
     labels = [
