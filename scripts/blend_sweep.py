@@ -33,6 +33,7 @@ from lerobot_safernav.sim.evaluation.stats import paired_ratio_interval
 from lerobot_safernav.sim.world.geometry import points_to_rect_distance
 
 BLEND_FIELDS = ("blend_eta", "blend_gamma_max", "blend_delta")
+EPISODE_FIELDS = ("trial", "obstacle_seed", "success", "end_reason", "collisions", "steps", "progress")
 
 
 def parse_setting(text: str) -> tuple[str, dict[str, float]]:
@@ -114,6 +115,8 @@ def run_once(
         "collisions_per_run": sum(e["collisions"] for e in episodes) / len(episodes),
         "runs_with_collision": sum(e["collisions"] > 0 for e in episodes),
         "onsets_at": collision_surfaces(episodes, settings),
+        # per corridor, so the ratios and their intervals can be recomputed without the (large) results.json
+        "episodes": [{key: e[key] for key in EPISODE_FIELDS} for e in episodes],
     }
     return row, episodes
 
@@ -193,7 +196,7 @@ def plot_sweep(path: Path, rows: list[dict], baseline: dict | None, subtitle: st
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(1.0 + 0.9 * len(rows), 3.6))
+    fig, ax = plt.subplots(figsize=(max(6.0, 1.0 + 0.9 * len(rows)), 3.6))
     x = np.arange(len(rows))
     values = [r["collisions_per_run"] for r in rows]
     ax.bar(x, values, color="tab:red", alpha=0.75)
