@@ -27,9 +27,11 @@ from pathlib import Path
 import numpy as np
 
 import lerobot_safernav  # noqa: F401  (registers the policy types)
-from lerobot_safernav.sim.env import ScenarioSpec, trial_layouts
-from lerobot_safernav.sim.evaluation.benchmark import BenchmarkSettings, run_benchmark
+from lerobot_safernav.sim.env import trial_layouts
+from lerobot_safernav.sim.evaluation.benchmark import BenchmarkSettings, run_benchmark, static_scenario
 from lerobot_safernav.sim.evaluation.stats import paired_ratio_interval
+from lerobot_safernav.sim.evaluation.study import Study
+from lerobot_safernav.sim.evaluation.study_scales import SCALES
 from lerobot_safernav.sim.world.geometry import points_to_rect_distance
 
 BLEND_FIELDS = ("blend_eta", "blend_gamma_max", "blend_delta")
@@ -63,26 +65,14 @@ def setting_checkpoint(source: Path, target: Path, fields: dict[str, float]) -> 
 
 
 def corridor_settings(trials: int, seed: int, length: tuple[float, float]) -> BenchmarkSettings:
-    """The study's ``random`` stage: RoboMaster, OOD boxes, privileged localization, no dynamic runs."""
-    return BenchmarkSettings(
-        robots=["robomaster"],
-        envs=["random"],
-        trials=trials,
-        dynamic=[],
-        seed=seed,
-        localization="privileged",
-        random_length_range=length,
-        plots=False,
-    )
+    """The study's ``random`` stage (full scale) with these trials, seed and route lengths."""
+    study = Study(SCALES["full"], out=Path("."), work=Path("."), seed=seed)
+    return study.random_settings(trials=trials, random_length_range=length)
 
 
 def collision_surfaces(episodes: list[dict], settings: BenchmarkSettings) -> dict[str, int]:
     """Collision onsets by the surface nearest the robot's centre there: an obstacle box or a wall."""
-    spec = ScenarioSpec(
-        "random",
-        obstacles=True,
-        layout_kwargs=(("ood", True), ("length_range", tuple(settings.random_length_range))),
-    )
+    spec = static_scenario("random", settings)
     counts = {"box": 0, "wall": 0}
     for episode in episodes:
         if not episode["collision_points"]:

@@ -296,6 +296,15 @@ def run_settings(
     return [r for t in sorted(by_trial) for r in by_trial[t]]
 
 
+def static_scenario(env: str, settings: BenchmarkSettings) -> ScenarioSpec:
+    """The scenario of static env ``env`` ("te", "cy", "random") under ``settings``."""
+    # randomized corridors are held out: a new corridor per trial, with out-of-distribution boxes as TE/CY's
+    kwargs = (("ood", True),) if env == "random" else ()
+    if env == "random" and settings.random_length_range is not None:
+        kwargs += (("length_range", tuple(settings.random_length_range)),)
+    return ScenarioSpec(env, obstacles=settings.obstacles, layout_kwargs=kwargs)
+
+
 def run_benchmark(
     checkpoints: dict[str, str], methods: list[str], settings: BenchmarkSettings, out_dir: str | Path
 ) -> BenchmarkReport:
@@ -333,11 +342,7 @@ def run_benchmark(
     results: list[EpisodeResult] = []
     for robot in settings.robots:
         for env in settings.envs:
-            # randomized corridors are held out: a new corridor per trial, with out-of-distribution boxes as TE/CY's
-            kwargs = (("ood", True),) if env == "random" else ()
-            if env == "random" and settings.random_length_range is not None:
-                kwargs += (("length_range", tuple(settings.random_length_range)),)
-            spec = ScenarioSpec(env, obstacles=settings.obstacles, layout_kwargs=kwargs)
+            spec = static_scenario(env, settings)
             results += run_settings(
                 env.upper(),
                 spec,

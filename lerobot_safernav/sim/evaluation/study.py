@@ -414,10 +414,10 @@ class Study:
             methods += ["nomad", "nomad+care"]
         return self._benchmark("benchmark", methods, self.benchmark_settings())
 
-    def stage_random(self) -> dict:
-        """Randomized held-out corridors with OOD boxes, one row per method."""
+    def random_settings(self, **overrides):
+        """The ``random`` stage's benchmark settings: RoboMaster, randomized corridors with OOD boxes."""
         s = self.scale
-        settings = self.benchmark_settings(
+        base = dict(
             robots=["robomaster"],
             envs=["random"],
             dynamic=[],
@@ -427,7 +427,11 @@ class Study:
             goal_at_m=None,
             plots=False,
         )
-        return self._benchmark("random", list(s.methods_random), settings)
+        return self.benchmark_settings(**{**base, **overrides})
+
+    def stage_random(self) -> dict:
+        """Randomized held-out corridors with OOD boxes, one row per method."""
+        return self._benchmark("random", list(self.scale.methods_random), self.random_settings())
 
     def stage_ablation(self) -> dict:
         """Paper §5.4 on the RoboMaster in TE and CY: the full model and both ablations, same trials."""
