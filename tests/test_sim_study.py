@@ -358,3 +358,45 @@ def test_the_nomad_stage_trains_nomad_as_the_backbone_on_its_data_then_runs_g1s_
     trained.clear()
     skipped = Study(replace(SCALES["full"], nomad_steps=0), tmp_path / "o", tmp_path / "w").stage_nomad()
     assert skipped == {"skipped": "the 'full' scale trains no NoMaD"} and not trained
+
+
+def test_g4_is_judged_again_on_the_random_corridors_with_a_paired_interval():
+    """Where the baseline reaches no TE/CY goal, the random stage's corridors still judge G4; the ratio's
+    interval pairs the trials (here SAFER-Nav collides a quarter as often on every corridor: [0.25, 0.25])."""
+    benchmark = {"episodes": [episode("gnm", "TE", False, 2), episode("safernav", "TE", True, 1)]}
+
+    def run(method, trial, success, collisions):
+        return {**episode(method, "RANDOM", success, collisions), "robot": "robomaster", "trial": trial}
+
+    held_out = {
+        "episodes": [run("gnm", t, t % 2 == 0, 4 * (t + 1)) for t in range(4)]
+        + [run("safernav", t, True, t + 1) for t in range(4)]
+    }
+    lines, verdicts = gate_lines(None, benchmark, baseline=("gnm", "GNM"), held_out=held_out)
+    assert verdicts == {"g4": "not meaningful", "g4_random": "passed"}
+    line = next(line for line in lines if line.startswith("- G4 on the 4 randomized"))
+    assert "SAFER-Nav goal rate 100 %, 2.50 collisions" in line and "GNM 50 %, 10.00" in line
+    assert line.endswith(
+        "Collisions per run 0.25 of GNM's, 95 % paired bootstrap [0.25, 0.25] over 4 shared corridors."
+    )
+    held_out["episodes"][-1]["collisions"] = 40  # 3 + 40 + ... : 49 / 40 > 1/3
+    _, verdicts = gate_lines(None, benchmark, baseline=("gnm", "GNM"), held_out=held_out)
+    assert verdicts["g4_random"] == "not reached"
+    lines, verdicts = gate_lines(
+        None, None, baseline=("gnm", "GNM"), held_out={"episodes": held_out["episodes"][:4]}
+    )
+    assert "g4_random" not in verdicts and not any("randomized" in line for line in lines)
+
+
+def test_the_ablation_labels_do_not_rename_the_baseline_in_later_lines():
+    gates = {
+        "g1_privileged": {"goal_rate": 1.0, "successes": 2, "trials": 2, "end_reasons": {}},
+        "g2_topomap": {"goal_rate": 1.0, "successes": 2, "trials": 2, "end_reasons": {}},
+        "learning_curve": [
+            {"step": 1, "pairs": 8, "successes": 2, "trials": 2, "goal_rate": 1.0, "collisions_per_run": 0.0}
+        ],
+    }
+    benchmark = {"episodes": [episode("gnm", "TE", True, 3), episode("safernav", "TE", True, 1)]}
+    ablation = {"episodes": [episode("safernav-seg", "TE", True, 1)]}
+    lines, _ = gate_lines(gates, benchmark, ablation, baseline=("gnm", "GNM"))
+    assert any(line.startswith("GNM's goal rate in the obstacle-free TE/CY") for line in lines)

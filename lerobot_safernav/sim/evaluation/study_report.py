@@ -12,6 +12,10 @@ learns to drive when trained on a 2-core CPU), named in every line. The gates:
 * G4: SAFER-Nav reaches the goal at least as often as the baseline with <= 1/3 of its collisions per
   run, reported with both methods' route progress. It is "not meaningful" while the baseline reaches
   no goal: against one that never arrives, fewer collisions can just mean that the robot did not move.
+  It is judged on the pooled static TE/CY runs of the benchmark (the paper's setting) and, where the
+  ``random`` stage ran, again on its randomized held-out corridors (``g4_random``), with the paired
+  bootstrap interval of the collisions ratio: where the baseline reaches no TE/CY goal, those corridors
+  are where G4 means something.
 
 Each gate's verdict is ``"passed"``, ``"not reached"`` or ``"not meaningful"``.
 """
@@ -96,6 +100,41 @@ def g4_verdict(safer: dict, base: dict, label: str = "ViNT") -> tuple[str, str]:
     )
 
 
+def paired_collisions(episodes: list[dict], method: str, baseline: str) -> tuple[list[float], list[float]]:
+    """Collisions per run of ``method`` and ``baseline`` on the trials both ran (same robot, env and
+    trial index: the same corridor, boxes and start), in one order."""
+
+    def by_trial(name: str) -> dict:
+        return {
+            (e.get("robot"), e["env"], e.get("trial")): e["collisions"]
+            for e in episodes
+            if e["method"] == name
+        }
+
+    ours, theirs = by_trial(method), by_trial(baseline)
+    shared = sorted(set(ours) & set(theirs), key=str)
+    return [float(ours[k]) for k in shared], [float(theirs[k]) for k in shared]
+
+
+def g4_random_line(held_out: dict, key_of_base: str, label: str) -> tuple[str | None, str | None]:
+    """(verdict, line) of G4 on the ``random`` stage's corridors, or (None, None) without both methods."""
+    from lerobot_safernav.sim.evaluation.stats import paired_ratio_interval
+
+    episodes = held_out.get("episodes", [])
+    base, safer = pooled(episodes, key_of_base), pooled(episodes, "safernav")
+    if not (base["trials"] and safer["trials"]):
+        return None, None
+    verdict, sentence = g4_verdict(safer, base, label)
+    ours, theirs = paired_collisions(episodes, "safernav", key_of_base)
+    if sum(theirs) > 0:
+        low, high = paired_ratio_interval(ours, theirs)
+        sentence += (
+            f" Collisions per run {sum(ours) / sum(theirs):.2f} of {label}'s, 95 % paired bootstrap "
+            f"[{low:.2f}, {high:.2f}] over {len(ours)} shared corridors."
+        )
+    return verdict, f"- G4 on the {safer['trials']} randomized held-out corridors with OOD boxes: {sentence}"
+
+
 def gate_lines(
     gates: dict | None,
     benchmark: dict | None,
@@ -103,10 +142,12 @@ def gate_lines(
     encoders: str | None = None,
     baseline: tuple[str, str] = ("vint", "ViNT"),
     nomad_g1: dict | None = None,
+    held_out: dict | None = None,
 ) -> tuple[list[str], dict]:
     """The gates section; ``encoders`` (e.g. "encoders: efficientnet-b0") goes into its heading,
     ``baseline`` is the backbone policy's (method key, label), ``nomad_g1`` the goal-rate summary of
-    stage ``nomad``'s NoMaD in G1's trials (not a gate: G1 and G2 are the baseline's)."""
+    stage ``nomad``'s NoMaD in G1's trials (not a gate: G1 and G2 are the baseline's), ``held_out``
+    the ``random`` stage's results (G4 again on its corridors)."""
     key_of_base, label = baseline
     lines, verdicts = [f"## Gates ({encoders})" if encoders else "## Gates", ""], {}
     if gates:
@@ -137,7 +178,7 @@ def gate_lines(
             verdicts["g4"], sentence = g4_verdict(safer, base, label)
             lines.append(f"- G4: {sentence}")
             ablations = [e for e in (ablation or {}).get("episodes", []) if "-" not in e["env"]]
-            for method, label in (
+            for method, variant in (
                 ("safernav", "full model"),
                 ("safernav-direct", "direct path only"),
                 ("safernav-seg", "seg-only branch only"),
@@ -145,9 +186,14 @@ def gate_lines(
                 p = pooled(ablations, method)
                 if p["trials"]:
                     lines.append(
-                        f"  - ablation (RoboMaster, TE + CY), {label}: goal rate {100 * p['goal_rate']:.0f} %, "
+                        f"  - ablation (RoboMaster, TE + CY), {variant}: goal rate {100 * p['goal_rate']:.0f} %, "
                         f"{p['collisions_per_run']:.2f} collisions per run over {p['trials']} runs."
                     )
+    if held_out:
+        verdict, line = g4_random_line(held_out, key_of_base, label)
+        if verdict is not None:
+            verdicts["g4_random"] = verdict
+            lines.append(line)
     if gates and gates.get("learning_curve"):
         lines += [
             "",
@@ -251,7 +297,13 @@ def write_report(study, stages: list[str]) -> dict:
     encoders = f"{encoders}; baseline and SAFER-Nav's frozen backbone: {baseline.label}"
     nomad_g1 = (markers.get("nomad") or {}).get("g1_privileged")
     lines, verdicts = gate_lines(
-        gates, benchmark, ablation, encoders, (baseline.key, baseline.label), nomad_g1=nomad_g1
+        gates,
+        benchmark,
+        ablation,
+        encoders,
+        (baseline.key, baseline.label),
+        nomad_g1=nomad_g1,
+        held_out=held_out,
     )
     parts = ["\n".join(header), "\n".join(lines)]
     for name, title, where in (
