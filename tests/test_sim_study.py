@@ -157,6 +157,7 @@ def test_report_of_a_partial_study_names_the_stages_not_run(tmp_path):
     tables = (study.out / "tables.md").read_text()
     assert "| data_free | 1.5 | episodes=3 |" in tables and "| total | 2.0 | |" in tables
     assert "Not run (no done-marker): gates, benchmark;" in tables
+    assert "runs with `seg_cell_batch_norm=True`, `freeze_seg_encoder=True` instead of its config's" in tables
     assert info["minutes"] == 2.0
     assert json.loads((study.out / "results.json").read_text())["stages"]["gates"] is None
 

@@ -247,6 +247,17 @@ def save_training_curves(path: Path, logs: dict[str, list[dict]]) -> None:
     plt.close(fig)
 
 
+def settings_line(settings: tuple[tuple[str, object], ...]) -> str:
+    """The sentence naming SAFER-Nav's settings that differ from its config's (the paper's) defaults."""
+    if not settings:
+        return "SAFER-Nav runs with its config's defaults (the paper's values)."
+    named = ", ".join(f"`{key}={value}`" for key, value in settings)
+    return (
+        f"SAFER-Nav (every `safernav` stage, the ablations included) runs with {named} instead of its config's "
+        "defaults (the paper's values); `StudyScale.safernav_settings` says why."
+    )
+
+
 def write_report(study, stages: list[str]) -> dict:
     """Write the report of ``study`` (a ``sim.study.Study``) from the outputs of its ``stages``."""
     out, work = study.out, study.work
@@ -270,6 +281,8 @@ def write_report(study, stages: list[str]) -> dict:
         "",
         f"Produced by `{command}` at commit `{commit_hash()}` on {time.strftime('%Y-%m-%d')} "
         f"({platform.machine()}, {study.threads} torch threads, Python {sys.version.split()[0]}). Nothing here is edited by hand.",
+        "",
+        settings_line(study.scale.safernav_settings),
         "",
         "## Where the time went",
         "",
