@@ -32,6 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
+from lerobot_safernav.sim.evaluation.stats import paired_ratio_interval
+
 G1_MIN, G2_MIN, G4_COLLISION_RATIO = 0.9, 0.8, 1 / 3
 PASSED, NOT_REACHED, NOT_MEANINGFUL = "passed", "not reached", "not meaningful"
 
@@ -118,8 +120,6 @@ def paired_collisions(episodes: list[dict], method: str, baseline: str) -> tuple
 
 def g4_random_line(held_out: dict, key_of_base: str, label: str) -> tuple[str | None, str | None]:
     """(verdict, line) of G4 on the ``random`` stage's corridors, or (None, None) without both methods."""
-    from lerobot_safernav.sim.evaluation.stats import paired_ratio_interval
-
     episodes = held_out.get("episodes", [])
     base, safer = pooled(episodes, key_of_base), pooled(episodes, "safernav")
     if not (base["trials"] and safer["trials"]):
