@@ -1,0 +1,29 @@
+dataset:
+  repo_id: local/study_data_boxes
+  root: /work/sw/work/data_boxes/dataset
+policy:
+  device: cpu
+  push_to_hub: false
+  metric_waypoint_spacing: 0.2
+  fps: 1
+  scheduler_warmup_steps: 120
+  batch_norm_momentum: 0.1
+  train_on_episode_starts: true
+  image_encoder: conv4
+  cpu_threads: 2
+  type: safernav
+  backbone: gnm
+  vint_checkpoint: /work/wt40/results/sim_study/backbone_from_scratch/pretrained_model_003500
+  optimizer_lr: 0.0003
+  contexts_per_window: 4
+  goals_per_context: 2
+  seg_cell_batch_norm: true
+  freeze_seg_encoder: true
+  safe_beta: 1.0
+steps: 1200
+batch_size: 16
+num_workers: 1
+log_freq: 30
+save_freq: 600
+seed: 1002
+output_dir: /work/sw/work/safernav_beta1_s1002/run
