@@ -380,7 +380,7 @@ def test_g4_is_judged_again_on_the_random_corridors_with_a_paired_interval():
     assert line.endswith(
         "Collisions per run 0.25 of GNM's, 95 % paired bootstrap [0.25, 0.25] over 4 shared corridors."
     )
-    held_out["episodes"][-1]["collisions"] = 40  # 3 + 40 + ... : 49 / 40 > 1/3
+    held_out["episodes"][-1]["collisions"] = 40  # SAFER-Nav 1 + 2 + 3 + 40 = 46 against 40: > 1/3
     _, verdicts = gate_lines(None, benchmark, baseline=("gnm", "GNM"), held_out=held_out)
     assert verdicts["g4_random"] == "not reached"
     lines, verdicts = gate_lines(
