@@ -1,7 +1,7 @@
 """SAFER-Nav's inference blending (paper §4.6) swept in closed loop on randomized corridors with boxes.
 
     .venv/bin/python scripts/blend_sweep.py --safernav <pretrained_model> --out <dir> \
-        [--baseline gnm=<pretrained_model>] [--trials 50] [--seed 1] \
+        [--baseline gnm=<pretrained_model>] [--trials 50] [--seed 1] [--waypoint-index 1] \
         [--setting paper:] [--setting g06:blend_gamma_max=0.6] ...
 
 The blend (eta, gamma_max, delta) acts only at inference, so one trained checkpoint serves every
@@ -12,6 +12,8 @@ run by ``run_benchmark`` on the study's random env (RoboMaster, OOD boxes, privi
 resumes. Choose on a seed other than the study's (0) so the study's 100 corridors stay held out.
 ``--baseline TYPE=PATH`` runs that policy once on the same corridors, so each setting's collisions
 per run read against it (G4: at least its goal rate with at most a third of its collisions).
+``--waypoint-index`` changes which predicted waypoint the PD controller follows, for the baseline and
+every setting alike (the study's is ViNT's 2, 0.6 m ahead at 0.2 m spacing).
 Every collision onset is put down to a box or a wall (the nearest surface of the trial's layout, rebuilt
 from its obstacle seed). Writes ``<out>/sweep.json``, ``<out>/sweep.md`` (goal rate, collisions per run,
 the ratio to the baseline's with a paired-bootstrap 95 % interval) and ``<out>/sweep.png``.
@@ -20,6 +22,7 @@ the ratio to the baseline's with a paired-bootstrap 95 % interval) and ``<out>/s
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import time
 from pathlib import Path
@@ -64,10 +67,16 @@ def setting_checkpoint(source: Path, target: Path, fields: dict[str, float]) -> 
     return target
 
 
-def corridor_settings(trials: int, seed: int, length: tuple[float, float]) -> BenchmarkSettings:
-    """The study's ``random`` stage (full scale) with these trials, seed and route lengths."""
+def corridor_settings(
+    trials: int, seed: int, length: tuple[float, float], waypoint_index: int | None = None
+) -> BenchmarkSettings:
+    """The study's ``random`` stage (full scale) with these trials, seed and route lengths (and the
+    controller's waypoint, when given; the study's is ViNT's 2)."""
     study = Study(SCALES["full"], out=Path("."), work=Path("."), seed=seed)
-    return study.random_settings(trials=trials, random_length_range=length)
+    settings = study.random_settings(trials=trials, random_length_range=length)
+    if waypoint_index is not None:
+        settings = dataclasses.replace(settings, waypoint_index=waypoint_index)
+    return settings
 
 
 def collision_surfaces(episodes: list[dict], settings: BenchmarkSettings) -> dict[str, int]:
@@ -88,6 +97,19 @@ def collision_surfaces(episodes: list[dict], settings: BenchmarkSettings) -> dic
     return counts
 
 
+def check_same_settings(results_file: Path, stored: dict, settings: BenchmarkSettings) -> None:
+    """A resumed run must be the one asked for: stop, naming the field, where ``results_file`` was run
+    with other benchmark settings (another waypoint, seed or trial count), instead of reading it as
+    this sweep's."""
+    wanted = json.loads(json.dumps(dataclasses.asdict(settings)))  # tuples as the stored lists
+    for key, value in wanted.items():
+        if key in stored and stored[key] != value:
+            raise SystemExit(
+                f"{results_file}: run with {key}={stored[key]!r}, this sweep asks {key}={value!r} "
+                "(another --out, or delete that folder to run it again)"
+            )
+
+
 def run_once(
     method: str, checkpoint: Path, settings: BenchmarkSettings, out: Path
 ) -> tuple[dict, list[dict]]:
@@ -98,7 +120,9 @@ def run_once(
         start = time.time()
         run_benchmark({method: str(checkpoint)}, [method], settings, out)
         print(f"{out.name}: {time.time() - start:.0f} s", flush=True)
-    episodes = json.loads(results_file.read_text())["episodes"]
+    results = json.loads(results_file.read_text())
+    check_same_settings(results_file, results["settings"], settings)
+    episodes = results["episodes"]
     row = {
         "trials": len(episodes),
         "goals": sum(e["success"] for e in episodes),
@@ -120,6 +144,20 @@ def main() -> None:
         "--seed", type=int, default=1, help="corridors and boxes (the study's held-out set: 0)"
     )
     parser.add_argument("--length", type=float, nargs=2, default=(8.0, 16.0), help="route lengths [m]")
+    parser.add_argument(
+        "--waypoint-index",
+        type=int,
+        default=None,
+        help="the predicted waypoint ViNT's PD controller follows, for the baseline and every setting "
+        "(default: the study's, ViNT's 2)",
+    )
+    parser.add_argument(
+        "--baseline-waypoint-index",
+        type=int,
+        default=None,
+        help="the baseline's own waypoint, to compare each method at its own controller setting "
+        "(default: --waypoint-index)",
+    )
     parser.add_argument("--setting", action="append", default=[], help="NAME:key=value,... (repeatable)")
     parser.add_argument(
         "--baseline", help="TYPE=PATH: a policy run once on the same corridors (e.g. gnm=...)"
@@ -130,14 +168,17 @@ def main() -> None:
         raise SystemExit(f"--safernav {source}: no config.json (expected a pretrained_model folder)")
     settings = [parse_setting(s) for s in args.setting] or [("paper", {})]
     out = Path(args.out)
-    bench = corridor_settings(args.trials, args.seed, tuple(args.length))
+    bench = corridor_settings(args.trials, args.seed, tuple(args.length), args.waypoint_index)
     baseline = None
     if args.baseline:
         method, sep, path = args.baseline.partition("=")
         if not sep or not (Path(path) / "config.json").is_file():
             raise SystemExit(f"--baseline {args.baseline!r}: expected TYPE=PATH to a pretrained_model folder")
-        row, baseline_episodes = run_once(method, Path(path), bench, out / f"baseline_{method}")
-        baseline = {"method": method, **row}
+        baseline_bench = bench
+        if args.baseline_waypoint_index is not None:
+            baseline_bench = dataclasses.replace(bench, waypoint_index=args.baseline_waypoint_index)
+        row, baseline_episodes = run_once(method, Path(path), baseline_bench, out / f"baseline_{method}")
+        baseline = {"method": method, "waypoint_index": baseline_bench.waypoint_index, **row}
     rows = []
     for name, fields in settings:
         checkpoint = setting_checkpoint(source, out / "checkpoints" / name, fields)
@@ -153,17 +194,31 @@ def main() -> None:
         rows.append({"setting": name, **{key: config[key] for key in BLEND_FIELDS}, **row})
     (out / "sweep.json").write_text(
         json.dumps(
-            {"seed": args.seed, "length": list(args.length), "baseline": baseline, "rows": rows}, indent=1
+            {
+                "seed": args.seed,
+                "length": list(args.length),
+                "waypoint_index": bench.waypoint_index,
+                "baseline": baseline,
+                "rows": rows,
+            },
+            indent=1,
         )
     )
     lines = [
-        f"Random corridors (RoboMaster, boxes, privileged localization, seed {args.seed}, {args.trials} trials)",
+        f"Random corridors (RoboMaster, boxes, privileged localization, waypoint {bench.waypoint_index}, "
+        f"seed {args.seed}, {args.trials} trials)",
         "",
         "| setting | eta | gamma_max | delta | goals | collisions per run | onsets at a box / wall "
         "| runs with a collision | collisions vs baseline [95 % paired bootstrap] |",
         "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
-    for r in ([{"setting": f"{baseline['method']} (baseline)", **baseline}] if baseline else []) + rows:
+    baseline_rows = []
+    if baseline:
+        own = baseline["waypoint_index"] != bench.waypoint_index
+        suffix = f", waypoint {baseline['waypoint_index']}" if own else ""
+        label = f"{baseline['method']} (baseline{suffix})"
+        baseline_rows = [{"setting": label, **baseline}]
+    for r in baseline_rows + rows:
         blend = " | ".join(f"{r[key]:g}" if key in r else "" for key in BLEND_FIELDS)
         ratio = ""
         if "collisions_vs_baseline" in r:
@@ -175,7 +230,12 @@ def main() -> None:
         )
     (out / "sweep.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
-    plot_sweep(out / "sweep.png", rows, baseline, f"seed {args.seed}, {args.trials} corridors")
+    plot_sweep(
+        out / "sweep.png",
+        rows,
+        baseline,
+        f"waypoint {bench.waypoint_index}, seed {args.seed}, {args.trials} corridors",
+    )
 
 
 def plot_sweep(path: Path, rows: list[dict], baseline: dict | None, subtitle: str) -> None:
@@ -195,8 +255,10 @@ def plot_sweep(path: Path, rows: list[dict], baseline: dict | None, subtitle: st
     if baseline:
         level = baseline["collisions_per_run"]
         rate = 100 * baseline["goals"] / baseline["trials"]
-        ax.axhline(level, color="tab:blue", label=f"{baseline['method']}: {level:.2f} ({rate:.0f} % goals)")
+        name = f"{baseline['method']} (waypoint {baseline['waypoint_index']})"
+        ax.axhline(level, color="tab:blue", label=f"{name}: {level:.2f} ({rate:.0f} % goals)")
         ax.axhline(level / 3, color="tab:blue", ls="--", label=f"G4: a third of {baseline['method']}'s")
+        ax.set_ylim(0, 1.35 * max(level, *values))  # room for the legend above the baseline's line
         ax.legend(fontsize=8, loc="upper right")
     labels = [
         f"{r['setting']}\n{r['blend_eta']:g} / {r['blend_gamma_max']:g} / {r['blend_delta']:g}" for r in rows

@@ -1,0 +1,36 @@
+"""scripts/blend_sweep.py: the controller waypoint it sweeps at, and refusing to resume another run."""
+
+import dataclasses
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+_SPEC = importlib.util.spec_from_file_location(
+    "blend_sweep", Path(__file__).parents[1] / "scripts" / "blend_sweep.py"
+)
+blend_sweep = importlib.util.module_from_spec(_SPEC)
+_SPEC.loader.exec_module(blend_sweep)
+
+
+def test_waypoint_index_changes_only_the_controller_waypoint():
+    study = blend_sweep.corridor_settings(12, 3, (8.0, 16.0))
+    moved = blend_sweep.corridor_settings(12, 3, (8.0, 16.0), waypoint_index=1)
+    assert study.waypoint_index == 2 and moved.waypoint_index == 1
+    assert dataclasses.replace(moved, waypoint_index=2) == study
+    assert (study.trials, study.seed, tuple(study.random_length_range)) == (12, 3, (8.0, 16.0))
+
+
+def test_a_resumed_run_with_other_settings_is_refused_naming_the_field(tmp_path):
+    settings = blend_sweep.corridor_settings(12, 3, (8.0, 16.0), waypoint_index=1)
+    stored = json.loads(json.dumps(dataclasses.asdict(settings)))
+    results_file = tmp_path / "paper" / "results.json"
+    blend_sweep.check_same_settings(results_file, stored, settings)  # the same run: resumed silently
+    blend_sweep.check_same_settings(results_file, {"seed": 3}, settings)  # fields it lacks are not judged
+    for key, value in (("waypoint_index", 2), ("seed", 0), ("trials", 100)):
+        with pytest.raises(SystemExit) as error:
+            blend_sweep.check_same_settings(results_file, {**stored, key: value}, settings)
+        message = str(error.value)
+        assert str(results_file) in message
+        assert f"run with {key}={value!r}, this sweep asks {key}={stored[key]!r}" in message
