@@ -35,7 +35,7 @@ from lerobot_safernav.sim.evaluation.benchmark import BenchmarkSettings, run_ben
 from lerobot_safernav.sim.evaluation.stats import paired_ratio_interval
 from lerobot_safernav.sim.evaluation.study import Study
 from lerobot_safernav.sim.evaluation.study_scales import SCALES
-from lerobot_safernav.sim.world.geometry import points_to_rect_distance
+from lerobot_safernav.sim.world.geometry import nearest_box
 
 BLEND_FIELDS = ("blend_eta", "blend_gamma_max", "blend_delta")
 EPISODE_FIELDS = ("trial", "obstacle_seed", "success", "end_reason", "collisions", "steps", "progress")
@@ -89,10 +89,7 @@ def collision_surfaces(episodes: list[dict], settings: BenchmarkSettings) -> dic
         _, layout = trial_layouts(spec, episode["obstacle_seed"])
         points = np.asarray(episode["collision_points"])[:, :2]
         boxes = layout.world.boxes
-        distances = np.stack(
-            [points_to_rect_distance(points, b.center[:2], b.half_size[:2], b.yaw) for b in boxes]
-        )
-        for nearest in distances.argmin(axis=0):
+        for nearest in nearest_box(points, boxes):
             counts["box" if boxes[nearest].object_id in layout.obstacle_ids else "wall"] += 1
     return counts
 

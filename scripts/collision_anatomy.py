@@ -32,7 +32,7 @@ import numpy as np
 from lerobot_safernav.sim.env import TaskSettings, trial_layouts
 from lerobot_safernav.sim.evaluation.benchmark import BenchmarkSettings, static_scenario
 from lerobot_safernav.sim.world.camera import get_robot
-from lerobot_safernav.sim.world.geometry import points_to_rect_distance
+from lerobot_safernav.sim.world.geometry import nearest_box, nearest_point_on_rect, wrap_angle
 from lerobot_safernav.sim.world.render import Renderer
 
 STEPS_BEFORE = (1, 4, 8)
@@ -40,19 +40,9 @@ VISIBLE_SHARE = 0.005
 FRONT_DEG, SIDE_DEG = 30.0, 90.0
 
 
-def nearest_point_on_rect(point: np.ndarray, center: np.ndarray, half: np.ndarray, yaw: float) -> np.ndarray:
-    """The point of an oriented rectangle (boundary or inside) nearest ``point`` (2,)."""
-    cos, sin = math.cos(yaw), math.sin(yaw)
-    rel = np.asarray(point, dtype=np.float64) - center
-    local = np.array([cos * rel[0] + sin * rel[1], -sin * rel[0] + cos * rel[1]])
-    local = np.clip(local, -half, half)
-    return center + np.array([cos * local[0] - sin * local[1], sin * local[0] + cos * local[1]])
-
-
 def bearing_deg(pose: np.ndarray, target: np.ndarray) -> float:
-    """Angle from the pose's heading to ``target`` in degrees, in (-180, 180]."""
-    angle = math.atan2(target[1] - pose[1], target[0] - pose[0]) - pose[2]
-    return math.degrees((angle + math.pi) % (2 * math.pi) - math.pi)
+    """Angle from the pose's heading to ``target`` in degrees, in [-180, 180)."""
+    return math.degrees(float(wrap_angle(math.atan2(target[1] - pose[1], target[0] - pose[0]) - pose[2])))
 
 
 def onset_step(trajectory: np.ndarray, point: np.ndarray) -> int:
@@ -69,12 +59,10 @@ def episode_onsets(episode: dict, spec, renderer: Renderer) -> list[dict]:
     trajectory = np.asarray(episode["trajectory"], dtype=np.float64)
     gammas = [np.nan if g is None else float(g) for g in episode["gammas"]]
     records = []
-    for point in np.asarray(episode["collision_points"], dtype=np.float64)[:, :2]:
+    points = np.asarray(episode["collision_points"], dtype=np.float64)[:, :2]
+    for point, nearest in zip(points, nearest_box(points, boxes), strict=True):
         step = onset_step(trajectory, point)
-        distances = [
-            points_to_rect_distance(point[None], b.center[:2], b.half_size[:2], b.yaw)[0] for b in boxes
-        ]
-        box = boxes[int(np.argmin(distances))]
+        box = boxes[nearest]
         touched = nearest_point_on_rect(
             point, np.asarray(box.center[:2]), np.asarray(box.half_size[:2]), box.yaw
         )

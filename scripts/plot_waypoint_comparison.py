@@ -64,6 +64,7 @@ def main() -> None:
     settings = [name for name in runs[0][2] if all(name in r[2] for r in runs)]
     waypoints = [s["waypoint_index"] for s in runs[0][1]]
     fig, axes = plt.subplots(1, len(settings), figsize=(4.2 * len(settings), 3.8), sharey=True, squeeze=False)
+    bases = [s["baseline"] for s in runs[0][1] if s.get("baseline")]
     width = 0.38
     colors = ("tab:gray", "tab:red")
     for ax, name in zip(axes[0], settings):
@@ -83,7 +84,6 @@ def main() -> None:
                     base["collisions_per_run"], color=colors[k], ls="--", lw=1,
                     label=f"{base['method']}, waypoint {base['waypoint_index']}: {base['collisions_per_run']:.2f}",
                 )  # fmt: skip
-        bases = [s["baseline"] for s in runs[0][1] if s.get("baseline")]
         if bases:
             best = min(bases, key=lambda b: b["collisions_per_run"])
             ax.axhline(
@@ -96,9 +96,7 @@ def main() -> None:
     axes[0][0].set_ylabel("collisions per run")
     axes[0][-1].legend(fontsize=7, loc="upper right")
     top = max(b.get_height() for ax in axes[0] for b in ax.patches)
-    axes[0][0].set_ylim(
-        0, 1.7 * max(top, *(s["baseline"]["collisions_per_run"] for s in runs[0][1] if s.get("baseline")))
-    )
+    axes[0][0].set_ylim(0, 1.7 * max(top, *(b["collisions_per_run"] for b in bases)))
     trials = runs[0][2][settings[0]][0]["trials"]
     fig.suptitle(
         f"SAFER-Nav on random box corridors (seed {runs[0][1][0]['seed']}, {trials} corridors)", fontsize=9

@@ -1,4 +1,4 @@
-"""scripts/collision_anatomy.py: the geometry it classifies collision onsets with."""
+"""scripts/collision_anatomy.py: the bearing and the shares it classifies collision onsets with."""
 
 import importlib.util
 import math
@@ -7,27 +7,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from lerobot_safernav.sim.world.geometry import points_to_rect_distance
-
 _SPEC = importlib.util.spec_from_file_location(
     "collision_anatomy", Path(__file__).parents[1] / "scripts" / "collision_anatomy.py"
 )
 anatomy = importlib.util.module_from_spec(_SPEC)
 _SPEC.loader.exec_module(anatomy)
-
-
-def test_nearest_point_on_rect_matches_the_distance_and_a_dense_sampling():
-    rng = np.random.default_rng(0)
-    center, half, yaw = np.array([1.0, -2.0]), np.array([0.4, 0.15]), 0.7
-    u, v = np.meshgrid(np.linspace(-1, 1, 401), np.linspace(-1, 1, 401))
-    local = np.stack([u.ravel() * half[0], v.ravel() * half[1]], axis=1)
-    rot = np.array([[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]])
-    samples = center + local @ rot.T
-    for point in rng.uniform(-1.5, 1.5, size=(20, 2)) + center:
-        nearest = anatomy.nearest_point_on_rect(point, center, half, yaw)
-        expected = points_to_rect_distance(point[None], center, half, yaw)[0]
-        assert np.linalg.norm(point - nearest) == pytest.approx(expected, abs=1e-9)
-        assert np.linalg.norm(samples - point, axis=1).min() == pytest.approx(expected, abs=3e-3)
 
 
 def test_bearing_is_relative_to_the_heading_and_wraps():

@@ -1,11 +1,16 @@
 """Layouts against the paper's environments, box placement rules and the dynamic obstacles."""
 
+import math
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
 from lerobot_safernav.sim.world.appearance import saturation_of
 from lerobot_safernav.sim.world.corridor import MIN_BOX_SPACING, MIN_GAP
 from lerobot_safernav.sim.world.geometry import (
+    nearest_box,
+    nearest_point_on_rect,
     point_at_arclength,
     points_to_rect_distance,
     polyline_arclengths,
@@ -173,3 +178,30 @@ def test_world_kinds_and_ids():
     kinds = layout.world.kind_of_ids(np.array([-1, 0, *layout.obstacle_ids]))
     assert kinds[0] == -1 and kinds[1] == 0 and np.all(kinds[2:] == KIND_BOX)
     assert [b.object_id for b in layout.world.boxes] == list(range(1, len(layout.world.boxes) + 1))
+
+
+def test_nearest_point_on_rect_matches_the_distance_and_a_dense_sampling():
+    rng = np.random.default_rng(0)
+    center, half, yaw = np.array([1.0, -2.0]), np.array([0.4, 0.15]), 0.7
+    u, v = np.meshgrid(np.linspace(-1, 1, 401), np.linspace(-1, 1, 401))
+    local = np.stack([u.ravel() * half[0], v.ravel() * half[1]], axis=1)
+    rot = np.array([[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]])
+    samples = center + local @ rot.T
+    for point in rng.uniform(-1.5, 1.5, size=(20, 2)) + center:
+        nearest = nearest_point_on_rect(point, center, half, yaw)
+        expected = points_to_rect_distance(point[None], center, half, yaw)[0]
+        assert np.linalg.norm(point - nearest) == pytest.approx(expected, abs=1e-9)
+        assert np.linalg.norm(samples - point, axis=1).min() == pytest.approx(expected, abs=3e-3)
+
+
+def test_nearest_box_is_the_box_at_the_smallest_footprint_distance():
+    boxes = [
+        SimpleNamespace(center=np.array([0.0, 0.0, 0.5]), half_size=np.array([1.0, 0.1, 0.5]), yaw=0.0),
+        SimpleNamespace(
+            center=np.array([3.0, 0.0, 0.5]), half_size=np.array([0.1, 1.0, 0.5]), yaw=math.pi / 2
+        ),
+    ]
+    points = np.array([[0.0, 0.5], [3.0, 0.2], [1.95, 0.0], [-1.5, 3.0]])
+    # the second box turned by 90 degrees reaches x 2.0 .. 4.0: (1.95, 0) is 0.05 from it, 0.95 from the first
+    assert nearest_box(points, boxes).tolist() == [0, 1, 1, 0]
+    assert nearest_box(np.array([[1.5, 0.0]]), boxes).tolist() == [0]  # 0.5 from both: the first

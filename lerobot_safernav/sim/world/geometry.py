@@ -119,6 +119,24 @@ def points_to_rect_distance(
     return np.hypot(out_x, out_y)
 
 
+def nearest_point_on_rect(point: np.ndarray, center: np.ndarray, half: np.ndarray, yaw: float) -> np.ndarray:
+    """The point (2,) of an oriented rectangle, boundary or inside, nearest ``point`` (2,): its
+    distance is ``points_to_rect_distance``'s."""
+    axis_x, axis_y = rect_axes(yaw)
+    rel = np.asarray(point, dtype=np.float64) - np.asarray(center, dtype=np.float64)
+    local = np.clip(np.array([rel @ axis_x, rel @ axis_y]), -np.asarray(half), np.asarray(half))
+    return np.asarray(center, dtype=np.float64) + local[0] * axis_x + local[1] * axis_y
+
+
+def nearest_box(points: np.ndarray, boxes) -> np.ndarray:
+    """Index (M,) of the box nearest each of M points (M, 2), by its footprint (the world's boxes:
+    ``center``, ``half_size``, ``yaw``; ties go to the first)."""
+    distances = np.stack(
+        [points_to_rect_distance(points, b.center[:2], b.half_size[:2], b.yaw) for b in boxes]
+    )
+    return distances.argmin(axis=0)
+
+
 def polyline_arclengths(polyline: np.ndarray) -> np.ndarray:
     """Cumulative arc length (K,) at each vertex of a (K, 2) polyline, starting at 0."""
     polyline = np.asarray(polyline, dtype=np.float64)
