@@ -108,3 +108,52 @@ def test_episode_starts_become_valid_only_when_asked():
         False,
         False,
     ]
+
+
+def draw_behind(is_pad, behind, seed=0, **kwargs):
+    return sample_goals(
+        is_pad,
+        torch.arange(is_pad.shape[0]) % 5,
+        context_size=P,
+        horizon=HORIZON,
+        max_goal_distance=MAX_GOAL,
+        min_action_distance=0,
+        max_action_distance=10,
+        generator=torch.Generator().manual_seed(seed),
+        max_goal_behind=behind,
+        **kwargs,
+    )
+
+
+def test_goals_behind_are_context_frames_labelled_by_how_far_behind_without_action_loss():
+    goals = draw_behind(pads(6000, frames_ahead=7), behind=3)
+    offset = goals.source_frame - P  # where the goal frame sits relative to the current frame
+    positive = ~goals.is_negative
+    # offsets uniform over -3..7 (0 = negative): each of the 11 values about 6000 / 11 times
+    counts = torch.bincount(offset[positive] + 3, minlength=11)
+    assert counts[3].item() == 0 and abs(goals.is_negative.sum().item() - 545) < 90
+    for value in (0, 1, 2, 4, 5, 6, 7, 8, 9, 10):
+        assert abs(counts[value].item() - 545) < 90, value - 3
+    assert torch.equal(goals.distance[positive], offset[positive].abs().float())
+    assert not goals.action_mask[positive & (offset < 0)].any()
+    assert torch.equal(goals.action_mask, positive & (offset > 0))  # 1..7, all below 10
+
+
+def test_no_goal_behind_reaches_a_padded_context_frame():
+    # the episode started 2 frames before the current one: slots 0..2 repeat its first frame
+    goals = draw_behind(pads(3000, context_pad=3), behind=5, padded_context_is_valid=True)
+    offset = goals.source_frame - P
+    assert offset[~goals.is_negative].min().item() == -2
+    assert goals.valid.all()
+
+
+def test_zero_goals_behind_is_vints_sampling_draw_for_draw():
+    is_pad = pads(500, frames_ahead=11)
+    vint, zero = draw(is_pad, torch.arange(500) % 5, seed=4), draw_behind(is_pad, behind=0, seed=4)
+    for name in ("source_sample", "source_frame", "distance", "is_negative", "valid", "action_mask"):
+        assert torch.equal(getattr(vint, name), getattr(zero, name)), name
+
+
+def test_goals_behind_beyond_the_context_are_refused():
+    with pytest.raises(ValueError, match=r"max_goal_behind must be within 0..context_size \(5\): .*got 6"):
+        draw_behind(pads(2), behind=6)

@@ -95,6 +95,7 @@ def one_pair_at_a_time(policy, batch):
         ("nomad", {}),
         ("gnm", {"image_encoder": "conv4"}),
         ("safernav", {"backbone": "gnm", "image_encoder": "conv4"}),
+        ("gnm", {"image_encoder": "conv4", "max_goal_behind": 3}),
     ],
     ids=[
         "vint",
@@ -103,6 +104,7 @@ def one_pair_at_a_time(policy, batch):
         "nomad",
         "gnm",
         "safernav-frozen-gnm-backbone",
+        "gnm-goals-behind",
     ],
 )
 def test_expanded_loss_and_gradients_equal_the_pairs_one_at_a_time(kind, extra):
@@ -192,6 +194,23 @@ def test_each_context_draws_its_goals_from_its_own_frames_ahead():
     negative = goals.is_negative
     assert torch.all(goals.source_sample[negative] != goals.window[negative])
     assert torch.all(goals.distance[negative] == goal_range)
+
+
+def test_goals_behind_are_the_contexts_own_frames_in_training_inputs():
+    policy = make_policy("gnm", image_encoder="conv4", max_goal_behind=3, **LAYOUT)
+    batch = window_batch(policy.config, windows=40)
+    batch[f"{schema.IMAGE_KEY}_is_pad"][:] = False
+    with batch_seeded_randomness(batch):
+        inputs = training_inputs(batch, policy.config)
+    goals = inputs.goals
+    offset = goals.source_frame - goals.current_frame
+    behind = ~goals.is_negative & (offset < 0)
+    assert behind.sum() > 20 and offset[behind].min() == -3
+    assert torch.equal(
+        inputs.goal[behind], batch[schema.IMAGE_KEY][goals.window[behind], goals.source_frame[behind]]
+    )
+    assert torch.equal(goals.distance[behind], -offset[behind].float())
+    assert not goals.action_mask[behind].any()
 
 
 def test_labels_of_each_context_come_from_its_own_action_frame_and_chain_for_longer_horizons():

@@ -208,3 +208,14 @@ def test_a_decay_horizon_beyond_the_run_keeps_the_longer_schedules_learning_rate
         ValueError, match=r"scheduler_decay_steps \(4\) must exceed scheduler_warmup_steps \(4\)"
     ):
         config_class(scheduler_warmup_steps=4, scheduler_decay_steps=4).validate_settings()
+
+
+@pytest.mark.parametrize("kind", POLICY_TYPES)
+def test_goals_behind_beyond_the_context_are_refused_by_the_config(kind):
+    config_class = POLICIES[kind].config_class
+    context = config_class().context_size  # 5 (ViNT, GNM), 3 (NoMaD)
+    config_class(max_goal_behind=context).validate_settings()  # the whole context
+    with pytest.raises(
+        ValueError, match=rf"max_goal_behind must be within 0..context_size \({context}\), got {context + 1}"
+    ):
+        config_class(max_goal_behind=context + 1).validate_settings()

@@ -99,6 +99,11 @@ class NavigationConfigMixin:
     max_goal_distance: int = 20
     """Goals are drawn 0..20 steps ahead (ViNT distance.max_dist_cat); offset 0 means a negative goal
     from another trajectory, labelled with this maximum distance."""
+    max_goal_behind: int = 0
+    """Also draw goals up to this many frames *behind* the current one (context frames), labelled with
+    how far behind they are and given no action loss (``goal_sampling``). ViNT's localization compares
+    the nodes on both sides of the robot but its data labels only goals ahead, so the nodes just behind
+    it are read by extrapolation. 0 (the default) is ViNT's sampling; at most ``context_size``."""
     min_action_distance: int = 0
     """The action loss applies to positive goals with min < distance < max (ViNT action.min_dist_cat)."""
     max_action_distance: int = 10
@@ -203,6 +208,10 @@ class NavigationConfigMixin:
         for name in ("contexts_per_window", "goals_per_context", "context_stride"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
+        if not 0 <= int(self.max_goal_behind) <= self.context_size:
+            raise ValueError(
+                f"max_goal_behind must be within 0..context_size ({self.context_size}), got {self.max_goal_behind}"
+            )
         decay = self.scheduler_decay_steps
         if decay is not None and decay <= self.scheduler_warmup_steps:
             raise ValueError(

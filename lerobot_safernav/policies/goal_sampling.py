@@ -14,6 +14,15 @@ draws ``goals_per_context`` goals exactly as ``ViNT_Dataset._sample_goal`` does:
 * the distance label is the offset, the action loss applies only to positive goals with
   ``min_action_distance < offset < max_action_distance`` (1..9).
 
+One addition, off by default (``max_goal_behind`` = 0 is ViNT's rule): with ``max_goal_behind`` = b
+the offset is uniform over {-b, ..., n}, and a goal b' frames *behind* the current one (a frame of
+the context itself, so no extra frame is loaded) is labelled b' with no action loss. ViNT's
+localization takes the argmin of the predicted distances over nodes on both sides of the robot
+(``radius``), but its data only ever labels goals ahead, so the nodes just behind the robot are read
+by extrapolation; in the simulator's G2 they read closest and the localization trails the robot by a
+node or two (``results/sim_study/gates/g2_probe``). Labelled by how far behind they are, the
+distances become what the privileged rule uses, ``|arc(node) - arc(robot)|``.
+
 Why several pairs per window: the network's cost is its EfficientNet passes. One pair alone costs
 P + 2 of them (P + 1 observation frames, one goal fusion); C contexts of one window share their
 observation frames (P + (C - 1) * s + 1 passes for all of them), so a pair costs
@@ -82,6 +91,7 @@ def sample_goals(
     contexts_per_window: int = 1,
     goals_per_context: int = 1,
     context_stride: int = 1,
+    max_goal_behind: int = 0,
 ) -> GoalSample:
     """Draw ViNT goals from LeRobot windows: ``goals_per_context`` for each of ``contexts_per_window``
     contexts per window.
@@ -90,6 +100,8 @@ def sample_goals(
     ``episode_index``: (B,) episode of each window (None: negatives may come from any other window).
     ``padded_context_is_valid``: also keep contexts that reach before the episode start (LeRobot
     repeats the first frame there); ViNT's dataset does not index them (False).
+    ``max_goal_behind``: also draw goals up to this many frames behind the current one (at most
+    ``context_size``; 0, ViNT's rule, draws none).
     """
     batch_size = window_is_pad.shape[0]
     contexts, goals_each = contexts_per_window, goals_per_context
@@ -98,6 +110,11 @@ def sample_goals(
         raise ValueError(
             f"windows of {window_is_pad.shape[1]} frames, but {contexts} contexts {context_stride} apart with "
             f"context_size={context_size} and max_goal_distance={max_goal_distance} need {expected}"
+        )
+    if not 0 <= max_goal_behind <= context_size:
+        raise ValueError(
+            f"max_goal_behind must be within 0..context_size ({context_size}): the goals behind are context "
+            f"frames; got {max_goal_behind}"
         )
     device = window_is_pad.device
     currents = context_size + context_stride * torch.arange(contexts, device=device)  # (C,)
@@ -113,7 +130,15 @@ def sample_goals(
     uniform = torch.rand(batch_size, contexts, goals_each, generator=generator, device=device)
     per_pair = (batch_size, contexts, goals_each)
     frames_ahead = frames_ahead[..., None].expand(per_pair)
-    offset = torch.minimum((uniform * (frames_ahead + 1).float()).long(), frames_ahead).reshape(pairs)
+    if max_goal_behind:
+        # frames behind that are real (not LeRobot's repeats of an episode's first frame)
+        back = currents[:, None] - 1 - torch.arange(max_goal_behind, device=device)  # (C, b)
+        frames_behind = (~window_is_pad[:, back]).long().cumprod(dim=2).sum(dim=2)[..., None].expand(per_pair)
+        span = (frames_ahead + frames_behind + 1).float()
+        offset = torch.minimum((uniform * span).long(), frames_ahead + frames_behind) - frames_behind
+        offset = offset.reshape(pairs)
+    else:
+        offset = torch.minimum((uniform * (frames_ahead + 1).float()).long(), frames_ahead).reshape(pairs)
     window = torch.arange(batch_size, device=device)[:, None, None].expand(per_pair).reshape(pairs)
     context = torch.arange(contexts, device=device)[None, :, None].expand(per_pair).reshape(pairs)
     current = currents[context]
@@ -123,11 +148,12 @@ def sample_goals(
     if batch_size == 1:
         # A batch of one has no other window to take a negative from: fall back to a positive.
         is_negative = torch.zeros_like(is_negative)
-        offset = offset.clamp(min=1)
+        offset = torch.where(offset == 0, torch.ones_like(offset), offset)
     source_sample = torch.where(is_negative, other, window)
     source_frame = torch.where(is_negative, current, current + offset)
-    distance = torch.where(is_negative, torch.full_like(offset, max_goal_distance), offset).float()
-    action_mask = valid & ~is_negative & (offset > min_action_distance) & (offset < max_action_distance)
+    distance = torch.where(is_negative, torch.full_like(offset, max_goal_distance), offset.abs()).float()
+    nearest_action = max(min_action_distance, 0)  # goals behind never get the action loss
+    action_mask = valid & ~is_negative & (offset > nearest_action) & (offset < max_action_distance)
     return GoalSample(
         source_sample, source_frame, distance, is_negative, valid, action_mask, window, context, current
     )

@@ -83,6 +83,7 @@ def training_inputs(batch: dict[str, Tensor], config) -> TrainingInputs:
         contexts_per_window=contexts,
         goals_per_context=config.goals_per_context,
         context_stride=stride,
+        max_goal_behind=config.max_goal_behind,
     )
     frames = config.context_size + (contexts - 1) * stride + 1
     masks = batch.get(schema.MASK_KEY)
