@@ -361,3 +361,48 @@ def test_a_recovery_run_without_a_clean_draw_is_reported_and_skipped(tmp_path, m
     assert dataset.num_episodes == len(sidecar["episodes"]) == 1
     assert sidecar["skipped_recovery_runs"] == [0, 1]
     assert "recovery run 1 (corridor of run 0): no clean draw in 20 tries, skipped" in capsys.readouterr().out
+
+
+def test_end_recoveries_veer_in_the_routes_last_metres_and_run_into_the_goal(tmp_path):
+    import torch
+
+    from lerobot_safernav.sim.datagen import episode_layout, generate_dataset, load_sidecar
+    from lerobot_safernav.sim.world.expert import recovery_start
+    from lerobot_safernav.sim.world.geometry import project_to_polyline
+
+    layout = te_layout(0, obstacles=False)
+    for seed in range(6):
+        start, veer = recovery_start(
+            layout, np.random.default_rng(seed), lead_in_steps=20, before_end=(0.5, 3.0)
+        )
+        arc, lateral = project_to_polyline(layout.route, start[:2])
+        veer_ends_at = arc + 20 * 0.25 * 0.2  # the veer ends 20 steps x 0.05 m after the start
+        assert abs(lateral) < 1e-9 and 0.5 - 1e-9 <= layout.route_length - veer_ends_at <= 3.0 + 1e-9
+
+    kwargs = dict(
+        num_episodes=2, obstacles=False, seed=4, height=24, width=32, frame_stride=4, phases=1,
+        layout_kwargs={"length_range": (8.0, 9.0)}, recovery_runs=1, recovery_frames=30, progress=False,
+    )  # fmt: skip
+    plain = generate_dataset(tmp_path / "plain", "local/plain", **kwargs)
+    with_end = generate_dataset(tmp_path / "end", "local/end", end_recovery_runs=2, **kwargs)
+    entries = load_sidecar(tmp_path / "end")["episodes"]
+    assert [e.get("recovery", {}).get("before_end") for e in entries] == [
+        None,
+        None,
+        None,
+        [0.5, 3.0],
+        [0.5, 3.0],
+    ]
+    assert load_sidecar(tmp_path / "end")["skipped_end_recovery_runs"] == []
+    # the other episodes do not change: end recoveries draw from their own stream
+    frames = plain.num_frames
+    assert with_end.num_frames > frames
+    for i in (0, frames // 2, frames - 1):
+        assert torch.equal(plain[i][schema.IMAGE_KEY], with_end[i][schema.IMAGE_KEY])
+    start = frames
+    for entry in entries[3:]:
+        layout = episode_layout(entry)
+        last = with_end[start + entry["num_frames"] - 1][schema.POSE_KEY].numpy().astype(np.float64)
+        arc, _ = project_to_polyline(layout.route, last[:2])
+        assert layout.route_length - arc < 0.3, "the expert's recovery ran into the goal"
+        start += entry["num_frames"]

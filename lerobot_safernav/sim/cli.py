@@ -82,6 +82,13 @@ def main(argv=None) -> None:
     gen.add_argument(
         "--recovery-frames", type=int, default=30, help="frames after the veer (default %(default)s)"
     )
+    gen.add_argument(
+        "--end-recovery-runs",
+        type=int,
+        default=0,
+        help="recovery episodes whose veer ends 0.5-3 m before the route's end: the expert recovers into "
+        "the goal (default 0)",
+    )
     gen.add_argument("--min-length", type=float, default=8.0, help="corridor length range [m]")
     gen.add_argument("--max-length", type=float, default=25.0)
     gen.add_argument(
@@ -172,6 +179,7 @@ def main(argv=None) -> None:
             storage=args.storage,
             layouts=tuple(_names(args.layouts)),
             recovery_runs=args.recovery_runs,
+            end_recovery_runs=args.end_recovery_runs,
             recovery_context=args.recovery_context,
             recovery_frames=args.recovery_frames,
         )

@@ -78,6 +78,8 @@ def generate_dataset(
     recovery_runs: int = 0,
     recovery_context: int = 5,
     recovery_frames: int = 30,
+    end_recovery_runs: int = 0,
+    end_recovery_span: tuple[float, float] = (0.5, 3.0),
 ):
     """Write ``num_episodes`` expert runs to a new LeRobotDataset at ``root`` (must not exist), each
     as ``frame_stride`` episodes (see the module docstring).
@@ -93,6 +95,10 @@ def generate_dataset(
     ``recovery_runs``: recovery episodes (one phase each) after the expert's, run r on the corridor of
     run r mod ``num_episodes``; the veer ends at frame ``recovery_context`` (a policy's context size,
     5 for vint / safernav / gnm), after which the expert drives up to ``recovery_frames`` frames.
+    ``end_recovery_runs``: further recovery episodes, after those, whose veer ends
+    ``end_recovery_span`` metres before the route's end (``recovery_start``'s ``before_end``): the
+    expert recovers into the goal. They draw from their own seed stream, so the other episodes are
+    the same with or without them.
     Returns the finalized dataset.
     """
     if frame_stride not in FRAME_STRIDES:
@@ -188,10 +194,10 @@ def generate_dataset(
         bar.set_postfix(frames=sum(e["num_frames"] for e in entries))
     bar.close()
     runs = [entry for entry in entries if entry["phase"] == 0]
-    skipped = []
-    for run in tqdm(
-        range(recovery_runs), desc="recovery episodes", disable=not progress or not recovery_runs
-    ):
+    skipped, skipped_end = [], []
+    kinds = [(run, None) for run in range(recovery_runs)]
+    kinds += [(run, tuple(end_recovery_span)) for run in range(end_recovery_runs)]
+    for run, before_end in tqdm(kinds, desc="recovery episodes", disable=not progress or not kinds):
         base = runs[run % len(runs)]
         entry = _recovery_episode(
             dataset,
@@ -204,11 +210,13 @@ def generate_dataset(
             frames=recovery_frames,
             steering_noise=steering_noise,
             max_attempts=max_attempts,
+            before_end=before_end,
         )
+        name = f"{'end ' if before_end else ''}recovery run {run}"
         if entry is None:  # reported, recorded in the sidecar, and the dataset still written
-            skipped.append(run)
+            (skipped_end if before_end else skipped).append(run)
             tqdm.write(
-                f"recovery run {run} (corridor of run {base['run']}): no clean draw in {max_attempts} tries, skipped"
+                f"{name} (corridor of run {base['run']}): no clean draw in {max_attempts} tries, skipped"
             )
             continue
         entries.append({**entry, "episode_index": len(entries)})
@@ -216,6 +224,8 @@ def generate_dataset(
     sidecar = {"seed": seed, "fps": FPS // frame_stride, "frame_stride": frame_stride, "episodes": entries}
     if recovery_runs:
         sidecar["skipped_recovery_runs"] = skipped
+    if end_recovery_runs:
+        sidecar["skipped_end_recovery_runs"] = skipped_end
     (Path(root) / SIDECAR).write_text(json.dumps(sidecar, indent=1))
     return dataset
 
@@ -233,7 +243,18 @@ def _write_rollout(dataset, rollout, kept: slice, source: str) -> None:
 
 
 def _recovery_episode(
-    dataset, base: dict, *, seed, run, spec, frame_stride, context, frames, steering_noise, max_attempts
+    dataset,
+    base: dict,
+    *,
+    seed,
+    run,
+    spec,
+    frame_stride,
+    context,
+    frames,
+    steering_noise,
+    max_attempts,
+    before_end: tuple[float, float] | None = None,
 ) -> dict | None:
     """Write one recovery episode on ``base``'s corridor; returns its sidecar entry, or None if none
     of ``max_attempts`` draws is clean. Draws whose run collides (the veer hit a wall), has no planned
@@ -241,8 +262,11 @@ def _recovery_episode(
     layout = episode_layout(base)
     lead_in = context * frame_stride
     for attempt in range(max_attempts):
-        rng = np.random.default_rng(np.random.SeedSequence([seed, 1_000_003, run, attempt]))
-        start, veer = recovery_start(layout, rng, lead_in_steps=lead_in, speed=spec.max_linear_speed)
+        stream = 1_000_003 if before_end is None else 1_000_033  # end recoveries: their own draws
+        rng = np.random.default_rng(np.random.SeedSequence([seed, stream, run, attempt]))
+        start, veer = recovery_start(
+            layout, rng, lead_in_steps=lead_in, speed=spec.max_linear_speed, before_end=before_end
+        )
         try:
             rollout = run_expert(
                 layout,
@@ -275,6 +299,7 @@ def _recovery_episode(
         "path_length": rollout.path_length,
         "recovery": {
             "run": run,
+            "before_end": list(before_end) if before_end else None,
             "attempt": attempt,
             "start_pose": [float(v) for v in start],
             "veer": {

@@ -129,7 +129,15 @@ class Study:
     def dataset(self, stage: str) -> Path:
         return self.stage_dir(stage) / "dataset"
 
-    def _generate(self, stage: str, obstacles: bool, runs: int, seed: int, recovery_runs: int = 0) -> dict:
+    def _generate(
+        self,
+        stage: str,
+        obstacles: bool,
+        runs: int,
+        seed: int,
+        recovery_runs: int = 0,
+        end_recovery_runs: int = 0,
+    ) -> dict:
         from lerobot_safernav.sim.datagen import generate_dataset
 
         root = self.dataset(stage)
@@ -146,6 +154,7 @@ class Study:
             phases=self.scale.phases,
             layout_kwargs={"length_range": self.scale.corridor_length, "max_turns": self.scale.max_turns},
             recovery_runs=recovery_runs,
+            end_recovery_runs=end_recovery_runs,
             # the study trains vint and safernav: their 85x64 input, as its committed results were made
             # (nomad needs 96x96 or more: safernav-sim generate's default 128x96)
             height=schema.DEFAULT_IMAGE_SIZE[0],
@@ -163,6 +172,7 @@ class Study:
             runs=self.scale.free_runs,
             seed=1000 + self.seed,
             recovery_runs=self.scale.recovery_runs,
+            end_recovery_runs=self.scale.end_recovery_runs,
         )
 
     def stage_data_boxes(self) -> dict:

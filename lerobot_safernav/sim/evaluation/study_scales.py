@@ -33,6 +33,7 @@ class StudyScale:
     contexts_per_window: int | None = None
     goals_per_context: int | None = None
     recovery_runs: int = 0  # recovery episodes added to data_free (``datagen``'s recovery_runs)
+    end_recovery_runs: int = 0  # and recoveries into the goal (``datagen``'s end_recovery_runs)
     # the backbone's own settings over the study's run-of-hundreds-of-steps defaults (see _train):
     # a recovery episode's first frames are the veer, context only (train_on_episode_starts False)
     backbone_settings: tuple[tuple[str, object], ...] = ()

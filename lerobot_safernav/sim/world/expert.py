@@ -256,6 +256,7 @@ def recovery_start(
     before_turn: tuple[float, float] = (0.3, 2.5),
     veer_steps: tuple[int, int] = (6, 16),
     heading_change: tuple[float, float] = (0.25, 0.8),
+    before_end: tuple[float, float] | None = None,
 ) -> tuple[np.ndarray, Veer]:
     """Start pose (on the route centreline, along it) and :class:`Veer` of one recovery run.
 
@@ -263,11 +264,17 @@ def recovery_start(
     With probability ``corner_fraction`` (if the route turns) that point lies ``before_turn`` metres
     before a random turn and the veer heads towards the turn's inner wall (turning early into the
     corner); otherwise it lies anywhere on the route and veers either way. The veer lasts
-    ``veer_steps`` steps and turns the robot by ``heading_change`` radians (drawn uniformly)."""
+    ``veer_steps`` steps and turns the robot by ``heading_change`` radians (drawn uniformly).
+
+    ``before_end`` (metres): the point lies that far before the route's end instead, veering either
+    way, so the expert's recovery runs into the goal: the last metres seen off the centreline, with
+    the end wall close ahead, which a policy that drifts there meets and the other runs never show."""
     arcs, signs = turn_arcs_and_signs(layout)
     lead_in = lead_in_steps * dt * speed
     length = layout.route_length
-    if len(arcs) and rng.uniform() < corner_fraction:
+    if before_end is not None:
+        veer_at, sign = length - rng.uniform(*before_end), float(rng.choice([-1.0, 1.0]))
+    elif len(arcs) and rng.uniform() < corner_fraction:
         turn = int(rng.integers(len(arcs)))
         veer_at, sign = arcs[turn] - rng.uniform(*before_turn), float(signs[turn])
     else:
