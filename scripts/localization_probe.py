@@ -13,7 +13,8 @@ distances with the robot's route arc. Per backbone it writes:
   nodes behind (k < 0) or ahead (k > 0) of the node nearest the robot along the route, beside the true
   ``|arc gap|`` in the policy's steps: ViNT's argmin needs the node at the robot to read lowest;
 * ``argmin_offset``: how often the argmin is k nodes from the robot's node (negative: behind it);
-* the same two over the last ``--end-m`` metres of each route (where CY's goal is or is not claimed);
+* the same two over each run's approach to the goal: its decisions in the route's last ``--end-m``
+  metres up to its first collision there (where CY's goal is or is not claimed);
 * each trial's end reason, as G2 counts it.
 
 The question it answers: does the localization trail the robot because the nodes behind it read
@@ -137,6 +138,7 @@ def run_trials(checkpoint: str, envs: list[str], trials: int, seed: int) -> dict
                             "arc": round(arc, 4),
                             "start": window.start,
                             "distances": distances.round(3).tolist(),
+                            "collisions": int(task.collisions.count),
                         }
                     )
                 closest = decision.closest_node
@@ -164,13 +166,25 @@ def run_trials(checkpoint: str, envs: list[str], trials: int, seed: int) -> dict
     }
 
 
+def approach(steps: list[dict], from_arc: float) -> list[dict]:
+    """A run's decisions from route arc ``from_arc`` on, up to its first collision there: a robot that
+    touched a wall near the goal may be turned round, and its views then say nothing of the approach."""
+    end = [s for s in steps if s["arc"] >= from_arc]
+    kept = []
+    for step in end:
+        if step["collisions"] != end[0]["collisions"]:
+            break
+        kept.append(step)
+    return kept
+
+
 def report(run: dict, end_m: float) -> dict:
     """The summaries of one backbone's trials: every decision and those in the last ``end_m`` metres."""
     result = {}
     for label, env in run["envs"].items():
         arcs = np.asarray(env["node_arcs"])
         steps = [s for e in env["episodes"] for s in e["steps"]]
-        end = [s for s in steps if s["arc"] >= arcs[-1] - end_m]
+        end = [s for e in env["episodes"] for s in approach(e["steps"], arcs[-1] - end_m)]
         result[label] = {
             "goals": f"{sum(e['success'] for e in env['episodes'])}/{len(env['episodes'])}",
             "end_reasons": [e["end_reason"] for e in env["episodes"]],
@@ -208,11 +222,11 @@ def plot(reports: dict, path: Path, end_m: float) -> None:
         ks = sorted(int(k) for k in truth)
         ax.plot(ks, [truth[str(k)]["true"] for k in ks], "k--", lw=1, label="true |arc gap|")
         ax.axvline(0, color="0.7", lw=0.8)
-        ax.set_title(f"{label}, {'every decision' if part == 'all' else f'last {end_m:g} m'}")
+        ax.set_title(f"{label}, {'every decision' if part == 'all' else f'last {end_m:g} m, to a collision'}")
         ax.set_xlabel("candidate node - robot's node")
         if col == 0:
             ax.set_ylabel("predicted distance (steps)")
-        ax.legend(fontsize=7)
+        ax.legend(fontsize=6, framealpha=0.6, loc="upper center")
     fig.suptitle("G2 trials: predicted distance of each candidate node (mean, 10-90 %)", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -235,7 +249,13 @@ def main() -> None:
         name, sep, checkpoint = spec.partition("=")
         if not sep or not Path(checkpoint).is_dir():
             parser.error(f"--backbone {spec!r}: expected NAME=CHECKPOINT_DIR (an existing folder)")
-        key = {"checkpoint": checkpoint, "envs": args.envs, "trials": args.trials, "seed": args.seed}
+        key = {
+            "checkpoint": checkpoint,
+            "envs": args.envs,
+            "trials": args.trials,
+            "seed": args.seed,
+            "version": 2,
+        }
         cache = out / f"trials_{name}.json"  # the trials of a backbone are kept: a rerun only re-reports
         run = json.loads(cache.read_text()) if cache.is_file() else {}
         if run.get("key") != key:

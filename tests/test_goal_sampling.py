@@ -157,3 +157,28 @@ def test_zero_goals_behind_is_vints_sampling_draw_for_draw():
 def test_goals_behind_beyond_the_context_are_refused():
     with pytest.raises(ValueError, match=r"max_goal_behind must be within 0..context_size \(5\): .*got 6"):
         draw_behind(pads(2), behind=6)
+
+
+def test_contexts_without_a_horizon_train_only_the_distance_when_asked():
+    is_pad = pads(4000, frames_ahead=2)  # two frames left after the current one: no 5-step horizon
+    vint = draw(is_pad, torch.arange(4000) % 5)
+    assert not vint.valid.any() and not vint.action_mask.any()  # ViNT's set drops the context
+    kept = sample_goals(
+        is_pad, torch.arange(4000) % 5, context_size=P, horizon=HORIZON, max_goal_distance=MAX_GOAL,
+        min_action_distance=0, max_action_distance=10, generator=torch.Generator().manual_seed(0),
+        distance_without_horizon=True,
+    )  # fmt: skip
+    assert kept.valid.all() and not kept.action_mask.any()
+    positive = ~kept.is_negative
+    # the episode's last frame (2 ahead) and the one before it are goals at 2 and 1 steps
+    assert set(kept.distance[positive].long().tolist()) == {1, 2}
+    assert torch.equal(kept.source_frame[positive], P + kept.distance[positive].long())
+    # a context with its horizon keeps the same action mask either way
+    full = pads(300)
+    a = draw(full, torch.arange(300) % 5, seed=2)
+    b = sample_goals(
+        full, torch.arange(300) % 5, context_size=P, horizon=HORIZON, max_goal_distance=MAX_GOAL,
+        min_action_distance=0, max_action_distance=10, generator=torch.Generator().manual_seed(2),
+        distance_without_horizon=True,
+    )  # fmt: skip
+    assert torch.equal(a.action_mask, b.action_mask) and torch.equal(a.valid, b.valid)

@@ -219,3 +219,10 @@ def test_goals_behind_beyond_the_context_are_refused_by_the_config(kind):
         ValueError, match=rf"max_goal_behind must be within 0..context_size \({context}\), got {context + 1}"
     ):
         config_class(max_goal_behind=context + 1).validate_settings()
+
+
+@pytest.mark.parametrize("kind", POLICY_TYPES)
+def test_distance_at_episode_ends_lets_the_sampler_start_windows_in_the_last_frames(kind):
+    config_class = POLICIES[kind].config_class
+    assert config_class().drop_n_last_frames == config_class().len_traj_pred
+    assert config_class(distance_at_episode_ends=True).drop_n_last_frames == 0

@@ -103,7 +103,14 @@ class NavigationConfigMixin:
     """Also draw goals up to this many frames *behind* the current one (context frames), labelled with
     how far behind they are and given no action loss (``goal_sampling``). ViNT's localization compares
     the nodes on both sides of the robot but its data labels only goals ahead, so the nodes just behind
-    it are read by extrapolation. 0 (the default) is ViNT's sampling; at most ``context_size``."""
+    it are read by extrapolation. 0 (the default) is ViNT's sampling; at most ``context_size``. In the
+    simulator's G2 (``results/sim_study/gates/retrains``) 5 made those distances truer and the
+    localization worse: the nodes behind then read as close as the robot's own, so it trails the robot."""
+    distance_at_episode_ends: bool = False
+    """Train the distance head also on contexts in each episode's last ``len_traj_pred`` frames (no
+    action label there, so no action loss), and let LeRobot's sampler start windows there. ViNT indexes
+    only contexts with a full action horizon, so an episode's last frame, where a topomap's goal image
+    is taken, is never a goal closer than 5 steps (``goal_sampling``). False: ViNT's set."""
     min_action_distance: int = 0
     """The action loss applies to positive goals with min < distance < max (ViNT action.min_dist_cat)."""
     max_action_distance: int = 10
@@ -177,8 +184,8 @@ class NavigationConfigMixin:
     @property
     def drop_n_last_frames(self) -> int:
         """LeRobot's sampler skips the last H frames of each episode: they have no full 5-step horizon,
-        and ViNT never samples them either."""
-        return self.len_traj_pred
+        and ViNT never samples them either (unless ``distance_at_episode_ends``)."""
+        return 0 if self.distance_at_episode_ends else self.len_traj_pred
 
     @property
     def pairs_per_window(self) -> int:

@@ -19,9 +19,11 @@ the offset is uniform over {-b, ..., n}, and a goal b' frames *behind* the curre
 the context itself, so no extra frame is loaded) is labelled b' with no action loss. ViNT's
 localization takes the argmin of the predicted distances over nodes on both sides of the robot
 (``radius``), but its data only ever labels goals ahead, so the nodes just behind the robot are read
-by extrapolation; in the simulator's G2 they read closest and the localization trails the robot by a
-node or two (``results/sim_study/gates/g2_probe``). Labelled by how far behind they are, the
-distances become what the privileged rule uses, ``|arc(node) - arc(robot)|``.
+by extrapolation. Labelled by how far behind they are, the distances become what the privileged
+rule uses, ``|arc(node) - arc(robot)|``. Measured in the simulator's G2
+(``results/sim_study/gates/retrains``): the study's backbone reads the nodes behind far, a forward bias
+ViNT's localization relies on; trained with goals behind, its argmin falls behind the robot more often
+and G2 does not improve, so the default stays ViNT's.
 
 Why several pairs per window: the network's cost is its EfficientNet passes. One pair alone costs
 P + 2 of them (P + 1 observation frames, one goal fusion); C contexts of one window share their
@@ -30,6 +32,10 @@ observation frames (P + (C - 1) * s + 1 passes for all of them), so a pair costs
 
 ViNT only indexes frames with a full context and a full 5-step horizon; here every context of every
 window is drawn, so the others are masked out of all losses (``valid``), which gives ViNT's set.
+
+So in ViNT's set an episode's last frames are goals only from afar: the last frame is never labelled
+closer than the horizon (5 steps), the one before it 4, and so on, which is where a route's goal image
+is taken. ``distance_without_horizon`` keeps those contexts for the distance loss alone.
 """
 
 from __future__ import annotations
@@ -92,6 +98,7 @@ def sample_goals(
     goals_per_context: int = 1,
     context_stride: int = 1,
     max_goal_behind: int = 0,
+    distance_without_horizon: bool = False,
 ) -> GoalSample:
     """Draw ViNT goals from LeRobot windows: ``goals_per_context`` for each of ``contexts_per_window``
     contexts per window.
@@ -102,6 +109,8 @@ def sample_goals(
     repeats the first frame there); ViNT's dataset does not index them (False).
     ``max_goal_behind``: also draw goals up to this many frames behind the current one (at most
     ``context_size``; 0, ViNT's rule, draws none).
+    ``distance_without_horizon``: contexts with fewer than ``horizon`` frames left in the episode stay
+    valid for the distance loss (their action loss stays off); ViNT's dataset drops them (False).
     """
     batch_size = window_is_pad.shape[0]
     contexts, goals_each = contexts_per_window, goals_per_context
@@ -124,7 +133,8 @@ def sample_goals(
     first = 0 if padded_context_is_valid else context_size
     behind = currents[:, None] - first + torch.arange(first + 1, device=device)  # (C, P+1) or (C, 1)
     context_is_pad = window_is_pad[:, behind].any(dim=2)
-    valid = ~context_is_pad & (frames_ahead >= horizon)  # (B, C)
+    has_horizon = ~context_is_pad & (frames_ahead >= horizon)  # (B, C)
+    valid = ~context_is_pad if distance_without_horizon else has_horizon
 
     pairs = batch_size * contexts * goals_each
     uniform = torch.rand(batch_size, contexts, goals_each, generator=generator, device=device)
@@ -143,6 +153,7 @@ def sample_goals(
     context = torch.arange(contexts, device=device)[None, :, None].expand(per_pair).reshape(pairs)
     current = currents[context]
     valid = valid[..., None].expand(per_pair).reshape(pairs)
+    has_horizon = has_horizon[..., None].expand(per_pair).reshape(pairs)
     is_negative = offset == 0
     other = negative_partners(episode_index, batch_size, device, generator, rows=window)
     if batch_size == 1:
@@ -153,7 +164,7 @@ def sample_goals(
     source_frame = torch.where(is_negative, current, current + offset)
     distance = torch.where(is_negative, torch.full_like(offset, max_goal_distance), offset.abs()).float()
     nearest_action = max(min_action_distance, 0)  # goals behind never get the action loss
-    action_mask = valid & ~is_negative & (offset > nearest_action) & (offset < max_action_distance)
+    action_mask = has_horizon & ~is_negative & (offset > nearest_action) & (offset < max_action_distance)
     return GoalSample(
         source_sample, source_frame, distance, is_negative, valid, action_mask, window, context, current
     )

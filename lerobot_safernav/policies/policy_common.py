@@ -84,6 +84,7 @@ def training_inputs(batch: dict[str, Tensor], config) -> TrainingInputs:
         goals_per_context=config.goals_per_context,
         context_stride=stride,
         max_goal_behind=config.max_goal_behind,
+        distance_without_horizon=config.distance_at_episode_ends,
     )
     frames = config.context_size + (contexts - 1) * stride + 1
     masks = batch.get(schema.MASK_KEY)
