@@ -96,8 +96,9 @@ def run_trials(checkpoint: str, envs: list[str], trials: int, seed: int) -> dict
         make_adapter,
         render_size,
         static_scenario,
-        trial_seed,
+        trial_seeds,
     )
+    from lerobot_safernav.sim.evaluation.runner import apply_decision
     from lerobot_safernav.sim.evaluation.study import Study
     from lerobot_safernav.sim.evaluation.study_scales import SCALES
 
@@ -113,11 +114,7 @@ def run_trials(checkpoint: str, envs: list[str], trials: int, seed: int) -> dict
         label = env.upper()
         spec = static_scenario(env, settings)
         episodes = []
-        for t in range(trials):
-            obstacle_seed, start_seed = (
-                trial_seed(settings.seed, label, t, 0),
-                trial_seed(settings.seed, label, t, 1),
-            )
+        for obstacle_seed, start_seed, t in trial_seeds(settings.seed, label, trials):
             task = CorridorTask(spec, "robomaster", _task_settings(settings, *size))
             adapter = make_adapter(kind, "robomaster", {kind: policy}, localization, "policy")
             task.reset(obstacle_seed, np.random.default_rng(start_seed))
@@ -142,12 +139,7 @@ def run_trials(checkpoint: str, envs: list[str], trials: int, seed: int) -> dict
                         }
                     )
                 closest = decision.closest_node
-                if decision.failure is not None:
-                    task.abort(decision.failure)
-                elif decision.reached_goal:
-                    task.claim_goal()
-                else:
-                    task.step(decision.v, decision.w)
+                apply_decision(task, decision)
             metrics = task.metrics()
             episodes.append(
                 {

@@ -16,7 +16,7 @@ def pads(batch, frames_ahead=MAX_GOAL, context_pad=0):
     return is_pad
 
 
-def draw(is_pad, episodes, seed=0):
+def draw(is_pad, episodes, seed=0, **kwargs):
     return sample_goals(
         is_pad,
         episodes,
@@ -26,6 +26,7 @@ def draw(is_pad, episodes, seed=0):
         min_action_distance=0,
         max_action_distance=10,
         generator=torch.Generator().manual_seed(seed),
+        **kwargs,
     )
 
 
@@ -111,18 +112,7 @@ def test_episode_starts_become_valid_only_when_asked():
 
 
 def draw_behind(is_pad, behind, seed=0, **kwargs):
-    return sample_goals(
-        is_pad,
-        torch.arange(is_pad.shape[0]) % 5,
-        context_size=P,
-        horizon=HORIZON,
-        max_goal_distance=MAX_GOAL,
-        min_action_distance=0,
-        max_action_distance=10,
-        generator=torch.Generator().manual_seed(seed),
-        max_goal_behind=behind,
-        **kwargs,
-    )
+    return draw(is_pad, torch.arange(is_pad.shape[0]) % 5, seed, max_goal_behind=behind, **kwargs)
 
 
 def test_goals_behind_are_context_frames_labelled_by_how_far_behind_without_action_loss():
@@ -163,11 +153,7 @@ def test_contexts_without_a_horizon_train_only_the_distance_when_asked():
     is_pad = pads(4000, frames_ahead=2)  # two frames left after the current one: no 5-step horizon
     vint = draw(is_pad, torch.arange(4000) % 5)
     assert not vint.valid.any() and not vint.action_mask.any()  # ViNT's set drops the context
-    kept = sample_goals(
-        is_pad, torch.arange(4000) % 5, context_size=P, horizon=HORIZON, max_goal_distance=MAX_GOAL,
-        min_action_distance=0, max_action_distance=10, generator=torch.Generator().manual_seed(0),
-        distance_without_horizon=True,
-    )  # fmt: skip
+    kept = draw(is_pad, torch.arange(4000) % 5, distance_without_horizon=True)
     assert kept.valid.all() and not kept.action_mask.any()
     positive = ~kept.is_negative
     # the episode's last frame (2 ahead) and the one before it are goals at 2 and 1 steps
@@ -176,9 +162,5 @@ def test_contexts_without_a_horizon_train_only_the_distance_when_asked():
     # a context with its horizon keeps the same action mask either way
     full = pads(300)
     a = draw(full, torch.arange(300) % 5, seed=2)
-    b = sample_goals(
-        full, torch.arange(300) % 5, context_size=P, horizon=HORIZON, max_goal_distance=MAX_GOAL,
-        min_action_distance=0, max_action_distance=10, generator=torch.Generator().manual_seed(2),
-        distance_without_horizon=True,
-    )  # fmt: skip
+    b = draw(full, torch.arange(300) % 5, seed=2, distance_without_horizon=True)
     assert torch.equal(a.action_mask, b.action_mask) and torch.equal(a.valid, b.valid)

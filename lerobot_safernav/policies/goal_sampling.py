@@ -140,15 +140,12 @@ def sample_goals(
     uniform = torch.rand(batch_size, contexts, goals_each, generator=generator, device=device)
     per_pair = (batch_size, contexts, goals_each)
     frames_ahead = frames_ahead[..., None].expand(per_pair)
-    if max_goal_behind:
-        # frames behind that are real (not LeRobot's repeats of an episode's first frame)
-        back = currents[:, None] - 1 - torch.arange(max_goal_behind, device=device)  # (C, b)
-        frames_behind = (~window_is_pad[:, back]).long().cumprod(dim=2).sum(dim=2)[..., None].expand(per_pair)
-        span = (frames_ahead + frames_behind + 1).float()
-        offset = torch.minimum((uniform * span).long(), frames_ahead + frames_behind) - frames_behind
-        offset = offset.reshape(pairs)
-    else:
-        offset = torch.minimum((uniform * (frames_ahead + 1).float()).long(), frames_ahead).reshape(pairs)
+    # goals behind: real frames only (not LeRobot's repeats of an episode's first frame); none when b = 0
+    back = currents[:, None] - 1 - torch.arange(max_goal_behind, device=device)  # (C, b)
+    frames_behind = (~window_is_pad[:, back]).long().cumprod(dim=2).sum(dim=2)[..., None].expand(per_pair)
+    span = (frames_ahead + frames_behind + 1).float()
+    offset = torch.minimum((uniform * span).long(), frames_ahead + frames_behind) - frames_behind
+    offset = offset.reshape(pairs)
     window = torch.arange(batch_size, device=device)[:, None, None].expand(per_pair).reshape(pairs)
     context = torch.arange(contexts, device=device)[None, :, None].expand(per_pair).reshape(pairs)
     current = currents[context]

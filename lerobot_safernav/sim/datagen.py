@@ -212,9 +212,9 @@ def generate_dataset(
             max_attempts=max_attempts,
             before_end=before_end,
         )
-        name = f"{'end ' if before_end else ''}recovery run {run}"
         if entry is None:  # reported, recorded in the sidecar, and the dataset still written
             (skipped_end if before_end else skipped).append(run)
+            name = f"{'end ' if before_end else ''}recovery run {run}"
             tqdm.write(
                 f"{name} (corridor of run {base['run']}): no clean draw in {max_attempts} tries, skipped"
             )

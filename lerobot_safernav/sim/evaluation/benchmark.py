@@ -148,6 +148,11 @@ def make_adapter(
     )
 
 
+def trial_seeds(seed: int, env: str, trials: int) -> list[tuple[int, int, int]]:
+    """(obstacle seed, start seed, trial) of each trial of ``env``, as every method runs them."""
+    return [(trial_seed(seed, env, t, 0), trial_seed(seed, env, t, 1), t) for t in range(trials)]
+
+
 def trial_seed(seed: int, env: str, trial: int, stream: int) -> int:
     """Independent seeds per (benchmark seed, env, trial, stream) that every method shares."""
     key = zlib.crc32(env.encode())
@@ -255,10 +260,7 @@ def run_settings(
 ) -> list[EpisodeResult]:
     """All trials of all methods in one robot x scenario: per method, its trials run as one batch
     (``runner.run_episodes``); one trajectory plot per trial."""
-    seeds = [
-        (trial_seed(settings.seed, label, t, 0), trial_seed(settings.seed, label, t, 1), t)
-        for t in range(trials)
-    ]
+    seeds = trial_seeds(settings.seed, label, trials)
     localization = LocalizationSettings(
         settings.radius,
         settings.close_threshold,

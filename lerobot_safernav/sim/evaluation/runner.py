@@ -137,18 +137,24 @@ def _run_in_lockstep(
         chosen = act_batched([adapters[i] for i in running], [tasks[i].observe() for i in running])
         for i, decision in zip(running, chosen):
             decisions[i].append(decision)
-            if decision.failure is not None:
-                tasks[i].abort(decision.failure)
-            elif decision.reached_goal:
-                tasks[i].claim_goal()
-            else:
-                tasks[i].step(decision.v, decision.w)
+            apply_decision(tasks[i], decision)
         running = [i for i in running if not tasks[i].done]
     wall = (time.perf_counter() - started) / max(len(tasks), 1)
     return [
         _result(task, adapter, trial, decisions[i], env_name, wall)
         for i, (task, adapter, trial) in enumerate(zip(tasks, adapters, trials))
     ]
+
+
+def apply_decision(task: CorridorTask, decision: Decision) -> None:
+    """One step of a trial: a failure ends it, a goal claim ends it (a success only at the goal),
+    otherwise the robot drives (v, w)."""
+    if decision.failure is not None:
+        task.abort(decision.failure)
+    elif decision.reached_goal:
+        task.claim_goal()
+    else:
+        task.step(decision.v, decision.w)
 
 
 def _result(
