@@ -131,3 +131,40 @@ def test_safernav_on_the_gnm_backbone_refuses_a_vint_source_and_a_missing_one_in
         make("safernav", seed=1, backbone="gnm", image_encoder="conv4")
     with pytest.raises(ValueError, match=r"backbone='resnet' is not one of \['vint', 'gnm'\]"):
         make("safernav", seed=1, backbone="resnet")
+
+
+def test_train_distance_head_only_moves_the_distance_head_and_nothing_else(tmp_path):
+    from test_pair_expansion import window_batch
+
+    make(image_encoder="conv4", batch_norm_momentum=0.5).save_pretrained(tmp_path / "gnm")
+    policy = make(
+        image_encoder="conv4",
+        batch_norm_momentum=0.5,  # a training-mode BatchNorm would move its statistics visibly
+        gnm_checkpoint=str(tmp_path / "gnm"),
+        train_distance_head_only=True,
+        contexts_per_window=2,
+    )
+    before = {k: v.clone() for k, v in policy.model.state_dict().items()}
+    trainable = {n for n, p in policy.named_parameters() if p.requires_grad}
+    assert trainable == {"model.dist_predictor.0.weight", "model.dist_predictor.0.bias"}
+    batch = {k: v.float() if v.is_floating_point() else v for k, v in window_batch(policy.config, 3).items()}
+    optimizer = torch.optim.AdamW(policy.get_optim_params(), lr=1e-2)
+    policy.train()
+    for _ in range(2):
+        loss, info = policy.forward(batch)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    # the loss is the distance term alone; the action head is not trained
+    assert loss.item() == pytest.approx(policy.config.alpha * 1e-2 * info["loss_dist"], rel=1e-6)
+    after = policy.model.state_dict()
+    moved = {k for k in before if not torch.equal(before[k], after[k])}
+    assert moved == {"dist_predictor.0.weight", "dist_predictor.0.bias"}  # BatchNorm statistics included
+    assert policy.training and not policy.model.training
+
+
+def test_train_distance_head_only_refuses_a_policy_with_no_weights_to_fine_tune():
+    with pytest.raises(ValueError, match="none were given; pass --policy.gnm_checkpoint=<gnm policy folder"):
+        make(image_encoder="conv4", train_distance_head_only=True)
+    with pytest.raises(ValueError, match="pass --policy.vint_checkpoint=<vint policy folder"):
+        make("vint", image_encoder="conv4", train_distance_head_only=True)

@@ -276,8 +276,13 @@ def test_the_full_scale_trains_the_gnm_recovery_recipe_from_scratch_without_a_gi
         "scheduler_decay_steps": 5500,
         "train_on_episode_starts": False,
         "batch_norm_momentum": 0.01,
+        "distance_at_episode_ends": True,
     }
     assert (data, steps) == ("data_free", 3500)
+    # every closed-loop stage steers to waypoint 1, the demo to ViNT's default 2
+    assert study.benchmark_settings().waypoint_index == 1 and study.random_settings().waypoint_index == 1
+    demo = Study(SCALES["demo"], tmp_path / "o", tmp_path / "w")
+    assert demo.benchmark_settings(localization="policy").waypoint_index == 2
     generated = {}
     import lerobot_safernav.sim.datagen as datagen
 

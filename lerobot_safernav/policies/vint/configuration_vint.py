@@ -32,6 +32,13 @@ class ViNTTrainingMixin:
     scheduler_warmup_steps: int = 500
     """Linear warm-up then cosine decay. ViNT warms up for 4 of 100 epochs; in steps that depends on
     the data, so set it to 4 percent of ``--steps`` to mirror it."""
+    train_distance_head_only: bool = False
+    """Fine-tune only the distance head (``dist_predictor``) of the loaded checkpoint (the type's
+    initial-checkpoint field): the encoders, the MLP to z and the action head keep their weights and
+    BatchNorm statistics, so the waypoints for a given goal stay exactly those of the checkpoint and only
+    the topological localization, which reads the distances, changes. The loss is the distance term
+    alone. With ``distance_at_episode_ends`` this teaches a backbone whose waypoints drive to read the
+    goal images at episode ends as close (``results/sim_study/gates/retrains``)."""
     push_to_hub: bool = False
     """Upload the final checkpoint (needs ``--policy.repo_id``)."""
 

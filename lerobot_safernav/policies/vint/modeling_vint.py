@@ -7,6 +7,7 @@ shared ``NavigationPolicy`` with ViNT's loss; it reads no masks and does not ble
 
 from __future__ import annotations
 
+import torch
 from torch import Tensor, nn
 
 from lerobot_safernav.networks.vint_backbone import ViNTBackbone, waypoints_from_head
@@ -16,6 +17,7 @@ from lerobot_safernav.policies.modeling_navigation import (
     ViNTBackboneParts,
 )
 from lerobot_safernav.policies.policy_common import TrainingInputs, masked_mean, vint_masked_mean
+from lerobot_safernav.policies.registry import policy_spec
 from lerobot_safernav.policies.vint.configuration_vint import ViNTConfig
 
 
@@ -65,8 +67,35 @@ class ViNTPolicy(NavigationPolicy):
     name = "vint"
     method_summary = "ViNT as published"
 
+    def __init__(self, config, dataset_stats=None, dataset_meta=None, **kwargs):
+        super().__init__(config, dataset_stats, dataset_meta, **kwargs)
+        if config.train_distance_head_only:
+            self.model.requires_grad_(False)
+            self.model.dist_predictor.requires_grad_(True)
+
     def make_model(self, config: ViNTConfig) -> ViNTModel:
         return ViNTModel(config)
+
+    def check_config(self, config) -> None:
+        field = policy_spec(self.name).initial_checkpoint_field
+        if config.train_distance_head_only and not (getattr(config, field) or config.initialized_from):
+            raise ValueError(
+                f"{self.name}: train_distance_head_only fine-tunes the distance head of loaded weights, but "
+                f"none were given; pass --policy.{field}=<{self.name} policy folder or Hub id>"
+            )
+
+    def train(self, mode: bool = True):
+        super().train(mode)
+        if self.config.train_distance_head_only:
+            # The frozen part keeps its BatchNorm statistics (and no dropout), or its waypoints would move.
+            self.model.eval()
+        return self
+
+    def training_latent(self, inputs: TrainingInputs, batch: dict[str, Tensor]) -> Tensor:
+        if not self.config.train_distance_head_only:
+            return super().training_latent(inputs, batch)
+        with torch.no_grad():  # nothing below z trains: no graph to keep
+            return super().training_latent(inputs, batch)
 
     def load_initial_checkpoint(self, source: str) -> None:
         from lerobot_safernav.checkpoints.vint_import import start_vint_from_checkpoint
@@ -74,13 +103,15 @@ class ViNTPolicy(NavigationPolicy):
         start_vint_from_checkpoint(self.model, self.config, source)
 
     def loss_terms(self, out: NavigationOutput, inputs: TrainingInputs) -> dict[str, Tensor]:
-        """ViNT's loss: alpha * 1e-2 * MSE(distance) + (1 - alpha) * masked MSE(actions)."""
+        """ViNT's loss: alpha * 1e-2 * MSE(distance) + (1 - alpha) * masked MSE(actions) (the distance
+        term alone with ``train_distance_head_only``: the action head does not train)."""
         goals, cfg = inputs.goals, self.config
         loss_dist = masked_mean((out.distance[:, 0] - goals.distance) ** 2, goals.valid.float())
         action_error = ((out.action - inputs.labels) ** 2).mean(dim=(1, 2))
         loss_action = vint_masked_mean(action_error, goals.action_mask.float())
+        action_term = 0.0 if cfg.train_distance_head_only else (1 - cfg.alpha) * loss_action
         return {
-            "loss": cfg.alpha * 1e-2 * loss_dist + (1 - cfg.alpha) * loss_action,
+            "loss": cfg.alpha * 1e-2 * loss_dist + action_term,
             "loss_dist": loss_dist,
             "loss_action": loss_action,
             "valid_fraction": goals.valid.float().mean(),

@@ -363,6 +363,7 @@ class Study:
             localization=s.benchmark_localization,
             topomap_every=s.topomap_every,
             goal_at_m=s.goal_at_m,
+            waypoint_index=s.waypoint_index,
         )
         return BenchmarkSettings(**{**base, **overrides})
 

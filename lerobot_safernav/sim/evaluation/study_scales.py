@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from lerobot_safernav.deploy.navigation import DEFAULT_WAYPOINT_INDEX
 from lerobot_safernav.sim.datagen import FPS, METRIC_WAYPOINT_SPACING
 from lerobot_safernav.sim.env import TOPOMAP_EVERY
 
@@ -75,6 +76,9 @@ class StudyScale:
     # the env's TOPOMAP_EVERY, 0.3 m at 0.2 m/s; 1 m nodes (20) fail G1 where these pass it
     # (results/training/README.md, "The subgoal spacing")
     topomap_every: int = TOPOMAP_EVERY
+    # The predicted waypoint ViNT's PD controller steers to in every closed-loop stage (gates,
+    # benchmark, random, ablation) for every method: ViNT's navigate.py default 2
+    waypoint_index: int = DEFAULT_WAYPOINT_INDEX
 
     @property
     def methods_random(self) -> tuple[str, ...]:
@@ -144,6 +148,9 @@ SCALES = {
             ("scheduler_decay_steps", 5500),
             ("train_on_episode_starts", False),
             ("batch_norm_momentum", 0.01),
+            # the distance head also learns the episodes' last frames, where a topomap's goal image is
+            # taken: G2 5/10 -> 9-10/10 at step 3,500 (results/sim_study/gates/retrains)
+            ("distance_at_episode_ends", True),
         ),
         checkpoints=11,
         # 300 steps (38k pairs) left SAFER-Nav's fresh heads at 6x GNM's action loss (0.126 vs 0.022) and
@@ -152,8 +159,12 @@ SCALES = {
         # the lighter encoder for training from scratch on a CPU (results/training/README.md); the
         # paper's B0 stays every policy's default
         image_encoder="conv4",
-        # G2 is not met by this backbone (its distance head localizes CY's first corner 1-3 nodes early,
-        # results/sim_study/README.md): privileged localization keeps the comparison about avoidance
+        # Waypoint 1 (0.4 m, 2 s ahead at this data's 1 Hz; ViNT's waypoint 2 at its 4 Hz is 0.75 s): at
+        # waypoint 2 this backbone cuts CY's first corner (G1 5/10), at 1 it meets G1 and G2 (10/10 each),
+        # and SAFER-Nav collides 35 % less (results/sim_study/gates/retrains, blend_sweep/waypoint_1)
+        waypoint_index=1,
+        # privileged localization keeps the comparison about avoidance, not about each method's
+        # distance head, at ~5x fewer encoder passes per step than the topomap's candidates
         benchmark_localization="privileged",
     ),
 }
