@@ -127,8 +127,9 @@ SCALES = {
         # AdamW 1e-3. Its run decayed its cosine over 20,000 planned steps and stopped at 5,500 (G1 10/10).
         # From scratch with the decay ending at step 5,500, G1 read 5, 8, 10, 5, 5, 5 /10 at steps
         # 2,500..5,000: CY's first corner is cut unless the run stops early. So the stage is the run
-        # that gave step 3,500 (10/10, committed as results/sim_study/backbone_from_scratch/
-        # pretrained_model_003500): 3,500 steps of a cosine planned over 5,500 (76 min at 1.3 s/step).
+        # that gave step 3,500 (10/10): 3,500 steps of a cosine planned over 5,500 (29 min at 0.44 s/step),
+        # with distance_at_episode_ends since (G2) and driven at waypoint 1 (G1 and G2 10/10:
+        # results/sim_study/gates/retrains, committed as results/sim_study/backbone_episode_ends/).
         free_runs=400,
         recovery_runs=400,
         max_turns=4,
