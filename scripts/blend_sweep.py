@@ -13,7 +13,9 @@ resumes. Choose on a seed other than the study's (0) so the study's 100 corridor
 ``--baseline TYPE=PATH`` runs that policy once on the same corridors, so each setting's collisions
 per run read against it (G4: at least its goal rate with at most a third of its collisions).
 ``--waypoint-index`` changes which predicted waypoint the PD controller follows, for the baseline and
-every setting alike (the study's is ViNT's 2, 0.6 m ahead at 0.2 m spacing).
+every setting alike (the study's full scale's, ``StudyScale.waypoint_index``: 1, 0.4 m ahead at 0.2 m
+spacing, since ``2027d55``; the sweeps committed before it ran at ViNT's 2, so ``--waypoint-index 2``
+repeats them).
 Every collision onset is put down to a box or a wall (the nearest surface of the trial's layout, rebuilt
 from its obstacle seed). Writes ``<out>/sweep.json``, ``<out>/sweep.md`` (goal rate, collisions per run,
 the ratio to the baseline's with a paired-bootstrap 95 % interval) and ``<out>/sweep.png``.
@@ -71,7 +73,7 @@ def corridor_settings(
     trials: int, seed: int, length: tuple[float, float], waypoint_index: int | None = None
 ) -> BenchmarkSettings:
     """The study's ``random`` stage (full scale) with these trials, seed and route lengths (and the
-    controller's waypoint, when given; the study's is ViNT's 2)."""
+    controller's waypoint, when given; else the full scale's)."""
     study = Study(SCALES["full"], out=Path("."), work=Path("."), seed=seed)
     settings = study.random_settings(trials=trials, random_length_range=length)
     if waypoint_index is not None:
@@ -146,7 +148,7 @@ def main() -> None:
         type=int,
         default=None,
         help="the predicted waypoint ViNT's PD controller follows, for the baseline and every setting "
-        "(default: the study's, ViNT's 2)",
+        "(default: the study's full scale's, 1)",
     )
     parser.add_argument(
         "--baseline-waypoint-index",

@@ -16,9 +16,9 @@ _SPEC.loader.exec_module(blend_sweep)
 
 def test_waypoint_index_changes_only_the_controller_waypoint():
     study = blend_sweep.corridor_settings(12, 3, (8.0, 16.0))
-    moved = blend_sweep.corridor_settings(12, 3, (8.0, 16.0), waypoint_index=1)
-    assert study.waypoint_index == 2 and moved.waypoint_index == 1
-    assert dataclasses.replace(moved, waypoint_index=2) == study
+    moved = blend_sweep.corridor_settings(12, 3, (8.0, 16.0), waypoint_index=2)
+    assert study.waypoint_index == 1 and moved.waypoint_index == 2  # the full scale's, and ViNT's 2
+    assert dataclasses.replace(moved, waypoint_index=1) == study
     assert (study.trials, study.seed, tuple(study.random_length_range)) == (12, 3, (8.0, 16.0))
 
 

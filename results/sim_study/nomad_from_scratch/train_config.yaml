@@ -1,6 +1,6 @@
 dataset:
   repo_id: local/study_data_free
-  root: /work/sw/work/data_free/dataset
+  root: /work/sw/study_ee/work/data_free/dataset
 policy:
   device: cpu
   push_to_hub: false
@@ -18,10 +18,11 @@ policy:
   contexts_per_window: 4
   goals_per_context: 2
   scheduler_decay_steps: 5500
+  distance_at_episode_ends: true
 steps: 3500
 batch_size: 16
 num_workers: 1
 log_freq: 87
 save_freq: 318
 seed: 1000
-output_dir: /work/sw/work/nomad/run
+output_dir: /work/sw/study_ee/work/nomad/run
