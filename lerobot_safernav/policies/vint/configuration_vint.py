@@ -37,8 +37,9 @@ class ViNTTrainingMixin:
     initial-checkpoint field): the encoders, the MLP to z and the action head keep their weights and
     BatchNorm statistics, so the waypoints for a given goal stay exactly those of the checkpoint and only
     the topological localization, which reads the distances, changes. The loss is the distance term
-    alone. With ``distance_at_episode_ends`` this teaches a backbone whose waypoints drive to read the
-    goal images at episode ends as close (``results/sim_study/gates/retrains``)."""
+    alone. Meant for retargeting a driving backbone's distances (e.g. with ``distance_at_episode_ends``);
+    on the simulator study's backbone 1,000 such steps left loss_dist and G2 where they were, while a
+    retrain with ``distance_at_episode_ends`` met G2 (``results/sim_study/gates/retrains``)."""
     push_to_hub: bool = False
     """Upload the final checkpoint (needs ``--policy.repo_id``)."""
 
