@@ -13,30 +13,46 @@ from lerobot_safernav.sim.evaluation.methods import METHODS
 from lerobot_safernav.sim.evaluation.runner import EpisodeResult
 
 
-def episode(method="vint", success=True, collisions=0, path=10.0, time=50.0, reason=None, env="TE"):
+def episode(
+    method="vint",
+    success=True,
+    collisions=0,
+    path=10.0,
+    time=50.0,
+    reason=None,
+    env="TE",
+    wall_contacts=0,
+    moving=0,
+    seen=None,
+):
     empty = np.zeros((0, 2))
     return EpisodeResult(
-        method,
-        "robomaster",
-        env,
-        0,
-        1,
-        success,
-        reason or ("goal_node" if success else "stuck"),
-        collisions,
-        path,
-        time,
-        int(time * 4),
-        path,
-        0.1,
-        12.0,
-        1.0,
-        np.zeros((2, 3)),
-        empty,
-        np.zeros(1, int),
-        np.zeros(1),
-        np.zeros(1),
-        empty,
+        method=method,
+        robot="robomaster",
+        env=env,
+        trial=0,
+        obstacle_seed=1,
+        success=success,
+        end_reason=reason or ("goal_node" if success else "stuck"),
+        collisions=collisions,
+        wall_contacts=wall_contacts,
+        moving_obstacle_collisions=moving,
+        moving_obstacle_seen=seen,
+        path_length=path,
+        time=time,
+        steps=int(time * 4),
+        progress=path,
+        distance_to_goal=0.1,
+        reference_length=12.0,
+        wall_time=1.0,
+        trajectory=np.zeros((2, 3)),
+        collision_points=empty,
+        collision_kinds=[],
+        wall_contact_points=empty,
+        closest_nodes=np.zeros(1, int),
+        gammas=np.zeros(1),
+        corrections=np.zeros(1),
+        obstacle_xy=empty,
     )
 
 
@@ -81,12 +97,20 @@ def test_tables_are_formatted_like_the_papers():
     assert "| **RoboMaster** | | | | |" in lines
     assert "| SAFER-Nav | 0 | N/A | N/A | N/A |" in lines
     assert "| ViNT | 50 | 2.00 | 14.59 | 80.00 |" in lines
-    dyn = {
-        "robomaster": {
-            "corner_appear": {"vint": aggregate([episode(collisions=1), episode(), episode(collisions=4)])}
-        }
-    }
-    assert "| ViNT | 2/3 |" in dynamic_table(dyn, ["vint"], "robomaster", ["corner_appear"])
+    # Table 2 counts collisions with the moving obstacle among the trials that met it: a box or wall
+    # contact is no dynamic-obstacle collision, and a trial that never met it is "not reached", not safe
+    runs = [
+        episode(collisions=1, moving=1, seen=True),
+        episode(seen=True),
+        episode(collisions=4, moving=2, seen=True, wall_contacts=3),
+        episode(collisions=1, wall_contacts=1, seen=True),  # touched a box, not the robot
+        episode(success=False, wall_contacts=2, seen=False),  # stuck at a corner before it came into view
+    ]
+    dyn = {"robomaster": {"corner_appear": {"vint": aggregate(runs)}}}
+    assert "| ViNT | 2/4 (1 not reached) |" in dynamic_table(dyn, ["vint"], "robomaster", ["corner_appear"])
+    a = dyn["robomaster"]["corner_appear"]["vint"]
+    assert a["trials_with_collision"] == 3 and a["wall_contacts_per_run"] == pytest.approx(6 / 5)
+    assert a["trials_with_wall_contact"] == 3 and a["moving_obstacle_met"] == 4
 
 
 def test_trials_are_paired_across_methods_and_independent_across_envs():
@@ -148,7 +172,9 @@ def test_cli_benchmark_writes_tables_json_and_readable_plots(tmp_path, capsys):
     assert tables in printed
     assert "| Oracle planner (privileged) | 100 | 0.00 |" in tables  # reaches the goal, never touches a box
     assert (
-        "| **Model** | (ii) Front-approach |" in tables and "| Oracle planner (privileged) | 0/1 |" in tables
+        "| **Model** | (ii) Front-approach |" in tables
+        # the route ends 7.5 m along, before the approaching robot fills 1 % of a frame: not met, not "safe"
+        and "| Oracle planner (privileged) | 0/0 (1 not reached) |" in tables
     )
     results = json.loads((out / "results.json").read_text())
     assert len(results["episodes"]) == 2 * 2 + 2 * 1

@@ -127,10 +127,59 @@ def test_driving_into_a_wall_is_one_collision_then_stuck():
             break
     assert terminated and not truncated
     assert info["end_reason"] == "stuck" and not info["is_success"] and info["time"] == pytest.approx(10.0)
-    assert info["collisions"] == 1  # pressing against the wall for seconds is one collision onset
+    # pressing against the wall for seconds is one contact onset, a wall contact, not an obstacle collision
+    assert info["wall_contacts"] == 1 and info["collisions"] == 0 and info["moving_obstacle_collisions"] == 0
     assert env.sim.robot.pose[1] == pytest.approx(
         1.78 / 2 - 0.16, abs=0.01
     )  # wall face minus half the footprint length
+
+
+def test_contacts_are_attributed_to_what_was_touched():
+    """A box ahead is an obstacle collision (kind "box"); the moving robot is one of kind "robot"
+    and counts for Table 2; a wall touched at the same time is a wall contact beside it, and a box
+    passed within the 1 cm release distance while grinding a wall is not touched."""
+    task = CorridorTask(
+        ScenarioSpec("te", obstacles=False), "robomaster", TaskSettings(goal_at_m=3.0, randomize_start=False)
+    )
+    task.reset(0, np.random.default_rng(0))
+    world, x, y = task.layout.world, *task.robot.pose[:2]
+    appearance = world.boxes[0].appearance
+    world.add_box([x + 0.6, y], [0.1, 0.3], 0.0, 0.5, kind=KIND_BOX, appearance=appearance)
+    for _ in range(12):
+        task.step(0.2, 0.0)
+    assert task.metrics()["collisions"] == 1 and task.metrics()["wall_contacts"] == 0
+    assert task.trace.collision_kinds == ["box"] and len(task.trace.collision_points) == 1
+    assert task.metrics()["moving_obstacle_collisions"] == 0
+
+    task.reset(0, np.random.default_rng(0))
+    world = task.layout.world
+    world.add_box([x + 0.6, y], [0.15, 0.15], 0.0, 0.3, kind=KIND_ROBOT, appearance=appearance)
+    for _ in range(12):
+        task.step(0.2, 0.0)
+    m = task.metrics()
+    assert (
+        m["collisions"] == 1
+        and m["moving_obstacle_collisions"] == 1
+        and task.trace.collision_kinds == ["robot"]
+    )
+    assert task.trace.moving_obstacle_seen  # touched means met, even without a dynamic layout's view check
+
+    # driving along the left wall 1 mm off it (in contact) beside a long box 4 mm off the robot's right
+    # side: one wall contact and no collision (each object's contact has its own hysteresis: the box is
+    # never within the 2 mm that starts a contact, though within the wall contact's 1 cm release distance)
+    task.reset(0, np.random.default_rng(0))
+    world, half_width = task.layout.world, task.robot_spec.half_size[1]
+    wall_y = y + 1.78 / 2
+    task.robot.pose[:] = [x + 0.5, wall_y - half_width - 0.001, 0.0]
+    box_top = task.robot.pose[1] - half_width - 0.004
+    world.add_box([x + 1.0, box_top - 0.05], [0.8, 0.05], 0.0, 0.5, kind=KIND_BOX, appearance=appearance)
+    gaps = []
+    for _ in range(8):
+        task.step(0.2, 0.0)
+        gaps.append(task.robot.gaps(world, task.robot.pose, np.array([len(world.boxes) - 1]))[0])
+    assert min(gaps) > 0.002 and max(gaps) < 0.01
+    m = task.metrics()
+    assert m["wall_contacts"] == 1 and m["collisions"] == 0
 
 
 def test_privileged_subgoal_follows_vints_rule_on_true_distances():

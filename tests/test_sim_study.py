@@ -330,7 +330,7 @@ def test_the_nomad_stage_trains_nomad_as_the_backbone_on_its_data_then_runs_g1s_
     )
     import lerobot_safernav.sim.evaluation.benchmark as benchmark_module
 
-    episode = type("R", (), {"success": True, "collisions": 0, "end_reason": "goal_node"})
+    episode = type("R", (), {"success": True, "collisions": 0, "wall_contacts": 0, "end_reason": "goal_node"})
     monkeypatch.setattr(
         benchmark_module,
         "run_benchmark",

@@ -23,9 +23,13 @@ POLICY_NAN = "policy_nan"
 class NavigatorConfig:
     """Deployment settings; defaults from ViNT / CARE / the paper (see ``navigation``)."""
 
-    waypoint_index: int = navigation.DEFAULT_WAYPOINT_INDEX
-    close_threshold: float = navigation.DEFAULT_CLOSE_THRESHOLD
-    radius: int = navigation.DEFAULT_RADIUS
+    waypoint_index: int | None = None
+    """Predicted waypoint the PD controller steers to; None: the policy config's ``waypoint_index``
+    (saved with the checkpoint; navigate.py's 2 by default). The Navigator holds the resolved value."""
+    close_threshold: float | None = None
+    """None: the policy config's ``close_threshold`` (navigate.py's 3)."""
+    radius: int | None = None
+    """None: the policy config's ``localization_radius`` (navigate.py's 4)."""
     goal_node: int = -1
     """-1: the topomap's last node."""
     start_node: int = 0
@@ -37,8 +41,8 @@ class NavigatorConfig:
     faster than the training data's, set it so the context frames are as far apart in metres as the
     training frames (e.g. 1 Hz at 0.2 m/s for data 0.2 m per step)."""
     decision_rate_hz: float | None = None
-    """How often the policy runs (a new waypoint, localization and command); None: ``context_fps``
-    (ViNT: one decision per context frame). Higher rates must be a whole multiple of ``context_fps``:
+    """How often the policy runs (a new waypoint, localization and command); None: the policy's saved
+    ``inference_rate_hz``, else ``context_fps`` (ViNT: one decision per context frame). Higher rates must be a whole multiple of ``context_fps``:
     every decision encodes its frame and the context is that frame and the decision frames 1, 2, ...
     P context periods before it, so a robot can act at 4 Hz on a 1 Hz context."""
     controller_dt: float | None = None

@@ -44,6 +44,38 @@ DEFAULT_WAYPOINT_TIMEOUT_S = 1.0  # pd_controller.py WAYPOINT_TIMEOUT
 EPS = 1e-8  # pd_controller.py EPS
 
 
+class DrivingSettings(NamedTuple):
+    """How a policy is driven over a topomap: the waypoint the PD controller steers to (0-based), the
+    nodes searched on each side of the localization, and the temporal distance that counts as close."""
+
+    waypoint_index: int
+    radius: int
+    close_threshold: float
+
+
+def driving_settings(
+    policy_config=None,
+    waypoint_index: int | None = None,
+    radius: int | None = None,
+    close_threshold: float | None = None,
+) -> DrivingSettings:
+    """Each value given explicitly (a flag, a ROS parameter) wins; else the policy config's (saved with
+    the checkpoint, so a checkpoint tuned for another waypoint is driven as it was tuned); else
+    navigate.py's default (a config without the field, e.g. a stand-in)."""
+
+    def pick(value, field: str, default):
+        if value is not None:
+            return value
+        saved = getattr(policy_config, field, None)
+        return default if saved is None else saved
+
+    return DrivingSettings(
+        int(pick(waypoint_index, "waypoint_index", DEFAULT_WAYPOINT_INDEX)),
+        int(pick(radius, "localization_radius", DEFAULT_RADIUS)),
+        float(pick(close_threshold, "close_threshold", DEFAULT_CLOSE_THRESHOLD)),
+    )
+
+
 def clip_angle(theta: float) -> float:
     """Wrap an angle to [-pi, pi) (ViNT's ``utils.clip_angle``: pi maps to -pi)."""
     return (float(theta) + math.pi) % (2.0 * math.pi) - math.pi

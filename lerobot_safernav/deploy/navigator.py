@@ -157,9 +157,13 @@ class Navigator:
     ):
         self.model = policy_model(policy)
         self.policy = policy.eval()
-        self.config = config or NavigatorConfig()
-        self.segmenter = segmenter
         pcfg = policy.config
+        config = config or NavigatorConfig()
+        driving = navigation.driving_settings(
+            pcfg, config.waypoint_index, config.radius, config.close_threshold
+        )
+        self.config = replace(config, **driving._asdict())
+        self.segmenter = segmenter
         self.encoder = IncrementalEncoder(
             self.model,
             self.config.encoder_backend,
@@ -170,7 +174,8 @@ class Navigator:
         self.with_masks = self.encoder.with_masks
         self.context_len = pcfg.context_size + 1
         context_fps = float(self.config.context_fps or pcfg.fps)
-        decision_rate = float(self.config.decision_rate_hz or context_fps)
+        # the rate the policy was saved to be called at (its inference_rate_hz), else one per context frame
+        decision_rate = float(self.config.decision_rate_hz or pcfg.inference_rate_hz or context_fps)
         self.decisions_per_context = calls_per_context_frame(decision_rate, context_fps)
         self.decision_period = 1.0 / decision_rate  # each decision encodes its frame
         self.dt = float(self.config.controller_dt or self.decision_period)

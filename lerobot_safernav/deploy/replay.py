@@ -249,9 +249,12 @@ def main(argv=None) -> None:
     parser.add_argument("--out", required=True)
     parser.add_argument("--video", action="store_true")
     parser.add_argument("--goal-node", type=int, default=-1)
-    parser.add_argument("--radius", type=int, default=navigation.DEFAULT_RADIUS)
-    parser.add_argument("--close-threshold", type=float, default=navigation.DEFAULT_CLOSE_THRESHOLD)
-    parser.add_argument("--waypoint", type=int, default=navigation.DEFAULT_WAYPOINT_INDEX)
+    own = "default: the policy's saved config (navigate.py's %s)"
+    parser.add_argument("--radius", type=int, default=None, help=own % navigation.DEFAULT_RADIUS)
+    parser.add_argument(
+        "--close-threshold", type=float, default=None, help=own % navigation.DEFAULT_CLOSE_THRESHOLD
+    )
+    parser.add_argument("--waypoint", type=int, default=None, help=own % navigation.DEFAULT_WAYPOINT_INDEX)
     timing = parser.add_argument_group("real time (--realtime: nothing drawn, timing.json written)")
     timing.add_argument(
         "--realtime",

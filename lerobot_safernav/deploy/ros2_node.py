@@ -83,9 +83,13 @@ class NodeParameters:
     compressed: bool = False
     """Subscribe to sensor_msgs/CompressedImage; also implied by a topic ending in '/compressed'."""
     goal_node: int = -1
-    radius: int = navigation.DEFAULT_RADIUS
-    close_threshold: float = navigation.DEFAULT_CLOSE_THRESHOLD
-    waypoint_index: int = navigation.DEFAULT_WAYPOINT_INDEX
+    radius: int = -1
+    """Nodes searched on each side of the localization; < 0: the policy's saved ``localization_radius``."""
+    close_threshold: float = -1.0
+    """< 0: the policy's saved ``close_threshold``."""
+    waypoint_index: int = -1
+    """Waypoint the PD controller steers to; < 0: the policy's saved ``waypoint_index`` (ROS parameters
+    are typed, so "unset" is a negative value)."""
     max_v: float = navigation.DEFAULT_MAX_V
     max_w: float = navigation.DEFAULT_MAX_W
     waypoint_timeout_s: float = navigation.DEFAULT_WAYPOINT_TIMEOUT_S
@@ -110,9 +114,9 @@ class NodeParameters:
         from lerobot_safernav.deploy.commands import NavigatorConfig
 
         return NavigatorConfig(
-            waypoint_index=self.waypoint_index,
-            close_threshold=self.close_threshold,
-            radius=self.radius,
+            waypoint_index=None if self.waypoint_index < 0 else self.waypoint_index,
+            close_threshold=None if self.close_threshold < 0 else self.close_threshold,
+            radius=None if self.radius < 0 else self.radius,
             goal_node=self.goal_node,
             max_v=self.max_v,
             max_w=self.max_w,

@@ -63,6 +63,45 @@ IMAGE_RENAMES = {
 }
 
 
+def evaluated_policy_config():
+    """The config of the policy ``lerobot-eval`` evaluates (``--policy.path``, with the command line's
+    ``--policy.*`` overrides, as LeRobot's ``EvalPipelineConfig`` loads it), or None without a policy
+    path. LeRobot builds the env before the policy and hands the env config nothing of it, so the env
+    reads the same arguments LeRobot's eval config reads."""
+    from lerobot.configs import parser
+
+    path = parser.get_path_arg("policy")
+    if not path:
+        return None
+    from lerobot.configs.policies import PreTrainedConfig
+
+    overrides = parser.get_yaml_overrides("policy") + (parser.get_cli_overrides("policy") or [])
+    return PreTrainedConfig.from_pretrained(path, cli_overrides=overrides)
+
+
+def sim_frame_size(policy_config) -> tuple[int, int]:
+    """(H, W) the simulator renders camera frames at for a policy: the size its training frames were
+    stored at (``stored_image_size``), so the deployment resize and the processor turn a rendered frame
+    into the pixels training saw; a policy that did not record it: its network input size; no policy:
+    ``schema.DEFAULT_IMAGE_SIZE``."""
+    if policy_config is None:
+        return schema.DEFAULT_IMAGE_SIZE
+    if policy_config.stored_image_size:
+        return tuple(int(n) for n in policy_config.stored_image_size)
+    return int(policy_config.image_height), int(policy_config.image_width)
+
+
+def policy_driving(policy_config) -> dict:
+    """metric_waypoint_spacing, waypoint_index, radius, close_threshold of ``policy_config`` (or the
+    simulator's defaults for None), as ``deploy.navigation.driving_settings`` resolves them."""
+    from lerobot_safernav.deploy.navigation import driving_settings
+    from lerobot_safernav.sim.datagen import METRIC_WAYPOINT_SPACING  # the simulator expert's
+
+    driving = driving_settings(policy_config)._asdict()
+    spacing = getattr(policy_config, "metric_waypoint_spacing", None)
+    return {"metric_waypoint_spacing": METRIC_WAYPOINT_SPACING if spacing is None else spacing, **driving}
+
+
 def register_gym_env() -> None:
     """Register :data:`GYM_ID` once; cheap (the entry point is a string, nothing is imported)."""
     if GYM_ID not in gym.registry:
@@ -94,21 +133,33 @@ class SaferNavCorridorEnvConfig(EnvConfig):
     dynamic: str | None = None
     """``corner_appear`` or ``front_approach`` (CY, moving robot, no boxes)."""
     building_seed: int | None = None
-    image_height: int = schema.DEFAULT_IMAGE_SIZE[0]
-    image_width: int = schema.DEFAULT_IMAGE_SIZE[1]
+    image_height: int | None = None
+    """Rendered frame height; None: the evaluated policy's stored frame size (what the benchmark renders
+    for it), ``schema.DEFAULT_IMAGE_SIZE`` without a policy path."""
+    image_width: int | None = None
     topomap_every: int = 6
     goal_at_m: float | None = None
     """End the topomap at the first node this far along the route (short evaluations)."""
     stuck_seconds: float = 20.0
-    metric_waypoint_spacing: float = 0.05
-    """Metres per step of the evaluated policy's data (its config's ``metric_waypoint_spacing``: 0.2
-    for ``safernav-sim generate --frame-stride 4``): the privileged localization counts route distances
-    in these steps against the close threshold."""
+    metric_waypoint_spacing: float | None = None
+    """Metres per step of the evaluated policy's data: the privileged localization counts route
+    distances in these steps against the close threshold. None: the evaluated policy's (``--policy.path``)
+    saved ``metric_waypoint_spacing``; 0.05, the simulator expert's, without a policy path."""
+    waypoint_index: int | None = None
+    """Predicted waypoint the PD controller steers to. None: the evaluated policy's saved
+    ``waypoint_index`` (navigate.py's 2 without a policy path); the same for the two below."""
+    radius: int | None = None
+    close_threshold: float | None = None
+    benchmark_seed: int | None = None
+    """Set: episode seed k (``lerobot-eval --seed=s`` seeds its episodes s, s + 1, ...) runs trial k of
+    ``safernav-sim benchmark --seed <benchmark_seed>`` in this layout: its obstacles and start pose.
+    None: obstacles and start drawn from the episode seed."""
     render_mode: str = "rgb_array"
     features: dict[str, PolicyFeature] = field(default_factory=dict)
     features_map: dict[str, str] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
+        self.resolve_from_policy(evaluated_policy_config())
         image_shape = (self.image_height, self.image_width, 3)
         self.features = {
             schema.ACTION_KEY: PolicyFeature(
@@ -126,6 +177,25 @@ class SaferNavCorridorEnvConfig(EnvConfig):
             "pixels/goal_image": schema.GOAL_IMAGE_KEY,
             "agent_pos": "observation.state",
         }
+
+    def resolve_from_policy(self, policy_config) -> None:
+        """Fill the fields left None from the evaluated policy's config (what its checkpoint saved, with
+        any ``--policy.*`` override), so the env drives it as the benchmark does; refuse a policy whose
+        context the env's step rate would break."""
+        height, width = sim_frame_size(policy_config)
+        resolved = {**policy_driving(policy_config), "image_height": height, "image_width": width}
+        for name, value in resolved.items():
+            if getattr(self, name) is None:
+                setattr(self, name, value)
+        if policy_config is None:
+            return
+        rate = policy_config.inference_rate_hz or policy_config.fps
+        if abs(float(rate) - float(self.fps)) > 1e-6:
+            raise ValueError(
+                f"the policy expects select_action at {rate:g} Hz (fps={policy_config.fps:g}, "
+                f"inference_rate_hz={policy_config.inference_rate_hz}) but the env steps at {self.fps} Hz; "
+                f"pass --policy.inference_rate_hz={self.fps} (its context keeps its own {policy_config.fps:g} Hz spacing)"
+            )
 
     @property
     def package_name(self) -> str:
@@ -150,6 +220,10 @@ class SaferNavCorridorEnvConfig(EnvConfig):
             "goal_at_m": self.goal_at_m,
             "stuck_seconds": self.stuck_seconds,
             "metric_waypoint_spacing": self.metric_waypoint_spacing,
+            "waypoint_index": self.waypoint_index,
+            "radius": self.radius,
+            "close_threshold": self.close_threshold,
+            "benchmark_seed": self.benchmark_seed,
             "render_mode": self.render_mode,
             "max_episode_steps": self.episode_length,
         }

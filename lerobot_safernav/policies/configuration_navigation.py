@@ -17,6 +17,7 @@ from lerobot.optim import AdamWConfig
 from lerobot.optim.schedulers import CosineAnnealingWithWarmupSchedulerConfig, LRSchedulerConfig
 
 from lerobot_safernav import schema
+from lerobot_safernav.deploy import navigation
 from lerobot_safernav.networks.image_encoders import IMAGE_ENCODERS
 from lerobot_safernav.policies.goal_sampling import action_offsets
 from lerobot_safernav.policies.processor_navigation import NavigationObservationProcessorStep
@@ -145,6 +146,18 @@ class NavigationConfigMixin:
     PIL resize), then goes through the processor's resize to the input size, as training frames did.
     None (a policy not built on a dataset): the writers' default, ``schema.DEFAULT_STORED_SIZE``."""
 
+    # How the policy is driven (ViNT's navigate.py), saved with the checkpoint: lerobot-eval's env, the
+    # benchmark, the Navigator, safernav-replay and the ROS 2 node read them (a flag given there wins).
+    waypoint_index: int = navigation.DEFAULT_WAYPOINT_INDEX
+    """Predicted waypoint (0-based) the PD controller steers to: 2, navigate.py's default. Its distance
+    ahead scales with the data's metres per step, so a policy trained on sparser frames (e.g. 1 Hz,
+    0.2 m per step) can need a nearer one; set it to the waypoint the policy was tuned on."""
+    localization_radius: int = navigation.DEFAULT_RADIUS
+    """Topomap nodes scored on each side of the current localization (navigate.py ``--radius``)."""
+    close_threshold: float = navigation.DEFAULT_CLOSE_THRESHOLD
+    """Predicted temporal distance (steps) under which a node counts as reached (navigate.py
+    ``--close-threshold``)."""
+
     cpu_threads: int | None = None
     """Torch CPU threads when the policy runs on the CPU. None: the usable CPUs minus the 1-minute load
     average (others' busy cores), unless OMP_NUM_THREADS is set (``policy_common.cpu_threads_for``):
@@ -215,6 +228,10 @@ class NavigationConfigMixin:
         for name in ("contexts_per_window", "goals_per_context", "context_stride"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
+        if not 0 <= int(self.waypoint_index) < self.len_traj_pred:
+            raise ValueError(
+                f"waypoint_index must be within 0..len_traj_pred - 1 ({self.len_traj_pred - 1}), got {self.waypoint_index}"
+            )
         if not 0 <= int(self.max_goal_behind) <= self.context_size:
             raise ValueError(
                 f"max_goal_behind must be within 0..context_size ({self.context_size}), got {self.max_goal_behind}"

@@ -331,6 +331,13 @@ def model_card_section(policy, dataset_meta=None) -> str:
         f"Inputs: {cfg.context_size + 1} frames of {cfg.image_width}x{cfg.image_height} (W x H), a goal image"
         + (" and traversability masks." if cfg.uses_masks else ".")
     )
+    lines += ["", "## How it is driven", ""]
+    lines.append(
+        f"Controller waypoint {cfg.waypoint_index} (0-based), topomap localization radius {cfg.localization_radius}, "
+        f"close threshold {cfg.close_threshold:g} steps; decisions at {cfg.inference_rate_hz or cfg.fps:g} Hz on a "
+        f"context of frames 1/{cfg.fps:g} s apart. Saved in config.json; lerobot-eval's `safernav_corridor` env, "
+        "`safernav-sim benchmark`, the Navigator, `safernav-replay` and the ROS 2 node read them (a flag given there wins)."
+    )
     lines += ["", "## Metrics", ""]
     metrics = getattr(policy, "training_metrics", {})
     if metrics:

@@ -229,9 +229,10 @@ def add_benchmark_parser(commands) -> None:
     bench.add_argument(
         "--seed", type=int, default=0, help="obstacle layouts and start poses (shared by all methods)"
     )
-    bench.add_argument("--radius", type=int, default=4, help="topomap localization radius (ViNT: 4)")
-    bench.add_argument("--close-threshold", type=float, default=3.0, help="ViNT: 3 steps")
-    bench.add_argument("--waypoint-index", type=int, default=2, help="ViNT: 2")
+    own = "; default: each policy's saved config (ViNT's %s)"
+    bench.add_argument("--radius", type=int, default=None, help="topomap localization radius" + own % 4)
+    bench.add_argument("--close-threshold", type=float, default=None, help="in steps" + own % 3)
+    bench.add_argument("--waypoint-index", type=int, default=None, help="controller waypoint" + own % 2)
     bench.add_argument(
         "--topomap-every", type=int, default=6, help="frames between topomap nodes (1.5 s at 4 Hz)"
     )

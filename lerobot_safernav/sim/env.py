@@ -14,7 +14,7 @@ first node that far along the route and leaves out the boxes beyond 1.5 m before
 
 :class:`CorridorTask` is the simulation shared by the env and by ``runner.py``: robot kinematics
 with ``"slide"`` contacts (a policy that never reverses is not ended by one graze), collision
-onsets (the paper's collisions per run), path length, time, route progress and the episode's end:
+onsets with obstacles (the paper's collisions per run) and wall-contact onsets apart, path length, time, route progress and the episode's end:
 
 * ``goal_node``: the localization claims the goal node (:meth:`CorridorTask.claim_goal`);
   success iff the robot is then within ``success_radius`` (0.75 m) of the goal node's pose. ViNT's
@@ -37,8 +37,9 @@ window, close threshold 3 steps) applied to the *true* temporal distances along 
 the policy's predictions, because ``lerobot-eval`` calls ``select_action`` with one goal per step and
 cannot score candidates. The full protocol, localization by the policy's own distances, is the
 runner's (``safernav-sim benchmark``). Reward = route progress of the step [m]; ``info`` has
-``is_success``, ``collisions`` (onsets), ``path_length`` [m], ``time`` [s], ``progress`` [m] and
-``end_reason``.
+``is_success``, ``collisions`` (onsets of contact with an obstacle: a box or the moving robot),
+``wall_contacts`` (onsets of contact with a wall), ``moving_obstacle_collisions``,
+``path_length`` [m], ``time`` [s], ``progress`` [m] and ``end_reason``.
 """
 
 from __future__ import annotations
@@ -46,6 +47,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import zlib
 from dataclasses import dataclass, field
 
 import gymnasium as gym
@@ -61,7 +63,7 @@ from lerobot_safernav.sim.world.layouts import Layout, make_layout
 from lerobot_safernav.sim.world.planning import plan_path
 from lerobot_safernav.sim.world.render import Frame, Renderer
 from lerobot_safernav.sim.world.robot import CollisionCounter, DiffDriveRobot
-from lerobot_safernav.sim.world.scene import KIND_BOX, KIND_ROBOT
+from lerobot_safernav.sim.world.scene import KIND_BOX, KIND_NAMES, KIND_ROBOT, KIND_WALL
 
 from .datagen import METRIC_WAYPOINT_SPACING
 
@@ -298,13 +300,29 @@ class TaskSettings:
     randomize_start: bool = True
 
 
+OBSTACLE_KINDS = (KIND_BOX, KIND_ROBOT)
+MOVING_OBSTACLE_VIEW_FRACTION = 0.01
+"""The moving obstacle "came within view" of a trial once it covered this share of a camera frame's
+pixels (the paper's Table 2 asks whether the policy avoids it once it meets it; a trial that ended
+before that never met it)."""
+
+
 @dataclass
 class EpisodeTrace:
-    """Per-step record of a trial for metrics and plots."""
+    """Per-step record of a trial for metrics and plots.
+
+    Contacts are attributed to what was touched, from the contact itself (the object ids the robot
+    is in contact with after each step): a *collision* is an onset of contact with an obstacle (a
+    box or the moving robot: the paper's collisions), a *wall contact* an onset of contact with a
+    wall. Each has its own onset counter, so grinding along a wall while touching a box counts one of
+    each."""
 
     poses: list[np.ndarray] = field(default_factory=list)  # (3,) before each step, then the final pose
     collision_points: list[np.ndarray] = field(default_factory=list)  # (2,) robot centre at each onset
+    collision_kinds: list[str] = field(default_factory=list)  # "box" or "robot" (moving) per onset
+    wall_contact_points: list[np.ndarray] = field(default_factory=list)  # (2,) per wall-contact onset
     obstacle_xy: list[np.ndarray] = field(default_factory=list)  # (2,) moving obstacle per step (dynamic)
+    moving_obstacle_seen: bool = False  # the moving obstacle came within view (MOVING_OBSTACLE_VIEW_FRACTION)
     path_length: float = 0.0
 
 
@@ -344,7 +362,9 @@ class CorridorTask:
             else self.layout.start_pose.copy()
         )
         self.robot = DiffDriveRobot(self.robot_spec, start, contact_model=s.contact_model)
-        self.collisions = CollisionCounter()
+        self.collisions = CollisionCounter()  # obstacles: boxes and the moving robot
+        self.wall_contacts = CollisionCounter()
+        self.moving_obstacle_collisions = CollisionCounter()
         self.trace = EpisodeTrace(poses=[self.robot.pose.copy()])
         if self.layout.dynamic is not None:
             self.layout.dynamic.reset(self.layout.world)
@@ -415,6 +435,10 @@ class CorridorTask:
                 )
                 self.trace.obstacle_xy.append(np.asarray(xy).copy())
             self._frame = (self.steps, self.renderer.render(self.layout.world, self.robot.pose))
+            if dynamic is not None and not self.trace.moving_obstacle_seen:
+                ids = self._frame[1].object_id
+                seen = np.count_nonzero(ids == dynamic.object_id) >= MOVING_OBSTACLE_VIEW_FRACTION * ids.size
+                self.trace.moving_obstacle_seen = bool(seen)
         frame = self._frame[1]
         return SimObservation(
             frame.rgb.copy(), frame.traversable.copy(), frame.depth.copy(), self.time, self.steps
@@ -427,8 +451,7 @@ class CorridorTask:
         self.observe()  # the obstacle must be where the camera saw it while the robot moves
         result = self.robot.step(self.layout.world, v, w, DT)
         self.steps += 1
-        if self.collisions.update(result.in_contact):
-            self.trace.collision_points.append(result.pose[:2].copy())
+        self._count_contacts(result.contact_ids, result.pose)
         self.trace.poses.append(result.pose.copy())
         self.trace.path_length += result.distance
         arc = self.route_arc()
@@ -436,6 +459,17 @@ class CorridorTask:
         self.progress = max(self.progress, arc)
         self._check_end()
         return gained
+
+    def _count_contacts(self, contact_ids: list[int], pose: np.ndarray) -> None:
+        """Onsets of contact with obstacles, walls and the moving obstacle after one step."""
+        kinds = set(self.layout.world.kind_of_ids(np.asarray(contact_ids, dtype=np.int64)).tolist())
+        if self.collisions.update(bool(kinds.intersection(OBSTACLE_KINDS))):
+            self.trace.collision_points.append(pose[:2].copy())
+            self.trace.collision_kinds.append(KIND_NAMES[KIND_ROBOT if KIND_ROBOT in kinds else KIND_BOX])
+        if self.wall_contacts.update(KIND_WALL in kinds):
+            self.trace.wall_contact_points.append(pose[:2].copy())
+        if self.moving_obstacle_collisions.update(KIND_ROBOT in kinds):
+            self.trace.moving_obstacle_seen = True  # touching it is meeting it, seen or not
 
     def abort(self, reason: str) -> None:
         """End the trial as a failure of the method (e.g. ``policy_nan``), recorded as its end reason."""
@@ -462,6 +496,8 @@ class CorridorTask:
         return {
             "is_success": bool(self.success),
             "collisions": int(self.collisions.count),
+            "wall_contacts": int(self.wall_contacts.count),
+            "moving_obstacle_collisions": int(self.moving_obstacle_collisions.count),
             "path_length": float(self.trace.path_length),
             "time": float(self.time),
             "progress": float(self.progress),
@@ -496,6 +532,13 @@ def privileged_subgoal(
     if localized == goal and distances[goal - nodes.start] > close_threshold:
         localized = goal - 1
     return followed, localized
+
+
+def trial_seed(seed: int, env: str, trial: int, stream: int) -> int:
+    """Independent seeds per (benchmark seed, env label, trial, stream) that every method shares:
+    stream 0 the trial's obstacle seed, stream 1 its start-pose seed."""
+    key = zlib.crc32(env.encode())
+    return int(np.random.SeedSequence([seed, key, trial, stream]).generate_state(1)[0] & 0x7FFFFFFF)
 
 
 # --------------------------------------------------------------------------------------------
@@ -547,15 +590,19 @@ class SaferNavCorridorEnv(gym.Env):
         image_width: int = schema.DEFAULT_IMAGE_SIZE[1],
         topomap_every: int = TOPOMAP_EVERY,
         goal_at_m: float | None = None,
-        radius: int = navigation.DEFAULT_RADIUS,
-        close_threshold: float = navigation.DEFAULT_CLOSE_THRESHOLD,
-        waypoint_index: int = navigation.DEFAULT_WAYPOINT_INDEX,
+        radius: int | None = None,
+        close_threshold: float | None = None,
+        waypoint_index: int | None = None,
         timeout_factor: float | None = 3.0,
         stuck_seconds: float = 20.0,
         success_radius: float = 0.75,
         render_mode: str | None = None,
-        metric_waypoint_spacing: float = METRIC_WAYPOINT_SPACING,
+        metric_waypoint_spacing: float | None = METRIC_WAYPOINT_SPACING,
+        benchmark_seed: int | None = None,
     ) -> None:
+        metric_waypoint_spacing = (
+            METRIC_WAYPOINT_SPACING if metric_waypoint_spacing is None else metric_waypoint_spacing
+        )
         if metric_waypoint_spacing <= 0:
             raise ValueError(f"metric_waypoint_spacing must be > 0 m, got {metric_waypoint_spacing}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -577,14 +624,18 @@ class SaferNavCorridorEnv(gym.Env):
             stuck_seconds=stuck_seconds,
         )
         self.sim = CorridorTask(spec, robot, settings)
+        driving = navigation.driving_settings(None, waypoint_index, radius, close_threshold)
         self.radius, self.close_threshold, self.waypoint_index = (
-            int(radius),
-            float(close_threshold),
-            int(waypoint_index),
+            driving.radius,
+            driving.close_threshold,
+            driving.waypoint_index,
         )
         # The privileged localization counts route distances in the policy's steps (its training data's
         # spacing), as the benchmark's adapter does; the env cannot read it from the policy.
         self.metric_waypoint_spacing = float(metric_waypoint_spacing)
+        # With a benchmark seed, reset(seed=k) runs trial k of `safernav-sim benchmark --seed
+        # benchmark_seed` (its obstacle layout and start pose), so lerobot-eval --seed=0 repeats its trials.
+        self.benchmark_seed = None if benchmark_seed is None else int(benchmark_seed)
         # lerobot-eval passes these to the policy as the language task (ours ignore it)
         self.task = self.task_description = schema.DEFAULT_TASK
         image = spaces.Box(0, 255, (image_height, image_width, 3), np.uint8)
@@ -605,10 +656,14 @@ class SaferNavCorridorEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         options = options or {}
-        obstacle_seed = options.get("obstacle_seed")
+        obstacle_seed, start_rng = options.get("obstacle_seed"), self.np_random
+        if obstacle_seed is None and self.benchmark_seed is not None and seed is not None:
+            label = self.sim.spec.name
+            obstacle_seed = trial_seed(self.benchmark_seed, label, int(seed), 0)
+            start_rng = np.random.default_rng(trial_seed(self.benchmark_seed, label, int(seed), 1))
         if obstacle_seed is None:
             obstacle_seed = int(self.np_random.integers(0, 2**31 - 1))
-        self.sim.reset(int(obstacle_seed), self.np_random)
+        self.sim.reset(int(obstacle_seed), start_rng)
         self._closest = 0
         self._subgoal, self._closest = privileged_subgoal(
             self.sim, 0, self.radius, self.close_threshold, self.metric_waypoint_spacing

@@ -69,9 +69,11 @@ class Adapter:
 
 @dataclass
 class LocalizationSettings:
-    radius: int = navigation.DEFAULT_RADIUS
-    close_threshold: float = navigation.DEFAULT_CLOSE_THRESHOLD
-    waypoint_index: int = navigation.DEFAULT_WAYPOINT_INDEX
+    """How the policies are driven; None: each policy's own config (``navigation.driving_settings``)."""
+
+    radius: int | None = None
+    close_threshold: float | None = None
+    waypoint_index: int | None = None
     encoder_backend: str = "channels_last"  # deploy.encoder_cache: same outputs as "eager", faster on CPUs
     encoder_dtype: str = "float32"  # "bfloat16": the encoders under bf16 autocast (deploy.encoder_cache)
 
@@ -138,7 +140,7 @@ class PolicyAdapter(Adapter):
         (a Decision) once the localization is the goal node. None otherwise."""
         if not self.privileged:
             return None
-        s = self.settings
+        s = self.navigator.config  # the settings resolved against the policy's config
         self.subgoal, self.closest = privileged_subgoal(
             self.task, self.closest, s.radius, s.close_threshold, self.policy.config.metric_waypoint_spacing
         )
@@ -252,7 +254,7 @@ class CareAdapter(PolicyAdapter):
         decision = super().decision_from(cmd, obs)
         if cmd.stopped or cmd.chunk is None:
             return decision
-        index = self.settings.waypoint_index
+        index = self.navigator.config.waypoint_index
         if cmd.samples is not None:
             corrected = [care_waypoints(sample, obs, self.task, self.params) for sample in cmd.samples]
             pick = closest_in_bearing(np.stack([c[index] for c, _ in corrected]), self.previous_waypoint)

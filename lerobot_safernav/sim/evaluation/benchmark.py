@@ -27,15 +27,13 @@ from __future__ import annotations
 import json
 import math
 import time
-import zlib
 from collections import Counter, defaultdict
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from lerobot_safernav.deploy import navigation
-from lerobot_safernav.sim.env import TOPOMAP_EVERY, CorridorTask, ScenarioSpec, TaskSettings
+from lerobot_safernav.sim.env import TOPOMAP_EVERY, CorridorTask, ScenarioSpec, TaskSettings, trial_seed
 
 from .adapters import (
     Adapter,
@@ -78,9 +76,10 @@ class BenchmarkSettings:
     dynamic_robots: list[str] = field(default_factory=lambda: ["robomaster"])
     dynamic_trials: int | None = None  # None: ``trials``
     seed: int = 0
-    radius: int = navigation.DEFAULT_RADIUS
-    close_threshold: float = navigation.DEFAULT_CLOSE_THRESHOLD
-    waypoint_index: int = navigation.DEFAULT_WAYPOINT_INDEX
+    # How each policy is driven; None: the policy's own config (saved with its checkpoint)
+    radius: int | None = None
+    close_threshold: float | None = None
+    waypoint_index: int | None = None
     topomap_every: int = TOPOMAP_EVERY
     goal_at_m: float | None = None
     timeout_factor: float = 3.0
@@ -153,12 +152,6 @@ def trial_seeds(seed: int, env: str, trials: int) -> list[tuple[int, int, int]]:
     return [(trial_seed(seed, env, t, 0), trial_seed(seed, env, t, 1), t) for t in range(trials)]
 
 
-def trial_seed(seed: int, env: str, trial: int, stream: int) -> int:
-    """Independent seeds per (benchmark seed, env, trial, stream) that every method shares."""
-    key = zlib.crc32(env.encode())
-    return int(np.random.SeedSequence([seed, key, trial, stream]).generate_state(1)[0] & 0x7FFFFFFF)
-
-
 # --------------------------------------------------------------------------------------------
 # Aggregates and tables
 
@@ -170,10 +163,14 @@ def _mean_std(values: list[float]) -> tuple[float | None, float | None]:
 
 
 def aggregate(results: list[EpisodeResult]) -> dict:
-    """Paper metrics of one method in one setting. Collisions, distance and time over the
-    successful runs (the paper's Table 1, N/A without one); collisions over all runs too; and what
-    the paper leaves out: 95 % intervals (Wilson for rates, bootstrap for collisions per run) and SPL."""
+    """Paper metrics of one method in one setting. Collisions (with obstacles: boxes and the moving
+    robot), distance and time over the successful runs (the paper's Table 1, N/A without one);
+    collisions over all runs too; wall contacts apart; with a moving obstacle, the trials that met it
+    (it came within view, or was touched) and those of them with a collision with it (the paper's
+    Table 2); and what the paper leaves out: 95 % intervals (Wilson for rates, bootstrap for
+    collisions per run) and SPL."""
     successes = [r for r in results if r.success]
+    met = [r for r in results if r.moving_obstacle_seen]
     dist_mean, dist_std = _mean_std([r.path_length for r in successes])
     time_mean, time_std = _mean_std([r.time for r in successes])
     with_collision = sum(r.collisions > 0 for r in results)
@@ -192,6 +189,12 @@ def aggregate(results: list[EpisodeResult]) -> dict:
         "collisions_per_success": float(np.mean([r.collisions for r in successes])) if successes else None,
         "collisions_per_run": float(np.mean([r.collisions for r in results])) if results else None,
         "trials_with_collision": with_collision,
+        "wall_contacts_per_run": float(np.mean([r.wall_contacts for r in results])) if results else None,
+        "wall_contacts_per_run_ci95": bootstrap_mean_interval([r.wall_contacts for r in results]),
+        "trials_with_wall_contact": sum(r.wall_contacts > 0 for r in results),
+        "moving_obstacle_met": len(met),
+        "moving_obstacle_not_reached": sum(r.moving_obstacle_seen is False for r in results),
+        "trials_with_moving_obstacle_collision": sum(r.moving_obstacle_collisions > 0 for r in met),
         "distance_mean": dist_mean,
         "distance_std": dist_std,
         "time_mean": time_mean,
@@ -225,16 +228,12 @@ def _task_settings(s: BenchmarkSettings, height: int, width: int) -> TaskSetting
 
 
 def render_size(policies: dict) -> tuple[int, int]:
-    """(H, W) the simulator renders camera frames at for these checkpoints: the size their training
-    frames were stored at (``stored_image_size``), so that the navigator's resize and the processor
-    turn a rendered frame into the pixels training saw; a checkpoint that did not record it falls back
-    to its network input size. Without checkpoints (scripted methods only): ViNT's 85x64."""
-    sizes = {
-        tuple(int(n) for n in p.config.stored_image_size)
-        if p.config.stored_image_size
-        else (p.config.image_height, p.config.image_width)
-        for p, _ in policies.values()
-    }
+    """(H, W) the simulator renders camera frames at for these checkpoints (``envs.configs.sim_frame_size``:
+    their stored training frame size, as ``lerobot-eval``'s env renders); one size for all of them.
+    Without checkpoints (scripted methods only): ViNT's 85x64."""
+    from lerobot_safernav.envs.configs import sim_frame_size
+
+    sizes = {sim_frame_size(p.config) for p, _ in policies.values()}
     if len(sizes) > 1:
         raise ValueError(f"the checkpoints were trained on frames of different sizes {sorted(sizes)} (H, W)")
     return sizes.pop() if sizes else (64, 85)
@@ -279,7 +278,8 @@ def run_settings(
             counter[0] += 1
             _log(
                 f"[{counter[0]}/{total}] {robot} {label} trial {result.trial} {method}: "
-                f"{'goal' if result.success else result.end_reason}, {result.collisions} coll., {result.path_length:.1f} m, "
+                f"{'goal' if result.success else result.end_reason}, {result.collisions} coll., "
+                f"{result.wall_contacts} wall, {result.path_length:.1f} m, "
                 f"{result.time:.0f} s sim, {result.wall_time:.1f} s wall per trial"
             )
             by_trial[result.trial].append(result)
@@ -414,9 +414,9 @@ def summarize(
         else "privileged localization (subgoal from the true route position, as the env gives lerobot-eval)"
     )
     parts = [
-        f"Closed loop in the corridor simulator: {localization}; radius {settings.radius}, close threshold "
-        f"{settings.close_threshold:g}, waypoint {settings.waypoint_index}; {route}; timeout {settings.timeout_factor:g} x the "
-        f"expert's time, stuck after {settings.stuck_seconds:g} s without 0.2 m of progress; seed {settings.seed}."
+        f"Closed loop in the corridor simulator: {localization}; {driving_description(settings)}; {route}; "
+        f"timeout {settings.timeout_factor:g} x the expert's time, stuck after {settings.stuck_seconds:g} s "
+        f"without 0.2 m of progress; seed {settings.seed}."
     ]
     if static:
         parts.append(static_table(static, methods, list(static), settings.envs))
@@ -431,6 +431,15 @@ def summarize(
         f"({sum(r.steps for r in results)} steps, {sum(r.steps for r in results) / max(wall_time, 1e-9):.1f} steps/s)."
     )
     return BenchmarkReport(results, static, dynamic, "\n\n".join(parts) + "\n", wall_time)
+
+
+def driving_description(settings: BenchmarkSettings) -> str:
+    """ "radius 4, close threshold 3, waypoint 1"; a setting left to the policies says so."""
+    own = "each policy's own"
+    radius = own if settings.radius is None else settings.radius
+    threshold = own if settings.close_threshold is None else f"{settings.close_threshold:g}"
+    waypoint = own if settings.waypoint_index is None else settings.waypoint_index
+    return f"radius {radius}, close threshold {threshold}, waypoint {waypoint}"
 
 
 def _settings_json(settings: BenchmarkSettings) -> dict:

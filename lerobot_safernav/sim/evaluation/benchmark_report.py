@@ -27,8 +27,9 @@ def static_table(static: dict, methods: list[str], robots: list[str], envs: list
         + " |"
     )
     lines = [
-        "**Table 1.** Static obstacles: goal arrival rate (%), collisions per run, distance (m) and completion time (s), "
-        "the last three over the successful runs (N/A: no successful run).",
+        "**Table 1.** Static obstacles: goal arrival rate (%), collisions per run (contacts with obstacles; wall "
+        "contacts are in the run details), distance (m) and completion time (s), the last three over the "
+        "successful runs (N/A: no successful run).",
         "",
         header,
         "|" + "---|" * (1 + 4 * len(envs)),
@@ -49,19 +50,29 @@ def static_table(static: dict, methods: list[str], robots: list[str], envs: list
     return "\n".join(lines)
 
 
+def moving_obstacle_cell(a: dict) -> str:
+    """One Table 2 cell: trials with a collision with the moving obstacle out of the trials that met it,
+    and how many trials ended before it came within view."""
+    cell = f"{a['trials_with_moving_obstacle_collision']}/{a['moving_obstacle_met']}"
+    if a["moving_obstacle_not_reached"]:
+        cell += f" ({a['moving_obstacle_not_reached']} not reached)"
+    return cell
+
+
 def dynamic_table(dynamic: dict, methods: list[str], robot: str, scenarios: list[str]) -> str:
-    """Table 2 of the paper: trials with a collision out of N, per dynamic scenario."""
+    """Table 2 of the paper: trials with a collision with the moving obstacle, out of the trials that
+    met it (it came within view, or was touched), per dynamic scenario; trials that ended before it came
+    within view are counted as "not reached", not as safe."""
     lines = [
-        f"**Table 2.** Dynamic obstacle (CY, {ROBOT_LABELS.get(robot, robot)}): trials with a collision, out of N.",
+        f"**Table 2.** Dynamic obstacle (CY, {ROBOT_LABELS.get(robot, robot)}): trials with a collision with the moving "
+        "obstacle, out of the trials that met it; not reached: trials that ended before it came within view. "
+        "Wall contacts are in the run details.",
         "",
         "| **Model** | " + " | ".join(SCENARIO_LABELS.get(s, s) for s in scenarios) + " |",
         "|" + "---|" * (1 + len(scenarios)),
     ]
     for method in methods:
-        cells = [
-            f"{dynamic[robot][s][method]['trials_with_collision']}/{dynamic[robot][s][method]['trials']}"
-            for s in scenarios
-        ]
+        cells = [moving_obstacle_cell(dynamic[robot][s][method]) for s in scenarios]
         lines.append(f"| {METHODS[method].label} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -99,20 +110,22 @@ def details_table(groups: dict[tuple[str, str, str], dict]) -> str:
     """Every (robot, env, method): successes with a 95 % Wilson interval, collisions per run over all
     runs with a 95 % bootstrap interval, SPL, and how the runs ended."""
     lines = [
-        "**Run details.** Goal rate with its 95 % Wilson interval; collisions per run over all runs with a 95 % "
-        "bootstrap interval; SPL (success weighted by path length, L = the planner's path around the static "
+        "**Run details.** Goal rate with its 95 % Wilson interval; collisions (with obstacles) and wall contacts per "
+        "run over all runs with 95 % bootstrap intervals; SPL (success weighted by path length, L = the planner's path around the static "
         "obstacles); end reasons: goal_node (claimed within 0.75 m of the goal), false_arrival (claimed farther), "
         "stuck, timeout, policy_nan (the policy's output was not finite).",
         "",
-        "| Robot | Env | Method | Goal | Goal % [95 % CI] | #Coll./run [95 % CI] | SPL | trials with coll. | end reasons |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| Robot | Env | Method | Goal | Goal % [95 % CI] | #Coll./run [95 % CI] | wall contacts/run [95 % CI] | SPL "
+        "| trials with coll. | end reasons |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for (robot, env, method), a in groups.items():
         reasons = ", ".join(f"{k} {v}" for k, v in sorted(a["end_reasons"].items()))
         lines.append(
             f"| {ROBOT_LABELS.get(robot, robot)} | {env} | {METHODS[method].label} | {a['successes']}/{a['trials']} | "
             f"{100 * a['goal_rate']:.0f} {_interval(a['goal_rate_ci95'], 100, 0)} | "
-            f"{_num(a['collisions_per_run'])} {_interval(a['collisions_per_run_ci95'])} | {_num(a['spl'])} | "
+            f"{_num(a['collisions_per_run'])} {_interval(a['collisions_per_run_ci95'])} | "
+            f"{_num(a['wall_contacts_per_run'])} {_interval(a['wall_contacts_per_run_ci95'])} | {_num(a['spl'])} | "
             f"{a['trials_with_collision']}/{a['trials']} | {reasons} |"
         )
     return "\n".join(lines)
@@ -257,7 +270,7 @@ def save_trajectories(
     for r in results:
         m = METHODS[r.method]
         outcome = "goal" if r.success else r.end_reason
-        label = f"{m.label}: {outcome}, {r.collisions} coll., {r.path_length:.1f} m, {r.time:.0f} s"
+        label = f"{m.label}: {outcome}, {r.collisions} coll., {r.wall_contacts} wall, {r.path_length:.1f} m, {r.time:.0f} s"
         ax.plot(r.trajectory[:, 0], r.trajectory[:, 1], "-", color=m.color, lw=1.8, label=label, zorder=5)
         ax.plot(*r.trajectory[-1, :2], "o", color=m.color, mec="k", ms=6, zorder=6)
         if len(r.collision_points):
@@ -270,10 +283,21 @@ def save_trajectories(
                 mew=2.5,
                 zorder=6,
             )
+        if len(r.wall_contact_points):
+            ax.plot(
+                r.wall_contact_points[:, 0],
+                r.wall_contact_points[:, 1],
+                "+",
+                color=m.color,
+                ms=9,
+                mew=1.5,
+                zorder=6,
+            )
         if len(r.obstacle_xy):  # where the moving robot went in this run (it reacts to the ego robot)
             ax.plot(r.obstacle_xy[:, 0], r.obstacle_xy[:, 1], "-", color=m.color, lw=5, alpha=0.25, zorder=4)
             ax.plot(*r.obstacle_xy[-1], "s", color=m.color, mec="navy", ms=8, alpha=0.8, zorder=6)
-    ax.plot([], [], "x", color="k", ms=8, mew=2, label="collision onset")
+    ax.plot([], [], "x", color="k", ms=8, mew=2, label="collision onset (obstacle)")
+    ax.plot([], [], "+", color="k", ms=8, mew=1.5, label="wall contact onset")
     ax.plot([], [], "o", color="w", mec="k", ms=6, label="end of run")
     if layout.dynamic is not None:
         ax.plot(

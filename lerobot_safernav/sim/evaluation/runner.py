@@ -33,7 +33,10 @@ class EpisodeResult:
     obstacle_seed: int
     success: bool
     end_reason: str
-    collisions: int
+    collisions: int  # onsets of contact with an obstacle (a box or the moving robot): the paper's
+    wall_contacts: int  # onsets of contact with a wall
+    moving_obstacle_collisions: int  # onsets of contact with the moving obstacle (dynamic scenarios)
+    moving_obstacle_seen: bool | None  # it came within view (None: no moving obstacle)
     path_length: float  # m
     time: float  # s of simulated time
     steps: int
@@ -42,7 +45,9 @@ class EpisodeResult:
     reference_length: float  # m: the planner's path from the start to the goal node (SPL's L_i)
     wall_time: float  # s of computation
     trajectory: np.ndarray = field(repr=False)  # (T + 1, 3) poses
-    collision_points: np.ndarray = field(repr=False)  # (C, 2)
+    collision_points: np.ndarray = field(repr=False)  # (C, 2) robot centre at each collision onset
+    collision_kinds: list[str] = field(repr=False)  # (C,) "box" or "robot" per collision onset
+    wall_contact_points: np.ndarray = field(repr=False)  # (K, 2) robot centre at each wall-contact onset
     closest_nodes: np.ndarray = field(repr=False)  # (T,) localization after each decision
     gammas: np.ndarray = field(repr=False)  # (T,) blend weight (NaN when none)
     corrections: np.ndarray = field(repr=False)  # (T,) CARE rotation [rad] (NaN when none)
@@ -54,6 +59,8 @@ class EpisodeResult:
         for key in (
             "trajectory",
             "collision_points",
+            "collision_kinds",
+            "wall_contact_points",
             "closest_nodes",
             "gammas",
             "corrections",
@@ -66,6 +73,8 @@ class EpisodeResult:
         return {
             "trajectory": np.round(self.trajectory, 4).tolist(),
             "collision_points": np.round(self.collision_points, 4).tolist(),
+            "collision_kinds": list(self.collision_kinds),
+            "wall_contact_points": np.round(self.wall_contact_points, 4).tolist(),
             "closest_nodes": self.closest_nodes.tolist(),
             "gammas": [None if np.isnan(g) else round(float(g), 4) for g in self.gammas],
             "corrections": [None if np.isnan(c) else round(float(c), 4) for c in self.corrections],
@@ -175,6 +184,9 @@ def _result(
         success=metrics["is_success"],
         end_reason=metrics["end_reason"],
         collisions=metrics["collisions"],
+        wall_contacts=metrics["wall_contacts"],
+        moving_obstacle_collisions=metrics["moving_obstacle_collisions"],
+        moving_obstacle_seen=task.trace.moving_obstacle_seen if task.layout.dynamic is not None else None,
         path_length=metrics["path_length"],
         time=metrics["time"],
         steps=task.steps,
@@ -184,6 +196,8 @@ def _result(
         wall_time=wall_time,
         trajectory=np.array(task.trace.poses),
         collision_points=np.array(task.trace.collision_points).reshape(-1, 2),
+        collision_kinds=list(task.trace.collision_kinds),
+        wall_contact_points=np.array(task.trace.wall_contact_points).reshape(-1, 2),
         closest_nodes=np.array([d.closest_node for d in decisions], dtype=np.int64),
         gammas=np.array([_value(d.gamma) for d in decisions]),
         corrections=np.array([_value(d.correction) for d in decisions]),

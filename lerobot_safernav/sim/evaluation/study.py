@@ -473,6 +473,7 @@ def goal_rate_summary(report) -> dict:
         "successes": sum(r.success for r in results),
         "goal_rate": sum(r.success for r in results) / max(len(results), 1),
         "collisions_per_run": sum(r.collisions for r in results) / max(len(results), 1),
+        "wall_contacts_per_run": sum(r.wall_contacts for r in results) / max(len(results), 1),
         "end_reasons": {
             k: sum(r.end_reason == k for r in results) for k in sorted({r.end_reason for r in results})
         },

@@ -7,7 +7,7 @@ The baseline is the study's backbone policy (ViNT in the paper; GNM at the full 
 learns to drive when trained on a 2-core CPU), named in every line. The gates:
 
 * G1: the trained baseline reaches >= 90 % of goals in obstacle-free TE and CY with privileged localization;
-* G2: >= 80 % with its own topomap localization;
+* G2: >= 80 % with its own topomap localization; G1 and G2 also ask for at most 0.1 wall contacts per run;
 * G3: with out-of-distribution boxes, the baseline's goal rate and collisions per run;
 * G4: SAFER-Nav reaches the goal at least as often as the baseline with <= 1/3 of its collisions per
   run, reported with both methods' route progress. It is "not meaningful" while the baseline reaches
@@ -35,6 +35,7 @@ import numpy as np
 from lerobot_safernav.sim.evaluation.stats import paired_ratio_interval
 
 G1_MIN, G2_MIN, G4_COLLISION_RATIO = 0.9, 0.8, 1 / 3
+GATE_MAX_WALL_CONTACTS = 0.1  # per run, G1 and G2: a policy that grazes the walls does not drive the route
 PASSED, NOT_REACHED, NOT_MEANINGFUL = "passed", "not reached", "not meaningful"
 
 
@@ -102,6 +103,18 @@ def g4_verdict(safer: dict, base: dict, label: str = "ViNT") -> tuple[str, str]:
     )
 
 
+def gate_verdict(gate: dict, min_goal_rate: float) -> tuple[str, str]:
+    """G1/G2's verdict: at least ``min_goal_rate`` of goals with at most
+    :data:`GATE_MAX_WALL_CONTACTS` wall contacts per run, and the wall-contact clause of its sentence
+    (empty for a gates record written before wall contacts were counted apart: goals alone then)."""
+    walls = gate.get("wall_contacts_per_run")
+    ok = gate["goal_rate"] >= min_goal_rate and (walls is None or walls <= GATE_MAX_WALL_CONTACTS)
+    clause = (
+        "" if walls is None else f", {walls:.2f} wall contacts per run (at most {GATE_MAX_WALL_CONTACTS:g})"
+    )
+    return (PASSED if ok else NOT_REACHED), clause
+
+
 def paired_collisions(episodes: list[dict], method: str, baseline: str) -> tuple[list[float], list[float]]:
     """Collisions per run of ``method`` and ``baseline`` on the trials both ran (same robot, env and
     trial index: the same corridor, boxes and start), in one order."""
@@ -156,10 +169,10 @@ def gate_lines(
             ("g2_topomap", G2_MIN, f"G2 ({label}'s topomap localization, obstacle-free TE/CY)"),
         ):
             g = gates[key]
-            verdicts[key] = PASSED if g["goal_rate"] >= threshold else NOT_REACHED
+            verdicts[key], walls = gate_verdict(g, threshold)
             lines.append(
                 f"- {name}: {label} reached {g['successes']}/{g['trials']} goals ({100 * g['goal_rate']:.0f} %; "
-                f"needs {100 * threshold:.0f} %): **{verdicts[key]}**. End reasons: {g['end_reasons']}."
+                f"needs {100 * threshold:.0f} %){walls}: **{verdicts[key]}**. End reasons: {g['end_reasons']}."
             )
     if nomad_g1:
         lines.append(

@@ -19,9 +19,10 @@
 
 * If a moving obstacle drives into the robot, the robot is pushed out along the minimum
   translation vector before it moves.
-* Contact with hysteresis: a contact starts when the footprint comes within ``contact_tolerance``
-  (2 mm) of a box and ends only once it is more than ``release_distance`` (1 cm) away, so grinding
-  along a wall (touching, 0.5 mm off, touching) is one contact. :class:`CollisionCounter` counts
+* Contact with hysteresis, per object: a contact with a box starts when the footprint comes within
+  ``contact_tolerance`` (2 mm) of it and ends only once it is more than ``release_distance`` (1 cm)
+  away, so grinding along a wall (touching, 0.5 mm off, touching) is one contact, and a box passed
+  within 1 cm while the robot grinds a wall is not touched. :class:`CollisionCounter` counts
   contact onsets, a new contact after at least one step free of contact, which is how the paper
   counts collisions per run (not steps spent touching).
 """
@@ -92,7 +93,7 @@ class DiffDriveRobot:
 
     def reset(self, pose) -> None:
         self.pose = np.asarray(pose, dtype=np.float64).copy()
-        self._in_contact = False
+        self._contact_ids: set[int] = set()
 
     def clip_command(self, v: float, w: float) -> tuple[float, float]:
         """(v, w) clipped to [min_linear_speed, v_max] x [-w_max, w_max]."""
@@ -174,13 +175,15 @@ class DiffDriveRobot:
         return pose
 
     def contacts(self, world: World, candidates: np.ndarray | None = None) -> tuple[list[int], float]:
-        """Object ids of the boxes in contact (with hysteresis) and the smallest separation."""
+        """Object ids of the boxes in contact (with each box's own hysteresis) and the smallest separation."""
         candidates = self._nearby(world, self.release_distance) if candidates is None else candidates
         if len(candidates) == 0:
             return [], float("inf")
         sep = self.gaps(world, self.pose, candidates)
-        threshold = self.release_distance if self._in_contact else self.contact_tolerance
-        return [int(i) for i in world.arrays.ids[candidates[sep < threshold]]], float(sep.min())
+        ids = world.arrays.ids[candidates]
+        touching_before = np.isin(ids, list(self._contact_ids))
+        threshold = np.where(touching_before, self.release_distance, self.contact_tolerance)
+        return [int(i) for i in ids[sep < threshold]], float(sep.min())
 
     def step(self, world: World, v: float, w: float, dt: float = 0.25) -> StepResult:
         """Apply (v, w) for ``dt`` seconds; stop at contacts instead of penetrating."""
@@ -213,12 +216,12 @@ class DiffDriveRobot:
         distance = float(abs(v) * dt) if not blocked else float(np.linalg.norm(self.pose[:2] - start[:2]))
         self.pose[2] = float(wrap_angle(self.pose[2]))
         contact_ids, clearance = self.contacts(world, candidates)
-        self._in_contact = bool(contact_ids)
+        self._contact_ids = set(contact_ids)
         return StepResult(
             pose=self.pose.copy(),
             v=v,
             w=w,
-            in_contact=self._in_contact,
+            in_contact=bool(contact_ids),
             contact_ids=contact_ids,
             blocked=blocked,
             distance=distance,
