@@ -35,7 +35,7 @@ def load_policy(path_or_repo: str, device: str = "cpu"):
     if not issubclass(policy_class, NavigationPolicy):
         raise ValueError(
             f"'{path_or_repo}' is a '{config.type}' policy; lerobot-safernav runs its navigation policies "
-            "(safernav, vint, nomad)"
+            "(safernav, vint, gnm, nomad)"
         )
     policy = policy_class.from_pretrained(path_or_repo, config=config)
     policy.config.device = device

@@ -1,5 +1,5 @@
 """Start ``safernav`` or ``vint`` from ViNT weights, and the ``safernav-import-vint`` CLI, which writes a
-policy folder of any of the three types (``--as nomad`` takes NoMaD's weights, read by ``nomad_import``).
+policy folder of any registered type (``--as nomad`` takes NoMaD's weights, read by ``nomad_import``).
 
 Sources: the released ``vint.pth`` (a pickled training checkpoint: it must come from a trusted source,
 since unpickling runs code), its one-time safetensors conversion (recommended:

@@ -1,4 +1,4 @@
-"""Real-time deployment of ``safernav`` and ``vint`` policies (paper §4.7).
+"""Real-time deployment of the navigation policies (``safernav``, ``vint``, ``gnm``, ``nomad``; paper §4.7).
 
 * :class:`Navigator` (``navigator.py``; its config and commands in ``commands.py``): camera frame in, (v, w) out, no ROS needed; online
   segmentation or caller-supplied masks, a context buffer at the training interval, incremental

@@ -49,9 +49,10 @@ class NavigatorConfig:
     context_tolerance_s: float = 0.01
     """A frame this much before its context slot still counts as on time (timestamp jitter)."""
     encoder_backend: str = "channels_last"
-    """Per-frame and per-goal encoders: "channels_last" (default; torch), "eager" (the model's own
-    layout) or "onnxruntime" (ONNX Runtime, a step 1.4x faster on a 2-core CPU, exported once and
-    cached on disk, CPU only); all give the same outputs to 1e-5 (see ``encoder_cache``, ``onnx_encoders``)."""
+    """Per-frame and per-goal encoders: "channels_last" (default; torch), "eager" (the model's own layout) or
+    "onnxruntime" (ONNX Runtime, the fastest step on a CPU: ``bench/bench_deploy.py``,
+    ``results/deploy/README.md``; exported once and cached on disk, CPU only); all give the same outputs to
+    1e-5 (see ``encoder_cache``, ``onnx_encoders``)."""
     camera_fps: float | None = None
     """Rate the frames arrive at; with it the navigator counts the frames missing between consecutive
     timestamps (the loop was busy, or the camera stalled) and logs them (``deploy.realtime``)."""

@@ -20,16 +20,16 @@ batching). The tests check that both paths agree to 1e-10 in float64 (the same c
 
 What the encoder needs from a policy's network is the ``NavigationModel`` interface of
 ``modeling_navigation`` (per-frame observation and mask tokens, goal tokens, decode, heads), which
-``safernav`` and ``vint`` implement and a diffusion head could too.
+every policy type of the package implements (``safernav``, ``vint``, ``gnm``, ``nomad``).
 
 Encoder backends (``IncrementalEncoder(model, backend=...)``): ``"eager"`` runs the model as
 configured; ``"channels_last"`` feeds its EfficientNet encoders channels-last inputs (the policies'
-default since ``channels_last`` became a config field), faster on CPUs (``bench/bench_deploy.py``)
+default, their config field ``channels_last``), faster on CPUs (``bench/bench_deploy.py``)
 with the same outputs to 1e-5; ``"onnxruntime"`` runs the encoder calls and the transformers in ONNX
 Runtime (``onnx_encoders``: faster again on CPUs, the same outputs to 1e-5; its export is cached on
-disk), with the heads in torch. TorchScript (trace + freeze, BatchNorm folded into the convolutions) was tried
-and dropped: it was no faster than channels-last, its outputs differed from the model's by more
-than 1e-5 after the heads, and ``torch.jit`` is deprecated in torch 2.11.
+disk), with the heads in torch. There is no TorchScript backend: ``torch.jit`` is deprecated in
+torch 2.11, and freezing a trace folds BatchNorm into the convolutions, which changes the outputs
+beyond the 1e-5 every backend is held to.
 """
 
 from __future__ import annotations

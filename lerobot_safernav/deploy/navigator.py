@@ -143,14 +143,15 @@ def policy_model(policy) -> torch.nn.Module:
     model = inference_model() if callable(inference_model) else getattr(policy, "model", None)
     if not isinstance(model, NavigationModel):
         raise TypeError(
-            f"expected a navigation policy (safernav, vint, nomad) whose model implements NavigationModel, "
-            f"got {type(policy).__name__}"
+            "expected a navigation policy (safernav, vint, gnm, nomad) whose model implements "
+            f"NavigationModel, got {type(policy).__name__}"
         )
     return model
 
 
 class Navigator:
-    """Camera frames -> velocity commands for a ``safernav`` or ``vint`` policy over a topomap."""
+    """Camera frames -> velocity commands for a navigation policy (``safernav``, ``vint``, ``gnm``,
+    ``nomad``) over a topomap."""
 
     def __init__(
         self, policy, topomap: navigation.Topomap, segmenter=None, *, config: NavigatorConfig | None = None

@@ -214,7 +214,7 @@ def summarize(commands: Sequence[Command]) -> list[dict]:
 
 
 def load_policy(path: str):
-    """A ``safernav`` or ``vint`` checkpoint folder or Hub id (``check_checkpoint.load_policy``)."""
+    """A navigation policy's checkpoint folder or Hub id (``check_checkpoint.load_policy``)."""
     from lerobot_safernav.checkpoints.check_checkpoint import load_policy as load_checkpoint
 
     return load_checkpoint(path)[0]
@@ -225,7 +225,9 @@ def main(argv=None) -> None:
     parser = argparse.ArgumentParser(
         description="Replay recorded frames through the SAFER-Nav deployment loop."
     )
-    parser.add_argument("--policy", required=True, help="safernav or vint checkpoint folder / Hub id")
+    parser.add_argument(
+        "--policy", required=True, help="safernav, vint, gnm or nomad checkpoint folder / Hub id"
+    )
     src = parser.add_mutually_exclusive_group(required=True)
     src.add_argument("--frames", help="folder of 0.jpg, 1.jpg, ... (ViNT trajectory layout)")
     src.add_argument("--dataset", help="root of a SAFER-Nav LeRobotDataset")

@@ -59,7 +59,8 @@ def status_text(cmd: Command, index: int, num_nodes: int) -> str:
 
 
 class FrameRenderer:
-    """Reuses one matplotlib figure for all frames (creating a figure per frame is ~5x slower)."""
+    """Reuses one matplotlib figure for all frames, updating its artists, because creating a figure per
+    frame costs far more than redrawing one."""
 
     def __init__(self, spacing: float, num_nodes: int, dpi: int = 100):
         import matplotlib

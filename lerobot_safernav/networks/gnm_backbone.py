@@ -2,9 +2,9 @@
 
 GNM (Shah et al., ICRA 2023) fuses before it encodes: the P + 1 context frames stacked on channels go
 through one encoder, the context with the goal through a second, each is projected with a ReLU, and
-an MLP with ReLUs maps the two to z. Its early fusion is what learns the waypoints within a 2-core
-CPU's training budget where ViNT's late fusion does not (``results/training/README.md``), which is why
-SAFER-Nav can sit on it as well as on ViNT.
+an MLP with ReLUs maps the two to z. Trained from scratch on a CPU, its early fusion learns the
+waypoints where ViNT's late fusion does not (``results/training/README.md``), which is why SAFER-Nav
+can sit on it as well as on ViNT.
 
 Module names are the ``gnm`` policy's (``obs_encoder``, ``goal_encoder``, ``compress_observation``,
 ``compress_goal``, ``linear_layers``), so a ``gnm`` checkpoint's tensors fill this module 1:1.

@@ -2,10 +2,10 @@
 
 ``efficientnet-b0`` (the default) is ViNT's and the paper's encoder, with the released checkpoints'
 tensor names (``efficientnet.py``). ``mobilenet-v3-small`` is torchvision's MobileNetV3-Small, randomly
-initialized, for training from scratch where EfficientNet-B0 is too slow (a 2-core CPU).
+initialized, for training from scratch where EfficientNet-B0 is too slow (a small CPU).
 ``mobilenet-v2`` is torchvision's MobileNetV2, GNM's encoder (``policies/gnm``). ``conv4`` is a
-four-layer strided CNN whose 4x6 feature map is flattened, not averaged: the encoder that learns the
-waypoints on a 2-core CPU within the training budget (``results/training/README.md``). No released
+four-layer strided CNN whose 4x6 feature map is flattened, not averaged: the encoder with which a
+network trained from scratch on a CPU learns the waypoints (``results/training/README.md``). No released
 ViNT or NoMaD weights exist for the last two, so they serve networks trained in this package only.
 
 All give ``extract_features`` (B, C, h, w) with ``map_channels`` C, ``pooled_features`` (B, F) after
@@ -120,13 +120,14 @@ class MobileNetV2Encoder(_TorchvisionMobileNet):
 
 
 class Conv4Encoder(_NormSettings, nn.Module):
-    """Four 5x5/3x3 stride-2 convolutions with ReLU (32, 64, 96, 128 channels, no normalization, as
-    measured), the map resized to 4x6 (the map of a 64x85 frame, so a no-op at ViNT's input size) and
-    flattened into a linear layer to ``num_features``.
+    """Four 5x5/3x3 stride-2 convolutions with ReLU (32, 64, 96, 128 channels, no normalization: the
+    configuration of the runs in ``results/training/README.md``), the map resized to 4x6 (the map of a 64x85
+    frame, so a no-op at ViNT's input size) and flattened into a linear layer to ``num_features``.
 
-    Written here because no maintained library defines a CNN this small: on 2 cores the per-frame
-    encoder is most of ViNT's cost, and a flattened map keeps where the corridor's walls and openings
-    are, which the waypoints depend on (an average pool keeps only what is there).
+    Written here because no maintained library defines a CNN this small: on a CPU the per-frame encoder is
+    most of a navigation network's cost (``bench/bench_train.py``), and a flattened map keeps where the
+    corridor's walls and openings are, which the waypoints depend on (an average pool keeps only what is
+    there).
     """
 
     num_features = 256

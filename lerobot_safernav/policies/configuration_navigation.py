@@ -101,11 +101,11 @@ class NavigationConfigMixin:
     from another trajectory, labelled with this maximum distance."""
     max_goal_behind: int = 0
     """Also draw goals up to this many frames *behind* the current one (context frames), labelled with
-    how far behind they are and given no action loss (``goal_sampling``). ViNT's localization compares
-    the nodes on both sides of the robot but its data labels only goals ahead, so the nodes just behind
-    it are read by extrapolation. 0 (the default) is ViNT's sampling; at most ``context_size``. In the
-    simulator's G2 (``results/sim_study/gates/retrains``) 5 made those distances truer and the
-    localization worse: the nodes behind then read as close as the robot's own, so it trails the robot."""
+    how far behind they are and given no action loss (``goal_sampling``). ViNT's localization compares the
+    nodes on both sides of the robot but its data labels only goals ahead, so the nodes just behind it are
+    read by extrapolation. 0 (the default) is ViNT's sampling; at most ``context_size``. In the simulator's G2
+    (``results/sim_study/gates/retrains``) goals behind make those distances truer and the localization worse:
+    the nodes behind then read as close as the robot's own, so it trails the robot."""
     distance_at_episode_ends: bool = False
     """Train the distance head also on contexts in each episode's last ``len_traj_pred`` frames (no
     action label there, so no action loss), and let LeRobot's sampler start windows there. ViNT indexes

@@ -20,15 +20,15 @@ the context itself, so no extra frame is loaded) is labelled b' with no action l
 localization takes the argmin of the predicted distances over nodes on both sides of the robot
 (``radius``), but its data only ever labels goals ahead, so the nodes just behind the robot are read
 by extrapolation. Labelled by how far behind they are, the distances become what the privileged
-rule uses, ``|arc(node) - arc(robot)|``. Measured in the simulator's G2
-(``results/sim_study/gates/retrains``): the study's backbone reads the nodes behind far, a forward bias
-ViNT's localization relies on; trained with goals behind, its argmin falls behind the robot more often
-and G2 does not improve, so the default stays ViNT's.
+rule uses, ``|arc(node) - arc(robot)|``. The default stays ViNT's because in the simulator's G2
+(``results/sim_study/gates/retrains``) the study's backbone reads the nodes behind far, a forward bias
+ViNT's localization relies on, and trained with goals behind its argmin falls behind the robot more
+often, so G2 does not improve.
 
 Why several pairs per window: the network's cost is its EfficientNet passes. One pair alone costs
 P + 2 of them (P + 1 observation frames, one goal fusion); C contexts of one window share their
 observation frames (P + (C - 1) * s + 1 passes for all of them), so a pair costs
-1 + (P + (C - 1) * s + 1) / (C * G) passes. With C = G = 1 this is today's single pair per window.
+1 + (P + (C - 1) * s + 1) / (C * G) passes. With C = G = 1 this is ViNT's single pair per window.
 
 ViNT only indexes frames with a full context and a full 5-step horizon; here every context of every
 window is drawn, so the others are masked out of all losses (``valid``), which gives ViNT's set.

@@ -1,6 +1,6 @@
 """What every navigation policy of the package is: :class:`NavigationPolicy`, the LeRobot policy base
-``safernav`` and ``vint`` derive from, and :class:`NavigationModel`, the interface their networks give
-to the policy and to the deployment runtime's incremental encoder.
+``safernav``, ``vint``, ``gnm`` and ``nomad`` derive from, and :class:`NavigationModel`, the interface their
+networks give to the policy and to the deployment runtime's incremental encoder.
 
 A policy type adds its network (``make_model``), its loss (``loss_terms``) and, if it blends a
 second action path, its blend weight (``blend_weight``); the constructor, the LeRobot plumbing, the

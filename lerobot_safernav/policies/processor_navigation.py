@@ -1,4 +1,4 @@
-"""Pre- and post-processing pipelines of the navigation policies (``safernav``, ``vint``).
+"""Pre- and post-processing pipelines of the navigation policies (``safernav``, ``vint``, ``gnm``, ``nomad``).
 
 RGB frames (``observation.image`` and, at inference, ``observation.goal_image``) are normalized with
 ImageNet's mean and std, as ViNT's training and deployment code does regardless of the dataset; masks
@@ -121,8 +121,8 @@ class NavigationObservationProcessorStep(ObservationProcessorStep):
 
 
 def make_navigation_pre_post_processors(config, dataset_stats=None):
-    """Shared by ``safernav`` and ``vint``: LeRobot's default steps (rename, batch, device, normalizer /
-    unnormalizer, CPU) with the observation step after them.
+    """Shared by ``safernav``, ``vint``, ``gnm`` and ``nomad``: LeRobot's default steps (rename, batch,
+    device, normalizer / unnormalizer, CPU) with the observation step after them.
 
     The normalizer pair uses the config's ``normalization_mapping`` (IDENTITY: RGB gets ImageNet's
     statistics in the observation step, masks stay binary, waypoints are scaled inside the policy).

@@ -1,5 +1,5 @@
-"""Random-init ``safernav`` / ``vint`` policies whose outputs depend on their inputs, for tests,
-benchmarks and smoke runs without a checkpoint.
+"""Random-init navigation policies (``safernav``, ``vint``, ``gnm``, ``nomad``) whose outputs depend on their
+inputs, for tests, benchmarks and smoke runs without a checkpoint.
 
 A freshly initialised EfficientNet-B0 in eval mode uses BatchNorm running statistics of mean 0 and
 variance 1; with PyTorch's default convolution init the activations then shrink block after block,
@@ -53,7 +53,8 @@ def calibrate_batchnorm(model: nn.Module, batch: int = 4, seed: int = 0) -> nn.M
 
 
 def random_policy(kind: str = "safernav", seed: int = 0, **config_overrides):
-    """A random-init policy of type ``kind`` (safernav, vint, ...) with calibrated BatchNorm, in eval mode."""
+    """A random-init policy of type ``kind`` (safernav, vint, gnm, nomad) with calibrated BatchNorm, in eval
+    mode."""
     from lerobot.policies.factory import get_policy_class
 
     torch.manual_seed(seed)

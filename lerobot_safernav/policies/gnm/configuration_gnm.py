@@ -29,7 +29,7 @@ class GNMConfig(ViNTTrainingMixin, NavigationConfigMixin, PreTrainedConfig):
 
     image_encoder: str = "mobilenet-v2"
     """GNM's encoder, torchvision's MobileNetV2 with a stem for the stacked frames; ``conv4`` is the
-    lighter option that trains on a 2-core CPU (``results/training/README.md``)."""
+    lighter option for training on a CPU (``results/training/README.md``)."""
     obs_encoding_size: int = 1024
     """Width of the observation encoding (GNM's obs_encoding_size)."""
     goal_encoding_size: int = 1024

@@ -1,5 +1,6 @@
 """GNM as a LeRobot policy (``configuration_gnm``): a second from-scratch baseline beside ViNT, and
-the one whose early fusion learns the waypoints within a 2-core CPU's training budget.
+the one whose early fusion learns the waypoints when trained from scratch on a CPU
+(``results/training/README.md``).
 
 The network is the shared ``GNMBackbone`` (``networks/gnm_backbone.py``: its tokens are the pixels,
 so one inference path serves it: the policy's ``select_action``, the deployment ``Navigator`` and the

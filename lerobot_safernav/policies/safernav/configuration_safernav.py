@@ -41,8 +41,8 @@ class SaferNavConfig(NavigationConfigMixin, PreTrainedConfig):
     backbone: str = "vint"
     """The network SAFER-Nav's branches sit on: ``vint``, the paper's ViNT (``networks/vint_backbone``),
     or ``gnm``, GNM's early-fusion encoders and MLP to z (``networks/gnm_backbone``). GNM is not in the
-    paper; it is the backbone that learns to drive when trained from scratch on a 2-core CPU, where
-    ViNT's late fusion does not (``results/training/README.md``), so the simulator study can compare
+    paper; it is the backbone that learns to drive when trained from scratch on a CPU, where ViNT's
+    late fusion does not (``results/training/README.md``), so the simulator study can compare
     SAFER-Nav with a baseline that reaches its goals. Everything after z is the paper's either way."""
     gnm_obs_encoding_size: int = 1024
     """With ``backbone='gnm'``: GNM's observation encoding width (the ``gnm`` policy's ``obs_encoding_size``)."""
@@ -62,7 +62,7 @@ class SaferNavConfig(NavigationConfigMixin, PreTrainedConfig):
     seg_cell_batch_norm: bool = False
     """Not in the paper: standardize each grid cell's encoder channels over the batch (a BatchNorm over
     the 4 cells x channels of a frame) before the projection to 512. A randomly initialized encoder on
-    masks gives cell features whose input-dependent part is about a hundredth of their constant part;
+    masks gives cell features whose input-dependent part is small against their constant part;
     gradient descent then fits only the mean (the branch stays at the mean predictor of the safe target
     even on its training data), while a ridge regression on the same features, standardized, fits it. Off by
     default (the paper's branch starts from a pretrained encoder); the simulator study turns it on
@@ -177,7 +177,7 @@ class SaferNavConfig(NavigationConfigMixin, PreTrainedConfig):
     """Not in the paper (§4.5 trains the whole segmentation branch): the 1x1 adapter's and the
     segmentation encoder's weights stay at their initialization; their BatchNorm statistics still follow
     the batches, and the projection, transformer and heads train. With ``seg_cell_batch_norm`` on a
-    randomly initialized encoder, an encoder that trains (even at a tenth of the learning rate) shifts
+    randomly initialized encoder, an encoder that trains (even at a lower learning rate) shifts
     the standardized cells between batches and evaluation and the held-out safe-target error leaves the
     mean predictor's only to come back above it; a frozen one keeps falling
     (results/training/diagnostics/seg_branch). Also skips the encoder's backward pass."""
@@ -187,11 +187,11 @@ class SaferNavConfig(NavigationConfigMixin, PreTrainedConfig):
     encoder is copied into the segmentation encoder (§4.5). ``backbone='gnm'``: a ``gnm`` policy
     checkpoint (folder or Hub repo id), its encoders and MLP to z loaded strictly, its heads skipped."""
     cache_frozen_tokens: bool = True
-    """With ``freeze_backbone``, keep each dataset frame's observation token psi(o) after its first
-    encoding and reuse it (``frozen_tokens``): exact, since the frozen backbone is deterministic, and
-    about 6x fewer frozen encoder passes; hits are verified by pixel checksums and the cache is
-    cleared when the backbone's weights change. ViNT's backbone only: GNM encodes no frame on its own
-    (its tokens are the pixels), so there is nothing to cache."""
+    """With ``freeze_backbone``, keep each dataset frame's observation token psi(o) after its first encoding
+    and reuse it (``frozen_tokens``): exact, since the frozen backbone is deterministic, and each frame is
+    then encoded once instead of once per window that holds it in its context; hits are verified by pixel
+    checksums and the cache is cleared when the backbone's weights change. ViNT's backbone only: GNM encodes
+    no frame on its own (its tokens are the pixels), so there is nothing to cache."""
     allow_random_backbone: bool = False
     """With ``freeze_backbone`` and no ``vint_checkpoint`` the new branches would train on a frozen,
     randomly initialized ViNT, which cannot navigate; the policy refuses that unless this is set

@@ -38,8 +38,8 @@ class ViNTTrainingMixin:
     BatchNorm statistics, so the waypoints for a given goal stay exactly those of the checkpoint and only
     the topological localization, which reads the distances, changes. The loss is the distance term
     alone. Meant for retargeting a driving backbone's distances (e.g. with ``distance_at_episode_ends``);
-    on the simulator study's backbone 1,000 such steps left loss_dist and G2 where they were, while a
-    retrain with ``distance_at_episode_ends`` met G2 (``results/sim_study/gates/retrains``)."""
+    ``results/sim_study/gates/retrains`` compares such a fine-tune of the simulator study's backbone
+    with a full retrain with ``distance_at_episode_ends`` in G2."""
     push_to_hub: bool = False
     """Upload the final checkpoint (needs ``--policy.repo_id``)."""
 

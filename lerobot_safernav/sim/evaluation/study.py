@@ -9,10 +9,10 @@ the first unfinished one; a training stage interrupted midway resumes from its l
    boxes for SAFER-Nav's fine-tune; frames every 0.2 m (``frame_stride`` 4: 1 Hz at 0.2 m/s), close
    to HuRoN's 0.255 m per step.
 2. ``backbone``: ``lerobot-train --policy.type=<the scale's backbone>`` from scratch on ``data_free``:
-   ``vint`` (the paper's) or ``gnm`` (the full scale's: the early fusion that learns to drive within a
-   2-core CPU's budget, ``results/training/README.md``). ``--backbone-checkpoint`` gives one trained
-   elsewhere instead (as the paper starts from the released ViNT); then ``data_free`` is made only
-   for NoMaD.
+   ``vint`` (the paper's) or ``gnm`` (the full scale's: the early fusion that learns to drive when
+   trained from scratch on a CPU, ``results/training/README.md``). ``--backbone-checkpoint`` gives one
+   trained elsewhere instead (as the paper starts from the released ViNT); then ``data_free`` is made
+   only for NoMaD.
 3. ``gates``: the backbone policy in the obstacle-free TE and CY, with privileged localization (gate
    G1) and with its own topomap localization (G2), and G1 at the intermediate checkpoints (goal rate
    vs the training pairs seen).
@@ -155,8 +155,9 @@ class Study:
             layout_kwargs={"length_range": self.scale.corridor_length, "max_turns": self.scale.max_turns},
             recovery_runs=recovery_runs,
             end_recovery_runs=end_recovery_runs,
-            # the study trains vint and safernav: their 85x64 input, as its committed results were made
-            # (nomad needs 96x96 or more: safernav-sim generate's default 128x96)
+            # every policy the study trains reads 85x64 (vint, gnm and safernav by default, nomad as
+            # nomad_policy sets it), as its committed results were made; safernav-sim generate's
+            # default 128x96 also covers nomad's own 96x96
             height=schema.DEFAULT_IMAGE_SIZE[0],
             width=schema.DEFAULT_IMAGE_SIZE[1],
         )

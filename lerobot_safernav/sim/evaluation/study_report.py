@@ -1,10 +1,10 @@
 """The study's report: ``tables.md``, ``results.json`` and ``training_curves.png`` in the study's ``--out``.
 
 Every number comes from the files the earlier stages wrote (benchmark ``results.json``, the gates,
-LeRobot's training logs, the stage markers); nothing is typed in by hand. The gates of the study:
+LeRobot's training logs, the stage markers); nothing is typed in by hand.
 
 The baseline is the study's backbone policy (ViNT in the paper; GNM at the full scale, the one that
-learns to drive when trained on a 2-core CPU), named in every line. The gates:
+learns to drive when trained from scratch on a CPU), named in every line. The gates:
 
 * G1: the trained baseline reaches >= 90 % of goals in obstacle-free TE and CY with privileged localization;
 * G2: >= 80 % with its own topomap localization;

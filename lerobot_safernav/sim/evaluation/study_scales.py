@@ -47,8 +47,9 @@ class StudyScale:
         ("freeze_seg_encoder", True),
     )
     max_turns: int = 2  # turns per randomized training corridor (``random_layout``)
-    # a fresh segmentation branch's transformer path leaves the mean predictor of the safe target after
-    # ~200 steps at 3e-4 and not in 400 at 1e-3 (diagnostics/seg_branch/seg_probe_cellbn_enc0_lr*.log)
+    # the rate at which a fresh segmentation branch's transformer path leaves the mean predictor of the safe
+    # target, where 1e-3 keeps it there
+    # (results/training/diagnostics/seg_branch/seg_probe_cellbn_enc0_lr*.log)
     safernav_lr: float = 3e-4
     batch_size: int = 16
     frame_stride: int = 4
@@ -124,12 +125,11 @@ SCALES = {
         # The gnm_recovery recipe of results/training/README.md, the first trained here to pass G1:
         # distinct corridors x 1 phase (rendering is cheap) plus one recovery episode per run, GNM's
         # early fusion on the conv4 encoder, 16 windows x 4 contexts x 2 goals = 128 pairs per step,
-        # AdamW 1e-3. Its run decayed its cosine over 20,000 planned steps and stopped at 5,500 (G1 10/10).
-        # From scratch with the decay ending at step 5,500, G1 read 5, 8, 10, 5, 5, 5 /10 at steps
-        # 2,500..5,000: CY's first corner is cut unless the run stops early. So the stage is the run
-        # that gave step 3,500 (10/10): 3,500 steps of a cosine planned over 5,500 (29 min at 0.44 s/step),
-        # with distance_at_episode_ends since (G2) and driven at waypoint 1 (G1 and G2 10/10:
-        # results/sim_study/gates/retrains, committed as results/sim_study/backbone_episode_ends/).
+        # AdamW 1e-3. With the cosine's decay ending at step 5,500, G1 passes at some checkpoints only
+        # (CY's first corner is cut unless the run stops early: the g1_* folders of
+        # results/sim_study/backbone_from_scratch/), so the stage runs 3,500 steps of a cosine planned
+        # over 5,500, with distance_at_episode_ends (for G2) and driven at waypoint 1: the run committed
+        # as results/sim_study/backbone_episode_ends/ (its gates: results/sim_study/gates/retrains).
         free_runs=400,
         recovery_runs=400,
         max_turns=4,
@@ -138,8 +138,8 @@ SCALES = {
         corridor_length=(8.0, 25.0),
         backbone="gnm",
         backbone_steps=3500,
-        # NoMaD on GNM's run of steps (in-process 0.59 s per step of 128 pairs against GNM's 0.35 s,
-        # results/training/bench_pairs_conv4.log); no released weights can be loaded here
+        # NoMaD on GNM's run of steps (its step time against GNM's: results/training/bench_pairs_conv4.log);
+        # no released weights can be loaded here
         nomad_steps=3500,
         backbone_lr=1e-3,
         contexts_per_window=4,
@@ -150,22 +150,22 @@ SCALES = {
             ("train_on_episode_starts", False),
             ("batch_norm_momentum", 0.01),
             # the distance head also learns the episodes' last frames, where a topomap's goal image is
-            # taken: G2 5/10 -> 9-10/10 at step 3,500 (results/sim_study/gates/retrains)
+            # taken, which G2's localization reads (results/sim_study/gates/retrains)
             ("distance_at_episode_ends", True),
         ),
         checkpoints=11,
-        # 300 steps (38k pairs) left SAFER-Nav's fresh heads at 6x GNM's action loss (0.126 vs 0.022) and
-        # stuck at the first box, as GNM is (results/sim_study/README.md)
+        # a shorter fine-tune leaves SAFER-Nav's fresh heads far above GNM's action loss and stuck at the
+        # first box, as GNM is (the fine-tune's held-out curve: results/sim_study/README.md)
         safernav_steps=1200,
         # the lighter encoder for training from scratch on a CPU (results/training/README.md); the
         # paper's B0 stays every policy's default
         image_encoder="conv4",
         # Waypoint 1 (0.4 m, 2 s ahead at this data's 1 Hz; ViNT's waypoint 2 at its 4 Hz is 0.75 s): at
-        # waypoint 2 this backbone cuts CY's first corner (G1 5/10), at 1 it meets G1 and G2 (10/10 each),
-        # and SAFER-Nav collides 35 % less (results/sim_study/gates/retrains, blend_sweep/waypoint_1)
+        # waypoint 2 this backbone cuts CY's first corner and fails G1, at 1 it meets G1 and G2, and
+        # SAFER-Nav collides less (results/sim_study/gates/retrains, blend_sweep/waypoint_1)
         waypoint_index=1,
         # privileged localization keeps the comparison about avoidance, not about each method's
-        # distance head, at ~5x fewer encoder passes per step than the topomap's candidates
+        # distance head, with 2 encoder passes per step instead of one per topomap candidate
         benchmark_localization="privileged",
     ),
 }

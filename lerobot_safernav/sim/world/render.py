@@ -11,7 +11,7 @@ Why our own raycaster and not an OpenGL renderer:
 * **Fast enough.** One ray per pixel; each box is slab-tested (vectorized) only against the image
   rectangle that can see it (:func:`cast_boxes_windowed`, a z-buffer over boxes), so a frame at the
   policies' small input costs far less than the policy's forward pass on the same CPU and rendering
-  does not limit a closed-loop trial (``bench/bench_sim.py`` prints frames/s per camera).
+  does not limit a closed-loop trial (``bench/bench_sim.py`` prints the frame rate per camera).
   :func:`cast_boxes` is the brute-force (boxes x pixels) reference the tests compare it with.
 
 Outputs, per frame (:class:`Frame`):
@@ -147,7 +147,7 @@ def box_azimuth_intervals(boxes: BoxArrays, origin: np.ndarray, yaw: float) -> t
     azimuths = wrap_angle(np.arctan2(corners[..., 1], corners[..., 0]) - yaw)
     low, high = azimuths.min(axis=1), azimuths.max(axis=1)
     wraps = high - low > np.pi
-    # Through the back: measured in [0, 2 pi) the corners are contiguous, [low', high'], which is
+    # Through the back: as angles in [0, 2 pi) the corners are contiguous, [low', high'], which is
     # [low', pi] U [-pi, high' - 2 pi] in (-pi, pi].
     shifted = np.mod(azimuths, 2 * np.pi)
     return np.where(wraps, shifted.min(axis=1), low), np.where(wraps, shifted.max(axis=1) - 2 * np.pi, high)
