@@ -2,13 +2,14 @@
 plots, checkpoint roles, and a CLI run end to end (scripted methods, so no training is needed)."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
 from lerobot_safernav.sim.evaluation.benchmark import aggregate, check_checkpoint_role, trial_seed
-from lerobot_safernav.sim.evaluation.benchmark_report import dynamic_table, static_table
+from lerobot_safernav.sim.evaluation.benchmark_report import dynamic_table, repository_root, static_table
 from lerobot_safernav.sim.evaluation.methods import METHODS
 from lerobot_safernav.sim.evaluation.runner import EpisodeResult
 
@@ -207,6 +208,9 @@ def test_cli_benchmark_has_the_nomad_rows(tmp_path, capsys):
     results = json.loads((out / "results.json").read_text())
     assert sorted(results["static"]["robomaster"]["TE"]) == ["nomad", "nomad+care"]
     assert results["checkpoints"]["nomad"]["type"] == "nomad"
+    # recorded relative to the repository, as committed reports are (benchmark_report.report_path)
+    recorded = results["checkpoints"]["nomad"]["path"]
+    assert not Path(recorded).is_absolute() and (repository_root() / recorded).resolve() == tmp_path / "nomad"
 
 
 def test_cli_benchmark_has_the_segmenter_row(tmp_path, capsys):

@@ -406,3 +406,46 @@ def test_the_ablation_labels_do_not_rename_the_baseline_in_later_lines():
     ablation = {"episodes": [episode("safernav-seg", "TE", True, 1)]}
     lines, _ = gate_lines(gates, benchmark, ablation, baseline=("gnm", "GNM"))
     assert any(line.startswith("GNM's goal rate in the obstacle-free TE/CY") for line in lines)
+
+
+def test_report_path_is_relative_to_the_repository_root_inside_and_outside_it(tmp_path, monkeypatch):
+    from lerobot_safernav.sim.evaluation import benchmark_report
+    from lerobot_safernav.sim.evaluation.benchmark_report import relative_paths, report_path
+
+    root = tmp_path / "repo"
+    assert report_path(root / "results" / "sim_study", root) == "results/sim_study"
+    assert report_path(tmp_path / "scratch" / "work" / "run", root) == "../scratch/work/run"
+    monkeypatch.chdir(root.parent)
+    assert report_path("repo/outputs/x", root) == "outputs/x"  # a relative path is read from the cwd
+    monkeypatch.setattr(benchmark_report, "repository_root", lambda: root)
+    marker = {"stage": "backbone", "given": str(root / "ckpt"), "runs": [str(tmp_path / "d"), "gnm", 3]}
+    assert relative_paths(marker) == {"stage": "backbone", "given": "ckpt", "runs": ["../d", "gnm", 3]}
+
+
+def test_the_report_records_the_commands_and_markers_paths_relative_to_the_repository(tmp_path, monkeypatch):
+    from lerobot_safernav.sim.evaluation import benchmark_report
+    from lerobot_safernav.sim.evaluation.study_report import write_report
+
+    root = tmp_path / "repo"
+    monkeypatch.setattr(benchmark_report, "repository_root", lambda: root)
+    checkpoint = root / "results" / "backbone" / "pretrained_model"
+    study = Study(SCALES["demo"], root / "results" / "study", tmp_path / "scratch" / "work")
+    study.backbone_checkpoint = checkpoint  # set after construction, which checks that it is a policy
+    study.out.mkdir(parents=True)
+    study.mark_done("data_free", 60.0, episodes=3, root=str(study.work / "data_free" / "dataset"))
+    study.mark_done("backbone", 0.0, given=str(checkpoint), checkpoint=str(checkpoint))
+    write_report(study, ["data_free", "backbone"])
+    command = (
+        "safernav-sim study --scale demo --out results/study --work ../scratch/work "
+        "--backbone-checkpoint results/backbone/pretrained_model"
+    )
+    results = json.loads((study.out / "results.json").read_text())
+    assert results["command"] == command
+    assert results["stages"]["data_free"]["root"] == "../scratch/work/data_free/dataset"
+    assert results["stages"]["backbone"]["given"] == "results/backbone/pretrained_model"
+    tables = (study.out / "tables.md").read_text()
+    assert (
+        f"Produced by `{command}`" in tables
+        and "| backbone | 0.0 | given=results/backbone/pretrained_model |" in tables
+    )
+    assert str(tmp_path) not in tables and str(tmp_path) not in json.dumps(results)

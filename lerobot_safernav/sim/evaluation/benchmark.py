@@ -50,6 +50,7 @@ from .benchmark_report import (
     ablation_table,
     details_table,
     dynamic_table,
+    report_path,
     save_scatter,
     save_trajectories,
     static_table,
@@ -322,7 +323,7 @@ def run_benchmark(
     if missing:
         raise ValueError(f"methods {methods} need the checkpoints {[ROLES[r].flag for r in missing]}")
     checkpoint_info = {
-        role: {"path": str(checkpoints[role]), **check_checkpoint_role(checkpoints[role], role)}
+        role: {"path": report_path(checkpoints[role]), **check_checkpoint_role(checkpoints[role], role)}
         for role in sorted(needed)
     }
     policies = {role: load_policy(checkpoints[role], settings.device) for role in sorted(needed)}

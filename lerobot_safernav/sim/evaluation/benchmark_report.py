@@ -1,15 +1,49 @@
 """The benchmark's tables (the paper's Tables 1-2, the ablation and run details) and plots (the
-goal-rate vs collisions scatter of its Fig. 4, per-trial trajectories over the corridor map)."""
+goal-rate vs collisions scatter of its Fig. 4, per-trial trajectories over the corridor map), and the
+paths the reports record (:func:`report_path`)."""
 
 from __future__ import annotations
 
 import math
+import os
 from pathlib import Path
 
 import numpy as np
 
 from .methods import METHODS, ROBOT_LABELS, SCENARIO_LABELS
 from .runner import EpisodeResult
+
+
+def repository_root() -> Path:
+    """The checkout this package runs from (the folder holding its ``pyproject.toml``), or the working
+    directory when the package is installed rather than checked out."""
+    checkout = Path(__file__).resolve().parents[3]
+    return checkout if (checkout / "pyproject.toml").is_file() else Path.cwd()
+
+
+def report_path(path: str | Path, root: str | Path | None = None) -> str:
+    """``path`` as a report records it: relative to ``root`` (default :func:`repository_root`), with
+    ``/`` separators, so that committed reports name no machine's folders (a path outside the root
+    starts with ``..``). A relative ``path`` is taken from the working directory, as the command read it;
+    one on another drive than the root (Windows) stays as it is."""
+    root = Path(root) if root is not None else repository_root()
+    try:
+        relative = os.path.relpath(os.path.abspath(path), os.path.abspath(root))
+    except ValueError:
+        return str(path)
+    return Path(relative).as_posix()
+
+
+def relative_paths(value, root: str | Path | None = None):
+    """``value`` (JSON-like: dicts, lists, strings, numbers) with every absolute path string replaced by
+    its :func:`report_path`."""
+    if isinstance(value, dict):
+        return {k: relative_paths(v, root) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [relative_paths(v, root) for v in value]
+    if isinstance(value, str | Path) and os.path.isabs(value):
+        return report_path(value, root)
+    return value
 
 
 def _num(value: float | None, std: float | None = None, digits: int = 2) -> str:

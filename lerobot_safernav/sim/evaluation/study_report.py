@@ -32,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
+from lerobot_safernav.sim.evaluation.benchmark_report import relative_paths, report_path
 from lerobot_safernav.sim.evaluation.stats import paired_ratio_interval
 
 G1_MIN, G2_MIN, G4_COLLISION_RATIO = 0.9, 0.8, 1 / 3
@@ -261,7 +262,8 @@ def settings_line(settings: tuple[tuple[str, object], ...]) -> str:
 def write_report(study, stages: list[str]) -> dict:
     """Write the report of ``study`` (a ``sim.study.Study``) from the outputs of its ``stages``."""
     out, work = study.out, study.work
-    markers = {stage: _load(study.marker(stage)) for stage in stages}
+    # the markers name the run's folders and checkpoints: recorded relative to the repository
+    markers = {stage: relative_paths(_load(study.marker(stage))) for stage in stages}
     gates = _load(out / "gates" / "gates.json")
     benchmark = _load(out / "benchmark" / "results.json")
     ablation = _load(out / "ablation" / "results.json")
@@ -273,8 +275,21 @@ def write_report(study, stages: list[str]) -> dict:
     }
     save_training_curves(out / "training_curves.png", logs)
     command = " ".join(
-        ["safernav-sim", "study", "--scale", study.scale.name, "--out", str(out), "--work", str(work)]
-        + (["--backbone-checkpoint", str(study.backbone_checkpoint)] if study.backbone_checkpoint else [])
+        [
+            "safernav-sim",
+            "study",
+            "--scale",
+            study.scale.name,
+            "--out",
+            report_path(out),
+            "--work",
+            report_path(work),
+        ]
+        + (
+            ["--backbone-checkpoint", report_path(study.backbone_checkpoint)]
+            if study.backbone_checkpoint
+            else []
+        )
     )
     header = [
         f"# Simulator study ({'pipeline check at toy scale: these numbers are not results' if study.scale.name == 'demo' else 'full scale'})",
