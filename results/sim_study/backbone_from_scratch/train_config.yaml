@@ -1,6 +1,6 @@
 dataset:
   repo_id: local/study_data_free
-  root: /work/tw23/study/work/data_free/dataset
+  root: ../tw23/study/work/data_free/dataset
 policy:
   device: cpu
   push_to_hub: false
@@ -21,4 +21,4 @@ num_workers: 1
 log_freq: 137
 save_freq: 500
 seed: 1000
-output_dir: /work/tw23/study/work/backbone/run
+output_dir: ../tw23/study/work/backbone/run

@@ -1,6 +1,6 @@
 dataset:
   repo_id: local/study_data_free
-  root: /work/sw/study_ee/work/data_free/dataset
+  root: ../sw/study_ee/work/data_free/dataset
 policy:
   device: cpu
   push_to_hub: false
@@ -25,4 +25,4 @@ num_workers: 1
 log_freq: 87
 save_freq: 318
 seed: 1000
-output_dir: /work/sw/study_ee/work/nomad/run
+output_dir: ../sw/study_ee/work/nomad/run

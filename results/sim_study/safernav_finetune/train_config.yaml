@@ -1,6 +1,6 @@
 dataset:
   repo_id: local/study_data_boxes
-  root: /work/sw/study_ee/work/data_boxes/dataset
+  root: ../sw/study_ee/work/data_boxes/dataset
 policy:
   device: cpu
   push_to_hub: false
@@ -13,7 +13,7 @@ policy:
   cpu_threads: 2
   type: safernav
   backbone: gnm
-  vint_checkpoint: /work/sw/study_ee/backbone_episode_ends_003500
+  vint_checkpoint: ../sw/study_ee/backbone_episode_ends_003500
   optimizer_lr: 0.0003
   contexts_per_window: 4
   goals_per_context: 2
@@ -25,4 +25,4 @@ num_workers: 1
 log_freq: 30
 save_freq: 109
 seed: 1000
-output_dir: /work/sw/study_ee/work/safernav/run
+output_dir: ../sw/study_ee/work/safernav/run

@@ -1,6 +1,6 @@
 dataset:
   repo_id: local/free240
-  root: /work/train_work/free240
+  root: ../train_work/free240
 policy:
   type: vint
   device: cpu
@@ -16,6 +16,6 @@ num_workers: 1
 log_freq: 10
 save_freq: 75
 seed: 1000
-output_dir: /work/train_work/vint_b0
+output_dir: ../train_work/vint_b0
 wandb:
   enable: false

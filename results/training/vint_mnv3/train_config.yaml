@@ -1,6 +1,6 @@
 dataset:
   repo_id: local/free600
-  root: /work/tw20/free600
+  root: ../tw20/free600
 policy:
   type: vint
   device: cpu
@@ -18,6 +18,6 @@ num_workers: 1
 log_freq: 10
 save_freq: 200
 seed: 1000
-output_dir: /work/tw20/vint_mnv3
+output_dir: ../tw20/vint_mnv3
 wandb:
   enable: false

@@ -1,6 +1,6 @@
 dataset:
   repo_id: local/study_data_boxes
-  root: /work/sw/work/data_boxes/dataset
+  root: ../sw/work/data_boxes/dataset
 policy:
   device: cpu
   push_to_hub: false
@@ -13,7 +13,7 @@ policy:
   cpu_threads: 2
   type: safernav
   backbone: gnm
-  vint_checkpoint: /work/wt40/results/sim_study/backbone_from_scratch/pretrained_model_003500
+  vint_checkpoint: results/sim_study/backbone_from_scratch/pretrained_model_003500
   optimizer_lr: 0.0003
   contexts_per_window: 4
   goals_per_context: 2
@@ -26,4 +26,4 @@ num_workers: 1
 log_freq: 30
 save_freq: 600
 seed: 1001
-output_dir: /work/sw/work/safernav_beta1_s1001/run
+output_dir: ../sw/work/safernav_beta1_s1001/run

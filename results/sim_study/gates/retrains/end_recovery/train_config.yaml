@@ -1,6 +1,6 @@
 dataset:
   repo_id: local/study_data_free
-  root: /work/sw/bb3/work/data_free/dataset
+  root: ../sw/bb3/work/data_free/dataset
 policy:
   device: cpu
   push_to_hub: false
@@ -23,4 +23,4 @@ num_workers: 1
 log_freq: 137
 save_freq: 500
 seed: 1000
-output_dir: /work/sw/bb3/run
+output_dir: ../sw/bb3/run

@@ -1,6 +1,6 @@
 dataset:
   repo_id: local/study_data_free
-  root: /work/sw/bb2/work/data_free/dataset
+  root: ../sw/bb2/work/data_free/dataset
 policy:
   device: cpu
   push_to_hub: false
@@ -17,11 +17,11 @@ policy:
   goals_per_context: 2
   distance_at_episode_ends: true
   train_distance_head_only: true
-  gnm_checkpoint: /work/main/results/sim_study/backbone_from_scratch/pretrained_model_003500
+  gnm_checkpoint: results/sim_study/backbone_from_scratch/pretrained_model_003500
 steps: 1000
 batch_size: 16
 num_workers: 1
 log_freq: 50
 save_freq: 250
 seed: 1000
-output_dir: /work/sw/bb7/run
+output_dir: ../sw/bb7/run
