@@ -69,12 +69,13 @@ def test_gnm_starts_strictly_from_a_saved_gnm_and_refuses_other_checkpoints(tmp_
     for name, tensor in trained.model.state_dict().items():
         assert torch.equal(started.model.state_dict()[name], tensor), name
     assert started.config.gnm_checkpoint is None and "gnm" in started.config.initialized_from
+    assert make(gnm_checkpoint=str(tmp_path / "gnm")).config.image_encoder == "conv4"  # the checkpoint's
     with pytest.raises(
         ValueError,
-        match="built with image_encoder 'conv4' but this policy has 'mobilenet-v2'; "
-        "pass --policy.image_encoder=conv4",
+        match="records image_encoder=conv4 but --policy.image_encoder=mobilenet-v2 was given; "
+        "leave --policy.image_encoder out to take the checkpoint's",
     ):
-        make(gnm_checkpoint=str(tmp_path / "gnm"))
+        make(image_encoder="mobilenet-v2", gnm_checkpoint=str(tmp_path / "gnm"))
     make("vint", image_encoder="conv4").save_pretrained(tmp_path / "vint")
     with pytest.raises(ValueError, match="policy type 'vint' is not a gnm checkpoint"):
         make(image_encoder="conv4", gnm_checkpoint=str(tmp_path / "vint"))

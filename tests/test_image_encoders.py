@@ -78,18 +78,19 @@ def test_an_unknown_encoder_is_refused_by_name():
         make("vint", image_encoder="resnet-18")
 
 
-def test_safernav_starts_from_a_mobilenet_vint_and_refuses_one_built_on_another_encoder(tmp_path):
+def test_safernav_starts_from_a_mobilenet_vint_reads_its_encoder_and_refuses_another_given(tmp_path):
     vint = make("vint", image_encoder="mobilenet-v3-small")
     vint.save_pretrained(tmp_path)
     safernav = make("safernav", image_encoder="mobilenet-v3-small", vint_checkpoint=str(tmp_path))
     for name, tensor in vint.model.backbone.state_dict().items():
         assert torch.equal(safernav.model.backbone.state_dict()[name], tensor), name
+    assert make("safernav", vint_checkpoint=str(tmp_path)).config.image_encoder == "mobilenet-v3-small"
     with pytest.raises(
         ValueError,
-        match="built with image_encoder 'mobilenet-v3-small' but this policy has 'efficientnet-b0'; "
-        "pass --policy.image_encoder=mobilenet-v3-small",
+        match="records image_encoder=mobilenet-v3-small but --policy.image_encoder=efficientnet-b0 was "
+        "given; leave --policy.image_encoder out to take the checkpoint's",
     ):
-        make("safernav", vint_checkpoint=str(tmp_path))
+        make("safernav", image_encoder="efficientnet-b0", vint_checkpoint=str(tmp_path))
 
 
 def test_conv4_keeps_the_4x6_map_of_a_64x85_frame_and_flattens_it():

@@ -76,8 +76,14 @@ def test_import_is_strict_and_names_the_keys(released, tmp_path):
     assert error.value.unexpected == ["noise_pred_net.extra.weight"]
     five = ReferenceNoMaD(context_size=5).state_dict()
     torch.save(five, tmp_path / "context5.pth")
-    with pytest.raises(ValueError, match="context_size: checkpoint 5 vs config 3"):
-        NoMaDPolicy(nomad_config(nomad_checkpoint=str(tmp_path / "context5.pth")))
+    # the file's positional encoding records its context size: read when not given, refused when another is
+    assert NoMaDPolicy(nomad_config(nomad_checkpoint=str(tmp_path / "context5.pth"))).config.context_size == 5
+    with pytest.raises(
+        ValueError,
+        match=r"context5.pth records context_size=5 but --policy.context_size=3 was given; "
+        "leave --policy.context_size out to take the checkpoint's",
+    ):
+        NoMaDPolicy(nomad_config(context_size=3, nomad_checkpoint=str(tmp_path / "context5.pth")))
 
 
 def test_a_nomad_import_that_does_not_fit_names_nomad_and_the_keys_as_the_file_has_them(

@@ -397,7 +397,12 @@ def _require(state_dict: Mapping[str, torch.Tensor], key: str) -> torch.Tensor:
     return state_dict[key]
 
 
-GOAL_STEM_KEYS = ("goal_encoder._conv_stem.weight", "goal_encoder.features.0.0.weight")
+# The goal encoder's first convolution: EfficientNet-B0's, MobileNetV3-Small's, conv4's.
+GOAL_STEM_KEYS = (
+    "goal_encoder._conv_stem.weight",
+    "goal_encoder.features.0.0.weight",
+    "goal_encoder.features.0.weight",
+)
 
 
 def infer_vint_architecture(state_dict: Mapping[str, torch.Tensor]) -> dict[str, Any]:
@@ -442,7 +447,7 @@ def infer_vint_architecture(state_dict: Mapping[str, torch.Tensor]) -> dict[str,
             f"action_predictor.0.weight has {action_rows} rows, not a multiple of "
             f"{NUM_ACTION_PARAMS} (x, y, cos, sin): was the model trained with learn_angle=False?"
         )
-    # EfficientNet-B0's stem (ViNT's) or torchvision MobileNetV3-Small's (the lighter option)
+    # EfficientNet-B0's stem (ViNT's), or that of one of the lighter options
     stem = next((k for k in GOAL_STEM_KEYS if k in state_dict), GOAL_STEM_KEYS[0])
     goal_in_channels = _require(state_dict, stem).shape[1]
     return {

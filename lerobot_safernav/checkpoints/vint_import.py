@@ -19,6 +19,7 @@ import json
 import logging
 from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 import torch
 from safetensors.torch import load_file
@@ -102,6 +103,54 @@ def source_image_encoder(source: str) -> str:
     if not config_file.is_file():
         return "efficientnet-b0"  # policy_folder_state names the missing file
     return json.loads(config_file.read_text()).get("image_encoder", "efficientnet-b0")
+
+
+# The positional encodings of ViNT's and NoMaD's transformers, (1, context_size + 2, d): the one
+# setting a checkpoint file of tensors records.
+POSITIONAL_ENCODING_KEYS = (
+    "decoder.positional_encoding.pos_enc",
+    "vision_encoder.positional_encoding.pos_enc",
+)
+
+
+def tensor_shapes(path: Path) -> dict[str, tuple[int, ...]]:
+    """Name -> shape of the tensors of a checkpoint file; {} for a file that holds more than tensors
+    (the released vint.pth): the settings are not read from it, and its loader says what it holds."""
+    if path.suffix == ".safetensors":
+        from safetensors import SafetensorError, safe_open
+
+        try:
+            with safe_open(str(path), "pt") as tensors:
+                return {key: tuple(tensors.get_slice(key).get_shape()) for key in tensors.keys()}  # noqa: SIM118
+        except SafetensorError:
+            return {}
+    try:
+        state = load_vint_state_dict(path, allow_pickle=False)
+    except ValueError:
+        return {}
+    return {key: tuple(tensor.shape) for key, tensor in state.items()}
+
+
+def recorded_settings(source: str, names: tuple[str, ...]) -> dict[str, Any]:
+    """The settings among ``names`` that an initial checkpoint records: a policy folder's (or Hub repo
+    id's) ``config.json`` values (``image_encoder`` EfficientNet-B0 in folders saved before the option
+    existed); a checkpoint file's context size (its positional encoding) and encoder (ViNT's and
+    NoMaD's released EfficientNet-B0). A source that cannot be read records nothing: loading it
+    later says why."""
+    try:
+        path = checkpoint_file(source, "initial")
+        if path is not None:
+            shapes = tensor_shapes(path)
+            found: dict[str, Any] = {"image_encoder": source_image_encoder(source)}
+            key = next((k for k in POSITIONAL_ENCODING_KEYS if k in shapes), None)
+            if key is not None and len(shapes[key]) == 3:
+                found["context_size"] = shapes[key][1] - 2
+        else:
+            saved = json.loads((policy_folder(source) / "config.json").read_text())
+            found = {"image_encoder": "efficientnet-b0", **{k: v for k, v in saved.items() if v is not None}}
+    except (OSError, ValueError):  # missing, not on the Hub, not JSON: the loader names the problem
+        return {}
+    return {name: found[name] for name in names if name in found}
 
 
 def check_image_encoder(source: str, config, what: str = "ViNT") -> None:

@@ -8,8 +8,10 @@ Every policy type (``safernav``, ``vint``, ``nomad``, later ones) is ``Navigatio
 
 from __future__ import annotations
 
+import logging
 import math
 from dataclasses import dataclass, field
+from typing import Any, ClassVar
 
 from lerobot.configs import NormalizationMode
 from lerobot.configs.types import PipelineFeatureType
@@ -20,6 +22,8 @@ from lerobot_safernav import schema
 from lerobot_safernav.networks.image_encoders import IMAGE_ENCODERS
 from lerobot_safernav.policies.goal_sampling import action_offsets
 from lerobot_safernav.policies.processor_navigation import NavigationObservationProcessorStep
+
+logger = logging.getLogger(__name__)
 
 
 @LRSchedulerConfig.register_subclass("cosine_annealing_over_horizon")
@@ -61,19 +65,21 @@ class NavigationConfigMixin:
     """Steps the cosine anneals over after the warm-up; None: the run's ``--steps`` (LeRobot's
     ``cosine_annealing_with_warmup``). Larger than ``--steps``, the run stops at the learning rate the
     longer schedule has there (``CosineAnnealingOverHorizonSchedulerConfig``)."""
-    context_size: int = 5
-    """P: past frames besides the current one; 6 RGB frames o_{t-P:t} (§4.1 Input Representation)."""
-    image_width: int = schema.DEFAULT_IMAGE_SIZE[1]
-    """Input width W: frames are 85x64 (W x H) (§4.1)."""
-    image_height: int = schema.DEFAULT_IMAGE_SIZE[0]
-    """Input height H (§4.1)."""
+    context_size: int | None = None
+    """P: past frames besides the current one; 6 RGB frames o_{t-P:t} (§4.1 Input Representation).
+    Not given: the initial checkpoint's, else 5 (``SETTING_DEFAULTS``)."""
+    image_width: int | None = None
+    """Input width W: frames are 85x64 (W x H) (§4.1). Not given: the initial checkpoint's, else 85."""
+    image_height: int | None = None
+    """Input height H (§4.1). Not given: the initial checkpoint's, else 64."""
     len_traj_pred: int = schema.HORIZON
     """H: waypoints predicted, each (dx, dy, cos theta, sin theta) (§3, eq. 2). The heading is stored
     cos-first as in ViNT's code so the released action head applies unchanged."""
-    image_encoder: str = "efficientnet-b0"
+    image_encoder: str | None = None
     """The CNN of every image encoder (psi, phi; SAFER-Nav's segmentation encoder): EfficientNet-B0, ViNT's
     and the paper's (§4.2), or ``mobilenet-v3-small`` (torchvision's, random init), a lighter option for
-    training from scratch on a CPU; the released ViNT and NoMaD weights are EfficientNet-B0 only."""
+    training from scratch on a CPU; the released ViNT and NoMaD weights are EfficientNet-B0 only. Not
+    given: the initial checkpoint's, else EfficientNet-B0."""
     obs_encoding_size: int = 512
     """Token size of the observation and goal-fusion encoders, psi(o_i), phi(o_t, o_s) in R^512 (§4.2)."""
     mha_num_attention_heads: int = 4
@@ -115,11 +121,11 @@ class NavigationConfigMixin:
     """The action loss applies to positive goals with min < distance < max (ViNT action.min_dist_cat)."""
     max_action_distance: int = 10
     """Upper bound of that range (ViNT action.max_dist_cat)."""
-    metric_waypoint_spacing: float = 0.255
+    metric_waypoint_spacing: float | None = None
     """Metres per step of the training data: waypoint labels are divided by it, as ViNT's
     ``normalize: True`` does, and outputs are multiplied back, so actions are metric outside the
-    network. 0.255 m is HuRoN/SACSoN's (ViNT data_config.yaml); datasets record theirs and training
-    refuses a dataset whose value differs."""
+    network. Not given: the training dataset's (datasets record theirs), else 0.255 m, HuRoN/SACSoN's
+    (ViNT data_config.yaml); a given value that differs from the dataset's is refused."""
     contexts_per_window: int = 1
     """Contexts drawn from each loaded window (pair expansion, ``goal_sampling``): C current frames
     ``context_stride`` apart, which share their observation frames, so the encoder passes per pair fall
@@ -133,9 +139,10 @@ class NavigationConfigMixin:
     episode's first frame, which is what a deployed context holds at start-up (the first frame fills
     it). ViNT's dataset skips them (False, the default); a policy whose context spans seconds (1 Hz
     data) otherwise starts every run on contexts it never saw."""
-    fps: float = schema.DEFAULT_FPS
-    """Frame rate of the training data (4 Hz, ViNT's processing). At inference the context buffer keeps
-    frames 1/fps apart."""
+    fps: float | None = None
+    """Frame rate of the training data. At inference the context buffer keeps frames 1/fps apart. Not
+    given: the training dataset's, else 4 Hz (ViNT's processing); a given value that differs from the
+    dataset's is refused."""
     inference_rate_hz: float | None = None
     """Rate at which ``select_action`` is called, a whole multiple r of ``fps``: the context takes every
     r-th call's frame, so the history is spaced as in training. None: same as ``fps``."""
@@ -167,6 +174,59 @@ class NavigationConfigMixin:
     initialized_from: str | None = None
     """Written by the ViNT importer: the checkpoint the backbone came from and the settings it assumed
     (the head count cannot be read from tensors). Provenance only; nothing is loaded from it."""
+
+    # The fields above that default to None are read from what the policy is built on: the initial
+    # checkpoint (``CHECKPOINT_SETTINGS``, in ``__post_init__``, since the dataset's frame windows
+    # already depend on the context size) or the training dataset (``DATASET_SETTINGS``, when the
+    # policy is built on its metadata: ``policy_common.apply_dataset_settings``). Where neither
+    # records one, these values are used; a saved config holds the values resolved.
+    CHECKPOINT_SETTINGS: ClassVar[tuple[str, ...]] = (
+        "image_encoder",
+        "context_size",
+        "image_width",
+        "image_height",
+    )
+    DATASET_SETTINGS: ClassVar[tuple[str, ...]] = ("fps", "metric_waypoint_spacing")
+    SETTING_DEFAULTS: ClassVar[dict[str, Any]] = {
+        "image_encoder": "efficientnet-b0",
+        "context_size": 5,
+        "image_width": schema.DEFAULT_IMAGE_SIZE[1],
+        "image_height": schema.DEFAULT_IMAGE_SIZE[0],
+        "fps": float(schema.DEFAULT_FPS),
+        "metric_waypoint_spacing": 0.255,
+    }
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        self.settings_from_checkpoint()
+        # Not a dataclass field, so never saved: which dataset settings the user left to the dataset.
+        self.unset_dataset_settings = {name for name in self.DATASET_SETTINGS if getattr(self, name) is None}
+        for name, value in self.SETTING_DEFAULTS.items():
+            if getattr(self, name) is None:
+                setattr(self, name, value)
+
+    def settings_from_checkpoint(self) -> None:
+        """Fill the ``CHECKPOINT_SETTINGS`` left at None from the initial checkpoint (the field the
+        registry names for this type), and refuse a given value that differs from the one it records."""
+        # Imported here: the registry and the importers import the config classes.
+        from lerobot_safernav.policies.registry import POLICIES
+
+        spec = POLICIES.get(self.type)
+        source = getattr(self, spec.initial_checkpoint_field) if spec is not None else None
+        if not source:
+            return
+        from lerobot_safernav.checkpoints.vint_import import recorded_settings
+
+        for name, recorded in recorded_settings(str(source), self.CHECKPOINT_SETTINGS).items():
+            given = getattr(self, name)
+            if given is None:
+                setattr(self, name, recorded)
+                logger.info("%s=%s from the initial checkpoint %s", name, recorded, source)
+            elif given != recorded:
+                raise ValueError(
+                    f"--policy.{spec.initial_checkpoint_field}={source} records {name}={recorded} but "
+                    f"--policy.{name}={given} was given; leave --policy.{name} out to take the checkpoint's"
+                )
 
     @property
     def uses_masks(self) -> bool:

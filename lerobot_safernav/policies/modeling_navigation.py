@@ -27,9 +27,9 @@ from lerobot_safernav.policies.policy_common import (
     ModelCardMixin,
     TrainingInputs,
     apply_cpu_threads,
+    apply_dataset_settings,
     batch_seeded_randomness,
     calls_per_context_frame,
-    check_dataset_matches_config,
     training_inputs,
     update_training_metrics,
 )
@@ -147,7 +147,7 @@ class NavigationPolicy(ModelCardMixin, PreTrainedPolicy):
         config.validate_settings()
         apply_cpu_threads(config)
         if dataset_meta is not None:
-            check_dataset_matches_config(dataset_meta, config)
+            apply_dataset_settings(dataset_meta, config)
             self.check_dataset(dataset_meta)
             # deployment makes camera frames into frames of this size before the processor's resize
             config.stored_image_size = [int(n) for n in dataset_meta.features[schema.IMAGE_KEY]["shape"][:2]]

@@ -279,21 +279,28 @@ class ContextHistory:
         return tuple(torch.stack(stream, dim=1) for stream in zip(*self.context()))
 
 
-def check_dataset_matches_config(dataset_meta, config) -> None:
-    """Refuse a dataset that is not a SAFER-Nav dataset or whose rate or spacing differ from the config."""
+def apply_dataset_settings(dataset_meta, config) -> None:
+    """Refuse a dataset that is not a SAFER-Nav dataset; take its frame rate and metres per step into
+    ``config`` where the user left them out (``unset_dataset_settings``), and refuse a given value
+    that differs from the dataset's, naming both and the flag."""
     source = f"dataset '{dataset_meta.repo_id}'"
     schema.validate_dataset_features(dataset_meta.features, source)
-    spacing = schema.metric_waypoint_spacing_of(dataset_meta.features, source)
-    if abs(spacing - config.metric_waypoint_spacing) > 1e-6:
-        raise ValueError(
-            f"{source} records metric_waypoint_spacing={spacing} m but the policy config has "
-            f"{config.metric_waypoint_spacing}; pass --policy.metric_waypoint_spacing={spacing}"
-        )
-    if abs(float(dataset_meta.fps) - float(config.fps)) > 1e-6:
-        raise ValueError(
-            f"{source} has fps={dataset_meta.fps} but the policy config has fps={config.fps}; "
-            f"pass --policy.fps={dataset_meta.fps} (goal offsets and context spacing are counted in frames)"
-        )
+    recorded = {
+        "metric_waypoint_spacing": schema.metric_waypoint_spacing_of(dataset_meta.features, source),
+        "fps": float(dataset_meta.fps),
+    }
+    why = {"fps": " (goal offsets and context spacing are counted in frames)"}
+    unset = getattr(config, "unset_dataset_settings", set())
+    for name, value in recorded.items():
+        if name in unset:
+            setattr(config, name, value)
+            unset.discard(name)  # now the dataset's: another dataset must match it
+            logger.info("%s=%s from %s", name, value, source)
+        elif abs(float(getattr(config, name)) - value) > 1e-6:
+            raise ValueError(
+                f"{source} records {name}={value} but --policy.{name}={getattr(config, name)} was given; "
+                f"leave --policy.{name} out to take the dataset's{why.get(name, '')}"
+            )
 
 
 PAPER = (

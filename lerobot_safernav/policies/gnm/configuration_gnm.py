@@ -9,6 +9,7 @@ and ViNT's linear heads follow. It shares the data path, the loss and the optimi
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any, ClassVar
 
 from lerobot.configs import PreTrainedConfig
 
@@ -27,9 +28,14 @@ class GNMConfig(ViNTTrainingMixin, NavigationConfigMixin, PreTrainedConfig):
     ViNT's transformer settings of ``NavigationConfigMixin`` (``mha_*``, ``decoder_output_layers``) do
     not apply to GNM."""
 
-    image_encoder: str = "mobilenet-v2"
+    image_encoder: str | None = None
     """GNM's encoder, torchvision's MobileNetV2 with a stem for the stacked frames; ``conv4`` is the
-    lighter option that trains on a 2-core CPU (``results/training/README.md``)."""
+    lighter option that trains on a 2-core CPU (``results/training/README.md``). Not given: the
+    initial checkpoint's, else ``mobilenet-v2``."""
+    SETTING_DEFAULTS: ClassVar[dict[str, Any]] = {
+        **NavigationConfigMixin.SETTING_DEFAULTS,
+        "image_encoder": "mobilenet-v2",
+    }
     obs_encoding_size: int = 1024
     """Width of the observation encoding (GNM's obs_encoding_size)."""
     goal_encoding_size: int = 1024

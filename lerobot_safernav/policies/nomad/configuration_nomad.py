@@ -10,6 +10,7 @@ the noise of a DDPM over normalized waypoint steps. Every default is ``train/con
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any, ClassVar
 
 from lerobot.configs import PreTrainedConfig
 
@@ -23,11 +24,19 @@ class NoMaDConfig(NavigationConfigMixin, PreTrainedConfig):
     """NoMaD: context 3, 256-d tokens, 4 layers x 4 heads, 8 waypoints of (x, y), 10 DDPM steps."""
 
     # Overrides of the shared ViNT settings (nomad.yaml).
-    context_size: int = 3
-    """P: 4 RGB frames o_{t-3:t} (nomad.yaml context_size: 3)."""
-    image_width: int = 96
-    """NoMaD reads 96x96 frames (nomad.yaml image_size: [96, 96])."""
-    image_height: int = 96
+    context_size: int | None = None
+    """P: 4 RGB frames o_{t-3:t} (nomad.yaml context_size: 3). Not given: the initial checkpoint's, else 3."""
+    image_width: int | None = None
+    """NoMaD reads 96x96 frames (nomad.yaml image_size: [96, 96]). Not given: the initial checkpoint's,
+    else 96."""
+    image_height: int | None = None
+    """Not given: the initial checkpoint's, else 96."""
+    SETTING_DEFAULTS: ClassVar[dict[str, Any]] = {
+        **NavigationConfigMixin.SETTING_DEFAULTS,
+        "context_size": 3,
+        "image_width": 96,
+        "image_height": 96,
+    }
     len_traj_pred: int = 8
     """8 waypoints of (x, y); no heading is learned (learn_angle: False). ``predict_action_chunk``
     returns (x, y, cos, sin) per waypoint, the heading that of the step towards it; ``select_action``
