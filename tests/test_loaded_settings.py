@@ -4,6 +4,10 @@ gives that differs is refused in one line naming both values and the flag; the s
 values resolved, so loading it needs nothing else."""
 
 import json
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 import torch
@@ -159,7 +163,7 @@ def test_a_given_setting_that_differs_from_the_initial_checkpoints_is_refused(
 ):
     source = sources / source_kind
     with pytest.raises(ValueError) as error:
-        config_of(kind, **settings, **{field: str(source), name: CONFLICTING[name]})
+        build(kind, **settings, **{field: str(source), name: CONFLICTING[name]})
     assert str(error.value) == (
         f"--policy.{field}={source} records {name}={RECORDED[name]} but --policy.{name}={CONFLICTING[name]} "
         f"was given; leave --policy.{name} out to take the checkpoint's"
@@ -179,8 +183,40 @@ def test_a_vint_file_of_tensors_gives_the_context_size_of_its_positional_encodin
     config = config_of("safernav", vint_checkpoint=str(file))
     assert (config.context_size, config.image_encoder) == (2, "efficientnet-b0")
     with pytest.raises(ValueError) as error:
-        config_of("vint", vint_checkpoint=str(file), context_size=5)
+        build("vint", vint_checkpoint=str(file), context_size=5)
     assert str(error.value) == (
         f"--policy.vint_checkpoint={file} records context_size=2 but --policy.context_size=5 was given; "
         "leave --policy.context_size out to take the checkpoint's"
     )
+
+
+@pytest.mark.slow  # launches lerobot-train
+def test_lerobot_train_refuses_a_conflict_with_the_checkpoint_in_one_line(sources, sim_dataset, tmp_path):
+    """Through draccus' parsing (which would replace an error raised while it builds the config by
+    "Couldn't instantiate class"), the refusal reaches the user as the one line that names both values."""
+    result = subprocess.run(
+        [
+            str(Path(sys.executable).parent / "lerobot-train"),
+            "--policy.type=gnm",
+            f"--policy.gnm_checkpoint={sources / 'gnm'}",
+            "--policy.context_size=5",
+            "--dataset.repo_id=local/safernav_test",
+            f"--dataset.root={sim_dataset}",
+            "--steps=1",
+            "--batch_size=2",
+            "--num_workers=0",
+            "--policy.device=cpu",
+            f"--output_dir={tmp_path / 'out'}",
+        ],
+        cwd=tmp_path,
+        env={**os.environ, "HF_HUB_OFFLINE": "1"},
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert result.returncode != 0
+    assert (
+        f"ValueError: --policy.gnm_checkpoint={sources / 'gnm'} records context_size=2 but "
+        "--policy.context_size=5 was given; leave --policy.context_size out to take the checkpoint's"
+    ) in result.stderr
+    assert not (tmp_path / "out" / "checkpoints").exists()

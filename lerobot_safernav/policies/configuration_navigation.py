@@ -198,35 +198,40 @@ class NavigationConfigMixin:
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        self.settings_from_checkpoint()
-        # Not a dataclass field, so never saved: which dataset settings the user left to the dataset.
+        # Neither is a dataclass field, so neither is saved: the given values that differ from the
+        # initial checkpoint's (refused by validate_settings: draccus would replace a ValueError
+        # raised here by "Couldn't instantiate class"), and the dataset settings left to the dataset.
+        self.checkpoint_conflicts = self.settings_from_checkpoint()
         self.unset_dataset_settings = {name for name in self.DATASET_SETTINGS if getattr(self, name) is None}
         for name, value in self.SETTING_DEFAULTS.items():
             if getattr(self, name) is None:
                 setattr(self, name, value)
 
-    def settings_from_checkpoint(self) -> None:
+    def settings_from_checkpoint(self) -> list[str]:
         """Fill the ``CHECKPOINT_SETTINGS`` left at None from the initial checkpoint (the field the
-        registry names for this type), and refuse a given value that differs from the one it records."""
+        registry names for this type); returns a line for each given value that differs from the one
+        it records, naming both and the flag."""
         # Imported here: the registry and the importers import the config classes.
         from lerobot_safernav.policies.registry import POLICIES
 
         spec = POLICIES.get(self.type)
         source = getattr(self, spec.initial_checkpoint_field) if spec is not None else None
         if not source:
-            return
+            return []
         from lerobot_safernav.checkpoints.vint_import import recorded_settings
 
+        conflicts = []
         for name, recorded in recorded_settings(str(source), self.CHECKPOINT_SETTINGS).items():
             given = getattr(self, name)
             if given is None:
                 setattr(self, name, recorded)
                 logger.info("%s=%s from the initial checkpoint %s", name, recorded, source)
             elif given != recorded:
-                raise ValueError(
+                conflicts.append(
                     f"--policy.{spec.initial_checkpoint_field}={source} records {name}={recorded} but "
                     f"--policy.{name}={given} was given; leave --policy.{name} out to take the checkpoint's"
                 )
+        return conflicts
 
     @property
     def uses_masks(self) -> bool:
@@ -269,7 +274,10 @@ class NavigationConfigMixin:
         return action_offsets(self.len_traj_pred, self.contexts_per_window, self.context_stride)
 
     def validate_settings(self) -> None:
-        """Refuse an unknown image encoder, a pair layout below one, or a decay that ends in the warm-up."""
+        """Refuse a given setting that differs from the initial checkpoint's, an unknown image encoder,
+        a pair layout below one, or a decay that ends in the warm-up."""
+        if self.checkpoint_conflicts:
+            raise ValueError(self.checkpoint_conflicts[0])
         if self.image_encoder not in IMAGE_ENCODERS:
             raise ValueError(f"image_encoder must be one of {IMAGE_ENCODERS}, got {self.image_encoder!r}")
         for name in ("contexts_per_window", "goals_per_context", "context_stride"):
