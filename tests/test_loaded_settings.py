@@ -220,3 +220,20 @@ def test_lerobot_train_refuses_a_conflict_with_the_checkpoint_in_one_line(source
         "--policy.context_size=5 was given; leave --policy.context_size out to take the checkpoint's"
     ) in result.stderr
     assert not (tmp_path / "out" / "checkpoints").exists()
+
+
+def test_a_fine_tune_is_driven_as_its_initial_checkpoint_unless_told_otherwise(tmp_path):
+    """waypoint_index, localization_radius, close_threshold and inference_rate_hz carry over from the
+    initial checkpoint (SAFER-Nav on a backbone tuned for waypoint 1 is driven at waypoint 1); a given
+    value is a choice, not a conflict; without a checkpoint, navigate.py's defaults."""
+    tuned = dict(RECORDED, waypoint_index=1, close_threshold=2.0, inference_rate_hz=8.0)
+    build("gnm", **tuned).save_pretrained(tmp_path / "gnm")
+    source = {"backbone": "gnm", "vint_checkpoint": str(tmp_path / "gnm")}
+    config = config_of("safernav", **source)
+    assert (config.waypoint_index, config.localization_radius, config.close_threshold) == (1, 4, 2.0)
+    assert config.inference_rate_hz == 8.0
+    config = config_of("safernav", waypoint_index=3, inference_rate_hz=4.0, **source)
+    assert (config.waypoint_index, config.inference_rate_hz, config.close_threshold) == (3, 4.0, 2.0)
+    config = config_of("gnm")
+    assert (config.waypoint_index, config.localization_radius, config.close_threshold) == (2, 4, 3.0)
+    assert config.inference_rate_hz is None

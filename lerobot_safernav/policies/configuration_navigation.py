@@ -155,15 +155,17 @@ class NavigationConfigMixin:
 
     # How the policy is driven (ViNT's navigate.py), saved with the checkpoint: lerobot-eval's env, the
     # benchmark, the Navigator, safernav-replay and the ROS 2 node read them (a flag given there wins).
-    waypoint_index: int = navigation.DEFAULT_WAYPOINT_INDEX
+    # Not given: the initial checkpoint's (a fine-tune is driven as its backbone was tuned), else
+    # navigate.py's (``SETTING_DEFAULTS``); a given value wins over the checkpoint's.
+    waypoint_index: int | None = None
     """Predicted waypoint (0-based) the PD controller steers to: 2, navigate.py's default. Its distance
     ahead scales with the data's metres per step, so a policy trained on sparser frames (e.g. 1 Hz,
     0.2 m per step) can need a nearer one; set it to the waypoint the policy was tuned on."""
-    localization_radius: int = navigation.DEFAULT_RADIUS
-    """Topomap nodes scored on each side of the current localization (navigate.py ``--radius``)."""
-    close_threshold: float = navigation.DEFAULT_CLOSE_THRESHOLD
+    localization_radius: int | None = None
+    """Topomap nodes scored on each side of the current localization (navigate.py ``--radius``: 4)."""
+    close_threshold: float | None = None
     """Predicted temporal distance (steps) under which a node counts as reached (navigate.py
-    ``--close-threshold``)."""
+    ``--close-threshold``: 3)."""
 
     cpu_threads: int | None = None
     """Torch CPU threads when the policy runs on the CPU. None: the usable CPUs minus the 1-minute load
@@ -200,7 +202,17 @@ class NavigationConfigMixin:
         "image_height",
     )
     DATASET_SETTINGS: ClassVar[tuple[str, ...]] = ("fps", "metric_waypoint_spacing")
+    # How the initial checkpoint is driven carries over too, but a given value is a choice, not a conflict.
+    DRIVING_SETTINGS: ClassVar[tuple[str, ...]] = (
+        "waypoint_index",
+        "localization_radius",
+        "close_threshold",
+        "inference_rate_hz",
+    )
     SETTING_DEFAULTS: ClassVar[dict[str, Any]] = {
+        "waypoint_index": navigation.DEFAULT_WAYPOINT_INDEX,
+        "localization_radius": navigation.DEFAULT_RADIUS,
+        "close_threshold": navigation.DEFAULT_CLOSE_THRESHOLD,
         "image_encoder": "efficientnet-b0",
         "context_size": 5,
         "image_width": schema.DEFAULT_IMAGE_SIZE[1],
@@ -234,12 +246,13 @@ class NavigationConfigMixin:
         from lerobot_safernav.checkpoints.vint_import import recorded_settings
 
         conflicts = []
-        for name, recorded in recorded_settings(str(source), self.CHECKPOINT_SETTINGS).items():
+        names = self.CHECKPOINT_SETTINGS + self.DRIVING_SETTINGS
+        for name, recorded in recorded_settings(str(source), names).items():
             given = getattr(self, name)
             if given is None:
                 setattr(self, name, recorded)
                 logger.info("%s=%s from the initial checkpoint %s", name, recorded, source)
-            elif given != recorded:
+            elif given != recorded and name not in self.DRIVING_SETTINGS:
                 conflicts.append(
                     f"--policy.{spec.initial_checkpoint_field}={source} records {name}={recorded} but "
                     f"--policy.{name}={given} was given; leave --policy.{name} out to take the checkpoint's"
