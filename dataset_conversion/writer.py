@@ -38,6 +38,8 @@ from lerobot_safernav import schema
 MANIFEST_FILE = "meta/safernav_conversion.json"
 SPLITS_FILE = "meta/splits.json"
 MANIFEST_FORMAT = 1
+# The source kinds of ROS bags: ROS 1 only, ROS 2 only, a mix (sources/ros_bags.bags_kind).
+BAG_KINDS = ("rosbag1", "rosbag2", "rosbag")
 
 
 class NothingToWriteError(RuntimeError):
@@ -130,7 +132,7 @@ def converted_inputs(manifest: dict) -> str:
     and 1 ROS 2 bag", "12 ViNT trajectory folders", "40 episodes of the LeRobotDataset `x/y`"."""
     described, items = manifest["source"], manifest["items"]
     kind = described.get("kind")
-    if kind == "rosbag1":
+    if kind in BAG_KINDS:
         ros1 = sum(rec["path"].endswith(".bag") for rec in items)
         parts = [
             _count(ros1, "ROS 1 bag") if ros1 else "",
@@ -199,7 +201,7 @@ def card_description(manifest: dict) -> str:
     )
 
 
-SOURCE_TAGS = {"vint": "vint-trajectories", "rosbag1": "rosbag", "lerobot": "lerobot-dataset"}
+SOURCE_TAGS = {"vint": "vint-trajectories", "lerobot": "lerobot-dataset"} | dict.fromkeys(BAG_KINDS, "rosbag")
 # Only a source that names SACSoN (the Hub's lerobot/berkeley_gnm_sac_son) links SACSoN's pages.
 SACSON_LINKS = {
     "url": "https://sites.google.com/view/SACSoN-review",

@@ -28,7 +28,7 @@ from dataset_conversion.sources import (
     vint_filter_backwards,
     zero_order_hold_samples,
 )
-from dataset_conversion.sources.ros_bags import list_topics
+from dataset_conversion.sources.ros_bags import bags_kind, find_bags, list_topics
 from lerobot_safernav import schema
 from lerobot_safernav.segmentation.base import traversable_from_semantic
 from lerobot_safernav.segmentation.hf import OneFormerSegmenter
@@ -308,6 +308,33 @@ def test_one_unreadable_frame_loses_only_that_frame_and_is_counted(converted, ba
     assert "  - c_no_odom: not read (see the issues)" in summary
 
 
+def recorded_bag_kind(out, manifest) -> str:
+    """The source kind of a conversion, the same in the returned manifest, the dataset's
+    ``meta/safernav_conversion.json`` and its card."""
+    kind = manifest["source"]["kind"]
+    assert json.loads((out / "meta/safernav_conversion.json").read_text())["source"]["kind"] == kind
+    assert f'"kind": "{kind}"' in (out / "README.md").read_text()
+    return kind
+
+
+def test_ros1_bags_are_recorded_as_rosbag1(converted):
+    out, manifest, _, _ = converted
+    assert recorded_bag_kind(out, manifest) == "rosbag1"
+    assert (
+        "SAFER-Nav training data converted from 4 ROS 1 bags (2 converted, 2 skipped)"
+        in (out / "README.md").read_text()
+    )
+
+
+def test_bags_kind_names_the_generation_of_the_bags(bags, tmp_path):
+    ros2 = write_bag(tmp_path / "rec", duration_s=2.0, ros2_storage="sqlite3")
+    assert bags_kind(find_bags([str(bags)])) == "rosbag1"
+    assert bags_kind([ros2]) == "rosbag2"
+    assert bags_kind([bags / "a_drive.bag", ros2]) == "rosbag"
+    assert RosBagSource(paths=[str(ros2)]).describe()["kind"] == "rosbag2"
+    assert RosBagSource(paths=[]).describe()["kind"] == RosBagSource.kind == "rosbag"
+
+
 def test_bag_time_spacing_is_recorded(converted):
     """ViNT's zero-order hold fires every 0.25 s, but takes the latest image (0.1 s apart): the
     frames are 0.2 / 0.3 s apart, and the manifest says so."""
@@ -337,6 +364,11 @@ def test_ros2_bags_convert_to_the_dataset_of_the_same_recording_as_ros1(storage,
     assert list((folder / "a_drive").glob("*.mcap" if storage == "mcap" else "*.db3"))
     out = tmp_path_factory.mktemp(f"ros2_{storage}_out") / "dataset"
     manifest = convert_bags([folder], out, model)
+    assert recorded_bag_kind(out, manifest) == "rosbag2"
+    assert (
+        "SAFER-Nav training data converted from 4 ROS 2 bags (2 converted, 2 skipped)"
+        in (out / "README.md").read_text()
+    )
     assert frames_equal(read_frames(out), ros1_frames) == []
     assert _episode_summary(manifest) == _episode_summary(ros1_manifest)
     corrupt = [i["file"] for i in manifest["issues"] if i["reason"].startswith("unreadable image")]

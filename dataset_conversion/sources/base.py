@@ -9,7 +9,8 @@ skips the item.
 
 All sources implement one interface, :class:`DataSource`:
 
-* ``kind`` - the source's short name (``"vint"``, ``"rosbag1"``, ``"lerobot"``), first in ``describe()``;
+* ``kind`` - the source's short name (``"vint"``, ``"rosbag"``, ``"lerobot"``), first in ``describe()``,
+  which may narrow it to what was read (``"rosbag1"``, ``"rosbag2"``: the bags' generation);
 * ``prepare()`` - fetch or check what listing needs, once, before anything else (default: nothing);
 * ``list_items()`` -> the items, in a deterministic order, with unique names;
 * ``predefined_splits()`` -> {item name: "train" | "val"} shipped with the data, or None (default:

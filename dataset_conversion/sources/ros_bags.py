@@ -86,6 +86,13 @@ def bag_name(path: Path) -> str:
     return path.name if is_ros2_bag(path) else path.stem
 
 
+def bags_kind(bags: list[Path]) -> str:
+    """``rosbag1`` when every bag is a ROS 1 ``.bag``, ``rosbag2`` when every bag is a ROS 2 folder,
+    ``rosbag`` (:attr:`RosBagSource.kind`) for a mix or no bag."""
+    generations = {2 if is_ros2_bag(bag) else 1 for bag in bags}
+    return f"rosbag{generations.pop()}" if len(generations) == 1 else "rosbag"
+
+
 def find_bags(paths: list[str]) -> list[Path]:
     """The bags named by ``paths``: ROS 1 ``.bag`` files, ROS 2 bag folders (their ``metadata.yaml``,
     ``.db3`` or ``.mcap`` files name the folder too), and every bag under other folders."""
@@ -207,7 +214,7 @@ class RosBagSource(SourceDefaults):
     odom_topic: str = SACSON_ODOM_TOPIC
     rate_hz: float = VINT_SAMPLE_RATE_HZ
     ang_offset: float = 0.0
-    kind: str = "rosbag1"
+    kind: str = "rosbag"
 
     @property
     def output_fps(self) -> int:
@@ -266,8 +273,9 @@ class RosBagSource(SourceDefaults):
         return [SourceItem(name=name, path=str(by_name[name])) for name in sorted(by_name)]
 
     def describe(self) -> dict[str, Any]:
+        """The manifest's ``source``; its ``kind`` names the bag generation read (:func:`bags_kind`)."""
         return {
-            "kind": self.kind,
+            "kind": bags_kind(find_bags(list(self.paths))) if self.paths else self.kind,
             "format": "ROS 1 / ROS 2 bags (rosbags AnyReader)",
             "paths": [str(p) for p in self.paths],
             "image_topic": self.image_topic,
