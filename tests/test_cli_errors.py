@@ -179,8 +179,10 @@ def test_console_script_exit_status_and_debug_traceback(tmp_path):
 
 
 def test_every_console_script_is_wrapped():
-    """Every script of pyproject.toml resolves to a function wrapped by ``cli_main`` (read from the
-    file, not from the installed metadata, which an editable install keeps from its install time)."""
+    """Every script of pyproject.toml resolves to an entry point of ``lerobot_safernav_cli`` that runs
+    a ``main`` wrapped by ``cli_main`` (read from the file, not from the installed metadata, which an
+    editable install keeps from its install time)."""
+    import importlib
     import tomllib
     from importlib.metadata import EntryPoint
 
@@ -199,5 +201,6 @@ def test_every_console_script_is_wrapped():
         "safernav-topomap",
     ]
     for entry in scripts.values():
-        main = entry.load()
+        assert entry.module == "lerobot_safernav_cli", entry.name
+        main = importlib.import_module(entry.load().command_module).main
         assert main.__wrapped__ is not None, entry.name  # decorated with cli_errors.cli_main

@@ -20,7 +20,6 @@ from lerobot_safernav.segmentation.base import (
     Segmenter,
     parse_class_ids,
 )
-from lerobot_safernav.segmentation.floor_segmenter import DistilledSegmenter
 from lerobot_safernav.segmentation.hf import OneFormerSegmenter, SegFormerSegmenter
 
 SEGMENTER_SPEC_HELP = (
@@ -89,6 +88,9 @@ def make_segmenter(
             raise ValueError(
                 "segmenter spec 'distilled:' needs a folder or Hub id, e.g. 'distilled:outputs/floor_seg'"
             )
+        # imported here: it pulls in torch and LeRobot, which the console scripts' --help does not need
+        from lerobot_safernav.segmentation.floor_segmenter import DistilledSegmenter
+
         return DistilledSegmenter(arg, revision=revision, device=device, batch_size=batch_size)
     if kind == "masks":
         if not arg:
