@@ -29,8 +29,10 @@ def register() -> None:
     """Register the policy types, the processor step and ``--env.type=safernav_corridor`` with LeRobot
     (importing the modules that define them; again is a no-op)."""
     from lerobot_safernav.envs import configs  # noqa: F401  (registers --env.type=safernav_corridor)
-    from lerobot_safernav.policies import processor_navigation  # noqa: F401  (registers the processor step)
-    from lerobot_safernav.policies import registry  # noqa: F401  (imports and registers every policy type)
+    from lerobot_safernav.policies import (
+        processor_navigation,  # noqa: F401  (registers the processor step)
+        registry,  # noqa: F401  (imports and registers every policy type)
+    )
 
 
 def __getattr__(name: str):

@@ -4,6 +4,8 @@
     safernav-sim generate --root data/sim_free --repo-id local/sim_free --episodes 200 --no-obstacles
     safernav-sim preview --strip /tmp/sim_strip.png --maps /tmp/sim_maps.png
     safernav-sim benchmark --out outputs/bench --vint <vint ckpt> --safernav <safernav ckpt> --trials 10
+    lerobot-train --config_path=$(safernav-sim configs)/huron_finetune.yaml ...   # the shipped configs
+    safernav-sim configs --out my_configs                                          # copies to edit
 
 Small benchmark (one robot, TE and CY with the goal 8 m along the route, two trials each, no dynamic
 scenarios):
@@ -15,11 +17,13 @@ from __future__ import annotations
 
 import argparse
 
-from lerobot_safernav.sim.evaluation.methods import METHODS, ROLES
+import lerobot_safernav
 from lerobot_safernav.sim.world.camera import ROBOTS
 
 from .. import schema
 from ..cli_errors import add_debug_flag, cli_main
+
+BENCHMARK_HELP = "closed-loop trials of checkpoints: the paper's tables, scatter and trajectory plots"
 
 
 @cli_main("safernav-sim")
@@ -111,7 +115,20 @@ def main(argv=None) -> None:
     preview.add_argument("--maps", default="/tmp/sim_maps.png")
     preview.add_argument("--seed", type=int, default=0)
 
-    add_benchmark_parser(commands)
+    # The benchmark's flags come from the policy registry, which imports LeRobot: built only when the
+    # command line runs the benchmark, so that the other commands parse without it.
+    if "benchmark" in _positionals(argv):
+        add_benchmark_parser(commands)
+    else:
+        commands.add_parser("benchmark", help=BENCHMARK_HELP)
+
+    configs = commands.add_parser(
+        "configs",
+        help="print the folder of the shipped lerobot-train --config_path files, or copy them (--out)",
+    )
+    configs.add_argument(
+        "--out", default=None, help="copy them into this folder (created if missing; no file is overwritten)"
+    )
 
     study = commands.add_parser(
         "study",
@@ -139,6 +156,16 @@ def main(argv=None) -> None:
     )
 
     args = parser.parse_args(argv)
+    if args.command == "configs":
+        from lerobot_safernav.train_configs import configs_dir, copy_configs
+
+        if args.out is None:
+            print(configs_dir())
+        else:
+            for path in copy_configs(args.out):
+                print(path)
+        return
+    lerobot_safernav.register()
     if args.command == "benchmark":
         run_benchmark_command(args)
         return
@@ -192,16 +219,22 @@ def main(argv=None) -> None:
         print(f"wrote {args.strip} and {args.maps}")
 
 
+def _positionals(argv) -> list[str]:
+    """The command line's words that are not options (``sys.argv[1:]`` when ``argv`` is None)."""
+    import sys
+
+    return [a for a in (sys.argv[1:] if argv is None else argv) if not a.startswith("-")]
+
+
 def _names(text: str) -> list[str]:
     """Comma-separated list; "none" or "" gives []."""
     return [] if text.strip().lower() in ("", "none") else [t.strip() for t in text.split(",") if t.strip()]
 
 
 def add_benchmark_parser(commands) -> None:
-    bench = commands.add_parser(
-        "benchmark",
-        help="closed-loop trials of checkpoints: the paper's tables, scatter and trajectory plots",
-    )
+    from lerobot_safernav.sim.evaluation.methods import METHODS, ROLES
+
+    bench = commands.add_parser("benchmark", help=BENCHMARK_HELP)
     bench.add_argument(
         "--out", required=True, help="output folder (tables.md, results.json, scatter.png, trajectories/)"
     )
@@ -275,6 +308,7 @@ def add_benchmark_parser(commands) -> None:
 
 def run_benchmark_command(args) -> None:
     from lerobot_safernav.sim.evaluation.benchmark import BenchmarkSettings, run_benchmark
+    from lerobot_safernav.sim.evaluation.methods import METHODS, ROLES
 
     checkpoints = {role: getattr(args, role) for role in ROLES if getattr(args, role)}
     if args.methods is not None:

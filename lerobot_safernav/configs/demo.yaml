@@ -1,6 +1,6 @@
 # Embedded demo, stage 2: SAFER-Nav fine-tuned on simulated corridors with boxes, starting from the
 # stage-1 ViNT (backbone frozen, segmentation encoder copied from its observation encoder; paper §4.5).
-# Sized for a few minutes on 2 CPU cores; the paper's values are in configs/huron_finetune.yaml.
+# Sized for a few minutes on 2 CPU cores; the paper's values are in huron_finetune.yaml beside it.
 dataset:
   repo_id: local/safernav_demo
   root: outputs/demo/data            # written by `safernav-sim generate --root outputs/demo/data ...` (scripts/demo.sh)

@@ -1,5 +1,5 @@
 # The paper's SAFER-Nav fine-tune on HuRoN (safer-nav.tex §4.5 Training Details).
-# Use with:  lerobot-train --config_path=configs/huron_finetune.yaml --policy.vint_checkpoint=vint.safetensors
+# Use with:  lerobot-train --config_path=$(safernav-sim configs)/huron_finetune.yaml --policy.vint_checkpoint=vint.safetensors
 # and point dataset.root at the output of `safernav-convert` (README: "HuRoN to a LeRobotDataset").
 dataset:
   repo_id: local/huron_safernav
