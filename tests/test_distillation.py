@@ -147,7 +147,7 @@ def test_saved_folder_reloads_to_identical_outputs_and_serves_as_a_segmenter(tmp
 def test_cli_trains_writes_curves_and_refuses_bad_input(tmp_path, sim_dataset, capsys):
     from PIL import Image
 
-    from lerobot_safernav.segmentation.distillation import main
+    from lerobot_safernav.segmentation.distill_command import main
 
     out = tmp_path / "seg"
     main(["--dataset", str(sim_dataset), "--out", str(out), "--steps", "4", "--eval-every", "2"])

@@ -13,8 +13,11 @@ import logging
 
 import torch
 
-import lerobot_safernav  # noqa: F401  (registers the policy types and processor steps)
+import lerobot_safernav
 from lerobot_safernav import schema
+
+# the policy types and processor steps (a console script imported the package with them deferred)
+lerobot_safernav.register()
 
 
 def load_policy(path_or_repo: str, device: str = "cpu"):

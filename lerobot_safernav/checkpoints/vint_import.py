@@ -23,6 +23,7 @@ from pathlib import Path
 import torch
 from safetensors.torch import load_file
 
+import lerobot_safernav
 from lerobot_safernav.checkpoints.vint_checkpoint import (
     KNOWN_UNUSED_VINT_KEYS,
     CheckpointMismatchError,
@@ -308,6 +309,7 @@ def main(argv: list[str] | None = None) -> None:
     )
     add_debug_flag(parser)
     args = parser.parse_args(argv)
+    lerobot_safernav.register()
     # force: importing lerobot already installed a root handler, which made a plain basicConfig a no-op
     logging.basicConfig(level=logging.INFO, format="%(message)s", force=True)
     if args.kind == "safetensors":

@@ -41,6 +41,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
+from lerobot_safernav.deploy.options import ENCODER_BACKENDS  # noqa: F401  (its home before options)
 from lerobot_safernav.policies.modeling_navigation import NavigationOutput
 
 
@@ -104,7 +105,6 @@ class GoalImageCache:
         return self.images[nodes.start : nodes.stop]
 
 
-ENCODER_BACKENDS = ("eager", "channels_last", "onnxruntime")
 ENCODER_DTYPES = {"float32": None, "bfloat16": torch.bfloat16}
 
 

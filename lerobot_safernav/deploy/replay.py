@@ -28,14 +28,14 @@ import json
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
+import lerobot_safernav
 from lerobot_safernav.cli_errors import add_debug_flag, cli_main
 from lerobot_safernav.deploy import navigation
-from lerobot_safernav.deploy.commands import Command, NavigatorConfig
-from lerobot_safernav.deploy.encoder_cache import ENCODER_BACKENDS
-from lerobot_safernav.deploy.navigator import Navigator
+from lerobot_safernav.deploy.options import ENCODER_BACKENDS
 from lerobot_safernav.deploy.realtime import OVERRUN_MODES, replay_at_camera_rate
 from lerobot_safernav.deploy.recordings import (  # noqa: F401 (the readers' old home)
     RecordedEpisode,
@@ -44,12 +44,11 @@ from lerobot_safernav.deploy.recordings import (  # noqa: F401 (the readers' old
     read_image_folder,
     topomap_from_dataset_episode,
 )
-from lerobot_safernav.deploy.replay_drawing import (
-    FrameRenderer,
-    draw_path,
-    write_video,
-)
 from lerobot_safernav.deploy.topomap import add_bag_arguments, read_bag_from_args
+
+if TYPE_CHECKING:  # the navigator and its commands import torch: imported where a replay runs
+    from lerobot_safernav.deploy.commands import Command, NavigatorConfig
+    from lerobot_safernav.deploy.navigator import Navigator
 
 FRAME_FILE = "frame_{:05d}.png"
 PATH_FILE = "path.png"
@@ -86,6 +85,9 @@ def replay(
     Masks: the recording's masks when it has them and ``use_recorded_masks``; else ``segmenter``.
     Timestamps: the recording's, else frame i at i / fps.
     """
+    from lerobot_safernav.deploy.navigator import Navigator
+    from lerobot_safernav.deploy.replay_drawing import FrameRenderer, draw_path, write_video
+
     episode = recording if isinstance(recording, RecordedEpisode) else RecordedEpisode(list(recording))
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -141,6 +143,9 @@ def replay_timed(
     with :func:`~lerobot_safernav.deploy.realtime.replay_at_camera_rate`, nothing drawn, and write
     ``timing.json``: each step's frame, compute time and command, the dropped frames (counted by the
     replay and by the navigator) and the late steps. Returns the summary."""
+    from lerobot_safernav.deploy.commands import NavigatorConfig
+    from lerobot_safernav.deploy.navigator import Navigator
+
     if camera_fps is None:
         times = episode.timestamps
         camera_fps = 1.0 / float(np.median(np.diff(times))) if times is not None and len(times) > 1 else None
@@ -283,6 +288,8 @@ def main(argv=None) -> None:
     )
     add_debug_flag(parser)
     args = parser.parse_args(argv)
+    lerobot_safernav.register()
+    from lerobot_safernav.deploy.commands import NavigatorConfig
 
     policy = load_policy(args.policy)
     if args.bag:
