@@ -155,3 +155,26 @@ def test_the_installed_wheel_ships_the_train_configs(tmp_path):
         "batch_size": 64,
         "steps": 67980,
     }
+
+
+def test_safernav_sim_configs_prints_the_folder_and_copies_the_files(tmp_path, capsys):
+    from lerobot_safernav.sim.cli import main
+
+    main(["configs"])
+    assert capsys.readouterr().out == f"{ROOT / 'lerobot_safernav' / 'configs'}\n"
+    main(["configs", "--out", str(tmp_path / "mine")])
+    copies = capsys.readouterr().out.split()
+    assert copies == [str(tmp_path / "mine" / name) for name in SHIPPED_CONFIGS]
+    for name in SHIPPED_CONFIGS:
+        assert (tmp_path / "mine" / name).read_bytes() == (
+            ROOT / "lerobot_safernav" / "configs" / name
+        ).read_bytes()
+    (tmp_path / "mine" / "demo.yaml").write_text("edited\n")
+    with pytest.raises(SystemExit) as stop:
+        main(["configs", "--out", str(tmp_path / "mine")])
+    assert stop.value.code == 2
+    assert capsys.readouterr().err == (
+        f"safernav-sim: error: {tmp_path / 'mine' / 'demo.yaml'} exists; choose another --out or remove it "
+        "[--debug shows the traceback]\n"
+    )
+    assert (tmp_path / "mine" / "demo.yaml").read_text() == "edited\n"

@@ -16,6 +16,7 @@ scenarios):
 from __future__ import annotations
 
 import argparse
+import sys
 
 import lerobot_safernav
 from lerobot_safernav.sim.world.camera import ROBOTS
@@ -221,8 +222,6 @@ def main(argv=None) -> None:
 
 def _positionals(argv) -> list[str]:
     """The command line's words that are not options (``sys.argv[1:]`` when ``argv`` is None)."""
-    import sys
-
     return [a for a in (sys.argv[1:] if argv is None else argv) if not a.startswith("-")]
 
 
