@@ -24,6 +24,7 @@ from typing import Any
 import torch
 from safetensors.torch import load_file
 
+import lerobot_safernav
 from lerobot_safernav.checkpoints.vint_checkpoint import (
     KNOWN_UNUSED_VINT_KEYS,
     CheckpointMismatchError,
@@ -357,6 +358,7 @@ def main(argv: list[str] | None = None) -> None:
     )
     add_debug_flag(parser)
     args = parser.parse_args(argv)
+    lerobot_safernav.register()
     # force: importing lerobot already installed a root handler, which made a plain basicConfig a no-op
     logging.basicConfig(level=logging.INFO, format="%(message)s", force=True)
     if args.kind == "safetensors":
