@@ -3,6 +3,7 @@ close threshold are config fields saved with the policy; the Navigator, the benc
 lerobot-eval's env, ``safernav-replay`` and the ROS 2 node read them, and a value given there wins."""
 
 import json
+import os
 import subprocess
 import sys
 
@@ -144,10 +145,10 @@ def test_lerobot_eval_gives_the_benchmarks_privileged_trials_on_the_study_backbo
 
     backbone = Path(__file__).parents[1] / "results/sim_study/backbone_episode_ends/pretrained_model_003500"
     bin_dir = Path(sys.executable).parent
-    env = {"HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1", "PATH": str(bin_dir)}
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1"}
     goal_at_m, trials = 9.0, 2  # CY's first corner (about 5.5 m along) and the straight after it
     bench = tmp_path / "bench"
-    subprocess.run(
+    run = subprocess.run(
         [str(bin_dir / "safernav-sim"), "benchmark", "--out", str(bench), "--gnm", str(backbone)]
         + ["--methods", "gnm", "--robots", "robomaster", "--envs", "cy", "--trials", str(trials)]
         + [
@@ -160,15 +161,16 @@ def test_lerobot_eval_gives_the_benchmarks_privileged_trials_on_the_study_backbo
             str(goal_at_m),
         ]
         + ["--threads", "1", "--no-plots"],
-        check=True,
         env=env,
         capture_output=True,
+        text=True,
         timeout=900,
     )
+    assert run.returncode == 0, run.stderr[-3000:]
     episodes = json.loads((bench / "results.json").read_text())["episodes"]
 
     def lerobot_eval(out, *extra):
-        subprocess.run(
+        run = subprocess.run(
             [str(bin_dir / "lerobot-eval"), f"--policy.path={backbone}", "--env.type=safernav_corridor"]
             + [
                 "--env.layout=cy",
@@ -183,12 +185,14 @@ def test_lerobot_eval_gives_the_benchmarks_privileged_trials_on_the_study_backbo
                 "--policy.device=cpu",
             ]
             + [f"--output_dir={out}", *extra],
-            check=True,
             env=env,
             capture_output=True,
+            text=True,
             timeout=900,
         )
-        return json.loads((out / "eval_info.json").read_text())["per_episode"]
+        assert run.returncode == 0, run.stderr[-3000:]
+        metrics = json.loads((out / "eval_info.json").read_text())["per_task"][0]["metrics"]
+        return [{"success": s, "sum_reward": r} for s, r in zip(metrics["successes"], metrics["sum_rewards"])]
 
     evaluated = lerobot_eval(tmp_path / "eval")
     assert [e["success"] for e in evaluated] == [e["success"] for e in episodes] == [True] * trials
