@@ -196,15 +196,16 @@ def token_sharing_rates(
         )
         batch = SyntheticEpisode().batch(windows, config=policy.config)
         shared = step_seconds(policy, lambda _, batch=batch: batch, repeats)
-        per_context = policy.training_seg_tokens
-        policy.training_seg_tokens = lambda inputs, tokens=per_context: tokens(inputs).repeat_interleave(
+        # the refined tokens of each context copied to its goals' rows, as the layout before did
+        refine = policy.model.refine_masks
+        policy.model.refine_masks = lambda tokens, refine=refine: refine(tokens).repeat_interleave(
             goals, dim=0
         )
         copied = step_seconds(policy, lambda _, batch=batch: batch, repeats)
         policy.eval()
         with torch.no_grad():
             loss_copied = policy.forward(batch)[0]
-            policy.training_seg_tokens = per_context
+            del policy.model.refine_masks  # the class's method again
             loss_shared = policy.forward(batch)[0]
         pairs = windows * contexts * goals
         print(
@@ -232,11 +233,17 @@ def step_seconds(policy, make_batch, repeats: int) -> float:
 
 def frozen_share(policy, batch, repeats: int) -> float:
     """Seconds of the frozen backbone's part of a forward, as a share of a whole training step."""
+    from lerobot_safernav.policies.modeling_navigation import pair_latent
     from lerobot_safernav.policies.policy_common import training_inputs
 
     policy.train()
     inputs = training_inputs(batch, policy.config)
-    frozen = median_seconds(lambda: policy.training_latent(inputs, batch), repeats)
+
+    def frozen_part():
+        with torch.no_grad():  # as the training step runs the frozen backbone
+            return pair_latent(policy.model, inputs, policy.cached_frame_tokens(inputs, batch))
+
+    frozen = median_seconds(frozen_part, repeats)
     return frozen / step_seconds(policy, lambda _: batch, repeats)
 
 

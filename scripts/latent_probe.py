@@ -22,6 +22,7 @@ from learning_curve import heldout_windows  # noqa: E402  (this folder's script)
 
 import lerobot_safernav  # noqa: E402, F401  (registers the policy types)
 from lerobot_safernav.checkpoints.check_checkpoint import load_policy  # noqa: E402
+from lerobot_safernav.policies.modeling_navigation import pair_latent  # noqa: E402
 from lerobot_safernav.policies.policy_common import training_inputs  # noqa: E402
 
 
@@ -40,7 +41,7 @@ def main() -> None:
             batch = pre(batch)
             torch.manual_seed(index)
             inputs = training_inputs(batch, policy.config)
-            z = policy.training_latent(inputs, batch)
+            z = pair_latent(policy.model, inputs)
             action = policy.model.heads(z, None).action
             acting = inputs.goals.action_mask
             latents.append(z[acting])

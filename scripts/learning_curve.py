@@ -198,8 +198,7 @@ def g1_goal_rate(checkpoint: Path, trials: int, out: Path) -> dict[str, float]:
     """Gate G1 as the full-scale study runs it: the checkpoint's policy (its type's first benchmark row:
     ViNT for ``vint``, GNM for ``gnm``) with privileged localization in obstacle-free TE and CY on the
     RoboMaster, ``trials`` per env."""
-    from lerobot.configs.policies import PreTrainedConfig
-
+    from lerobot_safernav.policies.configuration_navigation import load_policy_config
     from lerobot_safernav.policies.registry import policy_spec
     from lerobot_safernav.sim.evaluation.benchmark import run_benchmark
     from lerobot_safernav.sim.evaluation.study import Study, goal_rate_summary
@@ -214,7 +213,7 @@ def g1_goal_rate(checkpoint: Path, trials: int, out: Path) -> dict[str, float]:
         localization="privileged",
         plots=False,
     )
-    role = policy_spec(PreTrainedConfig.from_pretrained(str(checkpoint)).type).roles[0]
+    role = policy_spec(load_policy_config(str(checkpoint)).type).roles[0]
     report = run_benchmark({role.name: str(checkpoint)}, [role.methods[0].key], settings, out)
     summary = goal_rate_summary(report)
     return {f"g1_{key}": value for key, value in summary.items()}

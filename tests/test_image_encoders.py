@@ -160,3 +160,20 @@ def test_seg_cell_batch_norm_standardizes_each_cells_channels_before_the_project
     off = make("safernav", image_encoder="conv4")
     assert off.model.seg_branch.cell_norm is None
     assert not any("cell_norm" in key for key in off.state_dict())  # the paper's branch: no extra keys
+
+
+def test_the_light_name_list_is_the_encoder_registry_and_configs_do_not_import_the_networks():
+    import subprocess
+    import sys
+
+    from lerobot_safernav.networks.encoder_names import IMAGE_ENCODERS
+    from lerobot_safernav.networks.image_encoders import ENCODER_CLASSES
+
+    assert tuple(ENCODER_CLASSES) == IMAGE_ENCODERS
+    probe = (
+        "import sys; import lerobot_safernav.policies.configuration_navigation; "
+        "print('lerobot_safernav.networks.image_encoders' in sys.modules)"
+    )
+    run = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert run.stdout.split() == ["False"]  # nor, through it, torchvision

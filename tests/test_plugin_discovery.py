@@ -15,4 +15,4 @@ def test_lerobot_discovers_the_plugin_and_it_registers_every_policy_type(caplog)
     assert "Imported third-party plugin: lerobot_policy_safernav" in caplog.text
     assert "Could not import third-party plugin: lerobot_policy_safernav" not in caplog.text
     assert "lerobot_policy_safernav" in sys.modules
-    assert {"safernav", "vint", "nomad"} <= set(PreTrainedConfig.get_known_choices())
+    assert {"safernav", "vint", "nomad", "gnm"} <= set(PreTrainedConfig.get_known_choices())

@@ -35,7 +35,7 @@ TOY_FILES = {
                 "toynav",
                 ToyNavConfig,
                 "toy_checkpoint",
-                roles=(BenchmarkRole("toynav", "--toynav", "toynav checkpoint: row Toy", (BenchmarkMethod("toynav", "Toy", "tab:gray", "x"),)),),
+                roles=(BenchmarkRole("toynav", "--toynav", "toynav checkpoint: row Toy", (BenchmarkMethod("toynav", "Toy"),)),),
             )
         )
         ''',
@@ -163,6 +163,7 @@ started = ToyNavPolicy(POLICIES["toynav"].config_class(device="cpu", input_featu
 print(json.dumps({
     "registered": list(POLICIES),
     "method": methods.METHODS["toynav"].checkpoint,
+    "style": [methods.METHODS["toynav"].color, methods.METHODS["toynav"].marker],
     "checkpoint_type": methods.CHECKPOINT_TYPES["toynav"],
     "benchmark_help": help_of(sim_cli.main, ["benchmark", "--help"]),
     "import_help": help_of(vint_import.main, ["--help"]),
@@ -174,14 +175,13 @@ print(json.dumps({
 """
 
 
-def test_the_registry_lists_the_three_policy_types_with_their_initial_checkpoint_field():
-    assert list(POLICIES)[:3] == ["safernav", "vint", "nomad"]
-    assert {
-        t: s.initial_checkpoint_field for t, s in POLICIES.items() if t in ("safernav", "vint", "nomad")
-    } == {
+def test_the_registry_lists_the_four_policy_types_with_their_initial_checkpoint_field():
+    assert list(POLICIES)[:4] == ["safernav", "vint", "nomad", "gnm"]
+    assert {t: s.initial_checkpoint_field for t, s in list(POLICIES.items())[:4]} == {
         "safernav": "vint_checkpoint",
         "vint": "vint_checkpoint",
         "nomad": "nomad_checkpoint",
+        "gnm": "gnm_checkpoint",
     }
     for spec in POLICIES.values():
         assert spec.config_class().type == spec.type  # the class LeRobot registered under the name
@@ -196,9 +196,7 @@ def test_register_policy_refuses_an_inconsistent_entry():
         register_policy(PolicySpec("vint", POLICIES["nomad"].config_class, "nomad_checkpoint"))
     with pytest.raises(ValueError, match="has no field 'weights'"):
         register_policy(PolicySpec("vint", vint.config_class, "weights"))
-    taken = BenchmarkRole(
-        "safernav", "--again", "a taken role", (BenchmarkMethod("again", "Again", "k", "o"),)
-    )
+    taken = BenchmarkRole("safernav", "--again", "a taken role", (BenchmarkMethod("again", "Again"),))
     with pytest.raises(ValueError, match="benchmark role 'safernav' is taken"):
         register_policy(PolicySpec("vint", vint.config_class, "vint_checkpoint", roles=(taken,)))
     assert POLICIES["vint"] is vint
@@ -225,6 +223,7 @@ def test_a_toy_policy_in_a_temporary_module_appears_everywhere(tmp_path):
     seen = json.loads(run.stdout.strip().splitlines()[-1])
     assert seen["registered"][-1] == "toynav"
     assert seen["method"] == "toynav" and seen["checkpoint_type"] == "toynav"  # a benchmark row and role
+    assert seen["style"] == ["k", "o"]  # the benchmark's default style (sim/evaluation/methods.py)
     assert (
         "--toynav TOYNAV" in seen["benchmark_help"] and "toynav checkpoint: row Toy" in seen["benchmark_help"]
     )

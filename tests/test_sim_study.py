@@ -80,6 +80,23 @@ def test_an_interrupted_training_stage_resumes_from_its_last_checkpoint(tmp_path
     assert "# start step 20" in log and log.count("# log_freq 1") == 2
 
 
+def test_a_training_stage_sets_the_batchnorm_momentum_only_of_a_type_that_has_it(tmp_path, monkeypatch):
+    import yaml
+
+    monkeypatch.setattr(
+        study_module.subprocess, "run", lambda command, **kw: type("R", (), {"returncode": 0})()
+    )
+    study = Study(SCALES["full"], tmp_path / "out", tmp_path / "work")
+    study._train("backbone", study.backbone_policy(), "data_free", 40)
+    study._train("nomad", study.nomad_policy(), "data_free", 40)
+    written = {
+        stage: yaml.safe_load((tmp_path / "work" / stage / "train_config.yaml").read_text())["policy"]
+        for stage in ("backbone", "nomad")
+    }
+    assert written["backbone"]["type"] == "gnm" and written["backbone"]["batch_norm_momentum"] == 0.01
+    assert written["nomad"]["type"] == "nomad" and "batch_norm_momentum" not in written["nomad"]  # GroupNorms
+
+
 def episode(method, env, success, collisions, progress=19.0):
     return {"method": method, "env": env, "success": success, "collisions": collisions, "progress": progress}
 

@@ -23,13 +23,13 @@ def load_policy(path_or_repo: str, device: str = "cpu"):
     fresh ones from its config, with a warning: the navigation processors hold no fitted state (their
     normalization is identity, the model scales actions by the metric spacing itself), so nothing is
     lost."""
-    from lerobot.configs.policies import PreTrainedConfig
     from lerobot.policies.factory import get_policy_class, make_pre_post_processors
     from lerobot.processor.pipeline import ProcessorMigrationError
 
+    from lerobot_safernav.policies.configuration_navigation import load_policy_config
     from lerobot_safernav.policies.modeling_navigation import NavigationPolicy
 
-    config = PreTrainedConfig.from_pretrained(path_or_repo)
+    config = load_policy_config(path_or_repo)
     config.device = "cpu"
     policy_class = get_policy_class(config.type)
     if not issubclass(policy_class, NavigationPolicy):

@@ -19,8 +19,7 @@ from torch import nn
 from torchvision.models import mobilenet_v2, mobilenet_v3_small
 
 from lerobot_safernav.networks.efficientnet import EfficientNetB0
-
-IMAGE_ENCODERS = ("efficientnet-b0", "mobilenet-v3-small", "mobilenet-v2", "conv4")
+from lerobot_safernav.networks.encoder_names import IMAGE_ENCODERS
 
 
 class _NormSettings:
@@ -154,14 +153,17 @@ class Conv4Encoder(_NormSettings, nn.Module):
         return self._dropout(torch.relu(self._fc(flat)))
 
 
+ENCODER_CLASSES: dict[str, type[nn.Module]] = {
+    "efficientnet-b0": EfficientNetB0,
+    "mobilenet-v3-small": MobileNetV3SmallEncoder,
+    "mobilenet-v2": MobileNetV2Encoder,
+    "conv4": Conv4Encoder,
+}
+"""The class of each name of :data:`IMAGE_ENCODERS` (``encoder_names``, which configurations read)."""
+
+
 def make_image_encoder(name: str, in_channels: int, dropout_rate: float) -> nn.Module:
     """The encoder ``name`` (one of :data:`IMAGE_ENCODERS`) for ``in_channels`` inputs."""
-    if name == "efficientnet-b0":
-        return EfficientNetB0(in_channels=in_channels, dropout_rate=dropout_rate)
-    if name == "mobilenet-v3-small":
-        return MobileNetV3SmallEncoder(in_channels=in_channels, dropout_rate=dropout_rate)
-    if name == "mobilenet-v2":
-        return MobileNetV2Encoder(in_channels=in_channels, dropout_rate=dropout_rate)
-    if name == "conv4":
-        return Conv4Encoder(in_channels=in_channels, dropout_rate=dropout_rate)
-    raise ValueError(f"image_encoder must be one of {IMAGE_ENCODERS}, got {name!r}")
+    if name not in ENCODER_CLASSES:
+        raise ValueError(f"image_encoder must be one of {IMAGE_ENCODERS}, got {name!r}")
+    return ENCODER_CLASSES[name](in_channels=in_channels, dropout_rate=dropout_rate)

@@ -1,25 +1,38 @@
-"""Settings every navigation policy of the package shares: ViNT's RGB-goal branch, the data path
-(goal windows, spacing, rate), the inference context, and the optimizer/scheduler presets.
+"""Settings every navigation policy of the package shares: the image encoders, the data path (goal
+windows, spacing, rate), the inference context, and the optimizer/scheduler presets; the mixins of the
+network settings several types share (``TokenTransformerMixin``, ``BatchNormMixin``); and
+:func:`load_policy_config`, which reads a config an older version of a type wrote.
 
-Every policy type (``safernav``, ``vint``, ``nomad``, later ones) is ``NavigationConfigMixin`` +
-``PreTrainedConfig`` + its own fields, among them the one field that names its initial checkpoint
-(``policies/registry.py``); nothing here is specific to one of them.
+Every policy type (``safernav``, ``vint``, ``nomad``, ``gnm``, later ones) is ``NavigationConfigMixin``
++ ``PreTrainedConfig`` + the mixins of the settings its network reads + its own fields, among them the
+one field that names its initial checkpoint (``policies/registry.py``); nothing here is specific to
+one of them.
 """
 
 from __future__ import annotations
 
+import json
+import logging
 import math
+import tempfile
 from dataclasses import dataclass, field
+from pathlib import Path
+from typing import ClassVar
 
-from lerobot.configs import NormalizationMode
+from huggingface_hub import hf_hub_download
+from huggingface_hub.constants import CONFIG_NAME
+from lerobot.configs import NormalizationMode, PreTrainedConfig
 from lerobot.configs.types import PipelineFeatureType
 from lerobot.optim import AdamWConfig
 from lerobot.optim.schedulers import CosineAnnealingWithWarmupSchedulerConfig, LRSchedulerConfig
 
 from lerobot_safernav import schema
-from lerobot_safernav.networks.image_encoders import IMAGE_ENCODERS
+from lerobot_safernav.networks.encoder_names import IMAGE_ENCODERS
 from lerobot_safernav.policies.goal_sampling import action_offsets
 from lerobot_safernav.policies.processor_navigation import NavigationObservationProcessorStep
+
+logger = logging.getLogger(__name__)
+HUB_DOWNLOAD_ARGS = ("force_download", "proxies", "token", "cache_dir", "local_files_only", "revision")
 
 
 @LRSchedulerConfig.register_subclass("cosine_annealing_over_horizon")
@@ -49,13 +62,47 @@ class CosineAnnealingOverHorizonSchedulerConfig(LRSchedulerConfig):
 
 
 @dataclass
+class TokenTransformerMixin:
+    """The transformer over a context's observation tokens and the goal token: ViNT's f (``vint``,
+    ``safernav``) and NoMaD's goal-masking transformer (``nomad``), under the names of both released
+    configs. GNM has none."""
+
+    mha_num_attention_heads: int = 4
+    """Attention heads of the RGB transformer f: 4 (§4.2 Decoder; released vint.yaml). Changes no tensor
+    shape, so a wrong value loads silently: the ViNT importer records the value it assumes."""
+    mha_num_attention_layers: int = 4
+    """Layers of the RGB transformer f: 4 (§4.2; released vint.yaml)."""
+    mha_ff_dim_factor: int = 4
+    """Feed-forward width of f as a multiple of the token size (released vint.yaml)."""
+    mha_dropout: float = 0.1
+    """Dropout inside f: PyTorch's default, which ViNT's MultiLayerDecoder leaves in place."""
+
+
+@dataclass
+class BatchNormMixin:
+    """The setting of encoders with BatchNorms (``vint``, ``gnm``, ``safernav``; NoMaD's have GroupNorms)."""
+
+    batch_norm_momentum: float = 0.01
+    """PyTorch momentum of the EfficientNet BatchNorms: 0.01, efficientnet_pytorch's (TF's 0.99), as
+    ViNT trained. The running statistics then average over ~100 steps, so a run of a few hundred steps
+    from scratch evaluates with statistics of weights it has left behind (outputs that barely depend on
+    the input); short runs can use PyTorch's 0.1. Not stored in checkpoints (no tensor)."""
+
+
+@dataclass
 class NavigationConfigMixin:
-    """The settings every navigation policy shares: ViNT's RGB-goal encoders and transformer (each
-    type overrides the defaults it changes), the data path, the inference context and the presets.
+    """The settings every navigation policy shares: the image encoders (each type overrides the
+    defaults it changes), the data path, the inference context and the presets. The network settings
+    only some types have are in ``TokenTransformerMixin``, ``BatchNormMixin`` and ViNT's
+    ``ViNTDecoderMixin``; fields a type's older versions saved and it never used are its
+    ``obsolete_fields``, dropped when such a config is loaded (:func:`load_policy_config`).
 
     To start from released weights they must equal the checkpoint's (ViNT's `train/config/vint.yaml`,
     NoMaD's `nomad.yaml`); the importers check those they can read from tensor shapes.
     """
+
+    obsolete_fields: ClassVar[tuple[str, ...]] = ()
+    """Keys the type's older ``config.json`` files hold for fields it no longer has (none it used)."""
 
     scheduler_decay_steps: int | None = None
     """Steps the cosine anneals over after the warm-up; None: the run's ``--steps`` (LeRobot's
@@ -76,24 +123,8 @@ class NavigationConfigMixin:
     training from scratch on a CPU; the released ViNT and NoMaD weights are EfficientNet-B0 only."""
     obs_encoding_size: int = 512
     """Token size of the observation and goal-fusion encoders, psi(o_i), phi(o_t, o_s) in R^512 (§4.2)."""
-    mha_num_attention_heads: int = 4
-    """Attention heads of the RGB transformer f: 4 (§4.2 Decoder; released vint.yaml). Changes no tensor
-    shape, so a wrong value loads silently: the ViNT importer records the value it assumes."""
-    mha_num_attention_layers: int = 4
-    """Layers of the RGB transformer f: 4 (§4.2; released vint.yaml)."""
-    mha_ff_dim_factor: int = 4
-    """Feed-forward width of f as a multiple of the token size (released vint.yaml)."""
-    mha_dropout: float = 0.1
-    """Dropout inside f: PyTorch's default, which ViNT's MultiLayerDecoder leaves in place."""
-    decoder_output_layers: list[int] = field(default_factory=lambda: [256, 128, 64, 32])
-    """MLP after f: 3584 -> 512 -> 256 -> 128 -> 64 -> 32 with ReLU, giving z in R^32 (§4.2)."""
     encoder_dropout: float = 0.2
     """Dropout on the pooled EfficientNet feature, as ViNT's encoders apply it (efficientnet-b0 default)."""
-    batch_norm_momentum: float = 0.01
-    """PyTorch momentum of the EfficientNet BatchNorms: 0.01, efficientnet_pytorch's (TF's 0.99), as
-    ViNT trained. The running statistics then average over ~100 steps, so a run of a few hundred steps
-    from scratch evaluates with statistics of weights it has left behind (outputs that barely depend on
-    the input); short runs can use PyTorch's 0.1. Not stored in checkpoints (no tensor)."""
 
     # Data path (ViNT_Dataset, train/config/vint.yaml): see lerobot_safernav/policies/goal_sampling.py.
     max_goal_distance: int = 20
@@ -167,6 +198,11 @@ class NavigationConfigMixin:
     initialized_from: str | None = None
     """Written by the ViNT importer: the checkpoint the backbone came from and the settings it assumed
     (the head count cannot be read from tensors). Provenance only; nothing is loaded from it."""
+
+    @classmethod
+    def from_pretrained(cls, pretrained_name_or_path, **kwargs):
+        """LeRobot's ``PreTrainedConfig.from_pretrained`` through :func:`load_policy_config`."""
+        return load_policy_config(pretrained_name_or_path, **kwargs)
 
     @property
     def uses_masks(self) -> bool:
@@ -280,3 +316,37 @@ class NavigationConfigMixin:
                 "step, masks must stay binary and waypoints are scaled by metric_waypoint_spacing inside the policy; "
                 "leave every entry IDENTITY"
             )
+
+
+def load_policy_config(pretrained_name_or_path, **kwargs) -> PreTrainedConfig:
+    """``PreTrainedConfig.from_pretrained`` (same arguments) for any type, reading a ``config.json`` that
+    an older version of a navigation type wrote: the keys its config class lists in ``obsolete_fields``
+    are dropped, with one notice line, before LeRobot parses it (draccus refuses a key a dataclass lacks).
+
+    The package's loaders use it (``NavigationPolicy.from_pretrained``, each navigation config class's
+    ``from_pretrained``); ``lerobot-train --policy.path`` and ``lerobot-eval --policy.path`` call
+    LeRobot's own and so still refuse such a file."""
+    source = str(pretrained_name_or_path)
+    try:
+        if Path(source).is_dir():
+            config_file = Path(source) / CONFIG_NAME
+        else:
+            hub = {k: kwargs[k] for k in HUB_DOWNLOAD_ARGS if k in kwargs}
+            config_file = Path(hf_hub_download(repo_id=source, filename=CONFIG_NAME, **hub))
+        values = json.loads(config_file.read_text())
+    except (OSError, ValueError):
+        values = {}  # no readable config.json: LeRobot's loader says so in its own words
+    config_class = PreTrainedConfig.get_known_choices().get(values.get("type"))
+    obsolete = [k for k in getattr(config_class, "obsolete_fields", ()) if k in values]
+    if not obsolete:
+        return PreTrainedConfig.from_pretrained(pretrained_name_or_path, **kwargs)
+    logger.warning(
+        "%s: ignoring %s, saved by an older '%s' config that never used them",
+        config_file,
+        ", ".join(obsolete),
+        values["type"],
+    )
+    with tempfile.TemporaryDirectory() as folder:
+        current = {k: v for k, v in values.items() if k not in obsolete}
+        (Path(folder) / CONFIG_NAME).write_text(json.dumps(current))
+        return PreTrainedConfig.from_pretrained(folder, cli_overrides=kwargs.get("cli_overrides", []))

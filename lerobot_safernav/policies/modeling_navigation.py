@@ -2,9 +2,12 @@
 ``safernav`` and ``vint`` derive from, and :class:`NavigationModel`, the interface their networks give
 to the policy and to the deployment runtime's incremental encoder.
 
-A policy type adds its network (``make_model``), its loss (``loss_terms``) and, if it blends a
-second action path, its blend weight (``blend_weight``); the constructor, the LeRobot plumbing, the
-training step's data path (ViNT's goal sampling from LeRobot windows, batch-seeded randomness), the
+A policy type adds its network (``make_model``), its loss (``loss_terms``, assembled in its own
+modeling file), the network on a batch's pairs when it is not z then the heads (``training_outputs``)
+and, if it blends a second action path, its blend weight (``blend_weight``). The constructor, the
+LeRobot plumbing, the training step (``forward``: ViNT's goal sampling from LeRobot windows under
+batch-seeded randomness, then those two), the pieces a ``training_outputs`` is made of
+(:func:`pair_tokens`, :func:`pair_latent`, :func:`context_seg_tokens`, :class:`FrozenParts`), the
 inference state (context history, blending hysteresis) and ``select_action`` are written once here;
 the deployment ``Navigator`` runs the same state and blending over its incremental encoder.
 """
@@ -12,6 +15,7 @@ the deployment ``Navigator`` runs the same state and blending over its increment
 from __future__ import annotations
 
 from collections.abc import Sequence
+from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
@@ -22,6 +26,7 @@ from torch import Tensor, nn
 
 from lerobot_safernav import schema
 from lerobot_safernav.networks.vint_backbone import metric_waypoints
+from lerobot_safernav.policies.configuration_navigation import HUB_DOWNLOAD_ARGS, load_policy_config
 from lerobot_safernav.policies.policy_common import (
     ContextHistory,
     ModelCardMixin,
@@ -126,6 +131,58 @@ class ViNTBackboneParts:
         return self.backbone.decode(obs_tokens, goal_tokens)
 
 
+def pair_tokens(
+    model: NavigationModel, inputs: TrainingInputs, frame_tokens: Tensor | None = None
+) -> tuple[Tensor, Tensor]:
+    """(N, P+1, d) observation tokens and (N, d) goal tokens of every pair of ``inputs``: each window
+    frame encoded once for all the contexts that read it (or its token taken from ``frame_tokens``,
+    (B, F, d), e.g. cached ones), each pair's goal fusion once."""
+    if frame_tokens is None:
+        windows, frames = inputs.frames.shape[:2]
+        frame_tokens = model.encode_observations(inputs.frames.flatten(0, 1)).reshape(windows, frames, -1)
+    obs_tokens = frame_tokens[inputs.goals.window[:, None], inputs.context_slots()]
+    return obs_tokens, model.encode_goals(inputs.current, inputs.goal)
+
+
+def pair_latent(model: NavigationModel, inputs: TrainingInputs, frame_tokens: Tensor | None = None) -> Tensor:
+    """(N, d_z) latent of every pair (:func:`pair_tokens`, then ``decode``)."""
+    return model.decode(*pair_tokens(model, inputs, frame_tokens))
+
+
+def context_seg_tokens(model: NavigationModel, inputs: TrainingInputs) -> Tensor:
+    """(B*C, T*G, d) refined segmentation tokens of every context, window-major: each window mask
+    encoded once, each context refined once. The pairs are laid out context by context
+    (``goal_sampling.sample_goals``), so a context's tokens serve its ``goals_per_context``
+    consecutive pairs as they are (``heads``)."""
+    windows, frames = inputs.window_masks.shape[:2]
+    per_frame = model.encode_masks(inputs.window_masks.flatten(0, 1))
+    per_frame = per_frame.reshape(windows, frames, *per_frame.shape[1:])
+    contexts = per_frame[:, inputs.per_context_slots()].flatten(0, 1)  # (B*C, T, G, d)
+    return model.refine_masks(contexts)
+
+
+class FrozenParts:
+    """The parts of a policy's network that do not train (``safernav``'s frozen backbone, everything
+    below z of ``vint`` / ``gnm`` with ``train_distance_head_only``): no gradients, eval mode kept by
+    ``NavigationPolicy.train`` (frozen means frozen BatchNorm statistics and no dropout or drop-connect
+    too), and a forward through them without a graph (:meth:`no_grad`)."""
+
+    def __init__(self) -> None:
+        self.modules: list[nn.Module] = []
+
+    def add(self, module: nn.Module) -> None:
+        module.requires_grad_(False)
+        self.modules.append(module)
+
+    def eval(self) -> None:
+        for module in self.modules:
+            module.eval()
+
+    def no_grad(self) -> AbstractContextManager:
+        """``torch.no_grad()`` when anything is frozen, for a forward through the frozen parts alone."""
+        return torch.no_grad() if self.modules else nullcontext()
+
+
 class NavigationPolicy(ModelCardMixin, PreTrainedPolicy):
     """A goal-conditioned navigation policy on LeRobot datasets of the package's schema.
 
@@ -143,6 +200,7 @@ class NavigationPolicy(ModelCardMixin, PreTrainedPolicy):
 
     def __init__(self, config, dataset_stats=None, dataset_meta=None, **kwargs):
         super().__init__(config)
+        self.frozen = FrozenParts()
         config.validate_features()
         config.validate_settings()
         apply_cpu_threads(config)
@@ -160,7 +218,7 @@ class NavigationPolicy(ModelCardMixin, PreTrainedPolicy):
         self.training_metrics: dict[str, float] = {}
         self.reset()
 
-    # ----- hooks of a policy type -----
+    # ----- what a policy type writes (make_model, load_initial_checkpoint and loss_terms it must) -----
     def make_model(self, config) -> nn.Module:
         raise NotImplementedError
 
@@ -176,48 +234,19 @@ class NavigationPolicy(ModelCardMixin, PreTrainedPolicy):
         """Refuse a configuration this policy cannot train sensibly."""
 
     def training_outputs(self, inputs: TrainingInputs, batch: dict[str, Tensor]) -> Any:
-        """The network on a training batch's (context, goal) pairs: what ``loss_terms`` reads (a
-        :class:`NavigationOutput` by default; a policy whose loss needs other outputs, such as NoMaD's
-        noise prediction, returns its own type)."""
-        z = self.training_latent(
-            inputs, batch
-        )  # before the masks: the random draws' order of the first version
-        seg_tokens = self.training_seg_tokens(inputs) if self.model.uses_masks else None
-        return self.model.heads(z, seg_tokens)
-
-    def training_latent(self, inputs: TrainingInputs, batch: dict[str, Tensor]) -> Tensor:
-        """(N, d_z) latent of every pair."""
-        return self.model.decode(*self.training_tokens(inputs, batch))
-
-    def training_tokens(self, inputs: TrainingInputs, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
-        """(N, P+1, d) observation tokens and (N, d) goal tokens of every pair: each window frame is
-        encoded once for all the contexts that read it, each pair's goal fusion once."""
-        frame_tokens = self.window_frame_tokens(inputs, batch)
-        obs_tokens = frame_tokens[inputs.goals.window[:, None], inputs.context_slots()]
-        return obs_tokens, self.model.encode_goals(inputs.current, inputs.goal)
-
-    def window_frame_tokens(self, inputs: TrainingInputs, batch: dict[str, Tensor]) -> Tensor:
-        """(B, F, d) observation token of every context frame of every window (a policy may reuse
-        cached ones: ``safernav``'s frozen tokens)."""
-        windows, frames = inputs.frames.shape[:2]
-        return self.model.encode_observations(inputs.frames.flatten(0, 1)).reshape(windows, frames, -1)
-
-    def training_seg_tokens(self, inputs: TrainingInputs) -> Tensor:
-        """(B*C, T*G, d) refined segmentation tokens of every context, window-major: each window mask
-        encoded once, each context refined once. The pairs are laid out context by context
-        (``goal_sampling.sample_goals``), so a context's tokens serve its ``goals_per_context``
-        consecutive pairs as they are (``heads``)."""
-        windows, frames = inputs.window_masks.shape[:2]
-        per_frame = self.model.encode_masks(inputs.window_masks.flatten(0, 1))
-        per_frame = per_frame.reshape(windows, frames, *per_frame.shape[1:])
-        contexts = per_frame[:, inputs.per_context_slots()].flatten(0, 1)  # (B*C, T, G, d)
-        return self.model.refine_masks(contexts)
+        """The network on a training batch's (context, goal) pairs, what ``loss_terms`` reads: here z of
+        every pair (without a graph through the frozen parts) and the heads on it. A network that reads
+        masks, or a loss that needs other outputs (NoMaD's noise prediction), writes its own."""
+        with self.frozen.no_grad():
+            z = pair_latent(self.model, inputs)
+        return self.model.heads(z)
 
     def loss_terms(self, out: Any, inputs: TrainingInputs) -> dict[str, Tensor]:
-        """The loss (key ``loss``) and its parts, as 0-d tensors."""
+        """The loss (key ``loss``) and its parts, as 0-d tensors, from ``training_outputs``."""
         raise NotImplementedError
 
     def extra_metrics(self) -> dict[str, float]:
+        """Logged beside the loss terms (``safernav``: the frozen token cache's hit rate)."""
         return {}
 
     def blend_weight(self, masks: Tensor | None, gamma_prev: Tensor | None) -> Tensor | None:
@@ -225,21 +254,35 @@ class NavigationPolicy(ModelCardMixin, PreTrainedPolicy):
         (None after a reset); pure, the caller keeps the state. None: no blending."""
         return None
 
-    def new_inference_state(self, calls_per_frame: int | None = None) -> InferenceState:
-        """An empty :class:`InferenceState`; ``calls_per_frame`` inference calls per context frame (None:
-        from ``config.inference_rate_hz``)."""
-        if calls_per_frame is None:
-            calls_per_frame = calls_per_context_frame(self.config.inference_rate_hz, self.config.fps)
-        return InferenceState(ContextHistory(self.config.context_size, calls_per_frame))
-
     def inference_model(self) -> nn.Module:
         """The network deployment runs (``deploy.Navigator``): the trained one, unless a policy keeps
         another copy for inference (``nomad``: its EMA)."""
         return self.model
 
     # ----- LeRobot plumbing -----
+    @classmethod
+    def from_pretrained(cls, pretrained_name_or_path, *, config=None, **kwargs):
+        """LeRobot's, with the config read by ``load_policy_config`` (which drops the fields an older
+        version of the type saved and never used)."""
+        if config is None:
+            hub = {k: kwargs[k] for k in HUB_DOWNLOAD_ARGS if k in kwargs}
+            config = load_policy_config(pretrained_name_or_path, **hub)
+        return super().from_pretrained(pretrained_name_or_path, config=config, **kwargs)
+
     def get_optim_params(self):
         return [p for p in self.parameters() if p.requires_grad]
+
+    def train(self, mode: bool = True):
+        super().train(mode)
+        self.frozen.eval()
+        return self
+
+    def new_inference_state(self, calls_per_frame: int | None = None) -> InferenceState:
+        """An empty :class:`InferenceState`; ``calls_per_frame`` inference calls per context frame (None:
+        from ``config.inference_rate_hz``)."""
+        if calls_per_frame is None:
+            calls_per_frame = calls_per_context_frame(self.config.inference_rate_hz, self.config.fps)
+        return InferenceState(ContextHistory(self.config.context_size, calls_per_frame))
 
     def reset(self) -> None:
         self.inference = self.new_inference_state()
@@ -258,6 +301,8 @@ class NavigationPolicy(ModelCardMixin, PreTrainedPolicy):
 
     # ----- training -----
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
+        """One training step's loss: the batch's windows as (context, goal) pairs, the network on them
+        (``training_outputs``), the type's loss (``loss_terms``), and the terms logged."""
         with batch_seeded_randomness(batch):
             inputs = training_inputs(batch, self.config)
             out = self.training_outputs(inputs, batch)

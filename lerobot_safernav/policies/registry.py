@@ -24,12 +24,11 @@ from lerobot_safernav.policies.vint.configuration_vint import ViNTConfig
 
 @dataclass(frozen=True)
 class BenchmarkMethod:
-    """A row of the closed-loop benchmark (``safernav-sim benchmark --methods <key>``)."""
+    """A row of the closed-loop benchmark (``safernav-sim benchmark --methods <key>``); its plot style is
+    the benchmark's (``sim/evaluation/methods.PLOT_STYLES``)."""
 
     key: str
     label: str
-    color: str
-    marker: str
     care: bool = False
     """Driven through CARE (``sim/evaluation/care.py``) instead of the policy's first waypoint path."""
     segmented: bool = False
@@ -114,10 +113,8 @@ register_policy(
                 "--safernav",
                 "safernav checkpoint: row SAFER-Nav",
                 (
-                    BenchmarkMethod("safernav", "SAFER-Nav", "tab:blue", "*"),
-                    BenchmarkMethod(
-                        "safernav-segmenter", "SAFER-Nav, segmenter masks", "tab:cyan", "p", segmented=True
-                    ),
+                    BenchmarkMethod("safernav", "SAFER-Nav"),
+                    BenchmarkMethod("safernav-segmenter", "SAFER-Nav, segmenter masks", segmented=True),
                 ),
                 switches={"use_direct_path": True, "use_seg_only_branch": True},
             ),
@@ -125,14 +122,14 @@ register_policy(
                 "safernav_direct",
                 "--safernav-direct-only",
                 "ablation checkpoint trained with use_seg_only_branch=false",
-                (BenchmarkMethod("safernav-direct", "SAFER-Nav, direct path only", "tab:purple", "v"),),
+                (BenchmarkMethod("safernav-direct", "SAFER-Nav, direct path only"),),
                 switches={"use_direct_path": True, "use_seg_only_branch": False},
             ),
             BenchmarkRole(
                 "safernav_seg",
                 "--safernav-seg-only",
                 "ablation checkpoint trained with use_direct_path=false",
-                (BenchmarkMethod("safernav-seg", "SAFER-Nav, seg-only branch only", "tab:orange", "^"),),
+                (BenchmarkMethod("safernav-seg", "SAFER-Nav, seg-only branch only"),),
                 switches={"use_direct_path": False, "use_seg_only_branch": True},
             ),
         ),
@@ -150,8 +147,8 @@ register_policy(
                 "--vint",
                 "vint checkpoint (pretrained_model folder or Hub id): rows ViNT and ViNT + CARE",
                 (
-                    BenchmarkMethod("vint", "ViNT", "tab:red", "s"),
-                    BenchmarkMethod("vint+care", "ViNT + CARE", "teal", "D", care=True),
+                    BenchmarkMethod("vint", "ViNT"),
+                    BenchmarkMethod("vint+care", "ViNT + CARE", care=True),
                 ),
             ),
         ),
@@ -168,8 +165,8 @@ register_policy(
                 "--nomad",
                 "nomad checkpoint: rows NoMaD and NoMaD + CARE",
                 (
-                    BenchmarkMethod("nomad", "NoMaD", "tab:green", "o"),
-                    BenchmarkMethod("nomad+care", "NoMaD + CARE", "olive", "h", care=True),
+                    BenchmarkMethod("nomad", "NoMaD"),
+                    BenchmarkMethod("nomad+care", "NoMaD + CARE", care=True),
                 ),
             ),
         ),
@@ -186,8 +183,8 @@ register_policy(
                 "--gnm",
                 "gnm checkpoint: rows GNM and GNM + CARE",
                 (
-                    BenchmarkMethod("gnm", "GNM", "tab:gray", "d"),
-                    BenchmarkMethod("gnm+care", "GNM + CARE", "tab:pink", "8", care=True),
+                    BenchmarkMethod("gnm", "GNM"),
+                    BenchmarkMethod("gnm+care", "GNM + CARE", care=True),
                 ),
             ),
         ),

@@ -8,24 +8,24 @@ and ViNT's linear heads follow. It shares the data path, the loss and the optimi
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 from lerobot.configs import PreTrainedConfig
 
 from lerobot_safernav import schema
-from lerobot_safernav.policies.configuration_navigation import NavigationConfigMixin
-from lerobot_safernav.policies.vint.configuration_vint import ViNTTrainingMixin
+from lerobot_safernav.policies.configuration_navigation import BatchNormMixin, NavigationConfigMixin
+from lerobot_safernav.policies.vint.configuration_vint import ViNTDecoderMixin, ViNTTrainingMixin
 
 
 @PreTrainedConfig.register_subclass("gnm")
 @dataclass
-class GNMConfig(ViNTTrainingMixin, NavigationConfigMixin, PreTrainedConfig):
+class GNMConfig(ViNTTrainingMixin, BatchNormMixin, NavigationConfigMixin, PreTrainedConfig):
     """GNM: MobileNetV2 over the P + 1 stacked context frames and over context + goal (3 (P + 2)
     channels), each projected to 1024 with a ReLU, then 2048 -> 256 -> 32 with ReLUs, a linear distance
-    head and a linear action head (GNM's model, ``obs_encoding_size`` / ``goal_encoding_size`` 1024).
+    head and a linear action head (GNM's model, ``obs_encoding_size`` / ``goal_encoding_size`` 1024)."""
 
-    ViNT's transformer settings of ``NavigationConfigMixin`` (``mha_*``, ``decoder_output_layers``) do
-    not apply to GNM."""
+    # Configs written before ViNT's transformer settings moved to ``ViNTDecoderMixin`` hold them.
+    obsolete_fields = tuple(f.name for f in fields(ViNTDecoderMixin))
 
     image_encoder: str = "mobilenet-v2"
     """GNM's encoder, torchvision's MobileNetV2 with a stem for the stacked frames; ``conv4`` is the

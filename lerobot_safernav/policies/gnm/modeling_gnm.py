@@ -13,6 +13,7 @@ from torch import Tensor
 from lerobot_safernav.networks.gnm_backbone import GNMBackbone
 from lerobot_safernav.policies.gnm.configuration_gnm import GNMConfig
 from lerobot_safernav.policies.modeling_navigation import NavigationOutput
+from lerobot_safernav.policies.policy_common import TrainingInputs
 from lerobot_safernav.policies.vint.modeling_vint import ViNTHeads, ViNTPolicy
 
 
@@ -51,3 +52,7 @@ class GNMPolicy(ViNTPolicy):
         from lerobot_safernav.checkpoints.vint_import import start_from_policy_checkpoint
 
         start_from_policy_checkpoint(self.model, self.config, source, "gnm")
+
+    def loss_terms(self, out: NavigationOutput, inputs: TrainingInputs) -> dict[str, Tensor]:
+        """ViNT's loss (``ViNTPolicy.loss_terms``), with which GNM's own code trains it too."""
+        return super().loss_terms(out, inputs)

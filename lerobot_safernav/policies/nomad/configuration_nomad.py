@@ -14,13 +14,17 @@ from dataclasses import dataclass, field
 from lerobot.configs import PreTrainedConfig
 
 from lerobot_safernav import schema
-from lerobot_safernav.policies.configuration_navigation import NavigationConfigMixin
+from lerobot_safernav.policies.configuration_navigation import NavigationConfigMixin, TokenTransformerMixin
 
 
 @PreTrainedConfig.register_subclass("nomad")
 @dataclass
-class NoMaDConfig(NavigationConfigMixin, PreTrainedConfig):
+class NoMaDConfig(TokenTransformerMixin, NavigationConfigMixin, PreTrainedConfig):
     """NoMaD: context 3, 256-d tokens, 4 layers x 4 heads, 8 waypoints of (x, y), 10 DDPM steps."""
+
+    # Configs written before the BatchNorm and ViNT MLP settings left ``NavigationConfigMixin`` hold
+    # them (NoMaD's encoders have GroupNorms and it has no MLP to z).
+    obsolete_fields = ("batch_norm_momentum", "decoder_output_layers")
 
     # Overrides of the shared ViNT settings (nomad.yaml).
     context_size: int = 3

@@ -30,7 +30,7 @@ from lerobot_safernav.networks.vint_backbone import (
     PositionalEncoding,
     pre_norm_encoder,
 )
-from lerobot_safernav.policies.modeling_navigation import NavigationOutput, NavigationPolicy
+from lerobot_safernav.policies.modeling_navigation import NavigationOutput, NavigationPolicy, pair_tokens
 from lerobot_safernav.policies.nomad.configuration_nomad import NoMaDConfig
 from lerobot_safernav.policies.policy_common import TrainingInputs, masked_mean, vint_masked_mean
 
@@ -294,9 +294,9 @@ class NoMaDPolicy(NavigationPolicy):
             ema_buffer.copy_(buffer)
 
     def training_outputs(self, inputs: TrainingInputs, batch: dict[str, Tensor]) -> NoMaDTrainingOutput:
-        return self.model.training_forward(
-            *self.training_tokens(inputs, batch), inputs.labels, self.config.goal_mask_prob
-        )
+        """The encoders on every pair, then one training draw (goal masks, timesteps, noise)."""
+        obs_tokens, goal_tokens = pair_tokens(self.model, inputs)
+        return self.model.training_forward(obs_tokens, goal_tokens, inputs.labels, self.config.goal_mask_prob)
 
     def loss_terms(self, out: NoMaDTrainingOutput, inputs: TrainingInputs) -> dict[str, Tensor]:
         """``train_nomad``'s loss: alpha * distance + (1 - alpha) * masked noise MSE.

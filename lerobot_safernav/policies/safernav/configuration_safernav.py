@@ -14,7 +14,8 @@ from lerobot.configs import PreTrainedConfig
 from lerobot.configs.types import FeatureType
 
 from lerobot_safernav import schema
-from lerobot_safernav.policies.configuration_navigation import NavigationConfigMixin
+from lerobot_safernav.policies.configuration_navigation import BatchNormMixin, NavigationConfigMixin
+from lerobot_safernav.policies.vint.configuration_vint import ViNTDecoderMixin
 
 # Paper §4.5: 30 epochs over ~145k HuRoN samples at batch 64, with a 3-epoch warm-up.
 HURON_TRAIN_SAMPLES = 145_000
@@ -29,7 +30,7 @@ BACKBONES = {"vint": "ViNT", "gnm": "GNM"}  # ``backbone`` values and the names 
 
 @PreTrainedConfig.register_subclass("safernav")
 @dataclass
-class SaferNavConfig(NavigationConfigMixin, PreTrainedConfig):
+class SaferNavConfig(ViNTDecoderMixin, BatchNormMixin, NavigationConfigMixin, PreTrainedConfig):
     """SAFER-Nav: segmentation-aware fine-tuning of ViNT (paper §4).
 
     Inputs: 6 RGB frames, a goal image and the 6 aligned binary traversability masks.

@@ -26,6 +26,8 @@ from lerobot_safernav.policies.modeling_navigation import (
     NavigationOutput,
     NavigationPolicy,
     ViNTBackboneParts,
+    context_seg_tokens,
+    pair_latent,
 )
 from lerobot_safernav.policies.policy_common import TrainingInputs, masked_mean, vint_masked_mean
 from lerobot_safernav.policies.safernav.configuration_safernav import BACKBONES, SaferNavConfig
@@ -365,8 +367,9 @@ class SaferNavPolicy(NavigationPolicy):
         use_cache = config.freeze_backbone and config.cache_frozen_tokens and config.backbone == "vint"
         self.frame_tokens = DatasetFrameTokens(config.obs_encoding_size) if use_cache else None
         if config.freeze_backbone:
-            model.backbone.requires_grad_(False)
+            self.frozen.add(model.backbone)
         if config.freeze_seg_encoder:
+            # Weights only, not FrozenParts: their BatchNorm statistics follow the batches (the setting's doc).
             model.seg_branch.adapter.requires_grad_(False)
             model.seg_branch.encoder.requires_grad_(False)
         return model
@@ -379,15 +382,18 @@ class SaferNavPolicy(NavigationPolicy):
         else:
             start_safernav_from_vint(self.model, self.config, source)
 
-    def train(self, mode: bool = True):
-        super().train(mode)
-        if self.config.freeze_backbone:
-            # Frozen means frozen BatchNorm statistics and no dropout / drop-connect too (§4.5).
-            self.model.backbone.eval()
-        return self
-
     # ----- training -----
+    def training_outputs(self, inputs: TrainingInputs, batch: dict[str, Tensor]) -> NavigationOutput:
+        """SAFER-Nav on every pair: z from the backbone (no graph when it is frozen, §4.5; its frame
+        tokens from the cache when it has them), then the contexts' segmentation tokens (after z: the
+        random draws' order of the first version), then the bridge and heads."""
+        with self.frozen.no_grad():
+            z = pair_latent(self.model, inputs, self.cached_frame_tokens(inputs, batch))
+        seg_tokens = context_seg_tokens(self.model, inputs)
+        return self.model.heads(z, seg_tokens)
+
     def loss_terms(self, out: NavigationOutput, inputs: TrainingInputs) -> dict[str, Tensor]:
+        """L_total of §4.4 on the pairs' labels, goals and context masks (:func:`safernav_loss_terms`)."""
         return safernav_loss_terms(
             out, inputs.labels, inputs.goals, inputs.masks, self.config, self.safe_params
         )
@@ -398,18 +404,11 @@ class SaferNavPolicy(NavigationPolicy):
             return {}
         return {"token_hit_rate": tokens.hits / (tokens.hits + tokens.misses)}
 
-    def training_latent(self, inputs: TrainingInputs, batch: dict[str, Tensor]) -> Tensor:
-        """z of every pair; without gradient through a frozen backbone."""
-        if not self.config.freeze_backbone:
-            return super().training_latent(inputs, batch)
-        with torch.no_grad():
-            return super().training_latent(inputs, batch)
-
-    def window_frame_tokens(self, inputs: TrainingInputs, batch: dict[str, Tensor]) -> Tensor:
-        """The frozen psi(o) of every window frame from ``frame_tokens`` when the batch says which
-        dataset frames it holds (LeRobot's ``index``): the same tokens as encoding them."""
+    def cached_frame_tokens(self, inputs: TrainingInputs, batch: dict[str, Tensor]) -> Tensor | None:
+        """(B, F, d) frozen psi(o) of every window frame from ``frame_tokens`` when the batch says which
+        dataset frames it holds (LeRobot's ``index``): the same tokens as encoding them. None: no cache."""
         if self.frame_tokens is None or "index" not in batch:
-            return super().window_frame_tokens(inputs, batch)
+            return None
         backbone = self.model.backbone
         windows, frames = inputs.frames.shape[:2]
         with torch.no_grad():

@@ -11,7 +11,20 @@ from dataclasses import dataclass, field
 from lerobot.configs import PreTrainedConfig
 
 from lerobot_safernav import schema
-from lerobot_safernav.policies.configuration_navigation import NavigationConfigMixin
+from lerobot_safernav.policies.configuration_navigation import (
+    BatchNormMixin,
+    NavigationConfigMixin,
+    TokenTransformerMixin,
+)
+
+
+@dataclass
+class ViNTDecoderMixin(TokenTransformerMixin):
+    """ViNT's transformer f and its MLP to z, for the networks built on ``ViNTBackbone`` (``vint``,
+    ``safernav``)."""
+
+    decoder_output_layers: list[int] = field(default_factory=lambda: [256, 128, 64, 32])
+    """MLP after f: 3584 -> 512 -> 256 -> 128 -> 64 -> 32 with ReLU, giving z in R^32 (§4.2)."""
 
 
 @dataclass
@@ -46,7 +59,9 @@ class ViNTTrainingMixin:
 
 @PreTrainedConfig.register_subclass("vint")
 @dataclass
-class ViNTConfig(ViNTTrainingMixin, NavigationConfigMixin, PreTrainedConfig):
+class ViNTConfig(
+    ViNTTrainingMixin, ViNTDecoderMixin, BatchNormMixin, NavigationConfigMixin, PreTrainedConfig
+):
     """ViNT: EfficientNet-B0 observation and goal-fusion encoders, a 4-layer 4-head transformer, an MLP
     to a 32-d latent, a linear distance head and a linear action head (released vint.yaml)."""
 

@@ -2,12 +2,12 @@
 
 The network is the shared ``ViNTBackbone`` plus ViNT's linear heads, with the checkpoint's names
 (``dist_predictor.0``, ``action_predictor.0``), so the released weights load 1:1. The policy is the
-shared ``NavigationPolicy`` with ViNT's loss; it reads no masks and does not blend.
+shared ``NavigationPolicy`` (its training step: z of every pair, then the heads) with ViNT's loss,
+``ViNTPolicy.loss_terms``; it reads no masks and does not blend.
 """
 
 from __future__ import annotations
 
-import torch
 from torch import Tensor, nn
 
 from lerobot_safernav.networks.vint_backbone import ViNTBackbone, waypoints_from_head
@@ -70,7 +70,9 @@ class ViNTPolicy(NavigationPolicy):
     def __init__(self, config, dataset_stats=None, dataset_meta=None, **kwargs):
         super().__init__(config, dataset_stats, dataset_meta, **kwargs)
         if config.train_distance_head_only:
-            self.model.requires_grad_(False)
+            # Everything but the distance head keeps its weights and BatchNorm statistics, so the
+            # waypoints stay the checkpoint's; the head is one Linear, which eval mode leaves alike.
+            self.frozen.add(self.model)
             self.model.dist_predictor.requires_grad_(True)
 
     def make_model(self, config: ViNTConfig) -> ViNTModel:
@@ -83,19 +85,6 @@ class ViNTPolicy(NavigationPolicy):
                 f"{self.name}: train_distance_head_only fine-tunes the distance head of loaded weights, but "
                 f"none were given; pass --policy.{field}=<{self.name} policy folder or Hub id>"
             )
-
-    def train(self, mode: bool = True):
-        super().train(mode)
-        if self.config.train_distance_head_only:
-            # The frozen part keeps its BatchNorm statistics (and no dropout), or its waypoints would move.
-            self.model.eval()
-        return self
-
-    def training_latent(self, inputs: TrainingInputs, batch: dict[str, Tensor]) -> Tensor:
-        if not self.config.train_distance_head_only:
-            return super().training_latent(inputs, batch)
-        with torch.no_grad():  # nothing below z trains: no graph to keep
-            return super().training_latent(inputs, batch)
 
     def load_initial_checkpoint(self, source: str) -> None:
         from lerobot_safernav.checkpoints.vint_import import start_vint_from_checkpoint

@@ -106,9 +106,9 @@ class BenchmarkSettings:
 def check_checkpoint_role(path: str | Path, role: str) -> dict:
     """The checkpoint's ``config.json`` if its type (and, for SAFER-Nav, its ablation switches)
     fit ``role``; raises ``ValueError`` naming the mismatch."""
-    from lerobot.configs.policies import PreTrainedConfig
+    from lerobot_safernav.policies.configuration_navigation import load_policy_config
 
-    config = PreTrainedConfig.from_pretrained(str(path))
+    config = load_policy_config(str(path))
     if config.type != CHECKPOINT_TYPES[role]:
         raise ValueError(
             f"{ROLES[role].flag} {path}: a '{config.type}' checkpoint, expected '{CHECKPOINT_TYPES[role]}'"

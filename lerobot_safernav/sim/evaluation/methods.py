@@ -1,7 +1,9 @@
 """The methods the closed-loop benchmark compares: labels, plot styles, the checkpoint each runs.
 
 A row of the benchmark is a :class:`MethodSpec`; ``safernav-sim benchmark --methods`` takes the keys of
-:data:`METHODS`: every registered policy's rows (``policies/registry.py``) and the scripted ones. ``benchmark`` runs them, ``benchmark_report`` writes their tables and plots.
+:data:`METHODS`: every registered policy's rows (``policies/registry.py``) and the scripted ones, each
+plotted in its :data:`PLOT_STYLES` entry. ``benchmark`` runs them, ``benchmark_report`` writes their
+tables and plots.
 """
 
 from __future__ import annotations
@@ -14,37 +16,60 @@ ROBOT_LABELS = {"robomaster": "RoboMaster", "turtlebot4": "TurtleBot4", "locobot
 SCENARIO_LABELS = {"corner_appear": "(i) Corner-appear", "front_approach": "(ii) Front-approach"}
 
 
+# Matplotlib colour and marker of each row, by method key; a row of a policy registered without one
+# here plots in DEFAULT_STYLE.
+PLOT_STYLES: dict[str, tuple[str, str]] = {
+    "safernav": ("tab:blue", "*"),
+    "safernav-segmenter": ("tab:cyan", "p"),
+    "safernav-direct": ("tab:purple", "v"),
+    "safernav-seg": ("tab:orange", "^"),
+    "vint": ("tab:red", "s"),
+    "vint+care": ("teal", "D"),
+    "nomad": ("tab:green", "o"),
+    "nomad+care": ("olive", "h"),
+    "gnm": ("tab:gray", "d"),
+    "gnm+care": ("tab:pink", "8"),
+    "oracle": ("k", "P"),
+    "route": ("tab:brown", "X"),
+}
+DEFAULT_STYLE = ("k", "o")
+
+
 @dataclass(frozen=True)
 class MethodSpec:
     label: str
     checkpoint: str | None  # which checkpoint it runs (None: scripted)
     care: bool = False
-    color: str = "k"
-    marker: str = "o"
+    color: str = DEFAULT_STYLE[0]
+    marker: str = DEFAULT_STYLE[1]
     segmented: bool = False  # masks from BenchmarkSettings.segmenter instead of the exact ones
 
 
 def _policy_methods() -> dict[str, MethodSpec]:
     """Every registered policy's benchmark rows (``policies.registry``), in registration order."""
-    return {
-        method.key: MethodSpec(
-            method.label,
-            role.name,
-            care=method.care,
-            color=method.color,
-            marker=method.marker,
-            segmented=method.segmented,
-        )
-        for spec in POLICIES.values()
-        for role in spec.roles
-        for method in role.methods
-    }
+    methods = {}
+    for spec in POLICIES.values():
+        for role in spec.roles:
+            for method in role.methods:
+                color, marker = PLOT_STYLES.get(method.key, DEFAULT_STYLE)
+                methods[method.key] = MethodSpec(
+                    method.label,
+                    role.name,
+                    care=method.care,
+                    color=color,
+                    marker=marker,
+                    segmented=method.segmented,
+                )
+    return methods
 
 
 # Rows without a checkpoint (scripted, privileged drivers).
 SCRIPTED_METHODS: dict[str, MethodSpec] = {
-    "oracle": MethodSpec("Oracle planner (privileged)", None, color="k", marker="P"),
-    "route": MethodSpec("Route follower (privileged, blind)", None, color="tab:brown", marker="X"),
+    key: MethodSpec(label, None, color=PLOT_STYLES[key][0], marker=PLOT_STYLES[key][1])
+    for key, label in (
+        ("oracle", "Oracle planner (privileged)"),
+        ("route", "Route follower (privileged, blind)"),
+    )
 }
 METHODS: dict[str, MethodSpec] = {**_policy_methods(), **SCRIPTED_METHODS}
 # The checkpoint roles: role -> its registry entry (``safernav-sim benchmark --<role>``).

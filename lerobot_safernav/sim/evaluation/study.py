@@ -44,7 +44,7 @@ import shutil
 import subprocess
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 from lerobot_safernav import schema
@@ -186,6 +186,7 @@ class Study:
     def _train(self, stage: str, policy: dict, dataset_stage: str, steps: int) -> dict:
         """lerobot-train with a config file written here; resumes an interrupted run."""
         import yaml
+        from lerobot.configs.policies import PreTrainedConfig
 
         directory = self.stage_dir(stage)
         directory.mkdir(parents=True, exist_ok=True)
@@ -219,6 +220,9 @@ class Study:
             "seed": 1000 + self.seed,
             "output_dir": str(run_dir),
         }
+        settings = {f.name for f in fields(PreTrainedConfig.get_choice_class(policy["type"]))}
+        if "batch_norm_momentum" not in settings:
+            del config["policy"]["batch_norm_momentum"]  # NoMaD's encoders have GroupNorms
         (directory / "train_config.yaml").write_text(yaml.safe_dump(config, sort_keys=False))
         last = run_dir / "checkpoints" / "last"
         if (last / "pretrained_model" / "train_config.json").is_file():
@@ -273,14 +277,14 @@ class Study:
     def check_given_backbone(self) -> None:
         """Refuse, in one line, a given backbone that is no policy folder or of another type or encoder
         than the scale's."""
-        from lerobot.configs.policies import PreTrainedConfig
+        from lerobot_safernav.policies.configuration_navigation import load_policy_config
 
         given = self.backbone_checkpoint
         if not (given / "config.json").is_file():
             raise FileNotFoundError(
                 f"--backbone-checkpoint {given}: no config.json there (not a policy folder)"
             )
-        found = PreTrainedConfig.from_pretrained(str(self.backbone_checkpoint))
+        found = load_policy_config(str(self.backbone_checkpoint))
         expected = {"type": self.scale.backbone, "image_encoder": self.scale.image_encoder}
         got = {"type": found.type, "image_encoder": found.image_encoder}
         if got != expected:
@@ -456,8 +460,6 @@ class Study:
 def pairs_per_window(policy: dict) -> int:
     """(context, goal) pairs per loaded window of a training config's ``policy`` section: its
     ``contexts_per_window`` x ``goals_per_context``, or the policy type's defaults."""
-    from dataclasses import fields
-
     from lerobot.configs.policies import PreTrainedConfig
 
     defaults = {f.name: f.default for f in fields(PreTrainedConfig.get_choice_class(policy["type"]))}
