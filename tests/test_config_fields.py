@@ -109,3 +109,16 @@ def test_an_unknown_field_that_is_not_obsolete_is_still_refused(tmp_path):
     config_file.write_text(json.dumps({**json.loads(config_file.read_text()), "contexts_per_windw": 2}))
     with pytest.raises(draccus.utils.DecodingError, match="`contexts_per_windw` are not valid for"):
         load_policy_config(folder)
+
+
+def test_import_as_gnm_writes_a_gnm_folder_without_the_transformer_setting(tmp_path):
+    from lerobot_safernav.checkpoints.vint_import import main as import_main
+
+    source = make("gnm")
+    source.save_pretrained(tmp_path / "source")
+    import_main([str(tmp_path / "source"), str(tmp_path / "imported"), "--as", "gnm"])
+    saved = json.loads((tmp_path / "imported" / "config.json").read_text())
+    assert saved["type"] == "gnm" and not set(saved) & VINT_TRANSFORMER
+    imported = get_policy_class("gnm").from_pretrained(tmp_path / "imported")
+    for name, tensor in source.model.state_dict().items():
+        assert torch.equal(imported.model.state_dict()[name], tensor), name

@@ -18,6 +18,7 @@ import argparse
 import json
 import logging
 from collections.abc import Mapping
+from dataclasses import fields
 from pathlib import Path
 
 import torch
@@ -315,7 +316,9 @@ def main(argv: list[str] | None = None) -> None:
         save_state_dict_safetensors(state, args.out)
         print(f"wrote {len(state)} tensors to {args.out}")
         return
-    overrides = {"mha_num_attention_heads": args.mha_num_attention_heads}
+    overrides = {}
+    if "mha_num_attention_heads" in {f.name for f in fields(policy_spec(args.kind).config_class)}:
+        overrides["mha_num_attention_heads"] = args.mha_num_attention_heads  # GNM has no transformer
     if args.metric_waypoint_spacing is not None:
         overrides["metric_waypoint_spacing"] = args.metric_waypoint_spacing
     write_policy_folder(args.source, args.out, args.kind, **overrides)
