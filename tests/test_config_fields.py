@@ -18,7 +18,9 @@ from lerobot_safernav.policies.configuration_navigation import load_policy_confi
 from lerobot_safernav.policies.registry import POLICIES
 
 ROOT = Path(__file__).resolve().parents[1]
-COMMITTED_GNM = ROOT / "results/sim_study/backbone_episode_ends/pretrained_model_003500/config.json"
+# The policy section of the committed GNM's training record, as the config of its version saved it
+# (its config.json has since been rewritten without the fields GNM never used, so lerobot-eval loads it)
+COMMITTED_GNM = ROOT / "results/sim_study/backbone_episode_ends/pretrained_model_003500/train_config.json"
 VINT_TRANSFORMER = {
     "mha_num_attention_heads",
     "mha_num_attention_layers",
@@ -59,7 +61,7 @@ def test_each_type_saves_only_the_network_settings_it_uses(tmp_path):
 
 
 def test_the_obsolete_fields_are_what_the_committed_gnm_saved_beyond_the_current_fields():
-    committed = json.loads(COMMITTED_GNM.read_text())  # the config only, not its weights
+    committed = json.loads(COMMITTED_GNM.read_text())["policy"]  # the config only, not its weights
     current = {f.name for f in fields(POLICIES["gnm"].config_class)} | {"type"}
     assert set(committed) - current == set(POLICIES["gnm"].config_class.obsolete_fields) == VINT_TRANSFORMER
 
@@ -67,7 +69,14 @@ def test_the_obsolete_fields_are_what_the_committed_gnm_saved_beyond_the_current
 @pytest.mark.parametrize(
     ("kind", "obsolete"),
     [
-        ("gnm", {k: v for k, v in json.loads(COMMITTED_GNM.read_text()).items() if k in VINT_TRANSFORMER}),
+        (
+            "gnm",
+            {
+                k: v
+                for k, v in json.loads(COMMITTED_GNM.read_text())["policy"].items()
+                if k in VINT_TRANSFORMER
+            },
+        ),
         ("nomad", {"batch_norm_momentum": 0.01, "decoder_output_layers": [256, 128, 64, 32]}),
     ],
 )
