@@ -307,26 +307,12 @@ def save_trajectories(
         label = f"{m.label}: {outcome}, {r.collisions} coll., {r.wall_contacts} wall, {r.path_length:.1f} m, {r.time:.0f} s"
         ax.plot(r.trajectory[:, 0], r.trajectory[:, 1], "-", color=m.color, lw=1.8, label=label, zorder=5)
         ax.plot(*r.trajectory[-1, :2], "o", color=m.color, mec="k", ms=6, zorder=6)
-        if len(r.collision_points):
-            ax.plot(
-                r.collision_points[:, 0],
-                r.collision_points[:, 1],
-                "x",
-                color=m.color,
-                ms=10,
-                mew=2.5,
-                zorder=6,
-            )
-        if len(r.wall_contact_points):
-            ax.plot(
-                r.wall_contact_points[:, 0],
-                r.wall_contact_points[:, 1],
-                "+",
-                color=m.color,
-                ms=9,
-                mew=1.5,
-                zorder=6,
-            )
+        for points, marker, size, width in (
+            (r.collision_points, "x", 10, 2.5),  # obstacle collisions
+            (r.wall_contact_points, "+", 9, 1.5),
+        ):
+            if len(points):
+                ax.plot(points[:, 0], points[:, 1], marker, color=m.color, ms=size, mew=width, zorder=6)
         if len(r.obstacle_xy):  # where the moving robot went in this run (it reacts to the ego robot)
             ax.plot(r.obstacle_xy[:, 0], r.obstacle_xy[:, 1], "-", color=m.color, lw=5, alpha=0.25, zorder=4)
             ax.plot(*r.obstacle_xy[-1], "s", color=m.color, mec="navy", ms=8, alpha=0.8, zorder=6)
