@@ -1,4 +1,4 @@
-# Creates .venv with Python >= 3.12 and installs the project editable with its test extras.
+# Creates .venv with Python >= 3.12 and installs the project editable with its test and ros2 extras.
 PYTHON ?= $(shell command -v python3.12 || (command -v pyenv >/dev/null && PYENV_VERSION=3.12.1 pyenv which python 2>/dev/null) || command -v python3.13)
 VENV := .venv
 STAMP := $(VENV)/.installed
@@ -14,7 +14,7 @@ $(STAMP): pyproject.toml
 	@command -v ffmpeg >/dev/null || { [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null && (apt-get update -qq && apt-get install -y -qq --no-install-recommends ffmpeg >/dev/null) || echo "note: ffmpeg not installed; LeRobot will decode with PyAV"; }
 	$(PYTHON) -m venv $(VENV)
 	$(VENV)/bin/pip install -q --upgrade pip
-	$(VENV)/bin/pip install -e '.[test]'
+	$(VENV)/bin/pip install -e '.[test,ros2]'
 	touch $(STAMP)
 
 demo: venv

@@ -17,6 +17,7 @@ import time
 from pathlib import Path
 
 import torch
+from timing import parse_args_with_tiny
 
 from lerobot_safernav.networks.vint_backbone import pre_norm_encoder
 
@@ -36,12 +37,13 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--repeats", type=int, default=10)
-    args = parser.parse_args()
+    parser.add_argument("--contexts", type=int, default=64, help="contexts of 24 tokens in the batch")
+    args = parse_args_with_tiny(parser, {"threads": 1, "repeats": 1, "contexts": 2})
     torch.set_num_threads(args.threads)
     print(f"load average before: {os.getloadavg()}; AVX-512 / AMX flags: {cpu_flags() or 'none'}")
     torch.manual_seed(0)
     encoder = pre_norm_encoder(512, 4, 2, 4, 0.1)
-    tokens = torch.randn(64, 24, 512, requires_grad=True)
+    tokens = torch.randn(args.contexts, 24, 512, requires_grad=True)
 
     def step(dtype):
         with torch.autocast("cpu", dtype=dtype or torch.bfloat16, enabled=dtype is not None):

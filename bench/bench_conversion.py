@@ -22,6 +22,7 @@ import time
 from pathlib import Path
 
 import torch
+from timing import parse_args_with_tiny
 
 from dataset_conversion.convert import RunOptions, SegmenterOptions, run_conversion
 from dataset_conversion.pipeline import FrameOptions
@@ -56,7 +57,7 @@ def main() -> None:
     parser.add_argument(
         "--threads", type=int, default=1, help="torch intra-op threads (1 is fastest on a busy CPU)"
     )
-    args = parser.parse_args()
+    args = parse_args_with_tiny(parser, {"trajectories": 1, "frames": 12, "batch_size": 4})
     torch.set_num_threads(args.threads)
     with tempfile.TemporaryDirectory(prefix="bench_conversion_") as tmp:
         tmp = Path(tmp)

@@ -53,7 +53,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
-from timing import median_seconds  # noqa: E402  (bench/ is the script's folder)
+from timing import median_seconds, parse_args_with_tiny  # noqa: E402  (bench/ is the script's folder)
 
 from lerobot_safernav.deploy.commands import NavigatorConfig  # noqa: E402
 from lerobot_safernav.deploy.encoder_cache import (  # noqa: E402
@@ -267,7 +267,10 @@ def main() -> None:
         default=None,
         help="a safernav-distill-segmenter folder (default: random init, same cost)",
     )
-    args = parser.parse_args()
+    args = parse_args_with_tiny(
+        parser,
+        {"threads": 1, "steps": 1, "warmup": 1, "radius": 1, "seg_repeats": 1, "nomad_steps": 1},
+    )
     global CAMERA_HW
     CAMERA_HW = tuple(int(v) for v in args.camera.lower().split("x"))
 

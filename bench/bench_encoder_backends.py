@@ -32,6 +32,8 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from timing import parse_args_with_tiny  # noqa: E402  (bench/ is the script's folder)
+
 from lerobot_safernav.deploy.onnx_encoders import OnnxEncoders  # noqa: E402
 from lerobot_safernav.testing.random_policy import random_policy  # noqa: E402
 
@@ -42,7 +44,7 @@ def main() -> None:
     parser.add_argument("--candidates", type=int, default=10)
     parser.add_argument("--repeats", type=int, default=30)
     parser.add_argument("--warmup", type=int, default=3)
-    args = parser.parse_args()
+    args = parse_args_with_tiny(parser, {"threads": 1, "candidates": 2, "repeats": 1, "warmup": 0})
     torch.set_num_threads(args.threads)
     print(
         f"torch {torch.__version__}, {args.threads} threads, {os.cpu_count()} CPUs, "

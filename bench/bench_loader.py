@@ -31,6 +31,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from timing import parse_args_with_tiny
 
 
 def write(
@@ -120,7 +121,7 @@ def main() -> None:
     parser.add_argument("--runs", type=int, default=4)
     parser.add_argument("--samples", type=int, default=200)
     parser.add_argument("--size", type=int, nargs=2, default=(64, 85), metavar=("H", "W"), help="frame size")
-    args = parser.parse_args()
+    args = parse_args_with_tiny(parser, {"runs": 1, "samples": 2})
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     print(f"load average before: {os.getloadavg()}")
     results = {}

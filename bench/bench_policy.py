@@ -20,7 +20,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
-from timing import median_seconds  # noqa: E402  (bench/ is the script's folder)
+from timing import median_seconds, parse_args_with_tiny  # noqa: E402  (bench/ is the script's folder)
 
 from lerobot_safernav import schema  # noqa: E402
 from lerobot_safernav.policies.nomad.configuration_nomad import NoMaDConfig  # noqa: E402
@@ -88,7 +88,13 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--batch", type=int, default=8)
     parser.add_argument("--steps", type=int, default=5)
-    args = parser.parse_args()
+    parser.add_argument(
+        "--latency-repeats", type=int, default=10, help="select_action calls timed per policy"
+    )
+    parser.add_argument("--loader-samples", type=int, default=20, help="windows loaded per window length")
+    args = parse_args_with_tiny(
+        parser, {"threads": 1, "batch": 1, "steps": 1, "latency_repeats": 1, "loader_samples": 2}
+    )
     torch.set_num_threads(args.threads)
     inputs, outputs = schema.policy_features()
     torch.manual_seed(0)
@@ -136,8 +142,9 @@ def main() -> None:
             device="cpu", input_features=nomad_inputs, output_features=outputs, cpu_threads=args.threads
         )
     )
-    ms_safernav, ms_vint = select_action_ms(frozen, 10), select_action_ms(vint, 10)
-    ms_nomad = select_action_ms(nomad, 10, size=(96, 96))
+    repeats = args.latency_repeats
+    ms_safernav, ms_vint = select_action_ms(frozen, repeats), select_action_ms(vint, repeats)
+    ms_nomad = select_action_ms(nomad, repeats, size=(96, 96))
     print(
         f"select_action latency (batch 1): safernav {ms_safernav:.1f} ms, vint {ms_vint:.1f} ms, nomad "
         f"{ms_nomad:.1f} ms ({nomad.config.num_samples} samples x {nomad.config.num_diffusion_iters} DDPM steps, "
@@ -157,8 +164,8 @@ def main() -> None:
             height=H,  # the policy input, as the README's numbers were measured (the default stores 128x96)
             width=W,
         )
-        goal_window = loading_samples_per_second(root, list(range(-5, 21)), 20)
-        context_only = loading_samples_per_second(root, list(range(-5, 1)), 20)
+        goal_window = loading_samples_per_second(root, list(range(-5, 21)), args.loader_samples)
+        context_only = loading_samples_per_second(root, list(range(-5, 1)), args.loader_samples)
     print(
         f"data loading (image + mask): 26-frame goal window {goal_window:.1f} samples/s, "
         f"6-frame context only {context_only:.1f} samples/s, ratio {context_only / goal_window:.2f}x"

@@ -25,6 +25,7 @@ import platform
 import time
 
 import numpy as np
+from timing import parse_args_with_tiny
 
 from lerobot_safernav.sim.world.camera import ROBOTS
 from lerobot_safernav.sim.world.expert import PurePursuit
@@ -117,7 +118,7 @@ def main(argv=None) -> None:
     parser.add_argument("--frames", type=int, default=60, help="frames per render measurement")
     parser.add_argument("--steps", type=int, default=150, help="env steps per stepping measurement")
     parser.add_argument("--repeats", type=int, default=3)
-    args = parser.parse_args(argv)
+    args = parse_args_with_tiny(parser, {"frames": 2, "steps": 2, "repeats": 1}, argv)
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     print(
         f"# bench_sim: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, load avg {load:.2f}, numpy {np.__version__}"

@@ -28,7 +28,7 @@ import tempfile
 from pathlib import Path
 
 import torch
-from timing import median_seconds  # noqa: E402  (bench/ is the script's folder)
+from timing import median_seconds, parse_args_with_tiny  # noqa: E402  (bench/ is the script's folder)
 
 from lerobot_safernav import schema
 from lerobot_safernav.networks.efficientnet import EfficientNetB0
@@ -310,7 +310,19 @@ def main() -> None:
     parser.add_argument("--contexts", type=int, default=8, help="contexts per window of the expanded layout")
     parser.add_argument("--goals", type=int, default=2, help="goals per context of the expanded layout")
     parser.add_argument("--image-encoder", default="efficientnet-b0", help="the policies' image_encoder")
-    args = parser.parse_args()
+    args = parse_args_with_tiny(
+        parser,
+        {
+            "threads": 1,
+            "batch": 1,
+            "repeats": 1,
+            "lerobot_train_steps": 2,
+            "contexts": 2,
+            "goals": 1,
+            # an encoder with BatchNorm, as the default, so calibrate_batchnorm runs on every type
+            "image_encoder": "mobilenet-v3-small",
+        },
+    )
     torch.set_num_threads(args.threads)
     print(
         f"load average before: {os.getloadavg()}; torch {torch.__version__}, {args.threads} threads, batch {args.batch}"

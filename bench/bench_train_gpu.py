@@ -23,6 +23,8 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from timing import parse_args_with_tiny  # noqa: E402  (after the path it is found on)
+
 PAPER_SAMPLES = 30 * 145_000
 
 
@@ -109,7 +111,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=20)
     parser.add_argument("--workers", type=int, default=min(12, os.cpu_count() or 1))
     parser.add_argument("--loader-samples", type=int, default=2000)
-    args = parser.parse_args()
+    args = parse_args_with_tiny(parser, {"batches": "2", "steps": 1, "workers": 0, "loader_samples": 4})
     if not torch.cuda.is_available():
         print("bench_train_gpu: no CUDA device here, nothing to measure (run it on a GPU machine)")
         return

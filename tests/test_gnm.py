@@ -168,3 +168,16 @@ def test_train_distance_head_only_refuses_a_policy_with_no_weights_to_fine_tune(
         make(image_encoder="conv4", train_distance_head_only=True)
     with pytest.raises(ValueError, match="pass --policy.vint_checkpoint=<vint policy folder"):
         make("vint", image_encoder="conv4", train_distance_head_only=True)
+
+
+def test_random_safernav_on_the_gnm_backbone_gets_its_batch_norm_calibrated():
+    """testing.random_policy on SAFER-Nav's GNM backbone (which keeps no context size of its own): every
+    BatchNorm's running statistics come from one forward pass of 6-frame contexts, as on ViNT's."""
+    from lerobot_safernav.testing.random_policy import random_policy
+
+    policy = random_policy("safernav", seed=2, backbone="gnm", image_encoder="conv4")
+    norms = [m for m in policy.model.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)]
+    assert norms and all(int(m.num_batches_tracked) == 1 for m in norms)
+    first = policy.model.backbone.obs_encoder.features[0][0]
+    assert first.in_channels == 3 * 6  # the context the calibration fed: P + 1 = 6 frames stacked
+    assert not any(torch.equal(m.running_var, torch.ones_like(m.running_var)) for m in norms)

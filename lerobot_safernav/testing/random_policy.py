@@ -33,10 +33,13 @@ def calibrate_batchnorm(model: nn.Module, batch: int = 4, seed: int = 0) -> nn.M
         m.momentum = None  # cumulative average: one pass sets the statistics to the batch's
     generator = torch.Generator().manual_seed(seed)
     backbone = getattr(model, "backbone", model)  # GNM has no ViNT backbone: the whole network
-    frames = backbone.context_size + 1
     height, width = schema.DEFAULT_IMAGE_SIZE
     if hasattr(model, "config"):
+        # SAFER-Nav's config, not its backbone, holds the context size (a GNM backbone keeps none).
+        frames = model.config.context_size + 1
         height, width = model.config.image_height, model.config.image_width
+    else:
+        frames = backbone.context_size + 1
     context = torch.randn(batch, frames, 3, height, width, generator=generator)
     goal = torch.randn(batch, 3, height, width, generator=generator)
     model.train()
