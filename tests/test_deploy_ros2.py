@@ -2,6 +2,8 @@
 
 import array
 import importlib.util
+import os
+import signal
 from types import SimpleNamespace
 
 import cv2
@@ -13,6 +15,7 @@ from lerobot_safernav.deploy.ros2_node import (
     NodeParameters,
     image_msg_to_rgb,
     main,
+    signals_recorded,
     stamp_to_seconds,
     twist_from_command,
 )
@@ -134,3 +137,14 @@ def test_robot_preset_sets_topics_and_limits_unless_given():
 def test_main_without_rclpy_says_what_is_missing():
     with pytest.raises(ImportError, match="needs rclpy"):
         main([])
+
+
+def test_stop_signals_are_recorded_while_active_and_the_old_handlers_come_back():
+    """The node's SIGINT / SIGTERM handling (rclpy's own is off): a signal only records its name, so the
+    node can still publish its stop command."""
+    before = signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)
+    with signals_recorded() as received:
+        os.kill(os.getpid(), signal.SIGTERM)
+        os.kill(os.getpid(), signal.SIGINT)  # no KeyboardInterrupt
+        assert received == ["SIGTERM", "SIGINT"]
+    assert (signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)) == before

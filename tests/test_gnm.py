@@ -172,12 +172,14 @@ def test_train_distance_head_only_refuses_a_policy_with_no_weights_to_fine_tune(
 
 def test_random_safernav_on_the_gnm_backbone_gets_its_batch_norm_calibrated():
     """testing.random_policy on SAFER-Nav's GNM backbone (which keeps no context size of its own): every
-    BatchNorm's running statistics come from one forward pass of 6-frame contexts, as on ViNT's."""
+    BatchNorm's running statistics come from one forward pass on 6-frame contexts, as on ViNT's."""
     from lerobot_safernav.testing.random_policy import random_policy
 
-    policy = random_policy("safernav", seed=2, backbone="gnm", image_encoder="conv4")
+    # conv4 has no BatchNorm; MobileNetV3-Small is the smallest encoder that has
+    policy = random_policy("safernav", seed=2, backbone="gnm", image_encoder="mobilenet-v3-small")
+    backbone = policy.model.backbone
     norms = [m for m in policy.model.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)]
+    assert any(n is m for n in norms for m in backbone.modules())  # the backbone's are among them
     assert norms and all(int(m.num_batches_tracked) == 1 for m in norms)
-    first = policy.model.backbone.obs_encoder.features[0][0]
-    assert first.in_channels == 3 * 6  # the context the calibration fed: P + 1 = 6 frames stacked
     assert not any(torch.equal(m.running_var, torch.ones_like(m.running_var)) for m in norms)
+    assert backbone.obs_encoder.features[0][0].in_channels == 3 * 6  # P + 1 = 6 frames stacked, as calibrated

@@ -5,7 +5,9 @@ on ``cmd_vel`` out, ``std_msgs/Bool`` on the reached-goal topic. Each camera mes
 ``Navigator.step`` (which only runs the model at the training frame interval); a timer at
 ``control_rate_hz`` (ViNT's pd_controller RATE, 9 Hz) publishes ``Navigator.command_at(now)``, so
 the robot stops when frames or waypoints stop coming (``waypoint_timeout_s``). Times come from the
-node's clock (``use_sim_time`` makes it follow ``/clock``).
+node's clock (``use_sim_time`` makes it follow ``/clock``). On SIGINT or SIGTERM it publishes a zero
+Twist while its context is still valid, waits (bounded) for the subscribers' acknowledgement, and
+:func:`main` returns (exit 0).
 
 ``rclpy`` is imported only inside :func:`main` / :func:`create_node`; the message conversions are
 plain functions on duck-typed messages, tested without ROS.
