@@ -92,7 +92,7 @@ def rate(root: Path, samples: int) -> float:
     for i in order[:5]:
         dataset[int(i)]
     times = []
-    for chunk in np.array_split(order, 5):
+    for chunk in np.array_split(order, min(5, samples)):  # no empty chunk (rate 0) when samples < 5
         start = time.perf_counter()
         for i in chunk:
             dataset[int(i)]
@@ -121,7 +121,7 @@ def main() -> None:
     parser.add_argument("--runs", type=int, default=4)
     parser.add_argument("--samples", type=int, default=200)
     parser.add_argument("--size", type=int, nargs=2, default=(64, 85), metavar=("H", "W"), help="frame size")
-    args = parse_args_with_tiny(parser, {"runs": 1, "samples": 2})
+    args = parse_args_with_tiny(parser, {"runs": 1, "samples": 5})
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     print(f"load average before: {os.getloadavg()}")
     results = {}

@@ -36,9 +36,8 @@ pytestmark = pytest.mark.slow
 IMAGE_TOPIC = "/cam/image/compressed"
 GOAL_TOPIC = "/topoplan/reached_goal"
 CAMERA_HZ = 4.0
-STARTUP_TIMEOUT_S = (
-    90.0  # the node imports torch and LeRobot and loads the policy: slow beside busy processes
-)
+# the node imports torch and LeRobot and loads the policy: minutes beside busy processes
+STARTUP_TIMEOUT_S = 180.0
 STALE_TIMEOUT_S = 1.0  # the node's waypoint_timeout_s
 EXIT_TIMEOUT_S = 15.0
 
