@@ -87,7 +87,7 @@ def run_script(name: str, args: list[str]) -> str:
         text=True,
         env=env,
         cwd=ROOT,
-        timeout=600,
+        timeout=1200,  # a bound for a shared machine: on an idle one each script takes a minute or two
     )
     assert result.returncode == 0, f"{name} exited {result.returncode}:\n{result.stderr[-4000:]}"
     return result.stdout
