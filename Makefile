@@ -3,7 +3,7 @@ PYTHON ?= $(shell command -v python3.12 || (command -v pyenv >/dev/null && PYENV
 VENV := .venv
 STAMP := $(VENV)/.installed
 
-.PHONY: venv demo study test test-quick bench clean
+.PHONY: venv demo demo-study study test test-quick bench clean
 
 venv: $(STAMP)
 
@@ -17,8 +17,14 @@ $(STAMP): pyproject.toml
 	$(VENV)/bin/pip install -e '.[test]'
 	touch $(STAMP)
 
+# The committed backbone driving, a short SAFER-Nav fine-tune from it, the two on box corridors:
+# outputs/demo/report/report.md with pictures and an MP4.
 demo: venv
 	bash scripts/demo.sh
+
+# The simulator study at toy scale (a pipeline check; its numbers are not results).
+demo-study: venv
+	bash scripts/demo_study.sh
 
 study: venv
 	HF_HUB_OFFLINE=1 $(VENV)/bin/safernav-sim study --scale full --out results/sim_study --work outputs/sim_study

@@ -14,6 +14,8 @@ scenarios):
 from __future__ import annotations
 
 import argparse
+import json
+from pathlib import Path
 
 from lerobot_safernav.sim.evaluation.methods import METHODS, ROLES
 from lerobot_safernav.sim.world.camera import ROBOTS
@@ -138,7 +140,27 @@ def main(argv=None) -> None:
         "training one in stage 'backbone' (then data_free is not made)",
     )
 
+    demo = commands.add_parser(
+        "demo",
+        help="the committed GNM backbone driving TE and CY, a short SAFER-Nav fine-tune from it and the two "
+        "on a few box corridors: report.md with pictures and an MP4 (minutes on 2 CPU cores)",
+    )
+    demo.add_argument("--out", default="outputs/demo/report", help="report.md, pictures, MP4 (emptied first)")
+    demo.add_argument("--work", default="outputs/demo/work", help="dataset and checkpoint (emptied first)")
+    demo.add_argument(
+        "--backbone",
+        default=None,
+        help="a gnm (conv4) policy folder; default: the committed results/sim_study/backbone_episode_ends/"
+        "pretrained_model_003500",
+    )
+    demo.add_argument("--steps", type=int, default=None, help="fine-tune steps (default: the demo's 200)")
+    demo.add_argument("--corridors", type=int, default=None, help="box corridors compared (default 12)")
+    demo.add_argument("--threads", type=int, default=2, help="torch threads of training and evaluation")
+
     args = parser.parse_args(argv)
+    if args.command == "demo":
+        run_demo_command(args)
+        return
     if args.command == "benchmark":
         run_benchmark_command(args)
         return
@@ -190,6 +212,38 @@ def main(argv=None) -> None:
         save_strip(args.strip, args.seed)
         save_maps(args.maps, args.seed)
         print(f"wrote {args.strip} and {args.maps}")
+
+
+def run_demo_command(args) -> None:
+    import time
+
+    import torch
+
+    from lerobot_safernav.sim.evaluation.demo import DEFAULT_BACKBONE, run_demo
+    from lerobot_safernav.sim.evaluation.demo_report import REPORT_FILE
+
+    backbone = args.backbone or DEFAULT_BACKBONE
+    if not (Path(backbone) / "config.json").is_file():
+        raise SystemExit(f"--backbone {backbone}: no config.json there (not a policy folder)")
+    torch.set_num_threads(args.threads)
+    started = time.perf_counter()
+    demo = run_demo(
+        args.out,
+        args.work,
+        backbone=backbone,
+        steps=args.steps,
+        corridors=args.corridors,
+        threads=args.threads,
+    )
+    out = demo.out
+    video = json.loads(demo.marker("video").read_text())["video"]
+    print()
+    print(f"demo finished in {(time.perf_counter() - started) / 60:.1f} min")
+    print(f"report:   {out / REPORT_FILE}")
+    print(
+        f"pictures: {out}/gates/g1_privileged/trajectories/ (TE, CY), {out}/random/trajectories/ (box corridors)"
+    )
+    print(f"video:    {video}")
 
 
 def _names(text: str) -> list[str]:
