@@ -154,8 +154,14 @@ def main(argv=None) -> None:
         "pretrained_model_003500",
     )
     demo.add_argument("--steps", type=int, default=None, help="fine-tune steps (default: the demo's 200)")
-    demo.add_argument("--corridors", type=int, default=None, help="box corridors compared (default 12)")
-    demo.add_argument("--threads", type=int, default=2, help="torch threads of training and evaluation")
+    demo.add_argument("--corridors", type=int, default=None, help="box corridors compared (default 4)")
+    demo.add_argument(
+        "--threads",
+        type=int,
+        default=2,
+        help="torch threads of training and evaluation (1 where other processes load the cores: "
+        "torch's threads then wait on each other)",
+    )
 
     args = parser.parse_args(argv)
     if args.command == "demo":
@@ -240,9 +246,7 @@ def run_demo_command(args) -> None:
     print()
     print(f"demo finished in {(time.perf_counter() - started) / 60:.1f} min")
     print(f"report:   {out / REPORT_FILE}")
-    print(
-        f"pictures: {out}/gates/g1_privileged/trajectories/ (TE, CY), {out}/random/trajectories/ (box corridors)"
-    )
+    print(f"pictures: {out}/drive/trajectories/ (TE, CY), {out}/random/trajectories/ (box corridors)")
     print(f"video:    {video}")
 
 

@@ -4,9 +4,8 @@ The study's stages (``study.Study``) at the demo's sizes (:data:`DEMO_SCALE`), s
 committed GNM backbone (:data:`DEFAULT_BACKBONE`):
 
 1. ``data_boxes``: a small dataset of expert runs in randomized corridors with training boxes;
-2. ``gates``: the backbone in closed loop in the obstacle-free TE and CY, with privileged
-   localization and with its own topomap localization (the study's gates G1 and G2), a trajectory
-   picture per trial;
+2. ``drive``: the backbone in closed loop in the obstacle-free TE and CY with privileged
+   localization (the trials of the study's gate G1), a trajectory picture per trial;
 3. ``safernav``: a short SAFER-Nav fine-tune on the frozen backbone (the study's recipe,
    ``StudyScale.safernav_settings``, for :data:`DEMO_SCALE`'s few steps);
 4. ``random``: the fine-tune beside the backbone on held-out randomized corridors with
@@ -56,12 +55,12 @@ DEMO_SCALE = replace(
     checkpoints=1,
     robots=("robomaster",),
     dynamic=(),
-    gate_trials=3,
-    random_trials=12,
-    random_length=(8.0, 14.0),
+    gate_trials=2,
+    random_trials=4,
+    random_length=(6.0, 10.0),
 )
 
-DEMO_STAGES = ("data_boxes", "backbone", "gates", "safernav", "random", "video", "report")
+DEMO_STAGES = ("data_boxes", "backbone", "drive", "safernav", "random", "video", "report")
 VIDEO_FILE = "video/{method}_{env}_trial{trial}.mp4"
 VIDEO_FPS = 6  # frames per second of the MP4; one frame per 2 decisions (4 Hz): 3x real time
 VIDEO_EVERY = 2
@@ -73,23 +72,49 @@ class Demo(Study):
     """The study's stages at the demo's scale, with trajectory pictures of the box corridors, a video
     stage and the demo's own report."""
 
+    def stage_drive(self) -> dict:
+        """The backbone in the obstacle-free TE and CY, privileged localization (G1's trials)."""
+        from lerobot_safernav.sim.evaluation.benchmark import run_benchmark
+        from lerobot_safernav.sim.evaluation.study import goal_rate_summary
+
+        baseline = self.scale.backbone
+        settings = self.benchmark_settings(localization="privileged", **self.gate_episodes())
+        report = run_benchmark(
+            {baseline: str(self.checkpoint("backbone"))}, [baseline], settings, self.out / "drive"
+        )
+        return goal_rate_summary(report)
+
     def stage_random(self) -> dict:
         methods = list(self.scale.methods_random)
         return self._benchmark("random", methods, self.random_settings(plots=True))
 
     def stage_video(self) -> dict:
-        """An MP4 of the backbone's first CY trial with privileged localization (the harder route)."""
-        results = json.loads((self.out / "gates" / "g1_privileged" / "results.json").read_text())
-        episode = next(e for e in results["episodes"] if e["env"] == "CY" and e["trial"] == 0)
-        path = self.out / VIDEO_FILE.format(method=episode["method"], env="cy", trial=0)
+        """An MP4 of the backbone's first TE trial with privileged localization."""
+        results = json.loads((self.out / "drive" / "results.json").read_text())
+        episode = next(e for e in results["episodes"] if e["env"] == "TE" and e["trial"] == 0)
+        path = self.out / VIDEO_FILE.format(method=episode["method"], env="te", trial=0)
         frames = save_episode_video(path, episode, results["settings"])
         return {"video": str(path), "frames": frames, "fps": VIDEO_FPS}
 
     def stage_report(self) -> dict:
         from lerobot_safernav.sim.evaluation.demo_report import report_from_outputs
 
-        path = report_from_outputs(self, [s for s in DEMO_STAGES if s != "report"])
+        path = report_from_outputs(self, [s for s in DEMO_STAGES if s != "report"], demo_command(self))
         return {"report": str(path)}
+
+
+def demo_command(demo) -> str:
+    """The ``safernav-sim demo`` command line that gives ``demo``'s scale and folders."""
+    parts = ["safernav-sim", "demo", "--out", str(demo.out), "--work", str(demo.work)]
+    if Path(demo.backbone_checkpoint).resolve() != DEFAULT_BACKBONE.resolve():
+        parts += ["--backbone", str(demo.backbone_checkpoint)]
+    if demo.scale.safernav_steps != DEMO_SCALE.safernav_steps:
+        parts += ["--steps", str(demo.scale.safernav_steps)]
+    if demo.scale.random_trials != DEMO_SCALE.random_trials:
+        parts += ["--corridors", str(demo.scale.random_trials)]
+    if demo.threads != 2:
+        parts += ["--threads", str(demo.threads)]
+    return " ".join(parts)
 
 
 def save_episode_video(path: Path, episode: dict, settings: dict) -> int:
@@ -186,6 +211,7 @@ class _MapDrawer:
         self.onsets = [int(np.argmin(np.linalg.norm(poses[:, :2] - c, axis=1))) for c in collisions]
         self.label = f"{METHODS[episode['method']].label}, {episode['env']} trial {episode['trial']}"
         self.outcome = "goal reached" if episode["success"] else episode["end_reason"]
+        self.ax.set_title(f"{self.label}\n{self.outcome}", fontsize=8)  # the room of draw()'s two lines
         self.fig.tight_layout()
 
     def draw(self, i: int) -> np.ndarray:

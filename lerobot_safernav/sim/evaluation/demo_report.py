@@ -131,9 +131,9 @@ def _shown(path: Path) -> str:
         return str(path)
 
 
-def report_from_outputs(demo, stages: list[str]) -> Path:
-    """Gather the numbers of a finished demo (a ``demo.Demo``) from its stages' outputs and write
-    ``<out>/report.md``."""
+def report_from_outputs(demo, stages: list[str], command: str) -> Path:
+    """Gather the numbers of a finished demo (a ``demo.Demo``, run by ``command``) from its stages'
+    outputs and write ``<out>/report.md``."""
     from lerobot_safernav.policies.registry import policy_spec
     from lerobot_safernav.sim.evaluation.methods import METHODS
     from lerobot_safernav.sim.evaluation.study_report import read_training_log
@@ -148,10 +148,7 @@ def report_from_outputs(demo, stages: list[str]) -> Path:
 
     drives = {
         "privileged (subgoal from the true route position)": {
-            env: methods[baseline.key] for env, methods in static("gates/g1_privileged").items()
-        },
-        f"{baseline.label}'s own topomap localization (ViNT's)": {
-            env: methods[baseline.key] for env, methods in static("gates/g2_topomap").items()
+            env: methods[baseline.key] for env, methods in static("drive").items()
         },
     }
     comparison = {
@@ -169,13 +166,7 @@ def report_from_outputs(demo, stages: list[str]) -> Path:
     drive_pictures = [
         (
             f"{baseline.label} in {env}, privileged localization, trial 0",
-            f"gates/g1_privileged/trajectories/robomaster_{env}_trial0.png",
-        )
-        for env in ("TE", "CY")
-    ] + [
-        (
-            f"{baseline.label} in {env}, its own topomap localization, trial 0",
-            f"gates/g2_topomap/trajectories/robomaster_{env}_trial0.png",
+            f"drive/trajectories/robomaster_{env}_trial0.png",
         )
         for env in ("TE", "CY")
     ]
@@ -193,12 +184,12 @@ def report_from_outputs(demo, stages: list[str]) -> Path:
             "path": str(Path(marker["video"]).relative_to(out)),
             "frames": marker["frames"],
             "fps": marker["fps"],
-            "caption": f"{baseline.label} in CY, privileged localization, trial 0: camera view and map, 3x real time",
+            "caption": f"{baseline.label} in TE, privileged localization, trial 0: camera view and map, 3x real time",
         }
     path = out / REPORT_FILE
     write_demo_report(
         path,
-        command=f"safernav-sim demo --out {out} --work {demo.work}",
+        command=command,
         backbone=_shown(Path(demo.backbone_checkpoint)),
         backbone_label=baseline.label,
         drives=drives,
