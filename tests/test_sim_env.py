@@ -193,6 +193,29 @@ def test_privileged_subgoal_follows_vints_rule_on_true_distances():
     assert privileged_subgoal(task, 1) == (6, 6)
 
 
+def test_privileged_subgoal_counts_only_the_nodes_ahead_of_the_robot():
+    """0.05 m past node 4 at 0.2 m per step: node 4 is a quarter step behind, node 5 (0.3 m on) 1.25
+    steps ahead. By |arc gap| node 4 would be the nearest, within 3 steps, so node 5 would be followed;
+    a node behind has no temporal distance, so node 5 is the nearest, within 3 steps: node 6 is."""
+    task = CorridorTask(
+        ScenarioSpec("te", obstacles=False), "robomaster", TaskSettings(goal_at_m=3.0, randomize_start=False)
+    )
+    task.reset(0, np.random.default_rng(0))
+    arcs = task.recorded.node_arcs
+    point, heading = point_at_arclength(task.layout.route, arcs[4] + 0.05)
+    task.robot.pose[:] = [point[0], point[1], heading]
+    assert np.abs(arcs - task.route_arc()).argmin() == 4  # what the |arc gap| rule would localize from
+    assert privileged_subgoal(task, 4, metric_waypoint_spacing=0.2) == (6, 6)
+    # 0.05 m before node 5 instead: node 5 (a quarter step ahead) is the nearest either way
+    point, heading = point_at_arclength(task.layout.route, arcs[5] - 0.05)
+    task.robot.pose[:] = [point[0], point[1], heading]
+    assert privileged_subgoal(task, 4, metric_waypoint_spacing=0.2) == (6, 6)
+    # every candidate of node 0's window (nodes 0-5) behind the robot: the window's last node
+    point, heading = point_at_arclength(task.layout.route, arcs[8])
+    task.robot.pose[:] = [point[0], point[1], heading]
+    assert privileged_subgoal(task, 0, metric_waypoint_spacing=0.2) == (5, 5)
+
+
 def test_privileged_localization_claims_the_goal_only_within_the_close_threshold_of_it():
     """At 0.2 m per step ViNT's rule would localize at the goal node 1 m + 3 steps before it; the
     privileged rule claims the goal only once the goal node itself is within 3 steps."""

@@ -513,23 +513,35 @@ def privileged_subgoal(
     close_threshold: float = navigation.DEFAULT_CLOSE_THRESHOLD,
     metric_waypoint_spacing: float = METRIC_WAYPOINT_SPACING,
 ) -> tuple[int, int]:
-    """(subgoal node, new localization) by ViNT's rule on the *true* temporal distances (route arc
-    gaps in the policy's steps of ``metric_waypoint_spacing`` metres) of the candidate window, instead
-    of the policy's predicted ones.
+    """(subgoal node, new localization) by ViNT's rule on the *true* temporal distances of the candidate
+    window, instead of the policy's predicted ones: the route arc a node lies *ahead* of the robot in
+    the policy's steps of ``metric_waypoint_spacing`` metres; a node behind the robot has none.
+
+    Why only nodes ahead: a temporal distance is the number of steps from the robot's view to the
+    node's, and ViNT's distance head learns it only for goals ahead (``max_goal_behind`` 0). Counting
+    ``|arc gap|`` instead lets the node just behind the robot be the nearest, and since topomap nodes
+    lie closer than the close threshold (0.3 m apart, 0.6 m threshold at 0.2 m per step) the followed
+    node is then the one just ahead, a goal image 1-2 steps away from the current view, nearer than
+    any a distance head reads as nearest. Once every candidate is behind the robot, the window's last
+    node is followed and localized.
 
     One change to the rule, at the goal: ViNT localizes at the goal node (which claims it) once the
     node *before* it is within the close threshold, up to one node spacing + ``close_threshold`` steps
     early. At 0.05 m per step and nodes 0.3 m apart that is 0.45 m, inside the 0.75 m success radius;
     at 0.2 m per step (1 Hz data) and nodes 1 m apart it is 1.6 m, so a policy that drives the route
     perfectly would end in a ``false_arrival``. With the true distances known, the goal is claimed once
-    the goal node itself is within the close threshold; until then it stays the followed subgoal."""
+    the goal node itself is within the close threshold (on either side of the robot); until then it
+    stays the followed subgoal."""
     goal = task.recorded.goal_node
     nodes = navigation.candidate_window(closest_node, radius, goal)
-    arcs = task.recorded.node_arcs[nodes.start : nodes.stop]
-    distances = np.abs(arcs - task.route_arc()) / metric_waypoint_spacing
-    followed, localized = navigation.chosen_candidate(distances, close_threshold)
-    followed, localized = nodes.start + followed, min(nodes.start + localized, goal)
-    if localized == goal and distances[goal - nodes.start] > close_threshold:
+    gaps = (task.recorded.node_arcs[nodes.start : nodes.stop] - task.route_arc()) / metric_waypoint_spacing
+    distances = np.where(gaps >= 0.0, gaps, np.inf)
+    if np.isinf(distances).all():
+        followed = localized = nodes.stop - 1
+    else:
+        followed, localized = navigation.chosen_candidate(distances, close_threshold)
+        followed, localized = nodes.start + followed, min(nodes.start + localized, goal)
+    if localized == goal and abs(gaps[goal - nodes.start]) > close_threshold:
         localized = goal - 1
     return followed, localized
 
