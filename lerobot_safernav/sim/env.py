@@ -33,8 +33,8 @@ onsets with obstacles (the paper's collisions per run) and wall-contact onsets a
 (dt 0.25 s, 0.2 m/s, 0.8 rad/s), then 0.25 s of kinematics. Its observation holds the camera frame,
 the exact traversability mask and the goal image of the current **subgoal**, which the env picks with
 **privileged localization**: ViNT's rule (``navigation.chosen_candidate`` over the ``radius``
-window, close threshold 3 steps) applied to the *true* temporal distances along the route instead of
-the policy's predictions, because ``lerobot-eval`` calls ``select_action`` with one goal per step and
+window, close threshold 3 steps) applied to the *true* temporal distances along the route (of the
+nodes ahead of the robot) instead of the policy's predictions, because ``lerobot-eval`` calls ``select_action`` with one goal per step and
 cannot score candidates. The full protocol, localization by the policy's own distances, is the
 runner's (``safernav-sim benchmark``). Reward = route progress of the step [m]; ``info`` has
 ``is_success``, ``collisions`` (onsets of contact with an obstacle: a box or the moving robot),
