@@ -33,47 +33,21 @@ from typing import NamedTuple
 
 import numpy as np
 
-DEFAULT_WAYPOINT_INDEX = 2  # navigate.py --waypoint: "the middle waypoint is a good default"
-DEFAULT_CLOSE_THRESHOLD = 3.0  # navigate.py --close-threshold (temporal distance, in frames)
-DEFAULT_RADIUS = 4  # navigate.py --radius (nodes searched on each side of the localization)
+# How a policy is driven is defined with the policy configs that save it (they must not import deploy)
+from lerobot_safernav.policies.driving import (  # noqa: F401 (re-exported)
+    DEFAULT_CLOSE_THRESHOLD,
+    DEFAULT_RADIUS,
+    DEFAULT_WAYPOINT_INDEX,
+    DrivingSettings,
+    driving_settings,
+)
+
 DEFAULT_MAX_V = 0.2  # m/s (paper: all robots; ViNT robot.yaml max_v)
 DEFAULT_MAX_W = 0.8  # rad/s (paper: all robots; CARE robot.yaml max_w)
 DEFAULT_FRAME_RATE_HZ = 4.0  # robot.yaml frame_rate; the training data's rate
 DEFAULT_DT = 1.0 / DEFAULT_FRAME_RATE_HZ  # pd_controller.py DT = 1 / frame_rate
 DEFAULT_WAYPOINT_TIMEOUT_S = 1.0  # pd_controller.py WAYPOINT_TIMEOUT
 EPS = 1e-8  # pd_controller.py EPS
-
-
-class DrivingSettings(NamedTuple):
-    """How a policy is driven over a topomap: the waypoint the PD controller steers to (0-based), the
-    nodes searched on each side of the localization, and the temporal distance that counts as close."""
-
-    waypoint_index: int
-    radius: int
-    close_threshold: float
-
-
-def driving_settings(
-    policy_config=None,
-    waypoint_index: int | None = None,
-    radius: int | None = None,
-    close_threshold: float | None = None,
-) -> DrivingSettings:
-    """Each value given explicitly (a flag, a ROS parameter) wins; else the policy config's (saved with
-    the checkpoint, so a checkpoint tuned for another waypoint is driven as it was tuned); else
-    navigate.py's default (a config without the field, e.g. a stand-in)."""
-
-    def pick(value, field: str, default):
-        if value is not None:
-            return value
-        saved = getattr(policy_config, field, None)
-        return default if saved is None else saved
-
-    return DrivingSettings(
-        int(pick(waypoint_index, "waypoint_index", DEFAULT_WAYPOINT_INDEX)),
-        int(pick(radius, "localization_radius", DEFAULT_RADIUS)),
-        float(pick(close_threshold, "close_threshold", DEFAULT_CLOSE_THRESHOLD)),
-    )
 
 
 def clip_angle(theta: float) -> float:

@@ -27,8 +27,8 @@ from lerobot.optim import AdamWConfig
 from lerobot.optim.schedulers import CosineAnnealingWithWarmupSchedulerConfig, LRSchedulerConfig
 
 from lerobot_safernav import schema
-from lerobot_safernav.deploy import navigation
 from lerobot_safernav.networks.encoder_names import IMAGE_ENCODERS
+from lerobot_safernav.policies import driving
 from lerobot_safernav.policies.goal_sampling import action_offsets
 from lerobot_safernav.policies.processor_navigation import NavigationObservationProcessorStep
 
@@ -237,9 +237,9 @@ class NavigationConfigMixin:
         "inference_rate_hz",
     )
     SETTING_DEFAULTS: ClassVar[dict[str, Any]] = {
-        "waypoint_index": navigation.DEFAULT_WAYPOINT_INDEX,
-        "localization_radius": navigation.DEFAULT_RADIUS,
-        "close_threshold": navigation.DEFAULT_CLOSE_THRESHOLD,
+        "waypoint_index": driving.DEFAULT_WAYPOINT_INDEX,
+        "localization_radius": driving.DEFAULT_RADIUS,
+        "close_threshold": driving.DEFAULT_CLOSE_THRESHOLD,
         "image_encoder": "efficientnet-b0",
         "context_size": 5,
         "image_width": schema.DEFAULT_IMAGE_SIZE[1],
@@ -263,14 +263,13 @@ class NavigationConfigMixin:
         """Fill the ``CHECKPOINT_SETTINGS`` left at None from the initial checkpoint (the field the
         registry names for this type); returns a line for each given value that differs from the one
         it records, naming both and the flag."""
-        # Imported here: the registry and the importers import the config classes.
-        from lerobot_safernav.policies.registry import POLICIES
-
-        spec = POLICIES.get(self.type)
-        source = getattr(self, spec.initial_checkpoint_field) if spec is not None else None
+        # The registry binds each config class's initial-checkpoint field onto it (it imports every
+        # config class, so a config cannot import it)
+        field_name = getattr(type(self), "initial_checkpoint_field", None)
+        source = getattr(self, field_name) if field_name else None
         if not source:
             return []
-        from lerobot_safernav.checkpoints.vint_import import recorded_settings
+        from lerobot_safernav.checkpoints.sources import recorded_settings
 
         conflicts = []
         names = self.CHECKPOINT_SETTINGS + self.DRIVING_SETTINGS
@@ -281,7 +280,7 @@ class NavigationConfigMixin:
                 logger.info("%s=%s from the initial checkpoint %s", name, recorded, source)
             elif given != recorded and name not in self.DRIVING_SETTINGS:
                 conflicts.append(
-                    f"--policy.{spec.initial_checkpoint_field}={source} records {name}={recorded} but "
+                    f"--policy.{field_name}={source} records {name}={recorded} but "
                     f"--policy.{name}={given} was given; leave --policy.{name} out to take the checkpoint's"
                 )
         return conflicts

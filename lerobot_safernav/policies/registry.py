@@ -90,6 +90,8 @@ def register_policy(spec: PolicySpec) -> PolicySpec:
         if clash:
             raise ValueError(f"policy type '{spec.type}': benchmark methods {sorted(clash)} are taken")
     POLICIES[spec.type] = spec
+    # the config reads its own initial checkpoint while it is built, without importing this module
+    spec.config_class.initial_checkpoint_field = spec.initial_checkpoint_field
     return spec
 
 

@@ -126,13 +126,16 @@ class DiffDriveRobot:
         )
 
     def _nearby(self, world: World, reach: float) -> np.ndarray:
-        """Indices of boxes whose bounding circle comes within ``reach`` of the footprint's."""
+        """Indices of boxes whose bounding circle comes within ``reach`` of the footprint's and that
+        reach down below the robot's top: the robot passes under a box whose base is above its height
+        (a wall panel hung above the floor), so that box is never touched."""
         boxes = world.arrays
         if len(boxes) == 0:
             return np.zeros(0, dtype=np.int64)
         box_radius = np.linalg.norm(boxes.halves, axis=1)
         distance = np.linalg.norm(boxes.centers - self.pose[:2], axis=1)
-        return np.flatnonzero(distance < box_radius + self.spec.half_diagonal + reach)
+        near = distance < box_radius + self.spec.half_diagonal + reach
+        return np.flatnonzero(near & (boxes.bases < self.spec.height_m))
 
     def _free(self, world: World, pose: np.ndarray, candidates: np.ndarray) -> bool:
         return len(candidates) == 0 or bool(self.gaps(world, pose, candidates).min() > 0.0)
