@@ -309,6 +309,7 @@ def test_nomad_care_rotates_every_sample_and_follows_the_least_turning_one():
     depth, spec = box_ahead_depth(lateral=0.2)
     adapter = CareAdapter(random_policy("nomad", metric_waypoint_spacing=0.05), "nomad+care", "robomaster")
     adapter.task = SimpleNamespace(robot_spec=spec)
+    adapter.navigator = SimpleNamespace(config=SimpleNamespace(waypoint_index=2))  # the followed waypoint
     obs = SimpleNamespace(depth=depth)
     cmd = Command(0.1, 0.0, False, 0, waypoint=samples[0, 2], chunk=samples[0], samples=samples, stepped=True)
     first = adapter.decision_from(cmd, obs)

@@ -34,6 +34,8 @@ class BenchmarkMethod:
     """Driven through CARE (``sim/evaluation/care.py``) instead of the policy's first waypoint path."""
     segmented: bool = False
     """On masks of ``--segmenter`` instead of the simulator's exact ones."""
+    camera_depth: bool = False
+    """CARE on the depth of ``--depth`` (a network's estimate from the frame) instead of the exact one."""
 
 
 @dataclass(frozen=True)
@@ -148,10 +150,18 @@ register_policy(
             BenchmarkRole(
                 "vint",
                 "--vint",
-                "vint checkpoint (pretrained_model folder or Hub id): rows ViNT and ViNT + CARE",
+                "vint checkpoint (pretrained_model folder or Hub id): rows ViNT and ViNT + CARE (with --depth: + camera depth)",
                 (
                     BenchmarkMethod("vint", "ViNT", "tab:red", "s"),
                     BenchmarkMethod("vint+care", "ViNT + CARE", "teal", "D", care=True),
+                    BenchmarkMethod(
+                        "vint+care-camera",
+                        "ViNT + CARE, camera depth",
+                        "darkslategray",
+                        "d",
+                        care=True,
+                        camera_depth=True,
+                    ),
                 ),
             ),
         ),
@@ -166,10 +176,18 @@ register_policy(
             BenchmarkRole(
                 "nomad",
                 "--nomad",
-                "nomad checkpoint: rows NoMaD and NoMaD + CARE",
+                "nomad checkpoint: rows NoMaD and NoMaD + CARE (with --depth: + camera depth)",
                 (
                     BenchmarkMethod("nomad", "NoMaD", "tab:green", "o"),
                     BenchmarkMethod("nomad+care", "NoMaD + CARE", "olive", "h", care=True),
+                    BenchmarkMethod(
+                        "nomad+care-camera",
+                        "NoMaD + CARE, camera depth",
+                        "yellowgreen",
+                        "H",
+                        care=True,
+                        camera_depth=True,
+                    ),
                 ),
             ),
         ),
@@ -184,10 +202,18 @@ register_policy(
             BenchmarkRole(
                 "gnm",
                 "--gnm",
-                "gnm checkpoint: rows GNM and GNM + CARE",
+                "gnm checkpoint: rows GNM and GNM + CARE (with --depth: + camera depth)",
                 (
                     BenchmarkMethod("gnm", "GNM", "tab:gray", "d"),
                     BenchmarkMethod("gnm+care", "GNM + CARE", "tab:pink", "8", care=True),
+                    BenchmarkMethod(
+                        "gnm+care-camera",
+                        "GNM + CARE, camera depth",
+                        "hotpink",
+                        "<",
+                        care=True,
+                        camera_depth=True,
+                    ),
                 ),
             ),
         ),

@@ -263,6 +263,13 @@ def add_benchmark_parser(commands) -> None:
         help="segmenter spec for method safernav-segmenter (SAFER-Nav on masks the navigator computes "
         "from the rendered frames, e.g. distilled:outputs/floor_seg); with --safernav it adds that row",
     )
+    bench.add_argument(
+        "--depth",
+        default=None,
+        help="depth network for the camera-only CARE methods (vint/nomad/gnm+care-camera: CARE on the depth "
+        "a safernav-distill-depth network estimates from the rendered frames), e.g. distilled:outputs/depth_net; "
+        "with --vint / --nomad / --gnm it adds those rows",
+    )
     bench.add_argument("--device", default="cpu", help="torch device of the policies (cuda on a GPU)")
     bench.add_argument(
         "--threads",
@@ -287,6 +294,7 @@ def run_benchmark_command(args) -> None:
             if spec.checkpoint is not None
             and spec.checkpoint in checkpoints
             and (args.segmenter or not spec.segmented)
+            and (args.depth or not spec.camera_depth)
         ]
     if not methods:
         raise SystemExit(
@@ -315,6 +323,7 @@ def run_benchmark_command(args) -> None:
         localization=args.localization,
         encoder_dtype=args.encoder_dtype,
         segmenter=args.segmenter,
+        depth=args.depth,
         device=args.device,
         plots=not args.no_plots,
     )

@@ -15,7 +15,9 @@ An adapter sees the robot's :class:`~.env.SimObservation` each 4 Hz step and ret
   trained with ``use_seg_only_branch=False`` (direct path only: no seg-only action, no blending)
   or ``use_direct_path=False`` (seg-only branch only); the adapter needs nothing special for them.
 * :class:`CareAdapter`: the same, with CARE's APF rotation of the followed trajectory from the
-  simulator's depth before the PD controller (``care.py``).
+  simulator's depth before the PD controller (``care.py``), or, given a ``depth_model`` (e.g. a
+  distilled monocular depth network, ``segmentation.depth_net``), from that network's depth of the
+  rendered frame: the camera-only setting, as CARE estimates depth on a robot.
   With ``privileged=True`` the subgoal comes from the true route position instead (ViNT's rule on
   the true distances, ``env.privileged_subgoal``: what the env gives ``lerobot-eval``), which
   separates the action path from the distance head (``--localization privileged``).
@@ -210,10 +212,10 @@ def pd_command(waypoint: np.ndarray, task: CorridorTask) -> tuple[float, float]:
 
 
 def care_waypoints(
-    chunk: np.ndarray, obs: SimObservation, task: CorridorTask, params: CareParams
+    chunk: np.ndarray, depth: np.ndarray, task: CorridorTask, params: CareParams
 ) -> tuple[np.ndarray, float]:
-    """CARE's rotation of a (5, 4) metric chunk from this step's depth: (corrected chunk, angle)."""
-    corrected, angle, _ = care_correct(chunk, obs.depth, task.robot_spec.camera, params)
+    """CARE's rotation of a (5, 4) metric chunk from this step's (H, W) range image: (corrected chunk, angle)."""
+    corrected, angle, _ = care_correct(chunk, depth, task.robot_spec.camera, params)
     return corrected, angle
 
 
@@ -230,7 +232,11 @@ def closest_in_bearing(waypoints: np.ndarray, previous: np.ndarray | None) -> in
 class CareAdapter(PolicyAdapter):
     """ViNT or NoMaD (or any policy) + CARE's repulsive rotation of the followed waypoints. With
     sampled trajectories (NoMaD) CARE rotates each and follows the one whose waypoint turns least from
-    the previously followed one, as CARE's navigate_care.py does for NoMaD."""
+    the previously followed one, as CARE's navigate_care.py does for NoMaD.
+
+    ``depth_model``: None, CARE reads the simulator's exact range image (``obs.depth``); else an object
+    with ``depth_maps(frames) -> [range image]`` (``segmentation.depth_net.DistilledDepth``) whose
+    estimate from the rendered frame CARE reads instead."""
 
     def __init__(
         self,
@@ -241,10 +247,18 @@ class CareAdapter(PolicyAdapter):
         params: CareParams | None = None,
         *,
         privileged: bool = False,
+        depth_model=None,
     ):
         super().__init__(policy, name, settings, privileged=privileged)
         self.params = params or CARE_PARAMS[robot]
+        self.depth_model = depth_model
         self.previous_waypoint: np.ndarray | None = None
+
+    def depth_of(self, obs: SimObservation) -> np.ndarray:
+        """The (H, W) range image CARE reads this step: exact, or the depth model's from ``obs.rgb``."""
+        if self.depth_model is None:
+            return obs.depth
+        return self.depth_model.depth_maps([obs.rgb])[0]
 
     def reset(self, task: CorridorTask) -> None:
         super().reset(task)
@@ -255,12 +269,13 @@ class CareAdapter(PolicyAdapter):
         if cmd.stopped or cmd.chunk is None:
             return decision
         index = self.navigator.config.waypoint_index
+        depth = self.depth_of(obs)  # once per step, shared by NoMaD's samples
         if cmd.samples is not None:
-            corrected = [care_waypoints(sample, obs, self.task, self.params) for sample in cmd.samples]
+            corrected = [care_waypoints(sample, depth, self.task, self.params) for sample in cmd.samples]
             pick = closest_in_bearing(np.stack([c[index] for c, _ in corrected]), self.previous_waypoint)
             chunk, angle = corrected[pick]
         else:
-            chunk, angle = care_waypoints(cmd.chunk, obs, self.task, self.params)
+            chunk, angle = care_waypoints(cmd.chunk, depth, self.task, self.params)
         waypoint = chunk[index]
         self.previous_waypoint = waypoint
         v, w = pd_command(waypoint, self.task)

@@ -16,7 +16,8 @@ robot, RoboMaster by default as in the paper) N more. It writes to ``<out>/``:
   map, with collisions marked.
 
 Methods: ``safernav``, ``vint``, ``vint+care`` (ViNT + CARE's APF on simulated depth), ``nomad``,
-``nomad+care`` (CARE rotates each of NoMaD's 8 samples and follows the one turning least),
+``nomad+care`` (CARE rotates each of NoMaD's 8 samples and follows the one turning least), the
+camera-only ``+care-camera`` rows (CARE on a distilled depth network's estimate, ``--depth``),
 ``safernav-direct`` / ``safernav-seg`` (the ablations, their own checkpoints), and the privileged
 references ``oracle`` (A* on the true map) and ``route`` (blind pure pursuit on the topomap route);
 they are defined in ``methods``, and ``benchmark_report`` writes the tables and plots.
@@ -90,6 +91,9 @@ class BenchmarkSettings:
     )
     segmenter: str | None = None
     """``make_segmenter`` spec of the masks of method ``safernav-segmenter`` (e.g. ``distilled:DIR``)."""
+    depth: str | None = None
+    """``make_depth_source`` spec of the depth of the ``+care-camera`` methods (``distilled:DIR``, a
+    ``safernav-distill-depth`` folder)."""
     device: str = "cpu"
     plots: bool = True
 
@@ -127,10 +131,11 @@ def make_adapter(
     localization: LocalizationSettings,
     mode: str = "policy",
     segmenter=None,
+    depth_model=None,
 ) -> Adapter:
     """The adapter of ``method`` for ``robot``; ``policies``: role -> (policy, preprocessor);
     ``mode``: localization by the policy's distances (ViNT) or privileged (the env's); ``segmenter``:
-    the masks of a ``segmented`` method."""
+    the masks of a ``segmented`` method; ``depth_model``: the depth of a ``camera_depth`` method."""
     spec = METHODS[method]
     if method == "oracle":
         return OracleAdapter()
@@ -138,8 +143,17 @@ def make_adapter(
         return RouteFollowerAdapter()
     policy, _ = policies[spec.checkpoint]
     privileged = mode == "privileged"
+    if spec.camera_depth and depth_model is None:
+        raise ValueError(f"method {method} needs a depth network (--depth distilled:DIR)")
     if spec.care:
-        return CareAdapter(policy, method, robot, localization, privileged=privileged)
+        return CareAdapter(
+            policy,
+            method,
+            robot,
+            localization,
+            privileged=privileged,
+            depth_model=depth_model if spec.camera_depth else None,
+        )
     if spec.segmented and segmenter is None:
         raise ValueError(f"method {method} needs a segmenter (--segmenter, e.g. distilled:DIR)")
     return PolicyAdapter(
@@ -256,6 +270,7 @@ def run_settings(
     counter: list[int],
     total: int,
     segmenter=None,
+    depth_model=None,
 ) -> list[EpisodeResult]:
     """All trials of all methods in one robot x scenario: per method, its trials run as one batch
     (``runner.run_episodes``); one trajectory plot per trial."""
@@ -271,7 +286,7 @@ def run_settings(
     for method in methods:
         tasks = [CorridorTask(spec, robot, _task_settings(settings, *size)) for _ in seeds]
         adapters = [
-            make_adapter(method, robot, policies, localization, settings.localization, segmenter)
+            make_adapter(method, robot, policies, localization, settings.localization, segmenter, depth_model)
             for _ in seeds
         ]
         for result in run_episodes(tasks, adapters, seeds, env_name=label):
@@ -334,6 +349,14 @@ def run_benchmark(
 
         segmenter = make_segmenter(settings.segmenter, device=settings.device, batch_size=1)
         checkpoint_info["segmenter"] = {"spec": settings.segmenter, **segmenter.provenance()}
+    depth_model = None
+    if any(METHODS[m].camera_depth for m in methods):
+        if not settings.depth:
+            raise ValueError(f"methods {methods} need --depth (e.g. distilled:DIR) for CARE's depth")
+        from lerobot_safernav.segmentation.depth_net import make_depth_source
+
+        depth_model = make_depth_source(settings.depth, device=settings.device, batch_size=1)
+        checkpoint_info["depth"] = {"spec": settings.depth, **depth_model.provenance()}
     size = render_size(policies)
     dynamic_trials = settings.trials if settings.dynamic_trials is None else settings.dynamic_trials
     total = len(methods) * (
@@ -358,6 +381,7 @@ def run_benchmark(
                 counter,
                 total,
                 segmenter,
+                depth_model,
             )
     if dynamic_trials > 0:
         for robot in settings.dynamic_robots:
@@ -376,6 +400,7 @@ def run_benchmark(
                     counter,
                     total,
                     segmenter,
+                    depth_model,
                 )
     report = summarize(results, methods, settings, time.perf_counter() - started)
     write_outputs(out, report, methods, settings, checkpoint_info)

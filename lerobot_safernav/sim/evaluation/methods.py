@@ -22,6 +22,7 @@ class MethodSpec:
     color: str = "k"
     marker: str = "o"
     segmented: bool = False  # masks from BenchmarkSettings.segmenter instead of the exact ones
+    camera_depth: bool = False  # CARE's depth from BenchmarkSettings.depth instead of the exact one
 
 
 def _policy_methods() -> dict[str, MethodSpec]:
@@ -34,6 +35,7 @@ def _policy_methods() -> dict[str, MethodSpec]:
             color=method.color,
             marker=method.marker,
             segmented=method.segmented,
+            camera_depth=method.camera_depth,
         )
         for spec in POLICIES.values()
         for role in spec.roles

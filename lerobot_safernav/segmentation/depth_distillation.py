@@ -1,0 +1,444 @@
+"""``safernav-distill-depth``: train a :class:`~lerobot_safernav.segmentation.depth_net.MonocularDepthNet`
+on a simulated dataset's frames and their exact depth, and report its error on held-out episodes.
+
+Data: the frames of a ``safernav-sim generate`` dataset (the ones ``safernav-distill-segmenter``
+distils the floor segmenter from: the same data budget) with the simulator's exact range image of
+each, re-rendered from the episode's recorded layout (``sim_episodes.json``) at the frame's stored
+pose (:func:`render_depth_pairs`). The split is the floor segmenter's rule
+(:func:`~lerobot_safernav.segmentation.distillation.held_out_episodes`): the dataset's ``splits["val"]``,
+else the last ``ceil(n * val_fraction)`` episodes.
+
+Training: L1 on log range (every pixel; rays that hit nothing count as the network's far limit),
+horizontal flips and brightness/contrast jitter. The loss is metric, not scale-invariant: CARE
+turns the depth into metric obstacle points, so a depth right only up to scale is of no use to it.
+
+Report (``depth_distillation.json``, the model card): AbsRel, RMSE [m] and delta < 1.25 of the
+predicted range against the exact one over the held-out frames' pixels with finite depth (1) within
+CARE's proximity threshold (forward distance 0 < Z <= threshold, the robot's CARE parameters),
+(2) of those, the pixels CARE's filter turns into obstacles from the exact depth (not floor, no
+higher than 5 cm above the camera, inside its top view), (3) all finite pixels up to the far limit; and CARE's rotation of a
+straight trajectory from predicted against exact depth on each held-out frame.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import Tensor
+from torch.nn import functional as F
+
+from lerobot_safernav import schema
+from lerobot_safernav.cli_errors import add_debug_flag, cli_main
+from lerobot_safernav.segmentation.depth_net import MAX_DEPTH_M, METRICS_FILE, MIN_DEPTH_M, MonocularDepthNet
+from lerobot_safernav.segmentation.distillation import held_out_episodes
+from lerobot_safernav.segmentation.floor_segmenter import frames_to_tensor
+
+RGB_TOLERANCE = 2
+"""Largest |stored - re-rendered| RGB value accepted: 0 for PNG datasets, lossless H.264 (``--storage
+video``) is within 2/255."""
+STRAIGHT_SPACING_M = 0.25  # spacing of the straight 5-waypoint trajectory CARE's agreement is measured on
+
+
+@dataclass
+class DepthDistillConfig:
+    steps: int = 3000
+    batch_size: int = 32
+    lr: float = 1e-3
+    weight_decay: float = 1e-4
+    eval_every: int = 250
+    seed: int = 0
+    input_size: tuple[int, int] = schema.DEFAULT_IMAGE_SIZE
+    """(height, width) the network runs at (frames stored larger are resized in; the loss is taken at
+    the stored size, where the benchmark's CARE reads the depth)."""
+    val_fraction: float = 0.1
+    """Held-out share when the dataset records no validation split."""
+    min_depth: float = MIN_DEPTH_M
+    max_depth: float = MAX_DEPTH_M
+
+
+# ----- data -----
+def render_depth_pairs(root: str | Path) -> dict:
+    """RGB (N, H, W, 3) uint8, exact range images (N, H, W) float32 (inf: the ray hits nothing),
+    traversable masks, episode indices, the robot, the dataset's info, of a simulated dataset.
+
+    The dataset does not store depth. Its sidecar records each episode's layout seed and the dataset
+    each frame's pose, at whose float32 value the generator rendered the frame (``sim.datagen``), so
+    re-rendering gives the exact depth of every stored frame without a new dataset feature or a new
+    dataset: existing simulated datasets serve as they are, and the depth network sees exactly the
+    frames the floor segmenter is distilled from. Each re-rendered RGB is compared with the stored
+    one, so a sidecar that does not describe the dataset is refused."""
+    from dataset_conversion.readback import read_frames
+    from lerobot_safernav.sim.datagen import SIDECAR, episode_layout, load_sidecar
+    from lerobot_safernav.sim.world.camera import get_robot
+    from lerobot_safernav.sim.world.render import Renderer
+
+    root = Path(root)
+    info_file = root / "meta" / "info.json"
+    if not info_file.is_file():
+        raise FileNotFoundError(f"{root} is not a LeRobotDataset (no meta/info.json)")
+    if not (root / SIDECAR).is_file():
+        raise FileNotFoundError(
+            f"{root} has no {SIDECAR}: the exact depth is re-rendered from the layouts a simulated "
+            "dataset records (make one with safernav-sim generate)"
+        )
+    info = json.loads(info_file.read_text())
+    schema.validate_dataset_features(info["features"], source=str(root))
+    entries = load_sidecar(root)["episodes"]
+    frames = read_frames(root)
+    episode_index = frames["episode_index"].astype(np.int64)
+    counts = np.bincount(episode_index, minlength=len(entries))
+    recorded = [int(e["num_frames"]) for e in entries]
+    if len(counts) != len(entries) or counts.tolist() != recorded:
+        raise ValueError(
+            f"{root / SIDECAR}: records {len(entries)} episodes of {sum(recorded)} frames, the dataset has "
+            f"{len(counts)} of {len(episode_index)}"
+        )
+    robots = {e["robot"] for e in entries}
+    if len(robots) != 1:
+        raise ValueError(f"{root / SIDECAR}: episodes of several robots {sorted(robots)}")
+    robot = robots.pop()
+    height, width = frames["rgb"].shape[1:3]
+    renderer = Renderer(get_robot(robot).camera, height, width)
+    depth = np.empty((len(episode_index), height, width), dtype=np.float32)
+    poses = frames[schema.POSE_KEY].astype(np.float64)  # the float32 stored poses, as rendered
+    from tqdm.auto import tqdm
+
+    for entry in tqdm(entries, desc="rendering exact depth", leave=False):
+        layout = episode_layout(entry)
+        for row in np.flatnonzero(episode_index == entry["episode_index"]):
+            frame = renderer.render(layout.world, poses[row])
+            error = np.abs(frame.rgb.astype(np.int16) - frames["rgb"][row].astype(np.int16)).max()
+            if error > RGB_TOLERANCE:
+                raise ValueError(
+                    f"{root}: frame {row} (episode {entry['episode_index']}) differs from its re-rendering "
+                    f"by {error}/255; {SIDECAR} does not describe this dataset"
+                )
+            depth[row] = frame.depth
+    return {
+        "rgb": frames["rgb"],
+        "depth": depth,
+        "masks": frames["traversable"],
+        "episode_index": episode_index,
+        "robot": robot,
+        "info": info,
+    }
+
+
+def log_depth_targets(depth: np.ndarray | Tensor, min_depth: float, max_depth: float) -> Tensor:
+    """log of the range clamped to [min_depth, max_depth]; rays that hit nothing (inf) -> log max_depth."""
+    depth = torch.as_tensor(depth, dtype=torch.float32)
+    depth = torch.where(torch.isfinite(depth), depth, torch.full_like(depth, max_depth))
+    return depth.clamp(min_depth, max_depth).log()
+
+
+# ----- metrics -----
+def depth_errors(pred: np.ndarray, exact: np.ndarray, valid: np.ndarray) -> dict[str, float | int | None]:
+    """AbsRel (mean |pred - exact| / exact), RMSE [m] and delta1 (share with max(pred/exact,
+    exact/pred) < 1.25) over the ``valid`` pixels; None without a valid pixel."""
+    p, t = np.asarray(pred, dtype=np.float64)[valid], np.asarray(exact, dtype=np.float64)[valid]
+    if len(t) == 0:
+        return {"pixels": 0, "abs_rel": None, "rmse": None, "delta1": None}
+    return {
+        "pixels": int(len(t)),
+        "abs_rel": float(np.mean(np.abs(p - t) / t)),
+        "rmse": float(np.sqrt(np.mean((p - t) ** 2))),
+        "delta1": float(np.mean(np.maximum(p / t, t / p) < 1.25)),
+    }
+
+
+def care_pixel_groups(exact: np.ndarray, camera, params, max_depth: float) -> dict[str, np.ndarray]:
+    """Boolean (N, H, W) pixel sets of exact range images: ``care_range`` (finite, forward distance
+    0 < Z <= the proximity threshold), ``care_obstacles`` (of those, the pixels CARE's filter keeps:
+    at least ``ground_clearance`` above the floor, no higher than 5 cm above the camera, inside its top
+    view), ``all`` (finite, up to ``max_depth``)."""
+    from lerobot_safernav.sim.evaluation.care import VERTICAL_THRESHOLD_M
+
+    rays = camera.ray_directions(*exact.shape[1:])  # robot frame: x forward, y left, z up
+    finite = np.isfinite(exact)
+    safe = np.where(finite, exact, 0.0)
+    forward, left, up = safe * rays[..., 0], safe * rays[..., 1], safe * rays[..., 2]
+    in_range = finite & (forward > 0) & (forward <= params.proximity_threshold)
+    obstacle = in_range & (up <= VERTICAL_THRESHOLD_M) & (camera.height_m + up >= params.ground_clearance)
+    # inside CARE's top view: +-threshold/2 laterally, threshold ahead after the safety margin
+    obstacle &= (np.abs(left) <= params.proximity_threshold / 2) & (
+        forward - params.safety_margin <= params.proximity_threshold
+    )
+    return {"care_range": in_range, "care_obstacles": obstacle, "all": finite & (exact <= max_depth)}
+
+
+def care_agreement(pred: np.ndarray, exact: np.ndarray, camera, params) -> dict[str, float]:
+    """CARE's rotation of a straight 5-waypoint trajectory (0.25 m spacing) from each predicted range
+    image against the exact one: mean |angle difference| [rad], the shares of frames where each
+    rotates at all, and the share where both agree on rotating or not."""
+    from lerobot_safernav.sim.evaluation.care import care_correct
+
+    steps = np.arange(1, 6)[:, None] * STRAIGHT_SPACING_M
+    straight = np.concatenate([steps, np.zeros((5, 1)), np.ones((5, 1)), np.zeros((5, 1))], axis=1)
+    angles = np.array(
+        [[care_correct(straight, d, camera, params)[1] for d in (p, e)] for p, e in zip(pred, exact)]
+    )
+    fires = np.abs(angles) > 1e-9
+    return {
+        "care_angle_mae": float(np.mean(np.abs(angles[:, 0] - angles[:, 1]))),
+        "care_rotates_rate_student": float(fires[:, 0].mean()),
+        "care_rotates_rate_exact": float(fires[:, 1].mean()),
+        "care_rotates_agreement": float((fires[:, 0] == fires[:, 1]).mean()),
+    }
+
+
+def predict_depth(model: MonocularDepthNet, rgb: np.ndarray, batch_size: int = 64) -> np.ndarray:
+    """(N, H, W) float32 predicted ranges of (N, H, W, 3) uint8 frames, in eval mode."""
+    model.eval()
+    with torch.inference_mode():
+        return torch.cat(
+            [model.depth(frames_to_tensor(rgb[s : s + batch_size])) for s in range(0, len(rgb), batch_size)]
+        ).numpy()
+
+
+def held_out_report(model: MonocularDepthNet, data: dict, val_rows: np.ndarray) -> dict:
+    """The error groups of :func:`care_pixel_groups` and :func:`care_agreement` on the held-out frames."""
+    from lerobot_safernav.sim.evaluation.care import CARE_PARAMS
+    from lerobot_safernav.sim.world.camera import get_robot
+
+    camera, params = get_robot(data["robot"]).camera, CARE_PARAMS[data["robot"]]
+    pred, exact = predict_depth(model, data["rgb"][val_rows]), data["depth"][val_rows]
+    groups = care_pixel_groups(exact, camera, params, model.max_depth)
+    report: dict = {
+        "frames": len(val_rows),
+        "robot": data["robot"],
+        "care_proximity_threshold_m": params.proximity_threshold,
+    }
+    report.update({name: depth_errors(pred, exact, valid) for name, valid in groups.items()})
+    report.update(care_agreement(pred, exact, camera, params))
+    return report
+
+
+# ----- training -----
+def augment(rgb: Tensor, target: Tensor, generator: torch.Generator) -> tuple[Tensor, Tensor]:
+    """Horizontal flips (the range image flips with the frame) and brightness/contrast jitter."""
+    flip = torch.rand(len(rgb), generator=generator) < 0.5
+    rgb = torch.where(flip[:, None, None, None], rgb.flip(-1), rgb)
+    target = torch.where(flip[:, None, None, None], target.flip(-1), target)
+    gain = 1.0 + 0.4 * (torch.rand(len(rgb), 1, 1, 1, generator=generator) - 0.5)
+    bias = 0.2 * (torch.rand(len(rgb), 1, 1, 1, generator=generator) - 0.5)
+    return (rgb * gain + bias).clamp(0.0, 1.0), target
+
+
+def validation_metrics(
+    model: MonocularDepthNet, data: dict, val_rows: np.ndarray, config
+) -> dict[str, float]:
+    pred = predict_depth(model, data["rgb"][val_rows])
+    exact = data["depth"][val_rows]
+    target = log_depth_targets(exact, config.min_depth, config.max_depth)
+    loss = F.l1_loss(torch.from_numpy(pred).log(), target)
+    errors = depth_errors(pred, exact, np.isfinite(exact) & (exact <= config.max_depth))
+    return {"val_loss": float(loss), "val_abs_rel": errors["abs_rel"], "val_rmse": errors["rmse"]}
+
+
+def train_depth_net(
+    data: dict,
+    train_rows: np.ndarray,
+    val_rows: np.ndarray,
+    config: DepthDistillConfig,
+    progress: bool = True,
+) -> tuple[MonocularDepthNet, list[dict]]:
+    """Train a fresh network with L1 on log range; returns it and the history (step, train loss, and
+    every ``eval_every`` steps the held-out loss, AbsRel and RMSE over all finite pixels)."""
+    from tqdm.auto import tqdm
+
+    torch.manual_seed(config.seed)
+    generator = torch.Generator().manual_seed(config.seed)
+    model = MonocularDepthNet(
+        *config.input_size,
+        min_depth=config.min_depth,
+        max_depth=config.max_depth,
+        teacher={"backend": "simulator", "exact": True, "quantity": "range along the ray [m]"},
+    )
+    optimizer = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    schedule = torch.optim.lr_scheduler.OneCycleLR(optimizer, config.lr, total_steps=config.steps)
+    history: list[dict] = []
+    bar = tqdm(range(1, config.steps + 1), desc="distilling depth network", disable=not progress)
+    for step in bar:
+        model.train()
+        rows = train_rows[torch.randint(len(train_rows), (config.batch_size,), generator=generator).numpy()]
+        rgb = frames_to_tensor(data["rgb"][rows])
+        target = log_depth_targets(data["depth"][rows], config.min_depth, config.max_depth)[:, None]
+        rgb, target = augment(rgb, target, generator)
+        loss = F.l1_loss(model(rgb), target)
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+        schedule.step()
+        entry = {"step": step, "train_loss": loss.item()}
+        if step % config.eval_every == 0 or step == config.steps:
+            entry.update(validation_metrics(model, data, val_rows, config))
+            bar.set_postfix(loss=f"{entry['train_loss']:.3f}", val_abs_rel=f"{entry['val_abs_rel']:.3f}")
+        history.append(entry)
+    model.eval()
+    return model, history
+
+
+# ----- outputs -----
+def plot_curves(history: list[dict], path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    evals = [h for h in history if "val_loss" in h]
+    fig, (ax_loss, ax_rel) = plt.subplots(1, 2, figsize=(10, 3.6))
+    window = max(1, len(history) // 50)
+    smooth = np.convolve([h["train_loss"] for h in history], np.ones(window) / window, mode="valid")
+    ax_loss.plot([h["step"] for h in history][window - 1 :], smooth, label=f"train (mean of {window} steps)")
+    ax_loss.plot([h["step"] for h in evals], [h["val_loss"] for h in evals], "o-", label="held-out")
+    ax_loss.set(xlabel="step", ylabel="L1 of log range", yscale="log", title="loss")
+    ax_loss.legend()
+    ax_rel.plot([h["step"] for h in evals], [h["val_abs_rel"] for h in evals], "o-", color="C2")
+    ax_rel.set(xlabel="step", ylabel="AbsRel (all finite pixels)", title="held-out AbsRel vs exact depth")
+    ax_rel.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _fmt(value, digits=3) -> str:
+    return "n/a" if value is None else f"{value:.{digits}f}"
+
+
+def model_card(report: dict) -> str:
+    m = report["held_out"]
+    rows = "\n".join(
+        f"| {label} | {m[key]['pixels']} | {_fmt(m[key]['abs_rel'])} | {_fmt(m[key]['rmse'])} | "
+        f"{_fmt(m[key]['delta1'])} |"
+        for key, label in (
+            ("care_range", f"within CARE's range (0 < Z <= {m['care_proximity_threshold_m']:g} m)"),
+            ("care_obstacles", "CARE's obstacle pixels (exact depth)"),
+            ("all", f"all finite (<= {report['config']['max_depth']:g} m)"),
+        )
+    )
+    return f"""---
+library_name: lerobot-safernav
+tags: [robotics, navigation, monocular-depth, safernav, care]
+---
+# Monocular depth network distilled in the simulator (camera-only CARE)
+
+torchvision LR-ASPP MobileNetV3-Large (random init), input {report["input_size"][0]}x{report["input_size"][1]},
+one log-range output per pixel, trained by `safernav-distill-depth` on the frames of the simulated
+dataset `{report["dataset"]}` and their exact range images (re-rendered from the recorded layouts).
+
+Held-out episodes {report["val_episodes"]} ({m["frames"]} frames, robot {m["robot"]}), against the exact depth:
+
+| pixels | count | AbsRel | RMSE [m] | delta<1.25 |
+|---|---|---|---|---|
+{rows}
+
+CARE's rotation of a straight trajectory, predicted vs exact depth: mean |difference| {m["care_angle_mae"]:.3f} rad;
+rotates on {m["care_rotates_rate_student"]:.3f} of the frames (exact depth: {m["care_rotates_rate_exact"]:.3f}),
+agreement {m["care_rotates_agreement"]:.3f}.
+
+Use: `safernav-sim benchmark --depth distilled:<this folder or Hub id>` (rows `+care-camera`).
+Training: {report["config"]["steps"]} steps, batch {report["config"]["batch_size"]}, {report["train_seconds"]:.0f} s.
+"""
+
+
+def write_folder(model: MonocularDepthNet, report: dict, out: Path) -> None:
+    model.save_pretrained(out)
+    (out / METRICS_FILE).write_text(json.dumps(report, indent=2))
+    (out / "README.md").write_text(model_card(report))
+
+
+@cli_main("safernav-distill-depth")
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(
+        description="Distil a small monocular depth network from a simulated dataset's frames and their "
+        "exact depth (camera-only CARE: safernav-sim benchmark --depth distilled:OUT)."
+    )
+    parser.add_argument("--dataset", required=True, help="root of a safernav-sim generate dataset")
+    parser.add_argument("--out", required=True, help="output folder (config.json, model.safetensors, card)")
+    defaults = DepthDistillConfig()
+    parser.add_argument("--steps", type=int, default=defaults.steps)
+    parser.add_argument("--batch-size", type=int, default=defaults.batch_size)
+    parser.add_argument("--lr", type=float, default=defaults.lr)
+    parser.add_argument("--eval-every", type=int, default=defaults.eval_every)
+    parser.add_argument("--seed", type=int, default=defaults.seed)
+    parser.add_argument(
+        "--input-size", type=int, nargs=2, metavar=("H", "W"), help="network input (default 64 85)"
+    )
+    parser.add_argument(
+        "--val-fraction",
+        type=float,
+        default=defaults.val_fraction,
+        help="held-out share of episodes when the dataset records no validation split",
+    )
+    parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing output folder")
+    parser.add_argument("--push-to-hub", metavar="REPO_ID", help="also upload the folder to this Hub repo")
+    add_debug_flag(parser)
+    args = parser.parse_args(argv)
+    out = Path(args.out)
+    if out.exists() and not args.overwrite:
+        raise FileExistsError(f"{out} exists; pass --overwrite to replace it")
+    if args.steps < 1 or args.batch_size < 1 or args.eval_every < 1:
+        raise ValueError("--steps, --batch-size and --eval-every must be >= 1")
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    config = DepthDistillConfig(
+        steps=args.steps,
+        batch_size=args.batch_size,
+        lr=args.lr,
+        eval_every=args.eval_every,
+        seed=args.seed,
+        input_size=tuple(args.input_size) if args.input_size else defaults.input_size,
+        val_fraction=args.val_fraction,
+    )
+    data = render_depth_pairs(args.dataset)
+    episodes = sorted(set(data["episode_index"].tolist()))
+    val_episodes = held_out_episodes(data["info"], episodes, config.val_fraction)
+    if len(val_episodes) in (0, len(episodes)):
+        raise ValueError(
+            f"{args.dataset}: {len(episodes)} episodes give {len(val_episodes)} held-out ones; "
+            "the distillation needs at least one episode on each side"
+        )
+    is_val = np.isin(data["episode_index"], val_episodes)
+    train_rows, val_rows = np.flatnonzero(~is_val), np.flatnonzero(is_val)
+    print(f"{len(train_rows)} training frames, {len(val_rows)} held-out frames (episodes {val_episodes})")
+    start = time.perf_counter()
+    model, history = train_depth_net(data, train_rows, val_rows, config)
+    seconds = time.perf_counter() - start
+    report = {
+        "dataset": str(args.dataset),
+        "input_size": list(model.input_size),
+        "val_episodes": val_episodes,
+        "config": asdict(config),
+        "train_seconds": seconds,
+        "held_out": held_out_report(model, data, val_rows),
+        "history": history,
+    }
+    if out.exists():
+        shutil.rmtree(out)
+    write_folder(model, report, out)
+    plot_curves(history, out / "curves.png")
+    m = report["held_out"]
+    print(
+        f"{out}: held-out AbsRel {_fmt(m['care_range']['abs_rel'])}, RMSE {_fmt(m['care_range']['rmse'])} m "
+        f"within CARE's range; AbsRel {_fmt(m['all']['abs_rel'])}, RMSE {_fmt(m['all']['rmse'])} m over all "
+        f"finite pixels; CARE angle error {m['care_angle_mae']:.3f} rad ({seconds:.0f} s)"
+    )
+    if args.push_to_hub:
+        from huggingface_hub import create_repo, upload_folder
+
+        create_repo(args.push_to_hub, exist_ok=True)
+        upload_folder(repo_id=args.push_to_hub, folder_path=str(out))
+        print(f"uploaded {out} to https://huggingface.co/{args.push_to_hub}")
+
+
+if __name__ == "__main__":
+    main()
