@@ -192,6 +192,7 @@ def test_every_console_script_is_wrapped():
     }
     assert sorted(scripts) == [
         "safernav-convert",
+        "safernav-distill-depth",
         "safernav-distill-segmenter",
         "safernav-import-vint",
         "safernav-replay",

@@ -157,7 +157,7 @@ register_policy(
                     BenchmarkMethod(
                         "vint+care-camera",
                         "ViNT + CARE, camera depth",
-                        "darkslategray",
+                        "navy",
                         "d",
                         care=True,
                         camera_depth=True,
@@ -183,7 +183,7 @@ register_policy(
                     BenchmarkMethod(
                         "nomad+care-camera",
                         "NoMaD + CARE, camera depth",
-                        "yellowgreen",
+                        "goldenrod",
                         "H",
                         care=True,
                         camera_depth=True,
@@ -209,7 +209,7 @@ register_policy(
                     BenchmarkMethod(
                         "gnm+care-camera",
                         "GNM + CARE, camera depth",
-                        "hotpink",
+                        "darkmagenta",
                         "<",
                         care=True,
                         camera_depth=True,
