@@ -44,3 +44,4 @@ import_vint = _entry_point("lerobot_safernav.checkpoints.vint_import", "import_v
 replay = _entry_point("lerobot_safernav.deploy.replay", "replay")
 topomap = _entry_point("lerobot_safernav.deploy.topomap", "topomap")
 distill_segmenter = _entry_point("lerobot_safernav.segmentation.distill_command", "distill_segmenter")
+distill_depth = _entry_point("lerobot_safernav.segmentation.depth_command", "distill_depth")

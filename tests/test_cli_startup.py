@@ -58,6 +58,7 @@ def test_help_imports_no_heavy_library(name, tmp_path):
 def test_every_script_is_checked():
     assert sorted(SCRIPTS) == [
         "safernav-convert",
+        "safernav-distill-depth",
         "safernav-distill-segmenter",
         "safernav-import-vint",
         "safernav-replay",

@@ -33,6 +33,8 @@ class BenchmarkMethod:
     """Driven through CARE (``sim/evaluation/care.py``) instead of the policy's first waypoint path."""
     segmented: bool = False
     """On masks of ``--segmenter`` instead of the simulator's exact ones."""
+    camera_depth: bool = False
+    """CARE on the depth of ``--depth`` (a network's estimate from the frame) instead of the exact one."""
 
 
 @dataclass(frozen=True)
@@ -147,10 +149,13 @@ register_policy(
             BenchmarkRole(
                 "vint",
                 "--vint",
-                "vint checkpoint (pretrained_model folder or Hub id): rows ViNT and ViNT + CARE",
+                "vint checkpoint (pretrained_model folder or Hub id): rows ViNT and ViNT + CARE (with --depth: + camera depth)",
                 (
                     BenchmarkMethod("vint", "ViNT"),
                     BenchmarkMethod("vint+care", "ViNT + CARE", care=True),
+                    BenchmarkMethod(
+                        "vint+care-camera", "ViNT + CARE, camera depth", care=True, camera_depth=True
+                    ),
                 ),
             ),
         ),
@@ -165,10 +170,13 @@ register_policy(
             BenchmarkRole(
                 "nomad",
                 "--nomad",
-                "nomad checkpoint: rows NoMaD and NoMaD + CARE",
+                "nomad checkpoint: rows NoMaD and NoMaD + CARE (with --depth: + camera depth)",
                 (
                     BenchmarkMethod("nomad", "NoMaD"),
                     BenchmarkMethod("nomad+care", "NoMaD + CARE", care=True),
+                    BenchmarkMethod(
+                        "nomad+care-camera", "NoMaD + CARE, camera depth", care=True, camera_depth=True
+                    ),
                 ),
             ),
         ),
@@ -183,10 +191,13 @@ register_policy(
             BenchmarkRole(
                 "gnm",
                 "--gnm",
-                "gnm checkpoint: rows GNM and GNM + CARE",
+                "gnm checkpoint: rows GNM and GNM + CARE (with --depth: + camera depth)",
                 (
                     BenchmarkMethod("gnm", "GNM"),
                     BenchmarkMethod("gnm+care", "GNM + CARE", care=True),
+                    BenchmarkMethod(
+                        "gnm+care-camera", "GNM + CARE, camera depth", care=True, camera_depth=True
+                    ),
                 ),
             ),
         ),

@@ -25,10 +25,13 @@ PLOT_STYLES: dict[str, tuple[str, str]] = {
     "safernav-seg": ("tab:orange", "^"),
     "vint": ("tab:red", "s"),
     "vint+care": ("teal", "D"),
+    "vint+care-camera": ("navy", "d"),
     "nomad": ("tab:green", "o"),
     "nomad+care": ("olive", "h"),
+    "nomad+care-camera": ("goldenrod", "H"),
     "gnm": ("tab:gray", "d"),
     "gnm+care": ("tab:pink", "8"),
+    "gnm+care-camera": ("darkmagenta", "<"),
     "oracle": ("k", "P"),
     "route": ("tab:brown", "X"),
 }
@@ -43,6 +46,7 @@ class MethodSpec:
     color: str = DEFAULT_STYLE[0]
     marker: str = DEFAULT_STYLE[1]
     segmented: bool = False  # masks from BenchmarkSettings.segmenter instead of the exact ones
+    camera_depth: bool = False  # CARE's depth from BenchmarkSettings.depth instead of the exact one
 
 
 def _policy_methods() -> dict[str, MethodSpec]:
@@ -59,6 +63,7 @@ def _policy_methods() -> dict[str, MethodSpec]:
                     color=color,
                     marker=marker,
                     segmented=method.segmented,
+                    camera_depth=method.camera_depth,
                 )
     return methods
 
