@@ -603,7 +603,9 @@ def test_cli_runs_offline_end_to_end(tree, model_dir, tmp_path, monkeypatch, cap
     for text in (str(model_dir), "sha256:", "[3, 13, 29]", "4 Hz", "0.2550 m/step"):
         assert text in card
     scripts = {e.name: e.value for e in entry_points(group="console_scripts")}
-    assert scripts["safernav-convert"] == "dataset_conversion.cli:main"
+    assert (
+        scripts["safernav-convert"] == "lerobot_safernav_cli:convert"
+    )  # dataset_conversion.cli's main, deferred
 
 
 def test_a_distilled_segmenter_makes_the_masks_and_is_recorded(tree, tmp_path):

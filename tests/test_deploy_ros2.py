@@ -112,7 +112,7 @@ def test_stamp_and_parameters():
         0.5,
         0.2,
         7,
-        4,
+        None,  # unset: the policy's saved localization_radius (the Navigator resolves it)
         1.0,
     )
     with pytest.raises(ValueError, match=r"unknown node parameters \['max_speed'\]"):

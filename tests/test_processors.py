@@ -69,8 +69,6 @@ def test_writers_store_the_size_that_covers_every_policy():
     assert FrameOptions().image_size == (width, height)
     assert generate_dataset.__kwdefaults__["height"] == height
     assert generate_dataset.__kwdefaults__["width"] == width
-    for config_height, config_width in [
-        (NavigationConfigMixin.image_height, NavigationConfigMixin.image_width),
-        (NoMaDConfig.image_height, NoMaDConfig.image_width),
-    ]:
+    for defaults in (NavigationConfigMixin.SETTING_DEFAULTS, NoMaDConfig.SETTING_DEFAULTS):
+        config_height, config_width = defaults["image_height"], defaults["image_width"]
         assert config_height <= height and config_width <= width

@@ -103,7 +103,8 @@ class NavigationConfigMixin:
     """
 
     obsolete_fields: ClassVar[tuple[str, ...]] = ()
-    """Keys the type's older ``config.json`` files hold for fields it no longer has (none it used)."""
+    """Keys of ``config.json`` files that name settings the type does not use (ViNT's transformer in a
+    GNM config, say): dropped with a notice when such a file is loaded."""
 
     scheduler_decay_steps: int | None = None
     """Steps the cosine anneals over after the warm-up; None: the run's ``--steps`` (LeRobot's

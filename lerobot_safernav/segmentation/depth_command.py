@@ -56,13 +56,13 @@ def main(argv=None) -> None:
 
     from lerobot_safernav.segmentation.depth_distillation import (
         _fmt,
-        held_out_episodes,
         held_out_report,
         plot_curves,
         render_depth_pairs,
         train_depth_net,
         write_folder,
     )
+    from lerobot_safernav.segmentation.distillation import held_out_episodes
 
     if args.threads:
         torch.set_num_threads(args.threads)

@@ -38,7 +38,9 @@ from lerobot_safernav.segmentation.floor_segmenter import frames_to_tensor
 RGB_TOLERANCE = 2
 """Largest |stored - re-rendered| RGB value accepted: 0 for PNG datasets, lossless H.264 (``--storage
 video``) is within 2/255."""
-STRAIGHT_SPACING_M = 0.25  # spacing of the straight 5-waypoint trajectory CARE's agreement is measured on
+STRAIGHT_SPACING_M = (
+    0.25  # spacing of the straight 5-waypoint trajectory CARE corrects in the agreement check
+)
 
 
 # ----- data -----

@@ -43,7 +43,7 @@ DEFAULT_BACKBONE = (
 )
 
 # The full study's recipe (backbone, encoder, frame stride, SAFER-Nav's settings and rate, waypoint 1,
-# privileged localization among boxes) at sizes that fit minutes on 2 CPU cores: the fine-tune is a
+# privileged localization among boxes) at sizes a newcomer's CPU runs in minutes: the fine-tune is a
 # demonstration of the path, not the study's 1,200-step result.
 DEMO_SCALE = replace(
     SCALES["full"],
