@@ -8,6 +8,8 @@ import pytest
 from lerobot_safernav.sim.evaluation.stats import (
     bootstrap_mean_interval,
     paired_ratio_interval,
+    seed_mean_interval,
+    seed_mean_ratio_interval,
     spl,
     wilson_interval,
 )
@@ -66,3 +68,34 @@ def test_paired_ratio_interval_keeps_the_pairing():
     with pytest.raises(ValueError, match="paired trials needed: 2 and 3"):
         paired_ratio_interval([1.0, 2.0], [1.0, 2.0, 3.0])
     assert all(math.isnan(v) for v in paired_ratio_interval([], []))
+
+
+def test_seed_mean_interval_resamples_seeds_then_trials():
+    # trials alike within each seed: only the seeds vary; 3 seeds all drawn as the first has p 1/27 > 2.5 %,
+    # so the interval runs from the lowest seed's mean to the highest's
+    assert seed_mean_interval([[1.0, 1.0], [3.0, 3.0], [5.0, 5.0]]) == (1.0, 5.0)
+    # one seed: the trials' bootstrap; of 2 trials 0 and 2 a resample's mean is 0 or 2 with p 1/4 each
+    assert seed_mean_interval([[0.0, 2.0]]) == (0.0, 2.0)
+    assert seed_mean_interval([[4.0, 4.0, 4.0]]) == (4.0, 4.0)
+    # both levels: seeds of spread trials open the interval beyond the single-level one of any seed
+    low, high = seed_mean_interval([[0, 1, 0, 1], [1, 1, 1, 0], [0, 0, 0, 1]], resamples=4000)
+    assert 0 <= low < 0.5 < high <= 1
+    assert seed_mean_interval([[0.0, 1.0], [1.0]], seed=3) == seed_mean_interval([[0.0, 1.0], [1.0]], seed=3)
+    assert all(math.isnan(v) for v in seed_mean_interval([]))
+    with pytest.raises(ValueError, match=r"seeds \[1\] have no trials"):
+        seed_mean_interval([[1.0], []])
+
+
+def test_seed_mean_ratio_interval_pairs_each_seeds_trials_with_the_baselines():
+    # a constant baseline: each drawn seed contributes its own ratio, 1/2 or 1/4; 2 seeds both drawn
+    # as one of them has p 1/4, so the interval is [1/4, 1/2]
+    assert seed_mean_ratio_interval([[1.0, 1.0, 1.0], [0.5, 0.5, 0.5]], [2.0, 2.0, 2.0]) == (0.25, 0.5)
+    # every seed a quarter of the baseline trial by trial, the baseline's difficulty varying: paired,
+    # every resample's ratio is exactly 1/4
+    low, high = seed_mean_ratio_interval([[0.25, 1.0, 2.0], [0.25, 1.0, 2.0]], [1.0, 4.0, 8.0])
+    assert low == pytest.approx(0.25) and high == pytest.approx(0.25)
+    with pytest.raises(
+        ValueError, match=r"paired trials needed: seeds \[1\] have \[2\] values, the baseline 3"
+    ):
+        seed_mean_ratio_interval([[1.0, 1.0, 1.0], [1.0, 1.0]], [1.0, 2.0, 3.0])
+    assert all(math.isnan(v) for v in seed_mean_ratio_interval([], [1.0]))

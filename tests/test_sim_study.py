@@ -95,6 +95,7 @@ def test_gate_g4_needs_as_many_goals_and_a_third_of_the_collisions():
         "goal_rate": pytest.approx(1 / 3),
         "collisions_per_run": 5.0,
         "progress_m": pytest.approx(8.0),
+        "wall_contacts_per_run": None,  # episodes recorded before wall contacts were counted apart
     }
     lines, verdicts = gate_lines(None, {"episodes": episodes})
     assert verdicts == {"g4": "passed"}  # 100 % >= 50 %, 0.5 <= 3 / 3
@@ -230,7 +231,7 @@ def test_the_full_scale_sits_safernav_on_a_given_gnm_and_compares_it_with_gnm_an
     monkeypatch.setattr(
         Study,
         "_train",
-        lambda self, stage, policy, data, steps: trained.update({stage: (policy, data, steps)}) or {},
+        lambda self, stage, policy, data, steps, **kw: trained.update({stage: (policy, data, steps)}) or {},
     )
     study.stage_safernav()
     policy, data, steps = trained["safernav"]
@@ -245,14 +246,27 @@ def test_the_full_scale_sits_safernav_on_a_given_gnm_and_compares_it_with_gnm_an
     monkeypatch.setattr(
         study_module.Study,
         "_benchmark",
-        lambda self, name, methods, settings: benchmarked.update({name: (methods, settings)}) or {},
+        lambda self, name, methods, settings, seed=None: (
+            benchmarked.update({name: (methods, settings, seed)}) or {"trials": 1, "env_steps": 2}
+        ),
     )
     study.stage_benchmark()
-    methods, settings = benchmarked["benchmark"]
+    methods, settings, seed = benchmarked["benchmark"]
     assert methods == ["safernav", "gnm", "gnm+care", "nomad", "nomad+care"] and settings.topomap_every == 6
-    assert settings.localization == "privileged"
+    # the paper's protocol first (each method's topomap localization), 10 trials; privileged beside it
+    assert (settings.localization, settings.trials, seed) == ("policy", 10, None)
+    second = benchmarked["benchmark_privileged"]
+    assert second[0] == methods and second[1].localization == "privileged" and second[1].trials == 10
+    # SAFER-Nav alone at its further seeds, on the same trials (the same benchmark seed)
+    for name in ("benchmark", "benchmark_privileged"):
+        for seed in (1001, 1002):
+            further = benchmarked[f"{name}/seed{seed}"]
+            assert further[0] == ["safernav"] and further[2] == seed
+            assert further[1] == benchmarked[name][1]
     study.stage_random()
-    assert benchmarked["random"][0] == ["safernav", "gnm"]
+    assert benchmarked["random"][0] == ["safernav", "gnm"] and benchmarked["random/seed1002"][0] == [
+        "safernav"
+    ]
 
 
 def test_the_full_scale_trains_the_gnm_recovery_recipe_from_scratch_without_a_given_backbone(
@@ -262,7 +276,7 @@ def test_the_full_scale_trains_the_gnm_recovery_recipe_from_scratch_without_a_gi
     monkeypatch.setattr(
         Study,
         "_train",
-        lambda self, stage, policy, data, steps: trained.update({stage: (policy, data, steps)}) or {},
+        lambda self, stage, policy, data, steps, **kw: trained.update({stage: (policy, data, steps)}) or {},
     )
     study = Study(SCALES["full"], tmp_path / "out", tmp_path / "work")
     study.stage_backbone()
@@ -324,7 +338,7 @@ def test_the_nomad_stage_trains_nomad_as_the_backbone_on_its_data_then_runs_g1s_
     monkeypatch.setattr(
         Study,
         "_train",
-        lambda self, stage, policy, data, steps: (
+        lambda self, stage, policy, data, steps, **kw: (
             trained.update({stage: (policy, data, steps)}) or {"steps": steps}
         ),
     )
@@ -383,7 +397,8 @@ def test_g4_is_judged_again_on_the_random_corridors_with_a_paired_interval():
     line = next(line for line in lines if line.startswith("- G4 on the 4 randomized"))
     assert "SAFER-Nav goal rate 100 %, 2.50 collisions" in line and "GNM 50 %, 10.00" in line
     assert line.endswith(
-        "Collisions per run 0.25 of GNM's, 95 % paired bootstrap [0.25, 0.25] over 4 shared corridors."
+        "SAFER-Nav: mean of 1 seed. Collisions per run 0.25 of GNM's, 95 % two-level bootstrap [0.25, 0.25] "
+        "over 1 seed and 4 shared corridors."
     )
     held_out["episodes"][-1]["collisions"] = 40  # SAFER-Nav 1 + 2 + 3 + 40 = 46 against 40: > 1/3
     _, verdicts = gate_lines(None, benchmark, baseline=("gnm", "GNM"), held_out=held_out)
@@ -406,3 +421,200 @@ def test_the_ablation_labels_do_not_rename_the_baseline_in_later_lines():
     ablation = {"episodes": [episode("safernav-seg", "TE", True, 1)]}
     lines, _ = gate_lines(gates, benchmark, ablation, baseline=("gnm", "GNM"))
     assert any(line.startswith("GNM's goal rate in the obstacle-free TE/CY") for line in lines)
+
+
+def test_the_safernav_stage_trains_one_resumable_fine_tune_per_seed(tmp_path, monkeypatch):
+    """One lerobot-train per seed of ``safernav_seeds`` (its own folder and seed, the study's --seed
+    added), each marked done on its own: a rerun after an interruption trains only the seeds not
+    marked; the ablation stages train ``ablation_seeds`` (default: the first seed); --redo forgets the
+    seeds' markers too."""
+    trained = []
+    monkeypatch.setattr(
+        Study,
+        "_train",
+        lambda self, stage, policy, data, steps, seed, folder: (
+            trained.append((stage, seed, folder)) or {"steps": steps, "windows": 1, "pairs": 2}
+        ),
+    )
+    scale = replace(SCALES["demo"], safernav_seeds=(1000, 1001, 1002))
+    study = Study(scale, tmp_path / "out", tmp_path / "work")
+    info = study.stage_safernav()
+    assert trained == [("safernav", s, f"seed{s}") for s in (1000, 1001, 1002)]
+    assert info["seeds"] == "1000 1001 1002" and info["steps"] == 30
+    assert (
+        json.loads((tmp_path / "work" / "safernav" / "seed1001" / "done.json").read_text())["part"]
+        == "seed1001"
+    )
+    (tmp_path / "work" / "safernav" / "seed1002" / "done.json").unlink()  # interrupted in the third
+    trained.clear()
+    study.stage_safernav()
+    assert trained == [("safernav", 1002, "seed1002")]
+    assert study.checkpoint("safernav", 1001) == (
+        tmp_path / "work" / "safernav" / "seed1001" / "run" / "checkpoints" / "last" / "pretrained_model"
+    )
+    assert study.checkpoint("safernav") == study.checkpoint("safernav", 1000)
+    trained.clear()
+    study.stage_safernav_direct()
+    assert trained == [("safernav_direct", 1000, "seed1000")]
+    study.mark_done("safernav", 1.0)
+    study.forget("safernav")
+    assert not list((tmp_path / "work" / "safernav").glob("**/done.json"))
+    with pytest.raises(ValueError, match=r"ablation_seeds \[7\] are not among safernav_seeds \[1000, 1001\]"):
+        replace(SCALES["demo"], ablation_seeds=(7,))
+    with pytest.raises(ValueError, match="privileged_benchmark=True needs benchmark_localization='policy'"):
+        replace(SCALES["demo"], benchmark_localization="privileged")
+    # lerobot-train's own seed: the scale's seed plus the study's --seed
+    monkeypatch.undo()
+    commands = []
+    monkeypatch.setattr(
+        study_module.subprocess,
+        "run",
+        lambda c, **kw: commands.append(c) or type("R", (), {"returncode": 0})(),
+    )
+    Study(scale, tmp_path / "o", tmp_path / "w", seed=5)._train(
+        "safernav", {"type": "safernav"}, "data_boxes", 30, seed=1001, folder="seed1001"
+    )
+    config = (tmp_path / "w" / "safernav" / "seed1001" / "train_config.yaml").read_text()
+    assert "seed: 1006" in config and str(tmp_path / "w" / "safernav" / "seed1001" / "run") in config
+
+
+def test_the_benchmark_runs_safernav_per_seed_on_the_baselines_trials_primary_then_privileged(
+    tmp_path, monkeypatch
+):
+    import lerobot_safernav.sim.evaluation.benchmark as benchmark_module
+
+    calls = []
+    monkeypatch.setattr(
+        benchmark_module,
+        "run_benchmark",
+        lambda checkpoints, methods, settings, out: (
+            calls.append((checkpoints["safernav"], methods, settings, out))
+            or type("Report", (), {"results": []})()
+        ),
+    )
+    study = Study(SCALES["demo"], tmp_path / "out", tmp_path / "work")
+    study.stage_benchmark()
+    work, out = tmp_path / "work", tmp_path / "out"
+    seed_of = {str(study.checkpoint("safernav", s)): s for s in (1000, 1001)}
+    assert [(seed_of[c], m, s.localization, o) for c, m, s, o in calls] == [
+        (1000, ["safernav", "gnm", "gnm+care", "nomad", "nomad+care"], "policy", out / "benchmark"),
+        (1001, ["safernav"], "policy", out / "benchmark" / "seed1001"),
+        (
+            1000,
+            ["safernav", "gnm", "gnm+care", "nomad", "nomad+care"],
+            "privileged",
+            out / "benchmark_privileged",
+        ),
+        (1001, ["safernav"], "privileged", out / "benchmark_privileged" / "seed1001"),
+    ]
+    assert calls[0][2].seed == calls[1][2].seed == 0  # the same trials for every seed
+    assert sorted(p.parent.name for p in (work / "benchmark").glob("*/done.json")) == [
+        "benchmark_privileged_seed1000",
+        "benchmark_privileged_seed1001",
+        "benchmark_seed1000",
+        "benchmark_seed1001",
+    ]
+    (work / "benchmark" / "benchmark_privileged_seed1001" / "done.json").unlink()
+    calls.clear()
+    study.stage_benchmark()
+    assert [(o, s.localization) for _, _, s, o in calls] == [
+        (out / "benchmark_privileged" / "seed1001", "privileged")
+    ]
+    calls.clear()
+    Study(replace(SCALES["demo"], privileged_benchmark=False), out, tmp_path / "w2").stage_benchmark()
+    assert [s.localization for _, _, s, _ in calls] == ["policy", "policy"]
+
+
+def _write_results(folder, episodes, localization="policy"):
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "results.json").write_text(
+        json.dumps(
+            {
+                "episodes": episodes,
+                "settings": {"localization": localization},
+                "static": {},
+                "dynamic": {},
+                "wall_time_s": 1.0,
+            }
+        )
+    )
+    (folder / "tables.md").write_text(f"| {folder.name} {localization} table |\n")
+
+
+def _run(method, env, trial, success, collisions, walls=0):
+    return {
+        "method": method,
+        "robot": "robomaster",
+        "env": env,
+        "trial": trial,
+        "success": success,
+        "collisions": collisions,
+        "wall_contacts": walls,
+        "progress": 10.0,
+    }
+
+
+def test_the_report_gives_safernavs_seed_mean_with_two_level_intervals_and_the_primary_table_first(tmp_path):
+    """Seed 1000 reaches both goals with 1 collision per run, seed 1001 none with 3; GNM 4 per run on the
+    same trials: the seed mean is 50 % and 2.00 collisions, 0.50 of GNM's. Trials alike within a seed, so
+    the intervals are the seeds' extremes: [0, 100] %, [1.00, 3.00], ratio [0.25, 0.75]."""
+    from lerobot_safernav.sim.evaluation.study_report import write_report
+
+    study = Study(SCALES["demo"], tmp_path / "out", tmp_path / "work")
+    out = study.out
+    gnm = [_run("gnm", env, 0, False, 4, walls=1) for env in ("TE", "CY")]
+    first = [_run("safernav", env, 0, True, 1) for env in ("TE", "CY")]
+    second = [_run("safernav", env, 0, False, 3) for env in ("TE", "CY")]
+    for name, localization in (("benchmark", "policy"), ("benchmark_privileged", "privileged")):
+        _write_results(out / name, gnm + first, localization)
+        _write_results(out / name / "seed1001", second, localization)
+    _write_results(out / "ablation", [_run("safernav-seg", "TE", 0, True, 2)])
+    info = write_report(study, ["benchmark", "ablation"])
+    tables = (out / "tables.md").read_text()
+    row = (
+        "| {} ({} localization): TE/CY | 2 seeds: 1000, 1001 | 2 | 50 [0, 100] % | "
+        "2.00 [1.00, 3.00] | 0.00 [0.00, 0.00] | 0.50 [0.25, 0.75] | 0 %, 4.00, 1.00 |"
+    )
+    assert (
+        row.format("benchmark", "topomap") in tables
+        and row.format("benchmark_privileged", "privileged") in tables
+    )
+    assert (
+        "- benchmark (topomap localization): TE/CY, each seed: seed 1000: 2/2 goals, 1.00 "
+        "collisions, 0.00 wall contacts per run; seed 1001: 0/2 goals, 3.00 collisions, 0.00 wall contacts per run."
+    ) in tables
+    assert (
+        "  - SAFER-Nav: mean of 2 seeds: 1000, 1001. Collisions per run 0.50 of GNM's, 95 % two-level bootstrap "
+        "[0.25, 0.75] over 2 seeds and 2 paired trials (the interval reaches above 1/3)."
+    ) in tables
+    assert (
+        "- G3 (OOD boxes, all static TE/CY trials pooled): GNM goal rate 0 %, 4.00 collisions per run and 1.00 wall contacts per run over 2 runs."
+        in tables
+    )
+    assert (
+        "seg-only branch only: goal rate 100 %, 2.00 collisions per run over 1 runs (1 seed: 1000)." in tables
+    )
+    # G4 on the seed mean: not meaningful while GNM arrives nowhere, in both tables
+    assert info["verdicts"] == {"g4": "not meaningful", "g4_privileged": "not meaningful"}
+    headings = [line for line in tables.splitlines() if line.startswith("## ")]
+    assert [h.split(" (")[0] for h in headings] == [
+        "## Where the time went",
+        "## Gates",
+        "## SAFER-Nav over its training seeds",
+        "## Benchmark, primary: topomap localization",
+        "## Benchmark, second table: privileged localization",
+        "## Ablation",
+    ]
+    assert tables.index("| benchmark policy table |") < tables.index(
+        "| benchmark_privileged privileged table |"
+    )
+    assert "SAFER-Nav's rows: training seed 1000; the mean over its 2 seeds: 1000, 1001 is in" in tables
+    recorded = json.loads((out / "results.json").read_text())["safernav_seeds"]["benchmark"]
+    assert recorded["collisions_per_run"] == 2.0 and recorded["per_seed"]["1001"]["goal_rate"] == 0.0
+
+    # one seed run: the tables say so
+    (out / "benchmark" / "seed1001" / "results.json").unlink()
+    write_report(study, ["benchmark"])
+    tables = (out / "tables.md").read_text()
+    assert "SAFER-Nav at training seed 1000 (1 seed)." in tables
+    assert "| benchmark (topomap localization): TE/CY | 1 seed: 1000 | 2 | 100 [100, 100] % |" in tables

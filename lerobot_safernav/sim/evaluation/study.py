@@ -19,14 +19,19 @@ the first unfinished one; a training stage interrupted midway resumes from its l
    ``nomad``: ``lerobot-train --policy.type=nomad`` from scratch on ``data_free`` as the backbone is
    trained (the scale's ``nomad_steps``; none at 0), then G1's trials on it.
 4. ``safernav``: ``lerobot-train --policy.type=safernav`` on that backbone, frozen (paper §4.5), on
-   ``data_boxes``.
+   ``data_boxes``, once per training seed of ``StudyScale.safernav_seeds`` (``<work>/safernav/seed<N>``,
+   each seed marked done on its own, so an interrupted stage trains only the seeds not done).
 5. ``benchmark``: ``safernav-sim benchmark`` of SAFER-Nav, the backbone policy and it + CARE (and
-   NoMaD and NoMaD + CARE): TE and
-   CY with out-of-distribution boxes per robot, and the dynamic scenarios.
-6. ``random``: randomized held-out corridors with OOD boxes (one row per method).
+   NoMaD and NoMaD + CARE): TE and CY with out-of-distribution boxes per robot, and the dynamic
+   scenarios, with the scale's localization (the full scale's: each method's own topomap localization,
+   the paper's protocol) into ``<out>/benchmark``, SAFER-Nav at its first seed; then SAFER-Nav alone at
+   each further seed on the same trials (``<out>/benchmark/seed<N>``); with ``privileged_benchmark``
+   all of it again with privileged localization into ``<out>/benchmark_privileged``, the second table.
+6. ``random``: randomized held-out corridors with OOD boxes (one row per method; SAFER-Nav per seed).
 7. ``safernav_direct``, ``safernav_seg``, ``ablation``: the two ablations (§5.4:
-   ``use_seg_only_branch=false``, ``use_direct_path=false``) trained like ``safernav`` and compared
-   with it on the RoboMaster in TE and CY. The comparison comes first so that a CPU budget that
+   ``use_seg_only_branch=false``, ``use_direct_path=false``) trained like ``safernav`` (at
+   ``StudyScale.seeds_of_ablations``: the first SAFER-Nav seed unless ``ablation_seeds`` says more) and
+   compared with it at the same seed on the RoboMaster in TE and CY. The comparison comes first so that a CPU budget that
    runs out leaves the paper's main result, not the ablations.
 8. ``report``: ``<out>/tables.md``, ``results.json``, the scatter and trajectory plots, the training
    curves from LeRobot's logs, the gates, the command, the commit and where the time went.
@@ -91,6 +96,27 @@ class Study:
 
     def is_done(self, stage: str) -> bool:
         return self.marker(stage).is_file()
+
+    def part(self, stage: str, key: str, run) -> dict:
+        """``run()`` as one resumable part of ``stage`` (a training seed, one benchmark run): its marker is
+        ``<work>/<stage>/<key>/done.json``, a part marked there is not run again (its recorded info is
+        returned)."""
+        marker = self.stage_dir(stage) / key / "done.json"
+        if marker.is_file():
+            self.say(f"{stage}: {key} done earlier, skipped ({marker})")
+            return json.loads(marker.read_text())
+        started = time.perf_counter()
+        info = run() or {}
+        marker.parent.mkdir(parents=True, exist_ok=True)
+        record = {"part": key, "seconds": round(time.perf_counter() - started, 1), **info}
+        marker.write_text(json.dumps(record, indent=1))
+        return record
+
+    def forget(self, stage: str) -> None:
+        """Drop ``stage``'s marker and its parts' (``--redo``)."""
+        self.marker(stage).unlink(missing_ok=True)
+        for marker in self.stage_dir(stage).glob("*/done.json"):
+            marker.unlink()
 
     def mark_done(self, stage: str, seconds: float, **info) -> None:
         self.marker(stage).parent.mkdir(parents=True, exist_ok=True)
@@ -178,16 +204,27 @@ class Study:
     def stage_data_boxes(self) -> dict:
         return self._generate("data_boxes", obstacles=True, runs=self.scale.box_runs, seed=2000 + self.seed)
 
-    def checkpoint(self, stage: str) -> Path:
+    def training_seeds(self, stage: str) -> tuple[int, ...]:
+        """The lerobot-train seeds of a ``safernav`` stage (before the study's --seed offset)."""
+        return self.scale.safernav_seeds if stage == "safernav" else self.scale.seeds_of_ablations
+
+    def checkpoint(self, stage: str, seed: int | None = None) -> Path:
+        """The last checkpoint of ``stage``; of a SAFER-Nav stage at training seed ``seed`` (None: its first)."""
         if stage == "backbone" and self.backbone_checkpoint is not None:
             return self.backbone_checkpoint
-        return self.stage_dir(stage) / "run" / "checkpoints" / "last" / "pretrained_model"
+        directory = stage
+        if stage in ABLATIONS:
+            directory = f"{stage}/seed{self.training_seeds(stage)[0] if seed is None else seed}"
+        return self.stage_dir(directory) / "run" / "checkpoints" / "last" / "pretrained_model"
 
-    def _train(self, stage: str, policy: dict, dataset_stage: str, steps: int) -> dict:
-        """lerobot-train with a config file written here; resumes an interrupted run."""
+    def _train(
+        self, stage: str, policy: dict, dataset_stage: str, steps: int, *, seed: int = 1000, folder: str = ""
+    ) -> dict:
+        """lerobot-train with a config file written here (in ``<work>/<stage>/<folder>``, at lerobot-train seed
+        ``seed`` + the study's --seed); resumes an interrupted run."""
         import yaml
 
-        directory = self.stage_dir(stage)
+        directory = self.stage_dir(stage) / folder
         directory.mkdir(parents=True, exist_ok=True)
         run_dir = directory / "run"
         log = directory / "train.log"
@@ -216,7 +253,7 @@ class Study:
             "num_workers": 1,
             "log_freq": max(steps // 40, 1),
             "save_freq": save_freq,
-            "seed": 1000 + self.seed,
+            "seed": seed + self.seed,
             "output_dir": str(run_dir),
         }
         (directory / "train_config.yaml").write_text(yaml.safe_dump(config, sort_keys=False))
@@ -246,7 +283,7 @@ class Study:
             raise RuntimeError(f"{stage}: lerobot-train failed (exit {result.returncode}); see {log}")
         windows = steps * self.scale.batch_size
         return {
-            "checkpoint": str(self.checkpoint(stage)),
+            "checkpoint": str(run_dir / "checkpoints" / "last" / "pretrained_model"),
             "steps": steps,
             "windows": windows,
             "pairs": windows * pairs_per_window(config["policy"]),
@@ -329,6 +366,7 @@ class Study:
         return dict(robots=["robomaster"], obstacles=False, dynamic=[], trials=self.scale.gate_trials)
 
     def _safernav(self, stage: str) -> dict:
+        """One fine-tune per training seed of ``stage`` (``<work>/<stage>/seed<N>``, each a resumable part)."""
         policy = {
             "type": "safernav",
             "backbone": self.scale.backbone,
@@ -338,7 +376,23 @@ class Study:
             **dict(self.scale.safernav_settings),
             **ABLATIONS[stage],
         }
-        return self._train(stage, policy, "data_boxes", self.scale.safernav_steps)
+        seeds = self.training_seeds(stage)
+        parts = {
+            seed: self.part(
+                stage,
+                f"seed{seed}",
+                lambda seed=seed: self._train(
+                    stage, policy, "data_boxes", self.scale.safernav_steps, seed=seed, folder=f"seed{seed}"
+                ),
+            )
+            for seed in seeds
+        }
+        first = parts[seeds[0]]
+        return {
+            **{k: v for k, v in first.items() if k in ("steps", "windows", "pairs")},
+            "seeds": " ".join(str(seed) for seed in seeds),
+            "minutes_per_seed": " ".join(f"{parts[seed].get('seconds', 0) / 60:.1f}" for seed in seeds),
+        }
 
     def stage_safernav(self) -> dict:
         return self._safernav("safernav")
@@ -404,26 +458,64 @@ class Study:
         (self.out / "gates" / "gates.json").write_text(json.dumps(results, indent=1))
         return results
 
-    def _benchmark(self, name: str, methods: list[str], settings) -> dict:
-        """``run_benchmark`` into ``<out>/<name>`` (its tables, results and plots)."""
+    def _benchmark(self, name: str, methods: list[str], settings, seed: int | None = None) -> dict:
+        """``run_benchmark`` into ``<out>/<name>`` (its tables, results and plots), the SAFER-Nav stages'
+        checkpoints at training seed ``seed`` (None: each one's first)."""
         from lerobot_safernav.sim.evaluation.benchmark import run_benchmark
 
         # the benchmark's roles are named as the stages, but for the backbone: its policy type
         checkpoints = {self.scale.backbone: str(self.checkpoint("backbone"))} | {
-            stage: str(self.checkpoint(stage))
-            for stage in ("safernav", "safernav_direct", "safernav_seg", "nomad")
+            stage: str(self.checkpoint(stage, seed)) for stage in ABLATIONS
         }
+        checkpoints["nomad"] = str(self.checkpoint("nomad"))
         report = run_benchmark(checkpoints, methods, settings, self.out / name)
         return {"trials": len(report.results), "env_steps": sum(r.steps for r in report.results)}
 
+    def _benchmark_over_seeds(self, stage: str, name: str, methods: list[str], settings) -> dict:
+        """Every method on ``settings``'s trials into ``<out>/<name>`` with SAFER-Nav at its first training
+        seed, then SAFER-Nav alone at each further seed on the same trials (the same benchmark seed:
+        paired with the baselines' runs) into ``<out>/<name>/seed<N>``; each run a resumable part."""
+        seeds = self.scale.safernav_seeds
+        runs = {
+            seeds[0]: self.part(
+                stage, f"{name}_seed{seeds[0]}", lambda: self._benchmark(name, methods, settings)
+            )
+        }
+        if "safernav" in methods:
+            for seed in seeds[1:]:
+                runs[seed] = self.part(
+                    stage,
+                    f"{name}_seed{seed}",
+                    lambda seed=seed: self._benchmark(f"{name}/seed{seed}", ["safernav"], settings, seed),
+                )
+        return {
+            "trials": sum(r["trials"] for r in runs.values()),
+            "env_steps": sum(r["env_steps"] for r in runs.values()),
+        }
+
     def stage_benchmark(self) -> dict:
-        """SAFER-Nav, the backbone policy and it + CARE (and NoMaD and NoMaD + CARE where the scale trains
-        NoMaD) on every robot in TE and CY, and the dynamic scenarios."""
+        """SAFER-Nav (once per training seed), the backbone policy and it + CARE (and NoMaD and NoMaD + CARE
+        where the scale trains NoMaD) on every robot in TE and CY, and the dynamic scenarios: with the
+        scale's localization into ``<out>/benchmark``, and with privileged localization into
+        ``<out>/benchmark_privileged`` where the scale asks for the second run."""
         baseline = self.scale.backbone
         methods = ["safernav", baseline, f"{baseline}+care"]
         if self.scale.nomad_steps:
             methods += ["nomad", "nomad+care"]
-        return self._benchmark("benchmark", methods, self.benchmark_settings())
+        info = self._benchmark_over_seeds("benchmark", "benchmark", methods, self.benchmark_settings())
+        if self.scale.privileged_benchmark:
+            second = self._benchmark_over_seeds(
+                "benchmark",
+                "benchmark_privileged",
+                methods,
+                self.benchmark_settings(localization="privileged"),
+            )
+            info = {
+                **info,
+                "privileged_trials": second["trials"],
+                "privileged_env_steps": second["env_steps"],
+            }
+        return info
 
     def random_settings(self, **overrides):
         """The ``random`` stage's benchmark settings: RoboMaster, randomized corridors with OOD boxes."""
@@ -442,12 +534,27 @@ class Study:
 
     def stage_random(self) -> dict:
         """Randomized held-out corridors with OOD boxes, one row per method."""
-        return self._benchmark("random", list(self.scale.methods_random), self.random_settings())
+        return self._benchmark_over_seeds(
+            "random", "random", list(self.scale.methods_random), self.random_settings()
+        )
 
     def stage_ablation(self) -> dict:
-        """Paper §5.4 on the RoboMaster in TE and CY: the full model and both ablations, same trials."""
+        """Paper §5.4 on the RoboMaster in TE and CY: the full model and both ablations, same trials, at each
+        ablation seed (the first into ``<out>/ablation``, others into ``<out>/ablation/seed<N>``)."""
         settings = self.benchmark_settings(robots=["robomaster"], dynamic=[])
-        return self._benchmark("ablation", ["safernav", "safernav-direct", "safernav-seg"], settings)
+        methods = ["safernav", "safernav-direct", "safernav-seg"]
+        seeds = self.scale.seeds_of_ablations
+        runs = [
+            self.part(
+                "ablation",
+                f"ablation_seed{seed}",
+                lambda seed=seed: self._benchmark(
+                    "ablation" if seed == seeds[0] else f"ablation/seed{seed}", methods, settings, seed
+                ),
+            )
+            for seed in seeds
+        ]
+        return {"trials": sum(r["trials"] for r in runs), "seeds": " ".join(map(str, seeds))}
 
     def stage_report(self) -> dict:
         return write_report(self, [stage for stage in STAGES if stage != "report"])
@@ -501,6 +608,6 @@ def run_study(
     given = Path(backbone_checkpoint) if backbone_checkpoint else None
     study = Study(SCALES[scale], Path(out), Path(work), threads=threads, seed=seed, backbone_checkpoint=given)
     for stage in redo or []:
-        study.marker(stage).unlink(missing_ok=True)
+        study.forget(stage)
     study.run(stages)
     return study

@@ -10,9 +10,13 @@ learns to drive when trained on a 2-core CPU), named in every line. The gates:
 * G2: >= 80 % with its own topomap localization; G1 and G2 also ask for at most 0.1 wall contacts per run;
 * G3: with out-of-distribution boxes, the baseline's goal rate and collisions per run;
 * G4: SAFER-Nav reaches the goal at least as often as the baseline with <= 1/3 of its collisions per
-  run, reported with both methods' route progress. It is "not meaningful" while the baseline reaches
+  run, reported with both methods' route progress. SAFER-Nav's numbers are the mean over its training
+  seeds (``StudyScale.safernav_seeds``; each seed ran the baseline's trials), the collisions ratio with
+  a two-level bootstrap interval (seeds, then paired trials within each). It is "not meaningful" while the baseline reaches
   no goal: against one that never arrives, fewer collisions can just mean that the robot did not move.
-  It is judged on the pooled static TE/CY runs of the benchmark (the paper's setting) and, where the
+  It is judged on the pooled static TE/CY runs of the primary benchmark (the paper's setting: each
+  method's own topomap localization at the full scale), again on the privileged second run where it
+  ran (``g4_privileged``) and, where the
   ``random`` stage ran, again on its randomized held-out corridors (``g4_random``), with the paired
   bootstrap interval of the collisions ratio: where the baseline reaches no TE/CY goal, those corridors
   are where G4 means something.
@@ -32,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lerobot_safernav.sim.evaluation.stats import paired_ratio_interval
+from lerobot_safernav.sim.evaluation.stats import seed_mean_interval, seed_mean_ratio_interval
 
 G1_MIN, G2_MIN, G4_COLLISION_RATIO = 0.9, 0.8, 1 / 3
 GATE_MAX_WALL_CONTACTS = 0.1  # per run, G1 and G2: a policy that grazes the walls does not drive the route
@@ -69,13 +73,114 @@ def pooled(episodes: list[dict], method: str, **where) -> dict:
     matching ``where``."""
     chosen = [e for e in episodes if e["method"] == method and all(e.get(k) == v for k, v in where.items())]
     if not chosen:
-        return {"trials": 0, "goal_rate": None, "collisions_per_run": None, "progress_m": None}
+        return {
+            "trials": 0,
+            "goal_rate": None,
+            "collisions_per_run": None,
+            "progress_m": None,
+            "wall_contacts_per_run": None,
+        }
     return {
         "trials": len(chosen),
         "goal_rate": float(np.mean([e["success"] for e in chosen])),
         "collisions_per_run": float(np.mean([e["collisions"] for e in chosen])),
         "progress_m": float(np.mean([e["progress"] for e in chosen])),
+        # None for episodes recorded before wall contacts were counted apart from collisions
+        "wall_contacts_per_run": float(np.mean([e["wall_contacts"] for e in chosen]))
+        if all("wall_contacts" in e for e in chosen)
+        else None,
     }
+
+
+def load_over_seeds(folder: Path, seeds: tuple[int, ...]) -> dict | None:
+    """A benchmark's ``results.json`` in ``folder`` (every method, SAFER-Nav at training seed ``seeds[0]``)
+    with ``safernav_seeds``: training seed -> SAFER-Nav's episodes, those of the further seeds read from
+    ``folder/seed<N>/results.json`` (the same trials); seeds not run yet are left out."""
+    results = _load(folder / "results.json")
+    if results is None:
+        return None
+    by_seed = {seeds[0]: [e for e in results["episodes"] if e["method"] == "safernav"]}
+    for seed in seeds[1:]:
+        more = _load(folder / f"seed{seed}" / "results.json")
+        if more is not None:
+            by_seed[seed] = [e for e in more["episodes"] if e["method"] == "safernav"]
+    if by_seed[seeds[0]]:
+        results["safernav_seeds"] = {seed: runs for seed, runs in by_seed.items() if runs}
+    return results
+
+
+def safernav_by_seed(results: dict) -> dict:
+    """Training seed -> SAFER-Nav's episodes of a benchmark's results (:func:`load_over_seeds`); one
+    unnamed seed (None) for results without ``safernav_seeds``."""
+    if results.get("safernav_seeds"):
+        return results["safernav_seeds"]
+    runs = [e for e in results["episodes"] if e["method"] == "safernav"]
+    return {None: runs} if runs else {}
+
+
+def seeds_phrase(seeds) -> str:
+    """ "3 seeds: 1000, 1001, 1002", "1 seed: 1000" ("1 seed" where the seed is not known)."""
+    named = [str(seed) for seed in seeds if seed is not None]
+    count = f"{len(list(seeds))} seed{'s' if len(list(seeds)) > 1 else ''}"
+    return f"{count}: {', '.join(named)}" if named else count
+
+
+def _trial_key(episode: dict) -> tuple:
+    return (episode.get("robot"), episode["env"], episode.get("trial"))
+
+
+def over_seeds(by_seed: dict, baseline_runs: list[dict], keep=lambda e: True) -> dict:
+    """SAFER-Nav's seed mean on the episodes ``keep`` selects: per seed its pooled numbers
+    (:func:`pooled`), their mean over seeds, the two-level intervals of goal rate, collisions and wall
+    contacts per run (:func:`seed_mean_interval`), and the collisions ratio with the baseline's same
+    trials and its interval (:func:`seed_mean_ratio_interval`, None where the baseline has none)."""
+    runs = {seed: [e for e in episodes if keep(e)] for seed, episodes in by_seed.items()}
+    runs = {seed: episodes for seed, episodes in runs.items() if episodes}
+    if not runs:
+        return {}
+    per_seed = {seed: pooled(episodes, "safernav") for seed, episodes in runs.items()}
+    mean = {
+        key: float(np.mean([p[key] for p in per_seed.values()]))
+        if all(p[key] is not None for p in per_seed.values())
+        else None
+        for key in ("goal_rate", "collisions_per_run", "progress_m", "wall_contacts_per_run")
+    }
+    result = {
+        **mean,
+        "trials": max(p["trials"] for p in per_seed.values()),
+        "seeds": list(runs),
+        "per_seed": per_seed,
+        "goal_rate_ci95": seed_mean_interval([[float(e["success"]) for e in r] for r in runs.values()]),
+        "collisions_per_run_ci95": seed_mean_interval([[e["collisions"] for e in r] for r in runs.values()]),
+        "wall_contacts_per_run_ci95": seed_mean_interval(
+            [[e["wall_contacts"] for e in r] for r in runs.values()]
+        )
+        if mean["wall_contacts_per_run"] is not None
+        else None,
+        "ratio": None,
+    }
+    base = {_trial_key(e): e["collisions"] for e in baseline_runs if keep(e)}
+    shared = sorted(set(base).intersection(*({_trial_key(e) for e in r} for r in runs.values())), key=str)
+    base_values = [float(base[k]) for k in shared]
+    if shared and sum(base_values) > 0:
+        values = [
+            [float({_trial_key(e): e["collisions"] for e in r}[k]) for k in shared] for r in runs.values()
+        ]
+        result["ratio"] = float(np.mean([np.mean(v) for v in values]) / np.mean(base_values))
+        result["ratio_ci95"] = seed_mean_ratio_interval(values, base_values)
+        result["paired_trials"] = len(shared)
+    return result
+
+
+def ratio_sentence(seeds: dict, label: str, what: str = "paired trials") -> str:
+    """The collisions ratio of :func:`over_seeds` in words, with its interval against G4's 1/3."""
+    low, high = seeds["ratio_ci95"]
+    n = len(seeds["seeds"])
+    return (
+        f"Collisions per run {seeds['ratio']:.2f} of {label}'s, 95 % two-level bootstrap [{low:.2f}, {high:.2f}] "
+        f"over {n} seed{'s' if n > 1 else ''} and {seeds['paired_trials']} {what}"
+        f"{'' if high <= G4_COLLISION_RATIO else ' (the interval reaches above 1/3)'}."
+    )
 
 
 def g4_verdict(safer: dict, base: dict, label: str = "ViNT") -> tuple[str, str]:
@@ -134,18 +239,36 @@ def paired_collisions(episodes: list[dict], method: str, baseline: str) -> tuple
 def g4_random_line(held_out: dict, key_of_base: str, label: str) -> tuple[str | None, str | None]:
     """(verdict, line) of G4 on the ``random`` stage's corridors, or (None, None) without both methods."""
     episodes = held_out.get("episodes", [])
-    base, safer = pooled(episodes, key_of_base), pooled(episodes, "safernav")
-    if not (base["trials"] and safer["trials"]):
+    base = pooled(episodes, key_of_base)
+    seeds = over_seeds(safernav_by_seed(held_out), [e for e in episodes if e["method"] == key_of_base])
+    if not (base["trials"] and seeds):
         return None, None
-    verdict, sentence = g4_verdict(safer, base, label)
-    ours, theirs = paired_collisions(episodes, "safernav", key_of_base)
-    if sum(theirs) > 0:
-        low, high = paired_ratio_interval(ours, theirs)
-        sentence += (
-            f" Collisions per run {sum(ours) / sum(theirs):.2f} of {label}'s, 95 % paired bootstrap "
-            f"[{low:.2f}, {high:.2f}] over {len(ours)} shared corridors."
-        )
-    return verdict, f"- G4 on the {safer['trials']} randomized held-out corridors with OOD boxes: {sentence}"
+    verdict, sentence = g4_verdict(seeds, base, label)
+    sentence += f" SAFER-Nav: mean of {seeds_phrase(seeds['seeds'])}."
+    if seeds["ratio"] is not None:
+        sentence += " " + ratio_sentence(seeds, label, "shared corridors")
+    return verdict, f"- G4 on the {base['trials']} randomized held-out corridors with OOD boxes: {sentence}"
+
+
+def g4_static_lines(results: dict, key_of_base: str, label: str, name: str) -> tuple[str | None, list[str]]:
+    """(verdict, lines) of G4 on a benchmark's pooled static TE/CY runs, SAFER-Nav's seed mean against the
+    baseline; ``name`` heads the line ("G4", "G4 in the second table ...")."""
+    static = [e for e in results["episodes"] if "-" not in e["env"]]
+    base = pooled(static, key_of_base)
+    seeds = over_seeds(
+        safernav_by_seed(results),
+        [e for e in static if e["method"] == key_of_base],
+        lambda e: "-" not in e["env"],
+    )
+    if not (base["trials"] and seeds):
+        return None, []
+    verdict, sentence = g4_verdict(seeds, base, label)
+    lines = [f"- {name}: {sentence}"]
+    detail = f"  - SAFER-Nav: mean of {seeds_phrase(seeds['seeds'])}."
+    if seeds["ratio"] is not None:
+        detail += " " + ratio_sentence(seeds, label)
+    lines.append(detail)
+    return verdict, lines
 
 
 def gate_lines(
@@ -156,11 +279,13 @@ def gate_lines(
     baseline: tuple[str, str] = ("vint", "ViNT"),
     nomad_g1: dict | None = None,
     held_out: dict | None = None,
+    privileged: dict | None = None,
 ) -> tuple[list[str], dict]:
     """The gates section; ``encoders`` (e.g. "encoders: efficientnet-b0") goes into its heading,
     ``baseline`` is the backbone policy's (method key, label), ``nomad_g1`` the goal-rate summary of
     stage ``nomad``'s NoMaD in G1's trials (not a gate: G1 and G2 are the baseline's), ``held_out``
-    the ``random`` stage's results (G4 again on its corridors)."""
+    the ``random`` stage's results (G4 again on its corridors), ``privileged`` the second benchmark run's
+    (privileged localization; G4 again). SAFER-Nav's numbers are its seed mean (:func:`over_seeds`)."""
     key_of_base, label = baseline
     lines, verdicts = [f"## Gates ({encoders})" if encoders else "## Gates", ""], {}
     if gates:
@@ -181,16 +306,21 @@ def gate_lines(
         )
     if benchmark:
         static = [e for e in benchmark["episodes"] if "-" not in e["env"]]
-        base, safer = pooled(static, key_of_base), pooled(static, "safernav")
+        base = pooled(static, key_of_base)
         if base["trials"]:
+            walls = base["wall_contacts_per_run"]
             lines.append(
                 f"- G3 (OOD boxes, all static TE/CY trials pooled): {label} goal rate {100 * base['goal_rate']:.0f} %, "
-                f"{base['collisions_per_run']:.2f} collisions per run over {base['trials']} runs."
+                f"{base['collisions_per_run']:.2f} collisions per run"
+                + ("" if walls is None else f" and {walls:.2f} wall contacts per run")
+                + f" over {base['trials']} runs."
             )
-        if base["trials"] and safer["trials"]:
-            verdicts["g4"], sentence = g4_verdict(safer, base, label)
-            lines.append(f"- G4: {sentence}")
+        verdict, g4 = g4_static_lines(benchmark, key_of_base, label, "G4")
+        if verdict is not None:
+            verdicts["g4"] = verdict
+            lines += g4
             ablations = [e for e in (ablation or {}).get("episodes", []) if "-" not in e["env"]]
+            trained = seeds_phrase((ablation or {}).get("seeds", [None]))
             for method, variant in (
                 ("safernav", "full model"),
                 ("safernav-direct", "direct path only"),
@@ -200,8 +330,15 @@ def gate_lines(
                 if p["trials"]:
                     lines.append(
                         f"  - ablation (RoboMaster, TE + CY), {variant}: goal rate {100 * p['goal_rate']:.0f} %, "
-                        f"{p['collisions_per_run']:.2f} collisions per run over {p['trials']} runs."
+                        f"{p['collisions_per_run']:.2f} collisions per run over {p['trials']} runs ({trained})."
                     )
+    if privileged:
+        verdict, g4 = g4_static_lines(
+            privileged, key_of_base, label, "G4 in the second table (privileged localization)"
+        )
+        if verdict is not None:
+            verdicts["g4_privileged"] = verdict
+            lines += g4
     if held_out:
         verdict, line = g4_random_line(held_out, key_of_base, label)
         if verdict is not None:
@@ -276,14 +413,20 @@ def write_report(study, stages: list[str]) -> dict:
     out, work = study.out, study.work
     markers = {stage: _load(study.marker(stage)) for stage in stages}
     gates = _load(out / "gates" / "gates.json")
-    benchmark = _load(out / "benchmark" / "results.json")
-    ablation = _load(out / "ablation" / "results.json")
-    held_out = _load(out / "random" / "results.json")
-    logs = {
-        stage: read_training_log(study.stage_dir(stage) / "train.log")
-        for stage in ("backbone", "nomad", "safernav", "safernav_direct", "safernav_seg")
-        if (study.stage_dir(stage) / "train.log").is_file()
-    }
+    seeds = study.scale.safernav_seeds
+    benchmark = load_over_seeds(out / "benchmark", seeds)
+    privileged = load_over_seeds(out / "benchmark_privileged", seeds)
+    ablation = load_ablations(out / "ablation", study.scale.seeds_of_ablations)
+    held_out = load_over_seeds(out / "random", seeds)
+    logs = {}
+    for stage in ("backbone", "nomad", "safernav", "safernav_direct", "safernav_seg"):
+        if (study.stage_dir(stage) / "train.log").is_file():
+            logs[stage] = read_training_log(study.stage_dir(stage) / "train.log")
+        for seed in study.training_seeds(stage) if stage.startswith("safernav") else ():
+            if (study.stage_dir(stage) / f"seed{seed}" / "train.log").is_file():
+                logs[f"{stage} seed {seed}"] = read_training_log(
+                    study.stage_dir(stage) / f"seed{seed}" / "train.log"
+                )
     save_training_curves(out / "training_curves.png", logs)
     command = " ".join(
         ["safernav-sim", "study", "--scale", study.scale.name, "--out", str(out), "--work", str(work)]
@@ -330,15 +473,30 @@ def write_report(study, stages: list[str]) -> dict:
         (baseline.key, baseline.label),
         nomad_g1=nomad_g1,
         held_out=held_out,
+        privileged=privileged,
     )
     parts = ["\n".join(header), "\n".join(lines)]
-    for name, title, where in (
-        ("benchmark", "Benchmark", "TE, CY, dynamic; "),
-        ("ablation", "Ablation", "RoboMaster, TE and CY; "),
-        ("random", "Randomized held-out corridors with OOD boxes", ""),
-    ):
+    runs = [("benchmark", benchmark), ("benchmark_privileged", privileged), ("random", held_out)]
+    seed_section = seed_table(
+        [(f"{name} ({_localization_name(results)})", results) for name, results in runs if results],
+        (baseline.key, baseline.label),
+    )
+    if seed_section:
+        parts.append(f"## SAFER-Nav over its training seeds ({encoders})\n\n" + "\n".join(seed_section))
+    order = [("benchmark", "Benchmark", "TE, CY, dynamic; ", benchmark)]
+    if privileged is not None:
+        order[0] = ("benchmark", "Benchmark, primary", "TE, CY, dynamic; ", benchmark)
+        order.append(("benchmark_privileged", "Benchmark, second table", "TE, CY, dynamic; ", privileged))
+    order += [
+        ("ablation", "Ablation", "RoboMaster, TE and CY; ", None),
+        ("random", "Randomized held-out corridors with OOD boxes", "", held_out),
+    ]
+    for name, title, where, results in order:
         if (out / name / "tables.md").is_file():
-            parts.append(f"## {title} ({where}{encoders})\n\n" + (out / name / "tables.md").read_text())
+            if results is not None:
+                title = f"{title}: {_localization_name(results)}"
+            note = _seed_note(results, ablation if name == "ablation" else None)
+            parts.append(f"## {title} ({where}{encoders})\n\n{note}" + (out / name / "tables.md").read_text())
     parts.append(
         "Plots: `benchmark/scatter.png` (goal rate vs collisions per run), `benchmark/trajectories/` (per-trial paths), "
         "`training_curves.png` (loss terms vs step), `gates/` (the gates' tables)."
@@ -355,10 +513,144 @@ def write_report(study, stages: list[str]) -> dict:
         "benchmark": {k: benchmark[k] for k in ("static", "dynamic", "settings", "wall_time_s")}
         if benchmark
         else None,
+        "benchmark_privileged": {k: privileged[k] for k in ("static", "dynamic", "settings", "wall_time_s")}
+        if privileged
+        else None,
+        "safernav_seeds": {
+            name: _seed_summary(results, baseline.key)
+            for name, results in (
+                ("benchmark", benchmark),
+                ("benchmark_privileged", privileged),
+                ("random", held_out),
+            )
+            if results
+        },
         "random": {k: held_out[k] for k in ("static", "settings", "wall_time_s")} if held_out else None,
     }
     (out / "results.json").write_text(json.dumps(payload, indent=1, default=str))
     return {"verdicts": verdicts, "minutes": round(total / 60, 1)}
+
+
+def load_ablations(folder: Path, seeds: tuple[int, ...]) -> dict | None:
+    """The ablation stage's ``results.json`` (its first seed) with the episodes of its further seeds
+    (``folder/seed<N>``) added and ``seeds``: the training seeds read."""
+    results = _load(folder / "results.json")
+    if results is None:
+        return None
+    read = [seeds[0]]
+    for seed in seeds[1:]:
+        more = _load(folder / f"seed{seed}" / "results.json")
+        if more is not None:
+            results["episodes"] = results["episodes"] + more["episodes"]
+            read.append(seed)
+    return {**results, "seeds": read}
+
+
+def _localization_name(results: dict | None) -> str:
+    localization = ((results or {}).get("settings") or {}).get("localization")
+    return {"policy": "topomap localization", "privileged": "privileged localization"}.get(localization, "")
+
+
+def _seed_note(results: dict | None, ablation: dict | None) -> str:
+    """The line under a benchmark table's heading naming the SAFER-Nav seed in its rows."""
+    if ablation is not None:
+        first = ablation["seeds"][0]
+        return (
+            f"SAFER-Nav and its ablations at training seed {first} (the gates' ablation lines pool "
+            f"{seeds_phrase(ablation['seeds'])}).\n\n"
+        )
+    seeds = list(safernav_by_seed(results)) if results else []
+    if not seeds or seeds == [None]:
+        return ""
+    if len(seeds) == 1:
+        return f"SAFER-Nav at training seed {seeds[0]} (1 seed).\n\n"
+    return (
+        f"SAFER-Nav's rows: training seed {seeds[0]}; the mean over its {seeds_phrase(seeds)} is in "
+        '"SAFER-Nav over its training seeds".\n\n'
+    )
+
+
+def _settings_of(results: dict) -> list[tuple[str, object]]:
+    """(name, episode filter) of a benchmark's settings: static runs pooled, then each dynamic scenario."""
+    envs = list(dict.fromkeys(e["env"] for e in results["episodes"]))
+    static = [env for env in envs if "-" not in env]
+    settings = [("/".join(static), lambda e: "-" not in e["env"])] if static else []
+    return settings + [(env, lambda e, env=env: e["env"] == env) for env in envs if "-" in env]
+
+
+def _interval(value: float | None, ci, scale: float = 1.0, digits: int = 2) -> str:
+    if value is None:
+        return "N/A"
+    low, high = ci
+    return f"{scale * value:.{digits}f} [{scale * low:.{digits}f}, {scale * high:.{digits}f}]"
+
+
+def seed_table(runs: list[tuple[str, dict]], baseline: tuple[str, str]) -> list[str]:
+    """The section of SAFER-Nav's seed means: one row per benchmark run (``runs``: (name, results)) and
+    setting (static TE/CY pooled, each dynamic scenario), the baseline's numbers on the same trials, and a
+    line per row with each seed's own numbers; empty without SAFER-Nav runs."""
+    key_of_base, label = baseline
+    rows, details, all_seeds = [], [], set()
+    for name, results in runs:
+        by_seed = safernav_by_seed(results)
+        if not by_seed:
+            continue
+        base_runs = [e for e in results["episodes"] if e["method"] == key_of_base]
+        for setting, keep in _settings_of(results):
+            seeds = over_seeds(by_seed, base_runs, keep)
+            if not seeds:
+                continue
+            all_seeds.update(seeds["seeds"])
+            base = pooled([e for e in base_runs if keep(e)], key_of_base)
+            ratio = _interval(seeds["ratio"], seeds["ratio_ci95"]) if seeds["ratio"] is not None else "N/A"
+            base_cells = (
+                f"{100 * base['goal_rate']:.0f} %, {base['collisions_per_run']:.2f}, "
+                f"{'N/A' if base['wall_contacts_per_run'] is None else format(base['wall_contacts_per_run'], '.2f')}"
+                if base["trials"]
+                else "not run"
+            )
+            rows.append(
+                f"| {name}: {setting} | {seeds_phrase(seeds['seeds'])} | {seeds['trials']} | "
+                f"{_interval(seeds['goal_rate'], seeds['goal_rate_ci95'], 100, 0)} % | "
+                f"{_interval(seeds['collisions_per_run'], seeds['collisions_per_run_ci95'])} | "
+                f"{_interval(seeds['wall_contacts_per_run'], seeds['wall_contacts_per_run_ci95'] or (0, 0))} | "
+                f"{ratio} | {base_cells} |"
+            )
+            own = "; ".join(
+                f"seed {seed}: {round(p['goal_rate'] * p['trials'])}/{p['trials']} goals, "
+                f"{p['collisions_per_run']:.2f} collisions"
+                + (
+                    ""
+                    if p["wall_contacts_per_run"] is None
+                    else f", {p['wall_contacts_per_run']:.2f} wall contacts"
+                )
+                + " per run"
+                for seed, p in seeds["per_seed"].items()
+            )
+            details.append(f"- {name}: {setting}, each seed: {own}.")
+    if not rows:
+        return []
+    return [
+        "SAFER-Nav's seed mean of per-run numbers, each seed on the baseline's trials, with 95 % intervals from a "
+        "two-level bootstrap (seeds, then trials within each; the collisions ratio over the same trials of "
+        f"{label}, run once). Collisions are with obstacles; wall contacts are counted apart.",
+        "",
+        f"| run: setting | SAFER-Nav seeds | runs per seed | goal rate [95 %] | collisions/run [95 %] | "
+        f"wall contacts/run [95 %] | collisions vs {label} [95 %] | {label}: goal rate, collisions/run, wall contacts/run |",
+        "|---|---|---:|---:|---:|---:|---:|---|",
+        *rows,
+        "",
+        *details,
+    ]
+
+
+def _seed_summary(results: dict, key_of_base: str) -> dict:
+    """results.json's record of SAFER-Nav's seed mean on a benchmark's static runs."""
+    static = [e for e in results["episodes"] if "-" not in e["env"] and e["method"] == key_of_base]
+    seeds = over_seeds(safernav_by_seed(results), static, lambda e: "-" not in e["env"])
+    return {k: v for k, v in seeds.items() if k != "per_seed"} | {
+        "per_seed": {str(seed): p for seed, p in seeds.get("per_seed", {}).items()}
+    }
 
 
 def read_training_log(path: Path) -> list[dict]:

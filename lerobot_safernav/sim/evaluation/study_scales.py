@@ -56,7 +56,7 @@ class StudyScale:
     checkpoints: int = 4  # saved per training run (the learning curve's points)
     robots: tuple[str, ...] = ("robomaster", "turtlebot4", "locobot")
     envs: tuple[str, ...] = ("te", "cy")
-    trials: int = 5  # per robot x env and per dynamic scenario (the paper: 10; 5 fit the CPU budget)
+    trials: int = 10  # per robot x env and per dynamic scenario (the paper's 10)
     dynamic: tuple[str, ...] = ("corner_appear", "front_approach")
     random_trials: int = 100
     random_methods: tuple[str, ...] | None = None  # None: SAFER-Nav and the backbone policy
@@ -64,6 +64,16 @@ class StudyScale:
     # TE/CY benchmark and ablation: "policy" (ViNT's topomap localization by the policies' own distances)
     # or "privileged" (the subgoal from the true route position, as G1 and lerobot-eval)
     benchmark_localization: str = "policy"
+    # a second benchmark run with privileged localization beside the primary one (``<out>/benchmark_privileged``);
+    # only where the primary is the topomap's
+    privileged_benchmark: bool = False
+    # lerobot-train seeds of SAFER-Nav's fine-tune (stage ``safernav``: one run each, offset by the study's
+    # --seed as every stage's seed is); the benchmark and random stages run SAFER-Nav once per seed on
+    # the baselines' trials
+    safernav_seeds: tuple[int, ...] = (1000,)
+    # seeds of the ablation stages (``safernav_direct``, ``safernav_seg``, ``ablation``); None: the first of
+    # ``safernav_seeds``
+    ablation_seeds: tuple[int, ...] | None = None
     random_localization: str = (
         "privileged"  # 100 corridors x 5 methods: 2 encoder passes per step instead of ~11
     )
@@ -79,6 +89,26 @@ class StudyScale:
     # The predicted waypoint ViNT's PD controller steers to in every closed-loop stage (gates,
     # benchmark, random, ablation) for every method: ViNT's navigate.py default 2
     waypoint_index: int = DEFAULT_WAYPOINT_INDEX
+
+    def __post_init__(self) -> None:
+        if not self.safernav_seeds:
+            raise ValueError(f"scale '{self.name}': safernav_seeds is empty; give at least one training seed")
+        if self.privileged_benchmark and self.benchmark_localization != "policy":
+            raise ValueError(
+                f"scale '{self.name}': privileged_benchmark=True needs benchmark_localization='policy' "
+                f"(the privileged run is the second table), got {self.benchmark_localization!r}"
+            )
+        stray = sorted(set(self.seeds_of_ablations) - set(self.safernav_seeds))
+        if stray:
+            raise ValueError(
+                f"scale '{self.name}': ablation_seeds {stray} are not among safernav_seeds "
+                f"{list(self.safernav_seeds)} (each ablation is compared with the full model at its seed)"
+            )
+
+    @property
+    def seeds_of_ablations(self) -> tuple[int, ...]:
+        """The training seeds of the ablation stages (``ablation_seeds``, or the first SAFER-Nav seed)."""
+        return self.ablation_seeds or self.safernav_seeds[:1]
 
     @property
     def methods_random(self) -> tuple[str, ...]:
@@ -118,6 +148,9 @@ SCALES = {
         random_length=(6.0, 8.0),
         gate_trials=1,
         goal_at_m=6.0,
+        # two seeds and both localizations: the paths of the full scale's protocol, at toy size
+        safernav_seeds=(1000, 1001),
+        privileged_benchmark=True,
     ),
     "full": StudyScale(
         "full",
@@ -164,8 +197,12 @@ SCALES = {
         # waypoint 2 this backbone cuts CY's first corner (G1 5/10), at 1 it meets G1 and G2 (10/10 each),
         # and SAFER-Nav collides 35 % less (results/sim_study/gates/retrains, blend_sweep/waypoint_1)
         waypoint_index=1,
-        # privileged localization keeps the comparison about avoidance, not about each method's
-        # distance head, at ~5x fewer encoder passes per step than the topomap's candidates
-        benchmark_localization="privileged",
+        # the paper's protocol: each method localizes on the topomap by its own distances (ViNT's, as the
+        # paper's robots run) in the primary tables; privileged localization, which keeps the comparison
+        # about avoidance alone, is the second
+        benchmark_localization="policy",
+        privileged_benchmark=True,
+        trials=10,
+        safernav_seeds=(1000, 1001, 1002),
     ),
 }
