@@ -154,7 +154,10 @@ def report_from_outputs(demo, stages: list[str], command: str) -> Path:
     comparison = {
         METHODS[method].label: aggregate for method, aggregate in static("random").get("RANDOM", {}).items()
     }
-    log = read_training_log(demo.stage_dir("safernav") / "train.log")
+    # the fine-tune's folder is its training seed's (``Study._train``: <work>/safernav/seed<N>)
+    log = read_training_log(
+        demo.stage_dir("safernav") / f"seed{demo.training_seeds('safernav')[0]}" / "train.log"
+    )
     finetune = {
         "steps": markers["safernav"]["steps"],
         "pairs": markers["safernav"]["pairs"],
