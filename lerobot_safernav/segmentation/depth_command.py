@@ -6,50 +6,29 @@
 
 from __future__ import annotations
 
-import argparse
 import shutil
 import time
 from dataclasses import asdict
 from pathlib import Path
 
 import lerobot_safernav
-from lerobot_safernav.cli_errors import add_debug_flag, cli_main
+from lerobot_safernav.cli_errors import cli_main
+from lerobot_safernav.segmentation.distill_command import parse_distill_args
 from lerobot_safernav.segmentation.distill_config import DepthDistillConfig
 
 
 @cli_main("safernav-distill-depth")
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(
-        description="Distil a small monocular depth network from a simulated dataset's frames and their "
-        "exact depth (camera-only CARE: safernav-sim benchmark --depth distilled:OUT)."
-    )
-    parser.add_argument("--dataset", required=True, help="root of a safernav-sim generate dataset")
-    parser.add_argument("--out", required=True, help="output folder (config.json, model.safetensors, card)")
     defaults = DepthDistillConfig()
-    parser.add_argument("--steps", type=int, default=defaults.steps)
-    parser.add_argument("--batch-size", type=int, default=defaults.batch_size)
-    parser.add_argument("--lr", type=float, default=defaults.lr)
-    parser.add_argument("--eval-every", type=int, default=defaults.eval_every)
-    parser.add_argument("--seed", type=int, default=defaults.seed)
-    parser.add_argument(
-        "--input-size", type=int, nargs=2, metavar=("H", "W"), help="network input (default 64 85)"
+    args = parse_distill_args(
+        argv,
+        description="Distil a small monocular depth network from a simulated dataset's frames and their "
+        "exact depth (camera-only CARE: safernav-sim benchmark --depth distilled:OUT).",
+        dataset_help="root of a safernav-sim generate dataset",
+        input_size_help="network input (default 64 85)",
+        defaults=defaults,
     )
-    parser.add_argument(
-        "--val-fraction",
-        type=float,
-        default=defaults.val_fraction,
-        help="held-out share of episodes when the dataset records no validation split",
-    )
-    parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
-    parser.add_argument("--overwrite", action="store_true", help="replace an existing output folder")
-    parser.add_argument("--push-to-hub", metavar="REPO_ID", help="also upload the folder to this Hub repo")
-    add_debug_flag(parser)
-    args = parser.parse_args(argv)
     out = Path(args.out)
-    if out.exists() and not args.overwrite:
-        raise FileExistsError(f"{out} exists; pass --overwrite to replace it")
-    if args.steps < 1 or args.batch_size < 1 or args.eval_every < 1:
-        raise ValueError("--steps, --batch-size and --eval-every must be >= 1")
     lerobot_safernav.register()
     import numpy as np
     import torch

@@ -17,26 +17,21 @@ from lerobot_safernav.cli_errors import add_debug_flag, cli_main
 from lerobot_safernav.segmentation.distill_config import DistillConfig
 
 
-@cli_main("safernav-distill-segmenter")
-def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(
-        description="Distil a small floor segmenter from a SAFER-Nav dataset's own masks (a CPU stand-in for OneFormer)."
-    )
-    parser.add_argument("--dataset", required=True, help="root of a SAFER-Nav LeRobotDataset with real masks")
+def parse_distill_args(
+    argv, *, description: str, dataset_help: str, input_size_help: str, defaults
+) -> argparse.Namespace:
+    """The command line every distillation takes (``safernav-distill-segmenter``, ``safernav-distill-depth``):
+    a dataset, an output folder, the training sizes of ``defaults`` (a ``DistillConfig`` or
+    ``DepthDistillConfig``); refuses an existing output and sizes below one before any work starts."""
+    parser = argparse.ArgumentParser(description=description)
+    parser.add_argument("--dataset", required=True, help=dataset_help)
     parser.add_argument("--out", required=True, help="output folder (config.json, model.safetensors, card)")
-    defaults = DistillConfig()
     parser.add_argument("--steps", type=int, default=defaults.steps)
     parser.add_argument("--batch-size", type=int, default=defaults.batch_size)
     parser.add_argument("--lr", type=float, default=defaults.lr)
     parser.add_argument("--eval-every", type=int, default=defaults.eval_every)
     parser.add_argument("--seed", type=int, default=defaults.seed)
-    parser.add_argument(
-        "--input-size",
-        type=int,
-        nargs=2,
-        metavar=("H", "W"),
-        help="network input (default 64 85: the policy's, where SAFER-Nav reads its masks)",
-    )
+    parser.add_argument("--input-size", type=int, nargs=2, metavar=("H", "W"), help=input_size_help)
     parser.add_argument(
         "--val-fraction",
         type=float,
@@ -48,11 +43,24 @@ def main(argv=None) -> None:
     parser.add_argument("--push-to-hub", metavar="REPO_ID", help="also upload the folder to this Hub repo")
     add_debug_flag(parser)
     args = parser.parse_args(argv)
-    out = Path(args.out)
-    if out.exists() and not args.overwrite:
-        raise FileExistsError(f"{out} exists; pass --overwrite to replace it")
+    if Path(args.out).exists() and not args.overwrite:
+        raise FileExistsError(f"{Path(args.out)} exists; pass --overwrite to replace it")
     if args.steps < 1 or args.batch_size < 1 or args.eval_every < 1:
         raise ValueError("--steps, --batch-size and --eval-every must be >= 1")
+    return args
+
+
+@cli_main("safernav-distill-segmenter")
+def main(argv=None) -> None:
+    defaults = DistillConfig()
+    args = parse_distill_args(
+        argv,
+        description="Distil a small floor segmenter from a SAFER-Nav dataset's own masks (a CPU stand-in for OneFormer).",
+        dataset_help="root of a SAFER-Nav LeRobotDataset with real masks",
+        input_size_help="network input (default 64 85: the policy's, where SAFER-Nav reads its masks)",
+        defaults=defaults,
+    )
+    out = Path(args.out)
     lerobot_safernav.register()
     import numpy as np
     import torch
