@@ -44,7 +44,13 @@ def main(argv=None) -> None:
     gen.add_argument(
         "--obstacles", action=argparse.BooleanOptionalAction, default=True, help="0-13 boxes per corridor"
     )
-    gen.add_argument("--robot", choices=sorted(ROBOTS), default="robomaster")
+    gen.add_argument(
+        "--robots",
+        "--robot",
+        default="robomaster",
+        help=f"comma-separated robots the runs cycle through, each with its camera and footprint: some of "
+        f"{', '.join(sorted(ROBOTS))} (default %(default)s; all three: one dataset of the three cameras)",
+    )
     gen.add_argument("--seed", type=int, default=0)
     gen.add_argument(
         "--height",
@@ -224,7 +230,7 @@ def main(argv=None) -> None:
             args.repo_id,
             num_episodes=args.episodes,
             obstacles=args.obstacles,
-            robot=args.robot,
+            robots=tuple(_names(args.robots)),
             seed=args.seed,
             height=args.height,
             width=args.width,

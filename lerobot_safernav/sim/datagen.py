@@ -17,6 +17,10 @@ learned policy needs once it has drifted towards a wall, which the expert alone 
 ``<root>/sim_episodes.json`` records the layout seed (and run, phase) of every episode, so any frame can be
 re-rendered (:func:`episode_layout`) and checked against the stored one; poses are rendered at
 their float32 values, exactly as the dataset stores them.
+``robots``: run i is driven and rendered as ``robots[i % len(robots)]`` (its camera, footprint and
+the expert's path for that footprint), and its recovery episodes as their corridor's robot, so one
+dataset can mix the paper's three cameras, as ViNT's and GNM's training mixes robots; each
+episode's robot is in the sidecar, and the dataset's ``robot_type`` joins the names with ``+``.
 """
 
 from __future__ import annotations
@@ -61,7 +65,7 @@ def generate_dataset(
     *,
     num_episodes: int,
     obstacles: bool,
-    robot: str = "robomaster",
+    robots: str | tuple[str, ...] = "robomaster",
     seed: int = 0,
     height: int = schema.DEFAULT_STORED_SIZE[0],
     width: int = schema.DEFAULT_STORED_SIZE[1],
@@ -114,7 +118,9 @@ def generate_dataset(
     unknown = [name for name in layouts if name not in DATA_LAYOUTS]
     if unknown or not layouts:
         raise ValueError(f"layouts must be some of {DATA_LAYOUTS}, got {list(layouts)}")
-    spec = get_robot(robot)
+    specs = [get_robot(name) for name in ((robots,) if isinstance(robots, str) else robots)]
+    if not specs:
+        raise ValueError("robots is empty; give at least one of the simulator's robots")
     layout_kwargs = dict(layout_kwargs or {})
     dataset = schema.create_dataset(
         repo_id,
@@ -126,15 +132,18 @@ def generate_dataset(
         mask_source=schema.mask_source_record(
             "simulator", exact=True, note="object ids of the raycaster: floor = traversable"
         ),
-        robot_type=spec.name,
+        robot_type="+".join(spec.name for spec in specs),
         storage=storage,
     )
     entries = []
     bar = tqdm(
-        total=num_episodes, desc=f"sim episodes ({spec.name}, obstacles={obstacles})", disable=not progress
+        total=num_episodes,
+        desc=f"sim episodes ({'+'.join(spec.name for spec in specs)}, obstacles={obstacles})",
+        disable=not progress,
     )
     for episode in range(num_episodes):
         name = layouts[episode % len(layouts)]
+        spec = specs[episode % len(specs)]
         for attempt in range(max_attempts):
             entry = {
                 "episode_index": episode,
@@ -173,7 +182,7 @@ def generate_dataset(
                 dataset,
                 rollout,
                 kept,
-                f"sim run {episode} phase {phase} (layout seed {entry['layout_seed']})",
+                f"sim run {episode} phase {phase} ({spec.name}, layout seed {entry['layout_seed']})",
             )
             entries.append(
                 {
@@ -204,7 +213,7 @@ def generate_dataset(
             base,
             seed=seed,
             run=run,
-            spec=spec,
+            spec=get_robot(base["robot"]),
             frame_stride=frame_stride,
             context=recovery_context,
             frames=recovery_frames,
@@ -290,7 +299,7 @@ def _recovery_episode(
         dataset,
         rollout,
         kept,
-        f"sim recovery run {run} on run {base['run']} (layout seed {base['layout_seed']})",
+        f"sim recovery run {run} on run {base['run']} ({spec.name}, layout seed {base['layout_seed']})",
     )
     return {
         **base,

@@ -176,6 +176,7 @@ class Study:
             num_episodes=runs,
             obstacles=obstacles,
             seed=seed,
+            robots=self.scale.data_robots,
             frame_stride=self.scale.frame_stride,
             phases=self.scale.phases,
             layout_kwargs={"length_range": self.scale.corridor_length, "max_turns": self.scale.max_turns},

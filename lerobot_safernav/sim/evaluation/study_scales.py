@@ -56,6 +56,9 @@ class StudyScale:
     phases: int | None = None  # phases of each expert run kept as episodes (None: all frame_stride)
     checkpoints: int = 4  # saved per training run (the learning curve's points)
     robots: tuple[str, ...] = ("robomaster", "turtlebot4", "locobot")
+    # the robots whose cameras render the training data (``datagen``'s robots: run i as robot i mod n),
+    # for data_free and data_boxes alike
+    data_robots: tuple[str, ...] = ("robomaster",)
     envs: tuple[str, ...] = ("te", "cy")
     trials: int = 10  # per robot x env and per dynamic scenario (the paper's 10)
     dynamic: tuple[str, ...] = ("corner_appear", "front_approach")
@@ -163,14 +166,17 @@ SCALES = {
         # results/sim_study/backbone_from_scratch/), so the stage runs 3,500 steps of a cosine planned
         # over 5,500, with distance_at_episode_ends (for G2) and driven at waypoint 1: the run committed
         # as results/sim_study/backbone_episode_ends/ (its gates: results/sim_study/gates/retrains).
-        free_runs=400,
-        recovery_runs=400,
+        # 400 expert and 400 recovery runs per robot, the three robots' cameras mixed: trained on the
+        # RoboMaster's alone, the backbone cannot drive the TurtleBot4's 69 degree camera (0/10 goals)
+        data_robots=("robomaster", "turtlebot4", "locobot"),
+        free_runs=1200,
+        recovery_runs=1200,
         max_turns=4,
-        box_runs=240,
+        box_runs=480,
         phases=1,
         corridor_length=(8.0, 25.0),
         backbone="gnm",
-        backbone_steps=3500,
+        backbone_steps=5500,
         # NoMaD on GNM's run of steps (its step time against GNM's: results/training/bench_pairs_conv4.log);
         # no released weights can be loaded here
         nomad_steps=3500,
