@@ -34,6 +34,7 @@ from lerobot_safernav.sim.world.camera import get_robot
 from lerobot_safernav.sim.world.expert import recovery_start, run_expert
 from lerobot_safernav.sim.world.layouts import Layout, make_layout, random_layout
 from lerobot_safernav.sim.world.planning import NoPathError
+from lerobot_safernav.sim.world.render import Renderer
 
 from .. import schema
 
@@ -136,6 +137,7 @@ def generate_dataset(
         storage=storage,
     )
     entries = []
+    renderers = {spec.name: Renderer(spec.camera, height, width) for spec in specs}
     bar = tqdm(
         total=num_episodes,
         desc=f"sim episodes ({'+'.join(spec.name for spec in specs)}, obstacles={obstacles})",
@@ -161,8 +163,7 @@ def generate_dataset(
                     layout,
                     spec,
                     rng=np.random.default_rng(entry["layout_seed"]),
-                    height=height,
-                    width=width,
+                    render=False,  # the kept frames are rendered below, at their recorded poses
                     max_steps=max_steps,
                     steering_noise=steering_noise,
                 )
@@ -180,6 +181,8 @@ def generate_dataset(
             kept = slice(phase, None, frame_stride)
             _write_rollout(
                 dataset,
+                renderers[spec.name],
+                layout,
                 rollout,
                 kept,
                 f"sim run {episode} phase {phase} ({spec.name}, layout seed {entry['layout_seed']})",
@@ -213,7 +216,7 @@ def generate_dataset(
             base,
             seed=seed,
             run=run,
-            spec=get_robot(base["robot"]),
+            renderer=renderers[base["robot"]],
             frame_stride=frame_stride,
             context=recovery_context,
             frames=recovery_frames,
@@ -239,14 +242,19 @@ def generate_dataset(
     return dataset
 
 
-def _write_rollout(dataset, rollout, kept: slice, source: str) -> None:
-    """The frames ``kept`` of an expert rollout as one episode."""
+def _write_rollout(dataset, renderer: Renderer, layout: Layout, rollout, kept: slice, source: str) -> None:
+    """The frames ``kept`` of an expert rollout (driven with ``render=False``) as one episode, rendered
+    here at their recorded poses: the frames ``run_expert`` would have rendered (its world is static
+    here), without rendering the ``frame_stride - 1`` of every ``frame_stride`` frames a strided
+    dataset drops (rendering is ~85 % of a rendered run's time)."""
+    positions, yaws = rollout.positions[kept], rollout.yaws[kept]
+    frames = [renderer.render(layout.world, np.array([x, y, yaw])) for (x, y), yaw in zip(positions, yaws, strict=True)]
     schema.write_episode(
         dataset,
-        rollout.rgb[kept],
-        rollout.traversable[kept],
-        rollout.positions[kept],
-        rollout.yaws[kept],
+        np.stack([frame.rgb for frame in frames]),
+        np.stack([frame.traversable for frame in frames]),
+        positions,
+        yaws,
         source=source,
     )
 
@@ -257,7 +265,7 @@ def _recovery_episode(
     *,
     seed,
     run,
-    spec,
+    renderer: Renderer,
     frame_stride,
     context,
     frames,
@@ -269,6 +277,7 @@ def _recovery_episode(
     of ``max_attempts`` draws is clean. Draws whose run collides (the veer hit a wall), has no planned
     path or ends before the veer's first labelled frame are redrawn."""
     layout = episode_layout(base)
+    spec = get_robot(base["robot"])
     lead_in = context * frame_stride
     for attempt in range(max_attempts):
         stream = 1_000_003 if before_end is None else 1_000_033  # end recoveries: their own draws
@@ -281,8 +290,7 @@ def _recovery_episode(
                 layout,
                 spec,
                 rng=rng,
-                height=base["height"],
-                width=base["width"],
+                render=False,
                 max_steps=lead_in + frames * frame_stride,
                 steering_noise=steering_noise,
                 start_pose=start,
@@ -297,6 +305,8 @@ def _recovery_episode(
         return None
     _write_rollout(
         dataset,
+        renderer,
+        layout,
         rollout,
         kept,
         f"sim recovery run {run} on run {base['run']} ({spec.name}, layout seed {base['layout_seed']})",
