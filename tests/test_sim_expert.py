@@ -165,6 +165,52 @@ def test_generated_dataset_matches_re_rendered_frames(tmp_path):
         assert np.linalg.norm(first_waypoint) == pytest.approx(spacing[0], abs=1e-5)
 
 
+def test_a_dataset_of_several_robots_cycles_their_cameras_and_recoveries_keep_their_corridors_robot(tmp_path):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from lerobot_safernav.sim.datagen import episode_layout, generate_dataset, load_sidecar
+    from lerobot_safernav.sim.world.expert import run_expert
+
+    root = tmp_path / "mixed"
+    robots = ("turtlebot4", "locobot")
+    generate_dataset(
+        root, "local/mixed", num_episodes=3, obstacles=False, robots=robots, seed=2, height=24, width=32,
+        frame_stride=4, phases=1, recovery_runs=2, layout_kwargs={"length_range": (8.0, 8.5)}, progress=False,
+    )  # fmt: skip
+    entries = load_sidecar(root)["episodes"]
+    expert = [e for e in entries if "recovery" not in e]
+    recovery = [e for e in entries if "recovery" in e]
+    assert [e["robot"] for e in expert] == ["turtlebot4", "locobot", "turtlebot4"]
+    assert [(e["run"], e["robot"]) for e in recovery] == [(0, "turtlebot4"), (1, "locobot")]
+    dataset = LeRobotDataset("local/mixed", root=root)
+    assert dataset.meta.info.robot_type == "turtlebot4+locobot"
+    # Each episode's frames are its own robot's camera: the last frame re-renders with that camera and
+    # differs from the other robot's view of the same pose.
+    start = 0
+    for entry in entries:
+        last = dataset[start + entry["num_frames"] - 1]
+        pose = last[schema.POSE_KEY].numpy().astype(np.float64)
+        stored = np.round(last[schema.IMAGE_KEY].numpy().transpose(1, 2, 0) * 255).astype(np.uint8)
+        own, other = (Renderer(ROBOTS[name].camera, 24, 32).render(episode_layout(entry).world, pose) for name in
+                      (entry["robot"], next(r for r in robots if r != entry["robot"])))  # fmt: skip
+        assert np.array_equal(stored, own.rgb) and not np.array_equal(stored, other.rgb)
+        start += entry["num_frames"]
+    # The expert run rendered as run_expert renders it (rendering only the kept frames changes nothing).
+    first = expert[0]
+    rollout = run_expert(
+        episode_layout(first),
+        "turtlebot4",
+        rng=np.random.default_rng(first["layout_seed"]),
+        height=24,
+        width=32,
+    )
+    stored = np.stack(
+        [np.round(dataset[i][schema.IMAGE_KEY].numpy().transpose(1, 2, 0) * 255).astype(np.uint8)
+         for i in range(first["num_frames"])]
+    )  # fmt: skip
+    assert np.array_equal(stored, rollout.rgb[::4])
+
+
 def test_obstacle_free_dataset_has_no_boxes(tmp_path):
     from lerobot_safernav.sim.datagen import generate_dataset, load_sidecar
 
@@ -173,7 +219,7 @@ def test_obstacle_free_dataset_has_no_boxes(tmp_path):
         "local/sim_free",
         num_episodes=1,
         obstacles=False,
-        robot="locobot",
+        robots="locobot",
         seed=5,
         height=24,
         width=32,

@@ -248,7 +248,10 @@ def _write_rollout(dataset, renderer: Renderer, layout: Layout, rollout, kept: s
     here), without rendering the ``frame_stride - 1`` of every ``frame_stride`` frames a strided
     dataset drops (rendering is ~85 % of a rendered run's time)."""
     positions, yaws = rollout.positions[kept], rollout.yaws[kept]
-    frames = [renderer.render(layout.world, np.array([x, y, yaw])) for (x, y), yaw in zip(positions, yaws, strict=True)]
+    frames = [
+        renderer.render(layout.world, np.array([x, y, yaw]))
+        for (x, y), yaw in zip(positions, yaws, strict=True)
+    ]
     schema.write_episode(
         dataset,
         np.stack([frame.rgb for frame in frames]),

@@ -161,11 +161,11 @@ SCALES = {
         # The gnm_recovery recipe of results/training/README.md, the first trained here to pass G1:
         # distinct corridors x 1 phase (rendering is cheap) plus one recovery episode per run, GNM's
         # early fusion on the conv4 encoder, 16 windows x 4 contexts x 2 goals = 128 pairs per step,
-        # AdamW 1e-3. With the cosine's decay ending at step 5,500, G1 passes at some checkpoints only
-        # (CY's first corner is cut unless the run stops early: the g1_* folders of
-        # results/sim_study/backbone_from_scratch/), so the stage runs 3,500 steps of a cosine planned
-        # over 5,500, with distance_at_episode_ends (for G2) and driven at waypoint 1: the run committed
-        # as results/sim_study/backbone_episode_ends/ (its gates: results/sim_study/gates/retrains).
+        # AdamW 1e-3, with distance_at_episode_ends (for G2), driven at waypoint 1. The RoboMaster-only
+        # backbone stopped at step 3,500 of a cosine planned over 5,500 because later checkpoints cut
+        # CY's first corner under the privileged localization's old rule (results/sim_study/gates/
+        # retrains); with that rule fixed (nodes ahead only) and three cameras' data, the stage runs
+        # the whole cosine, and the study's backbone is the checkpoint chosen on validation trials.
         # 400 expert and 400 recovery runs per robot, the three robots' cameras mixed: trained on the
         # RoboMaster's alone, the backbone cannot drive the TurtleBot4's 69 degree camera (0/10 goals)
         data_robots=("robomaster", "turtlebot4", "locobot"),
