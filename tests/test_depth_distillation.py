@@ -157,6 +157,20 @@ def test_distilled_depth_backend_returns_ranges_at_the_frame_size(tmp_path):
         make_depth_source("unidepth:x")
 
 
+def test_a_folder_that_is_not_a_depth_network_is_one_clear_error(tmp_path):
+    import re
+
+    from lerobot_safernav.segmentation.base import ModelNotAvailableError
+
+    message = f"{tmp_path} is not a distilled depth network folder (no model.safetensors; make one with safernav-distill-depth)"
+    with pytest.raises(ModelNotAvailableError, match=f"^{re.escape(message)}$"):
+        make_depth_source(f"distilled:{tmp_path}")
+    with pytest.raises(
+        ModelNotAvailableError, match="^distilled model 'someone/depth-net-not-cached' is not in the local"
+    ):
+        DistilledDepth("someone/depth-net-not-cached")
+
+
 def test_distill_depth_refusals_are_one_line(tmp_path, capsys):
     out = tmp_path / "out"
     out.mkdir()

@@ -8,7 +8,8 @@ pose (:func:`render_depth_pairs`). The split is the floor segmenter's rule
 (:func:`~lerobot_safernav.segmentation.distillation.held_out_episodes`): the dataset's ``splits["val"]``,
 else the last ``ceil(n * val_fraction)`` episodes.
 
-Training: L1 on log range (every pixel; rays that hit nothing count as the network's far limit),
+Training: the floor segmenter's loop (:func:`~lerobot_safernav.segmentation.distillation.train_student`)
+with L1 on log range (every pixel; rays that hit nothing count as the network's far limit),
 horizontal flips and brightness/contrast jitter. The loss is metric, not scale-invariant: CARE
 turns the depth into metric obstacle points, so a depth right only up to scale is of no use to it.
 
@@ -33,7 +34,12 @@ from torch.nn import functional as F
 from lerobot_safernav import schema
 from lerobot_safernav.segmentation.depth_net import METRICS_FILE, MonocularDepthNet
 from lerobot_safernav.segmentation.distill_config import MAX_DEPTH_M, MIN_DEPTH_M, DepthDistillConfig  # noqa: F401
-from lerobot_safernav.segmentation.floor_segmenter import frames_to_tensor
+from lerobot_safernav.segmentation.distillation import (
+    plot_training_curves,
+    predict,
+    save_student,
+    train_student,
+)
 
 RGB_TOLERANCE = 2
 """Largest |stored - re-rendered| RGB value accepted: 0 for PNG datasets, lossless H.264 (``--storage
@@ -175,11 +181,7 @@ def care_agreement(pred: np.ndarray, exact: np.ndarray, camera, params) -> dict[
 
 def predict_depth(model: MonocularDepthNet, rgb: np.ndarray, batch_size: int = 64) -> np.ndarray:
     """(N, H, W) float32 predicted ranges of (N, H, W, 3) uint8 frames, in eval mode."""
-    model.eval()
-    with torch.inference_mode():
-        return torch.cat(
-            [model.depth(frames_to_tensor(rgb[s : s + batch_size])) for s in range(0, len(rgb), batch_size)]
-        ).numpy()
+    return predict(model, rgb, batch_size, model.depth).numpy()
 
 
 def held_out_report(model: MonocularDepthNet, data: dict, val_rows: np.ndarray) -> dict:
@@ -201,16 +203,6 @@ def held_out_report(model: MonocularDepthNet, data: dict, val_rows: np.ndarray) 
 
 
 # ----- training -----
-def augment(rgb: Tensor, target: Tensor, generator: torch.Generator) -> tuple[Tensor, Tensor]:
-    """Horizontal flips (the range image flips with the frame) and brightness/contrast jitter."""
-    flip = torch.rand(len(rgb), generator=generator) < 0.5
-    rgb = torch.where(flip[:, None, None, None], rgb.flip(-1), rgb)
-    target = torch.where(flip[:, None, None, None], target.flip(-1), target)
-    gain = 1.0 + 0.4 * (torch.rand(len(rgb), 1, 1, 1, generator=generator) - 0.5)
-    bias = 0.2 * (torch.rand(len(rgb), 1, 1, 1, generator=generator) - 0.5)
-    return (rgb * gain + bias).clamp(0.0, 1.0), target
-
-
 def validation_metrics(
     model: MonocularDepthNet, data: dict, val_rows: np.ndarray, config
 ) -> dict[str, float]:
@@ -231,62 +223,35 @@ def train_depth_net(
 ) -> tuple[MonocularDepthNet, list[dict]]:
     """Train a fresh network with L1 on log range; returns it and the history (step, train loss, and
     every ``eval_every`` steps the held-out loss, AbsRel and RMSE over all finite pixels)."""
-    from tqdm.auto import tqdm
-
-    torch.manual_seed(config.seed)
-    generator = torch.Generator().manual_seed(config.seed)
-    model = MonocularDepthNet(
-        *config.input_size,
-        min_depth=config.min_depth,
-        max_depth=config.max_depth,
-        teacher={"backend": "simulator", "exact": True, "quantity": "range along the ray [m]"},
+    return train_student(
+        lambda: MonocularDepthNet(
+            *config.input_size,
+            min_depth=config.min_depth,
+            max_depth=config.max_depth,
+            teacher={"backend": "simulator", "exact": True, "quantity": "range along the ray [m]"},
+        ),
+        data["rgb"],
+        lambda rows: log_depth_targets(data["depth"][rows], config.min_depth, config.max_depth)[:, None],
+        F.l1_loss,
+        lambda model: validation_metrics(model, data, val_rows, config),
+        train_rows,
+        config,
+        desc="distilling depth network",
+        metric="val_abs_rel",
+        progress=progress,
     )
-    optimizer = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
-    schedule = torch.optim.lr_scheduler.OneCycleLR(optimizer, config.lr, total_steps=config.steps)
-    history: list[dict] = []
-    bar = tqdm(range(1, config.steps + 1), desc="distilling depth network", disable=not progress)
-    for step in bar:
-        model.train()
-        rows = train_rows[torch.randint(len(train_rows), (config.batch_size,), generator=generator).numpy()]
-        rgb = frames_to_tensor(data["rgb"][rows])
-        target = log_depth_targets(data["depth"][rows], config.min_depth, config.max_depth)[:, None]
-        rgb, target = augment(rgb, target, generator)
-        loss = F.l1_loss(model(rgb), target)
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        optimizer.step()
-        schedule.step()
-        entry = {"step": step, "train_loss": loss.item()}
-        if step % config.eval_every == 0 or step == config.steps:
-            entry.update(validation_metrics(model, data, val_rows, config))
-            bar.set_postfix(loss=f"{entry['train_loss']:.3f}", val_abs_rel=f"{entry['val_abs_rel']:.3f}")
-        history.append(entry)
-    model.eval()
-    return model, history
 
 
 # ----- outputs -----
 def plot_curves(history: list[dict], path: Path) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    evals = [h for h in history if "val_loss" in h]
-    fig, (ax_loss, ax_rel) = plt.subplots(1, 2, figsize=(10, 3.6))
-    window = max(1, len(history) // 50)
-    smooth = np.convolve([h["train_loss"] for h in history], np.ones(window) / window, mode="valid")
-    ax_loss.plot([h["step"] for h in history][window - 1 :], smooth, label=f"train (mean of {window} steps)")
-    ax_loss.plot([h["step"] for h in evals], [h["val_loss"] for h in evals], "o-", label="held-out")
-    ax_loss.set(xlabel="step", ylabel="L1 of log range", yscale="log", title="loss")
-    ax_loss.legend()
-    ax_rel.plot([h["step"] for h in evals], [h["val_abs_rel"] for h in evals], "o-", color="C2")
-    ax_rel.set(xlabel="step", ylabel="AbsRel (all finite pixels)", title="held-out AbsRel vs exact depth")
-    ax_rel.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return plot_training_curves(
+        history,
+        path,
+        loss_label="L1 of log range",
+        metric="val_abs_rel",
+        metric_label="AbsRel (all finite pixels)",
+        metric_title="held-out AbsRel vs exact depth",
+    )
 
 
 def _fmt(value, digits=3) -> str:
@@ -330,6 +295,4 @@ Training: {report["config"]["steps"]} steps, batch {report["config"]["batch_size
 
 
 def write_folder(model: MonocularDepthNet, report: dict, out: Path) -> None:
-    model.save_pretrained(out)
-    (out / METRICS_FILE).write_text(json.dumps(report, indent=2))
-    (out / "README.md").write_text(model_card(report))
+    save_student(model, report, out, METRICS_FILE, model_card(report))

@@ -10,7 +10,9 @@ from lerobot_safernav import schema
 
 
 @dataclass
-class DistillConfig:
+class DistillTrainingConfig:
+    """The training sizes and the split both distillations take (``parse_distill_args``' options)."""
+
     steps: int = 3000
     batch_size: int = 32
     lr: float = 1e-3
@@ -18,10 +20,15 @@ class DistillConfig:
     eval_every: int = 250
     seed: int = 0
     input_size: tuple[int, int] = schema.DEFAULT_IMAGE_SIZE
-    """(height, width) the network runs at: by default the policy's 64x85, the size SAFER-Nav reads its
-    masks at (frames stored larger are resized in; the loss is taken at the stored size)."""
+    """(height, width) the network runs at: by default the policy's 64x85 (frames stored larger are
+    resized in; the loss is taken at the stored size, where SAFER-Nav reads its masks and the
+    benchmark's CARE its depth)."""
     val_fraction: float = 0.1
     """Held-out share when the dataset records no validation split."""
+
+
+@dataclass
+class DistillConfig(DistillTrainingConfig):
     context_frames: int = 6
     """Frames per window of the obstacle analysis (SAFER-Nav's context 5 + the current frame)."""
 
@@ -33,17 +40,6 @@ are trained as MAX_DEPTH_M, far beyond CARE's 1-1.2 m proximity threshold."""
 
 
 @dataclass
-class DepthDistillConfig:
-    steps: int = 3000
-    batch_size: int = 32
-    lr: float = 1e-3
-    weight_decay: float = 1e-4
-    eval_every: int = 250
-    seed: int = 0
-    input_size: tuple[int, int] = schema.DEFAULT_IMAGE_SIZE
-    """(height, width) the network runs at (frames stored larger are resized in; the loss is taken at
-    the stored size, where the benchmark's CARE reads the depth)."""
-    val_fraction: float = 0.1
-    """Held-out share when the dataset records no validation split."""
+class DepthDistillConfig(DistillTrainingConfig):
     min_depth: float = MIN_DEPTH_M
     max_depth: float = MAX_DEPTH_M

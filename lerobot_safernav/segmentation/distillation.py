@@ -11,24 +11,29 @@ Besides pixel IoU the report measures what the policy reads from the masks (§4.
 held-out frame's 6-frame context window (the frame and its 5 predecessors of the same episode, the
 first repeated at the start as LeRobot pads): the perspective obstacle ratio rho, the multi-band
 obstacle detection, and the instantaneous blend weight gamma_now, student against teacher.
+
+The split, the training loop (:func:`train_student`), the batched prediction, the curves and the
+saved folder serve ``safernav-distill-depth`` (:mod:`depth_distillation`) too.
 """
 
 from __future__ import annotations
 
 import json
 import math
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import torch
-from torch import Tensor
+from torch import Tensor, nn
 from torch.nn import functional as F
 
 from lerobot_safernav import schema
 from lerobot_safernav.safety.blending import instantaneous_blend_weight
 from lerobot_safernav.safety.safe_target import SafeTargetParams, analyze_obstacles
-from lerobot_safernav.segmentation.distill_config import DistillConfig
-from lerobot_safernav.segmentation.floor_segmenter import METRICS_FILE, FloorSegmenterNet, frames_to_tensor
+from lerobot_safernav.segmentation.distill_config import DistillConfig, DistillTrainingConfig
+from lerobot_safernav.segmentation.distilled import frames_to_tensor
+from lerobot_safernav.segmentation.floor_segmenter import METRICS_FILE, FloorSegmenterNet
 
 
 # ----- split and data -----
@@ -107,18 +112,22 @@ def obstacle_analysis_agreement(
     }
 
 
-def predict_logits(model: FloorSegmenterNet, rgb: np.ndarray, batch_size: int = 64) -> Tensor:
-    """(N, 1, H, W) traversable logits of (N, H, W, 3) uint8 frames, in eval mode, batch by batch."""
+def predict(
+    model: nn.Module, rgb: np.ndarray, batch_size: int = 64, output: Callable[[Tensor], Tensor] | None = None
+) -> Tensor:
+    """``output`` (by default the model's forward) of (N, H, W, 3) uint8 frames, in eval mode, batch by
+    batch, concatenated: for a :class:`FloorSegmenterNet` the (N, 1, H, W) traversable logits."""
     model.eval()
+    output = output or model
     with torch.inference_mode():
         return torch.cat(
-            [model(frames_to_tensor(rgb[s : s + batch_size])) for s in range(0, len(rgb), batch_size)]
+            [output(frames_to_tensor(rgb[s : s + batch_size])) for s in range(0, len(rgb), batch_size)]
         )
 
 
 def predict_masks(model: FloorSegmenterNet, rgb: np.ndarray, batch_size: int = 64) -> Tensor:
     """(N, H, W) bool student masks of (N, H, W, 3) uint8 frames."""
-    return predict_logits(model, rgb, batch_size)[:, 0] > 0
+    return predict(model, rgb, batch_size)[:, 0] > 0
 
 
 def held_out_report(
@@ -153,14 +162,60 @@ def held_out_report(
 
 
 # ----- training -----
-def augment(rgb: Tensor, masks: Tensor, generator: torch.Generator) -> tuple[Tensor, Tensor]:
-    """Horizontal flips (the floor rule is left-right symmetric) and brightness/contrast jitter."""
+def augment(rgb: Tensor, target: Tensor, generator: torch.Generator) -> tuple[Tensor, Tensor]:
+    """Horizontal flips (the floor rule is left-right symmetric; a range image flips with its frame)
+    of frames and their (B, 1, H, W) targets, and brightness/contrast jitter of the frames."""
     flip = torch.rand(len(rgb), generator=generator) < 0.5
     rgb = torch.where(flip[:, None, None, None], rgb.flip(-1), rgb)
-    masks = torch.where(flip[:, None, None, None], masks.flip(-1), masks)
+    target = torch.where(flip[:, None, None, None], target.flip(-1), target)
     gain = 1.0 + 0.4 * (torch.rand(len(rgb), 1, 1, 1, generator=generator) - 0.5)
     bias = 0.2 * (torch.rand(len(rgb), 1, 1, 1, generator=generator) - 0.5)
-    return (rgb * gain + bias).clamp(0.0, 1.0), masks
+    return (rgb * gain + bias).clamp(0.0, 1.0), target
+
+
+def train_student(
+    new_model: Callable[[], nn.Module],
+    rgb: np.ndarray,
+    targets: Callable[[np.ndarray], Tensor],
+    loss_fn: Callable[[Tensor, Tensor], Tensor],
+    validate: Callable[[nn.Module], dict[str, float]],
+    train_rows: np.ndarray,
+    config: DistillTrainingConfig,
+    *,
+    desc: str,
+    metric: str,
+    progress: bool = True,
+) -> tuple[nn.Module, list[dict]]:
+    """The loop of both distillations: ``new_model()`` (built after seeding), AdamW with a one-cycle
+    learning rate, ``config.steps`` batches of random training rows of ``rgb`` and their ``targets(rows)``
+    (B, 1, H, W), :func:`augment`-ed, ``loss_fn(output, target)``. Returns the model in eval mode and
+    the history: step, train loss, and every ``eval_every`` steps and at the last ``validate(model)``
+    (whose ``metric`` the progress bar shows)."""
+    from tqdm.auto import tqdm
+
+    torch.manual_seed(config.seed)
+    generator = torch.Generator().manual_seed(config.seed)
+    model = new_model()
+    optimizer = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    schedule = torch.optim.lr_scheduler.OneCycleLR(optimizer, config.lr, total_steps=config.steps)
+    history: list[dict] = []
+    bar = tqdm(range(1, config.steps + 1), desc=desc, disable=not progress)
+    for step in bar:
+        model.train()
+        rows = train_rows[torch.randint(len(train_rows), (config.batch_size,), generator=generator).numpy()]
+        batch, target = augment(frames_to_tensor(rgb[rows]), targets(rows), generator)
+        loss = loss_fn(model(batch), target)
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+        schedule.step()
+        entry = {"step": step, "train_loss": loss.item()}
+        if step % config.eval_every == 0 or step == config.steps:
+            entry.update(validate(model))
+            bar.set_postfix({"loss": f"{entry['train_loss']:.3f}", metric: f"{entry[metric]:.3f}"})
+        history.append(entry)
+    model.eval()
+    return model, history
 
 
 def train_floor_segmenter(
@@ -168,67 +223,74 @@ def train_floor_segmenter(
 ) -> tuple[FloorSegmenterNet, list[dict]]:
     """Train a fresh network with binary cross-entropy on the teacher masks; returns it and the
     history (step, train loss, and every ``eval_every`` steps the validation loss and IoU)."""
-    from tqdm.auto import tqdm
-
-    torch.manual_seed(config.seed)
-    generator = torch.Generator().manual_seed(config.seed)
-    height, width = config.input_size
-    model = FloorSegmenterNet(height, width, teacher=data["teacher"])
-    optimizer = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
-    schedule = torch.optim.lr_scheduler.OneCycleLR(optimizer, config.lr, total_steps=config.steps)
-    rgb_all, masks_all = data["rgb"], data["masks"]
-    history: list[dict] = []
-    bar = tqdm(range(1, config.steps + 1), desc="distilling floor segmenter", disable=not progress)
-    for step in bar:
-        model.train()
-        rows = train_rows[torch.randint(len(train_rows), (config.batch_size,), generator=generator).numpy()]
-        rgb = frames_to_tensor(rgb_all[rows])
-        target = torch.from_numpy(masks_all[rows])[:, None].float()
-        rgb, target = augment(rgb, target, generator)
-        loss = F.binary_cross_entropy_with_logits(model(rgb), target)
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        optimizer.step()
-        schedule.step()
-        entry = {"step": step, "train_loss": loss.item()}
-        if step % config.eval_every == 0 or step == config.steps:
-            entry.update(validation_metrics(model, data, val_rows))
-            bar.set_postfix(loss=f"{entry['train_loss']:.3f}", val_iou=f"{entry['val_iou']:.3f}")
-        history.append(entry)
-    model.eval()
-    return model, history
+    return train_student(
+        lambda: FloorSegmenterNet(*config.input_size, teacher=data["teacher"]),
+        data["rgb"],
+        lambda rows: torch.from_numpy(data["masks"][rows])[:, None].float(),
+        F.binary_cross_entropy_with_logits,
+        lambda model: validation_metrics(model, data, val_rows),
+        train_rows,
+        config,
+        desc="distilling floor segmenter",
+        metric="val_iou",
+        progress=progress,
+    )
 
 
 def validation_metrics(model: FloorSegmenterNet, data: dict, val_rows: np.ndarray) -> dict[str, float]:
-    logits = predict_logits(model, data["rgb"][val_rows])
+    logits = predict(model, data["rgb"][val_rows])
     target = torch.from_numpy(data["masks"][val_rows])[:, None]
     loss = F.binary_cross_entropy_with_logits(logits, target.float())
     return {"val_loss": float(loss), "val_iou": mask_iou(logits > 0, target)}
 
 
 # ----- outputs -----
-def plot_curves(history: list[dict], path: Path) -> Path:
+def plot_training_curves(
+    history: list[dict],
+    path: Path,
+    *,
+    loss_label: str,
+    metric: str,
+    metric_label: str,
+    metric_title: str,
+    metric_ylim: tuple[float, float] | None = None,
+) -> Path:
+    """Two panels of a :func:`train_student` history: the train loss (a running mean) and the held-out
+    loss, and the held-out ``metric``."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     steps = [h["step"] for h in history]
-    evals = [h for h in history if "val_iou" in h]
-    fig, (ax_loss, ax_iou) = plt.subplots(1, 2, figsize=(10, 3.6))
+    evals = [h for h in history if metric in h]
+    fig, (ax_loss, ax_metric) = plt.subplots(1, 2, figsize=(10, 3.6))
     window = max(1, len(history) // 50)
     smooth = np.convolve([h["train_loss"] for h in history], np.ones(window) / window, mode="valid")
     ax_loss.plot(steps[window - 1 :], smooth, label=f"train (mean of {window} steps)")
     ax_loss.plot([h["step"] for h in evals], [h["val_loss"] for h in evals], "o-", label="held-out")
-    ax_loss.set(xlabel="step", ylabel="binary cross-entropy", yscale="log", title="loss")
+    ax_loss.set(xlabel="step", ylabel=loss_label, yscale="log", title="loss")
     ax_loss.legend()
-    ax_iou.plot([h["step"] for h in evals], [h["val_iou"] for h in evals], "o-", color="C2")
-    ax_iou.set(xlabel="step", ylabel="IoU (traversable)", ylim=(0, 1), title="held-out IoU vs teacher")
-    ax_iou.grid(alpha=0.3)
+    ax_metric.plot([h["step"] for h in evals], [h[metric] for h in evals], "o-", color="C2")
+    limits = {} if metric_ylim is None else {"ylim": metric_ylim}
+    ax_metric.set(xlabel="step", ylabel=metric_label, **limits, title=metric_title)
+    ax_metric.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def plot_curves(history: list[dict], path: Path) -> Path:
+    return plot_training_curves(
+        history,
+        path,
+        loss_label="binary cross-entropy",
+        metric="val_iou",
+        metric_label="IoU (traversable)",
+        metric_title="held-out IoU vs teacher",
+        metric_ylim=(0, 1),
+    )
 
 
 def plot_examples(model: FloorSegmenterNet, data: dict, rows: np.ndarray, path: Path) -> Path:
@@ -288,7 +350,12 @@ Training: {report["config"]["steps"]} steps, batch {report["config"]["batch_size
 """
 
 
-def write_folder(model: FloorSegmenterNet, report: dict, out: Path) -> None:
+def save_student(model: nn.Module, report: dict, out: Path, metrics_file: str, card: str) -> None:
+    """A distilled network's folder: its weights and config, the report as ``metrics_file``, the card."""
     model.save_pretrained(out)
-    (out / METRICS_FILE).write_text(json.dumps(report, indent=2))
-    (out / "README.md").write_text(model_card(report))
+    (out / metrics_file).write_text(json.dumps(report, indent=2))
+    (out / "README.md").write_text(card)
+
+
+def write_folder(model: FloorSegmenterNet, report: dict, out: Path) -> None:
+    save_student(model, report, out, METRICS_FILE, model_card(report))
