@@ -18,7 +18,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -112,31 +112,37 @@ def check_task_token_ids(
 
 
 class _HFSemanticSegmenter:
-    """Shared batching, device handling and provenance of the ``transformers`` backends."""
+    """Shared loading, batching, device handling and provenance of the ``transformers`` backends:
+    ``model_id_or_path`` (by default the backend's ``default_model_id``) at ``revision``."""
 
     backend = "hf"
+    default_model_id: ClassVar[str]
 
     def __init__(
         self,
-        model_id_or_path: str,
+        model_id_or_path: str | None = None,
         *,
-        revision: str | None,
-        device: str | None,
-        batch_size: int,
-        class_ids: Iterable[int],
+        revision: str | None = None,
+        device: str | None = None,
+        batch_size: int = 8,
+        class_ids: Iterable[int] = ADE20K_TRAVERSABLE_IDS,
     ) -> None:
         if batch_size < 1:
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
-        self.model_id = str(model_id_or_path)
+        self.model_id = str(self.default_model_id if model_id_or_path is None else model_id_or_path)
         self.revision = revision
         self.device = resolve_device(device)
         self.batch_size = int(batch_size)
         self.class_ids = parse_class_ids(class_ids)
         self.model, self.processor = self._load_or_explain(self.model_id, revision)
         self.model.to(self.device).eval()
+        self._loaded()
 
     def _load(self, model_id: str, revision: str | None):  # pragma: no cover - overridden
         raise NotImplementedError
+
+    def _loaded(self) -> None:
+        """What a backend reads off its loaded checkpoint (nothing by default)."""
 
     def _load_or_explain(self, model_id: str, revision: str | None):
         """``_load``, with transformers' bare "Can't load ..." OSError turned into one that says what to do."""
@@ -190,21 +196,11 @@ class OneFormerSegmenter(_HFSemanticSegmenter):
     model download: the task prompt is hard-coded token ids, the class-info file is not loaded."""
 
     backend = "oneformer"
+    default_model_id = DEFAULT_ONEFORMER_ID
 
-    def __init__(
-        self,
-        model_id_or_path: str = DEFAULT_ONEFORMER_ID,
-        *,
-        revision: str | None = None,
-        device: str | None = None,
-        batch_size: int = 8,
-        class_ids: Iterable[int] = ADE20K_TRAVERSABLE_IDS,
-    ) -> None:
-        super().__init__(
-            model_id_or_path, revision=revision, device=device, batch_size=batch_size, class_ids=class_ids
-        )
+    def _loaded(self) -> None:
         self.task_seq_len = int(getattr(self.model.config, "task_seq_len", ONEFORMER_TASK_SEQ_LEN))
-        self.task_token_check = check_task_token_ids(self.model_id, revision, self.task_seq_len)
+        self.task_token_check = check_task_token_ids(self.model_id, self.revision, self.task_seq_len)
 
     def provenance(self) -> dict[str, Any]:
         """The shared provenance plus whether the task ids were checked against the checkpoint's tokenizer."""
@@ -244,19 +240,7 @@ class SegFormerSegmenter(_HFSemanticSegmenter):
     """SegFormer (ADE20K) semantic segmentation through ``transformers``: same ids, a smaller network."""
 
     backend = "segformer"
-
-    def __init__(
-        self,
-        model_id_or_path: str = DEFAULT_SEGFORMER_ID,
-        *,
-        revision: str | None = None,
-        device: str | None = None,
-        batch_size: int = 8,
-        class_ids: Iterable[int] = ADE20K_TRAVERSABLE_IDS,
-    ) -> None:
-        super().__init__(
-            model_id_or_path, revision=revision, device=device, batch_size=batch_size, class_ids=class_ids
-        )
+    default_model_id = DEFAULT_SEGFORMER_ID
 
     def _load(self, model_id: str, revision: str | None):
         from transformers import SegformerForSemanticSegmentation, SegformerImageProcessor

@@ -13,8 +13,6 @@ from typing import Any
 from lerobot_safernav import schema
 from lerobot_safernav.segmentation.base import (
     ADE20K_TRAVERSABLE_IDS,
-    DEFAULT_ONEFORMER_ID,
-    DEFAULT_SEGFORMER_ID,
     EmptyMaskSegmenter,
     PrecomputedMaskFolder,
     Segmenter,
@@ -67,17 +65,10 @@ def make_segmenter(
     kind = kind.strip().lower()
     arg = arg.strip()
     ids = parse_class_ids(class_ids)
-    if kind == "oneformer":
-        return OneFormerSegmenter(
-            arg or DEFAULT_ONEFORMER_ID,
-            revision=revision,
-            device=device,
-            batch_size=batch_size,
-            class_ids=ids,
-        )
-    if kind == "segformer":
-        return SegFormerSegmenter(
-            arg or DEFAULT_SEGFORMER_ID,
+    if kind in ("oneformer", "segformer"):
+        backend = OneFormerSegmenter if kind == "oneformer" else SegFormerSegmenter
+        return backend(
+            arg or backend.default_model_id,
             revision=revision,
             device=device,
             batch_size=batch_size,
