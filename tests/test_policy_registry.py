@@ -190,6 +190,16 @@ def test_the_registry_lists_the_four_policy_types_with_their_initial_checkpoint_
         policy_spec("no_such_type")
 
 
+def test_each_baseline_has_its_own_care_and_camera_depth_care_rows():
+    for policy_type, label in (("vint", "ViNT"), ("nomad", "NoMaD"), ("gnm", "GNM")):
+        (role,) = POLICIES[policy_type].roles
+        assert [(m.key, m.label, m.care, m.camera_depth, m.segmented) for m in role.methods] == [
+            (policy_type, label, False, False, False),
+            (f"{policy_type}+care", f"{label} + CARE", True, False, False),
+            (f"{policy_type}+care-camera", f"{label} + CARE, camera depth", True, True, False),
+        ]
+
+
 def test_register_policy_refuses_an_inconsistent_entry():
     vint = POLICIES["vint"]
     with pytest.raises(ValueError, match="not the config class LeRobot has registered"):

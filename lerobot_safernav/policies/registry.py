@@ -37,6 +37,16 @@ class BenchmarkMethod:
     """CARE on the depth of ``--depth`` (a network's estimate from the frame) instead of the exact one."""
 
 
+def baseline_methods(key: str, label: str) -> tuple[BenchmarkMethod, ...]:
+    """A baseline's rows: the policy alone, through CARE, and through CARE on the ``--depth`` network's
+    camera depth (``<key>``, ``<key>+care``, ``<key>+care-camera``)."""
+    return (
+        BenchmarkMethod(key, label),
+        BenchmarkMethod(f"{key}+care", f"{label} + CARE", care=True),
+        BenchmarkMethod(f"{key}+care-camera", f"{label} + CARE, camera depth", care=True, camera_depth=True),
+    )
+
+
 @dataclass(frozen=True)
 class BenchmarkRole:
     """A checkpoint the benchmark takes (``safernav-sim benchmark <flag> PATH``) and the methods it runs."""
@@ -150,13 +160,7 @@ register_policy(
                 "vint",
                 "--vint",
                 "vint checkpoint (pretrained_model folder or Hub id): rows ViNT and ViNT + CARE (with --depth: + camera depth)",
-                (
-                    BenchmarkMethod("vint", "ViNT"),
-                    BenchmarkMethod("vint+care", "ViNT + CARE", care=True),
-                    BenchmarkMethod(
-                        "vint+care-camera", "ViNT + CARE, camera depth", care=True, camera_depth=True
-                    ),
-                ),
+                baseline_methods("vint", "ViNT"),
             ),
         ),
     )
@@ -171,13 +175,7 @@ register_policy(
                 "nomad",
                 "--nomad",
                 "nomad checkpoint: rows NoMaD and NoMaD + CARE (with --depth: + camera depth)",
-                (
-                    BenchmarkMethod("nomad", "NoMaD"),
-                    BenchmarkMethod("nomad+care", "NoMaD + CARE", care=True),
-                    BenchmarkMethod(
-                        "nomad+care-camera", "NoMaD + CARE, camera depth", care=True, camera_depth=True
-                    ),
-                ),
+                baseline_methods("nomad", "NoMaD"),
             ),
         ),
     )
@@ -192,13 +190,7 @@ register_policy(
                 "gnm",
                 "--gnm",
                 "gnm checkpoint: rows GNM and GNM + CARE (with --depth: + camera depth)",
-                (
-                    BenchmarkMethod("gnm", "GNM"),
-                    BenchmarkMethod("gnm+care", "GNM + CARE", care=True),
-                    BenchmarkMethod(
-                        "gnm+care-camera", "GNM + CARE, camera depth", care=True, camera_depth=True
-                    ),
-                ),
+                baseline_methods("gnm", "GNM"),
             ),
         ),
     )
