@@ -13,6 +13,9 @@
 3. ``lerobot-train`` itself (data loading in the main process, preprocessing, logging included) for
    both policies on a small simulated dataset, from its own ``updt_s`` / ``data_s`` logs.
 
+``--teacher`` measures only the cost of distillation: a ``vint`` training step without and with a
+random-init ``gnm`` teacher (``--policy.teacher_path``) labelling every pair, same batch.
+
 It prints the load average before and after: on 2 vCPUs another busy process halves every number.
 """
 
@@ -215,6 +218,34 @@ def token_sharing_rates(
         )
 
 
+def teacher_cost(
+    windows: int, repeats: int, contexts: int, goals: int, image_encoder: str, teacher_encoder: str = "conv4"
+) -> None:
+    """Seconds of a ``vint`` training step without and with a ``gnm`` teacher (``teacher_path``) on the
+    same batch, and their ratio."""
+    from lerobot_safernav.testing.random_policy import random_policy
+
+    with tempfile.TemporaryDirectory() as teacher:
+        random_policy("gnm", image_encoder=teacher_encoder).save_pretrained(teacher)
+        seconds = {}
+        for label, extra in (("without", {}), ("with", {"teacher_path": teacher})):
+            policy = make_policy(
+                "vint",
+                contexts_per_window=contexts,
+                goals_per_context=goals,
+                image_encoder=image_encoder,
+                **extra,
+            )
+            batch = SyntheticEpisode().batch(windows, config=policy.config)
+            seconds[label] = step_seconds(policy, lambda _, batch=batch: batch, repeats)
+    print(
+        f"\nvint ({image_encoder}), {windows} windows x {contexts} x {goals} pairs: {seconds['without']:.2f} s per "
+        f"step without a teacher, {seconds['with']:.2f} s with a {teacher_encoder} gnm teacher "
+        f"({seconds['with'] / seconds['without']:.2f}x)",
+        flush=True,
+    )
+
+
 def step_seconds(policy, make_batch, repeats: int) -> float:
     """Median seconds of a training step on ``make_batch(step)``."""
     optimizer = torch.optim.AdamW(policy.get_optim_params(), lr=1e-4)
@@ -314,6 +345,9 @@ def main() -> None:
     parser.add_argument(
         "--token-sharing", action="store_true", help="only safernav's tokens-per-context comparison"
     )
+    parser.add_argument(
+        "--teacher", action="store_true", help="only vint's step without and with a gnm teacher"
+    )
     parser.add_argument("--contexts", type=int, default=8, help="contexts per window of the expanded layout")
     parser.add_argument("--goals", type=int, default=2, help="goals per context of the expanded layout")
     parser.add_argument("--image-encoder", default="efficientnet-b0", help="the policies' image_encoder")
@@ -334,6 +368,10 @@ def main() -> None:
     print(
         f"load average before: {os.getloadavg()}; torch {torch.__version__}, {args.threads} threads, batch {args.batch}"
     )
+    if args.teacher:
+        teacher_cost(args.batch, args.repeats, args.contexts, args.goals, args.image_encoder)
+        print(f"\nload average after: {os.getloadavg()}")
+        return
     if args.token_sharing:
         token_sharing_rates(args.batch, args.repeats, args.contexts, args.goals, args.image_encoder)
         print(f"\nload average after: {os.getloadavg()}")

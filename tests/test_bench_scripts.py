@@ -71,6 +71,10 @@ SCRIPTS = {
             rf"^  (?:safernav|vint) +{DIFF} samples/s = {DIFF} of bound": 2,  # lerobot-train
         },
     ),
+    "bench_train --teacher": (
+        ["--teacher"],
+        {rf"without a teacher, {DIFF} s with a conv4 gnm teacher \({RATIO}\)$": 1},
+    ),
     "bench_train --token-sharing": (
         ["--token-sharing"],
         {rf"safernav on (?:vint|gnm): shared +{DIFF} pairs/s, copied +{DIFF} pairs/s \({RATIO}\)": 2},

@@ -53,6 +53,18 @@ class ViNTTrainingMixin:
     alone. Meant for retargeting a driving backbone's distances (e.g. with ``distance_at_episode_ends``);
     ``results/sim_study/gates/retrains`` compares such a fine-tune of the simulator study's backbone
     with a full retrain with ``distance_at_episode_ends`` in G2."""
+    teacher_path: str | None = None
+    """A trained policy folder (or Hub repo id) to distil from: its predicted waypoints become extra
+    labels for every (context, goal) pair of a batch, dense where the expert's are sparse
+    (``policies/teacher.py``). Any type whose network gives waypoints for a (context, goal) pair without
+    masks (``gnm``, ``vint``), with the student's context size, image size, frame rate, metres per step
+    and horizon (refused otherwise). Loaded frozen in eval mode, never saved with the student (a saved
+    student loads without it, and loads it at its first loss: a resumed run). A local folder is
+    recorded as its absolute path. None: no teacher, and the loss is ViNT's."""
+    teacher_weight: float = 0.5
+    """Weight of ``loss_teacher``, the waypoint MSE against the teacher's, in the loss: 0.5 is the weight
+    ViNT's loss gives the expert's waypoints ((1 - alpha) at alpha 0.5), so a teacher label counts as
+    much as an expert one. 0 logs ``loss_teacher`` and trains on the plain loss."""
     push_to_hub: bool = False
     """Upload the final checkpoint (needs ``--policy.repo_id``)."""
 
