@@ -28,6 +28,7 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 import torch
@@ -221,13 +222,14 @@ def token_sharing_rates(
 def teacher_cost(
     windows: int, repeats: int, contexts: int, goals: int, image_encoder: str, teacher_encoder: str = "conv4"
 ) -> None:
-    """Seconds of a ``vint`` training step without and with a ``gnm`` teacher (``teacher_path``) on the
-    same batch, and their ratio."""
+    """Median seconds of a ``vint`` training step without and with a ``gnm`` teacher (``teacher_path``)
+    on the same batch, the two steps alternated (so a change in the machine's load hits both), and their
+    ratio."""
     from lerobot_safernav.testing.random_policy import random_policy
 
     with tempfile.TemporaryDirectory() as teacher:
         random_policy("gnm", image_encoder=teacher_encoder).save_pretrained(teacher)
-        seconds = {}
+        steps = {}
         for label, extra in (("without", {}), ("with", {"teacher_path": teacher})):
             policy = make_policy(
                 "vint",
@@ -237,7 +239,14 @@ def teacher_cost(
                 **extra,
             )
             batch = SyntheticEpisode().batch(windows, config=policy.config)
-            seconds[label] = step_seconds(policy, lambda _, batch=batch: batch, repeats)
+            steps[label] = training_step(policy, lambda _, batch=batch: batch)
+        times = {label: [] for label in steps}
+        for _ in range(repeats + 1):  # the first round warms up
+            for label, step in steps.items():
+                start = time.perf_counter()
+                step()
+                times[label].append(time.perf_counter() - start)
+    seconds = {label: statistics.median(t[1:]) for label, t in times.items()}
     print(
         f"\nvint ({image_encoder}), {windows} windows x {contexts} x {goals} pairs: {seconds['without']:.2f} s per "
         f"step without a teacher, {seconds['with']:.2f} s with a {teacher_encoder} gnm teacher "
@@ -246,8 +255,8 @@ def teacher_cost(
     )
 
 
-def step_seconds(policy, make_batch, repeats: int) -> float:
-    """Median seconds of a training step on ``make_batch(step)``."""
+def training_step(policy, make_batch):
+    """A training step (forward, backward, AdamW) on ``make_batch(step)``, as a function of no argument."""
     optimizer = torch.optim.AdamW(policy.get_optim_params(), lr=1e-4)
     policy.train()
     counter = iter(range(10**9))
@@ -259,7 +268,12 @@ def step_seconds(policy, make_batch, repeats: int) -> float:
         loss.backward()
         optimizer.step()
 
-    return median_seconds(step, repeats)
+    return step
+
+
+def step_seconds(policy, make_batch, repeats: int) -> float:
+    """Median seconds of a training step on ``make_batch(step)``."""
+    return median_seconds(training_step(policy, make_batch), repeats)
 
 
 def frozen_share(policy, batch, repeats: int) -> float:
