@@ -166,7 +166,7 @@ def test_a_teacher_that_cannot_label_the_students_pairs_is_refused(
     )
 
 
-def test_a_teacher_that_reads_masks_and_a_negative_weight_are_refused(teacher_dir, tmp_path):
+def test_a_masked_teacher_a_negative_weight_and_a_frozen_action_head_are_refused(teacher_dir, tmp_path):
     masked = tmp_path / "masked"
     shutil.copytree(teacher_dir, masked)
     config = json.loads((masked / "config.json").read_text())
@@ -180,6 +180,13 @@ def test_a_teacher_that_reads_masks_and_a_negative_weight_are_refused(teacher_di
     )
     with pytest.raises(ValueError, match=r"^vint: teacher_weight must be at least 0, got -1.0$"):
         student(teacher_dir, teacher_weight=-1.0)
+    student().save_pretrained(tmp_path / "vint")
+    with pytest.raises(ValueError) as refusal:
+        student(teacher_dir, vint_checkpoint=str(tmp_path / "vint"), train_distance_head_only=True)
+    assert str(refusal.value) == (
+        "vint: --policy.teacher_path distils waypoints, but train_distance_head_only keeps the action head "
+        "frozen; drop one of them"
+    )
 
 
 def test_a_teacher_weight_of_zero_gives_the_plain_loss_and_logs_the_teacher_term(teacher_dir):
