@@ -246,7 +246,7 @@ def _write_rollout(dataset, renderer: Renderer, layout: Layout, rollout, kept: s
     """The frames ``kept`` of an expert rollout (driven with ``render=False``) as one episode, rendered
     here at their recorded poses: the frames ``run_expert`` would have rendered (its world is static
     here), without rendering the ``frame_stride - 1`` of every ``frame_stride`` frames a strided
-    dataset drops (rendering is ~85 % of a rendered run's time)."""
+    dataset drops (rendering dominates a rendered run's time)."""
     positions, yaws = rollout.positions[kept], rollout.yaws[kept]
     frames = [
         renderer.render(layout.world, np.array([x, y, yaw]))

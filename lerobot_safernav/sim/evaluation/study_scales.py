@@ -167,7 +167,7 @@ SCALES = {
         # retrains); with that rule fixed (nodes ahead only) and three cameras' data, the stage runs
         # the whole cosine, and the study's backbone is the checkpoint chosen on validation trials.
         # 400 expert and 400 recovery runs per robot, the three robots' cameras mixed: trained on the
-        # RoboMaster's alone, the backbone cannot drive the TurtleBot4's 69 degree camera (0/10 goals)
+        # RoboMaster's alone, the backbone cannot drive the TurtleBot4's 69 degree camera (results/sim_study/README.md)
         data_robots=("robomaster", "turtlebot4", "locobot"),
         free_runs=1200,
         recovery_runs=1200,
