@@ -3,11 +3,12 @@ this tree against a baseline git revision (default ``main``), run side by side i
 
 The baseline is exported with ``git archive`` into a temporary folder; each tree runs with its own
 ``PYTHONPATH`` and the interpreter of this environment, each script started as its console-script
-wrapper starts it (the ``[project.scripts]`` entry of that tree's pyproject.toml). The runs of both
-trees alternate, so that both see the same machine load; the load average is printed before and after.
-A refusal must give the same error text in both trees.
+wrapper starts it (the ``[project.scripts]`` entry of that tree's pyproject.toml). The refused
+command lines are those of ``tests/test_cli_startup.py`` (``refusal_cases``); each must give its
+expected error in this tree, and the table says where the baseline's differs. The runs of both trees
+alternate, so that both see the same machine load; the load average is printed before and after.
 
-    python bench/bench_cli_startup.py [--baseline main] [--repeats 3]
+    python bench/bench_cli_startup.py [--baseline main] [--repeats 3] [--scripts safernav-replay,...]
 """
 
 from __future__ import annotations
@@ -23,36 +24,14 @@ import tomllib
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path[:0] = [str(ROOT), str(ROOT / "tests")]
+
+from test_cli_startup import refusal_cases  # noqa: E402  (tests/ holds the one list of refusals)
+
 LAUNCH = (
     "import importlib, sys; module, _, name = sys.argv[1].partition(':'); "
     "sys.argv = [sys.argv[2], *sys.argv[3:]]; sys.exit(getattr(importlib.import_module(module), name)())"
 )
-
-
-def refusals(work: Path) -> dict[str, list[str]]:
-    """One command line per script that is refused before any work: an existing output folder, a
-    missing input file, a bad option value."""
-    existing = work / "existing"
-    existing.mkdir(exist_ok=True)
-    missing = work / "missing"
-    return {
-        "safernav-convert": ["vint", str(work), "-o", str(existing), "--segmenter", "none"],
-        "safernav-sim": [
-            "generate",
-            "--root",
-            str(missing),
-            "--repo-id",
-            "a/b",
-            "--episodes",
-            "1",
-            "--frame-stride",
-            "3",
-        ],
-        "safernav-import-vint": [str(missing / "vint.pth"), str(work / "out")],
-        "safernav-replay": ["--policy", str(missing), "--frames", str(work), "--out", str(work / "out")],
-        "safernav-topomap": [str(work / "topomap"), "--images", str(missing)],
-        "safernav-distill-segmenter": ["--dataset", str(missing), "--out", str(existing)],
-    }
 
 
 def scripts_of(tree: Path) -> dict[str, str]:
@@ -75,6 +54,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--baseline", default="main", help="git revision to compare with (default main)")
     parser.add_argument("--repeats", type=int, default=3, help="runs per command line and tree (median)")
+    parser.add_argument("--scripts", default=None, help="comma-separated scripts to time (default: all)")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
@@ -85,29 +65,33 @@ def main() -> None:
         )
         subprocess.run(["tar", "-x", "-C", str(base)], input=archive.stdout, check=True)
         work = tmp / "work"
-        work.mkdir()
+        (work / "existing").mkdir(parents=True)
         trees = {"baseline": base, "this": ROOT}
         scripts = {label: scripts_of(tree) for label, tree in trees.items()}
-        lines = {name: ["--help"] for name in scripts["this"]}
-        cases = [(name, "--help", argv) for name, argv in lines.items()]
-        cases += [(name, "refusal", argv) for name, argv in refusals(work).items()]
+        chosen = set(args.scripts.split(",")) if args.scripts else set(scripts["this"])
+        cases = [(name, "--help", ["--help"], None) for name in scripts["this"] if name in chosen]
+        cases += [(c.script, c.what, c.args, c.error) for c in refusal_cases(work) if c.script in chosen]
         print(f"load average before: {' '.join(f'{x:.2f}' for x in os.getloadavg())} ({os.cpu_count()} CPUs)")
         print(
-            f"{'script':28s} {'case':8s} {args.baseline + ' [s]':>10s} {'this [s]':>9s} {'ratio':>6s}  same error"
+            f"{'script':27s} {'case':18s} {args.baseline + ' [s]':>10s} {'this [s]':>9s} {'ratio':>6s}  "
+            f"baseline's error"
         )
         ratios = []
-        for name, case, argv in cases:
+        for name, case, argv, expected in cases:
             times: dict[str, list[float]] = {label: [] for label in trees}
-            errors: dict[str, str] = {}
+            results: dict[str, tuple[int, str]] = {}
             for _ in range(args.repeats):
                 for label, tree in trees.items():
                     seconds, code, error = run_once(tree, scripts[label][name], name, argv, work)
                     times[label].append(seconds)
-                    errors[label] = f"{code}: {error}" if case == "refusal" else str(code)
+                    results[label] = (code, error)
+            code, error = results["this"]
+            if code != (0 if expected is None else 2) or (expected and not error.startswith(expected)):
+                raise SystemExit(f"{name} {case}: exit {code}, {error!r}; expected {expected!r}")
             old, new = (statistics.median(times[label]) for label in trees)
             ratios.append(old / new)
-            same = "yes" if errors["baseline"] == errors["this"] else f"NO: {errors}"
-            print(f"{name:28s} {case:8s} {old:10.2f} {new:9.2f} {old / new:6.1f}  {same}")
+            same = "same" if results["baseline"] == results["this"] else f"differs: {results['baseline']}"
+            print(f"{name:27s} {case:18s} {old:10.2f} {new:9.2f} {old / new:6.1f}  {same}")
         print(f"load average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
         print(f"geometric mean speed-up: {statistics.geometric_mean(ratios):.1f}x")
 

@@ -40,7 +40,7 @@ def _entry_point(module: str, name: str):
 
 convert = _entry_point("dataset_conversion.cli", "convert")
 sim = _entry_point("lerobot_safernav.sim.cli", "sim")
-import_vint = _entry_point("lerobot_safernav.checkpoints.vint_import", "import_vint")
+import_vint = _entry_point("lerobot_safernav.checkpoints.import_command", "import_vint")
 replay = _entry_point("lerobot_safernav.deploy.replay", "replay")
 topomap = _entry_point("lerobot_safernav.deploy.topomap", "topomap")
 distill_segmenter = _entry_point("lerobot_safernav.segmentation.distill_command", "distill_segmenter")

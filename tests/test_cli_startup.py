@@ -10,8 +10,11 @@ import subprocess
 import sys
 import tomllib
 from pathlib import Path
+from typing import NamedTuple
 
 import pytest
+
+from lerobot_safernav.policies import BUILT_IN_POLICY_TYPES
 
 ROOT = Path(__file__).resolve().parents[1]
 HEAVY = ("torch", "lerobot", "transformers", "cv2")
@@ -20,8 +23,6 @@ SCRIPTS = {
     for name, value in tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["scripts"].items()
     if name.startswith("safernav-")
 }
-# --as lists the registry's policy types, plugins' included, and the registry holds their LeRobot configs
-NEEDS_THE_REGISTRY_TO_PARSE = {"safernav-import-vint"}
 RUN = (
     "import importlib, json, sys\n"
     "module, _, name = sys.argv[1].partition(':')\n"
@@ -34,8 +35,9 @@ RUN = (
 )
 
 
-def run_script(name: str, args: list[str], cwd: Path) -> tuple[dict, str]:
-    """(exit code and heavy modules loaded, stderr) of ``name args`` in a fresh process."""
+def run_script(name: str, args: list[str], cwd: Path) -> tuple[dict, str, str]:
+    """(exit code and heavy modules loaded, the rest of stdout, stderr) of ``name args`` in a fresh
+    process."""
     env = {**os.environ, "PYTHONPATH": str(ROOT), "HF_HUB_OFFLINE": "1"}
     out = subprocess.run(
         [sys.executable, "-c", RUN, SCRIPTS[name], name, *args],
@@ -46,12 +48,13 @@ def run_script(name: str, args: list[str], cwd: Path) -> tuple[dict, str]:
         timeout=300,
     )
     assert out.returncode == 0, out.stderr
-    return json.loads(out.stdout.strip().splitlines()[-1]), out.stderr.strip()
+    *printed, result = out.stdout.strip().splitlines()
+    return json.loads(result), "\n".join(printed), out.stderr.strip()
 
 
-@pytest.mark.parametrize("name", sorted(set(SCRIPTS) - NEEDS_THE_REGISTRY_TO_PARSE))
+@pytest.mark.parametrize("name", sorted(SCRIPTS))
 def test_help_imports_no_heavy_library(name, tmp_path):
-    result, _ = run_script(name, ["--help"], tmp_path)
+    result, _, _ = run_script(name, ["--help"], tmp_path)
     assert result == {"code": 0, "loaded": []}
 
 
@@ -68,42 +71,55 @@ def test_every_script_is_checked():
     assert all(value.startswith("lerobot_safernav_cli:") for value in SCRIPTS.values())
 
 
-def refused(tmp_path: Path) -> list[tuple[str, list[str], str]]:
-    existing = tmp_path / "existing"
-    existing.mkdir()
-    missing = tmp_path / "missing"
+class Refusal(NamedTuple):
+    """A command line refused before any work, and the start of its one error line."""
+
+    script: str
+    what: str
+    args: list[str]
+    error: str
+
+
+def refusal_cases(work: Path) -> list[Refusal]:
+    """The refused command lines that every script must answer before torch loads (this test and
+    ``bench/bench_cli_startup.py`` run them, in ``work``, which must hold an empty folder ``existing``)."""
+    existing = work / "existing"
+    missing = work / "missing"
+    configs = ROOT / "lerobot_safernav" / "configs"
     return [
-        (
+        Refusal(
             "safernav-distill-segmenter",
+            "existing --out",
             ["--dataset", str(missing), "--out", str(existing)],
             f"safernav-distill-segmenter: error: {existing} exists; pass --overwrite to replace it",
         ),
-        (
+        Refusal(
+            "safernav-distill-depth",
+            "existing --out",
+            ["--dataset", str(missing), "--out", str(existing)],
+            f"safernav-distill-depth: error: {existing} exists; pass --overwrite to replace it",
+        ),
+        Refusal(
             "safernav-convert",
-            ["vint", str(tmp_path), "-o", str(existing), "--segmenter", "none"],
+            "existing -o",
+            ["vint", str(work), "-o", str(existing), "--segmenter", "none"],
             f"safernav-convert: error: {existing} exists; pass --overwrite to replace it",
         ),
-        (
+        Refusal(
             "safernav-convert",
-            [
-                "vint",
-                str(tmp_path),
-                "-o",
-                str(tmp_path / "new"),
-                "--segmenter",
-                "none",
-                "--image-size",
-                "1x1",
-            ],
+            "--image-size 1x1",
+            ["vint", str(work), "-o", str(work / "new"), "--segmenter", "none", "--image-size", "1x1"],
             "safernav-convert: error: --image-size 1x1 is smaller than 85x64",
         ),
-        (
+        Refusal(
             "safernav-convert",
-            ["vint", str(missing), "-o", str(tmp_path / "new"), "--segmenter", "none"],
+            "missing root",
+            ["vint", str(missing), "-o", str(work / "new"), "--segmenter", "none"],
             f"safernav-convert: error: trajectory root '{missing}' is not a folder",
         ),
-        (
+        Refusal(
             "safernav-sim",
+            "--frame-stride 3",
             [
                 "generate",
                 "--root",
@@ -117,21 +133,82 @@ def refused(tmp_path: Path) -> list[tuple[str, list[str], str]]:
             ],
             "safernav-sim generate: error: argument --frame-stride: invalid choice: 3 (choose from 1, 2, 4)",
         ),
-        (
+        Refusal(
             "safernav-sim",
-            ["configs", "--out", str(ROOT / "lerobot_safernav" / "configs")],
-            "safernav-sim: error: " + str(ROOT / "lerobot_safernav" / "configs" / "demo.yaml") + " exists",
+            "configs exist",
+            ["configs", "--out", str(configs)],
+            f"safernav-sim: error: {configs / 'demo.yaml'} exists",
         ),
-        (
+        Refusal(
             "safernav-topomap",
-            [str(tmp_path / "topomap"), "--images", str(missing)],
+            "missing --images",
+            [str(work / "topomap"), "--images", str(missing)],
             f"safernav-topomap: error: image folder '{missing}' does not exist",
+        ),
+        Refusal(
+            "safernav-topomap",
+            "missing --dataset",
+            [str(work / "topomap"), "--dataset", str(missing)],
+            f"safernav-topomap: error: dataset root '{missing}' is not a folder",
+        ),
+        Refusal(
+            "safernav-import-vint",
+            "missing source",
+            [str(missing / "vint.pth"), str(work / "out")],
+            f"safernav-import-vint: error: ViNT checkpoint '{missing / 'vint.pth'}' does not exist",
+        ),
+        Refusal(
+            "safernav-import-vint",
+            "missing nomad",
+            [str(missing), str(work / "out"), "--as", "nomad"],
+            f"safernav-import-vint: error: NoMaD checkpoint '{missing}' does not exist",
+        ),
+        Refusal(
+            "safernav-import-vint",
+            "unknown --as",
+            [str(missing / "vint.pth"), str(work / "out"), "--as", "vnt"],
+            "safernav-import-vint: error: argument --as: invalid choice: 'vnt' (choose from "
+            + ", ".join(f"'{kind}'" for kind in (*BUILT_IN_POLICY_TYPES, "safetensors"))
+            + ")",
+        ),
+        Refusal(
+            "safernav-replay",
+            "missing --policy",
+            ["--policy", str(missing), "--frames", str(work), "--out", str(work / "out")],
+            f"safernav-replay: error: --policy '{missing}' is neither a folder nor a Hub repo id: check the path",
+        ),
+        Refusal(
+            "safernav-replay",
+            "missing --frames",
+            ["--policy", str(existing), "--frames", str(missing), "--out", str(work / "out")],
+            f"safernav-replay: error: image folder '{missing}' does not exist",
+        ),
+        Refusal(
+            "safernav-replay",
+            "missing --dataset",
+            ["--policy", str(existing), "--dataset", str(missing), "--out", str(work / "out")],
+            f"safernav-replay: error: dataset root '{missing}' is not a folder",
         ),
     ]
 
 
-def test_refusals_import_no_heavy_library(tmp_path):
-    for name, args, error in refused(tmp_path):
-        result, stderr = run_script(name, args, tmp_path)
-        assert result == {"code": 2, "loaded": []}, (name, args, stderr)
-        assert stderr.splitlines()[-1].startswith(error), (name, args, stderr)
+@pytest.mark.parametrize(
+    "index", range(len(CASES := refusal_cases(Path("work")))), ids=[f"{c.script} {c.what}" for c in CASES]
+)
+def test_refusals_import_no_heavy_library(index, tmp_path):
+    (tmp_path / "existing").mkdir()
+    script, what, args, error = refusal_cases(tmp_path)[index]
+    result, _, stderr = run_script(script, args, tmp_path)
+    assert result == {"code": 2, "loaded": []}, (script, what, stderr)
+    assert stderr.splitlines()[-1].startswith(error), (script, what, stderr)
+
+
+def test_import_vint_lists_the_registered_policy_types_without_importing_them(tmp_path):
+    """``--as`` lists :data:`BUILT_IN_POLICY_TYPES` before the registry is imported: they must be the
+    registry's own types, in its order."""
+    from lerobot_safernav.policies.registry import POLICIES
+
+    assert tuple(POLICIES) == BUILT_IN_POLICY_TYPES
+    result, help_text, _ = run_script("safernav-import-vint", ["--help"], tmp_path)
+    assert result == {"code": 0, "loaded": []}
+    assert "--as {" + ",".join((*POLICIES, "safetensors")) + "}" in help_text

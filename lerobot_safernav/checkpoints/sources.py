@@ -1,15 +1,14 @@
 """What an initial checkpoint is and what it records, read without loading it: a checkpoint file of
 tensors or a LeRobot policy folder (or Hub repo id), its image encoder, its tensors' shapes and the
 settings a new policy takes from it. Free of the policy registry, so the policy configs can read a
-checkpoint's settings while they are built (``configuration_navigation``)."""
+checkpoint's settings while they are built (``configuration_navigation``), and of torch, so the
+console scripts refuse a source that cannot exist before torch loads."""
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
 from typing import Any
-
-from lerobot_safernav.checkpoints.vint_checkpoint import load_vint_state_dict
 
 
 def policy_folder(source: str) -> Path:
@@ -20,6 +19,22 @@ def policy_folder(source: str) -> Path:
     from huggingface_hub import snapshot_download
 
     return Path(snapshot_download(repo_id=source, allow_patterns=["config.json", "model.safetensors"]))
+
+
+def check_policy_source(source: str, what: str) -> None:
+    """Refuse (``FileNotFoundError`` naming ``what``) a ``source`` that is neither a folder nor a valid
+    Hub repo id: no download could find it. A valid repo id passes; loading it says whether it exists."""
+    if Path(source).is_dir():
+        return
+    from huggingface_hub.errors import HFValidationError
+    from huggingface_hub.utils import validate_repo_id
+
+    try:
+        validate_repo_id(source)
+    except HFValidationError:
+        raise FileNotFoundError(
+            f"{what} '{source}' is neither a folder nor a Hub repo id: check the path"
+        ) from None
 
 
 def checkpoint_file(source: str, what: str) -> Path | None:
@@ -66,6 +81,8 @@ def tensor_shapes(path: Path) -> dict[str, tuple[int, ...]]:
                 return {key: tuple(tensors.get_slice(key).get_shape()) for key in tensors.keys()}  # noqa: SIM118
         except SafetensorError:
             return {}
+    from lerobot_safernav.checkpoints.vint_checkpoint import load_vint_state_dict
+
     try:
         state = load_vint_state_dict(path, allow_pickle=False)
     except ValueError:

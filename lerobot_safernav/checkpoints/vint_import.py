@@ -1,5 +1,6 @@
-"""Start ``safernav`` or ``vint`` from ViNT weights, and the ``safernav-import-vint`` CLI, which writes a
-policy folder of any registered type (``--as nomad`` takes NoMaD's weights, read by ``nomad_import``).
+"""Start ``safernav`` or ``vint`` from ViNT weights, and write a policy folder of any registered type
+from its initial checkpoint (:func:`write_policy_folder`; ``--as nomad`` of the ``safernav-import-vint``
+command, ``import_command``, takes NoMaD's weights, read by ``nomad_import``).
 
 Sources: the released ``vint.pth`` (a pickled training checkpoint: it must come from a trusted source,
 since unpickling runs code), its one-time safetensors conversion (recommended:
@@ -14,17 +15,15 @@ config; the attention head count cannot be read, so the one assumed is written i
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
 from collections.abc import Mapping
-from dataclasses import fields
 from pathlib import Path
 
 import torch
 from safetensors.torch import load_file
 
-import lerobot_safernav
+from lerobot_safernav.checkpoints.import_command import main  # noqa: F401 (the command's old home)
 from lerobot_safernav.checkpoints.sources import (  # noqa: F401 (re-exported)
     POSITIONAL_ENCODING_KEYS,
     checkpoint_file,
@@ -39,9 +38,7 @@ from lerobot_safernav.checkpoints.vint_checkpoint import (
     infer_vint_architecture,
     load_vint_state_dict,
     match_state_dict,
-    save_state_dict_safetensors,
 )
-from lerobot_safernav.cli_errors import add_debug_flag, cli_main
 from lerobot_safernav.policies.registry import POLICIES, policy_spec
 
 logger = logging.getLogger(__name__)
@@ -246,58 +243,6 @@ def write_policy_folder(source: str, out_dir: Path, policy_type: str, **config_o
     pre.save_pretrained(out_dir)
     post.save_pretrained(out_dir)
     return out_dir
-
-
-def _mismatch_line(err: CheckpointMismatchError) -> str:
-    """CheckpointMismatchError lists every key over many lines; the CLI's error is one line."""
-    first = (err.missing or err.unexpected or [m[0] for m in err.mismatched] or ["?"])[0]
-    heading = str(err).splitlines()[0]
-    found = f"; {heading.rstrip('.')}" if heading.startswith("Architecture differences") else ""
-    kind = f"{err.kind} " if err.kind else ""
-    return (
-        f"checkpoint {err.source_name} does not fit the model: {len(err.missing)} missing, {len(err.unexpected)} "
-        f"unexpected, {len(err.mismatched)} mis-shaped tensors (first: {first}){found}; check that it is a "
-        f"{kind}checkpoint of the configured architecture (--debug lists every key)"
-    )
-
-
-@cli_main("safernav-import-vint", summaries={CheckpointMismatchError: _mismatch_line})
-def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(
-        prog="safernav-import-vint",
-        description="Import ViNT weights (vint.pth from a TRUSTED source, its .safetensors, or a vint "
-        "checkpoint) into a LeRobot-loadable policy folder, or convert vint.pth to safetensors once; "
-        "--as nomad imports NoMaD's nomad.pth (a plain state_dict) the same way.",
-    )
-    parser.add_argument("source", help="vint.pth, a .safetensors file, a vint policy folder or Hub repo id")
-    parser.add_argument("out", type=Path, help="output folder (or .safetensors file with --as safetensors)")
-    parser.add_argument("--as", dest="kind", choices=[*POLICIES, "safetensors"], default="vint")
-    parser.add_argument(
-        "--mha-num-attention-heads",
-        type=int,
-        default=4,
-        help="cannot be read from the tensors (vint.yaml and nomad.yaml: 4)",
-    )
-    parser.add_argument(
-        "--metric-waypoint-spacing", type=float, default=None, help="metres per step of your data"
-    )
-    add_debug_flag(parser)
-    args = parser.parse_args(argv)
-    lerobot_safernav.register()
-    # force: importing lerobot already installed a root handler, which made a plain basicConfig a no-op
-    logging.basicConfig(level=logging.INFO, format="%(message)s", force=True)
-    if args.kind == "safetensors":
-        state = vint_state_from_source(args.source)
-        save_state_dict_safetensors(state, args.out)
-        print(f"wrote {len(state)} tensors to {args.out}")
-        return
-    overrides = {}
-    if "mha_num_attention_heads" in {f.name for f in fields(policy_spec(args.kind).config_class)}:
-        overrides["mha_num_attention_heads"] = args.mha_num_attention_heads  # GNM has no transformer
-    if args.metric_waypoint_spacing is not None:
-        overrides["metric_waypoint_spacing"] = args.metric_waypoint_spacing
-    write_policy_folder(args.source, args.out, args.kind, **overrides)
-    print(f"wrote a '{args.kind}' policy to {args.out}")
 
 
 if __name__ == "__main__":

@@ -109,6 +109,8 @@ def read_bag_recording(
 
 def read_dataset_episode(root: str | Path, episode: int, repo_id: str | None = None) -> RecordedEpisode:
     """One episode of a SAFER-Nav LeRobotDataset at ``root``: frames, masks, poses, timestamps."""
+    if not Path(root).is_dir():  # else LeRobot would look for the folder's name on the Hub
+        raise FileNotFoundError(f"dataset root '{root}' is not a folder")
     from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
 
     repo_id = repo_id or Path(root).name

@@ -33,6 +33,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 import lerobot_safernav
+from lerobot_safernav.checkpoints.sources import check_policy_source
 from lerobot_safernav.cli_errors import add_debug_flag, cli_main
 from lerobot_safernav.deploy import navigation
 from lerobot_safernav.deploy.options import ENCODER_BACKENDS
@@ -293,10 +294,9 @@ def main(argv=None) -> None:
     )
     add_debug_flag(parser)
     args = parser.parse_args(argv)
-    lerobot_safernav.register()
-    from lerobot_safernav.deploy.commands import NavigatorConfig
-
-    policy = load_policy(args.policy)
+    # the inputs that need no model are checked and read first, so that a bad one is refused before
+    # torch loads
+    check_policy_source(args.policy, "--policy")
     if args.bag:
         episode = read_bag_from_args(args)
     elif args.frames:
@@ -308,6 +308,10 @@ def main(argv=None) -> None:
         if args.topomap
         else navigation.Topomap.from_frames(episode.frames, args.topomap_every)
     )
+    lerobot_safernav.register()
+    from lerobot_safernav.deploy.commands import NavigatorConfig
+
+    policy = load_policy(args.policy)
     segmenter = None
     if args.segmenter:
         from lerobot_safernav.segmentation.segmenters import make_segmenter
