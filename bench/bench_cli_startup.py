@@ -26,7 +26,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(ROOT), str(ROOT / "tests")]
 
-from test_cli_startup import refusal_cases  # noqa: E402  (tests/ holds the one list of refusals)
+from test_cli_startup import make_work_folder, refusal_cases  # noqa: E402  (tests/ holds the one list of refusals)
 
 LAUNCH = (
     "import importlib, sys; module, _, name = sys.argv[1].partition(':'); "
@@ -65,7 +65,7 @@ def main() -> None:
         )
         subprocess.run(["tar", "-x", "-C", str(base)], input=archive.stdout, check=True)
         work = tmp / "work"
-        (work / "existing").mkdir(parents=True)
+        make_work_folder(work)
         trees = {"baseline": base, "this": ROOT}
         scripts = {label: scripts_of(tree) for label, tree in trees.items()}
         chosen = set(args.scripts.split(",")) if args.scripts else set(scripts["this"])

@@ -80,10 +80,19 @@ class Refusal(NamedTuple):
     error: str
 
 
+def make_work_folder(work: Path) -> None:
+    """The files :func:`refusal_cases` names in ``work``: an empty folder, and a policy folder that
+    passes the check of its files (empty ones: a refusal before the policy loads never reads them)."""
+    (work / "existing").mkdir(parents=True)
+    (work / "policy").mkdir()
+    for name in ("config.json", "model.safetensors"):
+        (work / "policy" / name).touch()
+
+
 def refusal_cases(work: Path) -> list[Refusal]:
     """The refused command lines that every script must answer before torch loads (this test and
-    ``bench/bench_cli_startup.py`` run them, in ``work``, which must hold an empty folder ``existing``)."""
-    existing = work / "existing"
+    ``bench/bench_cli_startup.py`` run them, in a ``work`` folder of :func:`make_work_folder`)."""
+    existing, policy = work / "existing", work / "policy"
     missing = work / "missing"
     configs = ROOT / "lerobot_safernav" / "configs"
     return [
@@ -179,14 +188,20 @@ def refusal_cases(work: Path) -> list[Refusal]:
         ),
         Refusal(
             "safernav-replay",
+            "--policy no config",
+            ["--policy", str(existing), "--frames", str(work), "--out", str(work / "out")],
+            f"safernav-replay: error: {existing} is not a LeRobot policy folder: config.json is missing",
+        ),
+        Refusal(
+            "safernav-replay",
             "missing --frames",
-            ["--policy", str(existing), "--frames", str(missing), "--out", str(work / "out")],
+            ["--policy", str(policy), "--frames", str(missing), "--out", str(work / "out")],
             f"safernav-replay: error: image folder '{missing}' does not exist",
         ),
         Refusal(
             "safernav-replay",
             "missing --dataset",
-            ["--policy", str(existing), "--dataset", str(missing), "--out", str(work / "out")],
+            ["--policy", str(policy), "--dataset", str(missing), "--out", str(work / "out")],
             f"safernav-replay: error: dataset root '{missing}' is not a folder",
         ),
     ]
@@ -196,7 +211,7 @@ def refusal_cases(work: Path) -> list[Refusal]:
     "index", range(len(CASES := refusal_cases(Path("work")))), ids=[f"{c.script} {c.what}" for c in CASES]
 )
 def test_refusals_import_no_heavy_library(index, tmp_path):
-    (tmp_path / "existing").mkdir()
+    make_work_folder(tmp_path)
     script, what, args, error = refusal_cases(tmp_path)[index]
     result, _, stderr = run_script(script, args, tmp_path)
     assert result == {"code": 2, "loaded": []}, (script, what, stderr)

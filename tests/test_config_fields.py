@@ -121,7 +121,7 @@ def test_an_unknown_field_that_is_not_obsolete_is_still_refused(tmp_path):
 
 
 def test_import_as_gnm_writes_a_gnm_folder_without_the_transformer_setting(tmp_path):
-    from lerobot_safernav.checkpoints.vint_import import main as import_main
+    from lerobot_safernav.checkpoints.import_command import main as import_main
 
     source = make("gnm")
     source.save_pretrained(tmp_path / "source")

@@ -91,7 +91,7 @@ def test_a_nomad_import_that_does_not_fit_names_nomad_and_the_keys_as_the_file_h
 ):
     """Issue 22 item 3: the CLI's line names the kind asked for (--as nomad) and the tensors by the
     released file's names (diffusion_policy's ``blocks.1``, ``2.conv``), not by the U-Net's port."""
-    from lerobot_safernav.checkpoints.vint_import import main
+    from lerobot_safernav.checkpoints.import_command import main
 
     reference, _ = released
     state = dict(reference.state_dict())
@@ -121,7 +121,7 @@ def test_a_nomad_import_that_does_not_fit_names_nomad_and_the_keys_as_the_file_h
 
 def test_the_import_cli_writes_a_nomad_policy_folder(released, tmp_path):
     from lerobot_safernav.checkpoints.check_checkpoint import load_policy
-    from lerobot_safernav.checkpoints.vint_import import main
+    from lerobot_safernav.checkpoints.import_command import main
 
     reference, path = released
     main([str(path), str(tmp_path / "nomad"), "--as", "nomad", "--metric-waypoint-spacing", "0.05"])

@@ -144,7 +144,7 @@ import toynav_plugin  # noqa: F401  (the registry line runs)
 from lerobot_safernav.policies.registry import POLICIES
 from lerobot_safernav.sim.evaluation import methods
 from lerobot_safernav.sim import cli as sim_cli
-from lerobot_safernav.checkpoints import vint_import
+from lerobot_safernav.checkpoints import import_command, vint_import
 import test_policy_contract as contract
 
 def help_of(main, argv):
@@ -166,7 +166,7 @@ print(json.dumps({
     "style": [methods.METHODS["toynav"].color, methods.METHODS["toynav"].marker],
     "checkpoint_type": methods.CHECKPOINT_TYPES["toynav"],
     "benchmark_help": help_of(sim_cli.main, ["benchmark", "--help"]),
-    "import_help": help_of(vint_import.main, ["--help"]),
+    "import_help": help_of(import_command.main, ["--help"]),
     "contract_types": list(contract.POLICY_TYPES),
     "contract_action_shape": list(outputs["select_action"].shape),
     "imported_config": json.loads((folder / "config.json").read_text()),

@@ -10,8 +10,8 @@ from torch import nn
 from torch.nn import functional as F
 from vint_standin import RELEASED_NUM_TENSORS, write_released_format_checkpoint
 
+from lerobot_safernav.checkpoints.import_command import main as import_main
 from lerobot_safernav.checkpoints.vint_checkpoint import CheckpointMismatchError
-from lerobot_safernav.checkpoints.vint_import import main as import_main
 from lerobot_safernav.policies.safernav.modeling_safernav import SaferNavPolicy
 from lerobot_safernav.policies.vint.configuration_vint import ViNTConfig
 from lerobot_safernav.policies.vint.modeling_vint import ViNTPolicy

@@ -10,6 +10,9 @@ import json
 from pathlib import Path
 from typing import Any
 
+POLICY_FILES = ("config.json", "model.safetensors")
+"""The files of a LeRobot ``pretrained_model`` folder that loading a policy needs."""
+
 
 def policy_folder(source: str) -> Path:
     """A local ``pretrained_model`` folder, or the Hub snapshot of a repo id (cached copies work offline)."""
@@ -18,13 +21,22 @@ def policy_folder(source: str) -> Path:
         return path
     from huggingface_hub import snapshot_download
 
-    return Path(snapshot_download(repo_id=source, allow_patterns=["config.json", "model.safetensors"]))
+    return Path(snapshot_download(repo_id=source, allow_patterns=list(POLICY_FILES)))
+
+
+def check_policy_files(folder: Path) -> None:
+    """Refuse (``FileNotFoundError``) a folder that lacks one of :data:`POLICY_FILES`."""
+    for name in POLICY_FILES:
+        if not (folder / name).is_file():
+            raise FileNotFoundError(f"{folder} is not a LeRobot policy folder: {name} is missing")
 
 
 def check_policy_source(source: str, what: str) -> None:
-    """Refuse (``FileNotFoundError`` naming ``what``) a ``source`` that is neither a folder nor a valid
-    Hub repo id: no download could find it. A valid repo id passes; loading it says whether it exists."""
+    """Refuse (``FileNotFoundError``) a ``source`` that no loader could read: a folder without
+    :data:`POLICY_FILES`, or, naming ``what``, neither a folder nor a valid Hub repo id. A valid repo id
+    passes; loading it says whether it exists."""
     if Path(source).is_dir():
+        check_policy_files(Path(source))
         return
     from huggingface_hub.errors import HFValidationError
     from huggingface_hub.utils import validate_repo_id

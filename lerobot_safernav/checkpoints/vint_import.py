@@ -23,9 +23,9 @@ from pathlib import Path
 import torch
 from safetensors.torch import load_file
 
-from lerobot_safernav.checkpoints.import_command import main  # noqa: F401 (the command's old home)
 from lerobot_safernav.checkpoints.sources import (  # noqa: F401 (re-exported)
     POSITIONAL_ENCODING_KEYS,
+    check_policy_files,
     checkpoint_file,
     policy_folder,
     recorded_settings,
@@ -66,10 +66,8 @@ def policy_folder_state(source: str, accepted: tuple[str, ...], refusal: str) ->
     """The saved tensors of a LeRobot policy folder or Hub repo id whose type is one of ``accepted``
     (else ``ValueError`` "<config>: policy type '<type>' <refusal>")."""
     folder = policy_folder(source)
+    check_policy_files(folder)
     config_file, weights = folder / "config.json", folder / "model.safetensors"
-    for required in (config_file, weights):
-        if not required.is_file():
-            raise FileNotFoundError(f"{folder} is not a LeRobot policy folder: {required.name} is missing")
     policy_type = json.loads(config_file.read_text()).get("type")
     if policy_type not in accepted:
         raise ValueError(f"{config_file}: policy type '{policy_type}' {refusal}")
@@ -243,7 +241,3 @@ def write_policy_folder(source: str, out_dir: Path, policy_type: str, **config_o
     pre.save_pretrained(out_dir)
     post.save_pretrained(out_dir)
     return out_dir
-
-
-if __name__ == "__main__":
-    main()
