@@ -1,7 +1,8 @@
 """What an initial checkpoint is and what it records, read without loading it: a checkpoint file of
 tensors or a LeRobot policy folder (or Hub repo id), its image encoder, its tensors' shapes and the
 settings a new policy takes from it. Free of the policy registry, so the policy configs can read a
-checkpoint's settings while they are built (``configuration_navigation``)."""
+checkpoint's settings while they are built (``configuration_navigation``), and of torch, so the
+console scripts refuse a source that cannot exist before torch loads."""
 
 from __future__ import annotations
 
@@ -9,7 +10,8 @@ import json
 from pathlib import Path
 from typing import Any
 
-from lerobot_safernav.checkpoints.vint_checkpoint import load_vint_state_dict
+POLICY_FILES = ("config.json", "model.safetensors")
+"""The files of a LeRobot ``pretrained_model`` folder that loading a policy needs."""
 
 
 def policy_folder(source: str) -> Path:
@@ -19,7 +21,32 @@ def policy_folder(source: str) -> Path:
         return path
     from huggingface_hub import snapshot_download
 
-    return Path(snapshot_download(repo_id=source, allow_patterns=["config.json", "model.safetensors"]))
+    return Path(snapshot_download(repo_id=source, allow_patterns=list(POLICY_FILES)))
+
+
+def check_policy_files(folder: Path) -> None:
+    """Refuse (``FileNotFoundError``) a folder that lacks one of :data:`POLICY_FILES`."""
+    for name in POLICY_FILES:
+        if not (folder / name).is_file():
+            raise FileNotFoundError(f"{folder} is not a LeRobot policy folder: {name} is missing")
+
+
+def check_policy_source(source: str, what: str) -> None:
+    """Refuse (``FileNotFoundError``) a ``source`` that no loader could read: a folder without
+    :data:`POLICY_FILES`, or, naming ``what``, neither a folder nor a valid Hub repo id. A valid repo id
+    passes; loading it says whether it exists."""
+    if Path(source).is_dir():
+        check_policy_files(Path(source))
+        return
+    from huggingface_hub.errors import HFValidationError
+    from huggingface_hub.utils import validate_repo_id
+
+    try:
+        validate_repo_id(source)
+    except HFValidationError:
+        raise FileNotFoundError(
+            f"{what} '{source}' is neither a folder nor a Hub repo id: check the path"
+        ) from None
 
 
 def checkpoint_file(source: str, what: str) -> Path | None:
@@ -66,6 +93,8 @@ def tensor_shapes(path: Path) -> dict[str, tuple[int, ...]]:
                 return {key: tuple(tensors.get_slice(key).get_shape()) for key in tensors.keys()}  # noqa: SIM118
         except SafetensorError:
             return {}
+    from lerobot_safernav.checkpoints.vint_checkpoint import load_vint_state_dict
+
     try:
         state = load_vint_state_dict(path, allow_pickle=False)
     except ValueError:
