@@ -2,6 +2,7 @@
 
 import json
 from dataclasses import replace
+from pathlib import Path
 
 import pytest
 
@@ -269,16 +270,33 @@ def test_the_full_scale_sits_safernav_on_a_given_gnm_and_compares_it_with_gnm_an
     )
     study.stage_benchmark()
     methods, settings, seed = benchmarked["benchmark"]
-    assert methods == ["safernav", "gnm", "gnm+care", "nomad", "nomad+care"] and settings.topomap_every == 6
+    assert (
+        methods
+        == [
+            "safernav",
+            "gnm",
+            "gnm+care",
+            "nomad",
+            "nomad+care",
+            "safernav-segmenter",
+            "gnm+care-camera",
+            "nomad+care-camera",
+        ]
+        and settings.topomap_every == 6
+    )
+    # the camera-only rows read the networks of stages segmenter and depth
+    assert settings.segmenter == f"distilled:{tmp_path / 'work' / 'segmenter' / 'model'}"
+    assert settings.depth == f"distilled:{tmp_path / 'work' / 'depth' / 'model'}"
     # the paper's protocol first (each method's topomap localization), 10 trials; privileged beside it
     assert (settings.localization, settings.trials, seed) == ("policy", 10, None)
     second = benchmarked["benchmark_privileged"]
     assert second[0] == methods and second[1].localization == "privileged" and second[1].trials == 10
+    assert (second[1].segmenter, second[1].depth) == (settings.segmenter, settings.depth)
     # SAFER-Nav alone at its further seeds, on the same trials (the same benchmark seed)
     for name in ("benchmark", "benchmark_privileged"):
         for seed in (1001, 1002):
             further = benchmarked[f"{name}/seed{seed}"]
-            assert further[0] == ["safernav"] and further[2] == seed
+            assert further[0] == ["safernav", "safernav-segmenter"] and further[2] == seed
             assert further[1] == benchmarked[name][1]
     study.stage_random()
     assert benchmarked["random"][0] == ["safernav", "gnm"] and benchmarked["random/seed1002"][0] == [
@@ -361,7 +379,11 @@ def test_the_nomad_stage_trains_nomad_as_the_backbone_on_its_data_then_runs_g1s_
     )
     import lerobot_safernav.sim.evaluation.benchmark as benchmark_module
 
-    episode = type("R", (), {"success": True, "collisions": 0, "wall_contacts": 0, "end_reason": "goal_node"})
+    episode = type(
+        "R",
+        (),
+        {"robot": "locobot", "success": True, "collisions": 0, "wall_contacts": 0, "end_reason": "goal_node"},
+    )
     monkeypatch.setattr(
         benchmark_module,
         "run_benchmark",
@@ -386,11 +408,12 @@ def test_the_nomad_stage_trains_nomad_as_the_backbone_on_its_data_then_runs_g1s_
     assert (settings.localization, settings.obstacles, settings.robots) == (
         "privileged",
         False,
-        ["robomaster"],
+        ["robomaster", "turtlebot4", "locobot"],
     )
     assert info["g1_privileged"]["successes"] == 3 and info["steps"] == 3500
     lines, _ = gate_lines(None, None, nomad_g1=info["g1_privileged"], baseline=("gnm", "GNM"))
-    assert "- NoMaD (stage nomad, trained as GNM is) in G1's trials: 3/3 goals (100 %)." in lines[-1]
+    assert "- NoMaD (stage nomad, trained as GNM is) in G1's trials: 3/3 goals (100 %)." in lines[-2]
+    assert lines[-1] == "  - by robot: LoCoBot 3/3 goals, 0.00 wall contacts per run."
 
     trained.clear()
     skipped = Study(replace(SCALES["full"], nomad_steps=0), tmp_path / "o", tmp_path / "w").stage_nomad()
@@ -557,15 +580,10 @@ def test_the_benchmark_runs_safernav_per_seed_on_the_baselines_trials_primary_th
     work, out = tmp_path / "work", tmp_path / "out"
     seed_of = {str(study.checkpoint("safernav", s)): s for s in (1000, 1001)}
     assert [(seed_of[c], m, s.localization, o) for c, m, s, o in calls] == [
-        (1000, ["safernav", "gnm", "gnm+care", "nomad", "nomad+care"], "policy", out / "benchmark"),
-        (1001, ["safernav"], "policy", out / "benchmark" / "seed1001"),
-        (
-            1000,
-            ["safernav", "gnm", "gnm+care", "nomad", "nomad+care"],
-            "privileged",
-            out / "benchmark_privileged",
-        ),
-        (1001, ["safernav"], "privileged", out / "benchmark_privileged" / "seed1001"),
+        (1000, study.benchmark_methods(), "policy", out / "benchmark"),
+        (1001, ["safernav", "safernav-segmenter"], "policy", out / "benchmark" / "seed1001"),
+        (1000, study.benchmark_methods(), "privileged", out / "benchmark_privileged"),
+        (1001, ["safernav", "safernav-segmenter"], "privileged", out / "benchmark_privileged" / "seed1001"),
     ]
     assert calls[0][2].seed == calls[1][2].seed == 0  # the same trials for every seed
     assert sorted(p.parent.name for p in (work / "benchmark").glob("*/done.json")) == [
@@ -678,3 +696,216 @@ def test_the_report_gives_safernavs_seed_mean_with_two_level_intervals_and_the_p
     tables = (out / "tables.md").read_text()
     assert "SAFER-Nav at training seed 1000 (1 seed)." in tables
     assert "| benchmark (topomap localization): TE/CY | 1 seed: 1000 | 2 | 100 [100, 100] % |" in tables
+
+
+def _gate(successes, trials, walls=0.0):
+    return {
+        "trials": trials,
+        "successes": successes,
+        "goal_rate": successes / trials,
+        "collisions_per_run": 0.0,
+        "wall_contacts_per_run": walls,
+        "end_reasons": {"goal_node": successes},
+    }
+
+
+def test_the_gates_pass_only_where_every_robot_passes():
+    """G1 pooled at 28/30 (93 %) but TurtleBot4 at 8/10 fails G1's 90 %; G2 with every robot's goals but
+    LoCoBot's 0.20 wall contacts per run fails its 0.1; a record without by_robot is judged pooled."""
+    g1 = {
+        **_gate(28, 30),
+        "by_robot": {"robomaster": _gate(10, 10), "turtlebot4": _gate(8, 10), "locobot": _gate(10, 10)},
+    }
+    g2 = {
+        **_gate(30, 30, walls=0.2 / 3),
+        "by_robot": {"robomaster": _gate(10, 10), "turtlebot4": _gate(10, 10), "locobot": _gate(10, 10, 0.2)},
+    }
+    lines, verdicts = gate_lines({"g1_privileged": g1, "g2_topomap": g2}, None, baseline=("gnm", "GNM"))
+    assert verdicts == {"g1_privileged": "not reached", "g2_topomap": "not reached"}
+    assert lines[2] == (
+        "- G1 (privileged localization, obstacle-free TE/CY): GNM reached 28/30 goals (93 %; needs 90 % on every "
+        "robot), 0.00 wall contacts per run (at most 0.1): **not reached**. End reasons: {'goal_node': 28}."
+    )
+    assert lines[3] == (
+        "  - by robot: RoboMaster 10/10 goals (100 %), 0.00 wall contacts per run (at most 0.1): passed; "
+        "TurtleBot4 8/10 goals (80 %), 0.00 wall contacts per run (at most 0.1): not reached; "
+        "LoCoBot 10/10 goals (100 %), 0.00 wall contacts per run (at most 0.1): passed."
+    )
+    assert lines[5].endswith(
+        "LoCoBot 10/10 goals (100 %), 0.20 wall contacts per run (at most 0.1): not reached."
+    )
+    g1["by_robot"]["turtlebot4"] = _gate(9, 10)
+    g2["by_robot"]["locobot"] = _gate(10, 10, 0.1)
+    _, verdicts = gate_lines({"g1_privileged": g1, "g2_topomap": g2}, None)
+    assert verdicts == {"g1_privileged": "passed", "g2_topomap": "passed"}
+    older = {
+        key: {k: v for k, v in g.items() if k != "by_robot"}
+        for key, g in (("g1_privileged", g1), ("g2_topomap", g2))
+    }
+    older["g1_privileged"]["by_robot"] = {}
+    lines, verdicts = gate_lines(older, None)
+    assert verdicts == {"g1_privileged": "passed", "g2_topomap": "passed"}
+    assert not any("by robot" in line for line in lines) and "needs 90 %)" in lines[2]
+
+
+def test_the_gates_run_on_every_robot_and_summarize_each(tmp_path, monkeypatch):
+    import lerobot_safernav.sim.evaluation.benchmark as benchmark_module
+    from lerobot_safernav.sim.evaluation.study import goal_rate_summary
+
+    def result(robot, success, walls):
+        return type(
+            "R",
+            (),
+            {"robot": robot, "success": success, "collisions": 1, "wall_contacts": walls, "end_reason": "x"},
+        )()
+
+    runs = [result("robomaster", True, 0), result("locobot", False, 2), result("locobot", True, 1)]
+    summary = goal_rate_summary(type("Report", (), {"results": runs})())
+    assert summary["successes"] == 2 and summary["wall_contacts_per_run"] == 1.0
+    assert summary["by_robot"] == {
+        "robomaster": {
+            "trials": 1,
+            "successes": 1,
+            "goal_rate": 1.0,
+            "collisions_per_run": 1.0,
+            "wall_contacts_per_run": 0.0,
+            "end_reasons": {"x": 1},
+        },
+        "locobot": {
+            "trials": 2,
+            "successes": 1,
+            "goal_rate": 0.5,
+            "collisions_per_run": 1.0,
+            "wall_contacts_per_run": 1.5,
+            "end_reasons": {"x": 2},
+        },
+    }
+    settings = []
+    monkeypatch.setattr(
+        benchmark_module,
+        "run_benchmark",
+        lambda checkpoints, methods, s, out: settings.append(s) or type("Report", (), {"results": runs})(),
+    )
+    study = Study(SCALES["full"], tmp_path / "out", tmp_path / "work")
+    (study.out / "gates").mkdir(parents=True)  # run_benchmark's outputs, not written by the stand-in
+    gates = study.stage_gates()
+    assert [s.robots for s in settings] == [["robomaster", "turtlebot4", "locobot"]] * 2
+    assert [(s.trials, s.obstacles, s.dynamic) for s in settings] == [(5, False, [])] * 2
+    assert gates["g2_topomap"]["by_robot"]["locobot"]["goal_rate"] == 0.5
+
+
+def test_the_camera_only_networks_are_distilled_after_the_fine_tunes_on_the_box_data(tmp_path, monkeypatch):
+    """Stages segmenter and depth sit between safernav and benchmark; each runs its distillation's command
+    line on data_boxes at the scale's one budget into <work>/<stage>/model, replacing the folder an
+    interrupted run left; a scale without distill_steps distils nothing and runs no camera-only rows."""
+    assert STAGES.index("safernav") + 1 == STAGES.index("segmenter") == STAGES.index("depth") - 1
+    assert STAGES.index("depth") + 1 == STAGES.index("benchmark")
+    commands = []
+    reports = {
+        "distillation.json": {"train_seconds": 6.0, "held_out": {"iou": 0.91234, "rho_mae": 0.01}},
+        "depth_distillation.json": {
+            "train_seconds": 12.0,
+            "held_out": {"care_range": {"abs_rel": 0.2}, "care_angle_mae": 0.05},
+        },
+    }
+
+    def fake_run(command, **kwargs):
+        commands.append(command)
+        out = Path(next(c for c in command if c.startswith("--out=")).removeprefix("--out="))
+        out.mkdir(parents=True, exist_ok=True)
+        for name, report in reports.items():
+            (out / name).write_text(json.dumps(report))
+        return type("Result", (), {"returncode": 0})()
+
+    monkeypatch.setattr(study_module.subprocess, "run", fake_run)
+    study = Study(SCALES["demo"], tmp_path / "out", tmp_path / "work", threads=1, seed=3)
+    info = study.stage_segmenter()
+    work = tmp_path / "work"
+    assert commands[0][1:] == [
+        "-m",
+        "lerobot_safernav.segmentation.distill_command",
+        f"--dataset={work / 'data_boxes' / 'dataset'}",
+        f"--out={work / 'segmenter' / 'model'}",
+        "--steps=2",
+        "--batch-size=4",
+        "--eval-every=1",
+        "--seed=3",
+        "--threads=1",
+        "--overwrite",
+    ]
+    assert info == {
+        "checkpoint": str(work / "segmenter" / "model"),
+        "steps": 2,
+        "batch_size": 4,
+        "train_minutes": 0.1,
+        "held_out_iou": 0.9123,
+        "held_out_rho_mae": 0.01,
+    }
+    assert study.stage_depth()["held_out_abs_rel_care_range"] == 0.2
+    assert commands[1][2] == "lerobot_safernav.segmentation.depth_command"
+    # the same data, the same budget
+    assert commands[1][3] == commands[0][3] and commands[1][5:] == commands[0][5:]
+    full = SCALES["full"]
+    assert (full.distill_steps, full.distill_batch_size) == (400, 32)
+    # a finished stage is skipped on a rerun; an interrupted one runs again
+    for stage in STAGES:
+        if stage not in ("segmenter", "depth"):
+            study.mark_done(stage, 0.0)
+    commands.clear()
+    study.mark_done("segmenter", 1.0)
+    study.run()
+    assert [c[2] for c in commands] == ["lerobot_safernav.segmentation.depth_command"]
+    none = Study(replace(SCALES["demo"], distill_steps=0), tmp_path / "o", tmp_path / "w")
+    assert none.stage_depth() == {"skipped": "the 'demo' scale distils no camera-only networks"}
+    assert none.camera_settings() == {} and "safernav-segmenter" not in none.benchmark_methods()
+    assert study.benchmark_methods() == [
+        "safernav",
+        "gnm",
+        "gnm+care",
+        "nomad",
+        "nomad+care",
+        "safernav-segmenter",
+        "gnm+care-camera",
+        "nomad+care-camera",
+    ]
+
+
+def test_the_report_gives_each_method_in_both_perception_settings(tmp_path):
+    """SAFER-Nav: exact masks 2/2 goals at seed 1000 and 0/2 at 1001 (mean 50 %), segmenter masks 1/2 and 1/2
+    (50 %), collisions 1 and 3 against 2 and 2; GNM + CARE: exact depth 100 %, camera depth 0 %."""
+    from lerobot_safernav.sim.evaluation.study_report import write_report
+
+    study = Study(SCALES["demo"], tmp_path / "out", tmp_path / "work")
+    out = study.out
+    study.mark_done("segmenter", 60.0, steps=2, batch_size=4, held_out_iou=0.9)
+    study.mark_done("depth", 60.0, steps=2, batch_size=4, held_out_abs_rel_care_range=0.25)
+    first = [_run("safernav", env, 0, True, 1) for env in ("TE", "CY")]
+    first += [_run("safernav-segmenter", env, 0, env == "TE", 2) for env in ("TE", "CY")]
+    first += [_run("gnm+care", env, 0, True, 0) for env in ("TE", "CY")]
+    first += [_run("gnm+care-camera", env, 0, False, 4, walls=1) for env in ("TE", "CY")]
+    second = [_run("safernav", env, 0, False, 3) for env in ("TE", "CY")]
+    second += [_run("safernav-segmenter", env, 0, env == "CY", 2) for env in ("TE", "CY")]
+    _write_results(out / "benchmark", first)
+    _write_results(out / "benchmark" / "seed1001", second)
+    write_report(study, ["segmenter", "depth", "benchmark"])
+    tables = (out / "tables.md").read_text()
+    section = tables[tables.index("## Camera-only setting") :]
+    assert (
+        "camera-only: SAFER-Nav reads the masks of the floor segmenter distilled in stage `segmenter` (held-out IoU "
+        "0.900 against the exact masks) and CARE the depth of the monocular network distilled in stage `depth` "
+        "(held-out AbsRel 0.250 within CARE's range), each on `data_boxes` at 2 steps x batch 4."
+    ) in section
+    assert (
+        "| benchmark (topomap localization): TE/CY | SAFER-Nav (2 seeds: 1000, 1001) | 2 | 50 %, 2.00, 0.00 | "
+        "50 %, 2.00, 0.00 | +0 pp, +0.00 |"
+    ) in section
+    assert (
+        "| benchmark (topomap localization): TE/CY | GNM + CARE | 2 | 100 %, 0.00, 0.00 | 0 %, 4.00, 1.00 | "
+        "-100 pp, +4.00 |"
+    ) in section
+    recorded = json.loads((out / "results.json").read_text())["camera_only"]
+    assert [(r["method"], r["camera_only_method"]) for r in recorded] == [
+        ("safernav", "safernav-segmenter"),
+        ("gnm+care", "gnm+care-camera"),
+    ]
+    assert recorded[1]["camera_only_wall_contacts_per_run"] == 1.0

@@ -46,7 +46,8 @@ STRAIGHT_SPACING_M = (
 # ----- data -----
 def render_depth_pairs(root: str | Path) -> dict:
     """RGB (N, H, W, 3) uint8, exact range images (N, H, W) float32 (inf: the ray hits nothing),
-    traversable masks, episode indices, the robot, the dataset's info, of a simulated dataset.
+    traversable masks, episode indices, the robots (``robot``: their names joined, ``robots``: each
+    frame's), the dataset's info, of a simulated dataset.
 
     The dataset does not store depth. Its sidecar records each episode's layout seed and the dataset
     each frame's pose, at whose float32 value the generator rendered the frame (``sim.datagen``), so
@@ -80,12 +81,11 @@ def render_depth_pairs(root: str | Path) -> dict:
             f"{root / SIDECAR}: records {len(entries)} episodes of {sum(recorded)} frames, the dataset has "
             f"{len(counts)} of {len(episode_index)}"
         )
-    robots = {e["robot"] for e in entries}
-    if len(robots) != 1:
-        raise ValueError(f"{root / SIDECAR}: episodes of several robots {sorted(robots)}")
-    robot = robots.pop()
+    names = sorted({e["robot"] for e in entries})
     height, width = frames["rgb"].shape[1:3]
-    renderer = Renderer(get_robot(robot).camera, height, width)
+    # each episode re-rendered through its own robot's camera (a dataset of several robots' cameras)
+    renderers = {name: Renderer(get_robot(name).camera, height, width) for name in names}
+    robots = np.empty(len(episode_index), dtype=object)
     depth = np.empty((len(episode_index), height, width), dtype=np.float32)
     poses = frames[schema.POSE_KEY].astype(np.float64)  # the float32 stored poses, as rendered
     from tqdm.auto import tqdm
@@ -93,7 +93,8 @@ def render_depth_pairs(root: str | Path) -> dict:
     for entry in tqdm(entries, desc="rendering exact depth", leave=False):
         layout = episode_layout(entry)
         for row in np.flatnonzero(episode_index == entry["episode_index"]):
-            frame = renderer.render(layout.world, poses[row])
+            robots[row] = entry["robot"]
+            frame = renderers[entry["robot"]].render(layout.world, poses[row])
             error = np.abs(frame.rgb.astype(np.int16) - frames["rgb"][row].astype(np.int16)).max()
             if error > RGB_TOLERANCE:
                 raise ValueError(
@@ -106,7 +107,8 @@ def render_depth_pairs(root: str | Path) -> dict:
         "depth": depth,
         "masks": frames["traversable"],
         "episode_index": episode_index,
-        "robot": robot,
+        "robot": ", ".join(names),
+        "robots": robots,
         "info": info,
     }
 
@@ -183,20 +185,34 @@ def predict_depth(model: MonocularDepthNet, rgb: np.ndarray, batch_size: int = 6
 
 
 def held_out_report(model: MonocularDepthNet, data: dict, val_rows: np.ndarray) -> dict:
-    """The error groups of :func:`care_pixel_groups` and :func:`care_agreement` on the held-out frames."""
+    """The error groups of :func:`care_pixel_groups` and :func:`care_agreement` on the held-out frames, each
+    frame with its own robot's camera and CARE parameters (the agreement a mean over all frames)."""
     from lerobot_safernav.sim.evaluation.care import CARE_PARAMS
     from lerobot_safernav.sim.world.camera import get_robot
 
-    camera, params = get_robot(data["robot"]).camera, CARE_PARAMS[data["robot"]]
     pred, exact = predict_depth(model, data["rgb"][val_rows]), data["depth"][val_rows]
-    groups = care_pixel_groups(exact, camera, params, model.max_depth)
+    robots = np.asarray(data["robots"])[val_rows]
+    names = sorted(set(robots.tolist()))
+    groups = {name: np.zeros(exact.shape, dtype=bool) for name in ("care_range", "care_obstacles", "all")}
+    agreement = []
+    for robot in names:
+        rows = robots == robot
+        camera, params = get_robot(robot).camera, CARE_PARAMS[robot]
+        for name, valid in care_pixel_groups(exact[rows], camera, params, model.max_depth).items():
+            groups[name][rows] = valid
+        agreement.append((int(rows.sum()), care_agreement(pred[rows], exact[rows], camera, params)))
     report: dict = {
         "frames": len(val_rows),
-        "robot": data["robot"],
-        "care_proximity_threshold_m": params.proximity_threshold,
+        "robot": ", ".join(names),
+        "care_proximity_threshold_m": {r: CARE_PARAMS[r].proximity_threshold for r in names},
     }
     report.update({name: depth_errors(pred, exact, valid) for name, valid in groups.items()})
-    report.update(care_agreement(pred, exact, camera, params))
+    report.update(
+        {
+            key: sum(count * values[key] for count, values in agreement) / len(val_rows)
+            for key in agreement[0][1]
+        }
+    )
     return report
 
 
@@ -295,11 +311,12 @@ def _fmt(value, digits=3) -> str:
 
 def model_card(report: dict) -> str:
     m = report["held_out"]
+    thresholds = ", ".join(f"{v:g} m ({robot})" for robot, v in m["care_proximity_threshold_m"].items())
     rows = "\n".join(
         f"| {label} | {m[key]['pixels']} | {_fmt(m[key]['abs_rel'])} | {_fmt(m[key]['rmse'])} | "
         f"{_fmt(m[key]['delta1'])} |"
         for key, label in (
-            ("care_range", f"within CARE's range (0 < Z <= {m['care_proximity_threshold_m']:g} m)"),
+            ("care_range", f"within CARE's range (0 < Z <= {thresholds})"),
             ("care_obstacles", "CARE's obstacle pixels (exact depth)"),
             ("all", f"all finite (<= {report['config']['max_depth']:g} m)"),
         )

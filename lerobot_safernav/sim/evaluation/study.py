@@ -13,27 +13,37 @@ the first unfinished one; a training stage interrupted midway resumes from its l
    trained from scratch on a CPU, ``results/training/README.md``). ``--backbone-checkpoint`` gives one
    trained elsewhere instead (as the paper starts from the released ViNT); then ``data_free`` is made
    only for NoMaD.
-3. ``gates``: the backbone policy in the obstacle-free TE and CY, with privileged localization (gate
-   G1) and with its own topomap localization (G2), and G1 at the intermediate checkpoints (goal rate
-   vs the training pairs seen).
+3. ``gates``: the backbone policy in the obstacle-free TE and CY on every robot of the scale, with
+   privileged localization (gate G1) and with its own topomap localization (G2), each robot judged on
+   its own, and G1 at the intermediate checkpoints (goal rate vs the training pairs seen, all robots
+   pooled).
    ``nomad``: ``lerobot-train --policy.type=nomad`` from scratch on ``data_free`` as the backbone is
    trained (the scale's ``nomad_steps``; none at 0), then G1's trials on it.
 4. ``safernav``: ``lerobot-train --policy.type=safernav`` on that backbone, frozen (paper §4.5), on
    ``data_boxes``, once per training seed of ``StudyScale.safernav_seeds`` (``<work>/safernav/seed<N>``,
    each seed marked done on its own, so an interrupted stage trains only the seeds not done).
-5. ``benchmark``: ``safernav-sim benchmark`` of SAFER-Nav, the backbone policy and it + CARE (and
-   NoMaD and NoMaD + CARE): TE and CY with out-of-distribution boxes per robot, and the dynamic
+5. ``segmenter``, ``depth``: the camera-only setting's two networks, ``safernav-distill-segmenter``
+   (the floor segmenter SAFER-Nav's ``safernav-segmenter`` row reads its masks from) and
+   ``safernav-distill-depth`` (the monocular depth the ``+care-camera`` rows give CARE), each on
+   ``data_boxes`` with one budget (``StudyScale.distill_steps`` and ``distill_batch_size``) into
+   ``<work>/<stage>/model``; none where ``distill_steps`` is 0. They come after the fine-tunes, which
+   the privileged-perception rows need, and before the benchmark, which runs both settings. An
+   interrupted distillation starts again from its first step (it keeps no checkpoint).
+6. ``benchmark``: ``safernav-sim benchmark`` of SAFER-Nav, the backbone policy and it + CARE (and
+   NoMaD and NoMaD + CARE), and their camera-only rows (SAFER-Nav on the distilled segmenter's masks,
+   CARE on the distilled depth): TE and CY with out-of-distribution boxes per robot, and the dynamic
    scenarios, with the scale's localization (the full scale's: each method's own topomap localization,
-   the paper's protocol) into ``<out>/benchmark``, SAFER-Nav at its first seed; then SAFER-Nav alone at
-   each further seed on the same trials (``<out>/benchmark/seed<N>``); with ``privileged_benchmark``
-   all of it again with privileged localization into ``<out>/benchmark_privileged``, the second table.
-6. ``random``: randomized held-out corridors with OOD boxes (one row per method; SAFER-Nav per seed).
-7. ``safernav_direct``, ``safernav_seg``, ``ablation``: the two ablations (§5.4:
+   the paper's protocol) into ``<out>/benchmark``, SAFER-Nav at its first seed; then SAFER-Nav's two
+   rows alone at each further seed on the same trials (``<out>/benchmark/seed<N>``); with
+   ``privileged_benchmark`` all of it again with privileged localization into
+   ``<out>/benchmark_privileged``, the second table.
+7. ``random``: randomized held-out corridors with OOD boxes (one row per method; SAFER-Nav per seed).
+8. ``safernav_direct``, ``safernav_seg``, ``ablation``: the two ablations (§5.4:
    ``use_seg_only_branch=false``, ``use_direct_path=false``) trained like ``safernav`` (at
    ``StudyScale.seeds_of_ablations``: the first SAFER-Nav seed unless ``ablation_seeds`` says more) and
    compared with it at the same seed on the RoboMaster in TE and CY. The comparison comes first so that a CPU budget that
    runs out leaves the paper's main result, not the ablations.
-8. ``report``: ``<out>/tables.md``, ``results.json``, the scatter and trajectory plots, the training
+9. ``report``: ``<out>/tables.md``, ``results.json``, the scatter and trajectory plots, the training
    curves from LeRobot's logs, the gates, the command, the commit and where the time went.
 
 ``--scale demo`` runs everything at toy size (a pipeline check, its numbers are not results);
@@ -63,6 +73,8 @@ STAGES = (
     "gates",
     "nomad",
     "safernav",
+    "segmenter",
+    "depth",
     "benchmark",
     "random",
     "safernav_direct",
@@ -70,6 +82,12 @@ STAGES = (
     "ablation",
     "report",
 )
+# The camera-only setting's networks: stage -> the module of its command line (safernav-distill-segmenter,
+# safernav-distill-depth), run as ``python -m`` with the study's interpreter
+DISTILLATIONS = {
+    "segmenter": "lerobot_safernav.segmentation.distill_command",
+    "depth": "lerobot_safernav.segmentation.depth_command",
+}
 ABLATIONS = {
     "safernav": {},
     "safernav_direct": {"use_seg_only_branch": False},  # direct path only
@@ -368,8 +386,10 @@ class Study:
         return {**info, "g1_privileged": goal_rate_summary(g1)}
 
     def gate_episodes(self) -> dict:
-        """The gates' episodes: the RoboMaster in obstacle-free TE and CY."""
-        return dict(robots=["robomaster"], obstacles=False, dynamic=[], trials=self.scale.gate_trials)
+        """The gates' episodes: every robot of the scale in obstacle-free TE and CY."""
+        return dict(
+            robots=list(self.scale.robots), obstacles=False, dynamic=[], trials=self.scale.gate_trials
+        )
 
     def _safernav(self, stage: str) -> dict:
         """One fine-tune per training seed of ``stage`` (``<work>/<stage>/seed<N>``, each a resumable part)."""
@@ -408,6 +428,77 @@ class Study:
 
     def stage_safernav_seg(self) -> dict:
         return self._safernav("safernav_seg")
+
+    def distilled(self, stage: str) -> Path:
+        """The folder of a camera-only network (stage ``segmenter`` or ``depth``)."""
+        return self.stage_dir(stage) / "model"
+
+    def _distill(self, stage: str) -> dict:
+        """The distillation of ``stage`` (:data:`DISTILLATIONS`) on ``data_boxes`` at the scale's budget into
+        :meth:`distilled`, logged to ``<work>/<stage>/distill.log``; an earlier, interrupted run's folder is
+        replaced (``--overwrite``). Returns its budget and held-out numbers."""
+        s = self.scale
+        if not s.distill_steps:
+            return {"skipped": f"the '{s.name}' scale distils no camera-only networks"}
+        directory, model = self.stage_dir(stage), self.distilled(stage)
+        directory.mkdir(parents=True, exist_ok=True)
+        command = [
+            sys.executable,
+            "-m",
+            DISTILLATIONS[stage],
+            f"--dataset={self.dataset('data_boxes')}",
+            f"--out={model}",
+            f"--steps={s.distill_steps}",
+            f"--batch-size={s.distill_batch_size}",
+            # held-out curve points at half-way and at the end: each one predicts every held-out frame
+            f"--eval-every={max(s.distill_steps // 2, 1)}",
+            f"--seed={self.seed}",
+            f"--threads={self.threads}",
+            "--overwrite",
+        ]
+        log = directory / "distill.log"
+        with log.open("a") as handle:
+            handle.write(f"\n$ {' '.join(command)}\n")
+            handle.flush()
+            result = subprocess.run(command, stdout=handle, stderr=subprocess.STDOUT, env=self.environment())
+        if result.returncode != 0:
+            raise RuntimeError(
+                f"{stage}: {DISTILLATIONS[stage]} failed (exit {result.returncode}); see {log}"
+            )
+        metrics = "distillation.json" if stage == "segmenter" else "depth_distillation.json"
+        report = json.loads((model / metrics).read_text())
+        held_out = report["held_out"]
+        measured = (
+            {"held_out_iou": round(held_out["iou"], 4), "held_out_rho_mae": round(held_out["rho_mae"], 4)}
+            if stage == "segmenter"
+            else {
+                "held_out_abs_rel_care_range": held_out["care_range"]["abs_rel"],
+                "held_out_care_angle_mae": round(held_out["care_angle_mae"], 4),
+            }
+        )
+        return {
+            "checkpoint": str(model),
+            "steps": s.distill_steps,
+            "batch_size": s.distill_batch_size,
+            "train_minutes": round(report["train_seconds"] / 60, 1),
+            **measured,
+        }
+
+    def stage_segmenter(self) -> dict:
+        return self._distill("segmenter")
+
+    def stage_depth(self) -> dict:
+        return self._distill("depth")
+
+    def camera_settings(self) -> dict:
+        """The benchmark settings of the camera-only rows: the distilled segmenter's and depth network's
+        specs (none where the scale distils neither)."""
+        if not self.scale.distill_steps:
+            return {}
+        return {
+            "segmenter": f"distilled:{self.distilled('segmenter')}",
+            "depth": f"distilled:{self.distilled('depth')}",
+        }
 
     def benchmark_settings(self, **overrides):
         from lerobot_safernav.sim.evaluation.benchmark import BenchmarkSettings
@@ -479,42 +570,58 @@ class Study:
 
     def _benchmark_over_seeds(self, stage: str, name: str, methods: list[str], settings) -> dict:
         """Every method on ``settings``'s trials into ``<out>/<name>`` with SAFER-Nav at its first training
-        seed, then SAFER-Nav alone at each further seed on the same trials (the same benchmark seed:
-        paired with the baselines' runs) into ``<out>/<name>/seed<N>``; each run a resumable part."""
+        seed, then SAFER-Nav's rows alone (``safernav``, and ``safernav-segmenter`` where ``methods`` has it)
+        at each further seed on the same trials (the same benchmark seed: paired with the baselines' runs)
+        into ``<out>/<name>/seed<N>``; each run a resumable part."""
+        from lerobot_safernav.sim.evaluation.methods import METHODS
+
         seeds = self.scale.safernav_seeds
         runs = {
             seeds[0]: self.part(
                 stage, f"{name}_seed{seeds[0]}", lambda: self._benchmark(name, methods, settings)
             )
         }
-        if "safernav" in methods:
+        # SAFER-Nav's rows: on the exact masks and, in the camera-only setting, the segmenter's
+        seeded = [m for m in methods if METHODS[m].checkpoint == "safernav"]
+        if seeded:
             for seed in seeds[1:]:
                 runs[seed] = self.part(
                     stage,
                     f"{name}_seed{seed}",
-                    lambda seed=seed: self._benchmark(f"{name}/seed{seed}", ["safernav"], settings, seed),
+                    lambda seed=seed: self._benchmark(f"{name}/seed{seed}", seeded, settings, seed),
                 )
         return {
             "trials": sum(r["trials"] for r in runs.values()),
             "env_steps": sum(r["env_steps"] for r in runs.values()),
         }
 
-    def stage_benchmark(self) -> dict:
-        """SAFER-Nav (once per training seed), the backbone policy and it + CARE (and NoMaD and NoMaD + CARE
-        where the scale trains NoMaD) on every robot in TE and CY, and the dynamic scenarios: with the
-        scale's localization into ``<out>/benchmark``, and with privileged localization into
-        ``<out>/benchmark_privileged`` where the scale asks for the second run."""
+    def benchmark_methods(self) -> list[str]:
+        """The benchmark stage's rows: SAFER-Nav, the backbone policy and it + CARE (and NoMaD and NoMaD +
+        CARE where the scale trains NoMaD), then, where the scale distils the camera-only networks, the same
+        methods' camera-only rows (SAFER-Nav on the segmenter's masks, each CARE on the distilled depth)."""
         baseline = self.scale.backbone
         methods = ["safernav", baseline, f"{baseline}+care"]
         if self.scale.nomad_steps:
             methods += ["nomad", "nomad+care"]
-        info = self._benchmark_over_seeds("benchmark", "benchmark", methods, self.benchmark_settings())
+        if self.scale.distill_steps:
+            methods += ["safernav-segmenter", f"{baseline}+care-camera"]
+            methods += ["nomad+care-camera"] if self.scale.nomad_steps else []
+        return methods
+
+    def stage_benchmark(self) -> dict:
+        """:meth:`benchmark_methods` (SAFER-Nav's rows once per training seed) on every robot in TE and CY, and
+        the dynamic scenarios: with the scale's localization into ``<out>/benchmark``, and with privileged
+        localization into ``<out>/benchmark_privileged`` where the scale asks for the second run."""
+        methods, camera = self.benchmark_methods(), self.camera_settings()
+        info = self._benchmark_over_seeds(
+            "benchmark", "benchmark", methods, self.benchmark_settings(**camera)
+        )
         if self.scale.privileged_benchmark:
             second = self._benchmark_over_seeds(
                 "benchmark",
                 "benchmark_privileged",
                 methods,
-                self.benchmark_settings(localization="privileged"),
+                self.benchmark_settings(localization="privileged", **camera),
             )
             info = {
                 **info,
@@ -578,7 +685,17 @@ def pairs_per_window(policy: dict) -> int:
 
 
 def goal_rate_summary(report) -> dict:
-    results = report.results
+    """Goals, collisions and wall contacts per run and how the runs ended, of a benchmark report's episodes
+    pooled, with the same summary of each robot's in ``by_robot`` (the gates judge every robot)."""
+    summary = _goal_rates(report.results)
+    robots = list(dict.fromkeys(r.robot for r in report.results))
+    return {
+        **summary,
+        "by_robot": {robot: _goal_rates([r for r in report.results if r.robot == robot]) for robot in robots},
+    }
+
+
+def _goal_rates(results) -> dict:
     return {
         "trials": len(results),
         "successes": sum(r.success for r in results),

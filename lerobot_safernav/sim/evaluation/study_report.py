@@ -7,7 +7,9 @@ The baseline is the study's backbone policy (ViNT in the paper; GNM at the full 
 learns to drive when trained from scratch on a CPU), named in every line. The gates:
 
 * G1: the trained baseline reaches >= 90 % of goals in obstacle-free TE and CY with privileged localization;
-* G2: >= 80 % with its own topomap localization; G1 and G2 also ask for at most 0.1 wall contacts per run;
+* G2: >= 80 % with its own topomap localization; G1 and G2 also ask for at most 0.1 wall contacts per run,
+  and each is judged on every robot apart (``by_robot`` of the gates record): it passes only where every
+  robot passes (a record without ``by_robot`` is judged pooled);
 * G3: with out-of-distribution boxes, the baseline's goal rate and collisions per run;
 * G4: SAFER-Nav reaches the goal at least as often as the baseline with <= 1/3 of its collisions per
   run, reported with both methods' route progress. SAFER-Nav's numbers are the mean over its training
@@ -22,6 +24,11 @@ learns to drive when trained from scratch on a CPU), named in every line. The ga
   are where G4 means something.
 
 Each gate's verdict is ``"passed"``, ``"not reached"`` or ``"not meaningful"``.
+
+The camera-only setting (stages ``segmenter`` and ``depth``) has its own section: each method with a
+camera-only row beside its privileged-perception one (SAFER-Nav on the simulator's exact masks and on
+the distilled segmenter's, its seed mean; CARE on the exact depth and on the distilled network's), per
+benchmark run and setting.
 """
 
 from __future__ import annotations
@@ -37,6 +44,7 @@ from pathlib import Path
 import numpy as np
 
 from lerobot_safernav.sim.evaluation.benchmark_report import relative_paths, report_path
+from lerobot_safernav.sim.evaluation.methods import METHODS, ROBOT_LABELS
 from lerobot_safernav.sim.evaluation.stats import (
     seed_mean_interval,
     seed_mean_ratio_interval,
@@ -99,17 +107,20 @@ def pooled(episodes: list[dict], method: str, **where) -> dict:
 def load_over_seeds(folder: Path, seeds: tuple[int, ...]) -> dict | None:
     """A benchmark's ``results.json`` in ``folder`` (every method, SAFER-Nav at training seed ``seeds[0]``)
     with ``safernav_seeds``: training seed -> SAFER-Nav's episodes, those of the further seeds read from
-    ``folder/seed<N>/results.json`` (the same trials); seeds not run yet are left out."""
+    ``folder/seed<N>/results.json`` (the same trials), and ``segmenter_seeds`` alike for its camera-only
+    row where it ran; seeds not run yet are left out."""
     results = _load(folder / "results.json")
     if results is None:
         return None
-    by_seed = {seeds[0]: [e for e in results["episodes"] if e["method"] == "safernav"]}
-    for seed in seeds[1:]:
-        more = _load(folder / f"seed{seed}" / "results.json")
-        if more is not None:
-            by_seed[seed] = [e for e in more["episodes"] if e["method"] == "safernav"]
-    if by_seed[seeds[0]]:
-        results["safernav_seeds"] = {seed: runs for seed, runs in by_seed.items() if runs}
+    further = {seed: _load(folder / f"seed{seed}" / "results.json") for seed in seeds[1:]}
+    # SAFER-Nav's rows run at every seed: on the exact masks, and on the segmenter's (camera-only)
+    for method, key in (("safernav", "safernav_seeds"), ("safernav-segmenter", "segmenter_seeds")):
+        by_seed = {seeds[0]: [e for e in results["episodes"] if e["method"] == method]}
+        for seed, more in further.items():
+            if more is not None:
+                by_seed[seed] = [e for e in more["episodes"] if e["method"] == method]
+        if by_seed[seeds[0]]:
+            results[key] = {seed: runs for seed, runs in by_seed.items() if runs}
     return results
 
 
@@ -133,8 +144,10 @@ def _trial_key(episode: dict) -> tuple:
     return (episode.get("robot"), episode["env"], episode.get("trial"))
 
 
-def over_seeds(by_seed: dict, baseline_runs: list[dict], keep=lambda e: True) -> dict:
-    """SAFER-Nav's seed mean on the episodes ``keep`` selects: per seed its pooled numbers
+def over_seeds(
+    by_seed: dict, baseline_runs: list[dict], keep=lambda e: True, method: str = "safernav"
+) -> dict:
+    """SAFER-Nav's (row ``method``'s) seed mean on the episodes ``keep`` selects: per seed its pooled numbers
     (:func:`pooled`), their mean over seeds, the two-level intervals of goal rate, collisions and wall
     contacts per run (:func:`seed_mean_interval`), and the collisions ratio with the baseline's same
     trials and its interval (:func:`seed_mean_ratio_interval`, None where the baseline has none)."""
@@ -142,7 +155,7 @@ def over_seeds(by_seed: dict, baseline_runs: list[dict], keep=lambda e: True) ->
     runs = {seed: episodes for seed, episodes in runs.items() if episodes}
     if not runs:
         return {}
-    per_seed = {seed: pooled(episodes, "safernav") for seed, episodes in runs.items()}
+    per_seed = {seed: pooled(episodes, method) for seed, episodes in runs.items()}
     mean = {
         key: float(np.mean([p[key] for p in per_seed.values()]))
         if all(p[key] is not None for p in per_seed.values())
@@ -210,6 +223,24 @@ def g4_verdict(safer: dict, base: dict, label: str = "ViNT") -> tuple[str, str]:
         f"{measured} (goals {'at least as often' if goal_ok else 'less often'}; collisions <= 1/3 of {label}'s: "
         f"{'yes' if collision_ok else 'no'}): **{verdict}**."
     )
+
+
+def robot_gate_verdicts(gate: dict, min_goal_rate: float) -> tuple[str, str]:
+    """G1/G2's verdict on every robot of ``gate``'s ``by_robot`` (each by :func:`gate_verdict`; passed only
+    where every robot passes) and the sentence of each robot's goals and wall contacts; the pooled
+    verdict and no sentence for a gates record without ``by_robot``."""
+    by_robot = gate.get("by_robot")
+    if not by_robot:
+        return gate_verdict(gate, min_goal_rate)[0], ""
+    parts, verdicts = [], []
+    for robot, g in by_robot.items():
+        verdict, clause = gate_verdict(g, min_goal_rate)
+        verdicts.append(verdict)
+        parts.append(
+            f"{ROBOT_LABELS.get(robot, robot)} {g['successes']}/{g['trials']} goals ({100 * g['goal_rate']:.0f} %)"
+            f"{clause}: {verdict}"
+        )
+    return (PASSED if all(v == PASSED for v in verdicts) else NOT_REACHED), "; ".join(parts)
 
 
 def gate_verdict(gate: dict, min_goal_rate: float) -> tuple[str, str]:
@@ -298,16 +329,30 @@ def gate_lines(
             ("g2_topomap", G2_MIN, f"G2 ({label}'s topomap localization, obstacle-free TE/CY)"),
         ):
             g = gates[key]
-            verdicts[key], walls = gate_verdict(g, threshold)
+            _, walls = gate_verdict(g, threshold)
+            verdicts[key], by_robot = robot_gate_verdicts(g, threshold)
+            needs = f"needs {100 * threshold:.0f} %" + (" on every robot" if by_robot else "")
             lines.append(
                 f"- {name}: {label} reached {g['successes']}/{g['trials']} goals ({100 * g['goal_rate']:.0f} %; "
-                f"needs {100 * threshold:.0f} %){walls}: **{verdicts[key]}**. End reasons: {g['end_reasons']}."
+                f"{needs}){walls}: **{verdicts[key]}**. End reasons: {g['end_reasons']}."
             )
+            if by_robot:
+                lines.append(f"  - by robot: {by_robot}.")
     if nomad_g1:
         lines.append(
             f"- NoMaD (stage nomad, trained as {label} is) in G1's trials: {nomad_g1['successes']}/"
             f"{nomad_g1['trials']} goals ({100 * nomad_g1['goal_rate']:.0f} %). End reasons: {nomad_g1['end_reasons']}."
         )
+        if nomad_g1.get("by_robot"):
+            lines.append(
+                "  - by robot: "
+                + "; ".join(
+                    f"{ROBOT_LABELS.get(robot, robot)} {g['successes']}/{g['trials']} goals, "
+                    f"{g['wall_contacts_per_run']:.2f} wall contacts per run"
+                    for robot, g in nomad_g1["by_robot"].items()
+                )
+                + "."
+            )
     if benchmark:
         static = [e for e in benchmark["episodes"] if "-" not in e["env"]]
         base = pooled(static, key_of_base)
@@ -501,6 +546,15 @@ def write_report(study, stages: list[str]) -> dict:
     )
     if seed_section:
         parts.append(f"## SAFER-Nav over its training seeds ({encoders})\n\n" + "\n".join(seed_section))
+    camera_section, camera_records = camera_only_table(
+        [(f"{name} ({_localization_name(results)})", results) for name, results in runs[:2] if results],
+        baseline.key,
+    )
+    if camera_section:
+        parts.append(
+            f"## Camera-only setting ({encoders})\n\n{camera_only_intro(markers)}\n\n"
+            + "\n".join(camera_section)
+        )
     order = [("benchmark", "Benchmark", "TE, CY, dynamic; ", benchmark)]
     if privileged is not None:
         order[0] = ("benchmark", "Benchmark, primary", "TE, CY, dynamic; ", benchmark)
@@ -544,6 +598,7 @@ def write_report(study, stages: list[str]) -> dict:
             if results
         },
         "random": {k: held_out[k] for k in ("static", "settings", "wall_time_s")} if held_out else None,
+        "camera_only": camera_records,
     }
     (out / "results.json").write_text(json.dumps(payload, indent=1, default=str))
     return {"verdicts": verdicts, "minutes": round(total / 60, 1)}
@@ -660,6 +715,96 @@ def seed_table(runs: list[tuple[str, dict]], baseline: tuple[str, str]) -> list[
         "",
         *details,
     ]
+
+
+def camera_pairs(key_of_base: str) -> tuple[tuple[str, str], ...]:
+    """(privileged-perception row, its camera-only row) of every method the study runs in both settings."""
+    return (
+        ("safernav", "safernav-segmenter"),
+        (f"{key_of_base}+care", f"{key_of_base}+care-camera"),
+        ("nomad+care", "nomad+care-camera"),
+    )
+
+
+def _setting_numbers(results: dict, method: str, keep) -> dict:
+    """Goal rate, collisions and wall contacts per run of ``method``'s runs that ``keep`` selects: SAFER-Nav's
+    two rows as their seed mean (:func:`over_seeds`), another method pooled; empty without such runs."""
+    by_seed = {"safernav": safernav_by_seed(results), "safernav-segmenter": results.get("segmenter_seeds")}
+    if method in by_seed:
+        seeded = by_seed[method] or {None: [e for e in results["episodes"] if e["method"] == method]}
+        return over_seeds(seeded, [], keep, method=method)
+    numbers = pooled([e for e in results["episodes"] if keep(e)], method)
+    return numbers if numbers["trials"] else {}
+
+
+def camera_only_table(runs: list[tuple[str, dict]], key_of_base: str) -> tuple[list[str], list[dict]]:
+    """The camera-only section's table: per benchmark run (``runs``: (name, results)), setting (static TE/CY
+    pooled, each dynamic scenario) and method of :func:`camera_pairs` that ran in both settings, its
+    numbers with privileged perception and camera-only and their difference; and the same as records.
+    Empty without a camera-only row."""
+
+    def cells(n: dict) -> str:
+        walls = n["wall_contacts_per_run"]
+        return (
+            f"{100 * n['goal_rate']:.0f} %, {n['collisions_per_run']:.2f}, "
+            f"{'N/A' if walls is None else format(walls, '.2f')}"
+        )
+
+    rows, records = [], []
+    for name, results in runs:
+        for setting, keep in _settings_of(results):
+            for exact, camera in camera_pairs(key_of_base):
+                privileged, camera_only = (_setting_numbers(results, m, keep) for m in (exact, camera))
+                if not (privileged and camera_only):
+                    continue
+                seeds = camera_only.get("seeds")
+                label = METHODS[exact].label + (f" ({seeds_phrase(seeds)})" if seeds else "")
+                rows.append(
+                    f"| {name}: {setting} | {label} | {camera_only['trials']} | {cells(privileged)} | "
+                    f"{cells(camera_only)} | {100 * (camera_only['goal_rate'] - privileged['goal_rate']):+.0f} pp, "
+                    f"{camera_only['collisions_per_run'] - privileged['collisions_per_run']:+.2f} |"
+                )
+                records.append(
+                    {
+                        "run": name,
+                        "setting": setting,
+                        "method": exact,
+                        "camera_only_method": camera,
+                        **{
+                            f"{which}_{key}": numbers[key]
+                            for which, numbers in (("privileged", privileged), ("camera_only", camera_only))
+                            for key in ("trials", "goal_rate", "collisions_per_run", "wall_contacts_per_run")
+                        },
+                    }
+                )
+    if not rows:
+        return [], []
+    return [
+        "| run: setting | method | runs (per seed) | privileged perception: goal rate, collisions/run, "
+        "wall contacts/run | camera-only: goal rate, collisions/run, wall contacts/run | camera-only minus "
+        "privileged: goal rate, collisions/run |",
+        "|---|---|---:|---|---|---|",
+        *rows,
+    ], records
+
+
+def camera_only_intro(markers: dict) -> str:
+    """The camera-only section's first sentence: what each setting gives each method, with the distilled
+    networks' budgets and held-out numbers from the ``segmenter`` and ``depth`` stages' markers."""
+    segmenter, depth = markers.get("segmenter") or {}, markers.get("depth") or {}
+
+    def number(value, digits: int = 3) -> str:
+        return "N/A" if value is None else f"{value:.{digits}f}"
+
+    return (
+        "Privileged perception: SAFER-Nav reads the simulator's exact traversability masks and CARE its exact "
+        "depth; camera-only: SAFER-Nav reads the masks of the floor segmenter distilled in stage `segmenter` "
+        f"(held-out IoU {number(segmenter.get('held_out_iou'))} against the exact masks) and CARE the depth of "
+        "the monocular network distilled in stage `depth` (held-out AbsRel "
+        f"{number(depth.get('held_out_abs_rel_care_range'))} within CARE's range), each on `data_boxes` at "
+        f"{segmenter.get('steps', 'N/A')} steps x batch {segmenter.get('batch_size', 'N/A')}. The policies and "
+        "trials are the same in both; SAFER-Nav's numbers are its seed mean."
+    )
 
 
 def _seed_summary(results: dict, key_of_base: str) -> dict:

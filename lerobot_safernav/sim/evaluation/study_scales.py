@@ -81,7 +81,12 @@ class StudyScale:
     random_localization: str = (
         "privileged"  # 100 corridors x 5 methods: 2 encoder passes per step instead of ~11
     )
-    gate_trials: int = 5
+    gate_trials: int = 5  # per robot x env (TE, CY): the gates run on every robot of ``robots``
+    # The camera-only setting (stages ``segmenter`` and ``depth``): the floor segmenter and the monocular
+    # depth network, each distilled on data_boxes with this one budget, steps and batch alike (issue 39:
+    # the same data budget); 0: no camera-only rows in the study
+    distill_steps: int = 0
+    distill_batch_size: int = 32
     # The CNN of every learned method's encoders alike (``image_encoder`` of every policy type): the
     # paper's EfficientNet-B0, or the lighter MobileNetV3-Small for training from scratch on a CPU.
     image_encoder: str = "efficientnet-b0"
@@ -152,6 +157,8 @@ SCALES = {
         random_length=(6.0, 8.0),
         gate_trials=1,
         goal_at_m=6.0,
+        distill_steps=2,
+        distill_batch_size=4,
         # two seeds and both localizations: the paths of the full scale's protocol, at toy size
         safernav_seeds=(1000, 1001),
         privileged_benchmark=True,
@@ -210,5 +217,10 @@ SCALES = {
         privileged_benchmark=True,
         trials=10,
         safernav_seeds=(1000, 1001, 1002),
+        # about 15 min per network on 2 cores: a step of batch 32 at 85x64 took 4.2 (segmenter) and 2.9
+        # (depth) CPU-seconds on 2 threads, about 1.75 s on 2 idle cores, so 400 steps are ~12 min and
+        # the held-out passes at half-way and at the end the rest
+        distill_steps=400,
+        distill_batch_size=32,
     ),
 }
