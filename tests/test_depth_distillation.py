@@ -79,6 +79,39 @@ def test_care_pixel_groups_are_the_box_pixels_within_range():
     assert far_groups["care_obstacles"].sum() == 0  # beyond CARE's 1 m threshold
 
 
+def test_the_held_out_report_reads_each_frame_through_its_own_robots_camera(monkeypatch):
+    """A dataset of several robots' cameras: each held-out frame's pixel sets and CARE agreement come from
+    its own robot's camera and CARE parameters (TurtleBot4's 1.2 m threshold, RoboMaster's 1 m)."""
+    from lerobot_safernav.segmentation import depth_distillation
+    from lerobot_safernav.segmentation.depth_distillation import care_agreement, held_out_report
+
+    robots = ["robomaster", "turtlebot4", "turtlebot4", "robomaster"]
+    frames = [box_ahead(distance, robot=robot) for distance, robot in zip((0.8, 0.8, 1.1, 1.1), robots)]
+    exact = np.stack([frame.depth for frame, _, _ in frames])
+    pred = np.where(np.isfinite(exact), exact * 1.3, 20.0).astype(np.float32)
+    monkeypatch.setattr(depth_distillation, "predict_depth", lambda model, rgb: pred[: len(rgb)])
+    data = {
+        "rgb": np.zeros((4, 64, 85, 3), np.uint8),
+        "depth": exact,
+        "robots": np.array(robots, dtype=object),
+    }
+    report = held_out_report(SimpleNamespace(max_depth=20.0), data, np.arange(4))
+    groups, angles = {}, []
+    for name in ("robomaster", "turtlebot4"):
+        rows = [i for i, robot in enumerate(robots) if robot == name]
+        camera, params = get_robot(name).camera, CARE_PARAMS[name]
+        for key, valid in care_pixel_groups(exact[rows], camera, params, 20.0).items():
+            groups.setdefault(key, np.zeros(exact.shape, bool))[rows] = valid
+        angles.append(len(rows) * care_agreement(pred[rows], exact[rows], camera, params)["care_angle_mae"])
+    for key, valid in groups.items():
+        assert report[key] == depth_errors(pred, exact, valid)
+    one_camera = care_pixel_groups(exact, get_robot("robomaster").camera, CARE_PARAMS["robomaster"], 20.0)
+    assert report["care_range"]["pixels"] != int(one_camera["care_range"].sum())
+    assert report["care_angle_mae"] == pytest.approx(sum(angles) / 4)
+    assert report["robot"] == "robomaster, turtlebot4" and report["frames"] == 4
+    assert report["care_proximity_threshold_m"] == {"robomaster": 1.0, "turtlebot4": 1.2}
+
+
 class ConstantDepth:
     """A stand-in depth network: every pixel at ``metres``; records the frames it was given."""
 
@@ -225,6 +258,38 @@ def test_depth_pairs_are_the_exact_depth_of_the_stored_frames(tiny_sim_dataset, 
     with pytest.raises(SystemExit):
         main(["--dataset", str(bad), "--out", str(tmp_path / "o")])
     assert f"{bad} has no {SIDECAR}" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_depth_pairs_of_several_robots_render_each_episode_through_its_robots_camera(tmp_path):
+    from dataset_conversion.readback import read_frames
+    from lerobot_safernav import schema
+    from lerobot_safernav.sim.datagen import episode_layout, generate_dataset, load_sidecar
+
+    root = tmp_path / "two_robots"
+    generate_dataset(
+        root,
+        "local/depth_two_robots",
+        num_episodes=2,
+        obstacles=True,
+        seed=0,
+        robots=("robomaster", "turtlebot4"),
+        height=32,
+        width=40,
+        frame_stride=4,
+        phases=1,
+        layout_kwargs={"length_range": (8.0, 8.5)},
+        progress=False,
+    )
+    data = render_depth_pairs(root)
+    entries = load_sidecar(root)["episodes"]
+    assert [e["robot"] for e in entries] == ["robomaster", "turtlebot4"]
+    assert data["robot"] == "robomaster, turtlebot4"
+    assert data["robots"].tolist() == [entries[e]["robot"] for e in data["episode_index"]]
+    row = int(np.flatnonzero(data["episode_index"] == 1)[2])
+    pose = read_frames(root)[schema.POSE_KEY][row].astype(np.float64)
+    rendered = Renderer(get_robot("turtlebot4").camera, 32, 40).render(episode_layout(entries[1]).world, pose)
+    np.testing.assert_array_equal(data["depth"][row], rendered.depth)
 
 
 @pytest.mark.slow
