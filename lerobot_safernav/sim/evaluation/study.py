@@ -465,7 +465,9 @@ class Study:
             raise RuntimeError(
                 f"{stage}: {DISTILLATIONS[stage]} failed (exit {result.returncode}); see {log}"
             )
-        metrics = "distillation.json" if stage == "segmenter" else "depth_distillation.json"
+        from lerobot_safernav.segmentation import depth_net, floor_segmenter
+
+        metrics = (floor_segmenter if stage == "segmenter" else depth_net).METRICS_FILE  # the held-out report
         report = json.loads((model / metrics).read_text())
         held_out = report["held_out"]
         measured = (
