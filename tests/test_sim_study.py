@@ -826,7 +826,7 @@ def test_the_camera_only_networks_are_distilled_after_the_fine_tunes_on_the_box_
         "lerobot_safernav.segmentation.distill_command",
         f"--dataset={work / 'data_boxes' / 'dataset'}",
         f"--out={work / 'segmenter' / 'model'}",
-        "--steps=2",
+        "--steps=1",
         "--batch-size=4",
         "--eval-every=1",
         "--seed=3",
@@ -835,7 +835,7 @@ def test_the_camera_only_networks_are_distilled_after_the_fine_tunes_on_the_box_
     ]
     assert info == {
         "checkpoint": str(work / "segmenter" / "model"),
-        "steps": 2,
+        "steps": 1,
         "batch_size": 4,
         "train_minutes": 0.1,
         "held_out_iou": 0.9123,

@@ -157,7 +157,8 @@ SCALES = {
         random_length=(6.0, 8.0),
         gate_trials=1,
         goal_at_m=6.0,
-        distill_steps=2,
+        # one step: each held-out pass predicts every held-out frame, the stage's main cost at this size
+        distill_steps=1,
         distill_batch_size=4,
         # two seeds and both localizations: the paths of the full scale's protocol, at toy size
         safernav_seeds=(1000, 1001),
