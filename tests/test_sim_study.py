@@ -327,7 +327,7 @@ def test_the_full_scale_trains_the_gnm_recovery_recipe_from_scratch_without_a_gi
         "batch_norm_momentum": 0.01,
         "distance_at_episode_ends": True,
     }
-    assert (data, steps) == ("data_free", 3500)
+    assert (data, steps) == ("data_free", 5500)
     # every closed-loop stage steers to waypoint 1, the demo to ViNT's default 2
     assert study.benchmark_settings().waypoint_index == 1 and study.random_settings().waypoint_index == 1
     demo = Study(SCALES["demo"], tmp_path / "o", tmp_path / "w")
@@ -343,7 +343,9 @@ def test_the_full_scale_trains_the_gnm_recovery_recipe_from_scratch_without_a_gi
         ),
     )
     study.stage_data_free()
-    assert generated["recovery_runs"] == 400 and generated["num_episodes"] == 400
+    # 400 expert and 400 recovery runs per robot, the three cameras in one dataset
+    assert generated["recovery_runs"] == 1200 and generated["num_episodes"] == 1200
+    assert generated["robots"] == ("robomaster", "turtlebot4", "locobot")
     assert generated["layout_kwargs"] == {"length_range": (8.0, 25.0), "max_turns": 4}
 
 
