@@ -326,3 +326,76 @@ def test_the_scatter_draws_every_method_inside_its_axes(tmp_path, monkeypatch):
     low, high = drawn["xlim"]
     assert len(drawn["x"]) == 3 and all(low < x < high for x in drawn["x"])
     assert max(drawn["x"]) == pytest.approx(3.0, abs=0.1)  # dodged sideways by 2.5 % of the axis
+
+
+def tiny_settings(**overrides):
+    """One robot, TE cut 2 m along with a short timeout, two trials, no dynamic scenario, no plots;
+    privileged localization, so that a random policy drives until the timeout instead of claiming the
+    goal at its first step."""
+    from lerobot_safernav.sim.evaluation.benchmark import BenchmarkSettings
+
+    base = dict(robots=["robomaster"], envs=["te"], trials=2, dynamic=[], goal_at_m=2.0, timeout_factor=0.2)
+    return BenchmarkSettings(**{**base, "plots": False, "localization": "privileged", **overrides})
+
+
+@pytest.mark.slow
+def test_worker_processes_give_the_sequential_runs_results(tmp_path):
+    """``workers=2`` writes the results.json of ``workers=1``, field by field (wall times aside). NoMaD
+    draws its DDPM noise from torch's generator, and its two rows run in one process one after the
+    other sequentially but each in a fresh worker here, so state carried across batches would show.
+    The checkpoint asks for 2 torch threads: 2 in this process, 1 per worker."""
+    from lerobot_safernav.sim.evaluation.benchmark import run_benchmark
+    from lerobot_safernav.testing.random_policy import random_policy
+
+    small = dict(image_encoder="conv4", num_samples=2, num_diffusion_iters=3, down_dims=[16, 32, 64])
+    policy = random_policy("nomad", seed=0, metric_waypoint_spacing=0.05, cpu_threads=2, **small)
+    policy.save_pretrained(tmp_path / "nomad")
+    methods = ["nomad", "nomad+care"]
+    runs = {}
+    for workers in (1, 2):
+        out = tmp_path / f"workers{workers}"
+        run_benchmark({"nomad": str(tmp_path / "nomad")}, methods, tiny_settings(workers=workers), out)
+        runs[workers] = json.loads((out / "results.json").read_text())
+    sequential, parallel = runs[1], runs[2]
+    assert [(e["method"], e["trial"]) for e in parallel["episodes"]] == [
+        ("nomad", 0),
+        ("nomad+care", 0),
+        ("nomad", 1),
+        ("nomad+care", 1),
+    ]
+    for one, two in zip(sequential["episodes"], parallel["episodes"], strict=True):
+        assert one.keys() == two.keys()
+        for key in one.keys() - {"wall_time"}:
+            assert one[key] == two[key], (one["method"], one["trial"], key)
+    assert sequential.keys() == parallel.keys()
+    for key in sequential.keys() - {"episodes", "wall_time_s"}:  # settings, checkpoints, aggregates
+        assert sequential[key] == parallel[key], key
+    # not vacuous: the robots moved, and the two trials (other layouts, other noise) went differently
+    trajectories = [e["trajectory"] for e in sequential["episodes"] if e["method"] == "nomad"]
+    assert all(len(t) > 3 for t in trajectories) and trajectories[0] != trajectories[1]
+
+
+@pytest.mark.slow
+def test_a_worker_error_names_the_episodes_in_one_line(tmp_path, capsys):
+    from lerobot_safernav.sim.cli import main
+    from lerobot_safernav.sim.evaluation.benchmark import EpisodeError, run_benchmark
+
+    with pytest.raises(EpisodeError) as caught:
+        run_benchmark(
+            {}, ["oracle", "route"], tiny_settings(robots=["robomaster", "nosuch"], workers=2), tmp_path
+        )
+    assert str(caught.value) == (
+        "benchmark episodes method oracle, robot nosuch, env TE, trials 0-1 failed: ValueError: unknown "
+        "robot 'nosuch'; expected one of ['locobot', 'robomaster', 'turtlebot4']"
+    )
+    assert "_run_in_worker" in str(
+        caught.value.__cause__
+    )  # raised in a worker (its traceback, as the pool passes it)
+    args = ["benchmark", "--out", str(tmp_path), "--methods", "oracle", "--robots", "nosuch", "--envs", "te"]
+    with pytest.raises(SystemExit) as stop:
+        main([*args, "--trials", "1", "--dynamic", "none", "--workers", "2", "--no-plots"])
+    assert stop.value.code == 2
+    assert capsys.readouterr().err.splitlines()[-1] == (
+        "safernav-sim: error: benchmark episodes method oracle, robot nosuch, env TE, trial 0 failed: ValueError: "
+        "unknown robot 'nosuch'; expected one of ['locobot', 'robomaster', 'turtlebot4'] [--debug shows the traceback]"
+    )

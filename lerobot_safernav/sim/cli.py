@@ -374,6 +374,13 @@ def add_benchmark_parser(commands) -> None:
         help="torch CPU threads (0: torch's default); the per-step batches are small, so extra threads "
         "gain little, and on a loaded machine each step then waits for threads on busy cores",
     )
+    bench.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help="processes the episodes run in, each with --threads / N torch threads (the results are the "
+        "same for any number; 2 uses both cores of a 2-core machine)",
+    )
     bench.add_argument("--no-plots", action="store_true", help="tables and JSON only")
 
 
@@ -423,6 +430,7 @@ def run_benchmark_command(args) -> None:
         depth=args.depth,
         device=args.device,
         plots=not args.no_plots,
+        workers=args.workers,
     )
     report = run_benchmark(checkpoints, methods, settings, args.out)
     print()

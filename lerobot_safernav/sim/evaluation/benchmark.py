@@ -25,6 +25,7 @@ they are defined in ``methods``, and ``benchmark_report`` writes the tables and 
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import time
@@ -97,10 +98,14 @@ class BenchmarkSettings:
     ``safernav-distill-depth`` folder)."""
     device: str = "cpu"
     plots: bool = True
+    workers: int = 1
+    """Processes the episode batches run in (1: this one); the results are the same for any number."""
 
     def __post_init__(self) -> None:
         if self.localization not in LOCALIZATIONS:
             raise ValueError(f"localization must be one of {LOCALIZATIONS}, got {self.localization!r}")
+        if self.workers < 1:
+            raise ValueError(f"workers must be >= 1, got {self.workers}")
 
 
 # --------------------------------------------------------------------------------------------
@@ -254,66 +259,6 @@ def render_size(policies: dict) -> tuple[int, int]:
     return sizes.pop() if sizes else (64, 85)
 
 
-def _log(message: str) -> None:
-    print(message, flush=True)
-
-
-def run_settings(
-    label: str,
-    spec: ScenarioSpec,
-    robot: str,
-    trials: int,
-    methods: list[str],
-    policies: dict,
-    settings: BenchmarkSettings,
-    size: tuple[int, int],
-    out: Path,
-    counter: list[int],
-    total: int,
-    segmenter=None,
-    depth_model=None,
-) -> list[EpisodeResult]:
-    """All trials of all methods in one robot x scenario: per method, its trials run as one batch
-    (``runner.run_episodes``); one trajectory plot per trial."""
-    seeds = trial_seeds(settings.seed, label, trials)
-    localization = LocalizationSettings(
-        settings.radius,
-        settings.close_threshold,
-        settings.waypoint_index,
-        encoder_dtype=settings.encoder_dtype,
-    )
-    by_trial: dict[int, list[EpisodeResult]] = defaultdict(list)
-    tasks = []
-    for method in methods:
-        tasks = [CorridorTask(spec, robot, _task_settings(settings, *size)) for _ in seeds]
-        adapters = [
-            make_adapter(method, robot, policies, localization, settings.localization, segmenter, depth_model)
-            for _ in seeds
-        ]
-        for result in run_episodes(tasks, adapters, seeds, env_name=label):
-            counter[0] += 1
-            _log(
-                f"[{counter[0]}/{total}] {robot} {label} trial {result.trial} {method}: "
-                f"{'goal' if result.success else result.end_reason}, {result.collisions} coll., "
-                f"{result.wall_contacts} wall, {result.path_length:.1f} m, "
-                f"{result.time:.0f} s sim, {result.wall_time:.1f} s wall per trial"
-            )
-            by_trial[result.trial].append(result)
-    if settings.plots and tasks:
-        for trial, (obstacle_seed, start_seed, _) in enumerate(seeds):
-            task = tasks[trial]
-            task.reset(obstacle_seed, np.random.default_rng(start_seed))  # the trial's layout, for the map
-            title = f"{ROBOT_LABELS.get(robot, robot)} {label}, trial {trial} (obstacle seed {obstacle_seed})"
-            save_trajectories(
-                out / "trajectories" / f"{robot}_{label}_trial{trial}.png",
-                task.layout,
-                by_trial[trial],
-                title,
-                nodes=task.recorded.node_poses,
-            )
-    return [r for t in sorted(by_trial) for r in by_trial[t]]
-
-
 def static_scenario(env: str, settings: BenchmarkSettings) -> ScenarioSpec:
     """The scenario of static env ``env`` ("te", "cy", "random") under ``settings``."""
     # randomized corridors are held out: a new corridor per trial, with out-of-distribution boxes as TE/CY's
@@ -323,10 +268,169 @@ def static_scenario(env: str, settings: BenchmarkSettings) -> ScenarioSpec:
     return ScenarioSpec(env, obstacles=settings.obstacles, layout_kwargs=kwargs)
 
 
+@dataclass(frozen=True)
+class EpisodeBatch:
+    """The unit of work of a benchmark run: every trial of one method in one robot x scenario, run as
+    one lockstep batch (``runner.run_episodes``). Its episodes are a function of these fields and the
+    run's settings alone (the trials' seeds, torch's generator seeded from them per batch, fresh tasks
+    and adapters), so a worker process runs it exactly as the sequential run does."""
+
+    label: str  # the env's name in the results: "TE", "CY", "CY-corner_appear", ...
+    spec: ScenarioSpec
+    robot: str
+    method: str
+    trials: int
+
+    def describe(self) -> str:
+        trials = "trial 0" if self.trials == 1 else f"trials 0-{self.trials - 1}"
+        return f"method {self.method}, robot {self.robot}, env {self.label}, {trials}"
+
+
+class EpisodeError(RuntimeError):
+    """An episode batch failed; the message names it (method, robot, env, trials) and the cause."""
+
+
+class EpisodeInputError(EpisodeError, ValueError):
+    """An :class:`EpisodeError` caused by a ``ValueError`` or ``OSError`` (bad input, e.g. an unknown
+    robot): a console script prints it as one line, as it does the cause (``cli_errors``)."""
+
+
+@dataclass
+class Resources:
+    """What the episodes run with, loaded once per process: role -> (policy, preprocessor), the
+    segmenter of the ``segmented`` methods, the depth network of the ``camera_depth`` ones."""
+
+    policies: dict
+    segmenter: object = None
+    depth_model: object = None
+
+
+def load_resources(checkpoints: dict[str, str], methods: list[str], settings: BenchmarkSettings) -> Resources:
+    """Load the checkpoints, segmenter and depth network ``methods`` need (validated by ``run_benchmark``)."""
+    needed = sorted({METHODS[m].checkpoint for m in methods} - {None})
+    resources = Resources({role: load_policy(checkpoints[role], settings.device) for role in needed})
+    if any(METHODS[m].segmented for m in methods):
+        from lerobot_safernav.segmentation.segmenters import make_segmenter
+
+        resources.segmenter = make_segmenter(settings.segmenter, device=settings.device, batch_size=1)
+    if any(METHODS[m].camera_depth for m in methods):
+        from lerobot_safernav.segmentation.depth_net import make_depth_source
+
+        resources.depth_model = make_depth_source(settings.depth, device=settings.device, batch_size=1)
+    return resources
+
+
+def run_batch(
+    batch: EpisodeBatch, resources: Resources, settings: BenchmarkSettings, size: tuple[int, int]
+) -> list[EpisodeResult]:
+    """The episodes of ``batch`` in trial order; a failure raises :class:`EpisodeError` naming the batch."""
+    seeds = trial_seeds(settings.seed, batch.label, batch.trials)
+    localization = LocalizationSettings(
+        settings.radius,
+        settings.close_threshold,
+        settings.waypoint_index,
+        encoder_dtype=settings.encoder_dtype,
+    )
+    try:
+        tasks = [CorridorTask(batch.spec, batch.robot, _task_settings(settings, *size)) for _ in seeds]
+        adapters = [
+            make_adapter(
+                batch.method,
+                batch.robot,
+                resources.policies,
+                localization,
+                settings.localization,
+                resources.segmenter,
+                resources.depth_model,
+            )
+            for _ in seeds
+        ]
+        return run_episodes(tasks, adapters, seeds, env_name=batch.label)
+    except Exception as error:
+        cause = str(error).strip().splitlines()
+        message = f"{type(error).__name__}: {cause[0]}" if cause else type(error).__name__
+        kind = EpisodeInputError if isinstance(error, (ValueError, OSError)) else EpisodeError
+        raise kind(f"benchmark episodes {batch.describe()} failed: {message}") from error
+
+
+# The worker process's resources (loaded once by _start_worker) and the settings its batches run with.
+_WORKER: dict = {}
+
+
+def _start_worker(
+    checkpoints: dict[str, str], methods: list[str], settings: BenchmarkSettings, size, threads: int
+) -> None:
+    import signal
+
+    import torch
+
+    # Ctrl-C is the parent's to handle (it ends the pool); a worker would only print a traceback
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _WORKER.update(resources=load_resources(checkpoints, methods, settings), settings=settings, size=size)
+    torch.set_num_threads(threads)  # after loading: a policy's constructor sets its own by the load
+
+
+def _run_in_worker(batch: EpisodeBatch) -> list[EpisodeResult]:
+    return run_batch(batch, _WORKER["resources"], _WORKER["settings"], _WORKER["size"])
+
+
+def _stop_pool(pool) -> None:
+    """End ``pool`` now: pending batches cancelled, running ones killed (shutdown alone waits for them)."""
+    # ProcessPoolExecutor has no public way to end running tasks before Python 3.14's terminate_workers
+    processes = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for process in processes:
+        process.terminate()
+    for process in processes:
+        process.join()
+
+
+def finished_batches(
+    batches: list[EpisodeBatch],
+    checkpoints: dict[str, str],
+    methods: list[str],
+    settings: BenchmarkSettings,
+    resources: Resources,
+    size: tuple[int, int],
+):
+    """(index, episodes) of each batch as it finishes: in order in this process (``settings.workers``
+    1), else in ``settings.workers`` spawned processes that load the networks once each and share
+    this process's torch threads; on an error or Ctrl-C the pool is ended before it propagates."""
+    if settings.workers == 1:
+        for index, batch in enumerate(batches):
+            yield index, run_batch(batch, resources, settings, size)
+        return
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    import torch
+
+    threads = max(1, torch.get_num_threads() // settings.workers)
+    pool = ProcessPoolExecutor(
+        max_workers=min(settings.workers, len(batches)),
+        # spawn: a CUDA device and torch's threads survive it, as they do not a fork
+        mp_context=multiprocessing.get_context("spawn"),
+        initializer=_start_worker,
+        initargs=(checkpoints, methods, settings, size, threads),
+    )
+    try:
+        futures = {pool.submit(_run_in_worker, batch): index for index, batch in enumerate(batches)}
+        for future in as_completed(futures):
+            yield futures[future], future.result()
+    except BaseException:
+        _stop_pool(pool)
+        raise
+    pool.shutdown()
+
+
 def run_benchmark(
     checkpoints: dict[str, str], methods: list[str], settings: BenchmarkSettings, out_dir: str | Path
 ) -> BenchmarkReport:
-    """Run every method in every setting, write tables / JSON / plots to ``out_dir``."""
+    """Run every method in every setting, write tables / JSON / plots to ``out_dir``. The episode
+    batches run in ``settings.workers`` processes; results, tables and plots are the same for any
+    number (wall times aside)."""
+    from tqdm.auto import tqdm
+
     started = time.perf_counter()
     out = Path(out_dir)
     (out / "trajectories").mkdir(parents=True, exist_ok=True)
@@ -337,75 +441,85 @@ def run_benchmark(
     missing = sorted(r for r in needed if not checkpoints.get(r))
     if missing:
         raise ValueError(f"methods {methods} need the checkpoints {[ROLES[r].flag for r in missing]}")
+    if any(METHODS[m].segmented for m in methods) and not settings.segmenter:
+        raise ValueError(f"methods {methods} need --segmenter (e.g. distilled:DIR) for their masks")
+    if any(METHODS[m].camera_depth for m in methods) and not settings.depth:
+        raise ValueError(f"methods {methods} need --depth (e.g. distilled:DIR) for CARE's depth")
     checkpoint_info = {
         role: {"path": report_path(checkpoints[role]), **check_checkpoint_role(checkpoints[role], role)}
         for role in sorted(needed)
     }
-    policies = {role: load_policy(checkpoints[role], settings.device) for role in sorted(needed)}
-    segmenter = None
-    if any(METHODS[m].segmented for m in methods):
-        if not settings.segmenter:
-            raise ValueError(f"methods {methods} need --segmenter (e.g. distilled:DIR) for their masks")
-        from lerobot_safernav.segmentation.segmenters import make_segmenter
-
-        segmenter = make_segmenter(settings.segmenter, device=settings.device, batch_size=1)
-        checkpoint_info["segmenter"] = {"spec": settings.segmenter, **segmenter.provenance()}
-    depth_model = None
-    if any(METHODS[m].camera_depth for m in methods):
-        if not settings.depth:
-            raise ValueError(f"methods {methods} need --depth (e.g. distilled:DIR) for CARE's depth")
-        from lerobot_safernav.segmentation.depth_net import make_depth_source
-
-        depth_model = make_depth_source(settings.depth, device=settings.device, batch_size=1)
-        checkpoint_info["depth"] = {"spec": settings.depth, **depth_model.provenance()}
-    size = render_size(policies)
+    resources = load_resources(checkpoints, methods, settings)
+    if resources.segmenter is not None:
+        checkpoint_info["segmenter"] = {"spec": settings.segmenter, **resources.segmenter.provenance()}
+    if resources.depth_model is not None:
+        checkpoint_info["depth"] = {"spec": settings.depth, **resources.depth_model.provenance()}
+    size = render_size(resources.policies)
     dynamic_trials = settings.trials if settings.dynamic_trials is None else settings.dynamic_trials
-    total = len(methods) * (
-        len(settings.robots) * len(settings.envs) * settings.trials
-        + len(settings.dynamic_robots) * len(settings.dynamic) * dynamic_trials
-    )
-    counter = [0]
-    results: list[EpisodeResult] = []
-    for robot in settings.robots:
-        for env in settings.envs:
-            spec = static_scenario(env, settings)
-            results += run_settings(
-                env.upper(),
-                spec,
-                robot,
-                settings.trials,
-                methods,
-                policies,
-                settings,
-                size,
-                out,
-                counter,
-                total,
-                segmenter,
-                depth_model,
-            )
+    scenarios = [
+        (env.upper(), static_scenario(env, settings), robot, settings.trials)
+        for robot in settings.robots
+        for env in settings.envs
+    ]
     if dynamic_trials > 0:
         for robot in settings.dynamic_robots:
             for scenario in settings.dynamic:
                 spec = ScenarioSpec("cy", obstacles=False, dynamic=scenario)
-                results += run_settings(
-                    spec.name,
-                    spec,
-                    robot,
-                    dynamic_trials,
-                    methods,
-                    policies,
-                    settings,
-                    size,
-                    out,
-                    counter,
-                    total,
-                    segmenter,
-                    depth_model,
+                scenarios.append((spec.name, spec, robot, dynamic_trials))
+    batches = [EpisodeBatch(label, spec, robot, m, n) for label, spec, robot, n in scenarios for m in methods]
+    episodes: list[list[EpisodeResult] | None] = [None] * len(batches)
+    left = [len(methods)] * len(scenarios)  # batches still running per scenario
+    total = sum(batch.trials for batch in batches)
+    counter = 0
+    finished = finished_batches(batches, checkpoints, methods, settings, resources, size)
+    # closing: an error here (or Ctrl-C) ends the worker pool at once, not when the generator is collected
+    with tqdm(total=total, desc="benchmark", unit="episode") as bar, contextlib.closing(finished):
+        for index, results in finished:
+            episodes[index] = results
+            for result in results:
+                counter += 1
+                bar.write(
+                    f"[{counter}/{total}] {result.robot} {result.env} trial {result.trial} {result.method}: "
+                    f"{'goal' if result.success else result.end_reason}, {result.collisions} coll., "
+                    f"{result.wall_contacts} wall, {result.path_length:.1f} m, "
+                    f"{result.time:.0f} s sim, {result.wall_time:.1f} s wall per trial"
                 )
+            bar.update(len(results))
+            scenario = index // len(methods)
+            left[scenario] -= 1
+            if not left[scenario] and settings.plots:
+                first = scenario * len(methods)
+                plot_trials(scenarios[scenario], episodes[first : first + len(methods)], settings, size, out)
+    results = []
+    for scenario in range(len(scenarios)):
+        group = episodes[scenario * len(methods) : (scenario + 1) * len(methods)]
+        # by trial, then in the order of the methods (a trial's rows side by side)
+        results += [r for trial in zip(*group) for r in trial]
     report = summarize(results, methods, settings, time.perf_counter() - started)
     write_outputs(out, report, methods, settings, checkpoint_info)
     return report
+
+
+def plot_trials(
+    scenario: tuple[str, ScenarioSpec, str, int],
+    episodes: list[list[EpisodeResult]],
+    settings: BenchmarkSettings,
+    size: tuple[int, int],
+    out: Path,
+) -> None:
+    """One trajectory plot per trial of a robot x scenario: every method's path over the trial's map."""
+    label, spec, robot, trials = scenario
+    task = CorridorTask(spec, robot, _task_settings(settings, *size))
+    for trial, (obstacle_seed, start_seed, _) in enumerate(trial_seeds(settings.seed, label, trials)):
+        task.reset(obstacle_seed, np.random.default_rng(start_seed))  # the trial's layout, for the map
+        title = f"{ROBOT_LABELS.get(robot, robot)} {label}, trial {trial} (obstacle seed {obstacle_seed})"
+        save_trajectories(
+            out / "trajectories" / f"{robot}_{label}_trial{trial}.png",
+            task.layout,
+            [method_episodes[trial] for method_episodes in episodes],
+            title,
+            nodes=task.recorded.node_poses,
+        )
 
 
 def summarize(
@@ -452,8 +566,9 @@ def summarize(
         parts.append(ablation_table(static, methods, list(static), settings.envs))
     parts.append(details_table(aggregates))
     minutes = wall_time / 60
+    workers = f", {settings.workers} worker processes" if settings.workers > 1 else ""
     parts.append(
-        f"{len(results)} episodes in {minutes:.1f} min wall time "
+        f"{len(results)} episodes in {minutes:.1f} min wall time{workers} "
         f"({sum(r.steps for r in results)} steps, {sum(r.steps for r in results) / max(wall_time, 1e-9):.1f} steps/s)."
     )
     return BenchmarkReport(results, static, dynamic, "\n\n".join(parts) + "\n", wall_time)
@@ -469,7 +584,9 @@ def driving_description(settings: BenchmarkSettings) -> str:
 
 
 def _settings_json(settings: BenchmarkSettings) -> dict:
-    return asdict(settings)
+    # workers changes how fast the episodes run, not what they give: left out, so that a results.json
+    # reads the same (and a resumed sweep matches it) for any number of them
+    return {k: v for k, v in asdict(settings).items() if k != "workers"}
 
 
 def write_outputs(

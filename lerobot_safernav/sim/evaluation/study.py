@@ -424,6 +424,7 @@ class Study:
             topomap_every=s.topomap_every,
             goal_at_m=s.goal_at_m,
             waypoint_index=s.waypoint_index,
+            workers=s.benchmark_workers,
         )
         return BenchmarkSettings(**{**base, **overrides})
 

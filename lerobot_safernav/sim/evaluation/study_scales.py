@@ -93,6 +93,8 @@ class StudyScale:
     # The predicted waypoint ViNT's PD controller steers to in every closed-loop stage (gates,
     # benchmark, random, ablation) for every method: ViNT's navigate.py default 2
     waypoint_index: int = DEFAULT_WAYPOINT_INDEX
+    # processes every closed-loop stage's episodes run in (``BenchmarkSettings.workers``; results alike)
+    benchmark_workers: int = 1
 
     def __post_init__(self) -> None:
         if not self.safernav_seeds:
@@ -210,5 +212,7 @@ SCALES = {
         privileged_benchmark=True,
         trials=10,
         safernav_seeds=(1000, 1001, 1002),
+        # the episodes on both cores of the 2-core machine the study runs on
+        benchmark_workers=2,
     ),
 }
