@@ -3,7 +3,8 @@
     .venv/bin/python bench/bench_benchmark_workers.py [--trials 2] [--goal-at-m 6] [--workers 2]
 
 The same small benchmark (random-init conv4 GNM and NoMaD checkpoints, the study's encoder, each with
-and without CARE; one robot in TE and CY) runs with ``workers=1`` (in this process) and with
+and without CARE; one robot in TE and CY, privileged localization, so that the random policies drive
+until the timeout instead of claiming the goal at once) runs with ``workers=1`` (in this process) and with
 ``workers=N`` (spawned processes, each loading the checkpoints and splitting this process's torch
 threads); the figures count the whole ``run_benchmark`` call, the pool's start included. It prints
 both rates, their ratio, whether the two results.json hold the same episodes (wall times aside), and
@@ -45,11 +46,8 @@ def main(argv=None) -> None:
     parser.add_argument(
         "--threads", type=int, default=None, help="torch threads (default: the policies' own)"
     )
-    args = parse_args_with_tiny(
-        parser,
-        {"trials": 1, "envs": "te", "methods": "gnm,nomad", "goal_at_m": 1.5, "timeout_factor": 0.2},
-        argv,
-    )
+    tiny = {"trials": 1, "envs": "te", "methods": "gnm,gnm+care", "goal_at_m": 1.5, "timeout_factor": 0.2}
+    args = parse_args_with_tiny(parser, tiny, argv)
     methods = args.methods.split(",")
     load_before = os.getloadavg()
     with tempfile.TemporaryDirectory() as tmp:
@@ -71,6 +69,7 @@ def main(argv=None) -> None:
                 dynamic=[],
                 goal_at_m=args.goal_at_m,
                 timeout_factor=args.timeout_factor,
+                localization="privileged",
                 plots=False,
                 workers=workers,
             )

@@ -71,6 +71,15 @@ SCRIPTS = {
             rf"^  (?:safernav|vint) +{DIFF} samples/s = {DIFF} of bound": 2,  # lerobot-train
         },
     ),
+    "bench_benchmark_workers": (
+        [],
+        {
+            rf"^workers [12]: {DIFF} episodes/s$": 2,
+            rf"^workers 2 / workers 1: {RATIO}$": 1,
+            r"^same episodes: yes$": 1,
+            rf"^load average \(1/5/15 min\) before {DIFF} {DIFF} {DIFF}, after {DIFF} {DIFF} {DIFF}$": 1,
+        },
+    ),
     "bench_train --token-sharing": (
         ["--token-sharing"],
         {rf"safernav on (?:vint|gnm): shared +{DIFF} pairs/s, copied +{DIFF} pairs/s \({RATIO}\)": 2},

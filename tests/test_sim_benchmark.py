@@ -329,12 +329,20 @@ def test_the_scatter_draws_every_method_inside_its_axes(tmp_path, monkeypatch):
 
 
 def tiny_settings(**overrides):
-    """One robot, TE cut 2 m along with a short timeout, two trials, no dynamic scenario, no plots;
-    privileged localization, so that a random policy drives until the timeout instead of claiming the
+    """One robot, TE cut 2 m along, a short timeout, stuck after 3 s, two trials, no dynamic scenario, no plots;
+    privileged localization, so that a random policy drives until it ends stuck instead of claiming the
     goal at its first step."""
     from lerobot_safernav.sim.evaluation.benchmark import BenchmarkSettings
 
-    base = dict(robots=["robomaster"], envs=["te"], trials=2, dynamic=[], goal_at_m=2.0, timeout_factor=0.2)
+    base = dict(
+        robots=["robomaster"],
+        envs=["te"],
+        trials=2,
+        dynamic=[],
+        goal_at_m=2.0,
+        timeout_factor=0.2,
+        stuck_seconds=3.0,
+    )
     return BenchmarkSettings(**{**base, "plots": False, "localization": "privileged", **overrides})
 
 
@@ -343,12 +351,13 @@ def test_worker_processes_give_the_sequential_runs_results(tmp_path):
     """``workers=2`` writes the results.json of ``workers=1``, field by field (wall times aside). NoMaD
     draws its DDPM noise from torch's generator, and its two rows run in one process one after the
     other sequentially but each in a fresh worker here, so state carried across batches would show.
-    The checkpoint asks for 2 torch threads: 2 in this process, 1 per worker."""
+    One torch thread in this process and in each worker (the checkpoint's ``cpu_threads``): at another
+    thread count torch's kernels may round the last float bits differently."""
     from lerobot_safernav.sim.evaluation.benchmark import run_benchmark
     from lerobot_safernav.testing.random_policy import random_policy
 
     small = dict(image_encoder="conv4", num_samples=2, num_diffusion_iters=3, down_dims=[16, 32, 64])
-    policy = random_policy("nomad", seed=0, metric_waypoint_spacing=0.05, cpu_threads=2, **small)
+    policy = random_policy("nomad", seed=0, metric_waypoint_spacing=0.05, cpu_threads=1, **small)
     policy.save_pretrained(tmp_path / "nomad")
     methods = ["nomad", "nomad+care"]
     runs = {}

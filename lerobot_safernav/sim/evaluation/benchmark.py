@@ -99,7 +99,10 @@ class BenchmarkSettings:
     device: str = "cpu"
     plots: bool = True
     workers: int = 1
-    """Processes the episode batches run in (1: this one); the results are the same for any number."""
+    """Processes the episode batches run in (1: this one), each with this process's torch threads / N:
+    the results are the same for any number where the threads per process are (1 thread each, the
+    CLI's default, as tested); torch's kernels may round the last float bits differently at another
+    thread count."""
 
     def __post_init__(self) -> None:
         if self.localization not in LOCALIZATIONS:
@@ -394,9 +397,11 @@ def finished_batches(
     size: tuple[int, int],
 ):
     """(index, episodes) of each batch as it finishes: in order in this process (``settings.workers``
-    1), else in ``settings.workers`` spawned processes that load the networks once each and share
-    this process's torch threads; on an error or Ctrl-C the pool is ended before it propagates."""
-    if settings.workers == 1:
+    1, or a single batch), else in up to ``settings.workers`` spawned processes that load the networks
+    once each and share this process's torch threads; on an error or Ctrl-C the pool is ended before
+    it propagates."""
+    workers = min(settings.workers, len(batches))
+    if workers <= 1:
         for index, batch in enumerate(batches):
             yield index, run_batch(batch, resources, settings, size)
         return
@@ -405,10 +410,10 @@ def finished_batches(
 
     import torch
 
-    threads = max(1, torch.get_num_threads() // settings.workers)
+    threads = max(1, torch.get_num_threads() // workers)
     pool = ProcessPoolExecutor(
-        max_workers=min(settings.workers, len(batches)),
-        # spawn: a CUDA device and torch's threads survive it, as they do not a fork
+        max_workers=workers,
+        # spawn: fresh interpreters, safe with CUDA and torch's thread pools, which a fork is not
         mp_context=multiprocessing.get_context("spawn"),
         initializer=_start_worker,
         initargs=(checkpoints, methods, settings, size, threads),
@@ -428,7 +433,7 @@ def run_benchmark(
 ) -> BenchmarkReport:
     """Run every method in every setting, write tables / JSON / plots to ``out_dir``. The episode
     batches run in ``settings.workers`` processes; results, tables and plots are the same for any
-    number (wall times aside)."""
+    number at the same torch threads per process (wall times aside)."""
     from tqdm.auto import tqdm
 
     started = time.perf_counter()
