@@ -2,7 +2,7 @@
 
     .venv/bin/python bench/bench_benchmark_workers.py [--trials 2] [--goal-at-m 6] [--workers 2]
 
-The same small benchmark (random-init conv4 GNM and NoMaD checkpoints, the study's encoder, each with
+The same small benchmark (random-init conv4 GNM and ViNT checkpoints, the study's encoder, each with
 and without CARE; one robot in TE and CY, privileged localization, so that the random policies drive
 until the timeout instead of claiming the goal at once) runs with ``workers=1`` (in this process) and with
 ``workers=N`` (spawned processes, each loading the checkpoints and splitting this process's torch
@@ -39,7 +39,7 @@ def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--trials", type=int, default=2, help="trials per env")
     parser.add_argument("--envs", default="te,cy")
-    parser.add_argument("--methods", default="gnm,gnm+care,nomad,nomad+care")
+    parser.add_argument("--methods", default="gnm,gnm+care,vint,vint+care")
     parser.add_argument("--goal-at-m", type=float, default=6.0, help="the routes end this far along")
     parser.add_argument("--timeout-factor", type=float, default=1.0)
     parser.add_argument("--workers", type=int, default=2, help="compared with 1")
