@@ -98,6 +98,8 @@ class StudyScale:
     # The predicted waypoint ViNT's PD controller steers to in every closed-loop stage (gates,
     # benchmark, random, ablation) for every method: ViNT's navigate.py default 2
     waypoint_index: int = DEFAULT_WAYPOINT_INDEX
+    # processes every closed-loop stage's episodes run in (``BenchmarkSettings.workers``; results alike)
+    benchmark_workers: int = 1
 
     def __post_init__(self) -> None:
         if not self.safernav_seeds:
@@ -218,10 +220,11 @@ SCALES = {
         privileged_benchmark=True,
         trials=10,
         safernav_seeds=(1000, 1001, 1002),
-        # about 15 min per network on 2 cores: a step of batch 32 at 85x64 took 4.2 (segmenter) and 2.9
-        # (depth) CPU-seconds on 2 threads, about 1.75 s on 2 idle cores, so 400 steps are ~12 min and
-        # the held-out passes at half-way and at the end the rest
+        # the camera-only networks' shared budget, chosen for about a quarter of an hour per network on
+        # 2 cores (the step time the study branch's note gives)
         distill_steps=400,
         distill_batch_size=32,
+        # one process until two workers are measured faster on an idle machine (bench_benchmark_workers)
+        benchmark_workers=1,
     ),
 }
