@@ -220,8 +220,8 @@ SCALES = {
         privileged_benchmark=True,
         trials=10,
         safernav_seeds=(1000, 1001, 1002),
-        # the camera-only networks' shared budget, chosen for about a quarter of an hour per network on
-        # 2 cores (the step time the study branch's note gives)
+        # the camera-only networks' shared budget: each network distilled in about a quarter of an hour
+        # on the study's machine (results/sim_study/README.md gives the measured stage times)
         distill_steps=400,
         distill_batch_size=32,
         # one process until two workers are measured faster on an idle machine (bench_benchmark_workers)
