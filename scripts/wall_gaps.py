@@ -81,7 +81,9 @@ def main() -> None:
     report = json.loads(path.read_text())
     episodes = report["episodes"]
     if episodes and "trajectory" not in episodes[0]:
-        raise SystemExit(f"{path}: its episodes have no 'trajectory' (a trimmed copy); use the benchmark's own")
+        raise SystemExit(
+            f"{path}: its episodes have no 'trajectory' (a trimmed copy); use the benchmark's own"
+        )
     raw = report["settings"]
     settings = BenchmarkSettings(obstacles=raw["obstacles"], seed=raw["seed"], goal_at_m=raw.get("goal_at_m"))
     keys = sorted({(e["env"], e["robot"]) for e in episodes})
@@ -119,7 +121,7 @@ def main() -> None:
                         np.asarray(box.center)[None], np.asarray(box.half_size)[None], np.array([box.yaw])
                     )[0]
                     ax.fill(corners[:, 0], corners[:, 1], color="0.6")
-            color = ROBOT_COLORS.get(robot, None)
+            color = ROBOT_COLORS.get(robot)
             expert, nodes = task.recorded.expert_path, task.recorded.node_poses
             ax.plot(expert[:, 0], expert[:, 1], "--", color=color, lw=1, label=f"{robot}: expert")
             ax.plot(nodes[:, 0], nodes[:, 1], ".", color=color, ms=4)

@@ -46,6 +46,7 @@ from lerobot_safernav.deploy.recordings import (  # noqa: F401 (the readers' old
     topomap_from_dataset_episode,
 )
 from lerobot_safernav.deploy.topomap import add_bag_arguments, read_bag_from_args
+from lerobot_safernav.segmentation.segmenters import check_segmenter_spec, make_segmenter
 
 if TYPE_CHECKING:  # the navigator and its commands import torch: imported where a replay runs
     from lerobot_safernav.deploy.commands import Command, NavigatorConfig
@@ -297,6 +298,8 @@ def main(argv=None) -> None:
     # the inputs that need no model are checked and read first, so that a bad one is refused before
     # torch loads
     check_policy_source(args.policy, "--policy")
+    if args.segmenter:
+        check_segmenter_spec(args.segmenter)
     if args.bag:
         episode = read_bag_from_args(args)
     elif args.frames:
@@ -312,11 +315,7 @@ def main(argv=None) -> None:
     from lerobot_safernav.deploy.commands import NavigatorConfig
 
     policy = load_policy(args.policy)
-    segmenter = None
-    if args.segmenter:
-        from lerobot_safernav.segmentation.segmenters import make_segmenter
-
-        segmenter = make_segmenter(args.segmenter)
+    segmenter = make_segmenter(args.segmenter) if args.segmenter else None
     config = NavigatorConfig(
         goal_node=args.goal_node,
         radius=args.radius,

@@ -8,6 +8,7 @@ The backends live in ``base`` (interface, PNG folders, placeholders), ``hf``
 from __future__ import annotations
 
 from collections.abc import Iterable
+from pathlib import Path
 from typing import Any
 
 from lerobot_safernav import schema
@@ -52,6 +53,26 @@ def mask_source_of_provenance(provenance: dict[str, Any], model_id: str | None =
     )
 
 
+def check_segmenter_spec(spec: str) -> tuple[str, str]:
+    """(kind, argument) of a segmenter ``spec``, refusing (``ValueError``) an unknown kind or a missing
+    argument, and (``FileNotFoundError``) a ``masks:`` folder that does not exist: what a command checks
+    before it loads a policy, so that a mistyped ``--segmenter`` is answered at once."""
+    kind, _, arg = spec.partition(":")
+    kind, arg = kind.strip().lower(), arg.strip()
+    if kind not in ("oneformer", "segformer", "distilled", "masks", "none"):
+        raise ValueError(f"unknown segmenter spec '{spec}'; expected {SEGMENTER_SPEC_HELP}")
+    if kind == "distilled" and not arg:
+        raise ValueError(
+            "segmenter spec 'distilled:' needs a folder or Hub id, e.g. 'distilled:outputs/floor_seg'"
+        )
+    if kind == "masks":
+        if not arg:
+            raise ValueError("segmenter spec 'masks:' needs a folder, e.g. 'masks:/data/huron_masks'")
+        if not Path(arg).is_dir():
+            raise FileNotFoundError(f"segmenter spec '{spec}': mask folder '{arg}' does not exist")
+    return kind, arg
+
+
 def make_segmenter(
     spec: str,
     *,
@@ -61,9 +82,7 @@ def make_segmenter(
     class_ids: Iterable[int] | str = ADE20K_TRAVERSABLE_IDS,
 ) -> Segmenter:
     """Build a segmenter from ``spec``: {help}."""
-    kind, _, arg = spec.partition(":")
-    kind = kind.strip().lower()
-    arg = arg.strip()
+    kind, arg = check_segmenter_spec(spec)
     ids = parse_class_ids(class_ids)
     if kind in ("oneformer", "segformer"):
         backend = OneFormerSegmenter if kind == "oneformer" else SegFormerSegmenter
@@ -75,21 +94,13 @@ def make_segmenter(
             class_ids=ids,
         )
     if kind == "distilled":
-        if not arg:
-            raise ValueError(
-                "segmenter spec 'distilled:' needs a folder or Hub id, e.g. 'distilled:outputs/floor_seg'"
-            )
         # imported here: it pulls in torch and LeRobot, which the console scripts' --help does not need
         from lerobot_safernav.segmentation.floor_segmenter import DistilledSegmenter
 
         return DistilledSegmenter(arg, revision=revision, device=device, batch_size=batch_size)
     if kind == "masks":
-        if not arg:
-            raise ValueError("segmenter spec 'masks:' needs a folder, e.g. 'masks:/data/huron_masks'")
         return PrecomputedMaskFolder(arg)
-    if kind == "none":
-        return EmptyMaskSegmenter()
-    raise ValueError(f"unknown segmenter spec '{spec}'; expected {SEGMENTER_SPEC_HELP}")
+    return EmptyMaskSegmenter()  # "none"
 
 
 make_segmenter.__doc__ = (make_segmenter.__doc__ or "").format(help=SEGMENTER_SPEC_HELP)
