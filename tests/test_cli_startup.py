@@ -95,6 +95,7 @@ def refusal_cases(work: Path) -> list[Refusal]:
     existing, policy = work / "existing", work / "policy"
     missing = work / "missing"
     configs = ROOT / "lerobot_safernav" / "configs"
+    replay_a_folder = ["--policy", str(policy), "--frames", str(work), "--out", str(work / "out")]
     return [
         Refusal(
             "safernav-distill-segmenter",
@@ -201,31 +202,13 @@ def refusal_cases(work: Path) -> list[Refusal]:
         Refusal(
             "safernav-replay",
             "unknown --segmenter",
-            [
-                "--policy",
-                str(policy),
-                "--frames",
-                str(work),
-                "--out",
-                str(work / "out"),
-                "--segmenter",
-                "onefromer",
-            ],
+            [*replay_a_folder, "--segmenter", "onefromer"],
             "safernav-replay: error: unknown segmenter spec 'onefromer'; expected 'oneformer[:MODEL_ID_OR_DIR]'",
         ),
         Refusal(
             "safernav-replay",
             "missing masks: folder",
-            [
-                "--policy",
-                str(policy),
-                "--frames",
-                str(work),
-                "--out",
-                str(work / "out"),
-                "--segmenter",
-                f"masks:{missing}",
-            ],
+            [*replay_a_folder, "--segmenter", f"masks:{missing}"],
             f"safernav-replay: error: segmenter spec 'masks:{missing}': mask folder '{missing}' does not exist",
         ),
         Refusal(
